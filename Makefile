@@ -1,0 +1,34 @@
+# Two commands set a fresh machine up and use it: `make repro` (the main job) and `make test`.
+PY      := .venv/bin/python
+PIP     := .venv/bin/pip
+STAMP   := .venv/.installed
+export MUJOCO_GL ?= egl
+
+.PHONY: repro test lint ui bench clean-venv
+
+# The venv is rebuilt when pyproject.toml changes. torch goes first and alone: asked for
+# by its exact version, pip takes the CPU wheel on this machine instead of a multi-GB CUDA build.
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3.11 -m venv .venv || python3 -m venv .venv
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e '.[dev]'
+	touch $(STAMP)
+
+repro: $(STAMP)          ## run the main job: dvc repro on the committed params.yaml
+	.venv/bin/dvc repro
+
+test: $(STAMP)           ## run the test suite
+	$(PY) -m pytest -q
+
+lint: $(STAMP)
+	.venv/bin/ruff check src stages tests
+
+ui: $(STAMP)             ## browse the runs of this repository in MLflow
+	.venv/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
+
+bench: $(STAMP)
+	.venv/bin/hactvq bench
+
+clean-venv:
+	rm -rf .venv

@@ -1,0 +1,56 @@
+# Composed from conf/default.yaml by `hactvq config compose default`.
+experiment:
+  name: hactvq
+  seed: 0
+  device: auto
+  torch_threads: 2
+  tasks: [transfer_cube]
+  dists: [uniform, normal]
+  models: [act, hact_vq]
+  variants: [act, hact_vq_argmax, hact_vq]
+tracking:
+  enabled: true
+  n_videos: 2
+sim:
+  obs_type: state
+  cameras: [top]
+  image_height: 120
+  image_width: 160
+  render:
+    shadows: false
+    multisample: false
+  hold_steps: 10
+speed_dists:
+  const:
+    kind: const
+    speed: 1.0
+  uniform:
+    kind: uniform
+    low: 0.8
+    high: 2.0
+  normal:
+    kind: normal
+    mean: 1.4
+    std: 0.3
+    low: 0.8
+    high: 2.0
+  bimodal:
+    kind: bimodal
+    low: 0.8
+    high: 2.0
+    fast:
+      weight: 0.3
+      mean: 1.8
+      std: 0.1
+    slow:
+      weight: 0.7
+      mean: 1.0
+      std: 0.1
+generate_demos:
+  n_episodes: 50
+  seed: 0
+  max_attempts_factor: 1.5
+  n_workers: 2
+label_time:
+  bin_size: 10
+  n_bins: 60

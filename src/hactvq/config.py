@@ -1,0 +1,340 @@
+"""Validated experiment settings: pydantic models mirroring `params.yaml`, one per section.
+
+`params.yaml` is the single source of truth. Every model forbids unknown keys and has no
+defaults for experiment settings, so a typo or a missing key stops a stage before it writes
+anything, with a one-line message that names the key (`ConfigError`).
+
+Loading goes through Hydra's compose API (never `@hydra.main`, which litters `outputs/`), so
+a stage can be run by hand with overrides: `python stages/train_gcact.py train_gcact.steps=10`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from omegaconf import OmegaConf
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+TASKS = ("transfer_cube", "insertion", "cube_stack", "cube_drop")
+MODELS = ("act", "act_vq", "hact", "hact_vq")  # what is trained
+VARIANTS = ("act", "act_vq", "hact", "hact_vq_argmax", "hact_vq")  # what is evaluated
+# A variant evaluates the checkpoint of this trained model.
+VARIANT_MODEL = {
+    "act": "act",
+    "act_vq": "act_vq",
+    "hact": "hact",
+    "hact_vq_argmax": "hact_vq",
+    "hact_vq": "hact_vq",
+}
+HIERARCHICAL_MODELS = ("hact", "hact_vq")  # the ones with a high level (encode_codes, train_to)
+
+Task = Literal["transfer_cube", "insertion", "cube_stack", "cube_drop"]
+ModelName = Literal["act", "act_vq", "hact", "hact_vq"]
+VariantName = Literal["act", "act_vq", "hact", "hact_vq_argmax", "hact_vq"]
+PositiveFloat = Annotated[float, Field(gt=0)]
+PositiveInt = Annotated[int, Field(gt=0)]
+NonNegInt = Annotated[int, Field(ge=0)]
+Fraction = Annotated[float, Field(ge=0, lt=1)]
+
+
+class ConfigError(ValueError):
+    """A params file that is unreadable or invalid. Its message is one line naming the key."""
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# --------------------------------------------------------------------------- experiment
+
+
+class ExperimentConfig(Section):
+    name: str = Field(min_length=1)  # MLflow experiment name
+    seed: int
+    device: Literal["auto", "cpu", "cuda"]
+    torch_threads: PositiveInt
+    tasks: list[Task] = Field(min_length=1)
+    dists: list[str] = Field(min_length=1)  # keys of `speed_dists`
+    models: list[ModelName] = Field(min_length=1)
+    variants: list[VariantName] = Field(min_length=1)
+
+
+class TrackingConfig(Section):
+    enabled: bool
+    n_videos: NonNegInt  # rollouts per evaluation logged as mp4
+
+
+# --------------------------------------------------------------------------- simulation
+
+
+class RenderConfig(Section):
+    # Shadows and multisampling cost ~10x on a CPU rasteriser; demos and rollouts must agree.
+    shadows: bool
+    multisample: bool
+
+
+class SimConfig(Section):
+    obs_type: Literal["state", "image"]
+    cameras: list[str]
+    image_height: PositiveInt
+    image_width: PositiveInt
+    render: RenderConfig
+    hold_steps: NonNegInt  # steps the expert holds still after its plan ends
+
+    @model_validator(mode="after")
+    def _cameras_for_images(self) -> SimConfig:
+        if self.obs_type == "image" and not self.cameras:
+            raise ValueError("sim.cameras must name at least one camera when sim.obs_type=image")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"sim.cameras has duplicates: {self.cameras}")
+        return self
+
+
+class ConstSpeed(Section):
+    kind: Literal["const"]
+    speed: PositiveFloat
+
+
+class UniformSpeed(Section):
+    kind: Literal["uniform"]
+    low: PositiveFloat
+    high: PositiveFloat
+
+    @model_validator(mode="after")
+    def _range(self) -> UniformSpeed:
+        _check_range(self.low, self.high)
+        return self
+
+
+class NormalSpeed(Section):
+    """Truncated normal on [low, high]."""
+
+    kind: Literal["normal"]
+    mean: PositiveFloat
+    std: PositiveFloat
+    low: PositiveFloat
+    high: PositiveFloat
+
+    @model_validator(mode="after")
+    def _range(self) -> NormalSpeed:
+        _check_range(self.low, self.high)
+        if not self.low <= self.mean <= self.high:
+            raise ValueError(f"mean={self.mean} is outside [low={self.low}, high={self.high}]")
+        return self
+
+
+class SpeedMode(Section):
+    weight: PositiveFloat
+    mean: PositiveFloat
+    std: PositiveFloat
+
+
+class BimodalSpeed(Section):
+    """A fast and a slow operator population: a mixture of truncated normals on [low, high]."""
+
+    kind: Literal["bimodal"]
+    low: PositiveFloat
+    high: PositiveFloat
+    fast: SpeedMode
+    slow: SpeedMode
+
+    @model_validator(mode="after")
+    def _range(self) -> BimodalSpeed:
+        _check_range(self.low, self.high)
+        if not math.isclose(self.fast.weight + self.slow.weight, 1.0, abs_tol=1e-6):
+            raise ValueError(
+                f"fast.weight + slow.weight must be 1, got {self.fast.weight + self.slow.weight}"
+            )
+        if self.fast.mean <= self.slow.mean:
+            raise ValueError(
+                f"fast.mean={self.fast.mean} must exceed slow.mean={self.slow.mean}"
+            )
+        for name, mode in (("fast", self.fast), ("slow", self.slow)):
+            if not self.low <= mode.mean <= self.high:
+                raise ValueError(
+                    f"{name}.mean={mode.mean} is outside [low={self.low}, high={self.high}]"
+                )
+        return self
+
+
+def _check_range(low: float, high: float) -> None:
+    if low > high:
+        raise ValueError(f"low={low} must not exceed high={high}")
+
+
+SPEED_KINDS = ("const", "uniform", "normal", "bimodal")
+SpeedDist = Annotated[
+    ConstSpeed | UniformSpeed | NormalSpeed | BimodalSpeed, Field(discriminator="kind")
+]
+
+
+class GenerateDemosConfig(Section):
+    n_episodes: PositiveInt
+    seed: int  # episode e is seeded seed + e, so datasets of different sizes share a prefix
+    max_attempts_factor: PositiveFloat  # give up after factor * n_episodes attempts
+    n_workers: PositiveInt
+
+
+class LabelTimeConfig(Section):
+    bin_size: PositiveInt  # steps per time-cost bin
+    n_bins: PositiveInt  # T_i beyond n_bins * bin_size falls into the last bin
+
+
+# --------------------------------------------------------------------------- root
+
+
+class Params(Section):
+    experiment: ExperimentConfig
+    tracking: TrackingConfig
+    sim: SimConfig
+    speed_dists: dict[str, SpeedDist] = Field(min_length=1)
+    generate_demos: GenerateDemosConfig
+    label_time: LabelTimeConfig
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Params:
+        unknown = [d for d in self.experiment.dists if d not in self.speed_dists]
+        if unknown:
+            raise ValueError(
+                f"experiment.dists names {unknown} not defined in speed_dists "
+                f"(defined: {sorted(self.speed_dists)})"
+            )
+        return self
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_params(path: str | Path = "params.yaml", overrides: list[str] | None = None) -> Params:
+    """Read, override (Hydra grammar: `a.b=1`) and validate a params file.
+
+    Raises ConfigError with a one-line message naming the file and the offending key.
+    """
+    raw = load_raw(path, overrides)
+    return validate(raw, source=str(path))
+
+
+def load_raw(path: str | Path, overrides: list[str] | None = None) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such params file")
+    if overrides:
+        raw = _compose(path.parent.resolve(), path.stem, overrides, source=str(path))
+    else:
+        try:
+            raw = OmegaConf.to_container(OmegaConf.load(path), resolve=True, throw_on_missing=True)
+        except Exception as e:  # yaml and omegaconf raise many types; all mean "unreadable"
+            raise ConfigError(f"{path}: cannot parse: {_one_line(e)}") from e
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: top level must be a mapping of sections")
+    return raw
+
+
+def compose_profile(profile: str, conf_dir: str | Path = "conf") -> dict[str, Any]:
+    """Compose a preset of `conf/` (smoke, default, paper) into a plain params dict."""
+    conf_dir = Path(conf_dir).resolve()
+    if not (conf_dir / f"{profile}.yaml").is_file():
+        known = sorted(p.stem for p in conf_dir.glob("*.yaml") if not p.stem.startswith("_"))
+        raise ConfigError(f"unknown profile {profile!r} in {conf_dir} (known: {known})")
+    return _compose(conf_dir, profile, [], source=str(conf_dir / f"{profile}.yaml"))
+
+
+def _compose(config_dir: Path, name: str, overrides: list[str], source: str) -> dict[str, Any]:
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
+            cfg = compose(config_name=name, overrides=overrides)
+        raw = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    except (HydraException, OmegaConfBaseException) as e:
+        raise ConfigError(f"{source}: {_one_line(e)}") from e
+    assert isinstance(raw, dict)
+    raw.pop("hydra", None)
+    return raw
+
+
+def validate(raw: dict[str, Any], source: str = "params.yaml") -> Params:
+    try:
+        return Params.model_validate(raw)
+    except ValidationError as e:
+        raise ConfigError(f"{source}: {format_validation_error(e)}") from e
+
+
+def format_validation_error(e: ValidationError) -> str:
+    """`sim.cameras: Input should be a valid list (got 'top')` joined on one line."""
+    parts = []
+    for err in e.errors():
+        loc = ".".join(str(p) for p in _drop_union_tag(err["loc"]))
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            parts.append(f"{loc}: unknown key")
+        elif err["type"] == "missing":
+            parts.append(f"{loc}: missing key")
+        else:
+            got = err.get("input")
+            shown = "" if isinstance(got, dict | list) else f" (got {got!r})"
+            parts.append(f"{loc}: {msg}{shown}" if loc else f"{msg}{shown}")
+    return "; ".join(parts)
+
+
+def _drop_union_tag(loc: tuple[Any, ...]) -> tuple[Any, ...]:
+    # The speed-distribution union adds its tag after the dict key: speed_dists.<name>.<kind>.low.
+    if len(loc) > 2 and loc[0] == "speed_dists" and loc[2] in SPEED_KINDS:
+        return (*loc[:2], *loc[3:])
+    return loc
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())
+
+
+def dump_params(raw: dict[str, Any], path: str | Path) -> None:
+    """Write a params dict as YAML, fully resolved, atomically."""
+    from hactvq.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(dumps_params(raw))
+
+
+def dumps_params(raw: dict[str, Any]) -> str:
+    return yaml.dump(raw, Dumper=_ParamsDumper, sort_keys=False, width=100)
+
+
+class _ParamsDumper(yaml.SafeDumper):
+    """Sections in block style, lists of scalars inline, floats never in exponent notation."""
+
+
+def _float(dumper: yaml.SafeDumper, value: float) -> yaml.ScalarNode:
+    if math.isfinite(value):
+        text = repr(value)
+        if "e" in text or "E" in text:
+            text = f"{value:.20f}".rstrip("0")
+            text = text + "0" if text.endswith(".") else text
+        return dumper.represent_scalar("tag:yaml.org,2002:float", text)
+    return dumper.represent_float(value)
+
+
+def _list(dumper: yaml.SafeDumper, value: list[Any]) -> yaml.SequenceNode:
+    flow = all(not isinstance(v, dict | list) for v in value)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", value, flow_style=flow)
+
+
+_ParamsDumper.add_representer(float, _float)
+_ParamsDumper.add_representer(list, _list)
+
+
+def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{'a': {'b': 1}} -> {'a.b': 1}, for logging params to MLflow."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, f"{key}."))
+        else:
+            out[key] = v
+    return out

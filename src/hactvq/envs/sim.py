@@ -1,0 +1,206 @@
+"""The bimanual ViperX simulator: MuJoCo through dm_control, 50 Hz joint-position control.
+
+Action (14): [left 6 joint targets (rad), left gripper (normalized, 0 closed .. 1 open),
+right 6 joint targets, right gripper], gym-aloha's layout and gripper normalization. Each
+control step holds the action for ``N_SUBSTEPS`` = 10 physics steps of 2 ms.
+
+Observation: ``qpos`` (14, same layout, grippers normalized), ``qvel`` (14, gripper velocities
+divided by the gripper range), ``env_state`` (object free-joint poses, see the task) and
+``images`` ({camera: (H, W, 3) uint8}) rendered by persistent cameras with fixed
+:class:`~hactvq.envs.render.RenderSettings`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+from dm_control import mujoco as dm_mujoco
+from gym_aloha.constants import (
+    START_ARM_POSE,
+    normalize_puppet_gripper_position,
+    normalize_puppet_gripper_velocity,
+    unnormalize_puppet_gripper_position,
+)
+
+from hactvq.envs.render import DEFAULT_IMAGE_HW, RenderSettings
+from hactvq.envs.tasks import make_task
+from hactvq.envs.tasks.base import ARMS, Contacts, Task, geom_name_list
+
+CONTROL_DT = 0.02
+PHYSICS_DT = 0.002
+N_SUBSTEPS = 10
+ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
+FINGER_JOINTS = ("left_finger", "right_finger")
+ACTION_DIM = 14
+START_QPOS14 = np.array(
+    START_ARM_POSE[:6]
+    + [normalize_puppet_gripper_position(START_ARM_POSE[6])]
+    + START_ARM_POSE[8:14]
+    + [normalize_puppet_gripper_position(START_ARM_POSE[14])]
+)
+"""The 14-dim qpos of the start pose."""
+
+
+def load_physics(task: Task) -> dm_mujoco.Physics:
+    physics = dm_mujoco.Physics.from_xml_string(task.scene_xml_string(), assets=task.scene_assets())
+    if abs(physics.model.opt.timestep - PHYSICS_DT) > 1e-12:
+        raise ValueError(f"scene of {task.name!r} has timestep {physics.model.opt.timestep} != 2 ms")
+    return physics
+
+
+def camera_names(physics) -> list[str]:
+    m = physics.model
+    return [mujoco.mj_id2name(m.ptr, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(m.ncam)]
+
+
+class AlohaSim:
+    """One task's physics + cameras. Not thread-safe; one per process/thread.
+
+    Args:
+        task: registered task name or a :class:`Task` instance.
+        cameras: camera names to render each observation (``[]``: no images).
+        image_hw: (height, width) of every camera image; ``None`` -> ``DEFAULT_IMAGE_HW``.
+        render: render settings (default: fast, no shadows, no MSAA).
+    """
+
+    def __init__(
+        self,
+        task: str | Task,
+        cameras: Sequence[str] = (),
+        image_hw: tuple[int, int] | None = None,
+        render: RenderSettings | dict | None = None,
+    ):
+        self.task = make_task(task) if isinstance(task, str) else task
+        self.render_settings = RenderSettings.from_dict(render)
+        self.physics = load_physics(self.task)
+        self.render_settings.apply(self.physics)
+        m = self.physics.model
+        self._mjm, self._mjd = m.ptr, self.physics.data.ptr
+
+        def jid(name: str) -> int:
+            i = mujoco.mj_name2id(m.ptr, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if i < 0:
+                raise ValueError(f"scene of {self.task.name!r} lacks joint {name!r}")
+            return i
+
+        self.arm_qpos_idx: dict[str, np.ndarray] = {}
+        self.arm_dof_idx: dict[str, np.ndarray] = {}
+        self.finger_qpos_idx: dict[str, np.ndarray] = {}
+        self.finger_dof_idx: dict[str, np.ndarray] = {}
+        for arm in ARMS:
+            js = [jid(f"vx300s_{arm}/{j}") for j in ARM_JOINTS]
+            fs = [jid(f"vx300s_{arm}/{j}") for j in FINGER_JOINTS]
+            self.arm_qpos_idx[arm] = np.array([m.jnt_qposadr[j] for j in js])
+            self.arm_dof_idx[arm] = np.array([m.jnt_dofadr[j] for j in js])
+            self.finger_qpos_idx[arm] = np.array([m.jnt_qposadr[j] for j in fs])
+            self.finger_dof_idx[arm] = np.array([m.jnt_dofadr[j] for j in fs])
+        self.robot_qpos_idx = np.concatenate(
+            [np.concatenate([self.arm_qpos_idx[a], self.finger_qpos_idx[a]]) for a in ARMS]
+        )
+        # actuator for each of the 16 robot joints (6 arm + 2 fingers per arm)
+        jnt_to_act = {int(m.actuator_trnid[a, 0]): a for a in range(m.nu)}
+        robot_jnts = [
+            jid(f"vx300s_{arm}/{j}") for arm in ARMS for j in (*ARM_JOINTS, *FINGER_JOINTS)
+        ]
+        missing = [m.joint(j).name for j in robot_jnts if j not in jnt_to_act]
+        if missing:
+            raise ValueError(f"scene of {self.task.name!r}: no actuator for {missing}")
+        self.ctrl_idx = np.array([jnt_to_act[j] for j in robot_jnts])
+        self._obj_slices = self.task.object_qpos_slices(self.physics)
+        self._geom_names = geom_name_list(self.physics)
+
+        self.camera_names = list(cameras)
+        valid = camera_names(self.physics)
+        for c in self.camera_names:
+            if c not in valid:
+                raise ValueError(f"unknown camera {c!r}; valid cameras: {', '.join(valid)}")
+        self.image_hw = tuple(image_hw) if image_hw is not None else DEFAULT_IMAGE_HW
+        h, w = (int(v) for v in self.image_hw)
+        if h <= 0 or w <= 0:
+            raise ValueError(f"image_hw must be positive, got {image_hw!r}")
+        self._cameras: dict[str, dm_mujoco.Camera] = {}
+        if self.camera_names:
+            m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), w)
+            m.vis.global_.offheight = max(int(m.vis.global_.offheight), h)
+            for c in self.camera_names:
+                self._cameras[c] = dm_mujoco.Camera(self.physics, height=h, width=w, camera_id=c)
+
+    # ----- episode control -------------------------------------------------------------------
+    def reset(self, seed: int | None = None, env_state: np.ndarray | None = None) -> dict:
+        """Start pose + objects drawn from ``np.random.default_rng(seed)`` (or ``env_state``)."""
+        if env_state is None:
+            env_state = self.task.sample_env_state(np.random.default_rng(seed))
+        env_state = np.asarray(env_state, dtype=np.float64)
+        if env_state.shape != (self.task.env_state_dim,):
+            raise ValueError(
+                f"env_state must have shape ({self.task.env_state_dim},), got {env_state.shape}"
+            )
+        mujoco.mj_resetData(self._mjm, self._mjd)
+        d = self.physics.data
+        d.qpos[self.robot_qpos_idx] = START_ARM_POSE
+        d.ctrl[self.ctrl_idx] = START_ARM_POSE
+        self.task.set_env_state(self.physics, env_state)
+        mujoco.mj_forward(self._mjm, self._mjd)
+        self.initial_env_state = env_state.copy()
+        return self.observe()
+
+    def set_action(self, action: np.ndarray) -> None:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (ACTION_DIM,):
+            raise ValueError(f"action must have shape (14,), got {a.shape}")
+        gl = unnormalize_puppet_gripper_position(a[6])
+        gr = unnormalize_puppet_gripper_position(a[13])
+        ctrl16 = np.concatenate([a[0:6], [gl, -gl], a[7:13], [gr, -gr]])
+        self.physics.data.ctrl[self.ctrl_idx] = ctrl16
+
+    def step(self, action: np.ndarray) -> tuple[dict, int]:
+        """Apply ``action`` for one 20 ms control step; return (observation, reward) after it."""
+        self.set_action(action)
+        mujoco.mj_step(self._mjm, self._mjd, nstep=N_SUBSTEPS)
+        return self.observe(), self.reward()
+
+    # ----- observations -----------------------------------------------------------------------
+    def qpos14(self) -> np.ndarray:
+        q = self.physics.data.qpos
+        out = np.empty(14)
+        for k, arm in enumerate(ARMS):
+            out[7 * k : 7 * k + 6] = q[self.arm_qpos_idx[arm]]
+            out[7 * k + 6] = normalize_puppet_gripper_position(q[self.finger_qpos_idx[arm][0]])
+        return out
+
+    def qvel14(self) -> np.ndarray:
+        v = self.physics.data.qvel
+        out = np.empty(14)
+        for k, arm in enumerate(ARMS):
+            out[7 * k : 7 * k + 6] = v[self.arm_dof_idx[arm]]
+            out[7 * k + 6] = normalize_puppet_gripper_velocity(v[self.finger_dof_idx[arm][0]])
+        return out
+
+    def env_state(self) -> np.ndarray:
+        q = self.physics.data.qpos
+        return np.concatenate([q[sl] for sl in self._obj_slices])
+
+    def render_images(self) -> dict[str, np.ndarray]:
+        return {c: cam.render().copy() for c, cam in self._cameras.items()}
+
+    def render_into(self, out: dict[str, np.ndarray], t: int) -> None:
+        """Render every camera into ``out[cam][t]`` (preallocated (T, H, W, 3) uint8)."""
+        for c, cam in self._cameras.items():
+            out[c][t] = cam.render()
+
+    def observe(self, images: bool = True) -> dict:
+        obs = {"qpos": self.qpos14(), "qvel": self.qvel14(), "env_state": self.env_state()}
+        obs["images"] = self.render_images() if images else {}
+        return obs
+
+    def contacts(self) -> Contacts:
+        return Contacts.from_physics(self.physics, self._geom_names)
+
+    def reward(self) -> int:
+        return int(self.task.reward(self.physics, self.contacts()))
+
+    def close(self) -> None:
+        self._cameras.clear()
+        self.physics.free()

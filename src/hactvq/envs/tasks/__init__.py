@@ -1,0 +1,60 @@
+"""Task registry: name -> lazily imported :class:`~hactvq.envs.tasks.base.Task` subclass.
+
+A task module is imported only when its task is first asked for, so a task whose module is
+missing or broken fails with a ValueError naming it instead of breaking the whole package.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from functools import cache
+
+from hactvq.envs.tasks.base import Task
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskEntry:
+    module: str
+    cls: str
+    gym_id: str
+
+
+TASK_REGISTRY: dict[str, TaskEntry] = {
+    "transfer_cube": TaskEntry(
+        "hactvq.envs.tasks.transfer_cube", "TransferCubeTask", "hactvq/TransferCube-v0"
+    ),
+    "insertion": TaskEntry("hactvq.envs.tasks.insertion", "InsertionTask", "hactvq/Insertion-v0"),
+    "cube_stack": TaskEntry("hactvq.envs.tasks.cube_stack", "CubeStackTask", "hactvq/CubeStack-v0"),
+    "cube_drop": TaskEntry("hactvq.envs.tasks.cube_drop", "CubeDropTask", "hactvq/CubeDrop-v0"),
+}
+
+
+def task_names() -> list[str]:
+    """All registered task names (whether or not their module imports)."""
+    return list(TASK_REGISTRY)
+
+
+@cache
+def get_task_class(name: str) -> type[Task]:
+    if name not in TASK_REGISTRY:
+        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASK_REGISTRY)}")
+    entry = TASK_REGISTRY[name]
+    try:
+        module = importlib.import_module(entry.module)
+    except ImportError as exc:
+        raise ValueError(
+            f"task {name!r} is registered but its module {entry.module} cannot be imported: {exc}"
+        ) from exc
+    cls = getattr(module, entry.cls, None)
+    if cls is None or not (isinstance(cls, type) and issubclass(cls, Task)):
+        raise ValueError(f"task {name!r}: {entry.module} defines no Task subclass {entry.cls}")
+    return cls
+
+
+def make_task(name: str) -> Task:
+    """A fresh instance of the task registered under ``name`` (ValueError if unknown)."""
+    return get_task_class(name)()
+
+
+__all__ = ["TASK_REGISTRY", "Task", "TaskEntry", "get_task_class", "make_task", "task_names"]

@@ -1,0 +1,66 @@
+"""Where each stage's outputs live. One place, so stages, dvc.yaml and reports agree."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class Paths:
+    task: str
+    dist: str
+    model: str | None = None  # trained model: act, act_vq, hact, hact_vq
+    variant: str | None = None  # evaluated variant: also hact_vq_argmax
+    root: Path = Path(".")
+
+    @property
+    def dataset(self) -> str:
+        return f"{self.task}-{self.dist}"
+
+    @property
+    def run(self) -> str:
+        return f"{self.dataset}-{self.model}"
+
+    # data
+    @property
+    def demos(self) -> Path:
+        return self.root / "data" / "demos" / f"{self.dataset}.zarr"
+
+    @property
+    def labeled(self) -> Path:
+        return self.root / "data" / "labeled" / f"{self.dataset}.zarr"
+
+    @property
+    def codes(self) -> Path:
+        return self.root / "data" / "codes" / f"{self.run}.zarr"
+
+    # models
+    @property
+    def model_dir(self) -> Path:
+        return self.root / "models" / self.run
+
+    @property
+    def gcact_ckpt(self) -> Path:
+        return self.model_dir / "gcact.pt"
+
+    @property
+    def high_ckpt(self) -> Path:
+        return self.model_dir / "high.pt"
+
+    # metrics and figures
+    @property
+    def demo_metrics(self) -> Path:
+        return self.root / "reports" / "metrics" / "generate_demos" / f"{self.dataset}.json"
+
+    @property
+    def label_metrics(self) -> Path:
+        return self.root / "reports" / "metrics" / "label_time" / f"{self.dataset}.json"
+
+    @property
+    def speed_figure(self) -> Path:
+        return self.root / "reports" / "figures" / f"speeds-{self.dataset}.png"
+
+    @property
+    def eval_json(self) -> Path:
+        return self.root / "reports" / "eval" / f"{self.dataset}-{self.variant}.json"

@@ -1,0 +1,124 @@
+"""What every pipeline stage shares: argv parsing, params validation, timing, tracking, errors.
+
+A stage script is `run_stage("train_gcact", body, keys=("task", "dist", "model"))`. The body
+gets a `StageContext` and returns a summary dict. Bad input (a `ValueError`, which includes
+`ConfigError`) prints one line naming the problem and exits with status 2 before anything is
+written; set `HACTVQ_DEBUG=1` for the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from hactvq.config import Params, load_params, load_raw
+from hactvq.io import write_json
+from hactvq.tracking import Tracker, stage_run
+
+console = Console(stderr=True)
+
+
+@dataclass
+class StageContext:
+    stage: str  # e.g. "generate_demos"
+    params: Params
+    keys: dict[str, str]  # matrix coordinates: task, dist, model or variant
+    tracker: Tracker = field(default_factory=Tracker)
+    started: float = field(default_factory=time.perf_counter)
+
+    @property
+    def run_name(self) -> str:
+        """The DVC stage name, e.g. `train_gcact@transfer_cube-uniform-hact_vq`."""
+        suffix = "-".join(self.keys.values())
+        return f"{self.stage}@{suffix}" if suffix else self.stage
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.started
+
+    def write_metrics(self, path: str | Path, metrics: dict[str, Any]) -> None:
+        """Write a stage's DVC metrics JSON with the provenance every metrics file carries."""
+        record = {
+            "stage": self.run_name,
+            **self.keys,
+            **metrics,
+            "wall_s": round(self.elapsed(), 2),
+            "mlflow_run_id": self.tracker.run_id,
+        }
+        write_json(path, record)
+
+
+def parse_args(
+    stage: str, keys: Sequence[str], argv: Sequence[str] | None
+) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog=f"stages/{stage}.py",
+        description=f"hactvq pipeline stage `{stage}`; trailing a.b=c pairs override params.",
+    )
+    p.add_argument("--params", default="params.yaml", help="params file (default params.yaml)")
+    for k in keys:
+        p.add_argument(f"--{k}", required=True)
+    p.add_argument("overrides", nargs="*", help="Hydra-style overrides, e.g. train_gcact.steps=10")
+    return p.parse_args(argv)
+
+
+def run_stage(
+    stage: str,
+    body: Callable[[StageContext], dict[str, Any]],
+    keys: Sequence[str] = (),
+    argv: Sequence[str] | None = None,
+) -> int:
+    args = parse_args(stage, keys, argv)
+    try:
+        params = load_params(args.params, args.overrides)
+        ctx = StageContext(stage, params, {k: getattr(args, k) for k in keys})
+        _check_keys(ctx)
+        raw = load_raw(args.params, args.overrides)
+        with stage_run(
+            ctx.run_name,
+            experiment=params.experiment.name,
+            params=raw,
+            enabled=params.tracking.enabled,
+            tags={f"hactvq.{k}": v for k, v in ctx.keys.items()},
+        ) as tracker:
+            ctx.tracker = tracker
+            summary = body(ctx)
+            tracker.log_metrics({"wall_s": ctx.elapsed()})
+    except ValueError as e:
+        if os.environ.get("HACTVQ_DEBUG"):
+            raise
+        msg = " ".join(str(e).split())
+        console.print(f"[bold red]error[/] {stage}: {msg}", highlight=False, soft_wrap=True)
+        return 2
+    shown = ", ".join(f"{k}={_fmt(v)}" for k, v in summary.items())
+    # A plain summary line, readable in DVC's logs and `dvc queue logs`.
+    print(f"{ctx.run_name}: done in {ctx.elapsed():.1f} s; {shown}", flush=True)
+    return 0
+
+
+def _check_keys(ctx: StageContext) -> None:
+    exp = ctx.params.experiment
+    allowed = {
+        "task": exp.tasks,
+        "dist": exp.dists,
+        "model": exp.models,
+        "variant": exp.variants,
+    }
+    for k, v in ctx.keys.items():
+        if k in allowed and v not in allowed[k]:
+            raise ValueError(f"--{k} {v!r} is not in experiment.{k}s {list(allowed[k])}")
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def main(stage: str, body: Callable[[StageContext], dict[str, Any]], keys: Sequence[str]) -> None:
+    sys.exit(run_stage(stage, body, keys))
