@@ -42,7 +42,9 @@ def _config_compose(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    header = f"# Composed from conf/{args.profile}.yaml by `hactvq config compose {args.profile}`.\n"
+    header = (
+        f"# Composed from conf/{args.profile}.yaml by `hactvq config compose {args.profile}`.\n"
+    )
     if args.output:
         dump_params(raw, args.output)
         text = Path(args.output).read_text()

@@ -133,7 +133,8 @@ class ChunkDataset:
                 )
             if not isinstance(arrays[key], np.ndarray):
                 raise TypeError(
-                    f"arrays[{key!r}] must be a numpy array in RAM, got {type(arrays[key]).__name__}"
+                    f"arrays[{key!r}] must be a numpy array in RAM, "
+                    f"got {type(arrays[key]).__name__}"
                 )
         self.arrays = {key: arrays[key] for key in needed}
         self._obs_keys = obs_keys

@@ -158,8 +158,12 @@ class AlohaSim:
     def step(self, action: np.ndarray) -> tuple[dict, int]:
         """Apply ``action`` for one 20 ms control step; return (observation, reward) after it."""
         self.set_action(action)
-        mujoco.mj_step(self._mjm, self._mjd, nstep=N_SUBSTEPS)
+        self.step_physics()
         return self.observe(), self.reward()
+
+    def step_physics(self) -> None:
+        """Advance one control step (``N_SUBSTEPS`` physics steps) with the current ctrl."""
+        mujoco.mj_step(self._mjm, self._mjd, nstep=N_SUBSTEPS)
 
     # ----- observations -----------------------------------------------------------------------
     def qpos14(self) -> np.ndarray:

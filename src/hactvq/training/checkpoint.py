@@ -52,12 +52,12 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return ckpt
 
 
-def _plain(x: Any) -> Any:
+def to_plain(x: Any) -> Any:
     """Tuples -> lists, numpy scalars -> python, recursively: specs compare by value."""
     if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
+        return {str(k): to_plain(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_plain(v) for v in x]
+        return [to_plain(v) for v in x]
     if hasattr(x, "item") and callable(x.item) and getattr(x, "ndim", 1) == 0:
         return x.item()
     return x
@@ -75,7 +75,7 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
 
 def spec_mismatch(found: dict, expected: dict) -> str | None:
     """One line naming every differing spec entry, or None when they agree."""
-    a, b = _flatten(_plain(found)), _flatten(_plain(expected))
+    a, b = _flatten(to_plain(found)), _flatten(to_plain(expected))
     missing = object()
     diffs = [
         f"{key}: {a.get(key, '<missing>')!r} in checkpoint, {b.get(key, '<missing>')!r} expected"

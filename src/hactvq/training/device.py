@@ -23,7 +23,7 @@ def resolve_device(name: str | torch.device = "auto") -> torch.device:
     if not torch.cuda.is_available():
         raise RuntimeError(
             f"device={name!r} was requested but torch sees no CUDA GPU "
-            f"(torch {torch.__version__}, built with CUDA {torch.version.cuda}); use 'auto' or 'cpu'"
+            f"(torch {torch.__version__}, CUDA build {torch.version.cuda}); use 'auto' or 'cpu'"
         )
     if name.startswith("cuda:"):
         return torch.device(name)

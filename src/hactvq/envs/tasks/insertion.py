@@ -28,7 +28,10 @@ PIN_GEOM = "pin"
 PEG_X, PEG_Y = (0.1, 0.2), (0.4, 0.6)
 SOCKET_X, SOCKET_Y = (-0.2, -0.1), (0.4, 0.6)
 OBJ_Z = (0.05, 0.05)
-LIFT_RIGHT = 0.00715
+LIFT_RIGHT = 0.012
+"""Right gripper above the left at the meeting point: the peg hangs lower in its grasp (ACT: 0.00715)."""
+INSERT_X = 0.045
+"""Final distance of each gripper from the meeting point (ACT: 0.05, which stops the peg ~2 mm short of the pin here)."""
 
 
 class InsertionTask(Task):
@@ -75,8 +78,8 @@ class InsertionTask(Task):
             w(170, socket + [0.0, 0.0, -0.03], left_q, 1.0),
             w(220, socket + [0.0, 0.0, -0.03], left_q, 0.0),
             w(285, meet + [-0.1, 0.0, 0.0], left_q, 0.0),
-            w(340, meet + [-0.05, 0.0, 0.0], left_q, 0.0),
-            w(400, meet + [-0.05, 0.0, 0.0], left_q, 0.0),
+            w(340, meet + [-INSERT_X, 0.0, 0.0], left_q, 0.0),
+            w(400, meet + [-INSERT_X, 0.0, 0.0], left_q, 0.0),
         ]
         right = [
             w(0, sr.xyz, sr.quat, 0.0),
@@ -84,7 +87,7 @@ class InsertionTask(Task):
             w(170, peg + [0.0, 0.0, -0.03], right_q, 1.0),
             w(220, peg + [0.0, 0.0, -0.03], right_q, 0.0),
             w(285, meet + [0.1, 0.0, LIFT_RIGHT], right_q, 0.0),
-            w(340, meet + [0.05, 0.0, LIFT_RIGHT], right_q, 0.0),
-            w(400, meet + [0.05, 0.0, LIFT_RIGHT], right_q, 0.0),
+            w(340, meet + [INSERT_X, 0.0, LIFT_RIGHT], right_q, 0.0),
+            w(400, meet + [INSERT_X, 0.0, LIFT_RIGHT], right_q, 0.0),
         ]
         return {"left": left, "right": right}

@@ -1,0 +1,305 @@
+"""GC-ACT, the low-level policy pi(a_{t:t+k} | s_t, h^q, z^q) of HACT-Vq (paper Sec. IV-A).
+
+::
+
+    training (teacher: the demo)                        inference (codes from the high level)
+    s_j ──ObsEnc──> SubgoalEncoder phi_h ──> h ──VQ──> h^q ─┐      h^q, z^q (index or vector)
+    s_i, a_{i:i+k}, h^q ──StyleEncoder phi_z──> z ──VQ──> z^q ┤             │
+    s_i ──ObsEnc──> tokens ──────────────────────────────────┴──> [h^q, z^q, s_i tokens]
+                                                     encoder ─> decoder(k action queries) ─> â
+
+    loss = L1(â, a) on normalized actions, masked where action_is_pad   (eq. 6)
+         + c1 * L_h + c2 * L_z                                           (eqs. 4, 5, 7)
+
+Two latent modes (``kind``):
+
+* ``hact_vq``: h and z are vector-quantized (vq.py), with ``n_subgoal_codes`` and
+  ``n_style_codes`` codes of ``subgoal_code_dim`` / ``style_code_dim`` dimensions.
+* ``hact`` (the paper's continuous baseline): no VQ. h = LayerNorm(phi_h(s_j)) without affine
+  parameters, which fixes its scale so that the high-level regressor's MSE is well posed;
+  z is a Gaussian latent (mean, log-variance) sampled with the reparameterization trick and
+  regularized by ``kl_weight * KL(q(z) || N(0, I))`` (summed over dims, batch mean, as ACT).
+
+The observation encoder (backbone included) is shared between s_i and s_j; both go through it
+in one batched call. Positions: learned for state/latent tokens, 2-D sine for image tokens,
+1-D sine for the action tokens of phi_z, whose padded steps are masked out of attention.
+"""
+
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import torch
+from torch import Tensor, nn
+
+from hactvq.models.backbones import NormKind, ObservationEncoder, ObsType
+from hactvq.models.base import HACTModule
+from hactvq.models.layers import ActionChunkTransformer, CLSEncoder, sinusoidal_table
+from hactvq.models.vq import VectorQuantizer
+
+GCACTKind = Literal["hact", "hact_vq"]
+_VQ_ONLY = (
+    "n_subgoal_codes",
+    "n_style_codes",
+    "commitment_weight",
+    "subgoal_weight",
+    "style_weight",
+    "revive_dead_codes",
+    "dead_code_window",
+)
+_CONTINUOUS_ONLY = ("kl_weight",)
+
+
+def check_kind_params(
+    kind: str, params: Mapping[str, Any], needed: Sequence[str], unused: Sequence[str]
+) -> None:
+    """Parameters of the other latent mode must be None; this mode's must be given."""
+    missing = [k for k in needed if params[k] is None]
+    if missing:
+        raise ValueError(f"model {kind!r} needs {missing}")
+    extra = [k for k in unused if params[k] is not None]
+    if extra:
+        raise ValueError(f"model {kind!r} does not use {extra}; leave them None")
+
+
+class SubgoalEncoder(nn.Module):
+    """phi_h(s_j): [CLS, goal observation tokens] -> h (B, subgoal_code_dim)."""
+
+    def __init__(self, d_model: int, n_heads: int, dim_feedforward: int, n_layers: int,
+                 dropout: float, code_dim: int) -> None:  # fmt: skip
+        super().__init__()
+        self.encoder = CLSEncoder(d_model, n_heads, dim_feedforward, n_layers, dropout, code_dim)
+
+    def forward(self, goal_tokens: Tensor, goal_pos: Tensor) -> Tensor:
+        return self.encoder(goal_tokens, goal_pos)  # (B, Dh)
+
+
+class StyleEncoder(nn.Module):
+    """phi_z(s_i, a_{i:i+k}, h^q): [CLS, s_i tokens, h^q token, k action tokens] -> z."""
+
+    def __init__(self, *, d_model: int, n_heads: int, dim_feedforward: int, n_layers: int,
+                 dropout: float, action_dim: int, chunk_size: int, subgoal_code_dim: int,
+                 out_dim: int) -> None:  # fmt: skip
+        super().__init__()
+        self.action_proj = nn.Linear(action_dim, d_model)
+        self.h_proj = nn.Linear(subgoal_code_dim, d_model)
+        self.h_pos = nn.Parameter(torch.randn(1, 1, d_model) * 0.02)
+        self.register_buffer(
+            "action_pos", sinusoidal_table(chunk_size, d_model).unsqueeze(0), persistent=False
+        )  # (1, k, D)
+        self.encoder = CLSEncoder(d_model, n_heads, dim_feedforward, n_layers, dropout, out_dim)
+
+    def forward(self, obs_tokens: Tensor, obs_pos: Tensor, h: Tensor, actions: Tensor,
+                action_is_pad: Tensor) -> Tensor:  # fmt: skip
+        b, n_obs, _ = obs_tokens.shape
+        tokens = torch.cat(
+            (obs_tokens, self.h_proj(h).unsqueeze(1), self.action_proj(actions)), dim=1
+        )  # (B, L+1+k, D)
+        pos = torch.cat(
+            (obs_pos.expand(b, -1, -1), self.h_pos.expand(b, -1, -1),
+             self.action_pos.expand(b, -1, -1)), dim=1,
+        )  # fmt: skip  # (B, L+1+k, D)
+        keep = torch.zeros(b, n_obs + 1, dtype=torch.bool, device=tokens.device)
+        pad_mask = torch.cat((keep, action_is_pad), dim=1)  # (B, L+1+k), True = ignore
+        return self.encoder(tokens, pos, key_padding_mask=pad_mask)  # (B, out_dim)
+
+
+class GCACT(HACTModule):
+    """Goal-conditioned ACT; build it through ``policy.build_model("hact_vq" | "hact", ...)``."""
+
+    def __init__(
+        self,
+        *,
+        kind: GCACTKind,
+        obs_type: ObsType,
+        state_dim: int,
+        env_state_dim: int,
+        action_dim: int,
+        cameras: Sequence[str],
+        image_hw: Sequence[int] | None,
+        backbone_widths: Sequence[int],
+        backbone_norm: NormKind,
+        backbone_weights: str | None,
+        d_model: int,
+        n_heads: int,
+        dim_feedforward: int,
+        n_encoder_layers: int,
+        n_decoder_layers: int,
+        n_latent_encoder_layers: int,
+        dropout: float,
+        chunk_size: int,
+        subgoal_code_dim: int,
+        style_code_dim: int,
+        n_subgoal_codes: int | None,
+        n_style_codes: int | None,
+        commitment_weight: float | None,
+        subgoal_weight: float | None,
+        style_weight: float | None,
+        revive_dead_codes: bool | None,
+        dead_code_window: int | None,
+        kl_weight: float | None,
+    ) -> None:
+        super().__init__()
+        params = {k: v for k, v in locals().items() if k not in ("self", "__class__", "kind")}
+        if kind == "hact_vq":
+            check_kind_params(kind, params, _VQ_ONLY, _CONTINUOUS_ONLY)
+        elif kind == "hact":
+            check_kind_params(kind, params, _CONTINUOUS_ONLY, _VQ_ONLY)
+        else:
+            raise ValueError(f"GCACT kind must be 'hact' or 'hact_vq', got {kind!r}")
+        norm_dims = {"qpos": state_dim, "action": action_dim}
+        if obs_type == "state":
+            norm_dims["env_state"] = env_state_dim
+        self._init_base(kind, {k: v for k, v in params.items() if v is not None}, norm_dims)
+        self.use_vq = kind == "hact_vq"
+        self.obs_type = obs_type
+        self.chunk_size = chunk_size
+        self.action_dim = action_dim
+        self.subgoal_code_dim = subgoal_code_dim
+        self.style_code_dim = style_code_dim
+        self.kl_weight = kl_weight
+        self.subgoal_weight = subgoal_weight
+        self.style_weight = style_weight
+
+        self.obs_encoder = ObservationEncoder(
+            obs_type=obs_type, state_dim=state_dim, env_state_dim=env_state_dim, cameras=cameras,
+            image_hw=image_hw, d_model=d_model, backbone_widths=backbone_widths,
+            backbone_norm=backbone_norm, backbone_weights=backbone_weights, use_qpos=True,
+        )  # fmt: skip
+        tf = {"d_model": d_model, "n_heads": n_heads, "dim_feedforward": dim_feedforward,
+              "dropout": dropout}  # fmt: skip
+        self.subgoal_encoder = SubgoalEncoder(
+            d_model, n_heads, dim_feedforward, n_latent_encoder_layers, dropout, subgoal_code_dim
+        )
+        self.style_encoder = StyleEncoder(
+            **tf, n_layers=n_latent_encoder_layers, action_dim=action_dim, chunk_size=chunk_size,
+            subgoal_code_dim=subgoal_code_dim,
+            out_dim=style_code_dim if self.use_vq else 2 * style_code_dim,
+        )  # fmt: skip
+        self.subgoal_vq: VectorQuantizer | None = None
+        self.style_vq: VectorQuantizer | None = None
+        self.subgoal_norm: nn.Module | None = None
+        if self.use_vq:
+            assert n_subgoal_codes is not None and n_style_codes is not None
+            assert commitment_weight is not None and dead_code_window is not None
+            vq = {"commitment_weight": commitment_weight, "dead_code_window": dead_code_window,
+                  "revive_dead_codes": bool(revive_dead_codes)}  # fmt: skip
+            self.subgoal_vq = VectorQuantizer(
+                n_codes=n_subgoal_codes, code_dim=subgoal_code_dim, **vq
+            )
+            self.style_vq = VectorQuantizer(n_codes=n_style_codes, code_dim=style_code_dim, **vq)
+        else:
+            self.subgoal_norm = nn.LayerNorm(subgoal_code_dim, elementwise_affine=False)
+        self.h_in = nn.Linear(subgoal_code_dim, d_model)
+        self.z_in = nn.Linear(style_code_dim, d_model)
+        self.latent_pos = nn.Parameter(torch.randn(1, 2, d_model) * 0.02)  # h^q, z^q tokens
+        self.transformer = ActionChunkTransformer(
+            **tf, n_encoder_layers=n_encoder_layers, n_decoder_layers=n_decoder_layers,
+            chunk_size=chunk_size, action_dim=action_dim,
+        )  # fmt: skip
+
+    def _obs_keys(self) -> list[str]:
+        return self.obs_encoder.required_keys()
+
+    # ---------------------------------------------------------------- shared pieces
+    def _tokens(self, batch: Mapping[str, Tensor], with_goal: bool) -> tuple[Tensor, ...]:
+        """Current (and goal) observation tokens through one batched encoder call."""
+        obs = self.normalize_obs(batch)
+        if not with_goal:
+            return self.obs_encoder(obs)  # (B, L, D), (1, L, D)
+        goal = self.normalize_obs(batch, prefix="goal_")
+        b = obs["qpos"].shape[0]
+        both = {k: torch.cat((obs[k], goal[k]), dim=0) for k in obs}  # 2B rows
+        tokens, pos = self.obs_encoder(both)  # (2B, L, D), (1, L, D)
+        return tokens[:b], tokens[b:], pos
+
+    def _decode(self, obs_tokens: Tensor, obs_pos: Tensor, h: Tensor, z: Tensor) -> Tensor:
+        b = obs_tokens.shape[0]
+        latent = torch.stack((self.h_in(h), self.z_in(z)), dim=1)  # (B, 2, D)
+        tokens = torch.cat((latent, obs_tokens), dim=1)  # (B, 2+L, D)
+        pos = torch.cat((self.latent_pos, obs_pos), dim=1)  # (1, 2+L, D)
+        return self.transformer(tokens, pos.expand(b, -1, -1))  # (B, k, A) normalized
+
+    def _style_stats(self, out: Tensor) -> tuple[Tensor, Tensor]:
+        mu, logvar = out.chunk(2, dim=1)  # (B, Dz) each
+        return mu, logvar.clamp(-10.0, 10.0)
+
+    # ---------------------------------------------------------------- training
+    def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        obs_tokens, goal_tokens, pos = self._tokens(batch, with_goal=True)  # (B, L, D) each
+        actions = self.normalizer.normalize("action", batch["action"])  # (B, k, A)
+        is_pad = batch["action_is_pad"].bool()  # (B, k)
+        metrics: dict[str, float] = {}
+        h = self.subgoal_encoder(goal_tokens, pos)  # (B, Dh)
+        if self.use_vq:
+            assert self.subgoal_vq is not None and self.style_vq is not None
+            h_out = self.subgoal_vq(h)
+            h = h_out.quantized  # (B, Dh) straight-through
+            z_out = self.style_vq(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
+            z = z_out.quantized  # (B, Dz)
+            latent_loss = self.subgoal_weight * h_out.loss + self.style_weight * z_out.loss
+            metrics |= self.subgoal_vq.metrics(h_out, "subgoal")
+            metrics |= self.style_vq.metrics(z_out, "style")
+        else:
+            assert self.subgoal_norm is not None
+            h = self.subgoal_norm(h)  # (B, Dh)
+            mu, logvar = self._style_stats(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
+            z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()  # (B, Dz) reparameterized
+            kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(1).mean()
+            latent_loss = self.kl_weight * kl
+            metrics["kl"] = float(kl)
+        pred = self._decode(obs_tokens, pos, h, z)  # (B, k, A)
+        valid = (~is_pad).unsqueeze(-1).to(pred.dtype)  # (B, k, 1)
+        l1 = ((pred - actions).abs() * valid).sum() / (valid.sum() * self.action_dim).clamp_min(1)
+        loss = l1 + latent_loss
+        metrics |= {"loss": float(loss), "l1": float(l1)}
+        return loss, metrics
+
+    # ---------------------------------------------------------------- encode_codes stage
+    @torch.no_grad()
+    def encode(self, batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        """Codes of a labelled batch, for the ``encode_codes`` stage (needs ``eval()``).
+
+        Returns ``h_embed (B, Dh)`` and ``z_embed (B, Dz)``, the continuous encoder outputs
+        (before quantization in ``hact_vq``; in ``hact`` exactly what the decoder is
+        conditioned on: LayerNorm'd h and the mean of z), plus ``h_index``/``z_index``
+        ``(B,)`` int64 in ``hact_vq`` only. z is encoded given the *quantized* h (paper).
+        """
+        if self.training:
+            raise RuntimeError("GCACT.encode needs model.eval() (dropout/BatchNorm off)")
+        obs_tokens, goal_tokens, pos = self._tokens(batch, with_goal=True)
+        actions = self.normalizer.normalize("action", batch["action"])  # (B, k, A)
+        is_pad = batch["action_is_pad"].bool()  # (B, k)
+        h = self.subgoal_encoder(goal_tokens, pos)  # (B, Dh)
+        if self.use_vq:
+            assert self.subgoal_vq is not None and self.style_vq is not None
+            h_index = self.subgoal_vq.nearest(h)  # (B,)
+            z = self.style_encoder(obs_tokens, pos, self.subgoal_vq.lookup(h_index), actions,
+                                   is_pad)  # fmt: skip  # (B, Dz)
+            z_index = self.style_vq.nearest(z)  # (B,)
+            return {"h_index": h_index, "z_index": z_index, "h_embed": h, "z_embed": z}
+        assert self.subgoal_norm is not None
+        h = self.subgoal_norm(h)
+        mu, _ = self._style_stats(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
+        return {"h_embed": h, "z_embed": mu}
+
+    # ---------------------------------------------------------------- inference
+    def _code_vector(self, code: Tensor, vq: VectorQuantizer | None, dim: int) -> Tensor:
+        if not torch.is_floating_point(code):
+            if vq is None:
+                raise TypeError("model 'hact' has no codebook: pass float embeddings, not indices")
+            return vq.lookup(code.long())  # (B, D)
+        if code.dim() != 2 or code.shape[1] != dim:
+            raise ValueError(f"expected a (B, {dim}) embedding, got {tuple(code.shape)}")
+        return code
+
+    def predict_chunk(self, obs: Mapping[str, Tensor], h_code: Tensor, z_code: Tensor) -> Tensor:
+        """Raw-unit action chunk ``(B, k, action_dim)`` for given codes.
+
+        ``h_code``/``z_code``: code indices ``(B,)`` int64 (``hact_vq``) or embeddings
+        ``(B, Dh)`` / ``(B, Dz)`` float (``hact``: the regressor's outputs).
+        """
+        obs_tokens, pos = self._tokens(obs, with_goal=False)  # (B, L, D), (1, L, D)
+        h = self._code_vector(h_code, self.subgoal_vq, self.subgoal_code_dim)  # (B, Dh)
+        z = self._code_vector(z_code, self.style_vq, self.style_code_dim)  # (B, Dz)
+        pred = self._decode(obs_tokens, pos, h, z)  # (B, k, A)
+        return self.normalizer.unnormalize("action", pred)

@@ -1,0 +1,70 @@
+"""Helpers to run the DVC pipeline in a throw-away copy of this repository."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from hactvq.config import compose_profile, dumps_params
+
+from .conftest import REPO
+
+
+def copy_repo(dst: Path) -> Path:
+    """Copy the tracked and untracked-but-not-ignored files (what a fresh clone would hold)."""
+    files = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=REPO, capture_output=True, text=True, check=True,
+    ).stdout.split()
+    for rel in files:
+        src = REPO / rel
+        if src.is_file() and not rel.startswith(("data/", "models/", "reports/eval/")):
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / rel)
+    for lock in ("dvc.lock",):
+        (dst / lock).unlink(missing_ok=True)
+    run(["git", "init", "-q"], dst)
+    run(["git", "add", "-A"], dst)
+    run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "copy"], dst)
+    return dst
+
+
+def env() -> dict[str, str]:
+    bindir = str(Path(sys.executable).parent)
+    return {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ['PATH']}",
+            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def run(cmd: list[str], cwd: Path, check: bool = True) -> subprocess.CompletedProcess:
+    res = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env())
+    if check and res.returncode != 0:
+        raise AssertionError(f"{cmd} failed ({res.returncode}):\n{res.stdout}\n{res.stderr}")
+    return res
+
+
+def dvc(args: list[str], cwd: Path, check: bool = True) -> subprocess.CompletedProcess:
+    return run([str(Path(sys.executable).parent / "dvc"), *args], cwd, check)
+
+
+def write_profile(dst: Path, profile: str, overrides: dict | None = None) -> dict:
+    raw = compose_profile(profile, dst / "conf")
+    for dotted, value in (overrides or {}).items():
+        node = raw
+        *parents, leaf = dotted.split(".")
+        for p in parents:
+            node = node[p]
+        node[leaf] = value
+    (dst / "params.yaml").write_text(dumps_params(raw))
+    return yaml.safe_load((dst / "params.yaml").read_text())
+
+
+def ran_stages(output: str) -> list[str]:
+    """Stage names from `dvc repro` output lines "Running stage 'x':"."""
+    return sorted(
+        line.split("'")[1] for line in output.splitlines() if line.startswith("Running stage")
+    )

@@ -1,0 +1,53 @@
+"""The DVC frame: repro is a no-op when nothing changed, and a param change reruns only the
+stages that read it. Runs the two data stages for real on a tiny profile."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from .pipeline_utils import copy_repo, dvc, ran_stages, run, write_profile
+
+DATA_STAGES = ["generate_demos", "label_time"]
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory):
+    dst = copy_repo(tmp_path_factory.mktemp("repo"))
+    write_profile(dst, "smoke", {"generate_demos.n_episodes": 2, "tracking.enabled": False})
+    return dst
+
+
+def test_repro_then_noop_then_only_dependents(repo) -> None:
+    first = dvc(["repro", *DATA_STAGES], repo)
+    assert ran_stages(first.stdout) == [
+        "generate_demos@transfer_cube-uniform", "label_time@transfer_cube-uniform"]
+    assert (repo / "data/labeled/transfer_cube-uniform.zarr").is_dir()
+    metrics = json.loads((repo / "reports/metrics/label_time/transfer_cube-uniform.json")
+                         .read_text())
+    assert metrics["episodes"] == 2
+
+    again = dvc(["repro", *DATA_STAGES], repo)
+    assert ran_stages(again.stdout) == []
+    status = dvc(["status", *DATA_STAGES], repo)
+    assert "up to date" in status.stdout.lower()
+
+    write_profile(repo, "smoke", {"generate_demos.n_episodes": 2, "tracking.enabled": False,
+                                  "label_time.bin_size": 5})
+    third = dvc(["repro", *DATA_STAGES], repo)
+    assert ran_stages(third.stdout) == ["label_time@transfer_cube-uniform"]
+
+
+def test_bad_params_stop_the_stage_before_writing(repo) -> None:
+    out = repo / "data/labeled/transfer_cube-uniform.zarr"
+    before = sorted(p.name for p in out.iterdir()) if out.exists() else None
+    write_profile(repo, "smoke", {"generate_demos.n_episodes": 2, "tracking.enabled": False,
+                                  "label_time.bin_size": "ten"})
+    res = run(["python", "stages/label_time.py", "--task", "transfer_cube", "--dist", "uniform"],
+              repo, check=False)
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "label_time.bin_size" in lines[0]
+    after = sorted(p.name for p in out.iterdir()) if out.exists() else None
+    assert after == before

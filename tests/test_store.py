@@ -1,0 +1,114 @@
+"""EpisodeStore: the zarr layout round-trips, and a broken store is reported by path and key."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hactvq.data.labels import label_store, time_bin, time_remaining
+from hactvq.data.store import SCHEMA_VERSION, EpisodeStore, StoreError
+
+
+def _episodes(lengths=(5, 3), cam=True) -> list[dict[str, np.ndarray]]:
+    rng = np.random.default_rng(0)
+    eps = []
+    for t in lengths:
+        ep = {k: rng.normal(size=(t, 14)).astype(np.float32) for k in ("qpos", "qvel", "action")}
+        ep["env_state"] = rng.normal(size=(t, 7)).astype(np.float32)
+        if cam:
+            ep["images/top"] = rng.integers(0, 255, size=(t, 6, 8, 3), dtype=np.uint8)
+        eps.append(ep)
+    return eps
+
+
+def _store(lengths=(5, 3)) -> EpisodeStore:
+    return EpisodeStore.from_episodes(
+        _episodes(lengths), {"speed": [1.0, 2.0][: len(lengths)], "seed": range(len(lengths))},
+        {"fps": 50, "task": "transfer_cube", "render": {"shadows": False}},
+    )
+
+
+def test_round_trip(tmp_path) -> None:
+    s = _store()
+    s.write(tmp_path / "d.zarr")
+    r = EpisodeStore.open(tmp_path / "d.zarr")
+    assert r.n_episodes == 2 and r.n_frames == 8 and r.cameras == ["top"]
+    np.testing.assert_array_equal(r.episode_ends, [5, 8])
+    for k in s.data:
+        np.testing.assert_array_equal(r.data[k], s.data[k])
+        assert r.data[k].dtype == s.data[k].dtype
+    assert r.attrs["schema_version"] == SCHEMA_VERSION and r.attrs["render"] == {"shadows": False}
+    np.testing.assert_array_equal(r.episode(1)["qpos"], s.data["qpos"][5:8])
+
+
+def test_same_data_gives_identical_files(tmp_path) -> None:
+    _store().write(tmp_path / "a.zarr")
+    _store().write(tmp_path / "b.zarr")
+    files_a = sorted(p.relative_to(tmp_path / "a.zarr") for p in (tmp_path / "a.zarr").rglob("*")
+                     if p.is_file())
+    for rel in files_a:
+        assert (tmp_path / "a.zarr" / rel).read_bytes() == (tmp_path / "b.zarr" / rel).read_bytes()
+
+
+def test_images_are_sharded_into_few_files(tmp_path) -> None:
+    EpisodeStore.from_episodes(_episodes((400, 400)), {"speed": [1, 1], "seed": [0, 1]},
+                               {"fps": 50}).write(tmp_path / "d.zarr")
+    files = list((tmp_path / "d.zarr" / "data" / "images").rglob("*"))
+    assert len([f for f in files if f.is_file()]) < 10  # not one file per frame
+
+
+def test_missing_key_is_named(tmp_path) -> None:
+    eps = _episodes()
+    for ep in eps:
+        del ep["qvel"]
+    store = EpisodeStore.from_episodes(eps, {"speed": [1, 2], "seed": [0, 1]}, {})
+    store.write(tmp_path / "d.zarr")
+    with pytest.raises(StoreError, match=r"d\.zarr: missing key data/qvel"):
+        EpisodeStore.open(tmp_path / "d.zarr")
+
+
+def test_mismatched_lengths_are_named() -> None:
+    s = _store()
+    s.data["qpos"] = s.data["qpos"][:-1]
+    with pytest.raises(StoreError, match="data/qpos has 7 frames, meta/episode_ends says 8"):
+        s.validate()
+
+
+def test_wrong_schema_version_is_named(tmp_path) -> None:
+    _store().write(tmp_path / "d.zarr")
+    meta = tmp_path / "d.zarr" / "zarr.json"
+    doc = json.loads(meta.read_text())
+    doc["attributes"]["schema_version"] = 99
+    meta.write_text(json.dumps(doc))
+    with pytest.raises(StoreError, match="schema_version is 99"):
+        EpisodeStore.open(tmp_path / "d.zarr")
+
+
+def test_corrupt_chunk_is_reported_by_path_and_key(tmp_path) -> None:
+    _store().write(tmp_path / "d.zarr")
+    chunk = next((tmp_path / "d.zarr" / "data" / "action").rglob("c/*"))
+    while chunk.is_dir():
+        chunk = next(chunk.iterdir())
+    chunk.write_bytes(b"garbage")
+    with pytest.raises(StoreError, match=r"d\.zarr: cannot read data/action"):
+        EpisodeStore.open(tmp_path / "d.zarr")
+
+
+def test_not_a_store_is_reported(tmp_path) -> None:
+    with pytest.raises(StoreError, match="no such episode store"):
+        EpisodeStore.open(tmp_path / "missing.zarr")
+    (tmp_path / "junk.zarr").mkdir()
+    with pytest.raises(StoreError, match=r"junk\.zarr"):
+        EpisodeStore.open(tmp_path / "junk.zarr")
+
+
+def test_time_labels() -> None:
+    t = time_remaining(np.array([3, 5]))
+    np.testing.assert_array_equal(t, [3, 2, 1, 2, 1])
+    np.testing.assert_array_equal(time_bin(np.array([0, 9, 10, 25, 1000]), 10, 3), [0, 0, 1, 2, 2])
+    labeled = label_store(_store(), bin_size=2, n_bins=2)
+    np.testing.assert_array_equal(labeled.data["time_remaining"], [5, 4, 3, 2, 1, 3, 2, 1])
+    np.testing.assert_array_equal(labeled.data["time_bin"], [1, 1, 1, 1, 0, 1, 1, 0])
+    assert labeled.attrs["time_label"] == {"bin_size": 2, "n_bins": 2}

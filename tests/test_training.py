@@ -1,0 +1,383 @@
+"""Dataset, stats, checkpoints and the shared training loop, on a toy policy (CPU, seconds)."""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+from torch import nn
+
+from hactvq.data.dataset import ChunkDataset, episode_frames, split_episodes
+from hactvq.data.stats import compute_stats
+from hactvq.training import device as device_mod
+from hactvq.training.checkpoint import (
+    load_checkpoint,
+    load_policy_checkpoint,
+    save_checkpoint,
+    spec_mismatch,
+)
+from hactvq.training.device import resolve_device
+from hactvq.training.loop import build_optimizer, train
+from hactvq.training.passes import evaluate_loss, full_pass
+
+# --------------------------------------------------------------------------- fixtures
+
+
+def hand_arrays() -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Two episodes, frames [0, 5) and [5, 9); every value encodes its frame number t."""
+    n = 9
+    t = np.arange(n, dtype=np.float32)
+    arrays = {
+        "qpos": t[:, None] + np.arange(14, dtype=np.float32) / 100,  # (9, 14)
+        "qvel": np.zeros((n, 14), np.float32),
+        "action": 100 + t[:, None].repeat(14, 1),  # (9, 14)
+        "env_state": -t[:, None].repeat(3, 1),  # (9, 3)
+        "images/top": (np.arange(n, dtype=np.uint8)[:, None, None, None] * np.ones((1, 4, 6, 3), np.uint8)),
+        "time_remaining": np.array([5, 4, 3, 2, 1, 4, 3, 2, 1], np.int32),
+        "time_bin": np.array([2, 2, 1, 1, 0, 2, 1, 1, 0], np.int32),
+    }
+    return arrays, np.array([5, 9], np.int64)
+
+
+def toy_arrays(n_episodes: int = 6, length: int = 30, seed: int = 0):
+    """Smooth random trajectories; the action is the next qpos (learnable from the state)."""
+    rng = np.random.default_rng(seed)
+    qpos = np.cumsum(rng.normal(0, 0.1, (n_episodes * length, 14)), axis=0).astype(np.float32)
+    action = np.roll(qpos, -1, axis=0)
+    ends = np.arange(1, n_episodes + 1, dtype=np.int64) * length
+    env = rng.normal(0, 1, (n_episodes * length, 3)).astype(np.float32)
+    return {"qpos": qpos, "action": action, "env_state": env}, ends
+
+
+class ToyPolicy(nn.Module):
+    """MLP from (s_i, s_j) to the action chunk, masked L1; dropout so the RNG matters."""
+
+    def __init__(self, chunk_size: int, env_dim: int = 3, hidden: int = 32) -> None:
+        super().__init__()
+        self.chunk_size = chunk_size
+        self.backbone = nn.Sequential(nn.Linear(2 * (14 + env_dim), hidden), nn.ReLU())
+        self.head = nn.Sequential(nn.Dropout(0.1), nn.Linear(hidden, chunk_size * 14))
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        x = torch.cat(
+            [batch["qpos"], batch["env_state"], batch["goal_qpos"], batch["goal_env_state"]], -1
+        )
+        pred = self.head(self.backbone(x)).view(len(x), self.chunk_size, 14)  # (B, k, 14)
+        l1 = (pred - batch["action"]).abs().mean(-1)  # (B, k)
+        keep = (~batch["action_is_pad"]).float()
+        loss = (l1 * keep).sum() / keep.sum().clamp(min=1)
+        return loss, {"pad_frac": float(batch["action_is_pad"].float().mean())}
+
+    def spec(self) -> dict:
+        return {"model": "toy", "obs_type": "state", "chunk_size": self.chunk_size}
+
+
+def toy_data(chunk_size: int = 4, label_keys: tuple[str, ...] = ()):
+    arrays, ends = toy_arrays()
+    tr, va = split_episodes(len(ends), 0.34, seed=0)
+    make = lambda eps: ChunkDataset(arrays, ends, eps, chunk_size, 3, "state")  # noqa: E731
+    return make(tr), make(va), arrays, ends, tr
+
+
+def toy_policy(seed: int = 0, chunk_size: int = 4) -> ToyPolicy:
+    torch.manual_seed(seed)
+    return ToyPolicy(chunk_size)
+
+
+def run(policy, tr, va, ckpt, **kw):
+    args = dict(
+        steps=20, batch_size=8, lr=1e-2, weight_decay=1e-4, seed=0, ckpt_path=ckpt,
+        grad_clip=1.0, log_every=1, val_every=5, val_batches=2, ckpt_every=10, device="cpu",
+        progress=False,
+    )  # fmt: skip
+    args.update(kw)
+    return train(policy, tr, va, **args)
+
+
+# --------------------------------------------------------------------------- dataset
+
+
+def test_state_batch_values_padding_and_goal():
+    arrays, ends = hand_arrays()
+    ds = ChunkDataset(
+        arrays, ends, np.array([0, 1]), chunk_size=3, subgoal_offset=2,
+        label_keys=("time_remaining", "time_bin"),
+    )  # fmt: skip
+    assert len(ds) == 9 and ds.frame_index.tolist() == list(range(9))
+    b = ds.sample_batch(np.array([3, 4, 5, 8]))
+    assert b["qpos"].shape == (4, 14) and b["qpos"].dtype == torch.float32
+    assert b["env_state"].shape == (4, 3)
+    assert b["action"].shape == (4, 3, 14) and b["action"].dtype == torch.float32
+    assert b["action_is_pad"].dtype == torch.bool
+    assert b["time_remaining"].dtype == torch.int64 and b["time_bin"].dtype == torch.int64
+    assert "images" not in b and "goal_images" not in b
+    # frame 3 of episode [0, 5): a_3 a_4 then the last action a_4 repeated
+    assert b["action"][:, :, 0].tolist() == [
+        [103, 104, 104], [104, 104, 104], [105, 106, 107], [108, 108, 108],
+    ]  # fmt: skip
+    assert b["action_is_pad"].tolist() == [
+        [False, False, True], [False, True, True], [False, False, False], [False, True, True],
+    ]  # fmt: skip
+    # j = min(i + 2, end - 1): 3 -> 4, 4 -> 4, 5 -> 7, 8 -> 8
+    assert b["goal_qpos"][:, 0].tolist() == [4, 4, 7, 8]
+    assert b["goal_env_state"][:, 0].tolist() == [-4, -4, -7, -8]
+    assert torch.allclose(b["qpos"][:, 1], torch.tensor([3.01, 4.01, 5.01, 8.01]))
+    assert b["time_remaining"].tolist() == [2, 1, 4, 1]
+    assert b["time_bin"].tolist() == [1, 0, 2, 0]
+
+
+def test_split_subset_positions_map_to_its_frames():
+    arrays, ends = hand_arrays()
+    ds = ChunkDataset(arrays, ends, np.array([1]), chunk_size=2, subgoal_offset=10)
+    assert ds.frame_index.tolist() == [5, 6, 7, 8]
+    b = ds.sample_batch(np.arange(4))
+    assert b["action"][:, :, 0].tolist() == [[105, 106], [106, 107], [107, 108], [108, 108]]
+    assert b["goal_qpos"][:, 0].tolist() == [8, 8, 8, 8]  # offset past the end: last frame
+
+
+def test_image_batch():
+    arrays, ends = hand_arrays()
+    ds = ChunkDataset(arrays, ends, np.array([0, 1]), 2, 1, obs_type="image", cameras=["top"])
+    b = ds.sample_batch(np.array([0, 4, 6]))
+    assert "env_state" not in b
+    assert b["images"].shape == (3, 1, 3, 4, 6) and b["images"].dtype == torch.float32
+    assert b["goal_images"].shape == (3, 1, 3, 4, 6)
+    assert torch.allclose(b["images"][:, 0, 2, 3, 5], torch.tensor([0, 4, 6]) / 255)
+    assert torch.allclose(b["goal_images"][:, 0, 0, 0, 0], torch.tensor([1, 4, 7]) / 255)
+
+
+def test_chunk_longer_than_shortest_episode_is_an_error():
+    arrays, ends = hand_arrays()
+    with pytest.raises(ValueError, match=r"chunk_size=5 .*episode 1, 4 frames"):
+        ChunkDataset(arrays, ends, np.array([0, 1]), chunk_size=5, subgoal_offset=1)
+    ChunkDataset(arrays, ends, np.array([0]), chunk_size=5, subgoal_offset=1)  # 5 frames: fine
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "key"),
+    [
+        ({}, "env_state"),
+        ({"obs_type": "image", "cameras": ["wrist"]}, "images/wrist"),
+        ({"obs_type": "image", "cameras": ["top"], "label_keys": ("h_index",)}, "h_index"),
+    ],
+)
+def test_missing_array_key_names_it(kwargs, key):
+    arrays, ends = hand_arrays()
+    arrays.pop("env_state")
+    with pytest.raises(ValueError, match=f"missing array key '{key}'"):
+        ChunkDataset(arrays, ends, np.array([0, 1]), 2, 1, **kwargs)
+
+
+def test_split_episodes_disjoint_and_covering():
+    for n, frac in [(50, 0.1), (3, 0.01), (7, 0.5)]:
+        tr, va = split_episodes(n, frac, seed=3)
+        assert len(va) >= 1 and len(tr) >= 1
+        assert set(tr).isdisjoint(va) and sorted([*tr, *va]) == list(range(n))
+    tr, va = split_episodes(5, 0.0, seed=0)
+    assert tr.tolist() == [0, 1, 2, 3, 4] and len(va) == 0
+    assert split_episodes(50, 0.1, 1)[1].tolist() == split_episodes(50, 0.1, 1)[1].tolist()
+    with pytest.raises(ValueError, match="no training episode"):
+        split_episodes(1, 0.5, 0)
+
+
+def test_random_indices_are_seeded_per_step_and_rank():
+    tr, *_ = toy_data()
+    a = tr.random_indices(16, seed=1, step=5)
+    assert np.array_equal(a, tr.random_indices(16, seed=1, step=5))
+    assert not np.array_equal(a, tr.random_indices(16, seed=1, step=6))
+    assert not np.array_equal(a, tr.random_indices(16, seed=1, step=5, rank=1))
+    assert a.min() >= 0 and a.max() < len(tr)
+    arrays, ends = hand_arrays()
+    ep = ChunkDataset(arrays, ends, np.array([0, 1]), 2, 1, sampling="episode")
+    idx = np.concatenate([ep.random_indices(256, 0, s) for s in range(8)])
+    in_ep1 = (ep.frame_index[idx] >= 5).mean()
+    assert 0.45 < in_ep1 < 0.55  # episode-uniform, though episode 1 has fewer frames
+    assert idx.max() < len(ep)
+
+
+def test_stats_over_training_episodes_only():
+    arrays, ends = hand_arrays()
+    stats = compute_stats(arrays, ends, np.array([1]))
+    assert set(stats) == {"qpos", "env_state", "action"}
+    assert stats["action"]["mean"] == pytest.approx([106.5] * 14)
+    assert stats["qpos"]["std"][0] == pytest.approx(np.std([5, 6, 7, 8]))
+    const = {**arrays, "env_state": np.ones((9, 3), np.float32)}
+    assert compute_stats(const, ends, np.array([0, 1]))["env_state"]["std"] == [0.01] * 3
+    assert episode_frames(ends, np.array([1, 0])).tolist() == [5, 6, 7, 8, 0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="missing array key 'qvel2'"):
+        compute_stats(arrays, ends, np.array([0]), keys=("qvel2",))
+
+
+# --------------------------------------------------------------------------- device
+
+
+def test_cuda_without_gpu_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto").type == "cpu"
+    with pytest.raises(RuntimeError, match="no CUDA GPU"):
+        resolve_device("cuda")
+    with pytest.raises(ValueError, match="device must be"):
+        resolve_device("tpu")
+
+
+def test_rng_state_round_trip():
+    device_mod.seed_everything(3)
+    state = device_mod.rng_state()
+    a = (np.random.rand(), torch.rand(2), __import__("random").random())
+    device_mod.set_rng_state(state)
+    b = (np.random.rand(), torch.rand(2), __import__("random").random())
+    assert a[0] == b[0] and torch.equal(a[1], b[1]) and a[2] == b[2]
+
+
+# --------------------------------------------------------------------------- loop
+
+
+def test_toy_policy_learns_and_logs(tmp_path):
+    tr, va, *_ = toy_data()
+    logged: list[tuple[int, dict]] = []
+    res = run(toy_policy(), tr, va, tmp_path / "m.pt", steps=60, log_every=10, val_every=30,
+              log_fn=lambda m, s: logged.append((s, m)))  # fmt: skip
+    train_logs = [m for _, m in logged if "train/loss" in m]
+    val_logs = [(s, m) for s, m in logged if "val/loss" in m]
+    assert len(train_logs) == 6 and [s for s, _ in val_logs] == [30, 60]
+    assert train_logs[-1]["train/loss"] < 0.5 * train_logs[0]["train/loss"]
+    assert {"train/grad_norm", "train/pad_frac", "train/steps_per_s"} <= set(train_logs[0])
+    assert "val/pad_frac" in val_logs[0][1]
+    assert res.step == 60 and res.start_step == 0 and res.val_loss == val_logs[-1][1]["val/loss"]
+    assert res.history == logged
+
+
+def test_checkpoint_round_trip(tmp_path):
+    tr, va, arrays, ends, tr_eps = toy_data()
+    stats = compute_stats(arrays, ends, tr_eps)
+    policy = toy_policy()
+    ckpt_path = tmp_path / "sub" / "m.pt"
+    run(policy, tr, va, ckpt_path, steps=3, extra_ckpt={"params": {"lr": 0.01}, "normalizer": stats})
+    assert [p.name for p in ckpt_path.parent.iterdir()] == ["m.pt"]  # no temp file left
+    ckpt = torch.load(ckpt_path, weights_only=True)  # plain containers and tensors only
+    assert {"model", "optimizer", "step", "spec", "params", "normalizer", "train", "metrics",
+            "git_commit", "rng"} <= set(ckpt)  # fmt: skip
+    assert ckpt["step"] == 3 and ckpt["normalizer"] == stats and ckpt["params"] == {"lr": 0.01}
+    assert ckpt["spec"] == policy.spec() and len(ckpt["rng"]) == 1
+    fresh = toy_policy(seed=99)
+    loaded = load_policy_checkpoint(ckpt_path, policy.spec(), policy=fresh)
+    assert loaded["step"] == 3
+    for key, value in policy.state_dict().items():
+        assert torch.equal(value, fresh.state_dict()[key])
+    save_checkpoint(tmp_path / "copy.pt", loaded)
+    assert load_checkpoint(tmp_path / "copy.pt")["step"] == 3
+
+
+def test_resume_after_interrupt_equals_uninterrupted_run(tmp_path):
+    tr, va, *_ = toy_data()
+    ref = toy_policy()
+    run(ref, tr, va, tmp_path / "ref.pt")
+
+    def crash_at_13(metrics, step):
+        if step == 13:
+            raise KeyboardInterrupt
+
+    interrupted = toy_policy()
+    with pytest.raises(KeyboardInterrupt):
+        run(interrupted, tr, va, tmp_path / "b.pt", log_fn=crash_at_13)
+    assert load_checkpoint(tmp_path / "b.pt")["step"] == 10
+    torch.manual_seed(12345)  # the process RNG is elsewhere now; resume must restore it
+    resumed = toy_policy(seed=7)  # fresh weights; resume must overwrite them
+    res = run(resumed, tr, va, tmp_path / "b.pt")
+    assert res.start_step == 10 and res.step == 20
+    for key, value in ref.state_dict().items():
+        assert torch.allclose(value, resumed.state_dict()[key], atol=1e-6, rtol=0), key
+    ref_ckpt, new_ckpt = load_checkpoint(tmp_path / "ref.pt"), load_checkpoint(tmp_path / "b.pt")
+    assert ref_ckpt["metrics"]["val/loss"] == pytest.approx(new_ckpt["metrics"]["val/loss"])
+    # Already at `steps`: nothing to do, weights untouched.
+    again = run(toy_policy(seed=5), tr, va, tmp_path / "b.pt")
+    assert again.start_step == 20 and again.steps_per_s == 0.0
+
+
+def test_checkpoint_of_another_policy_is_a_one_line_error(tmp_path):
+    tr, va, *_ = toy_data()
+    run(toy_policy(), tr, va, tmp_path / "m.pt", steps=2)
+    tr6, va6, *_ = toy_data(chunk_size=6)
+    with pytest.raises(ValueError, match=r"chunk_size: 4 in checkpoint, 6 expected") as err:
+        run(toy_policy(chunk_size=6), tr6, va6, tmp_path / "m.pt", steps=2)
+    assert "\n" not in str(err.value)
+    diff = spec_mismatch({"obs": {"type": "state"}}, {"obs": {"type": "image"}, "k": (1, 2)})
+    assert diff == "k: '<missing>' in checkpoint, [1, 2] expected; obs.type: 'state' in checkpoint, 'image' expected"
+    assert spec_mismatch({"k": (1, 2)}, {"k": [1, 2]}) is None
+
+
+def test_backbone_param_group_gets_its_own_lr():
+    policy = toy_policy()
+    policy.param_groups = lambda: {"backbone": list(policy.backbone.parameters())}
+    opt = build_optimizer(policy, lr=1e-3, weight_decay=0.0, backbone_lr=1e-5)
+    groups = {g["name"]: g for g in opt.param_groups}
+    assert groups["backbone"]["lr"] == 1e-5 and groups["default"]["lr"] == 1e-3
+    assert len(groups["backbone"]["params"]) + len(groups["default"]["params"]) == 4
+    assert len(build_optimizer(toy_policy(), lr=1e-3, weight_decay=0.0).param_groups) == 1
+
+
+def test_non_finite_loss_stops_with_the_step(tmp_path):
+    tr, va, *_ = toy_data()
+    policy = toy_policy()
+    with torch.no_grad():
+        policy.head[1].bias.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match="at step 0"):
+        run(policy, tr, va, tmp_path / "m.pt")
+
+
+def test_evaluate_loss_and_full_pass_in_order():
+    tr, va, *_ = toy_data()
+    policy = toy_policy()
+    policy.train()
+    full = evaluate_loss(policy, va, batch_size=7)
+    assert set(full) == {"loss", "pad_frac"} and policy.training  # mode restored
+    assert full["pad_frac"] == pytest.approx(va.sample_batch(np.arange(len(va)))["action_is_pad"].float().mean())
+
+    class Encoder(nn.Module):
+        def encode(self, batch):
+            assert not self.training
+            return {"frame": batch["qpos"][:, 0], "pad": batch["action_is_pad"].sum(-1)}
+
+    out = full_pass(Encoder().encode, va, batch_size=7)
+    assert out["frame"].shape == (len(va),)
+    assert np.array_equal(out["frame"], va.arrays["qpos"][va.frame_index, 0])
+    assert out["pad"].sum() == va.n_episodes * (3 + 2 + 1)  # k = 4: 3 padded + 2 + 1 per episode
+
+
+# --------------------------------------------------------------------------- DDP
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_worker(rank: int, world: int, port: int, out: str, steps: int) -> None:
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
+        WORLD_SIZE=str(world),
+    )  # fmt: skip
+    tr, va, *_ = toy_data()
+    policy = toy_policy()
+    res = run(policy, tr, va, Path(out) / "ddp.pt", steps=steps, ckpt_every=3, threads=1)
+    torch.save({"state": policy.state_dict(), "history": len(res.history)}, Path(out) / f"r{rank}.pt")
+
+
+def test_ddp_two_processes_on_cpu(tmp_path):
+    mp.spawn(_ddp_worker, args=(2, _free_port(), str(tmp_path), 4), nprocs=2, join=True)
+    r0, r1 = (torch.load(tmp_path / f"r{r}.pt", weights_only=True) for r in (0, 1))
+    for key, value in r0["state"].items():
+        assert torch.equal(value, r1["state"][key]), key  # DDP keeps the replicas identical
+    assert r0["history"] > 0 and r1["history"] == 0  # only rank 0 logs
+    ckpt = load_checkpoint(tmp_path / "ddp.pt")
+    assert ckpt["step"] == 4 and len(ckpt["rng"]) == 2 and ckpt["train"]["world_size"] == 2
+    assert not any(k.startswith("module.") for k in ckpt["model"])
+    # Resume under DDP from the step-4 checkpoint.
+    mp.spawn(_ddp_worker, args=(2, _free_port(), str(tmp_path), 6), nprocs=2, join=True)
+    assert load_checkpoint(tmp_path / "ddp.pt")["step"] == 6
