@@ -18,8 +18,8 @@ sim:
   image_width: 160
   render:
     shadows: false
-    multisample: false
-  hold_steps: 10
+    multisamples: 0
+  hold_steps: 20
 speed_dists:
   const:
     kind: const
@@ -39,13 +39,12 @@ speed_dists:
     low: 0.8
     high: 2.0
     fast:
-      weight: 0.3
       mean: 1.8
       std: 0.1
     slow:
-      weight: 0.7
       mean: 1.0
       std: 0.1
+    weights: [0.3, 0.7]
 generate_demos:
   n_episodes: 50
   seed: 0

@@ -22,8 +22,8 @@ sim:
   image_width: 160
   render:                      # demos and rollouts must render identically
     shadows: false
-    multisample: false
-  hold_steps: 10
+    multisamples: 0
+  hold_steps: 20
 
 # Speed factor v of the scripted expert (v = 2: twice as fast as ACT's plan).
 speed_dists:
@@ -34,8 +34,9 @@ speed_dists:
     kind: bimodal
     low: 0.8
     high: 2.0
-    fast: {weight: 0.3, mean: 1.8, std: 0.1}
-    slow: {weight: 0.7, mean: 1.0, std: 0.1}
+    fast: {mean: 1.8, std: 0.1}
+    slow: {mean: 1.0, std: 0.1}
+    weights: [0.3, 0.7]        # (fast, slow): few experts, many novices
 
 generate_demos:
   n_episodes: 50

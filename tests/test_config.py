@@ -79,8 +79,8 @@ def test_bad_speed_distribution_is_named(params_raw: dict, dist: dict, needle: s
 
 
 def test_bimodal_weights_must_sum_to_one(params_raw: dict) -> None:
-    params_raw["speed_dists"]["bimodal"]["fast"]["weight"] = 0.5
-    assert "fast.weight + slow.weight must be 1" in _error(params_raw)
+    params_raw["speed_dists"]["bimodal"]["weights"] = [0.5, 0.6]
+    assert "speed_dists.bimodal: weights (fast, slow) must sum to 1" in _error(params_raw)
 
 
 def test_experiment_dists_must_exist(params_raw: dict) -> None:

@@ -28,6 +28,14 @@ from hactvq.training.passes import evaluate_loss, full_pass
 # --------------------------------------------------------------------------- fixtures
 
 
+@pytest.fixture(autouse=True)
+def _restore_torch_threads():
+    """train(threads=1) sets a process-wide torch setting; give other tests theirs back."""
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)
+
+
 def hand_arrays() -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Two episodes, frames [0, 5) and [5, 9); every value encodes its frame number t."""
     n = 9
@@ -37,7 +45,7 @@ def hand_arrays() -> tuple[dict[str, np.ndarray], np.ndarray]:
         "qvel": np.zeros((n, 14), np.float32),
         "action": 100 + t[:, None].repeat(14, 1),  # (9, 14)
         "env_state": -t[:, None].repeat(3, 1),  # (9, 3)
-        "images/top": (np.arange(n, dtype=np.uint8)[:, None, None, None] * np.ones((1, 4, 6, 3), np.uint8)),
+        "images/top": np.broadcast_to(t.astype(np.uint8)[:, None, None, None], (n, 4, 6, 3)).copy(),
         "time_remaining": np.array([5, 4, 3, 2, 1, 4, 3, 2, 1], np.int32),
         "time_bin": np.array([2, 2, 1, 1, 0, 2, 1, 1, 0], np.int32),
     }
@@ -93,7 +101,7 @@ def run(policy, tr, va, ckpt, **kw):
     args = dict(
         steps=20, batch_size=8, lr=1e-2, weight_decay=1e-4, seed=0, ckpt_path=ckpt,
         grad_clip=1.0, log_every=1, val_every=5, val_batches=2, ckpt_every=10, device="cpu",
-        progress=False,
+        progress=False, threads=1,
     )  # fmt: skip
     args.update(kw)
     return train(policy, tr, va, **args)
@@ -252,12 +260,23 @@ def test_toy_policy_learns_and_logs(tmp_path):
     assert res.history == logged
 
 
+def test_plain_progress_lines_off_a_terminal(tmp_path, capsys):
+    tr, va, *_ = toy_data()
+    run(toy_policy(), tr, va, tmp_path / "m.pt", steps=10, progress=None)
+    out = capsys.readouterr().out.splitlines()
+    assert [line.split(" loss")[0] for line in out[:2]] == ["step 5/10", "step 10/10"]
+    assert out[-1].startswith("train: 10 steps in ") and str(tmp_path / "m.pt") in out[-1]
+    with pytest.raises(ValueError, match="extra_ckpt must not set"):
+        run(toy_policy(), tr, va, tmp_path / "x.pt", extra_ckpt={"step": 3})
+
+
 def test_checkpoint_round_trip(tmp_path):
     tr, va, arrays, ends, tr_eps = toy_data()
     stats = compute_stats(arrays, ends, tr_eps)
     policy = toy_policy()
     ckpt_path = tmp_path / "sub" / "m.pt"
-    run(policy, tr, va, ckpt_path, steps=3, extra_ckpt={"params": {"lr": 0.01}, "normalizer": stats})
+    extra = {"params": {"lr": 0.01}, "normalizer": stats}
+    run(policy, tr, va, ckpt_path, steps=3, extra_ckpt=extra)
     assert [p.name for p in ckpt_path.parent.iterdir()] == ["m.pt"]  # no temp file left
     ckpt = torch.load(ckpt_path, weights_only=True)  # plain containers and tensors only
     assert {"model", "optimizer", "step", "spec", "params", "normalizer", "train", "metrics",
@@ -307,7 +326,10 @@ def test_checkpoint_of_another_policy_is_a_one_line_error(tmp_path):
         run(toy_policy(chunk_size=6), tr6, va6, tmp_path / "m.pt", steps=2)
     assert "\n" not in str(err.value)
     diff = spec_mismatch({"obs": {"type": "state"}}, {"obs": {"type": "image"}, "k": (1, 2)})
-    assert diff == "k: '<missing>' in checkpoint, [1, 2] expected; obs.type: 'state' in checkpoint, 'image' expected"
+    assert diff == (
+        "k: '<missing>' in checkpoint, [1, 2] expected; "
+        "obs.type: 'state' in checkpoint, 'image' expected"
+    )
     assert spec_mismatch({"k": (1, 2)}, {"k": [1, 2]}) is None
 
 
@@ -331,12 +353,13 @@ def test_non_finite_loss_stops_with_the_step(tmp_path):
 
 
 def test_evaluate_loss_and_full_pass_in_order():
-    tr, va, *_ = toy_data()
+    _, va, *_ = toy_data()
     policy = toy_policy()
     policy.train()
     full = evaluate_loss(policy, va, batch_size=7)
     assert set(full) == {"loss", "pad_frac"} and policy.training  # mode restored
-    assert full["pad_frac"] == pytest.approx(va.sample_batch(np.arange(len(va)))["action_is_pad"].float().mean())
+    all_pads = va.sample_batch(np.arange(len(va)))["action_is_pad"]
+    assert full["pad_frac"] == pytest.approx(all_pads.float().mean().item())
 
     class Encoder(nn.Module):
         def encode(self, batch):
@@ -358,26 +381,116 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _ddp_worker(rank: int, world: int, port: int, out: str, steps: int) -> None:
-    os.environ.update(
-        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
-        WORLD_SIZE=str(world),
-    )  # fmt: skip
+def _ddp_worker(rank: int, world: int, ports: tuple[int, int], out: str) -> None:
+    """Train 4 steps, then resume from that checkpoint to 6 (a fresh process group each time)."""
     tr, va, *_ = toy_data()
-    policy = toy_policy()
-    res = run(policy, tr, va, Path(out) / "ddp.pt", steps=steps, ckpt_every=3, threads=1)
-    torch.save({"state": policy.state_dict(), "history": len(res.history)}, Path(out) / f"r{rank}.pt")
+    for port, steps in zip(ports, (4, 6), strict=True):
+        os.environ.update(
+            MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
+            WORLD_SIZE=str(world),
+        )  # fmt: skip
+        policy = toy_policy()
+        res = run(policy, tr, va, Path(out) / "ddp.pt", steps=steps, ckpt_every=3, threads=1)
+        state = {"state": policy.state_dict(), "history": len(res.history), "start": res.start_step}
+        torch.save(state, Path(out) / f"r{rank}-{steps}.pt")
 
 
 def test_ddp_two_processes_on_cpu(tmp_path):
-    mp.spawn(_ddp_worker, args=(2, _free_port(), str(tmp_path), 4), nprocs=2, join=True)
-    r0, r1 = (torch.load(tmp_path / f"r{r}.pt", weights_only=True) for r in (0, 1))
-    for key, value in r0["state"].items():
-        assert torch.equal(value, r1["state"][key]), key  # DDP keeps the replicas identical
-    assert r0["history"] > 0 and r1["history"] == 0  # only rank 0 logs
+    ports = (_free_port(), _free_port())
+    mp.spawn(_ddp_worker, args=(2, ports, str(tmp_path)), nprocs=2, join=True)
+    for steps, start in ((4, 0), (6, 4)):
+        r0, r1 = (torch.load(tmp_path / f"r{r}-{steps}.pt", weights_only=True) for r in (0, 1))
+        for key, value in r0["state"].items():
+            assert torch.equal(value, r1["state"][key]), key  # DDP keeps the replicas identical
+        assert r0["history"] > 0 and r1["history"] == 0  # only rank 0 logs
+        assert r0["start"] == r1["start"] == start
     ckpt = load_checkpoint(tmp_path / "ddp.pt")
-    assert ckpt["step"] == 4 and len(ckpt["rng"]) == 2 and ckpt["train"]["world_size"] == 2
+    assert ckpt["step"] == 6 and len(ckpt["rng"]) == 2 and ckpt["train"]["world_size"] == 2
     assert not any(k.startswith("module.") for k in ckpt["model"])
-    # Resume under DDP from the step-4 checkpoint.
-    mp.spawn(_ddp_worker, args=(2, _free_port(), str(tmp_path), 6), nprocs=2, join=True)
-    assert load_checkpoint(tmp_path / "ddp.pt")["step"] == 6
+    assert torch.equal(ckpt["model"]["head.1.weight"], r0["state"]["head.1.weight"])
+
+
+# --------------------------------------------------------------------------- real models
+
+
+def _tiny(kind: str, **extra):
+    """A few-thousand-parameter model of hactvq.models (state mode, 3-D env_state)."""
+    from hactvq.models import build_model
+
+    common = dict(
+        obs_type="state", state_dim=14, env_state_dim=3, cameras=[], image_hw=None,
+        backbone_widths=[8, 8, 8, 8], backbone_norm="group", backbone_weights=None,
+        d_model=32, n_heads=2, dim_feedforward=64, n_encoder_layers=1, n_decoder_layers=1,
+        dropout=0.1,
+    )  # fmt: skip
+    if kind == "hact_vq":
+        extra = dict(
+            action_dim=14, n_latent_encoder_layers=1, chunk_size=4, subgoal_code_dim=8,
+            style_code_dim=8, n_subgoal_codes=8, n_style_codes=8, subgoal_weight=1.0,
+            style_weight=1.0, commitment_weight=0.25, revive_dead_codes=True, dead_code_window=3,
+        ) | extra  # fmt: skip
+    else:
+        extra = dict(
+            n_subgoal_codes=8, n_style_codes=8, n_time_bins=4, bin_size=10, style_ce_weight=1.0,
+            time_weight=1.0, n_samples=4,
+        ) | extra  # fmt: skip
+    torch.manual_seed(0)
+    return build_model(kind, **common, **extra)
+
+
+def test_real_gcact_then_codes_then_to_transformer(tmp_path):
+    """train_gcact -> encode_codes -> train_to through this loop, with hactvq.models."""
+    from hactvq.data.labels import time_bin, time_remaining
+
+    tr, va, arrays, ends, tr_eps = toy_data()
+    stats = compute_stats(arrays, ends, tr_eps)
+    kw = dict(lr=1e-3, log_every=2, val_every=4, ckpt_every=4, extra_ckpt={"normalizer": stats})
+
+    ref = _tiny("hact_vq")
+    ref.set_normalizer_stats(stats)
+    res = run(ref, tr, va, tmp_path / "ref.pt", steps=8, **kw)
+    logged = {k for _, m in res.history for k in m}
+    assert {"train/subgoal/perplexity", "train/style/dead_frac", "val/l1"} <= logged
+
+    def crash_at_6(metrics, step):
+        if step == 6:
+            raise KeyboardInterrupt
+
+    gcact = _tiny("hact_vq")
+    gcact.set_normalizer_stats(stats)
+    with pytest.raises(KeyboardInterrupt):
+        run(gcact, tr, va, tmp_path / "gcact.pt", steps=8, log_fn=crash_at_6, **kw)
+    gcact = _tiny("hact_vq")  # a fresh process would rebuild it; resume restores everything
+    assert run(gcact, tr, va, tmp_path / "gcact.pt", steps=8, **kw).start_step == 4
+    for key, value in ref.state_dict().items():
+        assert torch.allclose(value.float(), gcact.state_dict()[key].float(), atol=1e-6), key
+
+    # Another latent layout cannot resume this checkpoint.
+    with pytest.raises(ValueError, match="n_style_codes"):
+        load_policy_checkpoint(tmp_path / "gcact.pt", _tiny("hact_vq", n_style_codes=4).spec())
+
+    # encode_codes: every frame of every episode, in order.
+    everything = ChunkDataset(arrays, ends, np.arange(len(ends)), 4, 3, "state")
+    codes = full_pass(gcact.encode, everything, batch_size=64)
+    n = len(arrays["action"])
+    assert codes["h_index"].shape == (n,) and codes["z_embed"].shape == (n, 8)
+    assert (
+        codes["h_index"].dtype == np.int64
+        and 0 <= codes["z_index"].min() <= codes["z_index"].max() < 8
+    )
+
+    # train_to on the code store.
+    t_rem = time_remaining(ends)
+    code_arrays = {**arrays, **{k: codes[k] for k in ("h_index", "z_index")},
+                   "time_remaining": t_rem, "time_bin": time_bin(t_rem, 10, 4)}  # fmt: skip
+    labels = ("h_index", "z_index", "time_bin")
+    to_tr, to_va = (ChunkDataset(code_arrays, ends, e, 1, 1, "state", label_keys=labels)
+                    for e in split_episodes(len(ends), 0.34, 0))  # fmt: skip
+    to = _tiny("to")
+    to.set_normalizer_stats(stats)
+    res = run(to, to_tr, to_va, tmp_path / "high.pt", steps=6, lr=1e-3, ckpt_every=6)
+    assert res.val_loss is not None and np.isfinite(res.val_loss)
+    assert {"train/ce_h", "train/ce_z", "train/ce_time"} <= set(res.history[0][1])
+    loaded = _tiny("to")
+    load_policy_checkpoint(tmp_path / "high.pt", policy=loaded)
+    assert bool(loaded.normalizer.is_set)  # stats travel in the state_dict

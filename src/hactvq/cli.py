@@ -2,7 +2,7 @@
 
   hactvq config check [FILE]            validate a params file: `ok`, or the error (exit 2)
   hactvq config compose PROFILE [-o F]  compose a preset of conf/ into a params file
-  hactvq experts --tasks ... --speeds ... --episodes N [--json]
+  hactvq experts --tasks t1,t2 --speeds 0.5,2.0 --episodes N [--json]
                                         scripted-expert success table
   hactvq bench [--json]                 training and inference speed of every model
 """
@@ -55,36 +55,19 @@ def _config_compose(args: argparse.Namespace) -> int:
     return 0
 
 
-def _csv(kind: type) -> object:
-    def parse(s: str) -> list:
-        return [kind(x) for x in s.split(",") if x]
-
-    return parse
-
-
 def _experts(args: argparse.Namespace) -> int:
-    from hactvq.envs.experts import run_experts_table
+    from hactvq.envs.experts import main_experts
 
+    return _guarded(main_experts, args.rest)
+
+
+def _guarded(fn, argv: list[str]) -> int:
+    """Bad input to a tool is one line on stderr and exit status 2, not a traceback."""
     try:
-        rows = run_experts_table(args.tasks, args.speeds, args.episodes, args.seed)
+        return int(fn(argv))
     except ValueError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
-    if args.json:
-        print(json.dumps(rows, indent=2))
-        return 0
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=f"scripted experts, {args.episodes} seeded episodes per cell")
-    for col in ("task", "speed", "episodes", "successes", "rate"):
-        table.add_column(col, justify="right")
-    for r in rows:
-        rate = r["successes"] / r["episodes"]
-        table.add_row(r["task"], f"{r['speed']:g}", str(r["episodes"]), str(r["successes"]),
-                      f"{rate:.0%}")
-    Console().print(table)
-    return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -112,13 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--conf-dir", default="conf")
     comp.set_defaults(func=_config_compose)
 
-    ex = sub.add_parser("experts", help="success table of the scripted experts")
-    ex.add_argument("--tasks", type=_csv(str), required=True, help="comma-separated task names")
-    ex.add_argument("--speeds", type=_csv(float), required=True, help="comma-separated speeds")
-    ex.add_argument("--episodes", type=int, required=True)
-    ex.add_argument("--seed", type=int, default=0, help="first episode seed")
-    ex.add_argument("--json", action="store_true")
-    ex.set_defaults(func=_experts)
+    ex = sub.add_parser("experts", add_help=False,
+                        help="success table of the scripted experts (see `experts --help`)")
+    ex.set_defaults(func=_experts, passthrough=True)
 
     b = sub.add_parser("bench", help="training samples/s, memory and inference latency")
     b.add_argument("--json", action="store_true")
@@ -128,7 +107,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    if getattr(args, "passthrough", False):
+        args.rest = rest  # the tool parses its own flags
+    elif rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
     return int(args.func(args))
 
 

@@ -73,7 +73,7 @@ class TrackingConfig(Section):
 class RenderConfig(Section):
     # Shadows and multisampling cost ~10x on a CPU rasteriser; demos and rollouts must agree.
     shadows: bool
-    multisample: bool
+    multisamples: NonNegInt  # MSAA samples of the offscreen buffer (0: off)
 
 
 class SimConfig(Section):
@@ -127,7 +127,6 @@ class NormalSpeed(Section):
 
 
 class SpeedMode(Section):
-    weight: PositiveFloat
     mean: PositiveFloat
     std: PositiveFloat
 
@@ -140,14 +139,13 @@ class BimodalSpeed(Section):
     high: PositiveFloat
     fast: SpeedMode
     slow: SpeedMode
+    weights: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
 
     @model_validator(mode="after")
     def _range(self) -> BimodalSpeed:
         _check_range(self.low, self.high)
-        if not math.isclose(self.fast.weight + self.slow.weight, 1.0, abs_tol=1e-6):
-            raise ValueError(
-                f"fast.weight + slow.weight must be 1, got {self.fast.weight + self.slow.weight}"
-            )
+        if not math.isclose(sum(self.weights), 1.0, abs_tol=1e-6):
+            raise ValueError(f"weights (fast, slow) must sum to 1, got {self.weights}")
         if self.fast.mean <= self.slow.mean:
             raise ValueError(
                 f"fast.mean={self.fast.mean} must exceed slow.mean={self.slow.mean}"

@@ -10,6 +10,7 @@ actions recorded are therefore exactly the ones the joint environment executed.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -40,7 +41,7 @@ def interpolate(waypoints: list[Waypoint], tau: float) -> tuple[EEPose, float]:
     if tau <= waypoints[0].t:
         w = waypoints[0]
         return EEPose(w.xyz, w.quat), w.gripper
-    for a, b in zip(waypoints[:-1], waypoints[1:], strict=True):
+    for a, b in itertools.pairwise(waypoints):
         if tau <= b.t:
             f = (tau - a.t) / (b.t - a.t) if b.t > a.t else 1.0
             xyz = (1.0 - f) * a.xyz + f * b.xyz
@@ -69,13 +70,14 @@ class ScriptedExpert:
         self.lead = float(lead)
         self.gripper_lead = float(gripper_lead)
         m = sim.physics.model.ptr
-        self.ik = {
-            arm: ArmIK(m, arm, sim.arm_qpos_idx[arm], sim.arm_dof_idx[arm]) for arm in ARMS
-        }
+        self.ik = {arm: ArmIK(m, arm, sim.arm_qpos_idx[arm], sim.arm_dof_idx[arm]) for arm in ARMS}
         self.plan: dict[str, list[Waypoint]] | None = None
         self.last_ik_error = {arm: 0.0 for arm in ARMS}
 
     def reset(self) -> None:
+        """Build the episode's plan from the sim's initial object state and arm poses."""
+        if self.sim.initial_env_state is None:
+            raise RuntimeError("reset the sim before the expert")
         qpos = self.sim.physics.data.qpos.copy()
         start = {arm: self.ik[arm].ee_pose(qpos) for arm in ARMS}
         self.plan = self.sim.task.plan(self.sim.initial_env_state.copy(), start)
@@ -89,8 +91,9 @@ class ScriptedExpert:
         tau_g = self.speed * (step + self.gripper_lead)
         out = {}
         for arm in ARMS:
-            pose, _ = interpolate(self.plan[arm], tau)
-            _, g = interpolate(self.plan[arm], tau_g)
+            pose, g = interpolate(self.plan[arm], tau)
+            if tau_g != tau:
+                _, g = interpolate(self.plan[arm], tau_g)
             out[arm] = (pose, g)
         return out
 
@@ -130,8 +133,8 @@ def get_sim(
     sim = _SIM_CACHE.get(key)
     if sim is None:
         sim = AlohaSim(task, cameras=list(cameras), image_hw=hw, render=settings)
-        if len(_SIM_CACHE) >= _SIM_CACHE_MAX:
-            _SIM_CACHE.pop(next(iter(_SIM_CACHE))).close()
+        if len(_SIM_CACHE) >= _SIM_CACHE_MAX:  # drop the oldest (freed once unreferenced)
+            _SIM_CACHE.pop(next(iter(_SIM_CACHE)))
         _SIM_CACHE[key] = sim
     return sim
 
@@ -184,9 +187,8 @@ def run_expert_episode(
         qvel[t] = sim.qvel14()
         env_state[t] = sim.env_state()
         sim.render_into(images, t)
-        a = expert.act(t)
-        action[t] = a
-        sim.set_action(a)
+        action[t] = expert.act(t)
+        sim.set_action(action[t].astype(np.float64))  # execute exactly what is recorded
         sim.step_physics()
         reward[t] = sim.reward()
     max_reward = int(reward.max()) if t_len else 0
@@ -293,3 +295,7 @@ def main_experts(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
     return 0 if all(r["successes"] == r["episodes"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main_experts())

@@ -41,9 +41,7 @@ class RenderSettings:
         known = {f.name for f in dataclasses.fields(RenderSettings)}
         unknown = set(d) - known
         if unknown:
-            raise ValueError(
-                f"unknown render setting(s) {sorted(unknown)}; valid: {sorted(known)}"
-            )
+            raise ValueError(f"unknown render setting(s) {sorted(unknown)}; valid: {sorted(known)}")
         return RenderSettings(**dict(d))
 
     def apply(self, physics) -> None:

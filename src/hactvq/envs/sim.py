@@ -35,10 +35,12 @@ ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wris
 FINGER_JOINTS = ("left_finger", "right_finger")
 ACTION_DIM = 14
 START_QPOS14 = np.array(
-    START_ARM_POSE[:6]
-    + [normalize_puppet_gripper_position(START_ARM_POSE[6])]
-    + START_ARM_POSE[8:14]
-    + [normalize_puppet_gripper_position(START_ARM_POSE[14])]
+    [
+        *START_ARM_POSE[:6],
+        normalize_puppet_gripper_position(START_ARM_POSE[6]),
+        *START_ARM_POSE[8:14],
+        normalize_puppet_gripper_position(START_ARM_POSE[14]),
+    ]
 )
 """The 14-dim qpos of the start pose."""
 
@@ -46,7 +48,9 @@ START_QPOS14 = np.array(
 def load_physics(task: Task) -> dm_mujoco.Physics:
     physics = dm_mujoco.Physics.from_xml_string(task.scene_xml_string(), assets=task.scene_assets())
     if abs(physics.model.opt.timestep - PHYSICS_DT) > 1e-12:
-        raise ValueError(f"scene of {task.name!r} has timestep {physics.model.opt.timestep} != 2 ms")
+        raise ValueError(
+            f"scene of {task.name!r} has timestep {physics.model.opt.timestep} != 2 ms"
+        )
     return physics
 
 
@@ -109,6 +113,8 @@ class AlohaSim:
             raise ValueError(f"scene of {self.task.name!r}: no actuator for {missing}")
         self.ctrl_idx = np.array([jnt_to_act[j] for j in robot_jnts])
         self._obj_slices = self.task.object_qpos_slices(self.physics)
+        self.initial_env_state: np.ndarray | None = None
+        """Object state the last :meth:`reset` started from."""
         self._geom_names = geom_name_list(self.physics)
 
         self.camera_names = list(cameras)

@@ -55,8 +55,10 @@ class SpeedDist:
         d: dict[str, Any] = {"kind": self.kind}
         for f in sorted(_FIELDS[self.kind]):
             v = getattr(self, f)
-            d[f] = dataclasses.asdict(v) if isinstance(v, Mode) else (
-                list(v) if isinstance(v, tuple) else v
+            d[f] = (
+                dataclasses.asdict(v)
+                if isinstance(v, Mode)
+                else (list(v) if isinstance(v, tuple) else v)
             )
         return d
 

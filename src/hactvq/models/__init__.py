@@ -1,0 +1,46 @@
+"""HACT-Vq models (torch only): GC-ACT, TO-Transformer, ACT baselines and the policies.
+
+Paper symbol -> code: a_{t:t+k} -> ``action`` / ``chunk_size``; phi_h, phi_z ->
+``SubgoalEncoder``, ``StyleEncoder``; h^q (n codes), z^q (m codes) -> ``subgoal_vq``
+(``n_subgoal_codes``), ``style_vq`` (``n_style_codes``); c1, c2 -> ``subgoal_weight``,
+``style_weight``; c3, c4 -> ``style_ce_weight``, ``time_weight``; TO samples -> ``n_samples``.
+"""
+
+from hactvq.models.act import ACT
+from hactvq.models.base import check_compatible
+from hactvq.models.gc_act import GCACT
+from hactvq.models.normalizer import Normalizer
+from hactvq.models.policy import (
+    KIND_PARAMS,
+    VARIANTS,
+    ACTPolicy,
+    ChunkPolicy,
+    HierarchicalPolicy,
+    TemporalEnsembler,
+    build_model,
+    build_model_from_spec,
+    build_policy,
+    expected_spec,
+)
+from hactvq.models.to_transformer import HighLevelRegressor, TOTransformer
+from hactvq.models.vq import VectorQuantizer
+
+__all__ = [
+    "ACT",
+    "GCACT",
+    "KIND_PARAMS",
+    "VARIANTS",
+    "ACTPolicy",
+    "ChunkPolicy",
+    "HierarchicalPolicy",
+    "HighLevelRegressor",
+    "Normalizer",
+    "TOTransformer",
+    "TemporalEnsembler",
+    "VectorQuantizer",
+    "build_model",
+    "build_model_from_spec",
+    "build_policy",
+    "check_compatible",
+    "expected_spec",
+]

@@ -22,8 +22,10 @@ from torch import Tensor, nn
 from hactvq.models.normalizer import Normalizer
 
 OBS_FIELDS = ("obs_type", "state_dim", "env_state_dim", "action_dim", "cameras", "image_hw")
-# Init-only settings: they change no shape and are already baked into the saved weights.
-_NOT_IN_SPEC = ("backbone_weights",)
+# Not part of what a checkpoint *is*: backbone_weights only initializes weights that the
+# checkpoint already holds; n_samples (TO draws at inference) changes no weight, so it can be
+# varied at evaluation without retraining.
+NOT_IN_SPEC = ("backbone_weights", "n_samples")
 
 STD_FLOOR = 1e-2  # ACT's clamp for per-dimension std (research/act-aloha-lerobot.md)
 
@@ -40,7 +42,7 @@ def _plain(value: Any) -> Any:
 def make_spec(kind: str, params: Mapping[str, Any]) -> dict[str, Any]:
     obs = {k: _plain(params[k]) for k in OBS_FIELDS if k in params}
     hyper = {
-        k: _plain(v) for k, v in params.items() if k not in OBS_FIELDS and k not in _NOT_IN_SPEC
+        k: _plain(v) for k, v in params.items() if k not in OBS_FIELDS and k not in NOT_IN_SPEC
     }
     return {"kind": kind, "obs": obs, "hyperparams": dict(sorted(hyper.items()))}
 

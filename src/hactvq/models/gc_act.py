@@ -51,21 +51,32 @@ _CONTINUOUS_ONLY = ("kl_weight",)
 
 def check_kind_params(
     kind: str, params: Mapping[str, Any], needed: Sequence[str], unused: Sequence[str]
-) -> None:
-    """Parameters of the other latent mode must be None; this mode's must be given."""
+) -> dict[str, Any]:
+    """Parameters of the other latent mode must be None; this mode's must be given.
+
+    Returns ``params`` without the unused ones (what goes into the spec).
+    """
     missing = [k for k in needed if params[k] is None]
     if missing:
         raise ValueError(f"model {kind!r} needs {missing}")
     extra = [k for k in unused if params[k] is not None]
     if extra:
         raise ValueError(f"model {kind!r} does not use {extra}; leave them None")
+    return {k: v for k, v in params.items() if k not in unused}
 
 
 class SubgoalEncoder(nn.Module):
     """phi_h(s_j): [CLS, goal observation tokens] -> h (B, subgoal_code_dim)."""
 
-    def __init__(self, d_model: int, n_heads: int, dim_feedforward: int, n_layers: int,
-                 dropout: float, code_dim: int) -> None:  # fmt: skip
+    def __init__(
+        self,
+        d_model: int,
+        n_heads: int,
+        dim_feedforward: int,
+        n_layers: int,
+        dropout: float,
+        code_dim: int,
+    ) -> None:
         super().__init__()
         self.encoder = CLSEncoder(d_model, n_heads, dim_feedforward, n_layers, dropout, code_dim)
 
@@ -76,9 +87,19 @@ class SubgoalEncoder(nn.Module):
 class StyleEncoder(nn.Module):
     """phi_z(s_i, a_{i:i+k}, h^q): [CLS, s_i tokens, h^q token, k action tokens] -> z."""
 
-    def __init__(self, *, d_model: int, n_heads: int, dim_feedforward: int, n_layers: int,
-                 dropout: float, action_dim: int, chunk_size: int, subgoal_code_dim: int,
-                 out_dim: int) -> None:  # fmt: skip
+    def __init__(
+        self,
+        *,
+        d_model: int,
+        n_heads: int,
+        dim_feedforward: int,
+        n_layers: int,
+        dropout: float,
+        action_dim: int,
+        chunk_size: int,
+        subgoal_code_dim: int,
+        out_dim: int,
+    ) -> None:
         super().__init__()
         self.action_proj = nn.Linear(action_dim, d_model)
         self.h_proj = nn.Linear(subgoal_code_dim, d_model)
@@ -88,16 +109,21 @@ class StyleEncoder(nn.Module):
         )  # (1, k, D)
         self.encoder = CLSEncoder(d_model, n_heads, dim_feedforward, n_layers, dropout, out_dim)
 
-    def forward(self, obs_tokens: Tensor, obs_pos: Tensor, h: Tensor, actions: Tensor,
-                action_is_pad: Tensor) -> Tensor:  # fmt: skip
+    def forward(
+        self, obs_tokens: Tensor, obs_pos: Tensor, h: Tensor, actions: Tensor, action_is_pad: Tensor
+    ) -> Tensor:
         b, n_obs, _ = obs_tokens.shape
         tokens = torch.cat(
             (obs_tokens, self.h_proj(h).unsqueeze(1), self.action_proj(actions)), dim=1
         )  # (B, L+1+k, D)
         pos = torch.cat(
-            (obs_pos.expand(b, -1, -1), self.h_pos.expand(b, -1, -1),
-             self.action_pos.expand(b, -1, -1)), dim=1,
-        )  # fmt: skip  # (B, L+1+k, D)
+            (
+                obs_pos.expand(b, -1, -1),
+                self.h_pos.expand(b, -1, -1),
+                self.action_pos.expand(b, -1, -1),
+            ),
+            dim=1,
+        )  # (B, L+1+k, D)
         keep = torch.zeros(b, n_obs + 1, dtype=torch.bool, device=tokens.device)
         pad_mask = torch.cat((keep, action_is_pad), dim=1)  # (B, L+1+k), True = ignore
         return self.encoder(tokens, pos, key_padding_mask=pad_mask)  # (B, out_dim)
@@ -141,15 +167,18 @@ class GCACT(HACTModule):
         super().__init__()
         params = {k: v for k, v in locals().items() if k not in ("self", "__class__", "kind")}
         if kind == "hact_vq":
-            check_kind_params(kind, params, _VQ_ONLY, _CONTINUOUS_ONLY)
+            spec_params = check_kind_params(kind, params, _VQ_ONLY, _CONTINUOUS_ONLY)
         elif kind == "hact":
-            check_kind_params(kind, params, _CONTINUOUS_ONLY, _VQ_ONLY)
+            spec_params = check_kind_params(kind, params, _CONTINUOUS_ONLY, _VQ_ONLY)
         else:
             raise ValueError(f"GCACT kind must be 'hact' or 'hact_vq', got {kind!r}")
+        for name in ("n_subgoal_codes", "n_style_codes"):
+            if params[name] is not None and params[name] <= 0:
+                raise ValueError(f"{name} (codebook size) must be >= 1, got {params[name]}")
         norm_dims = {"qpos": state_dim, "action": action_dim}
         if obs_type == "state":
             norm_dims["env_state"] = env_state_dim
-        self._init_base(kind, {k: v for k, v in params.items() if v is not None}, norm_dims)
+        self._init_base(kind, spec_params, norm_dims)
         self.use_vq = kind == "hact_vq"
         self.obs_type = obs_type
         self.chunk_size = chunk_size
@@ -161,28 +190,45 @@ class GCACT(HACTModule):
         self.style_weight = style_weight
 
         self.obs_encoder = ObservationEncoder(
-            obs_type=obs_type, state_dim=state_dim, env_state_dim=env_state_dim, cameras=cameras,
-            image_hw=image_hw, d_model=d_model, backbone_widths=backbone_widths,
-            backbone_norm=backbone_norm, backbone_weights=backbone_weights, use_qpos=True,
-        )  # fmt: skip
-        tf = {"d_model": d_model, "n_heads": n_heads, "dim_feedforward": dim_feedforward,
-              "dropout": dropout}  # fmt: skip
+            obs_type=obs_type,
+            state_dim=state_dim,
+            env_state_dim=env_state_dim,
+            cameras=cameras,
+            image_hw=image_hw,
+            d_model=d_model,
+            backbone_widths=backbone_widths,
+            backbone_norm=backbone_norm,
+            backbone_weights=backbone_weights,
+            use_qpos=True,
+        )
+        tf = {
+            "d_model": d_model,
+            "n_heads": n_heads,
+            "dim_feedforward": dim_feedforward,
+            "dropout": dropout,
+        }
         self.subgoal_encoder = SubgoalEncoder(
             d_model, n_heads, dim_feedforward, n_latent_encoder_layers, dropout, subgoal_code_dim
         )
         self.style_encoder = StyleEncoder(
-            **tf, n_layers=n_latent_encoder_layers, action_dim=action_dim, chunk_size=chunk_size,
+            **tf,
+            n_layers=n_latent_encoder_layers,
+            action_dim=action_dim,
+            chunk_size=chunk_size,
             subgoal_code_dim=subgoal_code_dim,
             out_dim=style_code_dim if self.use_vq else 2 * style_code_dim,
-        )  # fmt: skip
+        )
         self.subgoal_vq: VectorQuantizer | None = None
         self.style_vq: VectorQuantizer | None = None
         self.subgoal_norm: nn.Module | None = None
         if self.use_vq:
             assert n_subgoal_codes is not None and n_style_codes is not None
             assert commitment_weight is not None and dead_code_window is not None
-            vq = {"commitment_weight": commitment_weight, "dead_code_window": dead_code_window,
-                  "revive_dead_codes": bool(revive_dead_codes)}  # fmt: skip
+            vq = {
+                "commitment_weight": commitment_weight,
+                "dead_code_window": dead_code_window,
+                "revive_dead_codes": bool(revive_dead_codes),
+            }
             self.subgoal_vq = VectorQuantizer(
                 n_codes=n_subgoal_codes, code_dim=subgoal_code_dim, **vq
             )
@@ -193,9 +239,12 @@ class GCACT(HACTModule):
         self.z_in = nn.Linear(style_code_dim, d_model)
         self.latent_pos = nn.Parameter(torch.randn(1, 2, d_model) * 0.02)  # h^q, z^q tokens
         self.transformer = ActionChunkTransformer(
-            **tf, n_encoder_layers=n_encoder_layers, n_decoder_layers=n_decoder_layers,
-            chunk_size=chunk_size, action_dim=action_dim,
-        )  # fmt: skip
+            **tf,
+            n_encoder_layers=n_encoder_layers,
+            n_decoder_layers=n_decoder_layers,
+            chunk_size=chunk_size,
+            action_dim=action_dim,
+        )
 
     def _obs_keys(self) -> list[str]:
         return self.obs_encoder.required_keys()
@@ -246,12 +295,12 @@ class GCACT(HACTModule):
             z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()  # (B, Dz) reparameterized
             kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(1).mean()
             latent_loss = self.kl_weight * kl
-            metrics["kl"] = float(kl)
+            metrics["kl"] = kl.item()
         pred = self._decode(obs_tokens, pos, h, z)  # (B, k, A)
         valid = (~is_pad).unsqueeze(-1).to(pred.dtype)  # (B, k, 1)
         l1 = ((pred - actions).abs() * valid).sum() / (valid.sum() * self.action_dim).clamp_min(1)
         loss = l1 + latent_loss
-        metrics |= {"loss": float(loss), "l1": float(l1)}
+        metrics |= {"loss": loss.item(), "l1": l1.item()}
         return loss, metrics
 
     # ---------------------------------------------------------------- encode_codes stage
@@ -273,8 +322,9 @@ class GCACT(HACTModule):
         if self.use_vq:
             assert self.subgoal_vq is not None and self.style_vq is not None
             h_index = self.subgoal_vq.nearest(h)  # (B,)
-            z = self.style_encoder(obs_tokens, pos, self.subgoal_vq.lookup(h_index), actions,
-                                   is_pad)  # fmt: skip  # (B, Dz)
+            z = self.style_encoder(
+                obs_tokens, pos, self.subgoal_vq.lookup(h_index), actions, is_pad
+            )  # (B, Dz)
             z_index = self.style_vq.nearest(z)  # (B,)
             return {"h_index": h_index, "z_index": z_index, "h_embed": h, "z_embed": z}
         assert self.subgoal_norm is not None

@@ -113,9 +113,7 @@ class DecoderLayer(nn.Module):
         self.norm1 = nn.LayerNorm(d_model)
         self.self_attn = nn.MultiheadAttention(d_model, n_heads, dropout=dropout, batch_first=True)
         self.norm2 = nn.LayerNorm(d_model)
-        self.cross_attn = nn.MultiheadAttention(
-            d_model, n_heads, dropout=dropout, batch_first=True
-        )
+        self.cross_attn = nn.MultiheadAttention(d_model, n_heads, dropout=dropout, batch_first=True)
         self.norm3 = nn.LayerNorm(d_model)
         self.ff = FeedForward(d_model, dim_feedforward, dropout)
         self.dropout = nn.Dropout(dropout)
@@ -216,7 +214,9 @@ class CLSEncoder(nn.Module):
         self.encoder = TransformerEncoder(d_model, n_heads, dim_feedforward, n_layers, dropout)
         self.out = nn.Linear(d_model, out_dim)
 
-    def forward(self, tokens: Tensor, pos: Tensor, key_padding_mask: Tensor | None = None) -> Tensor:
+    def forward(
+        self, tokens: Tensor, pos: Tensor, key_padding_mask: Tensor | None = None
+    ) -> Tensor:
         b = tokens.shape[0]
         x = torch.cat((self.cls.expand(b, -1, -1), tokens), dim=1)  # (B, 1+L, D)
         p = torch.cat((self.cls_pos.expand(b, -1, -1), pos.expand(b, -1, -1)), dim=1)  # (B,1+L,D)

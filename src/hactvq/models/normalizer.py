@@ -72,7 +72,8 @@ class Normalizer(nn.Module):
     def stats(self) -> dict[str, dict[str, list[float]]]:
         """Plain-Python copy of the statistics (for the checkpoint's ``normalizer`` field)."""
         return {
-            k: {"mean": m.mean.tolist(), "std": m.std.tolist()} for k, m in self.stats_by_key.items()
+            k: {"mean": m.mean.tolist(), "std": m.std.tolist()}
+            for k, m in self.stats_by_key.items()
         }
 
     def _get(self, key: str) -> _Stat:

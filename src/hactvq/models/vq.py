@@ -150,7 +150,10 @@ class VectorQuantizer(nn.Module):
 
     def metrics(self, out: VQOutput, prefix: str) -> dict[str, float]:
         return {
-            f"{prefix}/vq_loss": float(out.loss),
-            f"{prefix}/perplexity": float(out.perplexity),
+            f"{prefix}/vq_loss": out.loss.item(),
+            f"{prefix}/perplexity": out.perplexity.item(),
             f"{prefix}/dead_frac": self.dead_fraction(),
+            # Codes chosen in this batch: with revival on, dead_frac stays near 0 by
+            # construction, so this is the direct view of collapse.
+            f"{prefix}/usage_frac": out.indices.unique().numel() / self.n_codes,
         }

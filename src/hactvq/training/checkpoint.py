@@ -37,7 +37,7 @@ FORMAT_VERSION = 1
 
 def save_checkpoint(path: str | os.PathLike, ckpt: dict[str, Any]) -> None:
     """torch.save to a temp file in the same directory, then rename: never a partial file."""
-    with atomic_path(path) as tmp:
+    with atomic_path(Path(path)) as tmp:
         torch.save(ckpt, tmp)
 
 
@@ -104,24 +104,14 @@ def load_policy_checkpoint(
     ckpt["normalizer"] first and load ckpt["model"] into it.
     """
     ckpt = load_checkpoint(path, map_location)
-    if expected_spec is None and policy is not None and hasattr(policy, "spec"):
-        expected_spec = policy.spec()
+    spec_fn = getattr(policy, "spec", None)
+    if expected_spec is None and callable(spec_fn):
+        expected_spec = spec_fn()
     if expected_spec is not None:
         check_spec(ckpt, expected_spec, path)
     if policy is not None:
         policy.load_state_dict(ckpt["model"])
     return ckpt
-
-
-def unwrap(model: nn.Module) -> nn.Module:
-    """The user's module inside DDP and/or torch.compile wrappers."""
-    while True:
-        if isinstance(model, nn.parallel.DistributedDataParallel):
-            model = model.module
-        elif hasattr(model, "_orig_mod"):
-            model = model._orig_mod
-        else:
-            return model
 
 
 def git_commit(cwd: str | os.PathLike | None = None) -> str | None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import random
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -47,7 +48,7 @@ def seed_everything(seed: int) -> None:
 
 def rng_state() -> dict:
     """The global RNG states, as plain types and tensors (loadable with weights_only=True)."""
-    np_state = np.random.get_state()
+    np_state = cast(tuple[Any, ...], np.random.get_state(legacy=True))
     state = {
         "python": random.getstate(),
         "numpy": [np_state[0], np_state[1].tolist(), *[float(x) for x in np_state[2:]]],

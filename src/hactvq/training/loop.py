@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -175,7 +175,8 @@ def train(
     clash = sorted(set(extra) & set(RESERVED_CKPT_KEYS))
     if clash:
         raise ValueError(f"extra_ckpt must not set the loop's own checkpoint keys {clash}")
-    if not callable(getattr(policy, "spec", None)):
+    spec_fn = getattr(policy, "spec", None)
+    if not callable(spec_fn):
         raise TypeError(f"{type(policy).__name__} has no spec() method; checkpoints need it")
 
     _set_threads(threads)
@@ -225,7 +226,7 @@ def _train(
         )
     local_batch = batch_size // info.world_size
     policy.to(device)
-    spec = to_plain(policy.spec())
+    spec = to_plain(policy.spec())  # type: ignore[operator]
     optimizer = build_optimizer(policy, lr=lr, weight_decay=weight_decay, backbone_lr=backbone_lr)
     settings = {
         "steps": steps, "batch_size": batch_size, "lr": lr, "backbone_lr": backbone_lr,
@@ -289,6 +290,8 @@ def _train(
 
     def checkpoint(step: int) -> None:
         rngs = all_gather_objects(rng_state(), info)  # collective: every rank calls it
+        if info.enabled:
+            _check_replicas(policy, info, step)
         if info.is_main:
             save_checkpoint(
                 ckpt_path,
@@ -347,8 +350,8 @@ def _train(
             optimizer.step()
             done = step + 1
             window.add(
-                {"loss": loss_value, "grad_norm": float(grad_norm.item())}
-                | {k: as_float(v) for k, v in metrics.items()}
+                {k: as_float(v) for k, v in metrics.items()}
+                | {"loss": loss_value, "grad_norm": float(grad_norm.item())}
             )
 
             if info.is_main and (done % log_every == 0 or done == steps):
@@ -361,7 +364,7 @@ def _train(
                     status=_status(last_metrics),
                 )
                 window = _Window()
-            if info.is_main and val_idx and (done % val_every == 0 or done == steps):
+            if val_data is not None and val_idx and (done % val_every == 0 or done == steps):
                 val = evaluate_loss(policy, val_data, batch_size=batch_size, device=device,
                                     batches=val_idx)  # fmt: skip
                 val = {f"val/{k}": v for k, v in val.items()}
@@ -390,6 +393,26 @@ def _train(
     if info.is_main:
         print(_summary(result), flush=True)
     return result
+
+
+def _check_replicas(policy: nn.Module, info: DistInfo, step: int) -> None:
+    """Warn when DDP replicas drifted apart: DDP syncs gradients, not in-place edits.
+
+    A module that rewrites its own parameters from local data (a VQ codebook initialised or
+    revived from the rank's batch) must broadcast them itself, or ranks train different models.
+    """
+    named = list(policy.named_parameters())
+    sums = [float(p.detach().double().sum()) for _, p in named]
+    gathered = cast(list[list[float]], all_gather_objects(sums, info))
+    if info.is_main:
+        differ = [n for i, (n, _) in enumerate(named) if any(g[i] != sums[i] for g in gathered)]
+        if differ:
+            print(
+                f"warning: step {step}: DDP replicas differ in {len(differ)} parameters "
+                f"({', '.join(differ[:3])}{', ...' if len(differ) > 3 else ''}); "
+                "only rank 0's are saved",
+                flush=True,
+            )
 
 
 def _status(m: dict[str, float]) -> str:

@@ -1,12 +1,15 @@
 <!--
-  Cube Drop (HACT-Vq paper, "our sim"): the left arm lifts a basket by its handle, the right arm drops a cube into it.
+  Cube Drop (HACT-Vq paper, "our sim"): the left arm lifts a basket by its handle, the right
+  arm drops a cube into it.
   Written for hactvq. It reuses gym-aloha's shipped ALOHA models: scene.xml (table, lights,
   cameras), vx300s_dependencies.xml (meshes) and vx300s_left.xml / vx300s_right.xml (arms). The
-  include paths are relative to gym-aloha's assets folder; hactvq.envs.tasks.<task>.load_physics
-  compiles this file with those assets supplied through MuJoCo's virtual file system, so nothing
-  from gym-aloha is copied into the repository. The actuator block is the joint-position set of
+  include paths are bare names: hactvq.envs.sim.load_physics compiles this file from a string with
+  gym-aloha's assets folder (read in place from the installed package) and this folder supplied
+  as MuJoCo's virtual file system (tasks/base.py scene_assets), so nothing from gym-aloha is
+  copied into the repository. The actuator block is the joint-position set of
   gym-aloha's bimanual_viperx_transfer_cube.xml, unchanged (16 actuators).
-  qpos: [0:8] left arm + fingers, [8:16] right arm + fingers, [16:23] basket free joint, [23:30] cube free joint.
+  qpos: [0:8] left arm + fingers, [8:16] right arm + fingers, [16:23] basket free joint,
+  [23:30] cube free joint.
 -->
 <mujoco model="bimanual_viperx_cube_drop">
     <include file="scene.xml"/>
@@ -18,10 +21,12 @@
         <!-- Open basket: body origin at the centre of its underside; outer 14 x 14 x 6 cm, 8 mm
              walls and floor, so the inside is 12.4 x 12.4 cm and 5.2 cm deep. The handle is a
              4 x 1.2 x 2.5 cm tab standing on the front (-y) wall, left of its middle, thicker than
-             the wall; it is grasped from above with the fingers closing along y. Mass 60 g. -->
+             the wall; it is grasped from above with the fingers closing along y. -->
         <body name="basket" pos="-0.15 0.5 0">
             <joint name="basket_joint" type="free" frictionloss="0.01"/>
-            <inertial pos="0 -0.005 0.027" mass="0.06" diaginertia="2.0e-4 2.0e-4 2.8e-4"/>
+            <!-- 60 g spread over the six geoms as a uniform solid (computed by MuJoCo from them) -->
+            <inertial pos="-0.00099 -0.00188 0.02155" mass="0.06"
+                      fullinertia="1.735e-4 1.685e-4 2.922e-4 -3.827e-6 3.041e-6 5.734e-6"/>
             <geom name="basket_floor" type="box" size="0.07 0.07 0.004" pos="0 0 0.004"
                   rgba="0.55 0.35 0.15 1" condim="4" solimp="2 1 0.01" solref="0.01 1" friction="1 0.005 0.0001"/>
             <geom name="basket_wall_front" type="box" size="0.07 0.004 0.03" pos="0 -0.066 0.03"

@@ -1,12 +1,15 @@
 <!--
-  Cube Stack (HACT-Vq paper, "our sim"): the right arm places the red cube at the table centre, the left arm stacks the green cube on it.
+  Cube Stack (HACT-Vq paper, "our sim"): the right arm places the red cube at the table centre,
+  the left arm stacks the green cube on it.
   Written for hactvq. It reuses gym-aloha's shipped ALOHA models: scene.xml (table, lights,
   cameras), vx300s_dependencies.xml (meshes) and vx300s_left.xml / vx300s_right.xml (arms). The
-  include paths are relative to gym-aloha's assets folder; hactvq.envs.tasks.<task>.load_physics
-  compiles this file with those assets supplied through MuJoCo's virtual file system, so nothing
-  from gym-aloha is copied into the repository. The actuator block is the joint-position set of
+  include paths are bare names: hactvq.envs.sim.load_physics compiles this file from a string with
+  gym-aloha's assets folder (read in place from the installed package) and this folder supplied
+  as MuJoCo's virtual file system (tasks/base.py scene_assets), so nothing from gym-aloha is
+  copied into the repository. The actuator block is the joint-position set of
   gym-aloha's bimanual_viperx_transfer_cube.xml, unchanged (16 actuators).
-  qpos: [0:8] left arm + fingers, [8:16] right arm + fingers, [16:23] red_box free joint, [23:30] green_box free joint.
+  qpos: [0:8] left arm + fingers, [8:16] right arm + fingers, [16:23] red_box free joint,
+  [23:30] green_box free joint.
 -->
 <mujoco model="bimanual_viperx_cube_stack">
     <include file="scene.xml"/>

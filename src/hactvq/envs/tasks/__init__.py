@@ -9,8 +9,10 @@ from __future__ import annotations
 import dataclasses
 import importlib
 from functools import cache
+from typing import TYPE_CHECKING
 
-from hactvq.envs.tasks.base import Task
+if TYPE_CHECKING:  # the base module imports MuJoCo; keep the registry import cheap
+    from hactvq.envs.tasks.base import Task
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +39,9 @@ def task_names() -> list[str]:
 
 @cache
 def get_task_class(name: str) -> type[Task]:
+    """The Task subclass registered under ``name`` (imported on first use)."""
+    from hactvq.envs.tasks.base import Task
+
     if name not in TASK_REGISTRY:
         raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASK_REGISTRY)}")
     entry = TASK_REGISTRY[name]
@@ -57,4 +62,4 @@ def make_task(name: str) -> Task:
     return get_task_class(name)()
 
 
-__all__ = ["TASK_REGISTRY", "Task", "TaskEntry", "get_task_class", "make_task", "task_names"]
+__all__ = ["TASK_REGISTRY", "TaskEntry", "get_task_class", "make_task", "task_names"]

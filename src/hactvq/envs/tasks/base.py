@@ -47,10 +47,9 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import ClassVar
 
+import gym_aloha
 import mujoco
 import numpy as np
-
-import gym_aloha
 
 GYM_ALOHA_ASSETS_DIR = Path(gym_aloha.__file__).resolve().parent / "assets"
 """gym-aloha's MJCF + meshes folder (read in place, never copied)."""
@@ -130,7 +129,9 @@ class Contacts:
 
 def geom_name_list(physics) -> list[str]:
     model = physics.model
-    return [mujoco.mj_id2name(model.ptr, mujoco.mjtObj.mjOBJ_GEOM, i) or "" for i in range(model.ngeom)]
+    return [
+        mujoco.mj_id2name(model.ptr, mujoco.mjtObj.mjOBJ_GEOM, i) or "" for i in range(model.ngeom)
+    ]
 
 
 def scene_assets(scene_dir: Path) -> dict[str, bytes]:
@@ -229,6 +230,11 @@ def uniform_position(rng: np.random.Generator, x, y, z) -> np.ndarray:
     lo = np.array([x[0], y[0], z[0]], dtype=np.float64)
     hi = np.array([x[1], y[1], z[1]], dtype=np.float64)
     return rng.uniform(lo, hi)
+
+
+def vec(x: float, y: float, z: float) -> np.ndarray:
+    """A 3-vector (for waypoint offsets such as ``cube + vec(0, 0, 0.08)``)."""
+    return np.array([x, y, z], dtype=np.float64)
 
 
 def upright_pose(xyz) -> np.ndarray:

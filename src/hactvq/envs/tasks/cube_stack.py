@@ -9,8 +9,8 @@ Reward (the highest stage whose condition holds now):
 
 1. a right finger touches the red cube (red grasped);
 2. the red cube rests on the table within ``CENTRE_TOL`` of ``CENTRE`` (red placed);
-3. red placed, and a left finger holds the green cube off the table (green lifted) or the
-   green cube already sits on the red one;
+3. red placed, and a left finger holds the green cube off the table and ``LIFT_MIN`` up (green
+   lifted), or the green cube already sits on the red one;
 4. red placed, the green cube sits on the red one (they touch, the green one is off the table,
    centred within ``STACK_XY_TOL`` and one cube height above), no arm geom touches either cube,
    and both cubes are still (success).
@@ -45,6 +45,8 @@ CENTRE = np.array([0.0, 0.5])
 CENTRE_TOL = 0.04
 STACK_XY_TOL = 0.02
 STACK_DZ = (1.5 * CUBE_HALF, 2.5 * CUBE_HALF)
+LIFT_MIN = 0.01
+"""A cube counts as lifted once it is off the table and at least this high (m)."""
 STILL_LIN = 0.05
 """Max cube speed (m/s) for a stable stack."""
 STILL_ANG = 0.5
@@ -81,7 +83,7 @@ def fingers(arm: str) -> tuple[str, str]:
 
 
 def held_by(contacts: Contacts, arm: str, geoms) -> bool:
-    """A finger of ``arm`` touches one of ``geoms`` (ACT's grasp test, with both fingers)."""
+    """A finger (either) of ``arm`` touches one of ``geoms``: ACT's contact test for a grasp."""
     return contacts.touch(geoms, fingers(arm))
 
 
@@ -131,7 +133,6 @@ class CubeStackTask(Task):
             and float(np.linalg.norm(green_pos[:2] - red_pos[:2])) < STACK_XY_TOL
             and STACK_DZ[0] < dz < STACK_DZ[1]
         )
-        vel = np.zeros(6)
         still = True
         for sl in self._dof_slices(physics):
             vel = physics.data.qvel[sl]
@@ -139,9 +140,10 @@ class CubeStackTask(Task):
             still = still and np.linalg.norm(vel[3:]) < STILL_ANG
         return {
             "red_grasped": held_by(contacts, "right", RED_GEOM),
-            "red_placed": red_on_table
-            and float(np.linalg.norm(red_pos[:2] - CENTRE)) < CENTRE_TOL,
-            "green_lifted": held_by(contacts, "left", GREEN_GEOM) and not green_on_table,
+            "red_placed": red_on_table and float(np.linalg.norm(red_pos[:2] - CENTRE)) < CENTRE_TOL,
+            "green_lifted": held_by(contacts, "left", GREEN_GEOM)
+            and not green_on_table
+            and float(green_pos[2]) > CUBE_HALF + LIFT_MIN,
             "stacked": bool(stacked),
             "released": not contacts.touch((RED_GEOM, GREEN_GEOM), ROBOT_GEOMS),
             "still": bool(still),
@@ -171,13 +173,13 @@ class CubeStackTask(Task):
     # ----- expert -----------------------------------------------------------------------------
     def plan(self, env_state: np.ndarray, start: dict[str, EEPose]) -> dict[str, list[Waypoint]]:
         # End-effector point (between the fingertips) on the cube centre, gripper 60 deg down and
-        # turned toward the cube. The right arm places red at CENTRE and leaves by t=320; the
+        # turned toward the cube. The right arm places red at CENTRE and is clear by t=310; the
         # left arm lifts green meanwhile, waits aside, then stacks it (t=310..380) and leaves.
         red = np.asarray(env_state[0:3], dtype=np.float64)
         green = np.asarray(env_state[7:10], dtype=np.float64)
         centre = np.array([CENTRE[0], CENTRE[1], CUBE_HALF])
-        on_red = centre + [0.0, 0.0, 2.0 * CUBE_HALF]
         up = np.array([0.0, 0.0, 1.0])
+        on_red = centre + 2.0 * CUBE_HALF * up
         pitch = PICK_PITCH_DEG
         qr_pick = gripper_quat("right", pitch, red)
         qr_place = gripper_quat("right", pitch, centre)
@@ -194,7 +196,7 @@ class CubeStackTask(Task):
             w(240, centre + 0.07 * up, qr_place, 0.0),
             w(270, centre + (GRASP_DZ + PLACE_DZ) * up, qr_place, 0.0),
             w(290, centre + (GRASP_DZ + PLACE_DZ) * up, qr_place, 1.0),
-            w(310, centre + [0.06, 0.0, 0.09], qr_place, 1.0),
+            w(310, centre + np.array([0.06, 0.0, 0.09]), qr_place, 1.0),
             w(350, RIGHT_REST, qr_place, 1.0),
             w(450, RIGHT_REST, qr_place, 1.0),
         ]

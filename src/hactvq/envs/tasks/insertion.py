@@ -20,6 +20,7 @@ from hactvq.envs.tasks.base import (
     Waypoint,
     uniform_position,
     upright_pose,
+    vec,
 )
 
 PEG_GEOM = "red_peg"
@@ -29,9 +30,13 @@ PEG_X, PEG_Y = (0.1, 0.2), (0.4, 0.6)
 SOCKET_X, SOCKET_Y = (-0.2, -0.1), (0.4, 0.6)
 OBJ_Z = (0.05, 0.05)
 LIFT_RIGHT = 0.012
-"""Right gripper above the left at the meeting point: the peg hangs lower in its grasp (ACT: 0.00715)."""
+"""Right gripper height above the left at the meeting point (ACT: 0.00715); the peg hangs
+lower in its grasp than the socket.
+"""
 INSERT_X = 0.045
-"""Final distance of each gripper from the meeting point (ACT: 0.05, which stops the peg ~2 mm short of the pin here)."""
+"""Final distance of each gripper from the meeting point (ACT: 0.05, which stops the peg about
+2 mm short of the pin with the exact IK tracking here).
+"""
 
 
 class InsertionTask(Task):
@@ -74,20 +79,20 @@ class InsertionTask(Task):
         sl, sr = start["left"], start["right"]
         left = [
             w(0, sl.xyz, sl.quat, 0.0),
-            w(120, socket + [0.0, 0.0, 0.08], left_q, 1.0),
-            w(170, socket + [0.0, 0.0, -0.03], left_q, 1.0),
-            w(220, socket + [0.0, 0.0, -0.03], left_q, 0.0),
-            w(285, meet + [-0.1, 0.0, 0.0], left_q, 0.0),
-            w(340, meet + [-INSERT_X, 0.0, 0.0], left_q, 0.0),
-            w(400, meet + [-INSERT_X, 0.0, 0.0], left_q, 0.0),
+            w(120, socket + vec(0.0, 0.0, 0.08), left_q, 1.0),
+            w(170, socket + vec(0.0, 0.0, -0.03), left_q, 1.0),
+            w(220, socket + vec(0.0, 0.0, -0.03), left_q, 0.0),
+            w(285, meet + vec(-0.1, 0.0, 0.0), left_q, 0.0),
+            w(340, meet + vec(-INSERT_X, 0.0, 0.0), left_q, 0.0),
+            w(400, meet + vec(-INSERT_X, 0.0, 0.0), left_q, 0.0),
         ]
         right = [
             w(0, sr.xyz, sr.quat, 0.0),
-            w(120, peg + [0.0, 0.0, 0.08], right_q, 1.0),
-            w(170, peg + [0.0, 0.0, -0.03], right_q, 1.0),
-            w(220, peg + [0.0, 0.0, -0.03], right_q, 0.0),
-            w(285, meet + [0.1, 0.0, LIFT_RIGHT], right_q, 0.0),
-            w(340, meet + [INSERT_X, 0.0, LIFT_RIGHT], right_q, 0.0),
-            w(400, meet + [INSERT_X, 0.0, LIFT_RIGHT], right_q, 0.0),
+            w(120, peg + vec(0.0, 0.0, 0.08), right_q, 1.0),
+            w(170, peg + vec(0.0, 0.0, -0.03), right_q, 1.0),
+            w(220, peg + vec(0.0, 0.0, -0.03), right_q, 0.0),
+            w(285, meet + vec(0.1, 0.0, LIFT_RIGHT), right_q, 0.0),
+            w(340, meet + vec(INSERT_X, 0.0, LIFT_RIGHT), right_q, 0.0),
+            w(400, meet + vec(INSERT_X, 0.0, LIFT_RIGHT), right_q, 0.0),
         ]
         return {"left": left, "right": right}

@@ -20,6 +20,7 @@ from hactvq.envs.tasks.base import (
     Waypoint,
     uniform_position,
     upright_pose,
+    vec,
 )
 
 CUBE_GEOM = "red_box"
@@ -63,21 +64,21 @@ class TransferCubeTask(Task):
         sl, sr = start["left"], start["right"]
         left = [
             w(0, sl.xyz, sl.quat, 0.0),
-            w(100, meet + [-0.1, 0.0, -0.02], left_meet_q, 1.0),
-            w(260, meet + [0.02, 0.0, -0.02], left_meet_q, 1.0),
-            w(310, meet + [0.02, 0.0, -0.02], left_meet_q, 0.0),
-            w(360, meet + [-0.1, 0.0, -0.02], ident, 0.0),
-            w(400, meet + [-0.1, 0.0, -0.02], ident, 0.0),
+            w(100, meet + vec(-0.1, 0.0, -0.02), left_meet_q, 1.0),
+            w(260, meet + vec(0.02, 0.0, -0.02), left_meet_q, 1.0),
+            w(310, meet + vec(0.02, 0.0, -0.02), left_meet_q, 0.0),
+            w(360, meet + vec(-0.1, 0.0, -0.02), ident, 0.0),
+            w(400, meet + vec(-0.1, 0.0, -0.02), ident, 0.0),
         ]
         right = [
             w(0, sr.xyz, sr.quat, 0.0),
-            w(90, cube + [0.0, 0.0, 0.08], pick_q, 1.0),
-            w(130, cube + [0.0, 0.0, -0.015], pick_q, 1.0),
-            w(170, cube + [0.0, 0.0, -0.015], pick_q, 0.0),
-            w(200, meet + [0.05, 0.0, 0.0], pick_q, 0.0),
+            w(90, cube + vec(0.0, 0.0, 0.08), pick_q, 1.0),
+            w(130, cube + vec(0.0, 0.0, -0.015), pick_q, 1.0),
+            w(170, cube + vec(0.0, 0.0, -0.015), pick_q, 0.0),
+            w(200, meet + vec(0.05, 0.0, 0.0), pick_q, 0.0),
             w(220, meet, pick_q, 0.0),
             w(310, meet, pick_q, 1.0),
-            w(360, meet + [0.1, 0.0, 0.0], pick_q, 1.0),
-            w(400, meet + [0.1, 0.0, 0.0], pick_q, 1.0),
+            w(360, meet + vec(0.1, 0.0, 0.0), pick_q, 1.0),
+            w(400, meet + vec(0.1, 0.0, 0.0), pick_q, 1.0),
         ]
         return {"left": left, "right": right}

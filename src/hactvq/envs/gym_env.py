@@ -1,0 +1,104 @@
+"""Gymnasium wrapper of :class:`~hactvq.envs.sim.AlohaSim` (ids ``hactvq/<Task>-v0``)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from hactvq.envs.render import RenderSettings
+from hactvq.envs.sim import AlohaSim
+
+
+class AlohaGymEnv(gym.Env):
+    """Joint-position control of the bimanual ViperX on one registered task.
+
+    ``reset(seed=s)`` places the objects exactly like ``run_expert_episode(task, seed=s, ...)``.
+    Episodes truncate after ``max_episode_steps`` (default: the task's base length, 400 for
+    ACT's tasks) and terminate on success only if ``terminate_on_success``. ``info`` holds
+    ``is_success`` (reward == 4 at this step), ``seed`` and ``max_reward`` so far.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        task: str,
+        cameras: Sequence[str] = (),
+        image_hw: tuple[int, int] | None = None,
+        render_settings: RenderSettings | dict | None = None,
+        max_episode_steps: int | None = None,
+        terminate_on_success: bool = False,
+        render_mode: str | None = None,
+    ):
+        self.sim = AlohaSim(task, cameras=cameras, image_hw=image_hw, render=render_settings)
+        self.task = self.sim.task
+        self.max_episode_steps = int(max_episode_steps or self.task.base_episode_len)
+        self.terminate_on_success = bool(terminate_on_success)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"unsupported render_mode {render_mode!r}; valid: rgb_array")
+        self.render_mode = render_mode
+        inf = np.inf
+        obs = {
+            "qpos": spaces.Box(-inf, inf, (14,), np.float64),
+            "qvel": spaces.Box(-inf, inf, (14,), np.float64),
+            "env_state": spaces.Box(-inf, inf, (self.task.env_state_dim,), np.float64),
+        }
+        if self.sim.camera_names:
+            h, w = self.sim.image_hw
+            obs["images"] = spaces.Dict(
+                {c: spaces.Box(0, 255, (h, w, 3), np.uint8) for c in self.sim.camera_names}
+            )
+        self.observation_space = spaces.Dict(obs)
+        m = self.sim.physics.model
+        rng = m.actuator_ctrlrange[self.sim.ctrl_idx]
+        low = np.concatenate([rng[0:6, 0], [0.0], rng[8:14, 0], [0.0]])
+        high = np.concatenate([rng[0:6, 1], [1.0], rng[8:14, 1], [1.0]])
+        self.action_space = spaces.Box(low, high, dtype=np.float64)
+        self._steps = 0
+        self._max_reward = 0
+        self._seed: int | None = None
+        self._render_cam = None
+
+    def _obs(self) -> dict[str, Any]:
+        o = self.sim.observe(images=bool(self.sim.camera_names))
+        if not self.sim.camera_names:
+            o.pop("images")
+        return o
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
+        self.sim.reset(seed=self._seed)
+        self._steps = 0
+        self._max_reward = 0
+        return self._obs(), {"seed": self._seed, "is_success": False}
+
+    def step(self, action):
+        self.sim.set_action(np.asarray(action, dtype=np.float64))
+        self.sim.step_physics()
+        self._steps += 1
+        reward = self.sim.reward()
+        self._max_reward = max(self._max_reward, reward)
+        success = self.task.is_success(reward)
+        terminated = bool(success and self.terminate_on_success)
+        truncated = self._steps >= self.max_episode_steps
+        info = {"is_success": success, "seed": self._seed, "max_reward": self._max_reward}
+        return self._obs(), float(reward), terminated, truncated, info
+
+    def render(self):
+        if self.sim.camera_names:
+            return self.sim.render_images()[self.sim.camera_names[0]]
+        if self._render_cam is None:
+            from dm_control.mujoco import Camera
+
+            h, w = self.sim.image_hw
+            self._render_cam = Camera(self.sim.physics, height=h, width=w, camera_id="top")
+        return self._render_cam.render().copy()
+
+    def close(self):
+        self._render_cam = None
+        self.sim.close()

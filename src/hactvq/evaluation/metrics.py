@@ -1,0 +1,158 @@
+"""Evaluation metrics: success rate with a Wilson interval, time cost, stages, latency, codes.
+
+``summarize`` turns rollouts into the eval JSON of ``evaluate@{task}-{dist}-{variant}``
+(``reports/eval/{task}-{dist}-{variant}.json``); ``validate_eval_metrics`` checks one on read.
+Times are in control steps (``fps`` per second); the report converts them to seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from hactvq.evaluation.rollout import EpisodeResult
+
+Z95 = 1.959963984540054  # two-sided 95% standard-normal quantile
+MAX_REWARD = 4
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95% by default).
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0/n or n/n,
+    which matters at the 10-50 rollouts per cell this project can afford.
+    """
+    if n <= 0:
+        raise ValueError(f"wilson_interval needs n > 0 trials, got {n}")
+    if not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval: successes must be in [0, {n}], got {successes}")
+    p = successes / n
+    denom = 1.0 + z * z / n
+    center = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    low = 0.0 if successes == 0 else max(0.0, center - half)
+    high = 1.0 if successes == n else min(1.0, center + half)
+    return low, high
+
+
+def fastest_fraction_mean(lengths: np.ndarray, fraction: float = 0.1) -> float:
+    """Mean of the shortest ``ceil(fraction * E)`` (at least one) episode lengths."""
+    lengths = np.sort(np.asarray(lengths, dtype=np.float64).reshape(-1))
+    if not len(lengths):
+        raise ValueError("no demo lengths given")
+    k = max(1, math.ceil(fraction * len(lengths) - 1e-9))
+    return float(lengths[:k].mean())
+
+
+def code_perplexity(counts: Mapping[str, int]) -> float:
+    """exp(entropy) of a code histogram: the effective number of codes used."""
+    c = np.asarray([v for v in counts.values() if v > 0], dtype=np.float64)
+    if not len(c):
+        return 0.0
+    p = c / c.sum()
+    return float(np.exp(-(p * np.log(p)).sum()))
+
+
+def summarize(
+    results: Sequence[EpisodeResult],
+    task: str,
+    dist: str,
+    variant: str,
+    demo_lengths: np.ndarray,
+    fps: float = 50.0,
+    max_reward: int = MAX_REWARD,
+) -> dict[str, Any]:
+    """The eval JSON of one (task, dist, variant) cell. See :class:`EvalMetrics` for the keys."""
+    if not results:
+        raise ValueError("summarize: no episode results")
+    n = len(results)
+    k = sum(bool(r.success) for r in results)
+    low, high = wilson_interval(k, n)
+    costs = np.asarray([r.time_cost for r in results if r.success], dtype=np.float64)
+    demo_lengths = np.asarray(demo_lengths)
+    usage: dict[str, dict[str, int]] | None = None
+    for r in results:
+        for key, seq in (r.codes or {}).items():
+            usage = usage if usage is not None else {}
+            hist = Counter(usage.get(key, {}))
+            hist.update(str(c) for c in seq)
+            usage[key] = dict(sorted(hist.items(), key=lambda kv: int(kv[0])))
+    return {
+        "task": task,
+        "dist": dist,
+        "model": variant,
+        "episodes": n,
+        "successes": k,
+        "success_rate": k / n,
+        "success_ci95": [low, high],
+        "time_cost_mean": float(costs.mean()) if k else None,
+        "time_cost_median": float(np.median(costs)) if k else None,
+        "time_cost_std": float(costs.std()) if k else None,
+        "stage_reached": {
+            str(s): sum(r.max_reward >= s for r in results) / n for s in range(1, max_reward + 1)
+        },
+        "latency_ms_mean": float(np.mean([r.latency_ms_mean for r in results])),
+        "latency_ms_max": float(np.max([r.latency_ms_max for r in results])),
+        "demo_episodes": len(demo_lengths),
+        "demo_duration_mean": float(demo_lengths.mean()),
+        "demo_duration_fastest10": fastest_fraction_mean(demo_lengths, 0.1),
+        "code_usage": usage,
+        "fps": float(fps),
+        "time_unit": "steps",
+        "seeds": [int(r.seed) for r in results],
+        "per_episode": [r.to_dict() for r in results],
+    }
+
+
+class EvalMetrics(BaseModel):
+    """The keys every eval JSON has (the evaluate stage may add more: stage, wall_s, ...)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    task: str
+    dist: str
+    model: str  # the evaluated variant: act, act_vq, hact, hact_vq_argmax, hact_vq
+    episodes: int = Field(ge=1)
+    success_rate: float = Field(ge=0, le=1)
+    success_ci95: tuple[float, float]
+    time_cost_mean: float | None
+    time_cost_median: float | None
+    stage_reached: dict[str, float]
+    latency_ms_mean: float = Field(ge=0)
+    demo_duration_mean: float = Field(gt=0)
+    demo_duration_fastest10: float = Field(gt=0)
+    code_usage: dict[str, dict[str, int]] | None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> EvalMetrics:
+        low, high = self.success_ci95
+        if not (0 <= low <= high <= 1 and low - 1e-9 <= self.success_rate <= high + 1e-9):
+            raise ValueError(
+                f"success_ci95 {[low, high]} must bracket success_rate {self.success_rate}"
+            )
+        if (self.time_cost_mean is None) != (self.success_rate == 0):
+            raise ValueError(
+                f"time_cost_mean must be None exactly when nothing succeeded "
+                f"(success_rate {self.success_rate}, time_cost_mean {self.time_cost_mean})"
+            )
+        bad = [s for s, f in self.stage_reached.items() if not (s.isdigit() and 0 <= f <= 1)]
+        if bad or not self.stage_reached:
+            raise ValueError(f"stage_reached must map stages '1'.. to fractions, got {bad}")
+        return self
+
+
+def validate_eval_metrics(d: Mapping[str, Any], where: str = "eval metrics") -> EvalMetrics:
+    """Check an eval JSON; raise ``ValueError`` naming the first missing or bad key."""
+    if not isinstance(d, Mapping):
+        raise ValueError(f"{where}: expected a JSON object, got {type(d).__name__}")
+    try:
+        return EvalMetrics.model_validate(dict(d))
+    except ValidationError as e:
+        err = e.errors()[0]
+        key = ".".join(str(x) for x in err["loc"]) or "(consistency)"
+        raise ValueError(f"{where}: key {key!r}: {err['msg']}") from None

@@ -1,0 +1,448 @@
+"""Seeded closed-loop rollouts of a policy in the demos' simulator (`AlohaSim`).
+
+::
+
+    seed ─> sim.reset(seed) ─> obs ─> select_action ─> sim.step ─> reward ... until success
+                                      (timed: latency)              + post_success_steps
+                                                                    or max_steps
+
+Each episode is a function of its seed alone: the scene comes from ``sim.reset(seed=seed)``,
+the global torch / numpy / random generators are seeded with the seed before ``policy.reset()``,
+and torch runs on one thread (CPU float reductions depend on the thread count). Results are
+therefore the same for any number of worker processes, and are returned sorted by seed.
+
+Observations follow docs/contracts.md: ``qpos (1, 14)``, ``env_state (1, S)`` and, in image
+mode, ``images (1, n_cam, 3, H, W)`` float32 in [0, 1], in the order of ``cameras``.
+
+Hierarchical policies expose ``last_codes`` (models/policy.py ``HierarchicalPolicy``): the
+codes of their last query, e.g. ``{"h_index": (B,) int64, "z_index": (B,) int64,
+"expected_time": (B,) float}``. It is read after every ``select_action``; its integer entries
+``h_index``/``z_index`` are recorded once per control step as ``codes["h"]``/``codes["z"]``
+(so a code's count is the number of steps it was in force). Float entries (``hact``'s
+embeddings, the predicted time) are not recorded.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import random
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+import torch
+
+DEFAULT_POST_SUCCESS_STEPS = 10  # 0.2 s at 50 Hz: the video shows the success settle
+CODE_KEYS = {"h_index": "h", "z_index": "z", "h": "h", "z": "z"}
+"""``policy.last_codes`` keys recorded as discrete codes, and their names in the results."""
+
+
+class Policy(Protocol):
+    def select_action(self, obs: dict[str, torch.Tensor]) -> torch.Tensor | np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+
+@dataclass
+class EpisodeResult:
+    """One rollout. Step counts are control steps (50 Hz) executed since the reset."""
+
+    seed: int
+    success: bool
+    time_cost: int | None  # steps until the reward first reached the task's max (None: failed)
+    max_reward: int  # highest reward stage reached
+    steps: int  # steps executed (success + post_success_steps, or max_steps)
+    stage_steps: dict[str, int | None]  # {"1": steps until reward >= 1, ...}; None: never
+    latency_ms_mean: float  # select_action only (obs -> action on the CPU)
+    latency_ms_max: float
+    wall_s: float  # the whole episode, rendering included
+    codes: dict[str, list[int]] | None = None  # per step, from policy.last_codes
+    video: str | None = None  # mp4 path, when written by evaluate_policy(video_dir=...)
+    frames: np.ndarray | None = field(default=None, repr=False)  # (T+1, H, W, 3) uint8
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe record without frames and per-step codes (summarize() aggregates those)."""
+        return {
+            "seed": self.seed,
+            "success": self.success,
+            "time_cost": self.time_cost,
+            "max_reward": self.max_reward,
+            "steps": self.steps,
+            "stage_steps": dict(self.stage_steps),
+            "latency_ms_mean": round(self.latency_ms_mean, 4),
+            "latency_ms_max": round(self.latency_ms_max, 4),
+            "wall_s": round(self.wall_s, 3),
+            "video": self.video,
+        }
+
+
+@dataclass(frozen=True)
+class RolloutSpec:
+    """Everything a worker needs besides the policy (picklable)."""
+
+    task: str
+    max_steps: int
+    obs_type: Literal["state", "image"]
+    cameras: tuple[str, ...]
+    image_hw: tuple[int, int] | None
+    render: dict[str, Any]
+    video_camera: str | None
+    post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS
+    video_dir: str | None = None
+    fps: float = 50.0
+
+
+def evaluate_policy(
+    policy_factory: Callable[[], Policy],
+    task: str,
+    seeds: Sequence[int],
+    max_steps: int,
+    obs_type: Literal["state", "image"],
+    cameras: Sequence[str],
+    image_hw: tuple[int, int] | None,
+    render: Mapping[str, Any] | None,
+    n_workers: int = 1,
+    n_videos: int = 0,
+    video_camera: str | None = None,
+    *,
+    post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS,
+    video_dir: str | Path | None = None,
+    fps: float = 50.0,
+) -> list[EpisodeResult]:
+    """Roll ``policy_factory()`` out once per seed; results sorted by seed.
+
+    Args:
+        policy_factory: builds the policy; called once per worker process, so it must be
+            picklable when ``n_workers > 1`` (a module-level function or a
+            ``functools.partial`` of one).
+        seeds: episode seeds (distinct); the scene of seed s is ``AlohaSim.reset(seed=s)``.
+        max_steps: control steps before an episode counts as failed.
+        obs_type, cameras, image_hw, render: the demos' settings (their store's attrs).
+            ``cameras`` are rendered into the observation in image mode only.
+        n_videos: record frames of the first ``n_videos`` seeds (in sorted order).
+        video_camera: camera of the videos, rendered at ``image_hw`` in either mode
+            (default: the first of ``cameras``).
+        post_success_steps: steps still run after the first success.
+        video_dir: if given, each recorded episode is written to ``<video_dir>/seed<s>.mp4``
+            (``EpisodeResult.video``) instead of being returned in ``EpisodeResult.frames``.
+    """
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("evaluate_policy: no seeds given")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"evaluate_policy: duplicate seeds in {seeds}")
+    if max_steps <= 0:
+        raise ValueError(f"evaluate_policy: max_steps must be > 0, got {max_steps}")
+    if obs_type not in ("state", "image"):
+        raise ValueError(f"evaluate_policy: obs_type must be 'state' or 'image', got {obs_type!r}")
+    if obs_type == "image" and not cameras:
+        raise ValueError("evaluate_policy: obs_type='image' needs at least one camera")
+    if n_workers < 1 or n_videos < 0 or post_success_steps < 0:
+        raise ValueError(
+            f"evaluate_policy: need n_workers >= 1, n_videos >= 0, post_success_steps >= 0; got "
+            f"{n_workers}, {n_videos}, {post_success_steps}"
+        )
+    if n_videos and video_camera is None:
+        if not cameras:
+            raise ValueError("evaluate_policy: n_videos > 0 needs video_camera (or cameras)")
+        video_camera = cameras[0]
+    spec = RolloutSpec(
+        task=task,
+        max_steps=int(max_steps),
+        obs_type=obs_type,
+        cameras=tuple(cameras),
+        image_hw=tuple(int(v) for v in image_hw) if image_hw is not None else None,
+        render=dict(render or {}),
+        video_camera=video_camera if n_videos else None,
+        post_success_steps=int(post_success_steps),
+        video_dir=str(video_dir) if video_dir is not None else None,
+        fps=float(fps),
+    )
+    record = set(sorted(seeds)[:n_videos])
+    jobs = [(s, s in record) for s in seeds]
+    n_workers = min(n_workers, len(jobs))
+    if n_workers == 1:
+        with _one_torch_thread():
+            runner = EpisodeRunner(spec, policy_factory)
+            try:
+                results = [runner.run(s, rec) for s, rec in jobs]
+            finally:
+                runner.close()
+    else:
+        results = _run_pool(spec, policy_factory, jobs, n_workers)
+    return sorted(results, key=lambda r: r.seed)
+
+
+# ---------------------------------------------------------------------------- one episode
+
+
+class EpisodeRunner:
+    """One simulator and one policy, reused across episodes (one per process)."""
+
+    def __init__(self, spec: RolloutSpec, policy_factory: Callable[[], Policy]):
+        from hactvq.envs.sim import AlohaSim
+
+        self.spec = spec
+        obs_cams = list(spec.cameras) if spec.obs_type == "image" else []
+        self.sim = AlohaSim(spec.task, cameras=obs_cams, image_hw=spec.image_hw,
+                            render=spec.render)  # fmt: skip
+        self.max_reward = int(self.sim.task.max_reward)
+        self.policy = policy_factory()
+        self._video_cam: Any = None  # made on first use (a GL context costs ~0.3 s)
+
+    def run(self, seed: int, record: bool = False) -> EpisodeResult:
+        spec, sim, policy = self.spec, self.sim, self.policy
+        started = time.perf_counter()
+        obs = sim.reset(seed=seed)
+        _seed_everything(seed)
+        policy.reset()
+        frames = [self._video_frame(obs)] if record else None
+        device = _policy_device(policy)
+        latencies: list[float] = []
+        codes: dict[str, list[int]] | None = None
+        stage_steps: dict[str, int | None] = {str(s): None for s in range(1, self.max_reward + 1)}
+        best, time_cost, steps = 0, None, 0
+        for t in range(spec.max_steps):
+            x = self._obs_tensors(obs, device)
+            tic = time.perf_counter()
+            with torch.inference_mode():
+                action = _action_array(policy.select_action(x), seed, t)
+            latencies.append(time.perf_counter() - tic)
+            codes = _record_codes(codes, getattr(policy, "last_codes", None))
+            obs, reward = sim.step(action)
+            steps = t + 1
+            if frames is not None:
+                frames.append(self._video_frame(obs))
+            for s in range(best + 1, min(int(reward), self.max_reward) + 1):
+                stage_steps[str(s)] = steps
+            best = max(best, int(reward))
+            if time_cost is None and reward >= self.max_reward:
+                time_cost = steps
+            if time_cost is not None and steps >= time_cost + spec.post_success_steps:
+                break
+        lat_ms = np.asarray(latencies) * 1e3
+        result = EpisodeResult(
+            seed=int(seed),
+            success=time_cost is not None,
+            time_cost=time_cost,
+            max_reward=min(best, self.max_reward),
+            steps=steps,
+            stage_steps=stage_steps,
+            latency_ms_mean=float(lat_ms.mean()),
+            latency_ms_max=float(lat_ms.max()),
+            wall_s=time.perf_counter() - started,
+            codes=codes,
+        )
+        if frames is not None:
+            video = np.stack(frames)
+            if spec.video_dir is not None:
+                from hactvq.evaluation.video import write_video
+
+                path = Path(spec.video_dir) / f"seed{seed}.mp4"
+                result.video = str(write_video(path, video, spec.fps))
+            else:
+                result.frames = video
+        return result
+
+    def _obs_tensors(self, obs: Mapping[str, Any], device: torch.device) -> dict[str, torch.Tensor]:
+        out = {
+            "qpos": torch.as_tensor(obs["qpos"], dtype=torch.float32).unsqueeze(0),  # (1, 14)
+            "env_state": torch.as_tensor(obs["env_state"], dtype=torch.float32).unsqueeze(0),
+        }
+        if self.spec.obs_type == "image":
+            imgs = np.stack([obs["images"][c] for c in self.spec.cameras])  # (n_cam, H, W, 3)
+            x = torch.from_numpy(imgs).permute(0, 3, 1, 2).float().div_(255.0)  # (n_cam, 3, H, W)
+            out["images"] = x.unsqueeze(0)  # (1, n_cam, 3, H, W)
+        return {k: v.to(device) for k, v in out.items()} if device.type != "cpu" else out
+
+    def _video_frame(self, obs: Mapping[str, Any]) -> np.ndarray:
+        cam = self.spec.video_camera
+        if cam in obs.get("images", {}):
+            return np.array(obs["images"][cam])  # already rendered for the policy
+        if self._video_cam is None:
+            self._video_cam = self._make_video_camera(cam)
+        return self._video_cam.render().copy()
+
+    def _make_video_camera(self, name: str | None) -> Any:
+        # A camera of our own on the sim's physics (same model, same render settings) renders
+        # only when a video is recorded; asking AlohaSim for it would render it every step.
+        # TODO(envs): use an AlohaSim helper for extra cameras once there is one.
+        from dm_control import mujoco as dm_mujoco
+
+        from hactvq.envs.sim import camera_names
+
+        valid = camera_names(self.sim.physics)
+        if name not in valid:
+            raise ValueError(f"unknown video camera {name!r}; valid cameras: {', '.join(valid)}")
+        h, w = (int(v) for v in self.sim.image_hw)
+        vis = self.sim.physics.model.vis.global_
+        vis.offwidth, vis.offheight = max(int(vis.offwidth), w), max(int(vis.offheight), h)
+        return dm_mujoco.Camera(self.sim.physics, height=h, width=w, camera_id=name)
+
+    def close(self) -> None:
+        self._video_cam = None
+        self.sim.close()
+
+
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def _policy_device(policy: Any) -> torch.device:
+    dev = getattr(policy, "device", None)
+    if dev is None and isinstance(policy, torch.nn.Module):
+        p = next(policy.parameters(), None)
+        dev = p.device if p is not None else None
+    return torch.device(dev) if dev is not None else torch.device("cpu")
+
+
+def _action_array(action: Any, seed: int, t: int) -> np.ndarray:
+    if isinstance(action, torch.Tensor):
+        action = action.detach().to("cpu", torch.float64).numpy()
+    a = np.asarray(action, dtype=np.float64)
+    if a.ndim == 2 and a.shape[0] == 1:
+        a = a[0]
+    if a.shape != (14,):
+        raise ValueError(f"select_action returned shape {a.shape} (seed {seed}, step {t}); "
+                         "expected (1, 14)")  # fmt: skip
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"select_action returned a non-finite action (seed {seed}, step {t})")
+    return a
+
+
+def _record_codes(
+    codes: dict[str, list[int]] | None, last: Mapping[str, Any] | None
+) -> dict[str, list[int]] | None:
+    """Append this step's discrete codes; float entries (embeddings, expected time) are skipped."""
+    for key, value in (last or {}).items():
+        name = CODE_KEYS.get(str(key))
+        if name is None:
+            continue
+        v = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
+        if v.size == 0 or not np.issubdtype(v.dtype, np.integer):
+            continue
+        codes = {} if codes is None else codes
+        codes.setdefault(name, []).append(int(v.reshape(-1)[0]))  # batch row 0 (B = 1)
+    return codes
+
+
+@contextlib.contextmanager
+def _one_torch_thread() -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+# ---------------------------------------------------------------------------- worker pool
+
+_worker_spec: RolloutSpec | None = None
+_worker_factory: Callable[[], Policy] | None = None
+_worker_runner: EpisodeRunner | None = None
+
+
+def _init_worker(spec: RolloutSpec, factory: Callable[[], Policy]) -> None:
+    global _worker_spec, _worker_factory
+    # One rendering thread and one torch thread per process: several workers only contend.
+    os.environ["LP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+    _worker_spec, _worker_factory = spec, factory
+
+
+def _worker_episode(seed: int, record: bool) -> EpisodeResult:
+    global _worker_runner
+    if _worker_runner is None:  # built here, not in the initializer, so errors propagate
+        assert _worker_spec is not None and _worker_factory is not None
+        _worker_runner = EpisodeRunner(_worker_spec, _worker_factory)
+    return _worker_runner.run(seed, record)
+
+
+def _run_pool(
+    spec: RolloutSpec,
+    factory: Callable[[], Policy],
+    jobs: list[tuple[int, bool]],
+    n_workers: int,
+) -> list[EpisodeResult]:
+    # spawn, not fork: a forked GL context (or torch's thread pool) is not safe to reuse.
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(spec, factory)) as pool:  # fmt: skip
+        # Video episodes first: they are the slowest, so the pool ends more evenly.
+        ordered = sorted(jobs, key=lambda j: (not j[1], j[0]))
+        futures = {pool.submit(_worker_episode, s, rec): s for s, rec in ordered}
+        done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+        for fut in done:
+            exc = fut.exception()
+            if exc is not None:
+                for other in futures:
+                    other.cancel()
+                # Bad input (ValueError) stays a ValueError: stages report it in one line.
+                kind = ValueError if isinstance(exc, ValueError) else RuntimeError
+                raise kind(f"rollout of seed {futures[fut]} failed: {exc}") from exc
+        return [f.result() for f in futures]
+
+
+# ---------------------------------------------------------------------------- expert policy
+
+
+class ExpertPolicy:
+    """The task's scripted IK expert behind the policy interface (a check of the harness).
+
+    It sees only the observation: at the first call after ``reset()`` it rebuilds the expert's
+    plan from ``env_state`` (the initial object poses), then at every step it writes the
+    observed arm joints into a private, never-stepped simulator and solves the expert's IK
+    there. It therefore acts as the demos' expert does, to float32 rounding of the obs.
+    """
+
+    def __init__(self, task: str, speed: float = 1.0, **expert_kwargs: float):
+        from hactvq.envs.experts import ScriptedExpert
+        from hactvq.envs.sim import AlohaSim
+
+        self.sim = AlohaSim(task)  # kinematics only, no cameras
+        self.expert = ScriptedExpert(self.sim, speed, **expert_kwargs)
+        self._t: int | None = None
+        self.last_codes: dict[str, int] | None = None
+
+    def reset(self) -> None:
+        self._t = None
+
+    def select_action(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        qpos = np.asarray(obs["qpos"].cpu(), dtype=np.float64)[0]  # (14,)
+        if self._t is None:
+            env_state = np.asarray(obs["env_state"].cpu(), dtype=np.float64)[0]
+            self.sim.reset(env_state=env_state)
+            self.expert.reset()
+            self._t = 0
+        q = self.sim.physics.data.qpos
+        q[self.sim.arm_qpos_idx["left"]] = qpos[0:6]
+        q[self.sim.arm_qpos_idx["right"]] = qpos[7:13]
+        action = self.expert.act(self._t)  # (14,)
+        self._t += 1
+        return torch.as_tensor(action, dtype=torch.float32).unsqueeze(0)  # (1, 14)
+
+
+def expert_policy(task: str, speed: float = 1.0) -> ExpertPolicy:
+    """Picklable factory for :class:`ExpertPolicy` (use with ``functools.partial``)."""
+    return ExpertPolicy(task, speed)
+
+
+__all__ = [
+    "DEFAULT_POST_SUCCESS_STEPS",
+    "EpisodeResult",
+    "EpisodeRunner",
+    "ExpertPolicy",
+    "Policy",
+    "RolloutSpec",
+    "evaluate_policy",
+    "expert_policy",
+]

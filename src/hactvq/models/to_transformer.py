@@ -1,0 +1,313 @@
+"""High-level policies: the TO-Transformer (paper Sec. IV-B, eqs. 8-10) and, for the
+continuous ``hact`` baseline, a regressor of the h and z embeddings.
+
+TO-Transformer: an encoder over the current observation (image tokens in image mode, as the
+paper does; qpos + env_state tokens in state mode) and a *causal* decoder over three tokens::
+
+    position 0: subgoal query              -> p(h | s)          (n_subgoal_codes logits)
+    position 1: embed_h(h) + style query   -> p(z | s, h)       (n_style_codes logits)
+    position 2: embed_z(z) + time query    -> p(T-bin | s, h, z) (n_time_bins logits)
+
+The queries are the learned positions of the three slots. The causal mask makes position 1
+see only (query_h, h) and position 2 see (query_h, h, z), so one teacher-forced pass trains all
+three heads (loss = CE_h + c3 * CE_z + c4 * CE_time), and at inference the prefixes give the
+autoregressive chain. h and z enter through the TO's own index embeddings: the GC-ACT codebooks
+are frozen lookup tables, so a learned embedding of the index carries the same information
+without coupling the two checkpoints. (The authors sampled h and z independently; §9.5.)
+
+Inference (``select_codes``):
+
+* ``mode="to"``: draw ``n_samples`` pairs in one batched pass (h ~ p(h|s), then z ~ p(z|s,h)
+  with the observation memory repeated per sample), score each by its expected remaining time
+  ``sum_b p_b * (b + 0.5) * bin_size`` (steps), keep the pair with the least, per batch row;
+* ``mode="argmax"``: h = argmax p(h|s), z = argmax p(z|s,h) (the ``hact_vq_argmax`` variant).
+"""
+
+from collections.abc import Mapping, Sequence
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from hactvq.models.backbones import NormKind, ObservationEncoder, ObsType
+from hactvq.models.base import HACTModule
+from hactvq.models.layers import TransformerDecoder, TransformerEncoder, causal_mask
+
+SelectMode = Literal["to", "argmax"]
+
+
+def _high_obs_encoder(
+    obs_type: ObsType,
+    state_dim: int,
+    env_state_dim: int,
+    cameras: Sequence[str],
+    image_hw: Sequence[int] | None,
+    d_model: int,
+    backbone_widths: Sequence[int],
+    backbone_norm: NormKind,
+    backbone_weights: str | None,
+) -> ObservationEncoder:
+    # Paper Sec. V-A: the high level sees the images only; in state mode it sees the state.
+    return ObservationEncoder(
+        obs_type=obs_type,
+        state_dim=state_dim,
+        env_state_dim=env_state_dim,
+        cameras=cameras,
+        image_hw=image_hw,
+        d_model=d_model,
+        backbone_widths=backbone_widths,
+        backbone_norm=backbone_norm,
+        backbone_weights=backbone_weights,
+        use_qpos=obs_type == "state",
+    )
+
+
+def _norm_dims(obs_type: ObsType, state_dim: int, env_state_dim: int) -> dict[str, int]:
+    return {"qpos": state_dim, "env_state": env_state_dim} if obs_type == "state" else {}
+
+
+class TOTransformer(HACTModule):
+    """Time-Optimization Transformer; build it through ``policy.build_model("to", ...)``."""
+
+    def __init__(
+        self,
+        *,
+        obs_type: ObsType,
+        state_dim: int,
+        env_state_dim: int,
+        cameras: Sequence[str],
+        image_hw: Sequence[int] | None,
+        backbone_widths: Sequence[int],
+        backbone_norm: NormKind,
+        backbone_weights: str | None,
+        d_model: int,
+        n_heads: int,
+        dim_feedforward: int,
+        n_encoder_layers: int,
+        n_decoder_layers: int,
+        dropout: float,
+        n_subgoal_codes: int,
+        n_style_codes: int,
+        n_time_bins: int,
+        bin_size: int,
+        style_ce_weight: float,
+        time_weight: float,
+        n_samples: int,
+    ) -> None:
+        super().__init__()
+        params = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
+        for name in ("n_subgoal_codes", "n_style_codes", "n_time_bins", "bin_size", "n_samples"):
+            if params[name] <= 0:
+                raise ValueError(f"{name} must be >= 1, got {params[name]}")
+        self._init_base("to", params, _norm_dims(obs_type, state_dim, env_state_dim))
+        self.n_subgoal_codes = n_subgoal_codes
+        self.n_style_codes = n_style_codes
+        self.n_time_bins = n_time_bins
+        self.bin_size = bin_size
+        self.style_ce_weight = style_ce_weight
+        self.time_weight = time_weight
+        self.n_samples = n_samples
+        self.obs_encoder = _high_obs_encoder(
+            obs_type,
+            state_dim,
+            env_state_dim,
+            cameras,
+            image_hw,
+            d_model,
+            backbone_widths,
+            backbone_norm,
+            backbone_weights,
+        )
+        self.encoder = TransformerEncoder(
+            d_model, n_heads, dim_feedforward, n_encoder_layers, dropout
+        )
+        self.decoder = TransformerDecoder(
+            d_model, n_heads, dim_feedforward, n_decoder_layers, dropout
+        )
+        self.queries = nn.Parameter(torch.randn(1, 3, d_model) * 0.02)  # subgoal, style, time
+        self.start = nn.Parameter(torch.zeros(1, 1, d_model))
+        self.h_embed = nn.Embedding(n_subgoal_codes, d_model)
+        self.z_embed = nn.Embedding(n_style_codes, d_model)
+        self.h_head = nn.Linear(d_model, n_subgoal_codes)
+        self.z_head = nn.Linear(d_model, n_style_codes)
+        self.time_head = nn.Linear(d_model, n_time_bins)
+        self.register_buffer(
+            "bin_centres",
+            (torch.arange(n_time_bins, dtype=torch.float32) + 0.5) * bin_size,
+            persistent=False,
+        )  # (n_bins,) steps
+
+    def _obs_keys(self) -> list[str]:
+        return self.obs_encoder.required_keys()
+
+    # ---------------------------------------------------------------- pieces
+    def encode_obs(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        tokens, pos = self.obs_encoder(self.normalize_obs(obs))  # (B, L, D), (1, L, D)
+        return self.encoder(tokens, pos), pos  # memory (B, L, D)
+
+    def _run_decoder(
+        self, memory: Tensor, pos: Tensor, h: Tensor | None, z: Tensor | None
+    ) -> Tensor:
+        """Decode the prefix [start, emb(h)?, emb(z)?] causally -> outputs (B, T, D)."""
+        b = memory.shape[0]
+        tokens = [self.start.expand(b, -1, -1)]  # (B, 1, D)
+        if h is not None:
+            tokens.append(self.h_embed(h).unsqueeze(1))  # (B, 1, D)
+            if z is not None:
+                tokens.append(self.z_embed(z).unsqueeze(1))  # (B, 1, D)
+        x = torch.cat(tokens, dim=1)  # (B, T, D)
+        t = x.shape[1]
+        return self.decoder(
+            x,
+            memory,
+            query_pos=self.queries[:, :t].expand(b, -1, -1),
+            memory_pos=pos,
+            self_attn_mask=causal_mask(t, x.device),
+        )  # (B, T, D)
+
+    # Three overridable steps of the chain (the tests replace them with hand-built logits).
+    def h_logits(self, memory: Tensor, pos: Tensor) -> Tensor:
+        return self.h_head(self._run_decoder(memory, pos, None, None)[:, 0])  # (B, n_h)
+
+    def z_logits(self, memory: Tensor, pos: Tensor, h: Tensor) -> Tensor:
+        return self.z_head(self._run_decoder(memory, pos, h, None)[:, 1])  # (B, n_z)
+
+    def time_logits(self, memory: Tensor, pos: Tensor, h: Tensor, z: Tensor) -> Tensor:
+        return self.time_head(self._run_decoder(memory, pos, h, z)[:, 2])  # (B, n_bins)
+
+    def expected_time(self, time_logits: Tensor) -> Tensor:
+        """Expected remaining steps ``sum_b p_b (b + 0.5) bin_size``: ``(...,)``."""
+        return time_logits.softmax(dim=-1) @ self.bin_centres
+
+    # ---------------------------------------------------------------- training
+    def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        """Teacher-forced CE_h + c3 CE_z + c4 CE_time on ``h_index``, ``z_index``, ``time_bin``."""
+        memory, pos = self.encode_obs(batch)  # (B, L, D)
+        h, z, t = batch["h_index"].long(), batch["z_index"].long(), batch["time_bin"].long()
+        out = self._run_decoder(memory, pos, h, z)  # (B, 3, D)
+        ce_h = F.cross_entropy(self.h_head(out[:, 0]), h)
+        ce_z = F.cross_entropy(self.z_head(out[:, 1]), z)
+        ce_t = F.cross_entropy(self.time_head(out[:, 2]), t)
+        loss = ce_h + self.style_ce_weight * ce_z + self.time_weight * ce_t
+        return loss, {
+            "loss": loss.item(),
+            "ce_h": ce_h.item(),
+            "ce_z": ce_z.item(),
+            "ce_time": ce_t.item(),
+        }
+
+    # ---------------------------------------------------------------- inference
+    @torch.no_grad()
+    def select_codes(
+        self,
+        obs: Mapping[str, Tensor],
+        mode: SelectMode,
+        n_samples: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> dict[str, Tensor]:
+        """Choose (h, z) per batch row -> ``h_index (B,)``, ``z_index (B,)``,
+        ``expected_time (B,)`` in steps. ``n_samples`` overrides the trained setting."""
+        memory, pos = self.encode_obs(obs)  # (B, L, D), (1, L, D)
+        b = memory.shape[0]
+        logits_h = self.h_logits(memory, pos)  # (B, n_h)
+        if mode == "argmax":
+            h = logits_h.argmax(dim=1)  # (B,)
+            z = self.z_logits(memory, pos, h).argmax(dim=1)  # (B,)
+            t = self.expected_time(self.time_logits(memory, pos, h, z))  # (B,)
+            return {"h_index": h, "z_index": z, "expected_time": t}
+        if mode != "to":
+            raise ValueError(f"TO-Transformer mode must be 'to' or 'argmax', got {mode!r}")
+        n = self.n_samples if n_samples is None else n_samples
+        h = torch.multinomial(logits_h.softmax(1), n, replacement=True, generator=generator)
+        h = h.reshape(b * n)  # (B*N,), row-major: sample s of row r at r*N + s
+        mem_n = memory.repeat_interleave(n, dim=0)  # (B*N, L, D)
+        z_probs = self.z_logits(mem_n, pos, h).softmax(1)  # (B*N, n_z)
+        z = torch.multinomial(z_probs, 1, generator=generator).squeeze(1)  # (B*N,)
+        t = self.expected_time(self.time_logits(mem_n, pos, h, z)).reshape(b, n)  # (B, N)
+        best = t.argmin(dim=1)  # (B,)
+        rows = torch.arange(b, device=memory.device)
+        return {
+            "h_index": h.reshape(b, n)[rows, best],
+            "z_index": z.reshape(b, n)[rows, best],
+            "expected_time": t[rows, best],
+        }
+
+
+class HighLevelRegressor(HACTModule):
+    """High level of the continuous ``hact`` baseline: regress h and z embeddings (MSE).
+
+    A transformer encoder over [h query, z query, observation tokens]; the two query outputs
+    are projected to ``subgoal_code_dim`` and ``style_code_dim``. Targets are ``h_embed`` and
+    ``z_embed`` from ``GCACT.encode`` (kind ``hact``). MSE regression predicts the conditional
+    mean, so it cannot represent several speeds: that is the baseline's point.
+    """
+
+    def __init__(
+        self,
+        *,
+        obs_type: ObsType,
+        state_dim: int,
+        env_state_dim: int,
+        cameras: Sequence[str],
+        image_hw: Sequence[int] | None,
+        backbone_widths: Sequence[int],
+        backbone_norm: NormKind,
+        backbone_weights: str | None,
+        d_model: int,
+        n_heads: int,
+        dim_feedforward: int,
+        n_encoder_layers: int,
+        dropout: float,
+        subgoal_code_dim: int,
+        style_code_dim: int,
+    ) -> None:
+        super().__init__()
+        params = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
+        self._init_base("hact_high", params, _norm_dims(obs_type, state_dim, env_state_dim))
+        self.subgoal_code_dim = subgoal_code_dim
+        self.style_code_dim = style_code_dim
+        self.obs_encoder = _high_obs_encoder(
+            obs_type,
+            state_dim,
+            env_state_dim,
+            cameras,
+            image_hw,
+            d_model,
+            backbone_widths,
+            backbone_norm,
+            backbone_weights,
+        )
+        self.queries = nn.Parameter(torch.randn(1, 2, d_model) * 0.02)
+        self.query_pos = nn.Parameter(torch.randn(1, 2, d_model) * 0.02)
+        self.encoder = TransformerEncoder(
+            d_model, n_heads, dim_feedforward, n_encoder_layers, dropout
+        )
+        self.h_head = nn.Linear(d_model, subgoal_code_dim)
+        self.z_head = nn.Linear(d_model, style_code_dim)
+
+    def _obs_keys(self) -> list[str]:
+        return self.obs_encoder.required_keys()
+
+    def _predict(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        tokens, pos = self.obs_encoder(self.normalize_obs(obs))  # (B, L, D), (1, L, D)
+        b = tokens.shape[0]
+        x = torch.cat((self.queries.expand(b, -1, -1), tokens), dim=1)  # (B, 2+L, D)
+        p = torch.cat((self.query_pos, pos), dim=1).expand(b, -1, -1)  # (B, 2+L, D)
+        x = self.encoder(x, p)  # (B, 2+L, D)
+        return self.h_head(x[:, 0]), self.z_head(x[:, 1])  # (B, Dh), (B, Dz)
+
+    def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        h_hat, z_hat = self._predict(batch)
+        mse_h = F.mse_loss(h_hat, batch["h_embed"])
+        mse_z = F.mse_loss(z_hat, batch["z_embed"])
+        loss = mse_h + mse_z
+        return loss, {"loss": loss.item(), "mse_h": mse_h.item(), "mse_z": mse_z.item()}
+
+    @torch.no_grad()
+    def select_codes(self, obs: Mapping[str, Tensor], mode: None = None) -> dict[str, Tensor]:
+        """``h_embed (B, Dh)``, ``z_embed (B, Dz)`` for ``GCACT.predict_chunk``."""
+        if mode is not None:
+            raise ValueError(f"the hact regressor has no selection mode, got {mode!r}")
+        h, z = self._predict(obs)
+        return {"h_embed": h, "z_embed": z}

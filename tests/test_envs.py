@@ -1,0 +1,267 @@
+"""Simulation framework, ACT tasks, IK experts, speed distributions (fast: well under a minute)."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from hactvq.envs import (
+    GYM_IDS,
+    RenderSettings,
+    get_task_class,
+    make_task,
+    sample_speeds,
+    task_names,
+)
+from hactvq.envs.experts import (
+    episode_length,
+    get_sim,
+    run_expert_episode,
+    run_experts_table,
+)
+from hactvq.envs.sim import START_QPOS14, AlohaSim
+from hactvq.envs.tasks import TASK_REGISTRY, TaskEntry
+
+ACT_TASKS = ("transfer_cube", "insertion")
+HW = (48, 64)
+
+
+def first_at_least(reward: np.ndarray, stage: int) -> int:
+    hit = np.flatnonzero(reward >= stage)
+    return int(hit[0]) if hit.size else -1
+
+
+# ----- simulator, observations, registry ---------------------------------------------------------
+@pytest.mark.parametrize(("task", "state_dim"), [("transfer_cube", 7), ("insertion", 14)])
+def test_observation_shapes(task, state_dim):
+    sim = get_sim(task, ["top", "left_wrist"], HW)
+    obs = sim.reset(seed=0)
+    assert obs["qpos"].shape == (14,) and obs["qvel"].shape == (14,)
+    assert obs["env_state"].shape == (state_dim,)
+    assert set(obs["images"]) == {"top", "left_wrist"}
+    for img in obs["images"].values():
+        assert img.shape == (*HW, 3) and img.dtype == np.uint8
+        assert img.std() > 0  # a real picture, not a blank buffer
+    np.testing.assert_allclose(obs["qpos"], START_QPOS14)
+    assert make_task(task).env_state_names()[:3] == [
+        f"{make_task(task).object_joints[0]}.{c}" for c in "xyz"
+    ]
+    obs2, reward = sim.step(START_QPOS14)
+    assert isinstance(reward, int) and obs2["qpos"].shape == (14,)
+
+
+def test_randomization_ranges():
+    sim = get_sim("insertion")
+    for seed in range(20):
+        es = sim.reset(seed=seed)["env_state"]
+        assert 0.1 <= es[0] <= 0.2 and 0.4 <= es[1] <= 0.6 and es[2] == 0.05
+        assert -0.2 <= es[7] <= -0.1 and 0.4 <= es[8] <= 0.6
+        np.testing.assert_array_equal(es[3:7], [1, 0, 0, 0])
+    sim = get_sim("transfer_cube")
+    poses = np.array([sim.reset(seed=s)["env_state"][:2] for s in range(20)])
+    assert poses[:, 0].min() >= 0.0 and poses[:, 0].max() <= 0.2
+    assert poses[:, 1].min() >= 0.4 and poses[:, 1].max() <= 0.6
+    assert len(np.unique(poses[:, 0])) == 20
+
+
+def test_gym_reset_reproducible_and_matches_expert():
+    import gymnasium as gym
+
+    assert GYM_IDS["transfer_cube"] == "hactvq/TransferCube-v0"
+    env = gym.make("hactvq/TransferCube-v0", cameras=["top"], image_hw=HW)
+    o1, info = env.reset(seed=7)
+    env.step(env.unwrapped.sim.qpos14())
+    o2, _ = env.reset(seed=7)
+    o3, _ = env.reset(seed=8)
+    for k in ("qpos", "qvel", "env_state"):
+        np.testing.assert_array_equal(o1[k], o2[k])
+    np.testing.assert_array_equal(o1["images"]["top"], o2["images"]["top"])
+    assert not np.array_equal(o1["env_state"], o3["env_state"])
+    assert info["seed"] == 7 and env.observation_space.contains(o1)
+    ep = run_expert_episode("transfer_cube", 7, 2.0)
+    np.testing.assert_array_equal(ep["env_state"][0], o1["env_state"].astype(np.float32))
+    _, r, term, trunc, info = env.step(env.unwrapped.sim.qpos14())
+    assert r == 0.0 and not term and not trunc and info["is_success"] is False
+    env.close()
+
+
+def test_gym_ids_registered_for_all_tasks():
+    import gymnasium as gym
+
+    for name in task_names():
+        assert TASK_REGISTRY[name].gym_id in gym.envs.registry
+    env = gym.make("hactvq/Insertion-v0", max_episode_steps=3)
+    env.reset(seed=0)
+    a = env.unwrapped.sim.qpos14()
+    assert [env.step(a)[3] for _ in range(3)] == [False, False, True]
+    env.close()
+
+
+def test_missing_task_module_is_a_clear_error(monkeypatch):
+    monkeypatch.setitem(TASK_REGISTRY, "ghost", TaskEntry("hactvq.envs.tasks.ghost", "G", "x"))
+    get_task_class.cache_clear()
+    with pytest.raises(ValueError, match=r"ghost.*cannot be imported"):
+        make_task("ghost")
+    get_task_class.cache_clear()
+
+
+def test_unknown_task_and_camera():
+    with pytest.raises(ValueError, match=r"unknown task 'nope'.*transfer_cube.*insertion"):
+        run_expert_episode("nope", 0, 1.0)
+    with pytest.raises(ValueError, match=r"unknown camera 'nocam'.*top"):
+        run_expert_episode("transfer_cube", 0, 1.0, cameras=["nocam"], image_hw=HW)
+    with pytest.raises(ValueError, match="speed"):
+        run_expert_episode("transfer_cube", 0, 0.0)
+    with pytest.raises(ValueError, match="hold_steps"):
+        run_expert_episode("transfer_cube", 0, 1.0, hold_steps=-1)
+    with pytest.raises(ValueError, match="unknown task"):
+        run_experts_table(["transfer_cube", "nope"], [1.0], 1)
+
+
+def test_render_settings_round_trip():
+    rs = RenderSettings()
+    assert rs.as_dict() == {"shadows": False, "multisamples": 0}
+    assert RenderSettings.from_dict(rs.as_dict()) == rs
+    assert RenderSettings.from_dict({"shadows": True, "multisamples": 4}).shadows is True
+    with pytest.raises(ValueError, match="shadow"):
+        RenderSettings.from_dict({"shadow": True})
+    sim = get_sim("transfer_cube", ["top"], HW)
+    assert sim.physics.model.light_castshadow.sum() == 0
+    assert sim.physics.model.vis.quality.offsamples == 0
+
+
+# ----- experts -----------------------------------------------------------------------------------
+def test_episode_length():
+    assert episode_length(400, 1.0, 20) == 420
+    assert episode_length(400, 2.0, 0) == 200
+    assert episode_length(400, 1.5, 10) == math.ceil(400 / 1.5) + 10
+    assert episode_length(400, 0.75, 5) == 539
+
+
+@pytest.mark.parametrize("task", ACT_TASKS)
+@pytest.mark.parametrize("speed", [0.5, 2.0])
+def test_expert_succeeds(task, speed):
+    for seed in (0, 1):
+        ep = run_expert_episode(task, seed, speed, hold_steps=10)
+        assert ep["success"], (task, speed, seed, ep["max_reward"])
+        assert len(ep["reward"]) == episode_length(400, speed, 10)
+
+
+@pytest.mark.parametrize("task", ACT_TASKS)
+def test_reward_staging_on_scripted_success(task):
+    ep = run_expert_episode(task, 3, 2.0, hold_steps=10)
+    r = ep["reward"]
+    assert ep["max_reward"] == 4 and ep["success"] and set(np.unique(r)) <= set(range(5))
+    assert r[0] == 0  # the episode starts untouched
+    firsts = [first_at_least(r, s) for s in range(1, 5)]
+    assert all(f >= 0 for f in firsts)
+    assert firsts == sorted(firsts)
+    assert firsts[0] < firsts[1]  # grasped before lifted
+    assert ep["first_success_step"] == firsts[3]
+    assert r[-1] == 4  # still successful at the end of the hold
+
+
+def test_recorded_actions_replay_exactly():
+    """Row t is the obs before action t; replaying the actions reproduces the episode."""
+    ep = run_expert_episode("transfer_cube", 5, 2.0, hold_steps=5)
+    sim = AlohaSim("transfer_cube")
+    obs = sim.reset(seed=5)
+    for t, a in enumerate(ep["action"].astype(np.float64)):
+        np.testing.assert_array_equal(obs["qpos"].astype(np.float32), ep["qpos"][t])
+        np.testing.assert_array_equal(obs["env_state"].astype(np.float32), ep["env_state"][t])
+        obs, reward = sim.step(a)
+        assert reward == ep["reward"][t]
+    sim.close()
+
+
+def test_expert_episode_deterministic():
+    kw = {"cameras": ["top"], "image_hw": HW, "hold_steps": 5}
+    a = run_expert_episode("insertion", 11, 2.0, **kw)
+    fresh = AlohaSim("insertion", ["top"], HW)
+    b = run_expert_episode("insertion", 11, 2.0, **kw, sim=fresh)
+    c = run_expert_episode("insertion", 11, 2.0, **kw)  # cached sim, after other episodes
+    for other in (b, c):
+        for k in ("qpos", "qvel", "action", "env_state", "reward"):
+            assert a[k].dtype == other[k].dtype
+            np.testing.assert_array_equal(a[k], other[k])
+        np.testing.assert_array_equal(a["images"]["top"], other["images"]["top"])
+    assert a["qpos"].dtype == np.float32 and a["images"]["top"].shape == (len(a["reward"]), *HW, 3)
+    assert a["render"] == {"shadows": False, "multisamples": 0}
+    d = run_expert_episode("insertion", 12, 2.0, **kw)
+    assert not np.array_equal(a["env_state"][0], d["env_state"][0])
+    fresh.close()
+
+
+def test_experts_table():
+    rows = run_experts_table(["transfer_cube"], [2.0], 2, seed0=0, hold_steps=5)
+    assert rows == [{"task": "transfer_cube", "speed": 2.0, "episodes": 2, "successes": 2}]
+
+
+# ----- speed distributions -----------------------------------------------------------------------
+def test_sample_speeds_kinds():
+    rng = np.random.default_rng(0)
+    np.testing.assert_array_equal(sample_speeds({"kind": "const", "speed": 1.5}, 4, rng), [1.5] * 4)
+    u = sample_speeds({"kind": "uniform", "low": 0.5, "high": 2.0}, 2000, rng)
+    assert u.min() >= 0.5 and u.max() <= 2.0 and abs(u.mean() - 1.25) < 0.05
+    spec = {"kind": "normal", "mean": 1.0, "std": 0.5, "low": 0.75, "high": 1.5}
+    n = sample_speeds(spec, 2000, rng)
+    assert n.min() >= 0.75 and n.max() <= 1.5
+    bi = {
+        "kind": "bimodal",
+        "fast": {"mean": 1.8, "std": 0.1},
+        "slow": {"mean": 0.6, "std": 0.1},
+        "weights": [0.25, 0.75],
+        "low": 0.5,
+        "high": 2.0,
+    }
+    b = sample_speeds(bi, 4000, rng)
+    assert b.min() >= 0.5 and b.max() <= 2.0
+    assert abs((b > 1.2).mean() - 0.25) < 0.03
+    again = sample_speeds(bi, 50, np.random.default_rng(3))
+    np.testing.assert_array_equal(again, sample_speeds(bi, 50, np.random.default_rng(3)))
+    assert sample_speeds({"kind": "uniform", "low": 1.0, "high": 1.0}, 3, rng).tolist() == [1.0] * 3
+
+
+@pytest.mark.parametrize(
+    ("spec", "field"),
+    [
+        ({"kind": "uniform", "low": 2.0, "high": 1.0}, "low"),
+        ({"kind": "const", "speed": 0.0}, "speed"),
+        ({"kind": "const", "speed": -1.0}, "speed"),
+        ({"kind": "uniform", "low": -0.5, "high": 1.0}, "low"),
+        ({"kind": "normal", "mean": 1.0, "std": 0.0, "low": 0.5, "high": 2.0}, "std"),
+        ({"kind": "normal", "mean": 1.0, "std": -1.0, "low": 0.5, "high": 2.0}, "std"),
+        (
+            {
+                "kind": "bimodal",
+                "fast": {"mean": 1.8, "std": 0.1},
+                "slow": {"mean": 0.6, "std": 0.1},
+                "weights": [0.5, 0.6],
+                "low": 0.5,
+                "high": 2.0,
+            },
+            "weights",
+        ),
+        (
+            {
+                "kind": "bimodal",
+                "fast": {"mean": 1.8, "std": 0.0},
+                "slow": {"mean": 0.6, "std": 0.1},
+                "weights": [0.5, 0.5],
+                "low": 0.5,
+                "high": 2.0,
+            },
+            "fast.std",
+        ),
+        ({"kind": "gauss", "mean": 1.0}, "kind"),
+        ({"kind": "const", "speed": 1.0, "low": 0.5}, "low"),
+    ],
+)
+def test_bad_speed_distributions(spec, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        sample_speeds(spec, 3, np.random.default_rng(0))

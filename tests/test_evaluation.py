@@ -1,0 +1,279 @@
+"""Evaluation: Wilson intervals, summaries, eval-JSON validation, seeded rollouts, the report."""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from hactvq.evaluation.metrics import (
+    code_perplexity,
+    fastest_fraction_mean,
+    summarize,
+    validate_eval_metrics,
+    wilson_interval,
+)
+from hactvq.evaluation.rollout import EpisodeResult, ExpertPolicy, evaluate_policy, expert_policy
+
+TASK = "transfer_cube"
+SPEED = 2.0  # the expert finishes in ~150 steps: short episodes
+
+
+# ---------------------------------------------------------------------------- metrics
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "low", "high"),
+    [(0, 10, 0.0, 0.27753), (10, 10, 0.72247, 1.0), (5, 10, 0.23659, 0.76341),
+     (8, 10, 0.49016, 0.94331), (1, 1, 0.20654, 1.0)],
+)  # fmt: skip
+def test_wilson_interval_known_values(k, n, low, high) -> None:
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(low, abs=1e-5) and hi == pytest.approx(high, abs=1e-5)
+
+
+def test_wilson_interval_rejects_bad_counts() -> None:
+    with pytest.raises(ValueError, match="n > 0"):
+        wilson_interval(0, 0)
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(11, 10)
+
+
+def _result(seed, success, time_cost=None, max_reward=4, lat=2.0, codes=None) -> EpisodeResult:
+    stages = {str(s): (10 * s if s <= max_reward else None) for s in range(1, 5)}
+    return EpisodeResult(seed=seed, success=success, time_cost=time_cost, max_reward=max_reward,
+                         steps=(time_cost or 300) + 10, stage_steps=stages, latency_ms_mean=lat,
+                         latency_ms_max=2 * lat, wall_s=1.0, codes=codes)  # fmt: skip
+
+
+def _results() -> list[EpisodeResult]:
+    return [
+        _result(0, True, 100, codes={"h": [1, 1, 2], "z": [0, 0, 0]}),
+        _result(1, True, 140, codes={"h": [2], "z": [3]}),
+        _result(2, False, None, max_reward=2, lat=4.0, codes={"h": [1], "z": [0]}),
+        _result(3, False, None, max_reward=0, lat=4.0, codes={"h": [0], "z": [0]}),
+    ]
+
+
+def test_summarize_hand_built_results() -> None:
+    demo_lengths = np.array([200, 210, 300, 400, 250, 260, 270, 280, 290, 310, 320])
+    m = summarize(_results(), TASK, "uniform", "hact_vq", demo_lengths)
+    assert (m["task"], m["dist"], m["model"], m["episodes"]) == (TASK, "uniform", "hact_vq", 4)
+    assert m["success_rate"] == 0.5
+    assert m["success_ci95"] == pytest.approx(list(wilson_interval(2, 4)))
+    assert m["time_cost_mean"] == 120.0 and m["time_cost_median"] == 120.0
+    assert m["stage_reached"] == {"1": 0.75, "2": 0.75, "3": 0.5, "4": 0.5}
+    assert m["latency_ms_mean"] == pytest.approx(3.0)
+    assert m["demo_duration_mean"] == pytest.approx(demo_lengths.mean())
+    # 11 demos: the fastest 10% is ceil(1.1) = 2 episodes
+    assert m["demo_duration_fastest10"] == pytest.approx(205.0)
+    assert m["code_usage"] == {"h": {"0": 1, "1": 3, "2": 2}, "z": {"0": 5, "3": 1}}
+    assert [e["seed"] for e in m["per_episode"]] == [0, 1, 2, 3]
+    validate_eval_metrics(json.loads(json.dumps(m)))  # JSON round trip stays valid
+
+
+def test_summarize_no_success_and_no_codes() -> None:
+    res = [_result(0, False, max_reward=1, codes=None), _result(1, False, max_reward=0)]
+    m = summarize(res, TASK, "const", "act", np.array([100, 120]))
+    assert m["success_rate"] == 0 and m["time_cost_mean"] is None and m["code_usage"] is None
+    assert m["success_ci95"][0] == 0.0 and m["stage_reached"]["1"] == 0.5
+    validate_eval_metrics(m)
+
+
+def test_small_helpers() -> None:
+    assert fastest_fraction_mean(np.arange(1, 21)) == pytest.approx(1.5)  # 2 of 20
+    assert code_perplexity({"0": 5, "1": 5}) == pytest.approx(2.0)
+    assert code_perplexity({"0": 7, "1": 0}) == pytest.approx(1.0)
+
+
+def test_validate_eval_metrics_names_the_bad_key() -> None:
+    m = summarize(_results(), TASK, "uniform", "hact_vq", np.array([200, 300]))
+    bad = dict(m)
+    del bad["success_ci95"]
+    with pytest.raises(ValueError, match="success_ci95"):
+        validate_eval_metrics(bad, where="x.json")
+    with pytest.raises(ValueError, match=r"x\.json: key 'success_rate'"):
+        validate_eval_metrics({**m, "success_rate": 1.5}, where="x.json")
+    with pytest.raises(ValueError, match="time_cost_mean"):
+        validate_eval_metrics({**m, "time_cost_mean": None})
+    with pytest.raises(ValueError, match="stage_reached"):
+        validate_eval_metrics({**m, "stage_reached": {"one": 0.5}})
+
+
+# ---------------------------------------------------------------------------- rollouts
+
+
+def _deterministic(r: EpisodeResult) -> dict:
+    d = r.to_dict()
+    for k in ("latency_ms_mean", "latency_ms_max", "wall_s", "video"):
+        d.pop(k)
+    return d
+
+
+def test_expert_rollout_matches_the_expert_and_the_worker_count(tmp_path) -> None:
+    from hactvq.envs.experts import run_expert_episode
+
+    seeds = [3, 1]
+    expert_cost = {s: run_expert_episode(TASK, s, SPEED)["first_success_step"] + 1 for s in seeds}
+    assert all(c > 0 for c in expert_cost.values())
+    factory = functools.partial(expert_policy, TASK, SPEED)
+    kwargs = dict(task=TASK, seeds=seeds, max_steps=300, obs_type="state", cameras=["top"],
+                  image_hw=(48, 64), render={}, n_videos=1, video_camera="top")  # fmt: skip
+    one = evaluate_policy(factory, n_workers=1, post_success_steps=3, **kwargs)
+    two = evaluate_policy(factory, n_workers=2, post_success_steps=3, video_dir=tmp_path, **kwargs)
+
+    assert [r.seed for r in one] == [1, 3]  # sorted by seed
+    for r in one:
+        assert r.success and r.max_reward == 4 and r.steps == r.time_cost + 3
+        assert abs(r.time_cost - expert_cost[r.seed]) <= 2, (r.time_cost, expert_cost[r.seed])
+        assert r.codes is None and r.latency_ms_max >= r.latency_ms_mean > 0
+    assert [_deterministic(r) for r in one] == [_deterministic(r) for r in two]
+
+    # seed 1 (the first in sorted order) is recorded: frames in memory, or an mp4 on disk
+    assert one[0].frames is not None and one[0].frames.shape == (one[0].steps + 1, 48, 64, 3)
+    assert one[0].frames.std() > 0 and one[1].frames is None
+    from hactvq.evaluation.video import read_video
+
+    assert two[0].video == str(tmp_path / "seed1.mp4") and two[1].video is None
+    video = read_video(two[0].video)
+    assert video.shape == one[0].frames.shape
+    assert np.abs(video.astype(float) - one[0].frames).mean() < 12  # lossy H.264
+
+
+class _HoldPolicy:
+    """Holds the start pose and reports fake codes: never succeeds."""
+
+    def __init__(self) -> None:
+        from hactvq.envs.sim import START_QPOS14
+
+        self.action = torch.as_tensor(START_QPOS14, dtype=torch.float32).unsqueeze(0)
+        self.last_codes: dict = {}  # as HierarchicalPolicy before its first query
+        self.t = 0
+
+    def reset(self) -> None:
+        self.t = 0
+
+    def select_action(self, obs):
+        assert obs["qpos"].shape == (1, 14) and obs["qpos"].dtype == torch.float32
+        assert obs["env_state"].shape == (1, 7) and "images" not in obs
+        self.last_codes = {"h_index": torch.tensor([self.t // 5]), "z_index": np.array([7]),
+                           "expected_time": torch.tensor([3.0]), "h_embed": torch.zeros(1, 4)}
+        self.t += 1
+        return self.action
+
+
+class _ImagePolicy(_HoldPolicy):
+    def select_action(self, obs):
+        img = obs["images"]
+        assert img.shape == (1, 1, 3, 24, 32) and img.dtype == torch.float32
+        assert float(img.min()) >= 0 and float(img.max()) <= 1 and float(img.std()) > 0
+        return self.action
+
+
+def test_failed_rollout_records_codes_and_stages() -> None:
+    (r,) = evaluate_policy(_HoldPolicy, TASK, [0], max_steps=12, obs_type="state", cameras=[],
+                           image_hw=None, render={})  # fmt: skip
+    assert not r.success and r.time_cost is None and r.steps == 12 and r.max_reward == 0
+    assert r.stage_steps == {"1": None, "2": None, "3": None, "4": None}
+    assert r.codes == {"h": [0] * 5 + [1] * 5 + [2] * 2, "z": [7] * 12}
+    m = summarize([r], TASK, "const", "hact_vq", np.array([100]))
+    assert m["code_usage"] == {"h": {"0": 5, "1": 5, "2": 2}, "z": {"7": 12}}
+
+
+def test_image_observations_follow_the_contract() -> None:
+    (r,) = evaluate_policy(_ImagePolicy, TASK, [0], max_steps=3, obs_type="image",
+                           cameras=["top"], image_hw=(24, 32), render={})  # fmt: skip
+    assert r.steps == 3
+
+
+def test_evaluate_policy_rejects_bad_arguments() -> None:
+    common = dict(task=TASK, max_steps=5, obs_type="state", cameras=[], image_hw=None, render={})
+    with pytest.raises(ValueError, match="duplicate seeds"):
+        evaluate_policy(_HoldPolicy, seeds=[1, 1], **common)
+    with pytest.raises(ValueError, match="video_camera"):
+        evaluate_policy(_HoldPolicy, seeds=[1], n_videos=1, **common)
+    with pytest.raises(ValueError, match="unknown video camera 'nope'"):
+        evaluate_policy(_HoldPolicy, seeds=[1], n_videos=1, video_camera="nope", **common)
+
+
+def test_expert_policy_needs_reset_per_episode() -> None:
+    p = ExpertPolicy(TASK, SPEED)
+    p.reset()
+    assert p._t is None
+
+
+# ---------------------------------------------------------------------------- report
+
+
+def _write_eval(root, task, dist, variant, n_success, n, time_cost=120, codes=None) -> None:
+    res = [_result(s, s < n_success, time_cost if s < n_success else None,
+                   4 if s < n_success else 1, codes=codes) for s in range(n)]  # fmt: skip
+    m = summarize(res, task, dist, variant, np.array([150, 200, 250, 300]))
+    m |= {"stage": f"evaluate@{task}-{dist}-{variant}", "wall_s": 12.5}
+    (root / f"{task}-{dist}-{variant}.json").write_text(json.dumps(m))
+
+
+def _write_code_store(path, d: int, speeds: list[float], shift: float) -> None:
+    from hactvq.data.store import EpisodeStore
+
+    rng = np.random.default_rng(0)
+    eps = [{"z_embed": (rng.normal(size=(20, d)) + shift * v).astype(np.float32),
+            "z_index": np.zeros(20, np.int64)} for v in speeds]  # fmt: skip
+    EpisodeStore.from_episodes(eps, {"speed": speeds}, {"task": TASK}).write(path)
+
+
+def test_report_from_artifacts(tmp_path) -> None:
+    from hactvq.evaluation.report import build_report
+
+    reports = tmp_path / "reports"
+    eval_dir, metrics_dir, figs = reports / "eval", reports / "metrics", reports / "figures"
+    codes = tmp_path / "data" / "codes"
+    for p in (eval_dir, metrics_dir / "train_gcact", figs, codes):
+        p.mkdir(parents=True)
+    _write_eval(eval_dir, TASK, "uniform", "act", 3, 10)
+    _write_eval(eval_dir, TASK, "uniform", "hact_vq", 8, 10, 90, codes={"h": [1, 2], "z": [4]})
+    _write_eval(eval_dir, TASK, "uniform", "hact_vq_argmax", 5, 10, 130)
+    _write_eval(eval_dir, TASK, "bimodal", "hact_vq", 10, 10, 80)
+    (metrics_dir / "train_gcact" / f"{TASK}-uniform-hact_vq.json").write_text(json.dumps({
+        "stage": f"train_gcact@{TASK}-uniform-hact_vq", "wall_s": 3600.0,
+        "final": {"subgoal/perplexity": 12.5, "subgoal/dead_frac": 0.25,
+                  "style/perplexity": 5.0},
+    }))  # fmt: skip
+    (metrics_dir / "train_gcact" / "broken.json").write_text("{not json")
+    (figs / f"speeds-{TASK}-uniform.png").write_bytes(b"\x89PNG")
+    _write_code_store(codes / f"{TASK}-uniform-act.zarr", 8, [0.8, 1.2, 1.6, 2.0], 0.0)
+    _write_code_store(codes / f"{TASK}-uniform-hact_vq.zarr", 8, [0.8, 1.2, 1.6, 2.0], 3.0)
+
+    out = reports / "README.md"
+    build_report(eval_dir, metrics_dir, figs, codes, out)
+    md = out.read_text()
+
+    assert "not run" in md and "HACT-Vq (w/o TO)" in md
+    cube_transfer = md.split("### Cube Transfer")[1].split("###")[0]
+    hact_vq = next(ln for ln in cube_transfer.splitlines() if ln.startswith("| HACT-Vq |"))
+    cells = [c.strip() for c in hact_vq.strip("|").split("|")]
+    # model | Const. | paper | Unif. | paper | Norm. | paper | Bimodal
+    assert cells[0] == "HACT-Vq"
+    assert cells[1] == "not run" and cells[2] == "100%"
+    assert cells[3].startswith("80% [") and cells[3].endswith("(8/10)") and cells[4] == "80%"
+    assert cells[5] == "not run" and cells[6] == "90%"
+    assert cells[7].startswith("100% [") and len(cells) == 8  # Bimodal: ours only
+    act = next(ln for ln in cube_transfer.splitlines() if ln.startswith("| ACT |"))
+    assert "| 70% |" in act and "30% [" in act  # paper Const. ACT 70%, ours Unif. 3/10
+    insertion = md.split("### Bimanual Insertion")[1].split("###")[0]
+    assert "| HACT | not run | 0% |" in insertion
+
+    for name in (f"tsne-{TASK}-uniform.png", "time-cost.png"):
+        assert (figs / name).stat().st_size > 1000, name
+        assert f"(figures/{name})" in md
+    assert f"(figures/speeds-{TASK}-uniform.png)" in md
+    assert "| 12.50 | 25.0% | 5.00 | - |" in md  # codebook stats, absent ones as "-"
+    assert f"| train_gcact@{TASK}-uniform-hact_vq | 3600.0 |" in md  # wall times
+    assert f"| {TASK}-uniform | 2.60 (5/10) | 1.80 (8/10) | 3.00 | 4.50 |" in md  # Fig. 5 data
+
+    (eval_dir / "bad.json").write_text(json.dumps({"task": TASK}))
+    with pytest.raises(ValueError, match=r"bad\.json: key 'dist'"):
+        build_report(eval_dir, metrics_dir, figs, codes, out)

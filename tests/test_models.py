@@ -1,0 +1,594 @@
+"""Behaviour of hactvq.models: shapes, VQ, overfitting, TO selection, policies, specs.
+
+Everything is tiny (d_model 32, 32x40 images, chunk 8) and single-threaded: the CI machine
+has 2 shared cores, and tiny matmuls run faster on one thread than on two contended ones.
+"""
+
+import json
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+import torch
+
+from hactvq.models import (
+    GCACT,
+    KIND_PARAMS,
+    VARIANTS,
+    ChunkPolicy,
+    Normalizer,
+    TemporalEnsembler,
+    TOTransformer,
+    VectorQuantizer,
+    build_model,
+    build_model_from_spec,
+    build_policy,
+    check_compatible,
+    expected_spec,
+)
+from hactvq.models.layers import causal_mask, sine_position_2d, sinusoidal_table
+
+B, K, A, S = 4, 8, 14, 7  # batch, chunk, action dim, env_state dim
+N_H, N_Z, N_BINS, BIN = 6, 4, 10, 5
+LOW_KINDS = ("act", "act_vq", "hact", "hact_vq")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def params(kind: str, obs_type: str = "state", **overrides: Any) -> dict[str, Any]:
+    image = obs_type == "image"
+    every = {
+        "obs_type": obs_type,
+        "state_dim": 14,
+        "env_state_dim": S,
+        "action_dim": A,
+        "cameras": ["top", "left"] if image else [],
+        "image_hw": (32, 40) if image else None,
+        "backbone_widths": (8, 8, 16, 16),
+        "backbone_norm": "group",
+        "backbone_weights": None,
+        "d_model": 32,
+        "n_heads": 2,
+        "dim_feedforward": 64,
+        "n_encoder_layers": 1,
+        "n_decoder_layers": 1,
+        "n_latent_encoder_layers": 1,
+        "dropout": 0.0,
+        "chunk_size": K,
+        "latent_dim": 8,
+        "kl_weight": 10.0 if kind == "act" else 1.0,
+        "subgoal_code_dim": 8,
+        "style_code_dim": 8,
+        "n_subgoal_codes": N_H,
+        "n_style_codes": N_Z,
+        "commitment_weight": 0.25,
+        "subgoal_weight": 1.0,
+        "style_weight": 1.0,
+        "revive_dead_codes": True,
+        "dead_code_window": 50,
+        "n_time_bins": N_BINS,
+        "bin_size": BIN,
+        "style_ce_weight": 1.0,
+        "time_weight": 1.0,
+        "n_samples": 10,
+    }
+    hp = {k: v for k, v in every.items() if k in KIND_PARAMS[kind]}
+    hp.update(overrides)
+    return hp
+
+
+STATS = {
+    "qpos": {"mean": [0.1] * 14, "std": [0.5] * 14},
+    "env_state": {"mean": [0.0] * S, "std": [2.0] * S},
+    "action": {"mean": [0.2] * A, "std": [0.5] * A},
+}
+
+
+def make(kind: str, obs_type: str = "state", **overrides: Any) -> Any:
+    model = build_model(kind, **params(kind, obs_type, **overrides))
+    model.set_normalizer_stats(STATS)
+    return model
+
+
+def make_batch(obs_type: str = "state", b: int = B, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    batch = {
+        "qpos": torch.randn(b, 14, generator=g),
+        "env_state": torch.randn(b, S, generator=g),
+        # Smooth random trajectories (start + ramp), like joint targets; a per-step random
+        # target would test memorization capacity rather than learning.
+        "action": torch.randn(b, 1, A, generator=g)
+        + torch.linspace(0, 1, K)[None, :, None] * torch.randn(b, 1, A, generator=g),
+        "action_is_pad": torch.zeros(b, K, dtype=torch.bool),
+        "goal_qpos": torch.randn(b, 14, generator=g),
+        "goal_env_state": torch.randn(b, S, generator=g),
+        "time_remaining": torch.randint(0, N_BINS * BIN, (b,), generator=g),
+        "h_index": torch.randint(0, N_H, (b,), generator=g),
+        "z_index": torch.randint(0, N_Z, (b,), generator=g),
+        "h_embed": torch.randn(b, 8, generator=g),
+        "z_embed": torch.randn(b, 8, generator=g),
+    }
+    batch["time_bin"] = (batch["time_remaining"] // BIN).clamp(max=N_BINS - 1)
+    batch["action_is_pad"][0, K // 2 :] = True  # one sample ends inside its chunk
+    if obs_type == "image":
+        batch["images"] = torch.rand(b, 2, 3, 32, 40, generator=g)
+        batch["goal_images"] = torch.rand(b, 2, 3, 32, 40, generator=g)
+    return batch
+
+
+def obs_of(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: batch[k] for k in ("qpos", "env_state", "images") if k in batch}
+
+
+def make_policy(variant: str, obs_type: str = "state", **policy_kw: Any) -> ChunkPolicy:
+    v = VARIANTS[variant]
+    low = make(v.low, obs_type)
+    high = None if v.high is None else make(v.high, obs_type)
+    kw = {"n_action_steps": 1, "temporal_ensemble_coeff": None} | policy_kw
+    return build_policy(variant, low, high, **kw).eval()
+
+
+# ---------------------------------------------------------------- shapes
+
+
+@pytest.mark.parametrize("obs_type", ["state", "image"])
+def test_shapes_every_model(obs_type: str) -> None:
+    torch.manual_seed(0)
+    batch = make_batch(obs_type)
+    for kind in KIND_PARAMS:
+        model = make(kind, obs_type)
+        loss, metrics = model(batch)
+        assert loss.dim() == 0 and torch.isfinite(loss), kind
+        assert all(isinstance(v, float) for v in metrics.values()), kind
+        loss.backward()
+    obs = obs_of(batch)
+    for variant in VARIANTS:
+        policy = make_policy(variant, obs_type)
+        assert policy.predict_action_chunk(obs).shape == (B, K, A), variant
+        assert policy.select_action(obs).shape == (B, A), variant
+
+
+@pytest.mark.parametrize("obs_type", ["state", "image"])
+def test_encode_and_codes(obs_type: str) -> None:
+    batch = make_batch(obs_type)
+    vq = make("hact_vq", obs_type)
+    vq(batch)  # one training step initializes the codebooks
+    codes = vq.eval().encode(batch)
+    assert codes["h_index"].shape == (B,) and codes["h_index"].dtype == torch.int64
+    assert int(codes["h_index"].min()) >= 0 and int(codes["h_index"].max()) < N_H
+    assert int(codes["z_index"].min()) >= 0 and int(codes["z_index"].max()) < N_Z
+    assert codes["h_embed"].shape == (B, 8) and codes["z_embed"].shape == (B, 8)
+    cont = make("hact", obs_type).eval().encode(batch)
+    assert set(cont) == {"h_embed", "z_embed"} and cont["z_embed"].shape == (B, 8)
+    with pytest.raises(RuntimeError, match="eval"):
+        vq.train().encode(batch)
+
+    to = make("to", obs_type).eval()
+    for mode in ("to", "argmax"):
+        out = to.select_codes(obs_of(batch), mode)
+        assert out["h_index"].shape == (B,) and out["z_index"].shape == (B,)
+        assert int(out["h_index"].max()) < N_H and int(out["z_index"].max()) < N_Z
+        assert out["expected_time"].shape == (B,)
+    reg = make("hact_high", obs_type).eval().select_codes(obs_of(batch))
+    assert reg["h_embed"].shape == (B, 8) and reg["z_embed"].shape == (B, 8)
+
+
+def test_image_mode_needs_matching_images() -> None:
+    model = make("hact_vq", "image")
+    batch = make_batch("image")
+    for key in ("images", "goal_images"):
+        batch[key] = batch[key][:, :1]  # one camera instead of two
+    with pytest.raises(ValueError, match="cameras"):
+        model(batch)
+    with pytest.raises(KeyError, match="env_state"):
+        make("act").predict_chunk({"qpos": torch.zeros(1, 14)})
+
+
+def test_batchnorm_backbone_and_local_weights(tmp_path: Any) -> None:
+    torch.manual_seed(0)
+    model = make("act", "image", backbone_norm="batch")
+    model(make_batch("image"))  # BatchNorm running stats move in training
+    backbone = model.obs_encoder.images.backbone
+    path = tmp_path / "resnet18.pt"
+    torch.save({**backbone.state_dict(), "fc.weight": torch.zeros(1)}, path)  # torchvision-like
+    loaded = make("act", "image", backbone_norm="batch", backbone_weights=str(path))
+    for key, value in backbone.state_dict().items():
+        torch.testing.assert_close(loaded.obs_encoder.images.backbone.state_dict()[key], value)
+    assert "backbone_weights" not in loaded.spec()["hyperparams"]
+    obs = obs_of(make_batch("image", b=1))  # batch 1 works in eval (running stats)
+    assert loaded.eval().predict_chunk(obs).shape == (1, K, A)
+    with pytest.raises(ValueError, match="do not fit"):
+        make("act", "image", backbone_widths=(8, 8, 16, 32), backbone_weights=str(path))
+
+
+# ---------------------------------------------------------------- positions and masks
+
+
+def test_positional_tables() -> None:
+    t = sinusoidal_table(10, 16)
+    assert t.shape == (10, 16) and len({tuple(r.tolist()) for r in t}) == 10
+    p = sine_position_2d(3, 4, 16)
+    assert p.shape == (12, 16) and len({tuple(r.tolist()) for r in p}) == 12
+    assert causal_mask(3).tolist() == [[False, True, True], [False, False, True], [False] * 3]
+
+
+def test_style_encoder_sees_order_and_ignores_padding() -> None:
+    torch.manual_seed(0)
+    model = make("hact_vq").eval()
+    batch = make_batch()
+    obs_tokens, _, pos = model._tokens(batch, with_goal=True)
+    actions = model.normalizer.normalize("action", batch["action"])
+    h = torch.randn(B, 8)
+    pad = batch["action_is_pad"]
+    z = model.style_encoder(obs_tokens, pos, h, actions, pad)
+    z_rev = model.style_encoder(obs_tokens, pos, h, actions.flip(1), pad.flip(1))
+    assert not torch.allclose(z[1:], z_rev[1:], atol=1e-4)  # the authors' PE bug: equal
+    changed = actions.clone()
+    changed[0, K // 2 :] += 100.0  # only padded steps of sample 0
+    z_changed = model.style_encoder(obs_tokens, pos, h, changed, pad)
+    torch.testing.assert_close(z_changed, z)
+
+
+def test_to_causal_prefixes_match_teacher_forcing() -> None:
+    torch.manual_seed(0)
+    to = make("to").eval()
+    batch = make_batch()
+    memory, pos = to.encode_obs(batch)
+    h, z = batch["h_index"], batch["z_index"]
+    full = to._run_decoder(memory, pos, h, z)  # (B, 3, D)
+    torch.testing.assert_close(to._run_decoder(memory, pos, None, None)[:, 0], full[:, 0])
+    torch.testing.assert_close(to._run_decoder(memory, pos, h, None)[:, 1], full[:, 1])
+    # ...and h really conditions z: another h changes position 1.
+    other = to._run_decoder(memory, pos, (h + 1) % N_H, None)[:, 1]
+    assert not torch.allclose(other, full[:, 1])
+
+
+# ---------------------------------------------------------------- VQ
+
+
+def test_vq_indices_and_straight_through() -> None:
+    torch.manual_seed(0)
+    vq = VectorQuantizer(
+        n_codes=5, code_dim=3, commitment_weight=0.25, revive_dead_codes=False, dead_code_window=10
+    )
+    x = torch.randn(16, 3, requires_grad=True)
+    out = vq(x)
+    assert out.indices.shape == (16,) and int(out.indices.min()) >= 0
+    assert int(out.indices.max()) < 5
+    # eq. 2: each index is the nearest code.
+    dist = torch.cdist(x.detach(), vq.codebook.detach())
+    assert torch.equal(out.indices, dist.argmin(1))
+    out.quantized.sum().backward(retain_graph=True)
+    torch.testing.assert_close(x.grad, torch.ones_like(x))  # straight-through: identity
+    assert vq.codebook.grad is None  # the decoder path does not move codes...
+    out.loss.backward()
+    assert vq.codebook.grad is not None and vq.codebook.grad.abs().sum() > 0  # ...eq. 3 does
+    assert out.loss >= 0 and 1.0 <= float(out.perplexity) <= 5.0
+
+
+def test_gcact_decoder_gradient_reaches_encoders_through_codes() -> None:
+    torch.manual_seed(0)
+    model = make("hact_vq", subgoal_weight=0.0, style_weight=0.0)  # only the L1 term
+    model(make_batch())  # initialize the codebooks from data
+    loss, _ = model(make_batch(seed=1))
+    loss.backward()
+    for name in ("subgoal_encoder", "style_encoder"):
+        grads = [p.grad for p in getattr(model, name).parameters()]
+        assert all(g is not None for g in grads), name
+        assert sum(float(g.abs().sum()) for g in grads) > 0, name
+
+
+def test_dead_code_revival() -> None:
+    torch.manual_seed(0)
+
+    def collapsed(revive: bool) -> VectorQuantizer:
+        vq = VectorQuantizer(
+            n_codes=16,
+            code_dim=4,
+            commitment_weight=0.25,
+            revive_dead_codes=revive,
+            dead_code_window=5,
+        )
+        vq.initialized.fill_(True)
+        with torch.no_grad():
+            vq.codebook.copy_(torch.full((16, 4), 50.0))  # all codes far away and equal
+        return vq
+
+    for revive, expect_alive in ((False, False), (True, True)):
+        vq = collapsed(revive)
+        for _ in range(12):
+            out = vq(torch.randn(64, 4))
+        used = out.indices.unique().numel()
+        if expect_alive:
+            assert used >= 10 and float(out.perplexity) > 6.0 and int(vq.n_revived) >= 15
+        else:
+            assert used == 1 and vq.dead_fraction() > 0.9
+    assert vq.usage_histogram().sum() == 12 * 64
+
+
+def test_codebook_size_must_be_positive() -> None:
+    for n in (0, -3):
+        with pytest.raises(ValueError, match="n_codes"):
+            VectorQuantizer(
+                n_codes=n,
+                code_dim=4,
+                commitment_weight=1.0,
+                revive_dead_codes=False,
+                dead_code_window=5,
+            )
+    with pytest.raises(ValueError, match="n_subgoal_codes"):
+        build_model("hact_vq", **params("hact_vq", n_subgoal_codes=0))
+    with pytest.raises(ValueError, match="n_style_codes"):
+        build_model("act_vq", **params("act_vq", n_style_codes=0))
+    with pytest.raises(ValueError, match="n_style_codes"):
+        build_model("to", **params("to", n_style_codes=-1))
+
+
+# ---------------------------------------------------------------- learning
+
+
+@pytest.mark.parametrize("kind", list(KIND_PARAMS))
+def test_overfits_a_tiny_batch(kind: str) -> None:
+    torch.manual_seed(0)
+    model = make(kind)
+    batch = make_batch(b=8)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    steps = 250 if kind in LOW_KINDS else 150
+    losses, l1 = [], []
+    for _ in range(steps):
+        loss, metrics = model(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+        l1.append(metrics.get("l1", 0.0))
+    assert min(losses[-10:]) <= losses[0] / 10, (kind, losses[0], losses[-10:])
+    if kind in LOW_KINDS:  # the action term itself, not only a shrinking KL/VQ term
+        assert min(l1[-10:]) <= l1[0] / 10, (kind, l1[0], l1[-10:])
+
+
+def test_overfits_in_image_mode() -> None:
+    torch.manual_seed(0)
+    model = make("hact_vq", "image")
+    batch = make_batch("image", b=8)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(180):
+        loss, _ = model(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert min(losses[-10:]) <= losses[0] / 10, (losses[0], losses[-10:])
+
+
+def test_act_vq_uses_most_frequent_code() -> None:
+    torch.manual_seed(0)
+    model = make("act_vq")
+    for seed in range(5):
+        model(make_batch(seed=seed))
+    top = model.style_vq.most_used_code()
+    z = model.inference_style(3, torch.device("cpu"))
+    torch.testing.assert_close(z, model.style_vq.codebook[top].expand(3, -1))
+    assert model.eval().inference_style(1, torch.device("cpu")).shape == (1, 8)
+    torch.testing.assert_close(
+        make("act").inference_style(2, torch.device("cpu")), torch.zeros(2, 8)
+    )
+
+
+# ---------------------------------------------------------------- TO selection
+
+
+def _hand_built_to(mode_bias: torch.Tensor | None = None) -> TOTransformer:
+    """h, z uniform (unless biased); only (h=2, z=1) is fast: all mass on time bin 0."""
+    to = make("to").eval()
+
+    def h_logits(memory: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        base = torch.zeros(memory.shape[0], N_H)
+        return base if mode_bias is None else base + mode_bias
+
+    def z_logits(memory: torch.Tensor, pos: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(h.shape[0], N_Z)
+
+    def time_logits(memory, pos, h, z):  # type: ignore[no-untyped-def]
+        logits = torch.full((h.shape[0], N_BINS), -30.0)
+        fast = (h == 2) & (z == 1)
+        logits[fast, 0] = 30.0
+        logits[~fast, N_BINS - 1] = 30.0
+        return logits
+
+    to.h_logits, to.z_logits, to.time_logits = h_logits, z_logits, time_logits  # type: ignore[method-assign]
+    return to
+
+
+def test_to_picks_least_expected_time() -> None:
+    to = _hand_built_to()
+    obs = obs_of(make_batch(b=3))
+    out = to.select_codes(obs, "to", n_samples=200, generator=torch.Generator().manual_seed(0))
+    assert out["h_index"].tolist() == [2, 2, 2] and out["z_index"].tolist() == [1, 1, 1]
+    torch.testing.assert_close(out["expected_time"], torch.full((3,), 0.5 * BIN))
+    # With one sample there is no choice: the time is almost always the slow one.
+    slow = to.select_codes(obs, "to", n_samples=1, generator=torch.Generator().manual_seed(1))
+    assert float(slow["expected_time"].max()) == pytest.approx((N_BINS - 0.5) * BIN)
+
+
+def test_to_argmax_mode() -> None:
+    bias = torch.zeros(N_H)
+    bias[4] = 5.0
+    out = _hand_built_to(bias).select_codes(obs_of(make_batch(b=2)), "argmax")
+    assert out["h_index"].tolist() == [4, 4] and out["z_index"].tolist() == [0, 0]
+    with pytest.raises(ValueError, match="mode"):
+        _hand_built_to().select_codes(obs_of(make_batch()), "best")  # type: ignore[arg-type]
+
+
+def test_expected_time_uses_bin_centres() -> None:
+    to = make("to")
+    logits = torch.full((1, N_BINS), -1e9)
+    logits[0, 3] = 0.0
+    assert float(to.expected_time(logits)) == pytest.approx(3.5 * BIN)
+
+
+# ---------------------------------------------------------------- policies
+
+
+class _FakePolicy(ChunkPolicy):
+    """Chunk queried at step t is [100 t + j for j in range(k)], one action dim."""
+
+    def __init__(self, k: int, n_action_steps: int, coeff: float | None) -> None:
+        super().__init__(k, n_action_steps, coeff)
+        self.t = 0
+
+    def predict_action_chunk(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        chunk = 100.0 * self.t + torch.arange(self.chunk_size, dtype=torch.float32)
+        return chunk.view(1, -1, 1)
+
+    def step(self) -> float:
+        action = float(self.select_action({}))
+        self.t += 1
+        return action
+
+
+def test_temporal_ensembling_weights_and_order() -> None:
+    m, k = 0.5, 3
+    policy = _FakePolicy(k, 1, m).eval()
+    actions = [policy.step() for _ in range(4)]
+    w = [math.exp(-m * i) for i in range(3)]
+    assert actions[0] == pytest.approx(0.0)
+    # step 1: chunk@0 predicts 1 (oldest, weight 1), chunk@1 predicts 100 (weight e^-m).
+    assert actions[1] == pytest.approx((1 * w[0] + 100 * w[1]) / (w[0] + w[1]))
+    # step 3: chunk@0 has expired (k = 3); chunks @1, @2, @3 predict 102, 201, 300.
+    assert actions[3] == pytest.approx((102 * w[0] + 201 * w[1] + 300 * w[2]) / sum(w))
+    policy.reset()
+    policy.t = 10
+    assert policy.step() == pytest.approx(1000.0)  # history forgotten
+    ens = TemporalEnsembler(0.0, 2)
+    assert float(ens.update(torch.ones(1, 2, 1))) == 1.0
+
+
+def test_chunk_execution_open_loop() -> None:
+    policy = _FakePolicy(4, 3, None).eval()
+    assert [policy.step() for _ in range(7)] == [0, 1, 2, 300, 301, 302, 600]
+    with pytest.raises(ValueError, match="n_action_steps"):
+        _FakePolicy(4, 5, None)
+    with pytest.raises(ValueError, match="n_action_steps must be 1"):
+        _FakePolicy(4, 2, 0.01)
+    with pytest.raises(RuntimeError, match="eval"):
+        _FakePolicy(4, 1, None).select_action({})
+
+
+def test_hierarchical_policy_requeries_codes_each_query() -> None:
+    torch.manual_seed(0)
+    policy = make_policy("hact_vq", n_action_steps=2)
+    obs = obs_of(make_batch(b=1))
+    policy.select_action(obs)
+    first = policy.last_codes
+    policy.select_action(obs)  # from the queue: no new query
+    assert policy.last_codes is first
+    policy.select_action(obs)
+    assert policy.last_codes is not first
+
+
+def test_level_mismatch_is_rejected() -> None:
+    low = make("hact_vq")
+    with pytest.raises(ValueError, match="n_style_codes"):
+        build_policy("hact_vq", low, make("to", n_style_codes=N_Z + 1), 1, None)
+    with pytest.raises(ValueError, match="needs model 'hact'"):
+        build_policy("hact", low, make("hact_high"), 1, None)
+    with pytest.raises(ValueError, match=r"obs\.obs_type"):
+        build_policy("hact_vq", low, make("to", "image"), 1, None)
+
+
+# ---------------------------------------------------------------- persistence and specs
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_state_dict_round_trip_gives_identical_actions(variant: str) -> None:
+    torch.manual_seed(0)
+    v = VARIANTS[variant]
+    low = make(v.low)
+    low(make_batch())  # a training step: codebooks, usage EMA and buffers get non-default
+    high = None if v.high is None else make(v.high)
+    obs = obs_of(make_batch(seed=3))
+    policy = build_policy(variant, low, high, 1, None).eval()
+    torch.manual_seed(1)
+    expected = policy.predict_action_chunk(obs)
+
+    torch.manual_seed(123)  # different init: everything must come from the state_dict
+    low2 = build_model_from_spec(json.loads(json.dumps(low.spec())))
+    low2.load_state_dict(low.state_dict())
+    high2 = None
+    if high is not None:
+        extra = {"n_samples": 10} if v.high == "to" else {}
+        high2 = build_model_from_spec(json.loads(json.dumps(high.spec())), **extra)
+        high2.load_state_dict(high.state_dict())
+    policy2 = build_policy(variant, low2, high2, 1, None).eval()
+    torch.manual_seed(1)
+    torch.testing.assert_close(policy2.predict_action_chunk(obs), expected, rtol=0, atol=0)
+
+
+def test_spec_and_check_compatible() -> None:
+    model = make("hact_vq")
+    spec = model.spec()
+    assert spec["kind"] == "hact_vq" and spec["obs"]["obs_type"] == "state"
+    assert "kl_weight" not in spec["hyperparams"] and "backbone_weights" not in spec["hyperparams"]
+    assert spec == expected_spec("hact_vq", **params("hact_vq"))
+    check_compatible(json.loads(json.dumps(spec)), spec)  # JSON round trip is compatible
+    with pytest.raises(ValueError, match="checkpoint is model 'act' but params ask for 'hact_vq'"):
+        check_compatible(make("act").spec(), spec)
+    with pytest.raises(ValueError, match=r"'hyperparams\.d_model' is 32 but params ask for 64"):
+        check_compatible(spec, expected_spec("hact_vq", **params("hact_vq", d_model=64)))
+    with pytest.raises(ValueError, match=r"obs\.image_hw"):
+        check_compatible(
+            make("to", "image").spec(),
+            expected_spec("to", **params("to", "image", image_hw=(64, 80))),
+        )
+
+
+def test_build_model_parameter_errors() -> None:
+    hp = params("hact")
+    del hp["kl_weight"]
+    with pytest.raises(TypeError, match="missing parameters \\['kl_weight'\\]"):
+        build_model("hact", **hp)
+    with pytest.raises(TypeError, match="unexpected \\['n_style_codes'\\]"):
+        build_model("act", **params("act"), n_style_codes=4)
+    with pytest.raises(ValueError, match="unknown model kind"):
+        build_model("diffusion")
+    with pytest.raises(ValueError, match="leave them None"):
+        GCACT(kind="hact", **{**params("hact_vq"), "kl_weight": 1.0})
+
+
+# ---------------------------------------------------------------- normalizer
+
+
+def test_normalizer_errors_and_floor() -> None:
+    norm = Normalizer({"qpos": 2, "action": 2}, std_floor=0.01)
+    with pytest.raises(RuntimeError, match=r"'qpos'.*never set"):
+        norm.normalize("qpos", torch.zeros(1, 2))
+    with pytest.raises(KeyError, match="'action'"):
+        norm.set_stats({"qpos": {"mean": [0, 0], "std": [1, 1]}})
+    with pytest.raises(ValueError, match="shape"):
+        norm.set_stats({k: {"mean": [0, 0, 0], "std": [1, 1, 1]} for k in ("qpos", "action")})
+    norm.set_stats(
+        {"qpos": {"mean": [1, 2], "std": [0.0, 2.0]}, "action": {"mean": [0, 0], "std": [1, 1]}}
+    )
+    x = torch.tensor([[1.5, 4.0]])
+    torch.testing.assert_close(norm.normalize("qpos", x), torch.tensor([[50.0, 1.0]]))  # floor
+    torch.testing.assert_close(norm.unnormalize("qpos", norm.normalize("qpos", x)), x)
+    with pytest.raises(KeyError, match="'env_state'"):
+        norm.normalize("env_state", x)
+    model = build_model("act", **params("act"))
+    with pytest.raises(KeyError, match="'env_state'"):
+        model.set_normalizer_stats({k: v for k, v in STATS.items() if k != "env_state"})
+    with pytest.raises(RuntimeError, match="never set"):
+        model(make_batch())
+    restored = Normalizer({"qpos": 2, "action": 2}, std_floor=0.01)
+    restored.load_state_dict(norm.state_dict())
+    torch.testing.assert_close(restored.normalize("qpos", x), norm.normalize("qpos", x))
+    assert restored.stats()["qpos"]["std"] == pytest.approx([0.01, 2.0])
