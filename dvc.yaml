@@ -1,7 +1,7 @@
 # The pipeline: generate_demos -> label_time -> train_gcact -> encode_codes -> train_to -> evaluate
-# -> report. Each stage lists the params it reads and the library code it imports. Settings that
-# only affect logging (experiment.name, tracking.*) are deliberately not declared, so changing
-# them reruns nothing.
+# -> report. Each stage lists the params it reads and the library code it imports. What only
+# affects logging (experiment.name, tracking.*, src/hactvq/tracking.py) is deliberately not
+# declared, so changing it reruns nothing.
 stages:
   generate_demos:
     matrix:
@@ -15,6 +15,8 @@ stages:
       - src/hactvq/data/store.py
       - src/hactvq/config.py
       - src/hactvq/stage.py
+      - src/hactvq/paths.py
+      - src/hactvq/io.py
       - src/hactvq/io.py
     params:
       - sim
@@ -39,6 +41,8 @@ stages:
       - src/hactvq/evaluation/figures.py
       - src/hactvq/config.py
       - src/hactvq/stage.py
+      - src/hactvq/paths.py
+      - src/hactvq/io.py
       - src/hactvq/io.py
     params:
       - label_time
@@ -48,4 +52,186 @@ stages:
           cache: false
     metrics:
       - reports/metrics/label_time/${item.task}-${item.dist}.json:
+          cache: false
+
+  train_gcact:
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.dists}
+      model: ${experiment.models}
+    cmd: >-
+      python stages/train_gcact.py --task ${item.task} --dist ${item.dist} --model ${item.model}
+    deps:
+      - stages/train_gcact.py
+      - data/labeled/${item.task}-${item.dist}.zarr
+      - src/hactvq/experiment.py
+      - src/hactvq/models
+      - src/hactvq/training
+      - src/hactvq/data/dataset.py
+      - src/hactvq/data/stats.py
+      - src/hactvq/data/store.py
+      - src/hactvq/config.py
+      - src/hactvq/stage.py
+      - src/hactvq/paths.py
+      - src/hactvq/io.py
+    params:
+      - experiment.seed
+      - experiment.device
+      - experiment.torch_threads
+      - sim.obs_type
+      - sim.cameras
+      - sim.image_height
+      - sim.image_width
+      - policy
+      - models.${item.model}
+      - train_gcact
+    outs:
+      - models/${item.task}-${item.dist}-${item.model}/gcact.pt
+    metrics:
+      - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
+
+  encode_codes:
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.dists}
+      model: ${experiment.models}
+    cmd: >-
+      python stages/encode_codes.py --task ${item.task} --dist ${item.dist} --model ${item.model}
+    deps:
+      - stages/encode_codes.py
+      - data/labeled/${item.task}-${item.dist}.zarr
+      - models/${item.task}-${item.dist}-${item.model}/gcact.pt
+      - src/hactvq/experiment.py
+      - src/hactvq/models
+      - src/hactvq/training
+      - src/hactvq/data/dataset.py
+      - src/hactvq/data/store.py
+      - src/hactvq/config.py
+      - src/hactvq/stage.py
+      - src/hactvq/paths.py
+      - src/hactvq/io.py
+    params:
+      - sim.obs_type
+      - sim.cameras
+      - sim.image_height
+      - sim.image_width
+      - policy
+      - models.${item.model}
+      - encode_codes
+    outs:
+      - data/codes/${item.task}-${item.dist}-${item.model}.zarr
+    metrics:
+      - reports/metrics/encode_codes/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
+
+  # The high level exists for the hierarchical models only. evaluate.n_samples is read to build
+  # the TO-Transformer but changes nothing in training, so it is not declared here.
+  train_to:
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.dists}
+      model: ${experiment.high_models}
+    cmd: >-
+      python stages/train_to.py --task ${item.task} --dist ${item.dist} --model ${item.model}
+    deps:
+      - stages/train_to.py
+      - data/labeled/${item.task}-${item.dist}.zarr
+      - data/codes/${item.task}-${item.dist}-${item.model}.zarr
+      - src/hactvq/experiment.py
+      - src/hactvq/models
+      - src/hactvq/training
+      - src/hactvq/data/dataset.py
+      - src/hactvq/data/stats.py
+      - src/hactvq/data/store.py
+      - src/hactvq/config.py
+      - src/hactvq/stage.py
+      - src/hactvq/paths.py
+      - src/hactvq/io.py
+    params:
+      - experiment.seed
+      - experiment.device
+      - experiment.torch_threads
+      - sim.obs_type
+      - sim.cameras
+      - sim.image_height
+      - sim.image_width
+      - policy
+      - models.${item.model}
+      - high
+      - label_time
+      - train_to
+    outs:
+      - models/${item.task}-${item.dist}-${item.model}/high.pt
+    metrics:
+      - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
+
+  # Each trained model as it is meant to run (HACT-Vq: with TO). The model directory holds
+  # gcact.pt and, for hierarchical models, high.pt.
+  evaluate:
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.dists}
+      model: ${experiment.models}
+    cmd: >-
+      python stages/evaluate.py --task ${item.task} --dist ${item.dist} --model ${item.model}
+      --variant ${item.model}
+    deps: &evaluate_deps
+      - stages/evaluate.py
+      - data/demos/${item.task}-${item.dist}.zarr
+      - models/${item.task}-${item.dist}-${item.model}
+      - src/hactvq/experiment.py
+      - src/hactvq/evaluation/rollout.py
+      - src/hactvq/evaluation/metrics.py
+      - src/hactvq/evaluation/video.py
+      - src/hactvq/envs
+      - src/hactvq/models
+      - src/hactvq/training/checkpoint.py
+      - src/hactvq/data/store.py
+      - src/hactvq/config.py
+      - src/hactvq/stage.py
+      - src/hactvq/paths.py
+      - src/hactvq/io.py
+    params:
+      - evaluate
+    metrics:
+      - reports/eval/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
+
+  # HACT-Vq (w/o TO): the same trained model with argmax codes.
+  evaluate_argmax:
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.dists}
+      model: ${experiment.argmax_models}
+    cmd: >-
+      python stages/evaluate.py --task ${item.task} --dist ${item.dist} --model ${item.model}
+      --variant ${item.model}_argmax
+    deps: *evaluate_deps
+    params:
+      - evaluate
+    metrics:
+      - reports/eval/${item.task}-${item.dist}-${item.model}_argmax.json:
+          cache: false
+
+  report:
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - reports/eval
+      - reports/metrics
+      - reports/figures
+      - data/codes
+      - src/hactvq/evaluation/report.py
+      - src/hactvq/evaluation/figures.py
+      - src/hactvq/data/store.py
+      - src/hactvq/stage.py
+      - src/hactvq/io.py
+    params:
+      - report
+    outs:
+      - reports/README.md:
+          cache: false
+      - reports/report_figures:
           cache: false

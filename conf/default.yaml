@@ -8,8 +8,9 @@ experiment:
   torch_threads: 2
   tasks: [transfer_cube]
   dists: [uniform, normal]
-  models: [act, hact_vq]
-  variants: [act, hact_vq_argmax, hact_vq]
+  models: [act, hact_vq]        # trained: act, act_vq, hact, hact_vq
+  high_models: [hact_vq]        # the hierarchical ones among them (train_to)
+  argmax_models: [hact_vq]      # also evaluated without TO: HACT-Vq (w/o TO)
 
 tracking:
   enabled: true
@@ -47,3 +48,103 @@ generate_demos:
 label_time:
   bin_size: 10
   n_bins: 60
+
+# ---------------------------------------------------------------- models
+policy:                        # shared by every low-level model
+  chunk_size: 20               # k
+  subgoal_offset: 20           # j - i
+  d_model: 128
+  n_heads: 4
+  dim_feedforward: 512
+  n_encoder_layers: 2
+  n_decoder_layers: 2
+  n_latent_encoder_layers: 1   # phi_h, phi_z, ACT's CVAE encoder
+  dropout: 0.1
+  backbone_widths: [64, 128, 256, 512]   # ResNet-18 stages (image mode only)
+  backbone_norm: group
+  backbone_weights: null       # a local ResNet-18 weights file; none can be downloaded
+
+models:
+  act:
+    latent_dim: 32
+    kl_weight: 10.0
+  act_vq:
+    n_style_codes: 16
+    style_code_dim: 32
+    style_weight: 1.0
+    commitment_weight: 0.25
+    revive_dead_codes: true
+    dead_code_window: 200
+  hact:
+    subgoal_code_dim: 32
+    style_code_dim: 32
+    kl_weight: 0.001
+  hact_vq:
+    n_subgoal_codes: 32        # n
+    n_style_codes: 16          # m
+    subgoal_code_dim: 32
+    style_code_dim: 32
+    subgoal_weight: 1.0        # c1
+    style_weight: 1.0          # c2
+    commitment_weight: 0.25
+    revive_dead_codes: true
+    dead_code_window: 200
+
+high:                          # TO-Transformer (hact_vq) or the regressor (hact)
+  d_model: 128
+  n_heads: 4
+  dim_feedforward: 512
+  n_encoder_layers: 2
+  n_decoder_layers: 2
+  dropout: 0.1
+  style_ce_weight: 1.0         # c3
+  time_weight: 1.0             # c4
+
+# ---------------------------------------------------------------- training
+train_gcact:
+  steps: 2000
+  batch_size: 32
+  lr: 0.0003
+  backbone_lr: 0.0001
+  weight_decay: 0.0001
+  grad_clip: 10.0
+  val_fraction: 0.1
+  sampling: frame
+  log_every: 50
+  val_every: 250
+  val_batches: 4
+  ckpt_every: 500
+  compile: false
+
+encode_codes:
+  batch_size: 256
+
+train_to:
+  steps: 2000
+  batch_size: 64
+  lr: 0.0003
+  backbone_lr: 0.0001
+  weight_decay: 0.0001
+  grad_clip: 10.0
+  val_fraction: 0.1
+  sampling: frame
+  log_every: 50
+  val_every: 250
+  val_batches: 4
+  ckpt_every: 500
+  compile: false
+
+# ---------------------------------------------------------------- evaluation
+evaluate:
+  episodes: 50
+  seed: 100000                 # demonstrations use seeds from generate_demos.seed up
+  max_steps: 600               # the slowest demo (v = 0.8) takes 520 steps
+  post_success_steps: 10
+  n_workers: 2
+  n_action_steps: 10           # query every 10 steps, execute the chunk open loop
+  temporal_ensemble_coeff: null
+  n_samples: 10                # TO's (h, z) samples per query
+  video_camera: top
+
+report:
+  tsne_points: 2000

@@ -8,7 +8,8 @@ experiment:
   tasks: [transfer_cube, insertion, cube_stack, cube_drop]
   dists: [const, uniform, normal, bimodal]
   models: [act, act_vq, hact, hact_vq]
-  variants: [act, act_vq, hact, hact_vq_argmax, hact_vq]
+  high_models: [hact, hact_vq]
+  argmax_models: [hact_vq]
 
 sim:
   obs_type: image
@@ -23,3 +24,38 @@ generate_demos:
 label_time:
   bin_size: 2
   n_bins: 300
+
+policy:                        # the paper's sizes (ACT's)
+  chunk_size: 100
+  subgoal_offset: 100
+  d_model: 512
+  n_heads: 8
+  dim_feedforward: 3200
+  n_encoder_layers: 4
+  n_decoder_layers: 7
+  n_latent_encoder_layers: 4
+
+high:
+  d_model: 512
+  n_heads: 8
+  dim_feedforward: 3200
+  n_encoder_layers: 4
+  n_decoder_layers: 4
+
+train_gcact:
+  steps: 30000
+  batch_size: 8
+  lr: 0.00001
+  backbone_lr: 0.00001
+
+train_to:
+  steps: 30000
+  batch_size: 8
+  lr: 0.00001
+  backbone_lr: 0.00001
+
+evaluate:
+  max_steps: 1000
+  n_workers: 8
+  n_action_steps: 1
+  temporal_ensemble_coeff: 0.01

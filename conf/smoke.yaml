@@ -5,6 +5,7 @@ defaults:
 
 experiment:
   dists: [uniform]
+  models: [act, hact_vq]
 
 tracking:
   n_videos: 1
@@ -12,3 +13,34 @@ tracking:
 generate_demos:
   n_episodes: 4
   n_workers: 1
+
+policy:
+  d_model: 32
+  dim_feedforward: 64
+  n_encoder_layers: 1
+  n_decoder_layers: 1
+
+high:
+  d_model: 32
+  dim_feedforward: 64
+  n_encoder_layers: 1
+  n_decoder_layers: 1
+
+train_gcact:
+  steps: 20
+  log_every: 5
+  val_every: 10
+  ckpt_every: 10
+
+train_to:
+  steps: 20
+  log_every: 5
+  val_every: 10
+  ckpt_every: 10
+
+evaluate:
+  episodes: 2
+  n_workers: 1
+
+report:
+  tsne_points: 200

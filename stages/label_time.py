@@ -14,7 +14,9 @@ def label_time(ctx: StageContext) -> dict[str, float]:
     paths = Paths(**ctx.keys)
     demos = EpisodeStore.open(paths.demos)
     labeled = label_store(demos, cfg.bin_size, cfg.n_bins)
-    summary = duration_summary(demos.episode_lengths, demos.meta["speed"])
+    summary = duration_summary(
+        demos.episode_lengths, demos.meta["success_step"], demos.meta["speed"]
+    )
     fig = speed_histogram(
         demos.meta["speed"],
         demos.episode_lengths,

@@ -16,7 +16,7 @@ from hactvq.evaluation.metrics import (
     validate_eval_metrics,
     wilson_interval,
 )
-from hactvq.evaluation.rollout import EpisodeResult, ExpertPolicy, evaluate_policy, expert_policy
+from hactvq.evaluation.rollout import EpisodeResult, evaluate_policy, expert_policy
 
 TASK = "transfer_cube"
 SPEED = 2.0  # the expert finishes in ~150 steps: short episodes
@@ -159,8 +159,12 @@ class _HoldPolicy:
     def select_action(self, obs):
         assert obs["qpos"].shape == (1, 14) and obs["qpos"].dtype == torch.float32
         assert obs["env_state"].shape == (1, 7) and "images" not in obs
-        self.last_codes = {"h_index": torch.tensor([self.t // 5]), "z_index": np.array([7]),
-                           "expected_time": torch.tensor([3.0]), "h_embed": torch.zeros(1, 4)}
+        self.last_codes = {
+            "h_index": torch.tensor([self.t // 5]),
+            "z_index": np.array([7]),
+            "expected_time": torch.tensor([3.0]),
+            "h_embed": torch.zeros(1, 4),
+        }
         self.t += 1
         return self.action
 
@@ -197,12 +201,6 @@ def test_evaluate_policy_rejects_bad_arguments() -> None:
         evaluate_policy(_HoldPolicy, seeds=[1], n_videos=1, **common)
     with pytest.raises(ValueError, match="unknown video camera 'nope'"):
         evaluate_policy(_HoldPolicy, seeds=[1], n_videos=1, video_camera="nope", **common)
-
-
-def test_expert_policy_needs_reset_per_episode() -> None:
-    p = ExpertPolicy(TASK, SPEED)
-    p.reset()
-    assert p._t is None
 
 
 # ---------------------------------------------------------------------------- report
@@ -248,7 +246,7 @@ def test_report_from_artifacts(tmp_path) -> None:
     _write_code_store(codes / f"{TASK}-uniform-hact_vq.zarr", 8, [0.8, 1.2, 1.6, 2.0], 3.0)
 
     out = reports / "README.md"
-    build_report(eval_dir, metrics_dir, figs, codes, out)
+    build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200)
     md = out.read_text()
 
     assert "not run" in md and "HACT-Vq (w/o TO)" in md
@@ -276,4 +274,4 @@ def test_report_from_artifacts(tmp_path) -> None:
 
     (eval_dir / "bad.json").write_text(json.dumps({"task": TASK}))
     with pytest.raises(ValueError, match=r"bad\.json: key 'dist'"):
-        build_report(eval_dir, metrics_dir, figs, codes, out)
+        build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200)

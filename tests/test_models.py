@@ -4,6 +4,7 @@ Everything is tiny (d_model 32, 32x40 images, chunk 8) and single-threaded: the 
 has 2 shared cores, and tiny matmuls run faster on one thread than on two contended ones.
 """
 
+import inspect
 import json
 import math
 from collections.abc import Iterator
@@ -28,6 +29,7 @@ from hactvq.models import (
     expected_spec,
 )
 from hactvq.models.layers import causal_mask, sine_position_2d, sinusoidal_table
+from hactvq.models.policy import _CLASSES
 
 B, K, A, S = 4, 8, 14, 7  # batch, chunk, action dim, env_state dim
 N_H, N_Z, N_BINS, BIN = 6, 4, 10, 5
@@ -549,6 +551,16 @@ def test_spec_and_check_compatible() -> None:
             make("to", "image").spec(),
             expected_spec("to", **params("to", "image", image_hw=(64, 80))),
         )
+
+
+def test_kind_params_cover_the_constructors() -> None:
+    for cls in set(_CLASSES.values()):
+        names = set(inspect.signature(cls.__init__).parameters) - {"self", "kind"}
+        kinds = [k for k, c in _CLASSES.items() if c is cls]
+        assert names == set().union(*(KIND_PARAMS[k] for k in kinds)), cls.__name__
+    to_spec = expected_spec("to", **params("to"))
+    assert "n_samples" not in to_spec["hyperparams"]  # an inference setting: vary it freely
+    check_compatible(make("to").spec(), expected_spec("to", **params("to", n_samples=3)))
 
 
 def test_build_model_parameter_errors() -> None:

@@ -25,7 +25,8 @@ def _episodes(lengths=(5, 3), cam=True) -> list[dict[str, np.ndarray]]:
 
 def _store(lengths=(5, 3)) -> EpisodeStore:
     return EpisodeStore.from_episodes(
-        _episodes(lengths), {"speed": [1.0, 2.0][: len(lengths)], "seed": range(len(lengths))},
+        _episodes(lengths), {"speed": [1.0, 2.0][: len(lengths)], "seed": range(len(lengths)),
+         "success_step": [3, 2][: len(lengths)]},
         {"fps": 50, "task": "transfer_cube", "render": {"shadows": False}},
     )
 
@@ -53,7 +54,7 @@ def test_same_data_gives_identical_files(tmp_path) -> None:
 
 
 def test_images_are_sharded_into_few_files(tmp_path) -> None:
-    EpisodeStore.from_episodes(_episodes((400, 400)), {"speed": [1, 1], "seed": [0, 1]},
+    EpisodeStore.from_episodes(_episodes((400, 400)), {"speed": [1, 1], "seed": [0, 1], "success_step": [1, 1]},
                                {"fps": 50}).write(tmp_path / "d.zarr")
     files = list((tmp_path / "d.zarr" / "data" / "images").rglob("*"))
     assert len([f for f in files if f.is_file()]) < 10  # not one file per frame
@@ -63,7 +64,7 @@ def test_missing_key_is_named(tmp_path) -> None:
     eps = _episodes()
     for ep in eps:
         del ep["qvel"]
-    store = EpisodeStore.from_episodes(eps, {"speed": [1, 2], "seed": [0, 1]}, {})
+    store = EpisodeStore.from_episodes(eps, {"speed": [1, 2], "seed": [0, 1], "success_step": [1, 1]}, {})
     store.write(tmp_path / "d.zarr")
     with pytest.raises(StoreError, match=r"d\.zarr: missing key data/qvel"):
         EpisodeStore.open(tmp_path / "d.zarr")

@@ -20,20 +20,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 TASKS = ("transfer_cube", "insertion", "cube_stack", "cube_drop")
 MODELS = ("act", "act_vq", "hact", "hact_vq")  # what is trained
-VARIANTS = ("act", "act_vq", "hact", "hact_vq_argmax", "hact_vq")  # what is evaluated
-# A variant evaluates the checkpoint of this trained model.
-VARIANT_MODEL = {
-    "act": "act",
-    "act_vq": "act_vq",
-    "hact": "hact",
-    "hact_vq_argmax": "hact_vq",
-    "hact_vq": "hact_vq",
-}
 HIERARCHICAL_MODELS = ("hact", "hact_vq")  # the ones with a high level (encode_codes, train_to)
 
 Task = Literal["transfer_cube", "insertion", "cube_stack", "cube_drop"]
 ModelName = Literal["act", "act_vq", "hact", "hact_vq"]
-VariantName = Literal["act", "act_vq", "hact", "hact_vq_argmax", "hact_vq"]
 PositiveFloat = Annotated[float, Field(gt=0)]
 PositiveInt = Annotated[int, Field(gt=0)]
 NonNegInt = Annotated[int, Field(ge=0)]
@@ -52,6 +42,12 @@ class Section(BaseModel):
 
 
 class ExperimentConfig(Section):
+    """The sweep: DVC `matrix` stages expand these lists.
+
+    `high_models` (train_to) and `argmax_models` (evaluate_argmax: HACT-Vq w/o TO) are spelled
+    out because DVC cannot filter a list; they are checked against `models`.
+    """
+
     name: str = Field(min_length=1)  # MLflow experiment name
     seed: int
     device: Literal["auto", "cpu", "cuda"]
@@ -59,7 +55,25 @@ class ExperimentConfig(Section):
     tasks: list[Task] = Field(min_length=1)
     dists: list[str] = Field(min_length=1)  # keys of `speed_dists`
     models: list[ModelName] = Field(min_length=1)
-    variants: list[VariantName] = Field(min_length=1)
+    high_models: list[Literal["hact", "hact_vq"]]
+    argmax_models: list[Literal["hact_vq"]]
+
+    @model_validator(mode="after")
+    def _model_lists(self) -> ExperimentConfig:
+        for name in ("tasks", "dists", "models"):
+            values = getattr(self, name)
+            if len(set(values)) != len(values):
+                raise ValueError(f"experiment.{name} has duplicates: {values}")
+        hier = [m for m in self.models if m in HIERARCHICAL_MODELS]
+        if self.high_models != hier:
+            raise ValueError(
+                f"experiment.high_models must list the hierarchical models of experiment.models "
+                f"in order: {hier}, got {self.high_models}"
+            )
+        stray = [m for m in self.argmax_models if m not in self.models]
+        if stray:
+            raise ValueError(f"experiment.argmax_models {stray} are not in experiment.models")
+        return self
 
 
 class TrackingConfig(Section):
@@ -181,6 +195,149 @@ class LabelTimeConfig(Section):
     n_bins: PositiveInt  # T_i beyond n_bins * bin_size falls into the last bin
 
 
+# --------------------------------------------------------------------------- models
+
+
+class PolicyConfig(Section):
+    """What every low-level model (ACT, ACT-Vq, HACT, HACT-Vq's GC-ACT) shares."""
+
+    chunk_size: PositiveInt  # k
+    subgoal_offset: PositiveInt  # j - i: s_j is this many steps ahead of s_i
+    d_model: PositiveInt
+    n_heads: PositiveInt
+    dim_feedforward: PositiveInt
+    n_encoder_layers: PositiveInt
+    n_decoder_layers: PositiveInt
+    n_latent_encoder_layers: PositiveInt  # phi_h, phi_z, ACT's CVAE encoder
+    dropout: Fraction
+    backbone_widths: Annotated[list[PositiveInt], Field(min_length=4, max_length=4)]
+    backbone_norm: Literal["batch", "group"]
+    backbone_weights: str | None  # a local torchvision-layout ResNet-18 file, or null
+
+    @model_validator(mode="after")
+    def _heads(self) -> PolicyConfig:
+        _check_heads(self.d_model, self.n_heads, "policy")
+        return self
+
+
+def _check_heads(d_model: int, n_heads: int, where: str) -> None:
+    if d_model % n_heads:
+        raise ValueError(f"{where}.d_model={d_model} is not divisible by n_heads={n_heads}")
+
+
+class ActConfig(Section):
+    latent_dim: PositiveInt
+    kl_weight: Annotated[float, Field(ge=0)]
+
+
+class VQStyleConfig(Section):
+    """ACT-Vq: ACT with a vector-quantized style."""
+
+    n_style_codes: PositiveInt  # m
+    style_code_dim: PositiveInt
+    style_weight: Annotated[float, Field(ge=0)]
+    commitment_weight: Annotated[float, Field(ge=0)]  # beta of eq. 3
+    revive_dead_codes: bool
+    dead_code_window: PositiveInt
+
+
+class HactConfig(Section):
+    """HACT: GC-ACT with continuous subgoal and style (no VQ)."""
+
+    subgoal_code_dim: PositiveInt
+    style_code_dim: PositiveInt
+    kl_weight: Annotated[float, Field(ge=0)]
+
+
+class HactVqConfig(Section):
+    """HACT-Vq's GC-ACT: the subgoal and style codebooks (eqs. 2-7)."""
+
+    n_subgoal_codes: PositiveInt  # n
+    n_style_codes: PositiveInt  # m
+    subgoal_code_dim: PositiveInt
+    style_code_dim: PositiveInt
+    subgoal_weight: Annotated[float, Field(ge=0)]  # c1
+    style_weight: Annotated[float, Field(ge=0)]  # c2
+    commitment_weight: Annotated[float, Field(ge=0)]
+    revive_dead_codes: bool
+    dead_code_window: PositiveInt
+
+
+class ModelsConfig(Section):
+    act: ActConfig
+    act_vq: VQStyleConfig
+    hact: HactConfig
+    hact_vq: HactVqConfig
+
+
+class HighConfig(Section):
+    """The high level: TO-Transformer (hact_vq) or the regressor (hact)."""
+
+    d_model: PositiveInt
+    n_heads: PositiveInt
+    dim_feedforward: PositiveInt
+    n_encoder_layers: PositiveInt
+    n_decoder_layers: PositiveInt
+    dropout: Fraction
+    style_ce_weight: Annotated[float, Field(ge=0)]  # c3
+    time_weight: Annotated[float, Field(ge=0)]  # c4
+
+    @model_validator(mode="after")
+    def _heads(self) -> HighConfig:
+        _check_heads(self.d_model, self.n_heads, "high")
+        return self
+
+
+class TrainConfig(Section):
+    """One training loop for both levels (sections train_gcact and train_to)."""
+
+    steps: PositiveInt
+    batch_size: PositiveInt
+    lr: PositiveFloat
+    backbone_lr: PositiveFloat
+    weight_decay: Annotated[float, Field(ge=0)]
+    grad_clip: PositiveFloat | None
+    val_fraction: Fraction
+    sampling: Literal["frame", "episode"]  # uniform over frames, or over episodes first
+    log_every: PositiveInt
+    val_every: PositiveInt
+    val_batches: PositiveInt
+    ckpt_every: PositiveInt
+    compile: bool
+
+
+class EncodeConfig(Section):
+    batch_size: PositiveInt
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+class EvaluateConfig(Section):
+    episodes: PositiveInt
+    seed: int  # first rollout seed; must not overlap the demonstrations' seeds
+    max_steps: PositiveInt  # horizon: at least the slowest demonstration
+    post_success_steps: NonNegInt
+    n_workers: PositiveInt
+    n_action_steps: PositiveInt  # steps executed per query (1 with temporal ensembling)
+    temporal_ensemble_coeff: Annotated[float, Field(ge=0)] | None  # m of exp(-m i), or null
+    n_samples: PositiveInt  # TO-Transformer's (h, z) samples per query
+    video_camera: str
+
+    @model_validator(mode="after")
+    def _ensemble(self) -> EvaluateConfig:
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise ValueError(
+                f"evaluate.temporal_ensemble_coeff={self.temporal_ensemble_coeff} needs "
+                f"evaluate.n_action_steps=1, got {self.n_action_steps}"
+            )
+        return self
+
+
+class ReportConfig(Section):
+    tsne_points: Annotated[int, Field(ge=4)]  # frames per t-SNE panel (Fig. 4)
+
+
 # --------------------------------------------------------------------------- root
 
 
@@ -191,9 +348,30 @@ class Params(Section):
     speed_dists: dict[str, SpeedDist] = Field(min_length=1)
     generate_demos: GenerateDemosConfig
     label_time: LabelTimeConfig
+    policy: PolicyConfig
+    models: ModelsConfig
+    high: HighConfig
+    train_gcact: TrainConfig
+    encode_codes: EncodeConfig
+    train_to: TrainConfig
+    evaluate: EvaluateConfig
+    report: ReportConfig
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Params:
+        if self.evaluate.n_action_steps > self.policy.chunk_size:
+            raise ValueError(
+                f"evaluate.n_action_steps={self.evaluate.n_action_steps} exceeds "
+                f"policy.chunk_size={self.policy.chunk_size}"
+            )
+        gen = self.generate_demos
+        last_demo_seed = gen.seed + math.ceil(gen.max_attempts_factor * gen.n_episodes)
+        first, last = self.evaluate.seed, self.evaluate.seed + self.evaluate.episodes
+        if first < last_demo_seed and gen.seed < last:
+            raise ValueError(
+                f"evaluate.seed={first} reuses demonstration seeds "
+                f"[{gen.seed}, {last_demo_seed}): rollouts must be on unseen object poses"
+            )
         unknown = [d for d in self.experiment.dists if d not in self.speed_dists]
         if unknown:
             raise ValueError(

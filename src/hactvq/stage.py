@@ -109,7 +109,6 @@ def _check_keys(ctx: StageContext) -> None:
         "task": exp.tasks,
         "dist": exp.dists,
         "model": exp.models,
-        "variant": exp.variants,
     }
     for k, v in ctx.keys.items():
         if k in allowed and v not in allowed[k]:

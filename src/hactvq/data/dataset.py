@@ -27,7 +27,8 @@ ObsType = Literal["state", "image"]
 Sampling = Literal["frame", "episode"]
 
 # Integer labels the dataset can carry through (per frame, (N,) arrays); all become int64.
-LABEL_KEYS = ("time_remaining", "time_bin", "h_index", "z_index")
+# Per-frame targets a sample may carry: class indices, and the embeddings HACT regresses.
+LABEL_KEYS = ("time_remaining", "time_bin", "h_index", "z_index", "h_embed", "z_embed")
 
 
 def episode_bounds(episode_ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,7 +81,7 @@ class ChunkDataset:
         subgoal_offset: j - i, the goal frame is s_j with j = min(i + subgoal_offset, end - 1).
         obs_type: "state" (qpos + env_state) or "image" (qpos + camera images).
         cameras: camera names for image mode, read from `arrays["images/<cam>"]`.
-        label_keys: per-frame integer labels to carry (subset of LABEL_KEYS).
+        label_keys: per-frame labels to carry (subset of LABEL_KEYS).
         sampling: how `random_indices` draws: "frame" (every frame equally likely) or "episode"
             (an episode uniformly, then a frame in it; the authors' one-sample-per-episode rule).
 
@@ -207,7 +208,9 @@ class ChunkDataset:
         batch["action"] = torch.from_numpy(self.arrays["action"][t])  # (B, k, 14)
         batch["action_is_pad"] = torch.from_numpy(is_pad)  # (B, k)
         for key in self.label_keys:
-            batch[key] = torch.from_numpy(self.arrays[key][i].astype(np.int64))  # (B,)
+            label = self.arrays[key][i]  # (B,) class index or (B, D) regression target
+            is_index = np.issubdtype(label.dtype, np.integer)
+            batch[key] = torch.from_numpy(label.astype(np.int64 if is_index else np.float32))
         return batch
 
     def _images(self, frames: np.ndarray) -> Tensor:

@@ -113,7 +113,13 @@ def generate(
     episodes = [_frames(ep, cameras) for ep in kept]
     store = EpisodeStore.from_episodes(
         episodes,
-        meta={"speed": [j.speed for j in kept_jobs], "seed": [j.seed for j in kept_jobs]},
+        meta={
+            "speed": [j.speed for j in kept_jobs],
+            "seed": [j.seed for j in kept_jobs],
+            # Steps until the reward first reached its maximum: the demos' own time cost, what
+            # an evaluated policy's time cost is compared with (the episode also holds after).
+            "success_step": [int(ep["first_success_step"]) + 1 for ep in kept],
+        },
         attrs={
             "fps": FPS,
             "task": task,

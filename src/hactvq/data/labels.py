@@ -31,16 +31,32 @@ def label_store(demos: EpisodeStore, bin_size: int, n_bins: int) -> EpisodeStore
     )
 
 
-def duration_summary(lengths: np.ndarray, speeds: np.ndarray) -> dict[str, float]:
-    """Per-dataset figures: what Fig. 3 shows and what Fig. 5 compares against."""
+def fastest_fraction_mean(values: np.ndarray, fraction: float = 0.1) -> float:
+    """Mean of the smallest `fraction` of the values (at least one): "the fastest 10%"."""
+    v = np.sort(np.asarray(values, dtype=np.float64).reshape(-1))
+    if not len(v):
+        raise ValueError("no values to take the fastest fraction of")
+    # The epsilon keeps 0.1 * 50 from rounding up to 6 through float error.
+    return float(v[: max(1, int(np.ceil(fraction * len(v) - 1e-9)))].mean())
+
+
+def duration_summary(
+    lengths: np.ndarray, success_steps: np.ndarray, speeds: np.ndarray
+) -> dict[str, float]:
+    """Per-dataset figures: what Fig. 3 shows and what Fig. 5 compares against.
+
+    `success_steps` (steps until the reward first reached its maximum) is the demonstrations'
+    time cost, the same measure as a policy's time cost in evaluation.
+    """
     lengths = np.asarray(lengths, dtype=np.float64)
-    fastest = np.sort(lengths)[: max(1, int(np.ceil(0.1 * len(lengths))))]
     return {
         "episodes": len(lengths),
         "duration_mean": float(lengths.mean()),
         "duration_min": float(lengths.min()),
         "duration_max": float(lengths.max()),
-        "duration_fastest10": float(fastest.mean()),
+        "duration_fastest10": fastest_fraction_mean(lengths),
+        "success_step_mean": float(np.mean(success_steps)),
+        "success_step_fastest10": fastest_fraction_mean(success_steps),
         "speed_mean": float(np.mean(speeds)),
         "speed_min": float(np.min(speeds)),
         "speed_max": float(np.max(speeds)),

@@ -28,7 +28,7 @@ from hactvq.io import atomic_path
 
 SCHEMA_VERSION = 1
 DEMO_KEYS = ("qpos", "qvel", "action", "env_state")
-DEMO_META = ("speed", "seed")
+DEMO_META = ("speed", "seed", "success_step")
 # Rows per chunk of a low-dimensional array: ~1 MB for 14 float32 columns at 20k rows.
 _ROWS_PER_CHUNK = 16384
 _FRAMES_PER_SHARD = 512  # images: one frame per chunk (random access), few files (DVC hashing)

@@ -72,6 +72,7 @@ def tsne_figure(panels: dict[str, tuple[np.ndarray, np.ndarray]], title: str) ->
         ax.set_title(label)
         ax.set_xticks([])
         ax.set_yticks([])
+    assert sc is not None
     fig.colorbar(sc, ax=list(axes[0]), label="episode speed factor v")
     fig.suptitle(title, y=1.03)
     return fig

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from hactvq.data.labels import fastest_fraction_mean
 from hactvq.evaluation.rollout import EpisodeResult
 
 Z95 = 1.959963984540054  # two-sided 95% standard-normal quantile
@@ -38,15 +39,6 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     low = 0.0 if successes == 0 else max(0.0, center - half)
     high = 1.0 if successes == n else min(1.0, center + half)
     return low, high
-
-
-def fastest_fraction_mean(lengths: np.ndarray, fraction: float = 0.1) -> float:
-    """Mean of the shortest ``ceil(fraction * E)`` (at least one) episode lengths."""
-    lengths = np.sort(np.asarray(lengths, dtype=np.float64).reshape(-1))
-    if not len(lengths):
-        raise ValueError("no demo lengths given")
-    k = max(1, math.ceil(fraction * len(lengths) - 1e-9))
-    return float(lengths[:k].mean())
 
 
 def code_perplexity(counts: Mapping[str, int]) -> float:

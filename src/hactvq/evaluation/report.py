@@ -240,14 +240,14 @@ def _table_one(evals: list[dict[str, Any]]) -> list[str]:
         "",
     ]
     for task in tasks:
-        header = ["model"]
+        header: list[str] = ["model"]
         for d in dists:
-            header.append(DISTS.get(d, d))
+            header.append(DISTS.get(d) or str(d))
             if d in PAPER_DISTS and task in PAPER_TABLE_I:
                 header.append("paper")
-        rows = []
+        rows: list[list[str]] = []
         for v in variants:
-            row = [VARIANTS.get(v, v)]
+            row = [VARIANTS.get(v) or str(v)]
             for d in dists:
                 row.append(_cell(by_cell.get((task, d, v))))
                 if d in PAPER_DISTS and task in PAPER_TABLE_I:
@@ -269,13 +269,13 @@ def _fig3(figures_dir: Path, base: Path) -> list[str]:
     return lines
 
 
-def _fig4(codes_dir: Path, figures_dir: Path, base: Path) -> list[str]:
+def _fig4(codes_dir: Path, figures_dir: Path, base: Path, tsne_points: int) -> list[str]:
     from hactvq.evaluation.figures import save_figure, tsne_figure, tsne_projection
 
     lines = [
         "## Fig. 4: t-SNE of style embeddings",
         "",
-        f"Style embedding `z_embed` of up to {TSNE_MAX_FRAMES} demo frames per model (seeded "
+        f"Style embedding `z_embed` of up to {tsne_points} demo frames per model (seeded "
         "subsample), coloured by the speed factor of the frame's episode. ACT's VAE latent "
         "against HACT-Vq's style encoder output (before quantization).",
         "",
@@ -287,7 +287,7 @@ def _fig4(codes_dir: Path, figures_dir: Path, base: Path) -> list[str]:
         panels = {}
         for model in MODELS:
             if model in models:
-                z, speed = style_embedding_sample(models[model])
+                z, speed = style_embedding_sample(models[model], tsne_points)
                 panels[MODEL_LABELS[model]] = (tsne_projection(z, TSNE_SEED), speed)
         out = figures_dir / f"tsne-{task}-{dist}.png"
         save_figure(tsne_figure(panels, f"{task}-{dist}"), out)
@@ -428,10 +428,17 @@ def build_report(
     figures_dir: str | Path,
     codes_dir: str | Path,
     out_md: str | Path,
+    out_figures_dir: str | Path,
+    tsne_points: int = TSNE_MAX_FRAMES,
 ) -> None:
-    """Write ``out_md`` (and the Fig. 4/5 PNGs into ``figures_dir``) from what is on disk."""
+    """Write ``out_md`` and the Fig. 4/5 PNGs (into ``out_figures_dir``) from what is on disk.
+
+    ``figures_dir`` holds the label_time stage's Fig. 3 PNGs; the report's own figures go to a
+    directory of their own so that the DVC stage's inputs and outputs do not overlap.
+    """
     eval_dir, metrics_dir = Path(eval_dir), Path(metrics_dir)
     figures_dir, codes_dir, out_md = Path(figures_dir), Path(codes_dir), Path(out_md)
+    out_figures_dir = Path(out_figures_dir)
     base = out_md.parent
     base.mkdir(parents=True, exist_ok=True)
     evals = load_eval_results(eval_dir) if eval_dir.exists() else []
@@ -444,8 +451,8 @@ def build_report(
         "",
         *_table_one(evals),
         *_fig3(figures_dir, base),
-        *_fig4(codes_dir, figures_dir, base),
-        *_fig5(evals, figures_dir, base),
+        *_fig4(codes_dir, out_figures_dir, base, tsne_points),
+        *_fig5(evals, out_figures_dir, base),
         *_codebooks(evals, metrics),
         *_eval_details(evals),
         *_wall_times(metrics + evals),

@@ -157,7 +157,7 @@ def evaluate_policy(
         max_steps=int(max_steps),
         obs_type=obs_type,
         cameras=tuple(cameras),
-        image_hw=tuple(int(v) for v in image_hw) if image_hw is not None else None,
+        image_hw=(int(image_hw[0]), int(image_hw[1])) if image_hw is not None else None,
         render=dict(render or {}),
         video_camera=video_camera if n_videos else None,
         post_success_steps=int(post_success_steps),

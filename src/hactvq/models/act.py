@@ -151,14 +151,38 @@ class ACT(HACTModule):
         obs = self.normalize_obs(batch)
         actions = self.normalizer.normalize("action", batch["action"])  # (B, k, A)
         is_pad = batch["action_is_pad"].bool()  # (B, k)
+        return self._loss(obs, actions, is_pad, self._encode_style(obs, actions, is_pad))
+
+    def _encode_style(self, obs: Mapping[str, Tensor], actions: Tensor, is_pad: Tensor) -> Tensor:
+        """The CVAE encoder over [CLS, qpos, a_{i:i+k}]: (B, 2 Dz) mean|logvar, or (B, Dz)."""
         b = actions.shape[0]
         enc_tokens = torch.cat(
             (self.enc_qpos(obs["qpos"]).unsqueeze(1), self.enc_action(actions)), dim=1
         )  # (B, 1+k, D)
         keep = torch.zeros(b, 1, dtype=torch.bool, device=actions.device)
-        style = self.style_encoder(
+        return self.style_encoder(
             enc_tokens, self.enc_pos, key_padding_mask=torch.cat((keep, is_pad), dim=1)
         )  # (B, out_dim)
+
+    @torch.no_grad()
+    def encode(self, batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        """Style embeddings of a labelled batch, for Fig. 4's t-SNE (needs ``eval()``).
+
+        ``z_embed (B, Dz)``: the posterior mean (``act``) or the pre-quantization encoder
+        output (``act_vq``, which also returns ``z_index (B,)``).
+        """
+        if self.training:
+            raise RuntimeError("ACT.encode needs model.eval() (dropout off)")
+        obs = self.normalize_obs(batch)
+        actions = self.normalizer.normalize("action", batch["action"])  # (B, k, A)
+        style = self._encode_style(obs, actions, batch["action_is_pad"].bool())
+        if self.style_vq is not None:
+            return {"z_index": self.style_vq.nearest(style), "z_embed": style}
+        return {"z_embed": style.chunk(2, dim=1)[0]}
+
+    def _loss(
+        self, obs: Mapping[str, Tensor], actions: Tensor, is_pad: Tensor, style: Tensor
+    ) -> tuple[Tensor, dict[str, float]]:
         metrics: dict[str, float] = {}
         if self.style_vq is not None:
             z_out = self.style_vq(style)

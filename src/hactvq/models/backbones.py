@@ -98,12 +98,16 @@ class ResNet18(nn.Module):
         """Load a torchvision-format ResNet-18 state_dict from a local file (fc is ignored)."""
         state = torch.load(Path(path), map_location="cpu", weights_only=True)
         state = {k: v for k, v in state.items() if not k.startswith("fc.")}
-        missing, unexpected = self.load_state_dict(state, strict=False)
-        if missing or unexpected:
+        own = self.state_dict()
+        missing = sorted(set(own) - set(state))
+        unexpected = sorted(set(state) - set(own))
+        wrong = [k for k in own if k in state and state[k].shape != own[k].shape]
+        if missing or unexpected or wrong:
             raise ValueError(
-                f"backbone weights {path} do not fit: missing {missing[:5]}, "
-                f"unexpected {unexpected[:5]}"
+                f"backbone weights {path} do not fit (widths/norm differ?): missing "
+                f"{missing[:3]}, unexpected {unexpected[:3]}, wrong shape {wrong[:3]}"
             )
+        self.load_state_dict(state)
 
 
 class ImageTokenizer(nn.Module):

@@ -78,7 +78,9 @@ class HACTModule(nn.Module):
     kind: str
     normalizer: Normalizer
 
-    def _init_base(self, kind: str, params: Mapping[str, Any], norm_dims: Mapping[str, int]):
+    def _init_base(
+        self, kind: str, params: Mapping[str, Any], norm_dims: Mapping[str, int]
+    ) -> None:
         self.kind = kind
         self._spec = make_spec(kind, params)
         self.normalizer = Normalizer(norm_dims, STD_FLOOR)

@@ -1,0 +1,34 @@
+"""evaluate@{task}-{dist}-{model}: seeded rollouts of a trained policy (and its argmax variant).
+
+`--variant` names what is evaluated: the model itself, or `hact_vq_argmax` (HACT-Vq w/o TO,
+the same trained model with argmax codes instead of the time-optimal sample).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from hactvq.experiment import evaluate
+from hactvq.paths import Paths
+from hactvq.stage import StageContext, main
+
+
+def evaluate_stage(ctx: StageContext) -> dict[str, float]:
+    paths = Paths(**ctx.keys)
+    with tempfile.TemporaryDirectory() as video_dir:  # videos go to MLflow, not to DVC
+        summary, videos = evaluate(
+            ctx.params, paths.model, paths.variant, paths.demos, paths.model_dir, Path(video_dir)
+        )
+        for video in videos:
+            ctx.tracker.log_artifact(video, "videos")
+    ctx.write_metrics(paths.eval_json, summary)
+    scalars = {k: v for k, v in summary.items() if isinstance(v, int | float) and v is not None}
+    ctx.tracker.log_metrics(scalars)
+    ctx.tracker.log_dict(summary, "eval.json")
+    return {k: summary[k] for k in ("success_rate", "time_cost_mean", "latency_ms_mean")
+            if summary.get(k) is not None}
+
+
+if __name__ == "__main__":
+    main("evaluate", evaluate_stage, keys=("task", "dist", "model", "variant"))

@@ -1,0 +1,20 @@
+"""train_gcact@{task}-{dist}-{model}: the low level (GC-ACT) or a flat baseline (ACT, ACT-Vq)."""
+
+from __future__ import annotations
+
+from hactvq.experiment import train_low_level
+from hactvq.paths import Paths
+from hactvq.stage import StageContext, main
+
+
+def train_gcact(ctx: StageContext) -> dict[str, float]:
+    paths = Paths(**ctx.keys)
+    summary = train_low_level(
+        ctx.params, paths.model, paths.labeled, paths.gcact_ckpt, ctx.tracker.log_metrics
+    )
+    ctx.write_metrics(paths.train_metrics("train_gcact"), summary)
+    return {k: summary[k] for k in ("steps", "train_loss", "val_loss", "steps_per_s")}
+
+
+if __name__ == "__main__":
+    main("train_gcact", train_gcact, keys=("task", "dist", "model"))

@@ -1,0 +1,21 @@
+"""train_to@{task}-{dist}-{model}: the high level on frozen codes (TO-Transformer or regressor)."""
+
+from __future__ import annotations
+
+from hactvq.experiment import train_high_level
+from hactvq.paths import Paths
+from hactvq.stage import StageContext, main
+
+
+def train_to(ctx: StageContext) -> dict[str, float]:
+    paths = Paths(**ctx.keys)
+    summary = train_high_level(
+        ctx.params, paths.model, paths.labeled, paths.codes, paths.high_ckpt,
+        ctx.tracker.log_metrics,
+    )
+    ctx.write_metrics(paths.train_metrics("train_to"), summary)
+    return {k: summary[k] for k in ("steps", "train_loss", "val_loss", "steps_per_s")}
+
+
+if __name__ == "__main__":
+    main("train_to", train_to, keys=("task", "dist", "model"))

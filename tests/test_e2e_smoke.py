@@ -1,0 +1,48 @@
+"""End to end: the `smoke` profile through `dvc repro` in a throw-away copy of the repository.
+
+Every declared output must exist and every metrics file must validate.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from hactvq.evaluation.metrics import validate_eval_metrics
+
+from .pipeline_utils import copy_repo, dvc, ran_stages, write_profile
+
+
+@pytest.mark.slow
+def test_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
+    repo = copy_repo(tmp_path / "repo")
+    params = write_profile(repo, "smoke")
+    res = dvc(["repro"], repo)
+    stages = ran_stages(res.stdout)
+    for group in ("generate_demos", "label_time", "train_gcact", "encode_codes", "train_to",
+                  "evaluate", "evaluate_argmax", "report"):
+        assert any(s.split("@")[0] == group for s in stages), (group, stages)
+
+    # Every declared output and metrics file exists.
+    lock = yaml.safe_load((repo / "dvc.lock").read_text())
+    for name, stage in lock["stages"].items():
+        for out in stage.get("outs", []):
+            assert (repo / out["path"]).exists(), (name, out["path"])
+    exp = params["experiment"]
+    for task in exp["tasks"]:
+        for dist in exp["dists"]:
+            variants = exp["models"] + [f"{m}_argmax" for m in exp["argmax_models"]]
+            for variant in variants:
+                path = repo / "reports" / "eval" / f"{task}-{dist}-{variant}.json"
+                metrics = json.loads(path.read_text())
+                validate_eval_metrics(metrics, where=str(path))
+                assert metrics["model"] == variant and metrics["episodes"] == 2
+                assert metrics["mlflow_run_id"]
+    report = (repo / "reports" / "README.md").read_text()
+    assert "Table I" in report and "not run" in report
+    assert (repo / "mlflow.db").is_file()
+
+    # A second repro has nothing to do.
+    assert ran_stages(dvc(["repro"], repo).stdout) == []
