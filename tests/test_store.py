@@ -54,8 +54,8 @@ def test_same_data_gives_identical_files(tmp_path) -> None:
 
 
 def test_images_are_sharded_into_few_files(tmp_path) -> None:
-    EpisodeStore.from_episodes(_episodes((400, 400)), {"speed": [1, 1], "seed": [0, 1], "success_step": [1, 1]},
-                               {"fps": 50}).write(tmp_path / "d.zarr")
+    meta = {"speed": [1, 1], "seed": [0, 1], "success_step": [1, 1]}
+    EpisodeStore.from_episodes(_episodes((400, 400)), meta, {"fps": 50}).write(tmp_path / "d.zarr")
     files = list((tmp_path / "d.zarr" / "data" / "images").rglob("*"))
     assert len([f for f in files if f.is_file()]) < 10  # not one file per frame
 
@@ -64,7 +64,8 @@ def test_missing_key_is_named(tmp_path) -> None:
     eps = _episodes()
     for ep in eps:
         del ep["qvel"]
-    store = EpisodeStore.from_episodes(eps, {"speed": [1, 2], "seed": [0, 1], "success_step": [1, 1]}, {})
+    meta = {"speed": [1, 2], "seed": [0, 1], "success_step": [1, 1]}
+    store = EpisodeStore.from_episodes(eps, meta, {})
     store.write(tmp_path / "d.zarr")
     with pytest.raises(StoreError, match=r"d\.zarr: missing key data/qvel"):
         EpisodeStore.open(tmp_path / "d.zarr")

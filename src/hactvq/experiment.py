@@ -151,7 +151,7 @@ def _train(
         "train_loss": result.train_loss,
         "val_loss": result.val_loss,
         "steps_per_s": round(result.steps_per_s, 3),
-        "train_episodes": int(len(train_eps)),
+        "train_episodes": len(train_eps),
         **{k.replace("/", "_"): v for k, v in last.items() if k.startswith(("train/", "val/"))},
     }
 
@@ -215,7 +215,7 @@ def train_high_level(
     from hactvq.models.policy import build_model
 
     if model not in HIERARCHICAL_MODELS:
-        raise ValueError(f"model {model!r} has no high level (train_to runs for {HIERARCHICAL_MODELS})")
+        raise ValueError(f"model {model!r} has no high level (see {HIERARCHICAL_MODELS})")
     store = EpisodeStore.open(labeled, required=("qpos", "action", "env_state", "time_bin"))
     keys = ("h_index", "z_index") if model == "hact_vq" else ("h_embed", "z_embed")
     code_store = EpisodeStore.open(codes, required=keys, required_meta=())

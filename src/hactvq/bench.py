@@ -1,0 +1,143 @@
+"""`hactvq bench`: training throughput, peak memory and control latency of every model.
+
+Two observation configs: the committed params (state by default) and the same params in image
+mode with one 120x160 camera. Each (model, obs) cell runs in a fresh process so that its peak
+resident memory is its own. Inference is timed per control step with a query at every step
+(the worst case: no open-loop chunk execution), HACT-Vq's N TO samples included; 50 Hz real
+time is 20 ms.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import resource
+import time
+from typing import Any
+
+import numpy as np
+
+from hactvq.config import Params, load_params
+
+VARIANT_OF = {"act": "act", "act_vq": "act_vq", "hact": "hact", "hact_vq": "hact_vq"}
+
+
+def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
+    from hactvq.data.store import EpisodeStore
+
+    rng = np.random.default_rng(0)
+    eps = []
+    for _ in range(n_episodes):
+        t = np.linspace(0, 1, length, dtype=np.float32)[:, None]
+        ep = {
+            "qpos": np.sin(t * rng.uniform(1, 5, 14)).astype(np.float32),
+            "qvel": np.zeros((length, 14), np.float32),
+            "action": np.cos(t * rng.uniform(1, 5, 14)).astype(np.float32),
+            "env_state": rng.normal(size=(length, 7)).astype(np.float32),
+        }
+        if p.sim.obs_type == "image":
+            for cam in p.sim.cameras:
+                ep[f"images/{cam}"] = rng.integers(
+                    0, 255, (length, p.sim.image_height, p.sim.image_width, 3), dtype=np.uint8
+                )
+        eps.append(ep)
+    store = EpisodeStore.from_episodes(
+        eps, {"speed": [1.0] * n_episodes, "seed": range(n_episodes),
+              "success_step": [length] * n_episodes}, {"fps": 50},
+    )  # fmt: skip
+    t_rem = np.concatenate([np.arange(length, 0, -1)] * n_episodes).astype(np.int32)
+    return store.with_data({"time_bin": np.minimum(t_rem // p.label_time.bin_size,
+                                                   p.label_time.n_bins - 1).astype(np.int32)})
+
+
+def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
+    import torch
+
+    from hactvq.experiment import datasets, high_kind, high_params, low_params
+    from hactvq.models.policy import build_model, build_policy
+
+    torch.manual_seed(0)
+    torch.set_num_threads(p.experiment.torch_threads)
+    store = _synthetic_store(p, n_episodes=4, length=max(2 * p.policy.chunk_size, 120))
+    low = build_model(model, **low_params(p, model, store))
+    train_ds, _, _ = datasets(p, store, p.train_gcact)
+    stats = {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
+             for k, d in low.normalizer.dims.items()}
+    low.set_normalizer_stats(stats)
+    opt = torch.optim.AdamW(low.parameters(), lr=p.train_gcact.lr)
+    bs = p.train_gcact.batch_size
+    times = []
+    for step in range(steps + 2):  # two warm-up steps
+        batch = train_ds.sample_batch(train_ds.random_indices(bs, 0, step))
+        t0 = time.perf_counter()
+        loss, _ = low(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    train_sps = bs / float(np.median(times[2:]))
+
+    high = None
+    if model in ("hact", "hact_vq"):
+        high = build_model(high_kind(model), **high_params(p, model, store))
+        high.set_normalizer_stats({k: stats[k] for k in high.normalizer.dims})
+        high.eval()
+    # Query at every control step: the per-step cost without open-loop chunk execution.
+    policy = build_policy(VARIANT_OF[model], low.eval(), high, 1, None).eval()
+    policy.reset()
+    torch.set_num_threads(1)  # as in rollouts: one thread per environment process
+    obs_batch = train_ds.sample_batch(np.array([0]))
+    obs = {k: obs_batch[k] for k in ("qpos", "env_state", "images") if k in obs_batch}
+    lat = []
+    with torch.inference_mode():
+        for _ in range(queries + 3):
+            t0 = time.perf_counter()
+            policy.select_action(obs)
+            lat.append(time.perf_counter() - t0)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    return {
+        "model": model,
+        "obs": p.sim.obs_type if p.sim.obs_type == "state" else
+        f"image {p.sim.image_height}x{p.sim.image_width} x{len(p.sim.cameras)}",
+        "train_samples_per_s": round(train_sps, 1),
+        "peak_mem_mb": round(peak_mb, 1),
+        "infer_ms_per_step": round(1000 * float(np.median(lat[3:])), 2),
+    }
+
+
+def _run_cell(args: tuple[dict[str, Any], str, int, int]) -> dict[str, Any]:
+    raw, model, steps, queries = args
+    return _cell(Params.model_validate(raw), model, steps, queries)
+
+
+def image_variant(p: Params) -> Params:
+    """The same settings in image mode with one 120x160 `top` camera."""
+    raw = p.model_dump(mode="json")
+    raw["sim"].update(obs_type="image", cameras=["top"], image_height=120, image_width=160)
+    return Params.model_validate(raw)
+
+
+def run_bench(
+    params_path: str = "params.yaml", quick: bool = False, models: list[str] | None = None
+) -> list[dict[str, Any]]:
+    from rich.console import Console
+    from rich.table import Table
+
+    p = load_params(params_path)
+    steps, queries = (2, 5) if quick else (10, 50)
+    models = models or ["act", "act_vq", "hact", "hact_vq"]
+    rows = []
+    ctx = mp.get_context("spawn")
+    for cfg in (p, image_variant(p)):
+        for model in models:
+            with ctx.Pool(1) as pool:  # a fresh process: its peak memory is this cell's alone
+                rows.append(pool.apply(_run_cell, ((cfg.model_dump(mode="json"), model,
+                                                    steps, queries),)))
+    table = Table(title=f"hactvq bench ({params_path}; batch {p.train_gcact.batch_size}, "
+                  f"chunk {p.policy.chunk_size}, {p.experiment.torch_threads} train threads)")
+    for col in ("model", "obs", "train samples/s", "peak MB", "infer ms/step"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(r["model"], r["obs"], f"{r['train_samples_per_s']:.1f}",
+                      f"{r['peak_mem_mb']:.0f}", f"{r['infer_ms_per_step']:.2f}")
+    Console(stderr=True).print(table)
+    return rows
