@@ -3,6 +3,8 @@ PY      := .venv/bin/python
 PIP     := .venv/bin/pip
 STAMP   := .venv/.installed
 export MUJOCO_GL ?= egl
+# dvc.yaml's commands call `python`: the project's venv must come first on PATH.
+export PATH := $(CURDIR)/.venv/bin:$(PATH)
 
 .PHONY: repro test lint ui bench clean-venv
 

@@ -494,3 +494,26 @@ def test_real_gcact_then_codes_then_to_transformer(tmp_path):
     loaded = _tiny("to")
     load_policy_checkpoint(tmp_path / "high.pt", policy=loaded)
     assert bool(loaded.normalizer.is_set)  # stats travel in the state_dict
+
+
+def _ddp_vq_worker(rank: int, world: int, port: int, out: str) -> None:
+    """The real hact_vq under DDP: codebook init and dead-code revival happen outside autograd."""
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
+        WORLD_SIZE=str(world),
+    )  # fmt: skip
+    tr, va, arrays, ends, tr_eps = toy_data()
+    model = _tiny("hact_vq")  # dead_code_window=3: codes are revived within these steps
+    model.set_normalizer_stats(compute_stats(arrays, ends, tr_eps))
+    run(model, tr, va, Path(out) / "vq.pt", steps=8, ckpt_every=8, lr=1e-3)
+    torch.save(model.state_dict(), Path(out) / f"vq-r{rank}.pt")
+
+
+def test_ddp_keeps_vq_codebooks_identical(tmp_path):
+    mp.spawn(_ddp_vq_worker, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
+    r0, r1 = (torch.load(tmp_path / f"vq-r{r}.pt", weights_only=True) for r in (0, 1))
+    assert int(r0["subgoal_vq.n_revived"]) > 0  # revival did run
+    for key, value in r0.items():
+        if key.endswith(".recent"):  # each rank's own recent encoder outputs: rank 0's are used
+            continue
+        assert torch.equal(value, r1[key]), key

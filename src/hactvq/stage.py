@@ -45,6 +45,8 @@ class StageContext:
 
     def write_metrics(self, path: str | Path, metrics: dict[str, Any]) -> None:
         """Write a stage's DVC metrics JSON with the provenance every metrics file carries."""
+        if not is_main_process():
+            return
         record = {
             "stage": self.run_name,
             **self.keys,
@@ -53,6 +55,11 @@ class StageContext:
             "mlflow_run_id": self.tracker.run_id,
         }
         write_json(path, record)
+
+
+def is_main_process() -> bool:
+    """False on the other ranks of a `torchrun` launch: only rank 0 logs and writes."""
+    return int(os.environ.get("RANK", "0")) == 0
 
 
 def parse_args(
@@ -85,7 +92,7 @@ def run_stage(
             ctx.run_name,
             experiment=params.experiment.name,
             params=raw,
-            enabled=params.tracking.enabled,
+            enabled=params.tracking.enabled and is_main_process(),
             tags={f"hactvq.{k}": v for k, v in ctx.keys.items()},
         ) as tracker:
             ctx.tracker = tracker
@@ -97,6 +104,8 @@ def run_stage(
         msg = " ".join(str(e).split())
         console.print(f"[bold red]error[/] {stage}: {msg}", highlight=False, soft_wrap=True)
         return 2
+    if not is_main_process():
+        return 0
     shown = ", ".join(f"{k}={_fmt(v)}" for k, v in summary.items())
     # A plain summary line, readable in DVC's logs and `dvc queue logs`.
     print(f"{ctx.run_name}: done in {ctx.elapsed():.1f} s; {shown}", flush=True)

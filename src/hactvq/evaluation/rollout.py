@@ -30,7 +30,7 @@ import os
 import random
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -167,16 +167,39 @@ def evaluate_policy(
     record = set(sorted(seeds)[:n_videos])
     jobs = [(s, s in record) for s in seeds]
     n_workers = min(n_workers, len(jobs))
-    if n_workers == 1:
-        with _one_torch_thread():
-            runner = EpisodeRunner(spec, policy_factory)
-            try:
-                results = [runner.run(s, rec) for s, rec in jobs]
-            finally:
-                runner.close()
-    else:
-        results = _run_pool(spec, policy_factory, jobs, n_workers)
+    with _progress(task, len(jobs)) as advance:
+        if n_workers == 1:
+            with _one_torch_thread():
+                runner = EpisodeRunner(spec, policy_factory)
+                try:
+                    results = []
+                    for s, rec in jobs:
+                        results.append(runner.run(s, rec))
+                        advance(results[-1])
+                finally:
+                    runner.close()
+        else:
+            results = _run_pool(spec, policy_factory, jobs, n_workers, advance)
     return sorted(results, key=lambda r: r.seed)
+
+
+@contextlib.contextmanager
+def _progress(task: str, total: int) -> Iterator[Callable[[EpisodeResult], None]]:
+    """A rich bar over rollouts with the running success count (plain when not a terminal)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn(f"rollouts {task}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("success {task.fields[ok]}"), TimeElapsedColumn())  # fmt: skip
+    with Progress(*columns) as bar:
+        tid = bar.add_task("rollouts", total=total, ok=0)
+        ok = 0
+
+        def advance(result: EpisodeResult) -> None:
+            nonlocal ok
+            ok += int(result.success)
+            bar.update(tid, advance=1, ok=ok)
+
+        yield advance
 
 
 # ---------------------------------------------------------------------------- one episode
@@ -372,6 +395,7 @@ def _run_pool(
     factory: Callable[[], Policy],
     jobs: list[tuple[int, bool]],
     n_workers: int,
+    advance: Callable[[EpisodeResult], None],
 ) -> list[EpisodeResult]:
     # spawn, not fork: a forked GL context (or torch's thread pool) is not safe to reuse.
     ctx = mp.get_context("spawn")
@@ -380,8 +404,7 @@ def _run_pool(
         # Video episodes first: they are the slowest, so the pool ends more evenly.
         ordered = sorted(jobs, key=lambda j: (not j[1], j[0]))
         futures = {pool.submit(_worker_episode, s, rec): s for s, rec in ordered}
-        done, _ = wait(futures, return_when=FIRST_EXCEPTION)
-        for fut in done:
+        for fut in as_completed(futures):
             exc = fut.exception()
             if exc is not None:
                 for other in futures:
@@ -389,6 +412,7 @@ def _run_pool(
                 # Bad input (ValueError) stays a ValueError: stages report it in one line.
                 kind = ValueError if isinstance(exc, ValueError) else RuntimeError
                 raise kind(f"rollout of seed {futures[fut]} failed: {exc}") from exc
+            advance(fut.result())
         return [f.result() for f in futures]
 
 

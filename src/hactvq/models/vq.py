@@ -32,6 +32,20 @@ from torch import Tensor, nn
 _EMA_DECAY = 0.99  # usage EMA: ~100 steps of memory
 
 
+
+def _distributed() -> bool:
+    return torch.distributed.is_available() and torch.distributed.is_initialized()
+
+
+def _sync_from_rank0(t: Tensor) -> None:
+    """Codebook writes that DDP does not see (init, revival) are copied from rank 0.
+
+    DDP only averages gradients; without this each rank would seed its codebook from its own
+    batch and the replicas would drift apart.
+    """
+    if _distributed():
+        torch.distributed.broadcast(t, src=0)
+
 class VQOutput(NamedTuple):
     quantized: Tensor  # (B, D) straight-through x_q
     indices: Tensor  # (B,) int64
@@ -100,6 +114,9 @@ class VectorQuantizer(nn.Module):
         quantized = x + (x_q - x).detach()  # (B, D) straight-through
         counts = torch.bincount(indices, minlength=self.n_codes)  # (K,)
         if self.training:
+            if _distributed():
+                # Usage over the global batch: every rank then counts the same dead codes.
+                torch.distributed.all_reduce(counts)
             self._after_step(x.detach(), counts)
         probs = counts.float() / counts.sum()
         perplexity = torch.exp(-(probs * torch.log(probs.clamp_min(1e-10))).sum())
@@ -112,6 +129,7 @@ class VectorQuantizer(nn.Module):
             noise = 0.01 * x.std().clamp_min(1e-3) * torch.randn_like(self.codebook)
             self.codebook.data.copy_(x[pick] + noise)
             self.initialized.fill_(True)
+            _sync_from_rank0(self.codebook.data)
         if self.revive_dead_codes and int(self.recent_filled) > 0:
             dead = self.steps_unused >= self.dead_code_window  # (K,)
             n_dead = int(dead.sum())
@@ -122,6 +140,7 @@ class VectorQuantizer(nn.Module):
                 self.codebook.data[dead] = pool[pick] + noise.to(pool)
                 self.steps_unused[dead] = 0
                 self.n_revived += n_dead
+                _sync_from_rank0(self.codebook.data)
 
     @torch.no_grad()
     def _after_step(self, x: Tensor, counts: Tensor) -> None:
