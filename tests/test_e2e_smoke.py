@@ -11,8 +11,9 @@ import pytest
 import yaml
 
 from hactvq.evaluation.metrics import validate_eval_metrics
+from hactvq.tracking import find_runs
 
-from .pipeline_utils import copy_repo, dvc, ran_stages, write_profile
+from .pipeline_utils import copy_repo, dvc, ran_stages, run, write_profile
 
 
 @pytest.mark.slow
@@ -46,3 +47,15 @@ def test_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
 
     # A second repro has nothing to do.
     assert ran_stages(dvc(["repro"], repo).stdout) == []
+
+    # A sweep point: another speed distribution is a second experiment, in DVC and MLflow.
+    run(["git", "add", "-A"], repo)
+    run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "smoke"], repo)
+    dvc(["exp", "run", "-n", "normal-speeds", "-S", "experiment.dists=[normal]"], repo)
+    shown = json.loads(dvc(["exp", "show", "--json"], repo).stdout)
+    names = [e.get("name") for rev in shown for e in rev.get("experiments") or []]
+    assert "normal-speeds" in names, shown
+    runs = find_runs(params["experiment"]["name"], "tags.`dvc.exp` = 'normal-speeds'",
+                     uri=f"sqlite:///{repo / 'mlflow.db'}")
+    stages = {r.data.tags["dvc.stage"] for r in runs}
+    assert "evaluate@transfer_cube-normal-hact_vq" in stages, stages

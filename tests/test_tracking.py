@@ -34,7 +34,8 @@ def test_stage_run_records_params_metrics_tags(tmp_db) -> None:
     assert run.data.tags["dvc.stage"] == "train_gcact@transfer_cube-uniform-hact_vq"
     assert run.data.tags["dvc.exp"] == "fast-exp"
     assert run.data.tags["hactvq.task"] == "transfer_cube"
-    assert len(run.data.tags["git.commit"]) in (40, len("unknown"))
+    commit = run.data.tags["git.commit"]
+    assert commit == "unknown" or len(commit.removesuffix("-dirty")) == 40
     import mlflow
 
     exp = mlflow.get_experiment_by_name("unit-test")

@@ -36,8 +36,13 @@ class StageContext:
 
     @property
     def run_name(self) -> str:
-        """The DVC stage name, e.g. `train_gcact@transfer_cube-uniform-hact_vq`."""
-        suffix = "-".join(self.keys.values())
+        """The DVC stage name, e.g. `train_gcact@transfer_cube-uniform-hact_vq`.
+
+        Under DVC it is DVC's own; run by hand it is composed from the matrix keys.
+        """
+        if os.environ.get("DVC_STAGE"):
+            return os.environ["DVC_STAGE"]
+        suffix = "-".join(dict.fromkeys(self.keys.values()))  # variant == model: once
         return f"{self.stage}@{suffix}" if suffix else self.stage
 
     def elapsed(self) -> float:

@@ -12,13 +12,13 @@ same interface and records nothing, so library code never branches on it.
 from __future__ import annotations
 
 import os
-import subprocess
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from hactvq.config import flatten
+from hactvq.provenance import git_commit
 
 # MLflow caps a param value at 6000 characters and a batch at 100 params.
 _MAX_PARAM_CHARS = 6000
@@ -32,20 +32,6 @@ def repo_root() -> Path:
 
 def tracking_uri() -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
-
-
-def git_commit(cwd: Path | None = None) -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=cwd or repo_root(),
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 class Tracker:
@@ -122,7 +108,7 @@ def stage_run(
         "dvc.stage": os.environ.get("DVC_STAGE", stage),
         "dvc.exp": os.environ.get("DVC_EXP_NAME", ""),
         "dvc.baseline_rev": os.environ.get("DVC_EXP_BASELINE_REV", ""),
-        "git.commit": git_commit(),
+        "git.commit": git_commit(repo_root()) or "unknown",
         "hactvq.stage": stage,
         **(tags or {}),
     }
@@ -145,11 +131,13 @@ def _ensure_experiment(mlflow: Any, name: str) -> None:
     mlflow.set_experiment(name)
 
 
-def find_runs(experiment: str, filter_string: str = "") -> list[Any]:
-    """Runs of an experiment, newest first (for reports and tests)."""
+def find_runs(
+    experiment: str, filter_string: str = "", uri: str | None = None
+) -> list[Any]:
+    """Runs of an experiment, newest first (for reports and tests); `uri` overrides the store."""
     import mlflow
 
-    mlflow.set_tracking_uri(tracking_uri())
+    mlflow.set_tracking_uri(uri or tracking_uri())
     exp = mlflow.get_experiment_by_name(experiment)
     if exp is None:
         return []

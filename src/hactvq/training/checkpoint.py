@@ -23,7 +23,6 @@ Nothing is pickled beyond plain containers, so `torch.load(weights_only=True)` r
 from __future__ import annotations
 
 import os
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -112,19 +111,3 @@ def load_policy_checkpoint(
     if policy is not None:
         policy.load_state_dict(ckpt["model"])
     return ckpt
-
-
-def git_commit(cwd: str | os.PathLike | None = None) -> str | None:
-    """HEAD's sha (suffix "-dirty" when tracked files differ from it), or None outside git."""
-    try:
-        sha = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10
-        )
-        if sha.returncode != 0:
-            return None
-        dirty = subprocess.run(
-            ["git", "diff", "--quiet", "HEAD", "--"], cwd=cwd, capture_output=True, timeout=30
-        )
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    return sha.stdout.strip() + ("-dirty" if dirty.returncode == 1 else "")

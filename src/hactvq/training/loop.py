@@ -39,9 +39,9 @@ from rich.progress import (
 )
 from torch import nn
 
+from hactvq.provenance import git_commit
 from hactvq.training.checkpoint import (
     FORMAT_VERSION,
-    git_commit,
     load_policy_checkpoint,
     save_checkpoint,
     to_plain,
