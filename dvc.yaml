@@ -90,6 +90,11 @@ stages:
     metrics:
       - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}.json:
           cache: false
+    plots:
+      - reports/curves/train_gcact/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
+          x: step
+          y: train_loss
 
   encode_codes:
     matrix:
@@ -166,6 +171,11 @@ stages:
     metrics:
       - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}.json:
           cache: false
+    plots:
+      - reports/curves/train_to/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
+          x: step
+          y: train_loss
 
   # Each trained model as it is meant to run (HACT-Vq: with TO). The model directory holds
   # gcact.pt and, for hierarchical models, high.pt.
@@ -235,3 +245,12 @@ stages:
           cache: false
       - reports/report_figures:
           cache: false
+
+# `dvc plots show`: the training curves of every run, one figure per level.
+plots:
+  - reports/curves/train_gcact:
+      x: step
+      y: [train_loss, val_loss]
+  - reports/curves/train_to:
+      x: step
+      y: [train_loss, val_loss]

@@ -102,7 +102,7 @@ high:
   style_ce_weight: 1.0
   time_weight: 1.0
 train_gcact:
-  steps: 2000
+  steps: 4000
   batch_size: 32
   lr: 0.0003
   backbone_lr: 0.0001
@@ -118,7 +118,7 @@ train_gcact:
 encode_codes:
   batch_size: 256
 train_to:
-  steps: 2000
+  steps: 1000
   batch_size: 64
   lr: 0.0003
   backbone_lr: 0.0001
@@ -137,8 +137,8 @@ evaluate:
   max_steps: 600
   post_success_steps: 10
   n_workers: 2
-  n_action_steps: 10
-  temporal_ensemble_coeff: null
+  n_action_steps: 1
+  temporal_ensemble_coeff: 0.01
   n_samples: 10
   video_camera: top
 report:

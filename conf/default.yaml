@@ -102,7 +102,7 @@ high:                          # TO-Transformer (hact_vq) or the regressor (hact
 
 # ---------------------------------------------------------------- training
 train_gcact:
-  steps: 2000
+  steps: 4000
   batch_size: 32
   lr: 0.0003
   backbone_lr: 0.0001
@@ -120,7 +120,7 @@ encode_codes:
   batch_size: 256
 
 train_to:
-  steps: 2000
+  steps: 1000                  # the val loss of the TO-Transformer bottoms out near here
   batch_size: 64
   lr: 0.0003
   backbone_lr: 0.0001
@@ -141,8 +141,8 @@ evaluate:
   max_steps: 600               # the slowest demo (v = 0.8) takes 520 steps
   post_success_steps: 10
   n_workers: 2
-  n_action_steps: 10           # query every 10 steps, execute the chunk open loop
-  temporal_ensemble_coeff: null
+  n_action_steps: 1            # query every step...
+  temporal_ensemble_coeff: 0.01  # ...and average the overlapping chunks (ACT's m)
   n_samples: 10                # TO's (h, z) samples per query
   video_camera: top
 

@@ -13,6 +13,8 @@ def train_to(ctx: StageContext) -> dict[str, float]:
         ctx.params, paths.model, paths.labeled, paths.codes, paths.high_ckpt,
         ctx.tracker.log_metrics,
     )
+    ctx.write_output(paths.train_curve("train_to"), summary.pop("curve"))  # DVC plots
+    ctx.tracker.log_dict(summary.pop("codebook_usage"), "codebook_usage.json")
     ctx.write_metrics(paths.train_metrics("train_to"), summary)
     return {k: summary[k] for k in ("steps", "train_loss", "val_loss", "steps_per_s")}
 

@@ -23,7 +23,7 @@ def copy_repo(dst: Path) -> Path:
     ).stdout.split()
     for rel in files:
         src = REPO / rel
-        if src.is_file() and not rel.startswith(("data/", "models/", "reports/eval/")):
+        if src.is_file() and not rel.startswith(("data/", "models/", "reports/")):
             (dst / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / rel)
     for lock in ("dvc.lock",):

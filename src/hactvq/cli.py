@@ -5,6 +5,7 @@
   hactvq experts --tasks t1,t2 --speeds 0.5,2.0 --episodes N [--json]
                                         scripted-expert success table
   hactvq bench [--json]                 training and inference speed of every model
+  hactvq sim-bench [--json]             demo generation speed against the raw MuJoCo loop
 """
 
 from __future__ import annotations
@@ -61,6 +62,12 @@ def _experts(args: argparse.Namespace) -> int:
     return _guarded(main_experts, args.rest)
 
 
+def _sim_bench(args: argparse.Namespace) -> int:
+    from hactvq.envs.bench import main_bench
+
+    return _guarded(main_bench, args.rest)
+
+
 def _guarded(fn, argv: list[str]) -> int:
     """Bad input to a tool is one line on stderr and exit status 2, not a traceback."""
     try:
@@ -98,6 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("experts", add_help=False,
                         help="success table of the scripted experts (see `experts --help`)")
     ex.set_defaults(func=_experts, passthrough=True)
+
+    sb = sub.add_parser("sim-bench", add_help=False,
+                        help="demo generation steps/s against the raw MuJoCo loop")
+    sb.set_defaults(func=_sim_bench, passthrough=True)
 
     b = sub.add_parser("bench", help="training samples/s, memory and inference latency")
     b.add_argument("--json", action="store_true")

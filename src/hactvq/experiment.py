@@ -145,6 +145,12 @@ def _train(
         log_fn=log_fn, extra_ckpt={"params": p.model_dump(mode="json"), "normalizer": stats},
     )  # fmt: skip
     last = result.history[-1][1] if result.history else {}
+    curve = learning_curve(result.history)
+    codebooks = {
+        name.removesuffix("_vq"): module.usage_histogram().tolist()
+        for name, module in model.named_modules()
+        if hasattr(module, "usage_histogram")
+    }
     return {
         "steps": result.step,
         "resumed_from": result.start_step,
@@ -153,7 +159,20 @@ def _train(
         "steps_per_s": round(result.steps_per_s, 3),
         "train_episodes": len(train_eps),
         **{k.replace("/", "_"): v for k, v in last.items() if k.startswith(("train/", "val/"))},
+        "codebook_usage": codebooks,  # training counts per code, for the report
+        "curve": curve,
     }
+
+
+def learning_curve(history: list[tuple[int, dict[str, float]]]) -> list[dict[str, float]]:
+    """One row per logged step: the training loss and the latest validation loss so far."""
+    rows, val = [], None
+    for step, m in history:
+        val = m.get("val/loss", val)
+        if "train/loss" in m:
+            rows.append({"step": step, "train_loss": m["train/loss"],
+                         **({"val_loss": val} if val is not None else {})})
+    return rows
 
 
 # ------------------------------------------------------------------------- stages

@@ -61,6 +61,9 @@ class Paths:
     def speed_figure(self) -> Path:
         return self.root / "reports" / "figures" / f"speeds-{self.dataset}.png"
 
+    def train_curve(self, stage: str) -> Path:
+        return self.root / "reports" / "curves" / stage / f"{self.run}.json"
+
     def train_metrics(self, stage: str) -> Path:
         return self.root / "reports" / "metrics" / stage / f"{self.run}.json"
 

@@ -48,6 +48,11 @@ class StageContext:
     def elapsed(self) -> float:
         return time.perf_counter() - self.started
 
+    def write_output(self, path: str | Path, obj: Any) -> None:
+        """Write a JSON output atomically (on rank 0 only under torchrun)."""
+        if is_main_process():
+            write_json(path, obj)
+
     def write_metrics(self, path: str | Path, metrics: dict[str, Any]) -> None:
         """Write a stage's DVC metrics JSON with the provenance every metrics file carries."""
         if not is_main_process():

@@ -93,8 +93,8 @@ def format_benchmark(res: dict[str, Any]) -> str:
 
 
 def main_bench(argv: Sequence[str] | None = None) -> int:
-    """``hactvq bench [--task T] [--episodes N] [--speed V] [--json]``."""
-    p = argparse.ArgumentParser(prog="hactvq bench", description=main_bench.__doc__)
+    """``hactvq sim-bench [--task T] [--episodes N] [--speed V] [--camera C] [--json]``."""
+    p = argparse.ArgumentParser(prog="hactvq sim-bench", description=main_bench.__doc__)
     p.add_argument("--task", default="transfer_cube")
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--speed", type=float, default=1.0)

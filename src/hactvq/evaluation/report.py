@@ -304,9 +304,9 @@ def _fig5(evals: list[dict[str, Any]], figures_dir: Path, base: Path) -> list[st
         "## Fig. 5: time cost with and without TO",
         "",
         "Mean time to success (successful rollouts only) of HACT-Vq with time optimization "
-        "(`hact_vq`) and without it (`hact_vq_argmax`), next to the mean duration of the "
-        "fastest 10% of the dataset's demonstrations (whole demo episodes, final hold "
-        "included).",
+        "(`hact_vq`) and without it (`hact_vq_argmax`), next to the same measure on the "
+        "dataset's demonstrations: the mean time to success of the fastest 10% of them (the "
+        "physical floor of what imitation can retrieve) and of all of them.",
         "",
     ]
     by_cell = {(r["task"], r["dist"], r["model"]): r for r in evals}
