@@ -29,8 +29,11 @@ def copy_repo(dst: Path) -> Path:
     for lock in ("dvc.lock",):
         (dst / lock).unlink(missing_ok=True)
     run(["git", "init", "-q"], dst)
+    # CI has no global git identity; `dvc exp run` commits too, so give the copy its own.
+    run(["git", "config", "user.name", "hactvq tests"], dst)
+    run(["git", "config", "user.email", "tests@hactvq.invalid"], dst)
     run(["git", "add", "-A"], dst)
-    run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "copy"], dst)
+    run(["git", "commit", "-qm", "copy"], dst)
     return dst
 
 

@@ -50,7 +50,7 @@ def test_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
 
     # A sweep point: another speed distribution is a second experiment, in DVC and MLflow.
     run(["git", "add", "-A"], repo)
-    run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "smoke"], repo)
+    run(["git", "commit", "-qm", "smoke"], repo)
     dvc(["exp", "run", "-n", "normal-speeds", "-S", "experiment.dists=[normal]"], repo)
     shown = json.loads(dvc(["exp", "show", "--json"], repo).stdout)
     names = [e.get("name") for rev in shown for e in rev.get("experiments") or []]
