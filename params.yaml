@@ -47,7 +47,7 @@ speed_dists:
       std: 0.1
     weights: [0.3, 0.7]
 generate_demos:
-  n_episodes: 50
+  n_episodes: 100
   seed: 0
   max_attempts_factor: 1.5
   n_workers: 2

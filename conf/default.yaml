@@ -40,7 +40,7 @@ speed_dists:
     weights: [0.3, 0.7]        # (fast, slow): few experts, many novices
 
 generate_demos:
-  n_episodes: 50
+  n_episodes: 100              # as the paper for the benchmark tasks
   seed: 0
   max_attempts_factor: 1.5
   n_workers: 2
