@@ -18,8 +18,6 @@ import numpy as np
 
 from hactvq.config import Params, load_params
 
-VARIANT_OF = {"act": "act", "act_vq": "act_vq", "hact": "hact", "hact_vq": "hact_vq"}
-
 
 def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
     from hactvq.data.store import EpisodeStore
@@ -82,7 +80,8 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
         high.set_normalizer_stats({k: stats[k] for k in high.normalizer.dims})
         high.eval()
     # Query at every control step: the per-step cost without open-loop chunk execution.
-    policy = build_policy(VARIANT_OF[model], low.eval(), high, 1, None).eval()
+    # Each trained model's own variant (HACT-Vq: with TO, its N samples included).
+    policy = build_policy(model, low.eval(), high, 1, None).eval()
     policy.reset()
     torch.set_num_threads(1)  # as in rollouts: one thread per environment process
     obs_batch = train_ds.sample_batch(np.array([0]))

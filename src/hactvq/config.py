@@ -18,8 +18,6 @@ import yaml
 from omegaconf import OmegaConf
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-TASKS = ("transfer_cube", "insertion", "cube_stack", "cube_drop")
-MODELS = ("act", "act_vq", "hact", "hact_vq")  # what is trained
 HIERARCHICAL_MODELS = ("hact", "hact_vq")  # the ones with a high level (encode_codes, train_to)
 
 Task = Literal["transfer_cube", "insertion", "cube_stack", "cube_drop"]
