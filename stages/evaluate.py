@@ -23,7 +23,7 @@ def evaluate_stage(ctx: StageContext) -> dict[str, float]:
         for video in videos:
             ctx.tracker.log_artifact(video, "videos")
     ctx.write_metrics(paths.eval_json, summary)
-    scalars = {k: v for k, v in summary.items() if isinstance(v, int | float) and v is not None}
+    scalars = {k: v for k, v in summary.items() if isinstance(v, int | float)}
     ctx.tracker.log_metrics(scalars)
     ctx.tracker.log_dict(summary, "eval.json")
     return {k: summary[k] for k in ("success_rate", "time_cost_mean", "latency_ms_mean")

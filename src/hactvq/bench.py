@@ -20,6 +20,7 @@ from hactvq.config import Params, load_params
 
 
 def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
+    from hactvq.data.labels import label_store
     from hactvq.data.store import EpisodeStore
 
     rng = np.random.default_rng(0)
@@ -42,9 +43,7 @@ def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
         eps, {"speed": [1.0] * n_episodes, "seed": range(n_episodes),
               "success_step": [length] * n_episodes}, {"fps": 50},
     )  # fmt: skip
-    t_rem = np.concatenate([np.arange(length, 0, -1)] * n_episodes).astype(np.int32)
-    return store.with_data({"time_bin": np.minimum(t_rem // p.label_time.bin_size,
-                                                   p.label_time.n_bins - 1).astype(np.int32)})
+    return label_store(store, p.label_time.bin_size, p.label_time.n_bins)
 
 
 def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:

@@ -14,7 +14,6 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from hactvq.config import (
     ConfigError,
@@ -47,9 +46,7 @@ def _config_compose(args: argparse.Namespace) -> int:
         f"# Composed from conf/{args.profile}.yaml by `hactvq config compose {args.profile}`.\n"
     )
     if args.output:
-        dump_params(raw, args.output)
-        text = Path(args.output).read_text()
-        Path(args.output).write_text(header + text)
+        dump_params(raw, args.output, header)
         print(f"wrote {args.output}")
     else:
         sys.stdout.write(header + dumps_params(raw))

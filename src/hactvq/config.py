@@ -467,12 +467,12 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split())
 
 
-def dump_params(raw: dict[str, Any], path: str | Path) -> None:
-    """Write a params dict as YAML, fully resolved, atomically."""
+def dump_params(raw: dict[str, Any], path: str | Path, header: str = "") -> None:
+    """Write a params dict as YAML (after a comment header), fully resolved, atomically."""
     from hactvq.io import atomic_path
 
     with atomic_path(path) as tmp:
-        Path(tmp).write_text(dumps_params(raw))
+        Path(tmp).write_text(header + dumps_params(raw))
 
 
 def dumps_params(raw: dict[str, Any]) -> str:

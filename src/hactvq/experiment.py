@@ -216,13 +216,14 @@ def encode_codes(p: Params, model: str, labeled: Path, ckpt_path: Path) -> Episo
 
 def code_usage(codes: EpisodeStore) -> dict[str, Any]:
     """Histogram and perplexity of each codebook's indices over the training frames."""
+    from hactvq.evaluation.metrics import code_perplexity
+
     out: dict[str, Any] = {}
     for name, key in (("subgoal", "h_index"), ("style", "z_index")):
         if key in codes.data:
             counts = np.bincount(codes.data[key])
-            prob = counts[counts > 0] / counts.sum()
             out[f"{name}_codes_used"] = int((counts > 0).sum())
-            out[f"{name}_perplexity"] = float(np.exp(-(prob * np.log(prob)).sum()))
+            out[f"{name}_perplexity"] = code_perplexity(dict(enumerate(counts.tolist())))
             out[f"{name}_histogram"] = counts.tolist()
     return out
 

@@ -19,7 +19,7 @@ from typing import Any
 
 from rich.console import Console
 
-from hactvq.config import Params, load_params, load_raw
+from hactvq.config import Params, load_raw, validate
 from hactvq.io import write_json
 from hactvq.tracking import Tracker, stage_run
 
@@ -94,10 +94,10 @@ def run_stage(
 ) -> int:
     args = parse_args(stage, keys, argv)
     try:
-        params = load_params(args.params, args.overrides)
+        raw = load_raw(args.params, args.overrides)
+        params = validate(raw, source=args.params)
         ctx = StageContext(stage, params, {k: getattr(args, k) for k in keys})
         _check_keys(ctx)
-        raw = load_raw(args.params, args.overrides)
         with stage_run(
             ctx.run_name,
             experiment=params.experiment.name,
