@@ -14,6 +14,7 @@ stages:
       - src/hactvq/data/demos.py
       - src/hactvq/data/store.py
       - src/hactvq/config.py
+      - src/hactvq/task_registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -40,6 +41,7 @@ stages:
       - src/hactvq/data/store.py
       - src/hactvq/evaluation/figures.py
       - src/hactvq/config.py
+      - src/hactvq/task_registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -71,6 +73,7 @@ stages:
       - src/hactvq/data/stats.py
       - src/hactvq/data/store.py
       - src/hactvq/config.py
+      - src/hactvq/task_registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -113,6 +116,7 @@ stages:
       - src/hactvq/data/dataset.py
       - src/hactvq/data/store.py
       - src/hactvq/config.py
+      - src/hactvq/task_registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -150,6 +154,7 @@ stages:
       - src/hactvq/data/stats.py
       - src/hactvq/data/store.py
       - src/hactvq/config.py
+      - src/hactvq/task_registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -200,6 +205,7 @@ stages:
       - src/hactvq/training/checkpoint.py
       - src/hactvq/data/store.py
       - src/hactvq/config.py
+      - src/hactvq/task_registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py

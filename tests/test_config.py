@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import subprocess
 import sys
 
@@ -99,6 +100,66 @@ def test_zero_episodes_is_named(params_raw: dict) -> None:
     assert "generate_demos.n_episodes" in _error(params_raw)
 
 
+def _set(raw: dict, dotted: str, value: object) -> None:
+    *parents, leaf = dotted.split(".")
+    for key in parents:
+        raw = raw[key]
+    raw[leaf] = value
+
+
+SHORTEST = "the shortest transfer_cube episode at speed 2.0 of speed_dists.uniform (220 steps)"
+BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of the reason)
+    pytest.param({"generate_demos.n_episodes": True}, "generate_demos.n_episodes",
+                 "valid integer (got True)", id="bool-as-int"),
+    pytest.param({"generate_demos.n_episodes": "4"}, "generate_demos.n_episodes",
+                 "valid integer (got '4')", id="str-as-int"),
+    pytest.param({"train_gcact.batch_size": 1e9}, "train_gcact.batch_size",
+                 "valid integer (got 1000000000.0)", id="float-as-int"),
+    pytest.param({"train_gcact.batch_size": 10**9}, "train_gcact.batch_size",
+                 "less than or equal to 65536", id="batch-size-bound"),
+    pytest.param({"train_gcact.lr": math.inf}, "train_gcact.lr", "finite number", id="lr-inf"),
+    pytest.param({"train_gcact.lr": math.nan}, "train_gcact.lr", "finite number", id="lr-nan"),
+    pytest.param({"train_gcact.lr": True}, "train_gcact.lr", "valid number", id="bool-as-float"),
+    pytest.param({"policy.subgoal_offset": 100000}, "policy.subgoal_offset",
+                 f"must be shorter than {SHORTEST}", id="subgoal-offset-past-episode"),
+    pytest.param({"policy.chunk_size": 600}, "policy.chunk_size",
+                 f"is longer than {SHORTEST}", id="chunk-longer-than-episode"),
+    pytest.param({"sim.obs_type": "state", "sim.cameras": ["top", "nocam"]}, "sim.cameras",
+                 "['nocam'], not cameras of the transfer_cube scene", id="camera-state-mode"),
+    pytest.param({"sim.obs_type": "image", "sim.cameras": ["nocam"]}, "sim.cameras",
+                 "['nocam'], not cameras of the transfer_cube scene", id="camera-image-mode"),
+    pytest.param({"evaluate.video_camera": "nocam"}, "evaluate.video_camera",
+                 "'nocam' is not a camera of the transfer_cube scene", id="video-camera"),
+    *(pytest.param({key: -1}, key, "greater than or equal to 0 (got -1)", id=key)
+      for key in ("experiment.seed", "generate_demos.seed", "evaluate.seed")),
+]
+
+
+@pytest.mark.parametrize(("settings", "key", "reason"), BAD_PARAMS)
+def test_bad_param_is_one_line_naming_the_key(
+    params_raw: dict, settings: dict, key: str, reason: str
+) -> None:
+    for dotted, value in settings.items():
+        _set(params_raw, dotted, value)
+    msg = _error(params_raw)
+    assert msg.startswith(f"params.yaml: {key}") and reason in msg, msg
+
+
+def test_chunk_and_subgoal_may_reach_the_shortest_episode(params_raw: dict) -> None:
+    _set(params_raw, "policy.chunk_size", 220)
+    _set(params_raw, "policy.subgoal_offset", 219)
+    _set(params_raw, "train_gcact.lr", 1)  # a float setting takes an int
+    validate(params_raw)
+
+
+def test_config_imports_no_simulation() -> None:
+    """Every stage imports config; its task checks must not pull in MuJoCo or gymnasium."""
+    heavy = "{'mujoco', 'dm_control', 'gymnasium', 'hactvq.envs'}"
+    code = f"import sys, hactvq.config; print(sorted({heavy} & set(sys.modules)))"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "[]"
+
+
 def test_overrides_use_hydra_grammar() -> None:
     p = load_params(REPO / "params.yaml", ["generate_demos.n_episodes=3", "sim.cameras=[top]"])
     assert p.generate_demos.n_episodes == 3
@@ -131,6 +192,27 @@ def test_cli_config_check_ok_and_error(tmp_path, params_raw: dict) -> None:
     res = _cli("config", "check", str(path))
     assert res.returncode == 2
     assert "label_time.n_bins" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("line", "bad", "key"),
+    [
+        ("  n_episodes: 100", "  n_episodes: true", "generate_demos.n_episodes"),
+        ("  batch_size: 32", "  batch_size: 1e9", "train_gcact.batch_size"),
+        ("  lr: 0.0003", "  lr: .inf", "train_gcact.lr"),
+        ("  seed: 100000", "  seed: -5", "evaluate.seed"),
+    ],
+    ids=["bool-as-int", "float-as-int", "inf", "negative-seed"],
+)
+def test_cli_config_check_rejects_a_bad_value(tmp_path, line: str, bad: str, key: str) -> None:
+    text = (REPO / "params.yaml").read_text()
+    assert line in text
+    path = tmp_path / "bad.yaml"
+    path.write_text(text.replace(line, bad, 1))  # the first one: train_gcact before train_to
+    res = _cli("config", "check", str(path))
+    assert res.returncode == 2 and res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {path}: {key}: "), res.stderr
 
 
 def test_cli_compose_writes_a_valid_file(tmp_path) -> None:

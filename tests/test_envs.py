@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import math
 import os
+from typing import get_args
 
 import numpy as np
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from hactvq import config
 from hactvq.envs import (
     GYM_IDS,
     RenderSettings,
@@ -24,7 +26,7 @@ from hactvq.envs.experts import (
     run_expert_episode,
     run_experts_table,
 )
-from hactvq.envs.sim import START_QPOS14, AlohaSim
+from hactvq.envs.sim import START_QPOS14, AlohaSim, camera_names, load_physics
 from hactvq.envs.tasks import TASK_REGISTRY, TaskEntry
 
 ACT_TASKS = ("transfer_cube", "insertion")
@@ -102,8 +104,22 @@ def test_gym_ids_registered_for_all_tasks():
     env.close()
 
 
+@pytest.mark.parametrize("name", task_names())
+def test_registry_static_facts_match_the_task(name):
+    """config.py checks params against the registry's copy; it must be the simulation's truth."""
+    task = make_task(name)
+    entry = TASK_REGISTRY[name]
+    assert entry.base_episode_len == task.base_episode_len
+    assert entry.cameras == tuple(camera_names(load_physics(task)))
+
+
+def test_config_task_names_are_the_registry():
+    assert set(get_args(config.Task)) == set(TASK_REGISTRY)
+
+
 def test_missing_task_module_is_a_clear_error(monkeypatch):
-    monkeypatch.setitem(TASK_REGISTRY, "ghost", TaskEntry("hactvq.envs.tasks.ghost", "G", "x"))
+    ghost = TaskEntry("hactvq.envs.tasks.ghost", "G", "x", base_episode_len=1, cameras=())
+    monkeypatch.setitem(TASK_REGISTRY, "ghost", ghost)
     get_task_class.cache_clear()
     with pytest.raises(ValueError, match=r"ghost.*cannot be imported"):
         make_task("ghost")

@@ -2,7 +2,9 @@
 
 `params.yaml` is the single source of truth. Every model forbids unknown keys and has no
 defaults for experiment settings, so a typo or a missing key stops a stage before it writes
-anything, with a one-line message that names the key (`ConfigError`).
+anything, with a one-line message that names the key (`ConfigError`). Types are strict (no
+`true` or `"4"` or `4.0` for an int; a float takes an int), floats are finite, counts have upper
+bounds, and the root checks the settings against the tasks' scenes (`hactvq.task_registry`).
 
 Loading goes through Hydra's compose API (never `@hydra.main`, which litters `outputs/`), so
 a stage can be run by hand with overrides: `python stages/train_gcact.py train_gcact.steps=10`.
@@ -18,14 +20,40 @@ import yaml
 from omegaconf import OmegaConf
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from hactvq.task_registry import TASK_REGISTRY, episode_length
+
 HIERARCHICAL_MODELS = ("hact", "hact_vq")  # the ones with a high level (encode_codes, train_to)
 
 Task = Literal["transfer_cube", "insertion", "cube_stack", "cube_drop"]
 ModelName = Literal["act", "act_vq", "hact", "hact_vq"]
 PositiveFloat = Annotated[float, Field(gt=0)]
-PositiveInt = Annotated[int, Field(gt=0)]
-NonNegInt = Annotated[int, Field(ge=0)]
 Fraction = Annotated[float, Field(ge=0, lt=1)]
+
+# Upper bounds on counts stop a slip (1e9 for 1e3, an extra zero) before a stage allocates or
+# loops for days. Each is far above any run of this pipeline; raise one if a real run needs it.
+MAX_EPISODES = 100_000  # demonstrations per dataset, rollouts per evaluation
+MAX_CONTROL_STEPS = 100_000  # 50 Hz control steps: over half an hour of robot time
+MAX_TRAIN_STEPS = 10_000_000  # optimizer steps (and their log/val/ckpt periods): weeks on a GPU
+MAX_BATCH = 65_536  # samples per training step or per inference batch
+MAX_WORKERS = 256  # processes or threads on one machine
+MAX_PIXELS = 4096  # an image side: MuJoCo's offscreen buffer is grown to fit it
+MAX_WIDTH = 16_384  # model widths: d_model, feed-forward, latent, code and backbone channels
+MAX_LAYERS = 128  # transformer layers or attention heads
+MAX_CODES = 65_536  # codebook entries (n, m)
+MAX_SAMPLES = 10_000  # forward passes per query or per validation (n_samples, val_batches)
+
+# numpy refuses negative seeds; 32 bits is the range of its legacy np.random.seed
+Seed = Annotated[int, Field(ge=0, lt=2**32)]
+Episodes = Annotated[int, Field(gt=0, le=MAX_EPISODES)]
+ControlSteps = Annotated[int, Field(gt=0, le=MAX_CONTROL_STEPS)]
+TrainSteps = Annotated[int, Field(gt=0, le=MAX_TRAIN_STEPS)]
+BatchSize = Annotated[int, Field(gt=0, le=MAX_BATCH)]
+Workers = Annotated[int, Field(gt=0, le=MAX_WORKERS)]
+Pixels = Annotated[int, Field(gt=0, le=MAX_PIXELS)]
+Width = Annotated[int, Field(gt=0, le=MAX_WIDTH)]
+Layers = Annotated[int, Field(gt=0, le=MAX_LAYERS)]
+Codes = Annotated[int, Field(gt=0, le=MAX_CODES)]
+Samples = Annotated[int, Field(gt=0, le=MAX_SAMPLES)]
 
 
 class ConfigError(ValueError):
@@ -33,7 +61,8 @@ class ConfigError(ValueError):
 
 
 class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: YAML's `true` is not 1 and `"4"` or `1e9` (a float to OmegaConf) is not an int.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------- experiment
@@ -47,9 +76,9 @@ class ExperimentConfig(Section):
     """
 
     name: str = Field(min_length=1)  # MLflow experiment name
-    seed: int
+    seed: Seed
     device: Literal["auto", "cpu", "cuda"]
-    torch_threads: PositiveInt
+    torch_threads: Workers
     tasks: list[Task] = Field(min_length=1)
     dists: list[str] = Field(min_length=1)  # keys of `speed_dists`
     models: list[ModelName] = Field(min_length=1)
@@ -76,7 +105,7 @@ class ExperimentConfig(Section):
 
 class TrackingConfig(Section):
     enabled: bool
-    n_videos: NonNegInt  # rollouts per evaluation logged as mp4
+    n_videos: Annotated[int, Field(ge=0, le=MAX_EPISODES)]  # rollouts per evaluation as mp4
 
 
 # --------------------------------------------------------------------------- simulation
@@ -85,16 +114,18 @@ class TrackingConfig(Section):
 class RenderConfig(Section):
     # Shadows and multisampling cost ~10x on a CPU rasteriser; demos and rollouts must agree.
     shadows: bool
-    multisamples: NonNegInt  # MSAA samples of the offscreen buffer (0: off)
+    # MSAA samples of the offscreen buffer (0: off); GL drivers offer at most 8 to 32.
+    multisamples: Annotated[int, Field(ge=0, le=32)]
 
 
 class SimConfig(Section):
     obs_type: Literal["state", "image"]
-    cameras: list[str]
-    image_height: PositiveInt
-    image_width: PositiveInt
+    cameras: list[str]  # Params checks them against the tasks' scenes, in either obs_type
+    image_height: Pixels
+    image_width: Pixels
     render: RenderConfig
-    hold_steps: NonNegInt  # steps the expert holds still after its plan ends
+    # steps the expert holds still after its plan ends
+    hold_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)]
 
     @model_validator(mode="after")
     def _cameras_for_images(self) -> SimConfig:
@@ -109,11 +140,20 @@ class ConstSpeed(Section):
     kind: Literal["const"]
     speed: PositiveFloat
 
+    @property
+    def fastest(self) -> float:
+        """The highest speed drawn: it gives the shortest episode."""
+        return self.speed
+
 
 class UniformSpeed(Section):
     kind: Literal["uniform"]
     low: PositiveFloat
     high: PositiveFloat
+
+    @property
+    def fastest(self) -> float:
+        return self.high
 
     @model_validator(mode="after")
     def _range(self) -> UniformSpeed:
@@ -129,6 +169,10 @@ class NormalSpeed(Section):
     std: PositiveFloat
     low: PositiveFloat
     high: PositiveFloat
+
+    @property
+    def fastest(self) -> float:
+        return self.high
 
     @model_validator(mode="after")
     def _range(self) -> NormalSpeed:
@@ -152,6 +196,10 @@ class BimodalSpeed(Section):
     fast: SpeedMode
     slow: SpeedMode
     weights: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
+
+    @property
+    def fastest(self) -> float:
+        return self.high
 
     @model_validator(mode="after")
     def _range(self) -> BimodalSpeed:
@@ -182,15 +230,17 @@ SpeedDist = Annotated[
 
 
 class GenerateDemosConfig(Section):
-    n_episodes: PositiveInt
-    seed: int  # episode e is seeded seed + e, so datasets of different sizes share a prefix
-    max_attempts_factor: PositiveFloat  # give up after factor * n_episodes attempts
-    n_workers: PositiveInt
+    n_episodes: Episodes
+    seed: Seed  # episode e is seeded seed + e, so datasets of different sizes share a prefix
+    # give up after factor * n_episodes attempts; beyond 100 the expert is broken, not unlucky
+    max_attempts_factor: Annotated[float, Field(gt=0, le=100)]
+    n_workers: Workers
 
 
 class LabelTimeConfig(Section):
-    bin_size: PositiveInt  # steps per time-cost bin
-    n_bins: PositiveInt  # T_i beyond n_bins * bin_size falls into the last bin
+    bin_size: ControlSteps  # steps per time-cost bin
+    # T_i beyond n_bins * bin_size falls into the last bin; one logit per bin
+    n_bins: Annotated[int, Field(gt=0, le=MAX_CONTROL_STEPS)]
 
 
 # --------------------------------------------------------------------------- models
@@ -199,16 +249,16 @@ class LabelTimeConfig(Section):
 class PolicyConfig(Section):
     """What every low-level model (ACT, ACT-Vq, HACT, HACT-Vq's GC-ACT) shares."""
 
-    chunk_size: PositiveInt  # k
-    subgoal_offset: PositiveInt  # j - i: s_j is this many steps ahead of s_i
-    d_model: PositiveInt
-    n_heads: PositiveInt
-    dim_feedforward: PositiveInt
-    n_encoder_layers: PositiveInt
-    n_decoder_layers: PositiveInt
-    n_latent_encoder_layers: PositiveInt  # phi_h, phi_z, ACT's CVAE encoder
+    chunk_size: ControlSteps  # k; Params checks it against the shortest episode
+    subgoal_offset: ControlSteps  # j - i: s_j is this many steps ahead of s_i (idem)
+    d_model: Width
+    n_heads: Layers
+    dim_feedforward: Width
+    n_encoder_layers: Layers
+    n_decoder_layers: Layers
+    n_latent_encoder_layers: Layers  # phi_h, phi_z, ACT's CVAE encoder
     dropout: Fraction
-    backbone_widths: Annotated[list[PositiveInt], Field(min_length=4, max_length=4)]
+    backbone_widths: Annotated[list[Width], Field(min_length=4, max_length=4)]
     backbone_norm: Literal["batch", "group"]
     backbone_weights: str | None  # a local torchvision-layout ResNet-18 file, or null
 
@@ -224,41 +274,41 @@ def _check_heads(d_model: int, n_heads: int, where: str) -> None:
 
 
 class ActConfig(Section):
-    latent_dim: PositiveInt
+    latent_dim: Width
     kl_weight: Annotated[float, Field(ge=0)]
 
 
 class VQStyleConfig(Section):
     """ACT-Vq: ACT with a vector-quantized style."""
 
-    n_style_codes: PositiveInt  # m
-    style_code_dim: PositiveInt
+    n_style_codes: Codes  # m
+    style_code_dim: Width
     style_weight: Annotated[float, Field(ge=0)]
     commitment_weight: Annotated[float, Field(ge=0)]  # beta of eq. 3
     revive_dead_codes: bool
-    dead_code_window: PositiveInt
+    dead_code_window: TrainSteps
 
 
 class HactConfig(Section):
     """HACT: GC-ACT with continuous subgoal and style (no VQ)."""
 
-    subgoal_code_dim: PositiveInt
-    style_code_dim: PositiveInt
+    subgoal_code_dim: Width
+    style_code_dim: Width
     kl_weight: Annotated[float, Field(ge=0)]
 
 
 class HactVqConfig(Section):
     """HACT-Vq's GC-ACT: the subgoal and style codebooks (eqs. 2-7)."""
 
-    n_subgoal_codes: PositiveInt  # n
-    n_style_codes: PositiveInt  # m
-    subgoal_code_dim: PositiveInt
-    style_code_dim: PositiveInt
+    n_subgoal_codes: Codes  # n
+    n_style_codes: Codes  # m
+    subgoal_code_dim: Width
+    style_code_dim: Width
     subgoal_weight: Annotated[float, Field(ge=0)]  # c1
     style_weight: Annotated[float, Field(ge=0)]  # c2
     commitment_weight: Annotated[float, Field(ge=0)]
     revive_dead_codes: bool
-    dead_code_window: PositiveInt
+    dead_code_window: TrainSteps
 
 
 class ModelsConfig(Section):
@@ -271,11 +321,11 @@ class ModelsConfig(Section):
 class HighConfig(Section):
     """The high level: TO-Transformer (hact_vq) or the regressor (hact)."""
 
-    d_model: PositiveInt
-    n_heads: PositiveInt
-    dim_feedforward: PositiveInt
-    n_encoder_layers: PositiveInt
-    n_decoder_layers: PositiveInt
+    d_model: Width
+    n_heads: Layers
+    dim_feedforward: Width
+    n_encoder_layers: Layers
+    n_decoder_layers: Layers
     dropout: Fraction
     style_ce_weight: Annotated[float, Field(ge=0)]  # c3
     time_weight: Annotated[float, Field(ge=0)]  # c4
@@ -289,38 +339,38 @@ class HighConfig(Section):
 class TrainConfig(Section):
     """One training loop for both levels (sections train_gcact and train_to)."""
 
-    steps: PositiveInt
-    batch_size: PositiveInt
+    steps: TrainSteps
+    batch_size: BatchSize
     lr: PositiveFloat
     backbone_lr: PositiveFloat
     weight_decay: Annotated[float, Field(ge=0)]
     grad_clip: PositiveFloat | None
     val_fraction: Fraction
     sampling: Literal["frame", "episode"]  # uniform over frames, or over episodes first
-    log_every: PositiveInt
-    val_every: PositiveInt
-    val_batches: PositiveInt
-    ckpt_every: PositiveInt
+    log_every: TrainSteps
+    val_every: TrainSteps
+    val_batches: Samples
+    ckpt_every: TrainSteps
     compile: bool
 
 
 class EncodeConfig(Section):
-    batch_size: PositiveInt
+    batch_size: BatchSize
 
 
 # --------------------------------------------------------------------------- evaluation
 
 
 class EvaluateConfig(Section):
-    episodes: PositiveInt
-    seed: int  # first rollout seed; must not overlap the demonstrations' seeds
-    max_steps: PositiveInt  # horizon: at least the slowest demonstration
-    post_success_steps: NonNegInt
-    n_workers: PositiveInt
-    n_action_steps: PositiveInt  # steps executed per query (1 with temporal ensembling)
+    episodes: Episodes
+    seed: Seed  # first rollout seed; must not overlap the demonstrations' seeds
+    max_steps: ControlSteps  # horizon: at least the slowest demonstration
+    post_success_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)]
+    n_workers: Workers
+    n_action_steps: ControlSteps  # steps executed per query (1 with temporal ensembling)
     temporal_ensemble_coeff: Annotated[float, Field(ge=0)] | None  # m of exp(-m i), or null
-    n_samples: PositiveInt  # TO-Transformer's (h, z) samples per query
-    video_camera: str
+    n_samples: Samples  # TO-Transformer's (h, z) samples per query
+    video_camera: str  # Params checks it against the tasks' scenes
 
     @model_validator(mode="after")
     def _ensemble(self) -> EvaluateConfig:
@@ -333,7 +383,8 @@ class EvaluateConfig(Section):
 
 
 class ReportConfig(Section):
-    tsne_points: Annotated[int, Field(ge=4)]  # frames per t-SNE panel (Fig. 4)
+    # frames per t-SNE panel (Fig. 4); the bound keeps t-SNE's run time in minutes
+    tsne_points: Annotated[int, Field(ge=4, le=100_000)]
 
 
 # --------------------------------------------------------------------------- root
@@ -376,7 +427,46 @@ class Params(Section):
                 f"experiment.dists names {unknown} not defined in speed_dists "
                 f"(defined: {sorted(self.speed_dists)})"
             )
+        self._check_cameras()
+        self._check_episode_fits()
         return self
+
+    def _check_cameras(self) -> None:
+        # In state mode too: a switch to images should not be the first to find a typo.
+        for task in self.experiment.tasks:
+            known = TASK_REGISTRY[task].cameras
+            wrong = [c for c in self.sim.cameras if c not in known]
+            where = f"the {task} scene (cameras: {', '.join(known)})"
+            if wrong:
+                raise ValueError(f"sim.cameras names {wrong}, not cameras of {where}")
+            if self.evaluate.video_camera not in known:
+                raise ValueError(
+                    f"evaluate.video_camera={self.evaluate.video_camera!r} is not a camera of "
+                    f"{where}"
+                )
+
+    def _check_episode_fits(self) -> None:
+        # A chunk longer than an episode runs past its end from the first frame on, and a
+        # subgoal beyond the end would be clamped to the last frame, silently.
+        length, task, dist = min(
+            ((self._shortest_episode(t, d), t, d)
+             for t in self.experiment.tasks for d in self.experiment.dists),
+            key=lambda x: x[0],
+        )
+        shortest = (
+            f"the shortest {task} episode at speed {self.speed_dists[dist].fastest} "
+            f"of speed_dists.{dist} ({length} steps)"
+        )
+        chunk, offset = self.policy.chunk_size, self.policy.subgoal_offset
+        if chunk > length:
+            raise ValueError(f"policy.chunk_size={chunk} is longer than {shortest}")
+        if offset >= length:
+            raise ValueError(f"policy.subgoal_offset={offset} must be shorter than {shortest}")
+
+    def _shortest_episode(self, task: str, dist: str) -> int:
+        """Control steps of an expert episode of `task` at the fastest speed of `dist`."""
+        base = TASK_REGISTRY[task].base_episode_len
+        return episode_length(base, self.speed_dists[dist].fastest, self.sim.hold_steps)
 
 
 # --------------------------------------------------------------------------- loading

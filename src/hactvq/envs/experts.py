@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -23,17 +22,9 @@ from hactvq.envs.render import RenderSettings
 from hactvq.envs.rotations import quat_nlerp
 from hactvq.envs.sim import AlohaSim
 from hactvq.envs.tasks.base import ARMS, EEPose, Waypoint
+from hactvq.task_registry import episode_length
 
 DEFAULT_HOLD_STEPS = 20
-
-
-def episode_length(base_len: int, speed: float, hold_steps: int) -> int:
-    """``ceil(base_len / speed) + hold_steps`` control steps."""
-    if not speed > 0:
-        raise ValueError(f"speed must be > 0, got {speed!r}")
-    if hold_steps < 0:
-        raise ValueError(f"hold_steps must be >= 0, got {hold_steps!r}")
-    return math.ceil(base_len / speed - 1e-9) + int(hold_steps)
 
 
 def interpolate(waypoints: list[Waypoint], tau: float) -> tuple[EEPose, float]:

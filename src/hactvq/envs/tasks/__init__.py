@@ -1,35 +1,21 @@
-"""Task registry: name -> lazily imported :class:`~hactvq.envs.tasks.base.Task` subclass.
+"""Task lookup: name -> lazily imported :class:`~hactvq.envs.tasks.base.Task` subclass.
 
 A task module is imported only when its task is first asked for, so a task whose module is
-missing or broken fails with a ValueError naming it instead of breaking the whole package.
+missing or broken fails with a ValueError naming it instead of breaking the whole package. The
+registry itself, :data:`hactvq.task_registry.TASK_REGISTRY`, lives outside this package so that
+the params checks can read its static facts without importing the simulation.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 from functools import cache
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # the base module imports MuJoCo; keep the registry import cheap
+from hactvq.task_registry import TASK_REGISTRY, TaskEntry
+
+if TYPE_CHECKING:  # the base module imports MuJoCo; keep this package's import cheap
     from hactvq.envs.tasks.base import Task
-
-
-@dataclasses.dataclass(frozen=True)
-class TaskEntry:
-    module: str
-    cls: str
-    gym_id: str
-
-
-TASK_REGISTRY: dict[str, TaskEntry] = {
-    "transfer_cube": TaskEntry(
-        "hactvq.envs.tasks.transfer_cube", "TransferCubeTask", "hactvq/TransferCube-v0"
-    ),
-    "insertion": TaskEntry("hactvq.envs.tasks.insertion", "InsertionTask", "hactvq/Insertion-v0"),
-    "cube_stack": TaskEntry("hactvq.envs.tasks.cube_stack", "CubeStackTask", "hactvq/CubeStack-v0"),
-    "cube_drop": TaskEntry("hactvq.envs.tasks.cube_drop", "CubeDropTask", "hactvq/CubeDrop-v0"),
-}
 
 
 def task_names() -> list[str]:

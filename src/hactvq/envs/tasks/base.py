@@ -15,9 +15,11 @@ How to add a task (e.g. ``cube_stack``)
    :meth:`Task.sample_env_state` (initial object poses from an ``np.random.Generator``),
    :meth:`Task.reward` (staged 0..max_reward from the contacts, success == max_reward) and
    :meth:`Task.plan` (the scripted expert's end-effector waypoints at speed 1).
-3. Check that the task's entry in ``hactvq.envs.tasks.TASK_REGISTRY`` names your module and
+3. Check that the task's entry in ``hactvq.task_registry.TASK_REGISTRY`` names your module and
    class (``cube_stack`` -> ``CubeStackTask``, ``cube_drop`` -> ``CubeDropTask`` are there
-   already, together with the gym ids ``hactvq/CubeStack-v0`` / ``hactvq/CubeDrop-v0``).
+   already, together with the gym ids ``hactvq/CubeStack-v0`` / ``hactvq/CubeDrop-v0``) and
+   repeats your ``base_episode_len`` and the scene's camera names: the params checks read them
+   there without building a simulator (``tests/test_envs.py`` checks that they agree).
    Nothing else needs registering: the simulator, the gym environment, the IK expert, the episode
    runner and the success table all work from the registry.
 
