@@ -7,15 +7,34 @@ stage's metrics JSON, so an output restored from DVC's cache still points at its
 
 With tracking disabled (`tracking.enabled: false`, or `HACTVQ_TRACKING=0`) a `Tracker` keeps the
 same interface and records nothing, so library code never branches on it.
+
+Tracking faults are handled by when they happen:
+
+- At the start of a stage (server unreachable, database locked or read-only) `stage_run` raises
+  a one-line `TrackingError` naming the store and the problem, before the stage body runs: the
+  stage fails with exit status 2 having written nothing, so nothing is lost and the user learns
+  at once, not after an hour of training whose run was never recorded. Short probes find an
+  unreachable server or a locked database within seconds, where mlflow alone would retry for
+  minutes or wait 20 s a statement.
+- During a stage (a logging call or closing the run fails, e.g. the server went down
+  mid-training) the `Tracker` prints one warning line and stops logging for the rest of the
+  stage, which goes on and writes its outputs: a finished training is never lost to a
+  logging fault. The outputs are what DVC caches; the run is a record of them.
 """
 
 from __future__ import annotations
 
+import functools
+import logging
 import os
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+import sqlite3
+import sys
+import threading
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager, suppress
 from pathlib import Path
-from typing import Any
+from typing import Any, Concatenate, ParamSpec
+from urllib.parse import urlsplit, urlunsplit
 
 from hactvq.config import flatten
 from hactvq.provenance import git_commit
@@ -23,6 +42,29 @@ from hactvq.provenance import git_commit
 # MLflow caps a param value at 6000 characters and a batch at 100 params.
 _MAX_PARAM_CHARS = 6000
 _PARAM_BATCH = 100
+
+HINT = "HACTVQ_TRACKING=0 runs without tracking"
+
+# mlflow's HTTP client retries 7 times with exponential backoff and waits 120 s per request:
+# ~4 min before a dead server surfaces. These bound one failing request to ~5 s (refused) or
+# ~50 s (silent), unless the user set them.
+_HTTP_ENV_DEFAULTS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "2", "MLFLOW_HTTP_REQUEST_TIMEOUT": "15"}
+_PROBE_TIMEOUT_S = 5.0
+# mlflow waits 20 s per statement on a locked SQLite database (its busy_timeout), several times
+# at the start of a run; asking for the write lock first fails in this long instead.
+_LOCK_PROBE_TIMEOUT_S = 3.0
+_MAX_REASON_CHARS = 300
+
+# What sqlite's terse messages mean for the user.
+_SQLITE_GLOSS = {
+    "database is locked": "another process holds a lock on it",
+    "readonly database": "the file or its folder is read-only",
+    "unable to open database file": "the file or its folder cannot be opened",
+}
+
+
+class TrackingError(ValueError):
+    """The tracking store cannot be used at the start of a stage; the message is one line."""
 
 
 def repo_root() -> Path:
@@ -34,45 +76,109 @@ def tracking_uri() -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
 
 
-class Tracker:
-    """What a stage logs through. A disabled tracker (`run_id is None`) drops everything."""
+def describe_store(uri: str) -> str:
+    """`tracking database <path>` or `tracking server <uri>`, with any password masked."""
+    if uri.startswith("sqlite:"):
+        return f"tracking database {uri.removeprefix('sqlite:///')}"
+    parts = urlsplit(uri)
+    if parts.password:
+        host = parts.netloc.rsplit("@", 1)[1]
+        uri = urlunsplit(parts._replace(netloc=f"{parts.username}:***@{host}"))
+    return f"tracking server {uri}"
 
-    def __init__(self, mlflow_module: Any | None = None, run_id: str | None = None) -> None:
+
+P = ParamSpec("P")
+
+
+def _guarded(
+    method: Callable[Concatenate[Tracker, P], None],
+) -> Callable[Concatenate[Tracker, P], None]:
+    """A logging call: a no-op once the tracker is off; a failure warns once and turns it off."""
+
+    @functools.wraps(method)
+    def call(self: Tracker, *args: P.args, **kwargs: P.kwargs) -> None:
+        if not self.enabled:
+            return
+        try:
+            method(self, *args, **kwargs)
+        except Exception as e:  # store, network or file: none is worth a finished stage
+            self._stop(method.__name__, e)
+
+    return call
+
+
+class Tracker:
+    """What a stage logs through. A disabled tracker (`run_id is None`) drops everything.
+
+    A logging call that fails mid-stage prints one warning line and turns the tracker off
+    (`fault` says why); the stage goes on and `run_id` still names the partial run. The failing
+    call costs what mlflow waits: up to 20 s on a locked database, ~5-50 s on a dead server.
+    """
+
+    def __init__(
+        self, mlflow_module: Any | None = None, run_id: str | None = None, store: str = ""
+    ) -> None:
         self._mlflow = mlflow_module
         self.run_id = run_id
+        self.store = store
+        self.fault: str | None = None
 
     @property
     def enabled(self) -> bool:
-        return self._mlflow is not None
+        return self._mlflow is not None and self.fault is None
 
+    @_guarded
     def log_params(self, params: Mapping[str, Any]) -> None:
-        if not self.enabled:
-            return
-        flat = {k: str(v)[:_MAX_PARAM_CHARS] for k, v in flatten(dict(params)).items()}
-        items = list(flat.items())
-        for i in range(0, len(items), _PARAM_BATCH):
-            self._mlflow.log_params(dict(items[i : i + _PARAM_BATCH]))
+        _log_params(self._mlflow, params)
 
+    @_guarded
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
-        if self.enabled:
-            clean = {k: float(v) for k, v in metrics.items() if _is_number(v)}
-            self._mlflow.log_metrics(clean, step=step)
+        clean = {k: float(v) for k, v in metrics.items() if _is_number(v)}
+        self._mlflow.log_metrics(clean, step=step)
 
+    @_guarded
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
-        if self.enabled:
-            self._mlflow.log_artifact(str(path), artifact_path=artifact_path)
+        self._mlflow.log_artifact(str(path), artifact_path=artifact_path)
 
+    @_guarded
     def log_dict(self, obj: Any, artifact_file: str) -> None:
-        if self.enabled:
-            self._mlflow.log_dict(obj, artifact_file)
+        self._mlflow.log_dict(obj, artifact_file)
 
+    @_guarded
     def log_figure(self, figure: Any, artifact_file: str) -> None:
-        if self.enabled:
-            self._mlflow.log_figure(figure, artifact_file)
+        self._mlflow.log_figure(figure, artifact_file)
 
+    @_guarded
     def set_tags(self, tags: Mapping[str, str]) -> None:
-        if self.enabled:
-            self._mlflow.set_tags(dict(tags))
+        self._mlflow.set_tags(dict(tags))
+
+    def end(self, status: str = "FINISHED") -> None:
+        """Close the run. Tried even after a fault, quietly then: a passing fault (a lock held
+        for a while) must not leave the run RUNNING forever, and mlflow drops its local active
+        run before it contacts the store, so a failed close still leaves the process clean."""
+        if self._mlflow is None:
+            return
+        try:
+            self._mlflow.end_run(status)
+        except Exception as e:
+            if self.fault is None:
+                self._stop("end_run", e)
+
+    def _stop(self, action: str, error: BaseException) -> None:
+        self.fault = f"{action} to {self.store} failed: {_reason(error)}"
+        print(
+            f"warning: {self.fault}; tracking is off for the rest of this stage, "
+            "which still writes its outputs",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
+def _log_params(mlflow: Any, params: Mapping[str, Any]) -> None:
+    flat = {k: str(v)[:_MAX_PARAM_CHARS] for k, v in flatten(dict(params)).items()}
+    items = list(flat.items())
+    for i in range(0, len(items), _PARAM_BATCH):
+        mlflow.log_params(dict(items[i : i + _PARAM_BATCH]))
 
 
 def _is_number(v: Any) -> bool:
@@ -95,27 +201,157 @@ def stage_run(
     enabled: bool,
     tags: Mapping[str, str] | None = None,
 ) -> Iterator[Tracker]:
-    """Open one MLflow run for one stage; yields a `Tracker` (a no-op one when disabled)."""
+    """Open one MLflow run for one stage; yields a `Tracker` (a no-op one when disabled).
+
+    Raises `TrackingError` before yielding when the store cannot be used; closes the run as
+    FAILED when the stage raises.
+    """
     if not enabled or tracking_disabled_by_env():
         yield Tracker()
         return
+    tracker = _open_run(stage, experiment, params, tags or {})
+    status = "FINISHED"
+    try:
+        yield tracker
+    except BaseException:
+        status = "FAILED"
+        raise
+    finally:
+        tracker.end(status)
+
+
+def _open_run(
+    stage: str, experiment: str, params: Mapping[str, Any], tags: Mapping[str, str]
+) -> Tracker:
+    uri = tracking_uri()
+    store = describe_store(uri)
+    if urlsplit(uri).scheme in ("http", "https"):
+        for name, value in _HTTP_ENV_DEFAULTS.items():
+            os.environ.setdefault(name, value)
+        _probe_server(uri, store)
+    elif uri.startswith("sqlite:"):
+        _probe_database(uri, store)
 
     import mlflow
 
-    mlflow.set_tracking_uri(tracking_uri())
-    _ensure_experiment(mlflow, experiment)
-    all_tags = {
+    _quiet_reraised_db_errors()
+    run = None
+    try:
+        mlflow.set_tracking_uri(uri)
+        _ensure_experiment(mlflow, experiment)
+        all_tags = _run_tags(stage, tags)
+        run = mlflow.start_run(run_name=all_tags["dvc.stage"], tags=all_tags)
+        _log_params(mlflow, params)
+    except Exception as e:
+        if run is not None:
+            with suppress(Exception):  # the error below already says what is wrong
+                mlflow.end_run("FAILED")
+        raise _start_error(store, e) from e
+    return Tracker(mlflow, run.info.run_id, store)
+
+
+def _start_error(store: str, error: BaseException) -> TrackingError:
+    return TrackingError(f"cannot open the MLflow run in {store}: {_reason(error)}; {HINT}")
+
+
+def _run_tags(stage: str, tags: Mapping[str, str]) -> dict[str, str]:
+    return {
         "dvc.stage": os.environ.get("DVC_STAGE", stage),
         "dvc.exp": os.environ.get("DVC_EXP_NAME", ""),
         "dvc.baseline_rev": os.environ.get("DVC_EXP_BASELINE_REV", ""),
         "git.commit": git_commit(repo_root()) or "unknown",
         "hactvq.stage": stage,
-        **(tags or {}),
+        **tags,
     }
-    with mlflow.start_run(run_name=all_tags["dvc.stage"], tags=all_tags) as run:
-        tracker = Tracker(mlflow, run.info.run_id)
-        tracker.log_params(params)
-        yield tracker
+
+
+def _probe_server(uri: str, store: str) -> None:
+    """Raise a `TrackingError` within ~10 s when nothing answers HTTP at `uri`.
+
+    Any HTTP answer passes (an auth proxy's 401 too); mlflow judges the rest. The request runs
+    in a daemon thread because no socket timeout covers a hanging DNS lookup.
+    """
+    import requests
+
+    failure: list[requests.RequestException] = []
+
+    def probe() -> None:
+        try:
+            requests.get(f"{uri.rstrip('/')}/health", timeout=_PROBE_TIMEOUT_S)
+        except requests.exceptions.SSLError:
+            pass  # TLS settings (MLFLOW_TRACKING_INSECURE_TLS, ...) are for mlflow to apply
+        except (requests.ConnectionError, requests.Timeout) as e:
+            failure.append(e)
+
+    thread = threading.Thread(target=probe, name="hactvq-tracking-probe", daemon=True)
+    thread.start()
+    thread.join(2 * _PROBE_TIMEOUT_S)
+    if thread.is_alive():
+        reason = f"no answer within {2 * _PROBE_TIMEOUT_S:g} s"
+    elif failure and isinstance(failure[0], requests.Timeout):
+        reason = f"no answer within {_PROBE_TIMEOUT_S:g} s"
+    elif failure:
+        reason = _reason(failure[0])
+    else:
+        return
+    raise TrackingError(f"{store} is unreachable: {reason}; {HINT}")
+
+
+def _probe_database(uri: str, store: str) -> None:
+    """Raise a `TrackingError` within seconds when another process holds the database locked."""
+    from sqlalchemy.engine import make_url
+
+    url = make_url(uri)
+    database = url.database or ""
+    as_uri = str(url.query.get("uri", "")).lower() in ("true", "1")
+    if not as_uri and not Path(database).is_file():
+        return  # a new database (mlflow creates it) or an in-memory one: nobody holds it
+    try:
+        conn = sqlite3.connect(
+            database, timeout=_LOCK_PROBE_TIMEOUT_S, uri=as_uri, isolation_level=None
+        )
+        try:
+            conn.execute("BEGIN IMMEDIATE")  # waits for, or fails on, another writer's lock
+            conn.execute("ROLLBACK")
+        finally:
+            conn.close()
+    except sqlite3.Error as e:
+        raise _start_error(store, e) from e
+
+
+def _reason(error: BaseException) -> str:
+    """One line for the user: the deepest OS or sqlite error behind `error`, else `error`."""
+    cause = error
+    for e in _chain(error):
+        if isinstance(e, (OSError, sqlite3.Error)):
+            cause = e
+    text = " ".join(str(cause).split()) or type(cause).__name__
+    text = text if len(text) <= _MAX_REASON_CHARS else text[: _MAX_REASON_CHARS - 3] + "..."
+    gloss = next((g for needle, g in _SQLITE_GLOSS.items() if needle in text), None)
+    return f"{text} ({gloss})" if gloss else text
+
+
+def _chain(error: BaseException) -> Iterator[BaseException]:
+    """`error` and the exceptions behind it, outermost first."""
+    seen: set[int] = set()
+    e: BaseException | None = error
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        yield e
+        e = e.__cause__ or (None if e.__suppress_context__ else e.__context__)
+
+
+class _DropReraisedDbErrors(logging.Filter):
+    """mlflow logs a traceback for each SQL error that it then raises, which we report."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("SQLAlchemy database error")
+
+
+def _quiet_reraised_db_errors() -> None:
+    log = logging.getLogger("mlflow.store.db.utils")
+    if not any(isinstance(f, _DropReraisedDbErrors) for f in log.filters):
+        log.addFilter(_DropReraisedDbErrors())
 
 
 def _ensure_experiment(mlflow: Any, name: str) -> None:
