@@ -1,7 +1,9 @@
 # The pipeline: generate_demos -> label_time -> train_gcact -> encode_codes -> train_to -> evaluate
 # -> report. Each stage lists the params it reads and the library code it imports. What only
 # affects logging (experiment.name, tracking.*, src/hactvq/tracking.py) is deliberately not
-# declared, so changing it reruns nothing.
+# declared, so changing it reruns nothing. Every stage writes two metrics files: its results
+# (reports/metrics, reports/eval: the same bytes on every rerun) and its runtime record
+# (reports/runtime: wall time, throughput, latency, MLflow run id, which differ run to run).
 stages:
   generate_demos:
     matrix:
@@ -18,7 +20,6 @@ stages:
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
-      - src/hactvq/io.py
     params:
       - sim
       - generate_demos
@@ -27,6 +28,8 @@ stages:
       - data/demos/${item.task}-${item.dist}.zarr
     metrics:
       - reports/metrics/generate_demos/${item.task}-${item.dist}.json:
+          cache: false
+      - reports/runtime/generate_demos/${item.task}-${item.dist}.json:
           cache: false
 
   label_time:
@@ -45,7 +48,6 @@ stages:
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
-      - src/hactvq/io.py
     params:
       - label_time
     outs:
@@ -54,6 +56,8 @@ stages:
           cache: false
     metrics:
       - reports/metrics/label_time/${item.task}-${item.dist}.json:
+          cache: false
+      - reports/runtime/label_time/${item.task}-${item.dist}.json:
           cache: false
 
   train_gcact:
@@ -92,6 +96,8 @@ stages:
       - models/${item.task}-${item.dist}-${item.model}/gcact.pt
     metrics:
       - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
+      - reports/runtime/train_gcact/${item.task}-${item.dist}-${item.model}.json:
           cache: false
     plots:
       - reports/curves/train_gcact/${item.task}-${item.dist}-${item.model}.json:
@@ -132,6 +138,8 @@ stages:
       - data/codes/${item.task}-${item.dist}-${item.model}.zarr
     metrics:
       - reports/metrics/encode_codes/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
+      - reports/runtime/encode_codes/${item.task}-${item.dist}-${item.model}.json:
           cache: false
 
   # The high level exists for the hierarchical models only. evaluate.n_samples is read to build
@@ -176,6 +184,8 @@ stages:
     metrics:
       - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}.json:
           cache: false
+      - reports/runtime/train_to/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
     plots:
       - reports/curves/train_to/${item.task}-${item.dist}-${item.model}.json:
           cache: false
@@ -214,6 +224,8 @@ stages:
     metrics:
       - reports/eval/${item.task}-${item.dist}-${item.model}.json:
           cache: false
+      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}.json:
+          cache: false
 
   # HACT-Vq (w/o TO): the same trained model with argmax codes.
   evaluate_argmax:
@@ -230,6 +242,8 @@ stages:
     metrics:
       - reports/eval/${item.task}-${item.dist}-${item.model}_argmax.json:
           cache: false
+      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}_argmax.json:
+          cache: false
 
   report:
     cmd: python stages/report.py
@@ -237,6 +251,7 @@ stages:
       - stages/report.py
       - reports/eval
       - reports/metrics
+      - reports/runtime
       - reports/figures
       - data/codes
       - src/hactvq/evaluation/report.py
@@ -250,6 +265,9 @@ stages:
       - reports/README.md:
           cache: false
       - reports/report_figures:
+          cache: false
+    metrics:
+      - reports/report_runtime.json:
           cache: false
 
 # `dvc plots show`: the training curves of every run, one figure per level.

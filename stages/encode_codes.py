@@ -9,7 +9,7 @@ from hactvq.stage import StageContext, main
 
 def encode(ctx: StageContext) -> dict[str, float]:
     paths = Paths(**ctx.keys)
-    codes = encode_codes(ctx.params, paths.model, paths.labeled, paths.gcact_ckpt)
+    codes = encode_codes(ctx.params, paths)
     codes.write(paths.codes)
     usage = code_usage(codes)
     ctx.write_metrics(paths.train_metrics("encode_codes"), {"frames": codes.n_frames, **usage})

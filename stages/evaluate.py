@@ -17,17 +17,18 @@ from hactvq.stage import StageContext, main
 def evaluate_stage(ctx: StageContext) -> dict[str, float]:
     paths = Paths(**ctx.keys)
     with tempfile.TemporaryDirectory() as video_dir:  # videos go to MLflow, not to DVC
-        summary, videos = evaluate(
-            ctx.params, paths.model, paths.variant, paths.demos, paths.model_dir, Path(video_dir)
-        )
+        summary, runtime, videos = evaluate(ctx.params, paths, Path(video_dir))
         for video in videos:
             ctx.tracker.log_artifact(video, "videos")
+    # Where each video is: an artifact of this stage's MLflow run (its id is in the record).
+    videos_logged = [f"videos/{v.name}" for v in videos] if ctx.tracker.enabled else []
+    ctx.runtime |= runtime | {"videos": videos_logged}
     ctx.write_metrics(paths.eval_json, summary)
     scalars = {k: v for k, v in summary.items() if isinstance(v, int | float)}
-    ctx.tracker.log_metrics(scalars)
+    ctx.tracker.log_metrics(scalars | runtime)
     ctx.tracker.log_dict(summary, "eval.json")
-    return {k: summary[k] for k in ("success_rate", "time_cost_mean", "latency_ms_mean")
-            if summary.get(k) is not None}
+    return {k: summary[k] for k in ("success_rate", "time_cost_mean")
+            if summary.get(k) is not None} | {"latency_ms_mean": runtime["latency_ms_mean"]}
 
 
 if __name__ == "__main__":

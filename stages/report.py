@@ -18,6 +18,7 @@ def report(ctx: StageContext) -> dict[str, float]:
         out_md=out,
         out_figures_dir="reports/report_figures",
         tsne_points=ctx.params.report.tsne_points,
+        runtime_dir="reports/runtime",
     )
     ctx.tracker.log_artifact(out)
     return {"report": str(out)}

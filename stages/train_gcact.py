@@ -9,13 +9,12 @@ from hactvq.stage import StageContext, main
 
 def train_gcact(ctx: StageContext) -> dict[str, float]:
     paths = Paths(**ctx.keys)
-    summary = train_low_level(
-        ctx.params, paths.model, paths.labeled, paths.gcact_ckpt, ctx.tracker.log_metrics
-    )
+    summary = train_low_level(ctx.params, paths, ctx.tracker.log_metrics)
+    ctx.runtime |= summary.pop("runtime")
     ctx.write_output(paths.train_curve("train_gcact"), summary.pop("curve"))  # DVC plots
     ctx.tracker.log_dict(summary.pop("codebook_usage"), "codebook_usage.json")
     ctx.write_metrics(paths.train_metrics("train_gcact"), summary)
-    return {k: summary[k] for k in ("steps", "train_loss", "val_loss", "steps_per_s")}
+    return {k: summary[k] for k in ("steps", "train_loss", "val_loss")} | ctx.runtime
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 
 import pytest
+import yaml
 
+from .conftest import REPO
 from .pipeline_utils import copy_repo, dvc, ran_stages, run, write_profile
 
 DATA_STAGES = ["generate_demos", "label_time"]
@@ -51,3 +53,13 @@ def test_bad_params_stop_the_stage_before_writing(repo) -> None:
     assert len(lines) == 1 and "label_time.bin_size" in lines[0]
     after = sorted(p.name for p in out.iterdir()) if out.exists() else None
     assert after == before
+
+
+@pytest.mark.parametrize("stage", ["train_gcact", "train_to"])
+def test_model_fingerprint_hashes_exactly_the_params_dvc_declares(stage: str) -> None:
+    """A model records (and downstream stages check) the params its stage reads: the same
+    list that dvc.yaml declares, so a param that reruns training is one a model is checked on."""
+    from hactvq.experiment import STAGE_READS
+
+    declared = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"][stage]["params"]
+    assert [p.replace("${item.model}", "{model}") for p in declared] == list(STAGE_READS[stage])

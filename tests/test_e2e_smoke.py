@@ -15,6 +15,19 @@ from hactvq.tracking import find_runs
 
 from .pipeline_utils import copy_repo, dvc, ran_stages, run, write_profile
 
+# Run-to-run figures (wall time, latency, MLflow ids) and the report that shows them.
+UNSTABLE = ("reports/runtime/", "reports/report_runtime.json", "reports/README.md")
+
+
+def _stable_outs(repo) -> dict[str, str]:
+    """{out path: md5} from dvc.lock, plus the eval JSON bytes, for the stable outputs."""
+    lock = yaml.safe_load((repo / "dvc.lock").read_text())
+    outs = {out["path"]: out["md5"] for stage in lock["stages"].values()
+            for out in stage.get("outs", []) if not out["path"].startswith(UNSTABLE)}  # fmt: skip
+    assert any(p.endswith("gcact.pt") for p in outs) and any(".zarr" in p for p in outs)
+    evals = {p.name: p.read_text() for p in (repo / "reports" / "eval").glob("*.json")}
+    return outs | evals
+
 
 @pytest.mark.slow
 def test_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
@@ -40,13 +53,21 @@ def test_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
                 metrics = json.loads(path.read_text())
                 validate_eval_metrics(metrics, where=str(path))
                 assert metrics["model"] == variant and metrics["episodes"] == 2
-                assert metrics["mlflow_run_id"]
+                runtime = repo / "reports" / "runtime" / "evaluate" / path.name
+                assert json.loads(runtime.read_text())["mlflow_run_id"]
     report = (repo / "reports" / "README.md").read_text()
     assert "Table I" in report and "not run" in report
     assert (repo / "mlflow.db").is_file()
 
     # A second repro has nothing to do.
     assert ran_stages(dvc(["repro"], repo).stdout) == []
+
+    # Forced, everything reruns and every output but the runtime records comes back
+    # byte-identical: models, code stores, eval JSON, metrics, curves, figures.
+    before = _stable_outs(repo)
+    dvc(["repro", "--force"], repo)
+    after = _stable_outs(repo)
+    assert after == before, sorted(k for k in before if before[k] != after.get(k))
 
     # A sweep point: another speed distribution is a second experiment, in DVC and MLflow.
     run(["git", "add", "-A"], repo)

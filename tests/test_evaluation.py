@@ -12,6 +12,7 @@ import torch
 from hactvq.evaluation.metrics import (
     code_perplexity,
     fastest_fraction_mean,
+    runtime_summary,
     summarize,
     validate_eval_metrics,
     wilson_interval,
@@ -66,7 +67,9 @@ def test_summarize_hand_built_results() -> None:
     assert m["success_ci95"] == pytest.approx(list(wilson_interval(2, 4)))
     assert m["time_cost_mean"] == 120.0 and m["time_cost_median"] == 120.0
     assert m["stage_reached"] == {"1": 0.75, "2": 0.75, "3": 0.5, "4": 0.5}
-    assert m["latency_ms_mean"] == pytest.approx(3.0)
+    assert "latency_ms_mean" not in m and "wall_s" not in m["per_episode"][0]  # run-to-run
+    rt = runtime_summary(_results())
+    assert rt["latency_ms_mean"] == pytest.approx(3.0) and rt["rollout_wall_s"] == 4.0
     assert m["demo_duration_mean"] == pytest.approx(demo_lengths.mean())
     # 11 demos: the fastest 10% is ceil(1.1) = 2 episodes
     assert m["demo_duration_fastest10"] == pytest.approx(205.0)
@@ -107,10 +110,7 @@ def test_validate_eval_metrics_names_the_bad_key() -> None:
 
 
 def _deterministic(r: EpisodeResult) -> dict:
-    d = r.to_dict()
-    for k in ("latency_ms_mean", "latency_ms_max", "wall_s", "video"):
-        d.pop(k)
-    return d
+    return r.to_dict()  # timings and paths are not in it
 
 
 def test_expert_rollout_matches_the_expert_and_the_worker_count(tmp_path) -> None:
@@ -210,7 +210,7 @@ def _write_eval(root, task, dist, variant, n_success, n, time_cost=120, codes=No
     res = [_result(s, s < n_success, time_cost if s < n_success else None,
                    4 if s < n_success else 1, codes=codes) for s in range(n)]  # fmt: skip
     m = summarize(res, task, dist, variant, np.array([150, 200, 250, 300]))
-    m |= {"stage": f"evaluate@{task}-{dist}-{variant}", "wall_s": 12.5}
+    m |= {"stage": f"evaluate@{task}-{dist}-{variant}"}
     (root / f"{task}-{dist}-{variant}.json").write_text(json.dumps(m))
 
 
@@ -235,8 +235,12 @@ def test_report_from_artifacts(tmp_path) -> None:
     _write_eval(eval_dir, TASK, "uniform", "hact_vq", 8, 10, 90, codes={"h": [1, 2], "z": [4]})
     _write_eval(eval_dir, TASK, "uniform", "hact_vq_argmax", 5, 10, 130)
     _write_eval(eval_dir, TASK, "bimodal", "hact_vq", 10, 10, 80)
+    runtime = reports / "runtime"
+    (runtime / "train_gcact").mkdir(parents=True)
+    (runtime / "train_gcact" / f"{TASK}-uniform-hact_vq.json").write_text(json.dumps({
+        "stage": f"train_gcact@{TASK}-uniform-hact_vq", "wall_s": 3600.0}))
     (metrics_dir / "train_gcact" / f"{TASK}-uniform-hact_vq.json").write_text(json.dumps({
-        "stage": f"train_gcact@{TASK}-uniform-hact_vq", "wall_s": 3600.0,
+        "stage": f"train_gcact@{TASK}-uniform-hact_vq",
         "final": {"subgoal/perplexity": 12.5, "subgoal/dead_frac": 0.25,
                   "style/perplexity": 5.0},
     }))  # fmt: skip
@@ -246,7 +250,7 @@ def test_report_from_artifacts(tmp_path) -> None:
     _write_code_store(codes / f"{TASK}-uniform-hact_vq.zarr", 8, [0.8, 1.2, 1.6, 2.0], 3.0)
 
     out = reports / "README.md"
-    build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200)
+    build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200, runtime)
     md = out.read_text()
 
     assert "not run" in md and "HACT-Vq (w/o TO)" in md

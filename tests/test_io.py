@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+
 import pytest
 
 from hactvq.io import atomic_path, write_json
+
+from .conftest import REPO
 
 
 def test_interrupted_file_write_keeps_previous(tmp_path) -> None:
@@ -42,3 +49,29 @@ def test_directory_is_replaced_whole(tmp_path) -> None:
 def test_writer_that_writes_nothing_is_an_error(tmp_path) -> None:
     with pytest.raises(FileNotFoundError), atomic_path(tmp_path / "x.json"):
         pass
+
+
+def _dead_pid() -> int:
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    return int(proc.stdout)
+
+
+def test_leftovers_of_dead_writers_are_removed_by_the_next_write(tmp_path) -> None:
+    target = tmp_path / "m.json"
+    dead = tmp_path / f".m.json.tmp-{_dead_pid()}-0123abcd"
+    dead.write_bytes(b"")  # what a writer killed mid-write leaves
+    old_dir = tmp_path / f".m.json.old-{_dead_pid()}-0123abcd"
+    old_dir.mkdir()
+    live = tmp_path / f".m.json.tmp-{os.getpid()}-0123abcd"  # a live writer's: kept
+    live.write_bytes(b"")
+    other = tmp_path / f".n.json.tmp-{_dead_pid()}-0123abcd"  # another target's: kept
+    other.write_bytes(b"")
+    write_json(target, {"a": 1})
+    assert json.loads(target.read_text()) == {"a": 1}
+    assert not dead.exists() and not old_dir.exists() and live.exists() and other.exists()
+
+
+def test_dvcignore_hides_leftovers_and_checkpoints() -> None:
+    patterns = (REPO / ".dvcignore").read_text().splitlines()
+    assert {".*.tmp-*", ".*.old-*", "models/.checkpoints"} <= set(patterns)

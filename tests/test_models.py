@@ -208,6 +208,10 @@ def test_batchnorm_backbone_and_local_weights(tmp_path: Any) -> None:
     assert loaded.eval().predict_chunk(obs).shape == (1, K, A)
     with pytest.raises(ValueError, match="do not fit"):
         make("act", "image", backbone_widths=(8, 8, 16, 32), backbone_weights=str(path))
+    path.write_bytes(path.read_bytes()[:100])  # truncated: one line, no torch advice
+    with pytest.raises(ValueError, match=r"resnet18\.pt: unreadable") as err:
+        make("act", "image", backbone_norm="batch", backbone_weights=str(path))
+    assert "\n" not in str(err.value) and "weights_only" not in str(err.value)
 
 
 # ---------------------------------------------------------------- positions and masks

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -88,14 +89,60 @@ def test_wrong_schema_version_is_named(tmp_path) -> None:
         EpisodeStore.open(tmp_path / "d.zarr")
 
 
-def test_corrupt_chunk_is_reported_by_path_and_key(tmp_path) -> None:
-    _store().write(tmp_path / "d.zarr")
-    chunk = next((tmp_path / "d.zarr" / "data" / "action").rglob("c/*"))
+def _first_chunk(store: Path, array: str) -> Path:
+    chunk = next((store / array).rglob("c/*"))
     while chunk.is_dir():
         chunk = next(chunk.iterdir())
-    chunk.write_bytes(b"garbage")
-    with pytest.raises(StoreError, match=r"d\.zarr: cannot read data/action"):
+    return chunk
+
+
+@pytest.mark.parametrize(
+    ("damage", "needle"),
+    [
+        (lambda f: f.unlink(), "is missing: the store lost data"),
+        (lambda f: f.write_bytes(f.read_bytes()[:-5]), "is truncated or altered"),
+        (lambda f: f.write_bytes(bytes(b ^ 1 for b in f.read_bytes())), "fails its checksum"),
+    ],
+    ids=["removed", "truncated", "same-size corruption"],
+)
+def test_damaged_chunk_is_an_error_naming_store_and_array(tmp_path, damage, needle) -> None:
+    """Zarr reads a missing chunk as zeros: the manifest must catch it before any read."""
+    _store().write(tmp_path / "d.zarr")
+    damage(_first_chunk(tmp_path / "d.zarr", "data/action"))
+    with pytest.raises(StoreError, match=needle) as err:
         EpisodeStore.open(tmp_path / "d.zarr")
+    msg = str(err.value)
+    assert "d.zarr: data/action/c/" in msg and "(array data/action)" in msg and "\n" not in msg
+
+
+def test_lost_image_chunk_is_caught_even_when_images_are_not_loaded(tmp_path) -> None:
+    store = _store()
+    n = store.n_frames
+    images = {"images/top": np.arange(n * 4 * 6 * 3, dtype=np.uint8).reshape(n, 4, 6, 3)}
+    store.with_data(images).write(tmp_path / "i.zarr")
+    opened = EpisodeStore.open(tmp_path / "i.zarr")
+    np.testing.assert_array_equal(opened.data["images/top"], images["images/top"])
+    _first_chunk(tmp_path / "i.zarr", "data/images/top").unlink()  # a whole shard
+    with pytest.raises(StoreError, match=r"\(array data/images/top\) is missing"):
+        EpisodeStore.open(tmp_path / "i.zarr", load_images=False)
+
+
+def test_store_without_manifest_is_refused(tmp_path) -> None:
+    _store().write(tmp_path / "d.zarr")
+    (tmp_path / "d.zarr" / "manifest.json").unlink()
+    with pytest.raises(StoreError, match=r"d\.zarr: no readable manifest\.json"):
+        EpisodeStore.open(tmp_path / "d.zarr")
+
+
+def test_same_data_same_digest(tmp_path) -> None:
+    _store().write(tmp_path / "a.zarr")
+    _store().write(tmp_path / "b.zarr")
+    a, b = EpisodeStore.open(tmp_path / "a.zarr"), EpisodeStore.open(tmp_path / "b.zarr")
+    assert a.digest == b.digest and a.digest is not None
+    other = _store()
+    other.data["action"][0, 0] += 1
+    other.write(tmp_path / "c.zarr")
+    assert EpisodeStore.open(tmp_path / "c.zarr").digest != a.digest
 
 
 def test_not_a_store_is_reported(tmp_path) -> None:

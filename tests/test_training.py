@@ -16,8 +16,9 @@ from hactvq.data.dataset import ChunkDataset, episode_frames, split_episodes
 from hactvq.data.stats import compute_stats
 from hactvq.training import device as device_mod
 from hactvq.training.checkpoint import (
+    CheckpointError,
     load_checkpoint,
-    load_policy_checkpoint,
+    load_model,
     save_checkpoint,
     spec_mismatch,
 )
@@ -63,15 +64,22 @@ def toy_arrays(n_episodes: int = 6, length: int = 30, seed: int = 0):
 
 
 class ToyPolicy(nn.Module):
-    """MLP from (s_i, s_j) to the action chunk, masked L1; dropout so the RNG matters."""
+    """MLP from (s_i, s_j) to the action chunk, masked L1; dropout so the RNG matters.
+
+    `crash_at`: the training step (1-based) whose forward raises KeyboardInterrupt, as a kill
+    would stop every rank at the same step."""
 
     def __init__(self, chunk_size: int, env_dim: int = 3, hidden: int = 32) -> None:
         super().__init__()
         self.chunk_size = chunk_size
+        self.calls, self.crash_at = 0, 0
         self.backbone = nn.Sequential(nn.Linear(2 * (14 + env_dim), hidden), nn.ReLU())
         self.head = nn.Sequential(nn.Dropout(0.1), nn.Linear(hidden, chunk_size * 14))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        self.calls += self.training  # training steps only: validation runs on rank 0 alone
+        if self.training and self.calls == self.crash_at:
+            raise KeyboardInterrupt
         x = torch.cat(
             [batch["qpos"], batch["env_state"], batch["goal_qpos"], batch["goal_env_state"]], -1
         )
@@ -97,9 +105,15 @@ def toy_policy(seed: int = 0, chunk_size: int = 4) -> ToyPolicy:
     return ToyPolicy(chunk_size)
 
 
-def run(policy, tr, va, ckpt, **kw):
+def resume_path(model_path: Path) -> Path:
+    return model_path.with_suffix(".resume.pt")
+
+
+def run(policy, tr, va, model_path, **kw):
+    """Train to `model_path`, with the resumable checkpoint beside it (`resume_path`)."""
     args = dict(
-        steps=20, batch_size=8, lr=1e-2, weight_decay=1e-4, seed=0, ckpt_path=ckpt,
+        steps=20, batch_size=8, lr=1e-2, weight_decay=1e-4, seed=0, model_path=model_path,
+        ckpt_path=resume_path(model_path), fingerprint={"params": "p0", "data": "d0"},
         grad_clip=1.0, log_every=1, val_every=5, val_batches=2, ckpt_every=10, device="cpu",
         progress=False, threads=1,
     )  # fmt: skip
@@ -257,7 +271,8 @@ def test_toy_policy_learns_and_logs(tmp_path):
     assert {"train/grad_norm", "train/pad_frac", "train/steps_per_s"} <= set(train_logs[0])
     assert "val/pad_frac" in val_logs[0][1]
     assert res.step == 60 and res.start_step == 0 and res.val_loss == val_logs[-1][1]["val/loss"]
-    assert res.history == logged
+    untimed = [(s, {k: v for k, v in m.items() if k != "train/steps_per_s"}) for s, m in logged]
+    assert res.history == untimed  # what goes into files: no timings
 
 
 def test_plain_progress_lines_off_a_terminal(tmp_path, capsys):
@@ -265,66 +280,89 @@ def test_plain_progress_lines_off_a_terminal(tmp_path, capsys):
     run(toy_policy(), tr, va, tmp_path / "m.pt", steps=10, progress=None)
     out = capsys.readouterr().out.splitlines()
     assert [line.split(" loss")[0] for line in out[:2]] == ["step 5/10", "step 10/10"]
-    assert out[-1].startswith("train: 10 steps in ") and str(tmp_path / "m.pt") in out[-1]
+    assert out[-1].startswith("train: 10 steps in ") and f"model {tmp_path / 'm.pt'}" in out[-1]
     with pytest.raises(ValueError, match="extra_ckpt must not set"):
         run(toy_policy(), tr, va, tmp_path / "x.pt", extra_ckpt={"step": 3})
 
 
-def test_checkpoint_round_trip(tmp_path):
+def test_model_file_round_trip(tmp_path):
     tr, va, arrays, ends, tr_eps = toy_data()
     stats = compute_stats(arrays, ends, tr_eps)
     policy = toy_policy()
-    ckpt_path = tmp_path / "sub" / "m.pt"
-    extra = {"params": {"lr": 0.01}, "normalizer": stats}
-    run(policy, tr, va, ckpt_path, steps=3, extra_ckpt=extra)
-    assert [p.name for p in ckpt_path.parent.iterdir()] == ["m.pt"]  # no temp file left
-    ckpt = torch.load(ckpt_path, weights_only=True)  # plain containers and tensors only
-    assert {"model", "optimizer", "step", "spec", "params", "normalizer", "train", "metrics",
-            "git_commit", "rng"} <= set(ckpt)  # fmt: skip
-    assert ckpt["step"] == 3 and ckpt["normalizer"] == stats and ckpt["params"] == {"lr": 0.01}
-    assert ckpt["spec"] == policy.spec() and len(ckpt["rng"]) == 1
+    path = tmp_path / "sub" / "m.pt"
+    extra = {"settings": {"train.lr": 0.01}, "normalizer": stats}
+    run(policy, tr, va, path, steps=3, extra_ckpt=extra, ckpt_every=2)
+    assert [p.name for p in path.parent.iterdir()] == ["m.pt"]  # no temp file, no checkpoint
+    ckpt = torch.load(path, weights_only=True)  # plain containers and tensors only
+    assert ckpt["kind"] == "model" and ckpt["finished"] is True
+    assert {"optimizer", "rng", "git_commit"}.isdisjoint(ckpt)  # a model, not a checkpoint
+    assert ckpt["step"] == 3 and ckpt["normalizer"] == stats
+    assert ckpt["settings"] == {"train.lr": 0.01}
+    assert ckpt["fingerprint"] == {"params": "p0", "data": "d0"}
+    assert ckpt["spec"] == policy.spec() and "train/steps_per_s" not in ckpt["metrics"]
     fresh = toy_policy(seed=99)
-    loaded = load_policy_checkpoint(ckpt_path, policy.spec(), policy=fresh)
+    loaded = load_model(path, {"params": "p0"}, policy=fresh)
     assert loaded["step"] == 3
     for key, value in policy.state_dict().items():
         assert torch.equal(value, fresh.state_dict()[key])
     save_checkpoint(tmp_path / "copy.pt", loaded)
     assert load_checkpoint(tmp_path / "copy.pt")["step"] == 3
+    with pytest.raises(CheckpointError, match="trained with other params") as err:
+        load_model(path, {"params": "p1"})
+    assert "\n" not in str(err.value)
+
+
+def test_two_trainings_write_identical_model_files(tmp_path):
+    tr, va, *_ = toy_data()
+    run(toy_policy(), tr, va, tmp_path / "a.pt")
+    run(toy_policy(), tr, va, tmp_path / "b.pt")
+    assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "b.pt").read_bytes()
 
 
 def test_resume_after_interrupt_equals_uninterrupted_run(tmp_path):
     tr, va, *_ = toy_data()
     ref = toy_policy()
-    run(ref, tr, va, tmp_path / "ref.pt")
-
-    def crash_at_13(metrics, step):
-        if step == 13:
-            raise KeyboardInterrupt
+    run(ref, tr, va, tmp_path / "ref.pt", log_every=3)  # 20 steps, checkpoint at 10
 
     interrupted = toy_policy()
+    interrupted.crash_at = 14  # killed at step 13: the log window 13..15 is cut in two
     with pytest.raises(KeyboardInterrupt):
-        run(interrupted, tr, va, tmp_path / "b.pt", log_fn=crash_at_13)
-    assert load_checkpoint(tmp_path / "b.pt")["step"] == 10
+        run(interrupted, tr, va, tmp_path / "b.pt", log_every=3)
+    assert not (tmp_path / "b.pt").exists()  # no model until the run has finished
+    ckpt = load_checkpoint(resume_path(tmp_path / "b.pt"))
+    assert ckpt["kind"] == "checkpoint" and ckpt["finished"] is False and ckpt["step"] == 10
+    with pytest.raises(CheckpointError, match="unfinished training checkpoint"):
+        load_model(resume_path(tmp_path / "b.pt"))
+
     torch.manual_seed(12345)  # the process RNG is elsewhere now; resume must restore it
-    resumed = toy_policy(seed=7)  # fresh weights; resume must overwrite them
-    res = run(resumed, tr, va, tmp_path / "b.pt")
+    res = run(toy_policy(seed=7), tr, va, tmp_path / "b.pt", log_every=3)  # fresh weights
     assert res.start_step == 10 and res.step == 20
-    for key, value in ref.state_dict().items():
-        assert torch.allclose(value, resumed.state_dict()[key], atol=1e-6, rtol=0), key
-    ref_ckpt, new_ckpt = load_checkpoint(tmp_path / "ref.pt"), load_checkpoint(tmp_path / "b.pt")
-    assert ref_ckpt["metrics"]["val/loss"] == pytest.approx(new_ckpt["metrics"]["val/loss"])
-    # Already at `steps`: nothing to do, weights untouched.
-    again = run(toy_policy(seed=5), tr, va, tmp_path / "b.pt")
-    assert again.start_step == 20 and again.steps_per_s == 0.0
+    assert (tmp_path / "ref.pt").read_bytes() == (tmp_path / "b.pt").read_bytes()
+    assert not resume_path(tmp_path / "b.pt").exists()  # finished: nothing left to resume
 
 
-def test_checkpoint_of_another_policy_is_a_one_line_error(tmp_path):
+def test_checkpoint_of_another_run_is_not_resumed(tmp_path, capsys):
     tr, va, *_ = toy_data()
-    run(toy_policy(), tr, va, tmp_path / "m.pt", steps=2)
+    policy = toy_policy()
+    policy.crash_at = 12
+    with pytest.raises(KeyboardInterrupt):
+        run(policy, tr, va, tmp_path / "m.pt")
+    assert resume_path(tmp_path / "m.pt").exists()
+    other = {"params": "p-other", "data": "d0"}  # e.g. train_gcact.steps was changed
+    res = run(toy_policy(), tr, va, tmp_path / "m.pt", fingerprint=other)
+    assert res.start_step == 0
+    out = capsys.readouterr().out
+    assert "written by another run" in out and "starting afresh" in out
+    run(toy_policy(), tr, va, tmp_path / "ref.pt", fingerprint=other)
+    assert (tmp_path / "ref.pt").read_bytes() == (tmp_path / "m.pt").read_bytes()
+
+    # Another model layout (a spec mismatch) is not resumed either.
+    policy = toy_policy()
+    policy.crash_at = 12
+    with pytest.raises(KeyboardInterrupt):
+        run(policy, tr, va, tmp_path / "n.pt")
     tr6, va6, *_ = toy_data(chunk_size=6)
-    with pytest.raises(ValueError, match=r"chunk_size: 4 in checkpoint, 6 expected") as err:
-        run(toy_policy(chunk_size=6), tr6, va6, tmp_path / "m.pt", steps=2)
-    assert "\n" not in str(err.value)
+    assert run(toy_policy(chunk_size=6), tr6, va6, tmp_path / "n.pt").start_step == 0
     diff = spec_mismatch({"obs": {"type": "state"}}, {"obs": {"type": "image"}, "k": (1, 2)})
     assert diff == (
         "k: '<missing>' in checkpoint, [1, 2] expected; "
@@ -382,30 +420,39 @@ def _free_port() -> int:
 
 
 def _ddp_worker(rank: int, world: int, ports: tuple[int, int], out: str) -> None:
-    """Train 4 steps, then resume from that checkpoint to 6 (a fresh process group each time)."""
+    """Train to 6 steps, killed at step 5 on every rank, then resume from the step-3
+    checkpoint (a fresh process group each time)."""
     tr, va, *_ = toy_data()
-    for port, steps in zip(ports, (4, 6), strict=True):
+    for attempt, port in enumerate(ports):
         os.environ.update(
             MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
             WORLD_SIZE=str(world),
         )  # fmt: skip
         policy = toy_policy()
-        res = run(policy, tr, va, Path(out) / "ddp.pt", steps=steps, ckpt_every=3, threads=1)
+        policy.crash_at = 5 if attempt == 0 else 0
+        try:
+            res = run(policy, tr, va, Path(out) / "ddp.pt", steps=6, ckpt_every=3, threads=1)
+        except KeyboardInterrupt:
+            if rank == 0:
+                ckpt = load_checkpoint(resume_path(Path(out) / "ddp.pt"))
+                torch.save({"rng": len(ckpt["rng"]), "step": ckpt["step"]}, Path(out) / "cut.pt")
+            continue
         state = {"state": policy.state_dict(), "history": len(res.history), "start": res.start_step}
-        torch.save(state, Path(out) / f"r{rank}-{steps}.pt")
+        torch.save(state, Path(out) / f"r{rank}.pt")
 
 
 def test_ddp_two_processes_on_cpu(tmp_path):
     ports = (_free_port(), _free_port())
     mp.spawn(_ddp_worker, args=(2, ports, str(tmp_path)), nprocs=2, join=True)
-    for steps, start in ((4, 0), (6, 4)):
-        r0, r1 = (torch.load(tmp_path / f"r{r}-{steps}.pt", weights_only=True) for r in (0, 1))
-        for key, value in r0["state"].items():
-            assert torch.equal(value, r1["state"][key]), key  # DDP keeps the replicas identical
-        assert r0["history"] > 0 and r1["history"] == 0  # only rank 0 logs
-        assert r0["start"] == r1["start"] == start
-    ckpt = load_checkpoint(tmp_path / "ddp.pt")
-    assert ckpt["step"] == 6 and len(ckpt["rng"]) == 2 and ckpt["train"]["world_size"] == 2
+    cut = torch.load(tmp_path / "cut.pt", weights_only=True)
+    assert cut == {"rng": 2, "step": 3}  # one RNG state per rank in the checkpoint
+    r0, r1 = (torch.load(tmp_path / f"r{r}.pt", weights_only=True) for r in (0, 1))
+    for key, value in r0["state"].items():
+        assert torch.equal(value, r1["state"][key]), key  # DDP keeps the replicas identical
+    assert r0["history"] > 0 and r1["history"] == 0  # only rank 0 logs
+    assert r0["start"] == r1["start"] == 3
+    ckpt = load_model(tmp_path / "ddp.pt")
+    assert ckpt["step"] == 6 and ckpt["train"]["world_size"] == 2
     assert not any(k.startswith("module.") for k in ckpt["model"])
     assert torch.equal(ckpt["model"]["head.1.weight"], r0["state"]["head.1.weight"])
 
@@ -462,12 +509,11 @@ def test_real_gcact_then_codes_then_to_transformer(tmp_path):
         run(gcact, tr, va, tmp_path / "gcact.pt", steps=8, log_fn=crash_at_6, **kw)
     gcact = _tiny("hact_vq")  # a fresh process would rebuild it; resume restores everything
     assert run(gcact, tr, va, tmp_path / "gcact.pt", steps=8, **kw).start_step == 4
-    for key, value in ref.state_dict().items():
-        assert torch.allclose(value.float(), gcact.state_dict()[key].float(), atol=1e-6), key
+    assert (tmp_path / "ref.pt").read_bytes() == (tmp_path / "gcact.pt").read_bytes()
 
-    # Another latent layout cannot resume this checkpoint.
+    # Another latent layout cannot load this model.
     with pytest.raises(ValueError, match="n_style_codes"):
-        load_policy_checkpoint(tmp_path / "gcact.pt", _tiny("hact_vq", n_style_codes=4).spec())
+        load_model(tmp_path / "gcact.pt", expected_spec=_tiny("hact_vq", n_style_codes=4).spec())
 
     # encode_codes: every frame of every episode, in order.
     everything = ChunkDataset(arrays, ends, np.arange(len(ends)), 4, 3, "state")
@@ -492,7 +538,7 @@ def test_real_gcact_then_codes_then_to_transformer(tmp_path):
     assert res.val_loss is not None and np.isfinite(res.val_loss)
     assert {"train/ce_h", "train/ce_z", "train/ce_time"} <= set(res.history[0][1])
     loaded = _tiny("to")
-    load_policy_checkpoint(tmp_path / "high.pt", policy=loaded)
+    load_model(tmp_path / "high.pt", policy=loaded)
     assert bool(loaded.normalizer.is_set)  # stats travel in the state_dict
 
 

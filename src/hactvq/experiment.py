@@ -8,7 +8,9 @@ library below it takes plain arguments and never reads params itself.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+import hashlib
+import json
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +20,61 @@ from hactvq.config import HIERARCHICAL_MODELS, Params, TrainConfig
 from hactvq.data.dataset import ChunkDataset, split_episodes
 from hactvq.data.stats import compute_stats
 from hactvq.data.store import EpisodeStore
+from hactvq.paths import Paths
 
 ACTION_DIM = 14  # 6 joints + gripper, per arm
 LogFn = Callable[[dict[str, float], int], None]
+
+# The params each training stage reads, as dvc.yaml declares them ({model}: the matrix model;
+# tests/test_dvc_pipeline.py keeps the two in step). A model file records their values and
+# hash, so that no stage uses a model trained with other params.
+_SHARED_READS = (
+    "experiment.seed", "experiment.device", "experiment.torch_threads", "sim.obs_type",
+    "sim.cameras", "sim.image_height", "sim.image_width", "policy", "models.{model}",
+)  # fmt: skip
+STAGE_READS = {
+    "train_gcact": (*_SHARED_READS, "train_gcact"),
+    "train_to": (*_SHARED_READS, "high", "label_time", "train_to"),
+}
+
+
+# ------------------------------------------------------------------------- provenance
+
+
+def stage_settings(p: Params, stage: str, model: str) -> dict[str, Any]:
+    """{"train_gcact": {...}, "experiment.seed": 0, ...}: the params `stage` reads."""
+    dumped = p.model_dump(mode="json")
+    out: dict[str, Any] = {}
+    for dotted in STAGE_READS[stage]:
+        key = dotted.format(model=model)
+        node: Any = dumped
+        for part in key.split("."):
+            node = node[part]
+        out[key] = node
+    return out
+
+
+def fingerprint(settings: dict[str, Any], data: Sequence[EpisodeStore] = ()) -> dict[str, str]:
+    """{"params": sha256 of the settings, "data": sha256 of the input stores' manifests}."""
+    out = {"params": _sha256_text(json.dumps(settings, sort_keys=True))}
+    if data:
+        digests = [d.digest for d in data]
+        if any(d is None for d in digests):
+            raise ValueError("fingerprint needs stores read from disk (with a manifest)")
+        out["data"] = _sha256_text("+".join(str(d) for d in digests))
+    return out
+
+
+def _sha256_text(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 # ------------------------------------------------------------------------- model parameters
@@ -126,26 +180,30 @@ def _train(
     model: Any,
     store: EpisodeStore,
     cfg: TrainConfig,
-    ckpt_path: Path,
+    paths: tuple[Path, Path],
+    identity: dict[str, str],
     log_fn: LogFn,
     label_keys: tuple[str, ...] = (),
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
+    """Train `model` on `store`; `paths` = (resumable checkpoint, finished model)."""
     from hactvq.training.loop import train
 
     train_ds, val_ds, train_eps = datasets(p, store, cfg, label_keys)
     stats = compute_stats(store.data, store.episode_ends, train_eps,
                           keys=tuple(model.normalizer.dims))
     model.set_normalizer_stats(stats)
+    settings = extra.pop("settings") if extra else None
     result = train(
         model, train_ds, val_ds, steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr,
-        weight_decay=cfg.weight_decay, seed=p.experiment.seed, ckpt_path=ckpt_path,
-        grad_clip=cfg.grad_clip, backbone_lr=cfg.backbone_lr, log_every=cfg.log_every,
-        val_every=cfg.val_every, val_batches=cfg.val_batches, ckpt_every=cfg.ckpt_every,
-        device=p.experiment.device, threads=p.experiment.torch_threads, compile=cfg.compile,
-        log_fn=log_fn, extra_ckpt={"params": p.model_dump(mode="json"), "normalizer": stats},
+        weight_decay=cfg.weight_decay, seed=p.experiment.seed, ckpt_path=paths[0],
+        model_path=paths[1], fingerprint=identity, grad_clip=cfg.grad_clip,
+        backbone_lr=cfg.backbone_lr, log_every=cfg.log_every, val_every=cfg.val_every,
+        val_batches=cfg.val_batches, ckpt_every=cfg.ckpt_every, device=p.experiment.device,
+        threads=p.experiment.torch_threads, compile=cfg.compile, log_fn=log_fn,
+        extra_ckpt={"settings": settings, "normalizer": stats, **(extra or {})},
     )  # fmt: skip
-    last = result.history[-1][1] if result.history else {}
-    curve = learning_curve(result.history)
+    last = {k: v for _, m in result.history for k, v in m.items()}  # latest of each key
     codebooks = {
         name.removesuffix("_vq"): module.usage_histogram().tolist()
         for name, module in model.named_modules()
@@ -153,14 +211,14 @@ def _train(
     }
     return {
         "steps": result.step,
-        "resumed_from": result.start_step,
         "train_loss": result.train_loss,
         "val_loss": result.val_loss,
-        "steps_per_s": round(result.steps_per_s, 3),
         "train_episodes": len(train_eps),
         **{k.replace("/", "_"): v for k, v in last.items() if k.startswith(("train/", "val/"))},
         "codebook_usage": codebooks,  # training counts per code, for the report
-        "curve": curve,
+        "curve": learning_curve(result.history),
+        "runtime": {"steps_per_s": round(result.steps_per_s, 3),
+                    "resumed_from": result.start_step, "train_wall_s": round(result.wall_s, 2)},
     }
 
 
@@ -178,28 +236,44 @@ def learning_curve(history: list[tuple[int, dict[str, float]]]) -> list[dict[str
 # ------------------------------------------------------------------------- stages
 
 
-def train_low_level(
-    p: Params, model: str, labeled: Path, ckpt_path: Path, log_fn: LogFn
-) -> dict[str, Any]:
+def train_low_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     """train_gcact: GC-ACT (hact, hact_vq) or a flat baseline (act, act_vq)."""
     from hactvq.models.policy import build_model
+    from hactvq.training.device import seed_everything
 
-    store = EpisodeStore.open(labeled, required=("qpos", "action", "env_state"))
+    model = str(paths.model)
+    store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
     _check_obs_type(p, store)
+    settings = stage_settings(p, "train_gcact", model)
+    seed_everything(p.experiment.seed)  # the initial weights are part of the result
     net = build_model(model, **low_params(p, model, store))
-    return _train(p, net, store, p.train_gcact, ckpt_path, log_fn)
+    return _train(p, net, store, p.train_gcact, (paths.gcact_resume, paths.gcact_ckpt),
+                  fingerprint(settings, [store]), log_fn, extra={"settings": settings})
 
 
-def encode_codes(p: Params, model: str, labeled: Path, ckpt_path: Path) -> EpisodeStore:
+def load_low_level(p: Params, paths: Paths, store: EpisodeStore | None = None) -> dict[str, Any]:
+    """The finished low-level model file, refused (one line) if trained with other params or,
+    given its training `store`, on other data."""
+    from hactvq.training.checkpoint import load_model
+
+    settings = stage_settings(p, "train_gcact", str(paths.model))
+    return load_model(paths.gcact_ckpt, fingerprint(settings, [store] if store else []),
+                      settings)  # fmt: skip
+
+
+def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
     """encode_codes: the frozen encoders' codes of every frame, as a new episode store."""
     from hactvq.models.policy import build_model, expected_spec
-    from hactvq.training.checkpoint import load_policy_checkpoint
+    from hactvq.training.checkpoint import check_spec
     from hactvq.training.passes import full_pass
 
-    store = EpisodeStore.open(labeled, required=("qpos", "action", "env_state"))
+    model = str(paths.model)
+    store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
     hp = low_params(p, model, store)
+    ckpt = load_low_level(p, paths, store)
+    check_spec(ckpt, expected_spec(model, **hp), paths.gcact_ckpt)
     net = build_model(model, **hp)
-    load_policy_checkpoint(ckpt_path, expected_spec(model, **hp), policy=net)
+    net.load_state_dict(ckpt["model"])
     every = ChunkDataset(
         store.data, store.episode_ends, np.arange(store.n_episodes), p.policy.chunk_size,
         p.policy.subgoal_offset, p.sim.obs_type, p.sim.cameras,
@@ -210,7 +284,8 @@ def encode_codes(p: Params, model: str, labeled: Path, ckpt_path: Path) -> Episo
     return EpisodeStore(
         data, store.episode_ends.copy(), dict(store.meta),
         {**{k: v for k, v in store.attrs.items() if k != "schema_version"}, "model": model,
-         "checkpoint": str(ckpt_path)},
+         "low_model": paths.gcact_ckpt.as_posix(),
+         "low_model_sha256": file_sha256(paths.gcact_ckpt)},
     )  # fmt: skip
 
 
@@ -228,23 +303,30 @@ def code_usage(codes: EpisodeStore) -> dict[str, Any]:
     return out
 
 
-def train_high_level(
-    p: Params, model: str, labeled: Path, codes: Path, ckpt_path: Path, log_fn: LogFn
-) -> dict[str, Any]:
+def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     """train_to: the TO-Transformer (hact_vq) or the regressor (hact) on frozen codes."""
     from hactvq.models.policy import build_model
+    from hactvq.training.device import seed_everything
 
+    model = str(paths.model)
     if model not in HIERARCHICAL_MODELS:
         raise ValueError(f"model {model!r} has no high level (see {HIERARCHICAL_MODELS})")
-    store = EpisodeStore.open(labeled, required=("qpos", "action", "env_state", "time_bin"))
+    store = EpisodeStore.open(paths.labeled,
+                              required=("qpos", "action", "env_state", "time_bin"))  # fmt: skip
     keys = ("h_index", "z_index") if model == "hact_vq" else ("h_embed", "z_embed")
-    code_store = EpisodeStore.open(codes, required=keys, required_meta=())
+    code_store = EpisodeStore.open(paths.codes, required=keys, required_meta=())
     if not np.array_equal(code_store.episode_ends, store.episode_ends):
-        raise ValueError(f"{codes}: episodes differ from {labeled}; rerun encode_codes")
+        raise ValueError(f"{paths.codes}: episodes differ from {paths.labeled}; rerun encode_codes")
     merged = store.with_data({k: code_store.data[k] for k in keys})
     label_keys = (*keys, "time_bin") if model == "hact_vq" else keys
+    settings = stage_settings(p, "train_to", model)
+    seed_everything(p.experiment.seed)
     net = build_model(high_kind(model), **high_params(p, model, store))
-    return _train(p, net, merged, p.train_to, ckpt_path, log_fn, label_keys)
+    # The low-level model whose codes these are: evaluate refuses to pair it with another.
+    link = {"low_model_sha256": code_store.attrs["low_model_sha256"]}
+    return _train(p, net, merged, p.train_to, (paths.high_resume, paths.high_ckpt),
+                  fingerprint(settings, [store, code_store]), log_fn, label_keys,
+                  extra={"settings": settings, **link})  # fmt: skip
 
 
 def load_eval_policy(
@@ -255,12 +337,12 @@ def load_eval_policy(
     temporal_ensemble_coeff: float | None,
     n_samples: int,
 ) -> Any:
-    """Rebuild a trained policy from its checkpoints (picklable through functools.partial)."""
+    """Rebuild a trained policy from its model files (picklable through functools.partial)."""
     from hactvq.models.policy import VARIANTS, build_model_from_spec, build_policy
-    from hactvq.training.checkpoint import load_checkpoint
+    from hactvq.training.checkpoint import load_model
 
     def load(path: str, **extra: Any) -> Any:
-        ckpt = load_checkpoint(path)
+        ckpt = load_model(path)
         net = build_model_from_spec(ckpt["spec"], **extra)
         net.load_state_dict(ckpt["model"])
         return net.eval()
@@ -269,36 +351,57 @@ def load_eval_policy(
     high = None
     if VARIANTS[variant].high is not None:
         if high_ckpt is None:
-            raise ValueError(f"variant {variant!r} needs a high-level checkpoint")
+            raise ValueError(f"variant {variant!r} needs a high-level model")
         extra = {"n_samples": n_samples} if VARIANTS[variant].high == "to" else {}
         high = load(high_ckpt, **extra)
     return build_policy(variant, low, high, n_action_steps, temporal_ensemble_coeff).eval()
 
 
+def check_eval_models(p: Params, paths: Paths, hierarchical: bool) -> dict[str, Any]:
+    """The low-level model file, after checking that both levels are finished, trained with
+    these params, and that the high level was trained on this low level's codes."""
+    from hactvq.training.checkpoint import CheckpointError, load_model
+
+    low = load_low_level(p, paths)
+    if hierarchical:
+        settings = stage_settings(p, "train_to", str(paths.model))
+        high = load_model(paths.high_ckpt, fingerprint(settings), settings)
+        if high.get("low_model_sha256") != file_sha256(paths.gcact_ckpt):
+            raise CheckpointError(
+                f"{paths.high_ckpt}: trained on the codes of another {paths.gcact_ckpt}: "
+                "rerun encode_codes and train_to"
+            )
+    return low
+
+
 def evaluate(
-    p: Params, model: str, variant: str, demos: Path, model_dir: Path, video_dir: Path
-) -> tuple[dict[str, Any], list[Path]]:
-    """evaluate: seeded rollouts of one variant; returns the eval metrics and the videos."""
-    from hactvq.evaluation.metrics import summarize
+    p: Params, paths: Paths, video_dir: Path
+) -> tuple[dict[str, Any], dict[str, Any], list[Path]]:
+    """evaluate: seeded rollouts of one variant.
+
+    Returns the eval metrics (a function of the models, params and seeds alone), the runtime
+    figures (latency, wall time) and the videos written to `video_dir`.
+    """
+    from hactvq.evaluation.metrics import runtime_summary, summarize
     from hactvq.evaluation.rollout import evaluate_policy
     from hactvq.models.policy import VARIANTS
-    from hactvq.training.checkpoint import load_checkpoint
 
+    model, variant = str(paths.model), str(paths.variant)
     if variant not in VARIANTS or VARIANTS[variant].low != model:
         raise ValueError(f"variant {variant!r} is not an evaluation of model {model!r}")
-    store = EpisodeStore.open(demos, load_images=False)
+    store = EpisodeStore.open(paths.demos, load_images=False)
     ev = p.evaluate
     longest = int(store.episode_lengths.max())
     if ev.max_steps < longest:
         raise ValueError(
             f"evaluate.max_steps={ev.max_steps} is shorter than the slowest demonstration "
-            f"({longest} steps in {demos})"
+            f"({longest} steps in {paths.demos})"
         )
-    low_ckpt = model_dir / "gcact.pt"
-    high_ckpt = model_dir / "high.pt" if VARIANTS[variant].high else None
-    spec = load_checkpoint(low_ckpt)["spec"]  # rollouts observe what the policy was trained on
+    hierarchical = VARIANTS[variant].high is not None
+    spec = check_eval_models(p, paths, hierarchical)["spec"]  # rollouts observe what it saw
     factory = functools.partial(
-        load_eval_policy, variant, str(low_ckpt), str(high_ckpt) if high_ckpt else None,
+        load_eval_policy, variant, str(paths.gcact_ckpt),
+        str(paths.high_ckpt) if hierarchical else None,
         ev.n_action_steps, ev.temporal_ensemble_coeff, ev.n_samples,
     )  # fmt: skip
     image_hw = spec["obs"]["image_hw"]
@@ -314,4 +417,4 @@ def evaluate(
         demo_lengths=store.meta["success_step"], fps=float(store.attrs["fps"]),
     )  # fmt: skip
     videos = [Path(r.video) for r in results if r.video]
-    return summary, videos
+    return summary, runtime_summary(results), videos

@@ -2,18 +2,26 @@
 
 An interrupted stage therefore leaves either the previous output or the new one, never a
 half-written mix. Works for files and for directories (zarr stores).
+
+A process killed with SIGKILL cannot clean up after itself, so temporary names carry the
+writer's pid (`.<name>.tmp-<pid>-<rand>`): the next write of the same path removes the
+leftovers of writers that are no longer alive. `.dvcignore` matches these names, so DVC never
+hashes a leftover into `dvc.lock` in the meantime.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+_LEFTOVER = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-[0-9a-f]{8}$")
 
 
 @contextmanager
@@ -24,7 +32,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    remove_leftovers(path)
+    tmp = _sibling(path, "tmp")
     try:
         yield tmp
         if not tmp.exists():
@@ -34,11 +43,41 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         _remove(tmp)
 
 
+def remove_leftovers(path: str | Path) -> list[Path]:
+    """Remove the temporary siblings of `path` left by writers that died; returns them."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    removed = []
+    for p in path.parent.iterdir():
+        m = _LEFTOVER.match(p.name)
+        if m and m["name"] == path.name and not _alive(int(m["pid"])):
+            _remove(p)
+            removed.append(p)
+    return removed
+
+
+def _sibling(path: Path, kind: str) -> Path:
+    return path.with_name(f".{path.name}.{kind}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
 def _replace(tmp: Path, path: Path) -> None:
     if tmp.is_dir() and path.exists():
         # os.replace cannot swap a non-empty directory: move the old one aside first, so the
         # window without either is a single rename long.
-        old = path.with_name(f".{path.name}.old-{uuid.uuid4().hex[:8]}")
+        old = _sibling(path, "old")
         os.replace(path, old)
         os.replace(tmp, path)
         _remove(old)

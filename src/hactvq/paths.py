@@ -48,6 +48,20 @@ class Paths:
     def high_ckpt(self) -> Path:
         return self.model_dir / "high.pt"
 
+    # Resumable checkpoints of a training in progress: outside every DVC output and dependency
+    # (`models/<run>` is one of evaluate's), so DVC neither deletes nor hashes them.
+    @property
+    def resume_dir(self) -> Path:
+        return self.root / "models" / ".checkpoints" / self.run
+
+    @property
+    def gcact_resume(self) -> Path:
+        return self.resume_dir / "gcact.pt"
+
+    @property
+    def high_resume(self) -> Path:
+        return self.resume_dir / "high.pt"
+
     # metrics and figures
     @property
     def demo_metrics(self) -> Path:
@@ -70,3 +84,17 @@ class Paths:
     @property
     def eval_json(self) -> Path:
         return self.root / "reports" / "eval" / f"{self.dataset}-{self.variant}.json"
+
+    def runtime(self, stage: str) -> Path:
+        """Wall time, throughput, latency and the MLflow run of a stage: the figures that differ
+        from run to run, kept out of the hashed outputs and the stable metrics files."""
+        if self.variant is not None:
+            cell = f"{self.dataset}-{self.variant}"
+        elif self.model is not None:
+            cell = self.run
+        else:
+            cell = self.dataset
+        return self.root / "reports" / "runtime" / stage / f"{cell}.json"
+
+
+REPORT_RUNTIME = Path("reports") / "report_runtime.json"  # outside reports/runtime: a dep of report

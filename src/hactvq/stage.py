@@ -4,6 +4,11 @@ A stage script is `run_stage("train_gcact", body, keys=("task", "dist", "model")
 gets a `StageContext` and returns a summary dict. Bad input (a `ValueError`, which includes
 `ConfigError`) prints one line naming the problem and exits with status 2 before anything is
 written; set `HACTVQ_DEBUG=1` for the traceback.
+
+What a stage writes is a function of code, params and data alone, so that DVC's hashes of
+it are stable. What differs from run to run (wall time, throughput, latency, the MLflow run
+id) goes to the stage's runtime record, `reports/runtime/<stage>/<cell>.json`, written at the
+end from `StageContext.runtime`.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from rich.console import Console
 
 from hactvq.config import Params, load_raw, validate
 from hactvq.io import write_json
+from hactvq.paths import REPORT_RUNTIME, Paths
 from hactvq.tracking import Tracker, stage_run
 
 console = Console(stderr=True)
@@ -33,6 +39,7 @@ class StageContext:
     keys: dict[str, str]  # matrix coordinates: task, dist, model or variant
     tracker: Tracker = field(default_factory=Tracker)
     started: float = field(default_factory=time.perf_counter)
+    runtime: dict[str, Any] = field(default_factory=dict)  # timings for the runtime record
 
     @property
     def run_name(self) -> str:
@@ -54,17 +61,21 @@ class StageContext:
             write_json(path, obj)
 
     def write_metrics(self, path: str | Path, metrics: dict[str, Any]) -> None:
-        """Write a stage's DVC metrics JSON with the provenance every metrics file carries."""
-        if not is_main_process():
-            return
-        record = {
-            "stage": self.run_name,
-            **self.keys,
-            **metrics,
-            "wall_s": round(self.elapsed(), 2),
-            "mlflow_run_id": self.tracker.run_id,
-        }
-        write_json(path, record)
+        """Write a stage's DVC metrics JSON, named by its stage and matrix keys."""
+        if is_main_process():
+            write_json(path, {"stage": self.run_name, **self.keys, **metrics})
+
+    @property
+    def runtime_path(self) -> Path:
+        return Paths(**self.keys).runtime(self.stage) if self.keys else REPORT_RUNTIME
+
+    def write_runtime(self) -> None:
+        """The run-to-run figures: wall time, the MLflow run, and what the body put in runtime."""
+        if is_main_process():
+            write_json(self.runtime_path, {
+                "stage": self.run_name, **self.keys, "wall_s": round(self.elapsed(), 2),
+                "mlflow_run_id": self.tracker.run_id, **self.runtime,
+            })  # fmt: skip
 
 
 def is_main_process() -> bool:
@@ -108,6 +119,7 @@ def run_stage(
             ctx.tracker = tracker
             summary = body(ctx)
             tracker.log_metrics({"wall_s": ctx.elapsed()})
+            ctx.write_runtime()
     except ValueError as e:
         if os.environ.get("HACTVQ_DEBUG"):
             raise

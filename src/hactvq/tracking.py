@@ -3,7 +3,8 @@
 One MLflow run per DVC stage, tagged with the DVC stage name, the DVC experiment name and the
 git commit, in a SQLite database at the repository root (`mlflow.db`; MLflow 3 refuses the
 file store). `MLFLOW_TRACKING_URI` switches to a shared server. The run id goes into the
-stage's metrics JSON, so an output restored from DVC's cache still points at its run.
+stage's runtime record (`reports/runtime/`, committed beside the outputs), not into the outputs
+themselves, which must be the same bytes on every rerun.
 
 With tracking disabled (`tracking.enabled: false`, or `HACTVQ_TRACKING=0`) a `Tracker` keeps the
 same interface and records nothing, so library code never branches on it.

@@ -11,10 +11,19 @@ meta/<key>         (E,) per-episode values (speed, seed, ...)
 A store is buffered in RAM and written once (appending episode by episode to zarr is ~40x
 slower), atomically: to a temporary directory renamed into place. Opening checks the layout
 and names the key and path of anything missing or inconsistent (`StoreError`).
+
+Zarr reads a missing chunk as the fill value (zeros) without complaint, so a store also holds
+`manifest.json`: the size and SHA-256 of every file, written when the store is closed. Opening
+checks it and a missing, truncated or altered chunk is an error naming the store and the
+array. A chunk-count check against the array shapes would catch a missing file but not a
+truncated or corrupted one (nor a lost chunk inside an image shard); the manifest catches all
+three, and its hash (`EpisodeStore.digest`) identifies the data a model was trained on.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +35,8 @@ from zarr.codecs import BloscCodec, BloscShuffle
 
 from hactvq.io import atomic_path
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: manifest.json of file checksums
+MANIFEST = "manifest.json"
 DEMO_KEYS = ("qpos", "qvel", "action", "env_state")
 DEMO_META = ("speed", "seed", "success_step")
 # Rows per chunk of a low-dimensional array: ~1 MB for 14 float32 columns at 20k rows.
@@ -45,6 +55,7 @@ class EpisodeStore:
     meta: dict[str, np.ndarray] = field(default_factory=dict)  # (E,) per-episode values
     attrs: dict[str, Any] = field(default_factory=dict)
     path: Path | None = None  # where it was read from, for error messages
+    digest: str | None = None  # SHA-256 of the manifest it was read with; None: not on disk
 
     def __post_init__(self) -> None:
         self.episode_ends = np.asarray(self.episode_ends, dtype=np.int64)
@@ -145,6 +156,7 @@ class EpisodeStore:
             for k, v in self.meta.items():
                 _create(root, f"meta/{k}", np.asarray(v))
             root.attrs.update({**_jsonable(self.attrs), "schema_version": SCHEMA_VERSION})
+            write_manifest(tmp)
 
     @classmethod
     def open(
@@ -166,8 +178,10 @@ class EpisodeStore:
         version = attrs.get("schema_version")
         if version != SCHEMA_VERSION:
             raise StoreError(
-                f"{path}: schema_version is {version!r}, this code reads {SCHEMA_VERSION}"
+                f"{path}: schema_version is {version!r}, this code reads {SCHEMA_VERSION}: "
+                "rerun the stage that wrote it"
             )
+        digest = check_manifest(path, skip_prefix=None if load_images else "data/images/")
         data, meta = {}, {}
         for group, out in (("data", data), ("meta", meta)):
             if group not in root:
@@ -183,15 +197,60 @@ class EpisodeStore:
             raise StoreError(f"{path}: missing key meta/episode_ends")
         ends = meta.pop("episode_ends")
         store = cls.__new__(cls)
-        store.data, store.episode_ends, store.meta, store.attrs, store.path = (
-            data,
-            np.asarray(ends, dtype=np.int64),
-            meta,
-            attrs,
-            path,
+        store.data, store.episode_ends, store.meta, store.attrs = (
+            data, np.asarray(ends, dtype=np.int64), meta, attrs
         )
+        store.path, store.digest = path, digest
         store.validate(required, required_meta)
         return store
+
+
+def write_manifest(root: Path) -> None:
+    """`manifest.json`: {"files": {relative path: [size, sha256]}} of every file in the store."""
+    files = {
+        f.relative_to(root).as_posix(): [f.stat().st_size, _sha256(f)]
+        for f in sorted(root.rglob("*"))
+        if f.is_file() and f.name != MANIFEST
+    }
+    (root / MANIFEST).write_text(json.dumps({"files": files}, indent=0, sort_keys=True) + "\n")
+
+
+def check_manifest(root: Path, skip_prefix: str | None = None) -> str:
+    """Check every file against the manifest; returns the manifest's SHA-256.
+
+    Files under `skip_prefix` (images not being loaded) are checked for presence and size only.
+    """
+    try:
+        text = (root / MANIFEST).read_text()
+        files = json.loads(text)["files"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise StoreError(f"{root}: no readable {MANIFEST} ({_one_line(e)})") from e
+    for rel, (size, sha) in files.items():
+        f, where = root / rel, f"{root}: {rel} ({_array_of(rel)})"
+        if not f.is_file():
+            raise StoreError(f"{where} is missing: the store lost data")
+        if f.stat().st_size != size:
+            got = f.stat().st_size
+            raise StoreError(f"{where} is truncated or altered ({got} of {size} bytes)")
+        if (skip_prefix is None or not rel.startswith(skip_prefix)) and _sha256(f) != sha:
+            raise StoreError(f"{where} fails its checksum: the chunk is corrupt")
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _array_of(rel: str) -> str:
+    """`data/action/c/0/0` -> `array data/action`; `zarr.json` -> `the root group`."""
+    parts = rel.split("/")
+    if "c" in parts:
+        return "array " + "/".join(parts[: parts.index("c")])
+    return "array " + "/".join(parts[:-1]) if len(parts) > 1 else "the root group"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def _array_names(group: zarr.Group, prefix: str = "") -> list[str]:

@@ -88,8 +88,6 @@ def summarize(
         "stage_reached": {
             str(s): sum(r.max_reward >= s for r in results) / n for s in range(1, max_reward + 1)
         },
-        "latency_ms_mean": float(np.mean([r.latency_ms_mean for r in results])),
-        "latency_ms_max": float(np.max([r.latency_ms_max for r in results])),
         "demo_episodes": len(demo_lengths),
         "demo_duration_mean": float(demo_lengths.mean()),
         "demo_duration_fastest10": fastest_fraction_mean(demo_lengths, 0.1),
@@ -101,8 +99,21 @@ def summarize(
     }
 
 
+def runtime_summary(results: Sequence[EpisodeResult]) -> dict[str, Any]:
+    """The run-to-run figures of an evaluation: control latency and rollout wall time."""
+    means = np.asarray([r.latency_ms_mean for r in results], dtype=np.float64)
+    return {
+        "latency_ms_mean": round(float(means.mean()), 4),
+        "latency_ms_max": round(float(max(r.latency_ms_max for r in results)), 4),
+        "rollout_wall_s": round(float(sum(r.wall_s for r in results)), 3),
+    }
+
+
 class EvalMetrics(BaseModel):
-    """The keys every eval JSON has (the evaluate stage may add more: stage, wall_s, ...)."""
+    """The keys every eval JSON has (the evaluate stage adds `stage` and the matrix keys).
+
+    Latency and wall time are not among them: they differ from run to run, so they go to the
+    stage's runtime record (`runtime_summary`), and the eval JSON stays byte-stable."""
 
     model_config = ConfigDict(extra="allow")
 
@@ -115,7 +126,6 @@ class EvalMetrics(BaseModel):
     time_cost_mean: float | None
     time_cost_median: float | None
     stage_reached: dict[str, float]
-    latency_ms_mean: float = Field(ge=0)
     demo_duration_mean: float = Field(gt=0)
     demo_duration_fastest10: float = Field(gt=0)
     code_usage: dict[str, dict[str, int]] | None

@@ -3,8 +3,9 @@
 Inputs (never a model run):
 
 * ``reports/eval/*.json``: one eval JSON per (task, dist, variant) (metrics.summarize);
-* ``reports/metrics/<stage>/*.json``: stage metrics, each with ``stage`` and ``wall_s``; the
-  training ones may carry codebook statistics (``subgoal/perplexity``, ``style/dead_frac``, ...);
+* ``reports/metrics/<stage>/*.json``: stage metrics, each with ``stage``; the training ones may
+  carry codebook statistics (``subgoal/perplexity``, ``style/dead_frac``, ...);
+* ``reports/runtime/<stage>/*.json``: each stage's wall time (and evaluate's control latency);
 * ``data/codes/<task>-<dist>-<model>.zarr``: code stores with ``data/z_embed`` (Fig. 4);
 * ``reports/figures/speeds-*.png``: Fig. 3, drawn by ``label_time``.
 
@@ -385,10 +386,12 @@ def _codebooks(evals: list[dict[str, Any]], metrics: list[dict[str, Any]]) -> li
     return [*lines, ""]
 
 
-def _eval_details(evals: list[dict[str, Any]]) -> list[str]:
+def _eval_details(evals: list[dict[str, Any]], runtime: list[dict[str, Any]]) -> list[str]:
     lines = ["## Evaluation details", ""]
     if not evals:
         return [*lines, "No eval JSON files yet.", ""]
+    latency = {(r.get("task"), r.get("dist"), r.get("variant")): r.get("latency_ms_mean")
+               for r in runtime if "latency_ms_mean" in r}  # fmt: skip
     rows = []
     for r in sorted(evals, key=lambda r: (r["task"], r["dist"], r["model"])):
         fps = float(r.get("fps", 50.0))
@@ -401,7 +404,7 @@ def _eval_details(evals: list[dict[str, Any]]) -> list[str]:
             _num(_seconds(r["time_cost_mean"], fps)),
             _num(_seconds(r["time_cost_median"], fps)),
             stages,
-            _num(r["latency_ms_mean"], "{:.1f}"),
+            _num(latency.get((r["task"], r["dist"], r["model"])), "{:.1f}"),
         ])  # fmt: skip
     header = ["eval", "episodes", "success", "time cost mean [s]", "median [s]",
               "stage 1/2/3/4 reached", "latency [ms]"]  # fmt: skip
@@ -413,7 +416,7 @@ def _wall_times(records: list[dict[str, Any]]) -> list[str]:
     rows = sorted((str(r["stage"]), float(r["wall_s"])) for r in records
                   if "stage" in r and isinstance(r.get("wall_s"), int | float))  # fmt: skip
     if not rows:
-        return [*lines, "No stage metrics yet.", ""]
+        return [*lines, "No stage runtime records yet.", ""]
     body = [[s, f"{w:.1f}"] for s, w in rows]
     body.append(["**sum**", f"**{sum(w for _, w in rows):.1f}**"])
     return [*lines, *_table(["stage", "wall [s]"], body), ""]
@@ -430,6 +433,7 @@ def build_report(
     out_md: str | Path,
     out_figures_dir: str | Path,
     tsne_points: int = TSNE_MAX_FRAMES,
+    runtime_dir: str | Path | None = None,
 ) -> None:
     """Write ``out_md`` and the Fig. 4/5 PNGs (into ``out_figures_dir``) from what is on disk.
 
@@ -443,6 +447,7 @@ def build_report(
     base.mkdir(parents=True, exist_ok=True)
     evals = load_eval_results(eval_dir) if eval_dir.exists() else []
     metrics = load_stage_metrics(metrics_dir)
+    runtime = load_stage_metrics(runtime_dir) if runtime_dir is not None else []
     md = [
         "# HACT-Vq reproduction: results",
         "",
@@ -454,8 +459,8 @@ def build_report(
         *_fig4(codes_dir, out_figures_dir, base, tsne_points),
         *_fig5(evals, out_figures_dir, base),
         *_codebooks(evals, metrics),
-        *_eval_details(evals),
-        *_wall_times(metrics + evals),
+        *_eval_details(evals, runtime),
+        *_wall_times(runtime),
     ]
     with atomic_path(out_md) as tmp:
         tmp.write_text("\n".join(md).rstrip() + "\n")

@@ -67,7 +67,8 @@ class EpisodeResult:
     frames: np.ndarray | None = field(default=None, repr=False)  # (T+1, H, W, 3) uint8
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe record without frames and per-step codes (summarize() aggregates those)."""
+        """JSON-safe record of what the rollout did: no frames, per-step codes (summarize()
+        aggregates those), timings or file paths, so that it is the same on every rerun."""
         return {
             "seed": self.seed,
             "success": self.success,
@@ -75,10 +76,6 @@ class EpisodeResult:
             "max_reward": self.max_reward,
             "steps": self.steps,
             "stage_steps": dict(self.stage_steps),
-            "latency_ms_mean": round(self.latency_ms_mean, 4),
-            "latency_ms_max": round(self.latency_ms_max, 4),
-            "wall_s": round(self.wall_s, 3),
-            "video": self.video,
         }
 
 

@@ -96,7 +96,13 @@ class ResNet18(nn.Module):
 
     def load_weights(self, path: str | Path) -> None:
         """Load a torchvision-format ResNet-18 state_dict from a local file (fc is ignored)."""
-        state = torch.load(Path(path), map_location="cpu", weights_only=True)
+        try:
+            state = torch.load(Path(path), map_location="cpu", weights_only=True)
+        except Exception as e:  # torch raises many types, each with a many-line message
+            first = " ".join(str(e).split())[:120]
+            raise ValueError(f"backbone weights {path}: unreadable ({first})") from None
+        if not isinstance(state, dict):
+            raise ValueError(f"backbone weights {path}: not a state_dict")
         state = {k: v for k, v in state.items() if not k.startswith("fc.")}
         own = self.state_dict()
         missing = sorted(set(own) - set(state))
