@@ -38,8 +38,12 @@ def copy_repo(dst: Path) -> Path:
 
 
 def env() -> dict[str, str]:
+    """The environment of a stage run in a copy: the venv first on PATH, and no
+    MLFLOW_TRACKING_URI (mlflow.set_tracking_uri exports it in-process, so an earlier test's
+    store would leak into the copy's stages, which must use the copy's own mlflow.db)."""
     bindir = str(Path(sys.executable).parent)
-    return {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ['PATH']}",
+    inherited = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    return {**inherited, "PATH": f"{bindir}{os.pathsep}{os.environ['PATH']}",
             "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
 

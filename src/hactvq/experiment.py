@@ -20,6 +20,7 @@ from hactvq.config import HIERARCHICAL_MODELS, Params, TrainConfig
 from hactvq.data.dataset import ChunkDataset, split_episodes
 from hactvq.data.stats import compute_stats
 from hactvq.data.store import EpisodeStore
+from hactvq.io import file_sha256
 from hactvq.paths import Paths
 
 ACTION_DIM = 14  # 6 joints + gripper, per arm
@@ -67,14 +68,6 @@ def fingerprint(settings: dict[str, Any], data: Sequence[EpisodeStore] = ()) -> 
 
 def _sha256_text(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 # ------------------------------------------------------------------------- model parameters

@@ -11,6 +11,7 @@ hashes a leftover into `dvc.lock` in the meantime.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -95,3 +96,12 @@ def _remove(p: Path) -> None:
 def write_json(path: str | Path, obj: Any) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -33,7 +33,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec, BloscShuffle
 
-from hactvq.io import atomic_path
+from hactvq.io import atomic_path, file_sha256
 
 SCHEMA_VERSION = 2  # 2: manifest.json of file checksums
 MANIFEST = "manifest.json"
@@ -208,7 +208,7 @@ class EpisodeStore:
 def write_manifest(root: Path) -> None:
     """`manifest.json`: {"files": {relative path: [size, sha256]}} of every file in the store."""
     files = {
-        f.relative_to(root).as_posix(): [f.stat().st_size, _sha256(f)]
+        f.relative_to(root).as_posix(): [f.stat().st_size, file_sha256(f)]
         for f in sorted(root.rglob("*"))
         if f.is_file() and f.name != MANIFEST
     }
@@ -232,7 +232,7 @@ def check_manifest(root: Path, skip_prefix: str | None = None) -> str:
         if f.stat().st_size != size:
             got = f.stat().st_size
             raise StoreError(f"{where} is truncated or altered ({got} of {size} bytes)")
-        if (skip_prefix is None or not rel.startswith(skip_prefix)) and _sha256(f) != sha:
+        if (skip_prefix is None or not rel.startswith(skip_prefix)) and file_sha256(f) != sha:
             raise StoreError(f"{where} fails its checksum: the chunk is corrupt")
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -243,14 +243,6 @@ def _array_of(rel: str) -> str:
     if "c" in parts:
         return "array " + "/".join(parts[: parts.index("c")])
     return "array " + "/".join(parts[:-1]) if len(parts) > 1 else "the root group"
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _array_names(group: zarr.Group, prefix: str = "") -> list[str]:
