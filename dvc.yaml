@@ -12,6 +12,7 @@ stages:
     cmd: python stages/generate_demos.py --task ${item.task} --dist ${item.dist}
     deps:
       - stages/generate_demos.py
+      - src/hactvq/__init__.py
       - src/hactvq/envs
       - src/hactvq/data/demos.py
       - src/hactvq/data/store.py
@@ -39,6 +40,7 @@ stages:
     cmd: python stages/label_time.py --task ${item.task} --dist ${item.dist}
     deps:
       - stages/label_time.py
+      - src/hactvq/__init__.py
       - data/demos/${item.task}-${item.dist}.zarr
       - src/hactvq/data/labels.py
       - src/hactvq/data/store.py
@@ -69,8 +71,10 @@ stages:
       python stages/train_gcact.py --task ${item.task} --dist ${item.dist} --model ${item.model}
     deps:
       - stages/train_gcact.py
+      - src/hactvq/__init__.py
       - data/labeled/${item.task}-${item.dist}.zarr
-      - src/hactvq/experiment.py
+      - src/hactvq/experiment/common.py
+      - src/hactvq/experiment/train.py
       - src/hactvq/models
       - src/hactvq/training
       - src/hactvq/data/dataset.py
@@ -114,9 +118,14 @@ stages:
       python stages/encode_codes.py --task ${item.task} --dist ${item.dist} --model ${item.model}
     deps:
       - stages/encode_codes.py
+      - src/hactvq/__init__.py
       - data/labeled/${item.task}-${item.dist}.zarr
       - models/${item.task}-${item.dist}-${item.model}/gcact.pt
-      - src/hactvq/experiment.py
+      - src/hactvq/experiment/common.py
+      - src/hactvq/experiment/encode.py
+      - src/hactvq/evaluation/episode.py
+      - src/hactvq/evaluation/metrics.py
+      - src/hactvq/data/labels.py
       - src/hactvq/models
       - src/hactvq/training
       - src/hactvq/data/dataset.py
@@ -153,9 +162,11 @@ stages:
       python stages/train_to.py --task ${item.task} --dist ${item.dist} --model ${item.model}
     deps:
       - stages/train_to.py
+      - src/hactvq/__init__.py
       - data/labeled/${item.task}-${item.dist}.zarr
       - data/codes/${item.task}-${item.dist}-${item.model}.zarr
-      - src/hactvq/experiment.py
+      - src/hactvq/experiment/common.py
+      - src/hactvq/experiment/train.py
       - src/hactvq/models
       - src/hactvq/training
       - src/hactvq/data/dataset.py
@@ -204,9 +215,14 @@ stages:
       --variant ${item.model}
     deps: &evaluate_deps
       - stages/evaluate.py
+      - src/hactvq/__init__.py
       - data/demos/${item.task}-${item.dist}.zarr
       - models/${item.task}-${item.dist}-${item.model}
-      - src/hactvq/experiment.py
+      - src/hactvq/experiment/common.py
+      - src/hactvq/experiment/evaluate.py
+      - src/hactvq/evaluation/episode.py
+      - src/hactvq/data/labels.py
+      - src/hactvq/training/device.py
       - src/hactvq/evaluation/rollout.py
       - src/hactvq/evaluation/metrics.py
       - src/hactvq/evaluation/video.py
@@ -249,12 +265,19 @@ stages:
     cmd: python stages/report.py
     deps:
       - stages/report.py
+      - src/hactvq/__init__.py
       - reports/eval
       - reports/metrics
       - reports/runtime
       - reports/figures
       - data/codes
       - src/hactvq/evaluation/report.py
+      - src/hactvq/evaluation/metrics.py
+      - src/hactvq/evaluation/episode.py
+      - src/hactvq/data/labels.py
+      - src/hactvq/config.py
+      - src/hactvq/task_registry.py
+      - src/hactvq/paths.py
       - src/hactvq/evaluation/figures.py
       - src/hactvq/data/store.py
       - src/hactvq/stage.py

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hactvq.experiment import code_usage, encode_codes
+from hactvq.experiment.encode import code_usage, encode_codes
 from hactvq.paths import Paths
 from hactvq.stage import StageContext, main
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from hactvq.experiment import evaluate
+from hactvq.experiment.evaluate import evaluate
 from hactvq.paths import Paths
 from hactvq.stage import StageContext, main
 

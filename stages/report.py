@@ -2,26 +2,32 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from hactvq.evaluation.report import build_report
+from hactvq.paths import (
+    CODES_DIR,
+    EVAL_DIR,
+    FIGURES_DIR,
+    METRICS_DIR,
+    REPORT_FIGURES,
+    REPORT_MD,
+    RUNTIME_DIR,
+)
 from hactvq.stage import StageContext, main
 
 
 def report(ctx: StageContext) -> dict[str, float]:
-    out = Path("reports/README.md")
     build_report(
-        eval_dir="reports/eval",
-        metrics_dir="reports/metrics",
-        figures_dir="reports/figures",
-        codes_dir="data/codes",
-        out_md=out,
-        out_figures_dir="reports/report_figures",
+        eval_dir=EVAL_DIR,
+        metrics_dir=METRICS_DIR,
+        figures_dir=FIGURES_DIR,
+        codes_dir=CODES_DIR,
+        out_md=REPORT_MD,
+        out_figures_dir=REPORT_FIGURES,
         tsne_points=ctx.params.report.tsne_points,
-        runtime_dir="reports/runtime",
+        runtime_dir=RUNTIME_DIR,
     )
-    ctx.tracker.log_artifact(out)
-    return {"report": str(out)}
+    ctx.tracker.log_artifact(REPORT_MD)
+    return {"report": str(REPORT_MD)}
 
 
 if __name__ == "__main__":

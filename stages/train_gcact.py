@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hactvq.experiment import train_low_level
+from hactvq.experiment.train import train_low_level
 from hactvq.paths import Paths
 from hactvq.stage import StageContext, main
 

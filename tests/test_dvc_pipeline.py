@@ -59,7 +59,7 @@ def test_bad_params_stop_the_stage_before_writing(repo) -> None:
 def test_model_fingerprint_hashes_exactly_the_params_dvc_declares(stage: str) -> None:
     """A model records (and downstream stages check) the params its stage reads: the same
     list that dvc.yaml declares, so a param that reruns training is one a model is checked on."""
-    from hactvq.experiment import STAGE_READS
+    from hactvq.experiment.common import STAGE_READS
 
     declared = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"][stage]["params"]
     assert [p.replace("${item.model}", "{model}") for p in declared] == list(STAGE_READS[stage])

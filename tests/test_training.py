@@ -12,6 +12,7 @@ import torch
 import torch.multiprocessing as mp
 from torch import nn
 
+from hactvq.config import TrainConfig
 from hactvq.data.dataset import ChunkDataset, episode_frames, split_episodes
 from hactvq.data.stats import compute_stats
 from hactvq.training import device as device_mod
@@ -109,16 +110,23 @@ def resume_path(model_path: Path) -> Path:
     return model_path.with_suffix(".resume.pt")
 
 
+TRAIN = {
+    "steps": 20, "batch_size": 8, "lr": 1e-2, "backbone_lr": 1e-2, "weight_decay": 1e-4,
+    "grad_clip": 1.0, "val_fraction": 0.34, "sampling": "frame", "log_every": 1, "val_every": 5,
+    "val_batches": 2, "ckpt_every": 10, "compile": False,
+}  # fmt: skip
+
+
 def run(policy, tr, va, model_path, **kw):
-    """Train to `model_path`, with the resumable checkpoint beside it (`resume_path`)."""
+    """Train to `model_path`, with the resumable checkpoint beside it (`resume_path`); `kw`
+    overrides fields of the train section or the loop's own arguments."""
+    cfg = TrainConfig(**(TRAIN | {k: v for k, v in kw.items() if k in TRAIN}))
     args = dict(
-        steps=20, batch_size=8, lr=1e-2, weight_decay=1e-4, seed=0, model_path=model_path,
-        ckpt_path=resume_path(model_path), fingerprint={"params": "p0", "data": "d0"},
-        grad_clip=1.0, log_every=1, val_every=5, val_batches=2, ckpt_every=10, device="cpu",
-        progress=False, threads=1,
+        seed=0, model_path=model_path, ckpt_path=resume_path(model_path),
+        fingerprint={"params": "p0", "data": "d0"}, device="cpu", progress=False, threads=1,
     )  # fmt: skip
-    args.update(kw)
-    return train(policy, tr, va, **args)
+    args.update({k: v for k, v in kw.items() if k not in TRAIN})
+    return train(policy, tr, va, cfg, **args)
 
 
 # --------------------------------------------------------------------------- dataset

@@ -49,7 +49,8 @@ def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
 def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     import torch
 
-    from hactvq.experiment import datasets, high_kind, high_params, low_params
+    from hactvq.experiment.common import high_kind, high_params, low_params
+    from hactvq.experiment.train import datasets
     from hactvq.models.policy import build_model, build_policy
 
     torch.manual_seed(0)

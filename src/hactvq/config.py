@@ -20,6 +20,7 @@ import yaml
 from omegaconf import OmegaConf
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from hactvq.io import atomic_path, one_line
 from hactvq.task_registry import TASK_REGISTRY, episode_length
 
 HIERARCHICAL_MODELS = ("hact", "hact_vq")  # the ones with a high level (encode_codes, train_to)
@@ -491,7 +492,7 @@ def load_raw(path: str | Path, overrides: list[str] | None = None) -> dict[str, 
         try:
             raw = OmegaConf.to_container(OmegaConf.load(path), resolve=True, throw_on_missing=True)
         except Exception as e:  # yaml and omegaconf raise many types; all mean "unreadable"
-            raise ConfigError(f"{path}: cannot parse: {_one_line(e)}") from e
+            raise ConfigError(f"{path}: cannot parse: {one_line(e)}") from e
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: top level must be a mapping of sections")
     return raw
@@ -516,7 +517,7 @@ def _compose(config_dir: Path, name: str, overrides: list[str], source: str) -> 
             cfg = compose(config_name=name, overrides=overrides)
         raw = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     except (HydraException, OmegaConfBaseException) as e:
-        raise ConfigError(f"{source}: {_one_line(e)}") from e
+        raise ConfigError(f"{source}: {one_line(e)}") from e
     assert isinstance(raw, dict)
     raw.pop("hydra", None)
     return raw
@@ -553,14 +554,9 @@ def _drop_union_tag(loc: tuple[Any, ...]) -> tuple[Any, ...]:
     return loc
 
 
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split())
-
 
 def dump_params(raw: dict[str, Any], path: str | Path, header: str = "") -> None:
     """Write a params dict as YAML (after a comment header), fully resolved, atomically."""
-    from hactvq.io import atomic_path
-
     with atomic_path(path) as tmp:
         Path(tmp).write_text(header + dumps_params(raw))
 

@@ -105,3 +105,8 @@ def file_sha256(path: str | Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def one_line(e: BaseException | str) -> str:
+    """An error message with its whitespace and newlines collapsed: a stage prints one line."""
+    return " ".join(str(e).split())

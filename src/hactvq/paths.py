@@ -97,4 +97,12 @@ class Paths:
         return self.root / "reports" / "runtime" / stage / f"{cell}.json"
 
 
-REPORT_RUNTIME = Path("reports") / "report_runtime.json"  # outside reports/runtime: a dep of report
+# What the report stage reads and writes (dvc.yaml's report stage lists the same paths).
+EVAL_DIR = Path("reports") / "eval"
+METRICS_DIR = Path("reports") / "metrics"
+RUNTIME_DIR = Path("reports") / "runtime"
+FIGURES_DIR = Path("reports") / "figures"  # Fig. 3, from label_time
+CODES_DIR = Path("data") / "codes"
+REPORT_MD = Path("reports") / "README.md"
+REPORT_FIGURES = Path("reports") / "report_figures"  # Fig. 4 and 5: apart from its inputs
+REPORT_RUNTIME = Path("reports") / "report_runtime.json"  # outside RUNTIME_DIR, a report input

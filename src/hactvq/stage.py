@@ -25,7 +25,7 @@ from typing import Any
 from rich.console import Console
 
 from hactvq.config import Params, load_raw, validate
-from hactvq.io import write_json
+from hactvq.io import one_line, write_json
 from hactvq.paths import REPORT_RUNTIME, Paths
 from hactvq.tracking import Tracker, stage_run
 
@@ -123,7 +123,7 @@ def run_stage(
     except ValueError as e:
         if os.environ.get("HACTVQ_DEBUG"):
             raise
-        msg = " ".join(str(e).split())
+        msg = one_line(e)
         console.print(f"[bold red]error[/] {stage}: {msg}", highlight=False, soft_wrap=True)
         return 2
     if not is_main_process():

@@ -1,7 +1,7 @@
 """Training samples for both levels, built from episode arrays held in RAM.
 
 Sample i of episode [start, end) (paper Sec. III-A, with a fixed subgoal offset instead of the
-authors' uniform j over the whole remaining episode, see research/hierarchical-act.md Sec. 4):
+authors' uniform j over the whole remaining episode, https://github.com/SamsungLabs/hierarchical-act):
 
 ```
     s_i ──────── a_i  a_i+1 ... a_end-1  a_end-1 ... a_end-1      action (k = chunk_size rows)

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from hactvq.data.store import EpisodeStore
+from hactvq.progress import progress_bar
 
 FPS = 50  # ALOHA's control rate (DT = 0.02 s)
 
@@ -86,9 +86,7 @@ def generate(
     kept: list[dict[str, Any]] = []
     kept_jobs: list[EpisodeJob] = []
     rejects: list[dict[str, Any]] = []
-    columns = (TextColumn(f"{task}-{dist_name}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("rejected {task.fields[rejected]}"), TimeElapsedColumn())
-    with Progress(*columns, transient=False) as bar:
+    with progress_bar(f"{task}-{dist_name}", ["rejected {task.fields[rejected]}"]) as bar:
         tid = bar.add_task("episodes", total=n_episodes, rejected=0)
         # Attempts are submitted in rounds of what is still missing, so a reliable expert
         # runs exactly n_episodes episodes and a flaky one is retried without waste.

@@ -26,7 +26,7 @@ def compute_stats(
 
     `std` is the population std clipped below at `min_std`: a constant dimension (a gripper that
     never moves, a fixed object coordinate) would otherwise divide by ~0. The authors clip to
-    [1e-2, 10] (research/hierarchical-act.md Sec. 4); the upper clip is not needed here.
+    [1e-2, 10] (https://github.com/SamsungLabs/hierarchical-act); the upper clip is not needed here.
     """
     frames = episode_frames(episode_ends, episodes)
     if len(frames) == 0:

@@ -33,7 +33,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec, BloscShuffle
 
-from hactvq.io import atomic_path, file_sha256
+from hactvq.io import atomic_path, file_sha256, one_line
 
 SCHEMA_VERSION = 2  # 2: manifest.json of file checksums
 MANIFEST = "manifest.json"
@@ -173,7 +173,7 @@ class EpisodeStore:
         try:
             root = zarr.open_group(zarr.storage.LocalStore(path, read_only=True), mode="r")
         except Exception as e:  # zarr raises several types for a broken or foreign store
-            raise StoreError(f"{path}: not a readable zarr store ({_one_line(e)})") from e
+            raise StoreError(f"{path}: not a readable zarr store ({one_line(e)})") from e
         attrs = dict(root.attrs)
         version = attrs.get("schema_version")
         if version != SCHEMA_VERSION:
@@ -192,7 +192,7 @@ class EpisodeStore:
                 try:
                     out[name] = root[group][name][...]
                 except Exception as e:
-                    raise StoreError(f"{path}: cannot read {group}/{name} ({_one_line(e)})") from e
+                    raise StoreError(f"{path}: cannot read {group}/{name} ({one_line(e)})") from e
         if "episode_ends" not in meta:
             raise StoreError(f"{path}: missing key meta/episode_ends")
         ends = meta.pop("episode_ends")
@@ -224,7 +224,7 @@ def check_manifest(root: Path, skip_prefix: str | None = None) -> str:
         text = (root / MANIFEST).read_text()
         files = json.loads(text)["files"]
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise StoreError(f"{root}: no readable {MANIFEST} ({_one_line(e)})") from e
+        raise StoreError(f"{root}: no readable {MANIFEST} ({one_line(e)})") from e
     for rel, (size, sha) in files.items():
         f, where = root / rel, f"{root}: {rel} ({_array_of(rel)})"
         if not f.is_file():
@@ -280,6 +280,3 @@ def _jsonable(d: Mapping[str, Any]) -> dict[str, Any]:
             out[k] = v
     return out
 
-
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split())

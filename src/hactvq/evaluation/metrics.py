@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hactvq.data.labels import fastest_fraction_mean
-from hactvq.evaluation.rollout import EpisodeResult
+from hactvq.evaluation.episode import EpisodeResult
 
 Z95 = 1.959963984540054  # two-sided 95% standard-normal quantile
 MAX_REWARD = 4

@@ -27,16 +27,19 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
-import random
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
+
+from hactvq.evaluation.episode import EpisodeResult
+from hactvq.progress import progress_bar
+from hactvq.training.device import seed_everything
 
 DEFAULT_POST_SUCCESS_STEPS = 10  # 0.2 s at 50 Hz: the video shows the success settle
 CODE_KEYS = {"h_index": "h", "z_index": "z", "h": "h", "z": "z"}
@@ -47,36 +50,6 @@ class Policy(Protocol):
     def select_action(self, obs: dict[str, torch.Tensor]) -> torch.Tensor | np.ndarray: ...
 
     def reset(self) -> None: ...
-
-
-@dataclass
-class EpisodeResult:
-    """One rollout. Step counts are control steps (50 Hz) executed since the reset."""
-
-    seed: int
-    success: bool
-    time_cost: int | None  # steps until the reward first reached the task's max (None: failed)
-    max_reward: int  # highest reward stage reached
-    steps: int  # steps executed (success + post_success_steps, or max_steps)
-    stage_steps: dict[str, int | None]  # {"1": steps until reward >= 1, ...}; None: never
-    latency_ms_mean: float  # select_action only (obs -> action on the CPU)
-    latency_ms_max: float
-    wall_s: float  # the whole episode, rendering included
-    codes: dict[str, list[int]] | None = None  # per step, from policy.last_codes
-    video: str | None = None  # mp4 path, when written by evaluate_policy(video_dir=...)
-    frames: np.ndarray | None = field(default=None, repr=False)  # (T+1, H, W, 3) uint8
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-safe record of what the rollout did: no frames, per-step codes (summarize()
-        aggregates those), timings or file paths, so that it is the same on every rerun."""
-        return {
-            "seed": self.seed,
-            "success": self.success,
-            "time_cost": self.time_cost,
-            "max_reward": self.max_reward,
-            "steps": self.steps,
-            "stage_steps": dict(self.stage_steps),
-        }
 
 
 @dataclass(frozen=True)
@@ -183,11 +156,7 @@ def evaluate_policy(
 @contextlib.contextmanager
 def _progress(task: str, total: int) -> Iterator[Callable[[EpisodeResult], None]]:
     """A rich bar over rollouts with the running success count (plain when not a terminal)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    columns = (TextColumn(f"rollouts {task}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("success {task.fields[ok]}"), TimeElapsedColumn())  # fmt: skip
-    with Progress(*columns) as bar:
+    with progress_bar(f"rollouts {task}", ["success {task.fields[ok]}"]) as bar:
         tid = bar.add_task("rollouts", total=total, ok=0)
         ok = 0
 
@@ -220,7 +189,7 @@ class EpisodeRunner:
         spec, sim, policy = self.spec, self.sim, self.policy
         started = time.perf_counter()
         obs = sim.reset(seed=seed)
-        _seed_everything(seed)
+        seed_everything(seed)
         policy.reset()
         frames = [self._video_frame(obs)] if record else None
         device = _policy_device(policy)
@@ -308,12 +277,6 @@ class EpisodeRunner:
     def close(self) -> None:
         self._video_cam = None
         self.sim.close()
-
-
-def _seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
 
 
 def _policy_device(policy: Any) -> torch.device:

@@ -22,6 +22,7 @@ from torch import Tensor, nn
 from hactvq.models.backbones import NormKind, ObservationEncoder, ObsType
 from hactvq.models.base import HACTModule
 from hactvq.models.gc_act import check_kind_params
+from hactvq.models.latents import gaussian_latent, masked_l1, vq_latent
 from hactvq.models.layers import ActionChunkTransformer, CLSEncoder, sinusoidal_table
 from hactvq.models.vq import VectorQuantizer
 
@@ -185,20 +186,14 @@ class ACT(HACTModule):
     ) -> tuple[Tensor, dict[str, float]]:
         metrics: dict[str, float] = {}
         if self.style_vq is not None:
-            z_out = self.style_vq(style)
-            z = z_out.quantized  # (B, Dz)
-            latent_loss = self.style_weight * z_out.loss
-            metrics |= self.style_vq.metrics(z_out, "style")
+            z, latent_loss, vq_metrics = vq_latent(self.style_vq, style, self.style_weight, "style")
+            metrics |= vq_metrics
         else:
-            mu, logvar = style.chunk(2, dim=1)  # (B, Dz) each
-            logvar = logvar.clamp(-10.0, 10.0)
-            z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()  # (B, Dz)
-            kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(1).mean()
+            z, kl = gaussian_latent(style)  # (B, Dz)
             latent_loss = self.kl_weight * kl
             metrics["kl"] = kl.item()
         pred = self._decode(obs, z)  # (B, k, A)
-        valid = (~is_pad).unsqueeze(-1).to(pred.dtype)  # (B, k, 1)
-        l1 = ((pred - actions).abs() * valid).sum() / (valid.sum() * self.action_dim).clamp_min(1)
+        l1 = masked_l1(pred, actions, is_pad)
         loss = l1 + latent_loss
         metrics |= {"loss": loss.item(), "l1": l1.item()}
         return loss, metrics

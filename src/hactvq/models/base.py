@@ -27,22 +27,25 @@ OBS_FIELDS = ("obs_type", "state_dim", "env_state_dim", "action_dim", "cameras",
 # varied at evaluation without retraining.
 NOT_IN_SPEC = ("backbone_weights", "n_samples")
 
-STD_FLOOR = 1e-2  # ACT's clamp for per-dimension std (research/act-aloha-lerobot.md)
+STD_FLOOR = 1e-2  # ACT's clamp for per-dimension std (https://github.com/tonyzhaozh/act, utils.py)
 
 
-def _plain(value: Any) -> Any:
-    """Tuples -> lists, recursively, so a spec equals its own JSON round trip."""
+def to_plain(value: Any) -> Any:
+    """Tuples -> lists, numpy scalars -> python, recursively: a spec equals its own JSON round
+    trip, and specs compare by value."""
     if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
+        return [to_plain(v) for v in value]
     if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
+        return {str(k): to_plain(v) for k, v in value.items()}
+    if hasattr(value, "item") and callable(value.item) and getattr(value, "ndim", 1) == 0:
+        return value.item()
     return value
 
 
 def make_spec(kind: str, params: Mapping[str, Any]) -> dict[str, Any]:
-    obs = {k: _plain(params[k]) for k in OBS_FIELDS if k in params}
+    obs = {k: to_plain(params[k]) for k in OBS_FIELDS if k in params}
     hyper = {
-        k: _plain(v) for k, v in params.items() if k not in OBS_FIELDS and k not in NOT_IN_SPEC
+        k: to_plain(v) for k, v in params.items() if k not in OBS_FIELDS and k not in NOT_IN_SPEC
     }
     return {"kind": kind, "obs": obs, "hyperparams": dict(sorted(hyper.items()))}
 
@@ -53,8 +56,8 @@ def check_compatible(saved_spec: Mapping[str, Any], expected_spec: Mapping[str, 
     if saved_kind != expected_kind:
         raise ValueError(f"checkpoint is model {saved_kind!r} but params ask for {expected_kind!r}")
     for section in ("obs", "hyperparams"):
-        saved = _plain(saved_spec.get(section, {}))
-        expected = _plain(expected_spec.get(section, {}))
+        saved = to_plain(saved_spec.get(section, {}))
+        expected = to_plain(expected_spec.get(section, {}))
         for key in sorted(set(saved) | set(expected)):
             if key not in saved:
                 raise ValueError(

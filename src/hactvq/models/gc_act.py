@@ -33,6 +33,7 @@ from torch import Tensor, nn
 
 from hactvq.models.backbones import NormKind, ObservationEncoder, ObsType
 from hactvq.models.base import HACTModule
+from hactvq.models.latents import gaussian_latent, gaussian_stats, masked_l1, vq_latent
 from hactvq.models.layers import ActionChunkTransformer, CLSEncoder, sinusoidal_table
 from hactvq.models.vq import VectorQuantizer
 
@@ -268,10 +269,6 @@ class GCACT(HACTModule):
         pos = torch.cat((self.latent_pos, obs_pos), dim=1)  # (1, 2+L, D)
         return self.transformer(tokens, pos.expand(b, -1, -1))  # (B, k, A) normalized
 
-    def _style_stats(self, out: Tensor) -> tuple[Tensor, Tensor]:
-        mu, logvar = out.chunk(2, dim=1)  # (B, Dz) each
-        return mu, logvar.clamp(-10.0, 10.0)
-
     # ---------------------------------------------------------------- training
     def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         obs_tokens, goal_tokens, pos = self._tokens(batch, with_goal=True)  # (B, L, D) each
@@ -281,24 +278,19 @@ class GCACT(HACTModule):
         h = self.subgoal_encoder(goal_tokens, pos)  # (B, Dh)
         if self.use_vq:
             assert self.subgoal_vq is not None and self.style_vq is not None
-            h_out = self.subgoal_vq(h)
-            h = h_out.quantized  # (B, Dh) straight-through
-            z_out = self.style_vq(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
-            z = z_out.quantized  # (B, Dz)
-            latent_loss = self.subgoal_weight * h_out.loss + self.style_weight * z_out.loss
-            metrics |= self.subgoal_vq.metrics(h_out, "subgoal")
-            metrics |= self.style_vq.metrics(z_out, "style")
+            h, h_loss, h_metrics = vq_latent(self.subgoal_vq, h, self.subgoal_weight, "subgoal")
+            style = self.style_encoder(obs_tokens, pos, h, actions, is_pad)  # given h^q (paper)
+            z, z_loss, z_metrics = vq_latent(self.style_vq, style, self.style_weight, "style")
+            latent_loss = h_loss + z_loss
+            metrics |= h_metrics | z_metrics
         else:
             assert self.subgoal_norm is not None
             h = self.subgoal_norm(h)  # (B, Dh)
-            mu, logvar = self._style_stats(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
-            z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()  # (B, Dz) reparameterized
-            kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(1).mean()
+            z, kl = gaussian_latent(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
             latent_loss = self.kl_weight * kl
             metrics["kl"] = kl.item()
         pred = self._decode(obs_tokens, pos, h, z)  # (B, k, A)
-        valid = (~is_pad).unsqueeze(-1).to(pred.dtype)  # (B, k, 1)
-        l1 = ((pred - actions).abs() * valid).sum() / (valid.sum() * self.action_dim).clamp_min(1)
+        l1 = masked_l1(pred, actions, is_pad)
         loss = l1 + latent_loss
         metrics |= {"loss": loss.item(), "l1": l1.item()}
         return loss, metrics
@@ -329,7 +321,7 @@ class GCACT(HACTModule):
             return {"h_index": h_index, "z_index": z_index, "h_embed": h, "z_embed": z}
         assert self.subgoal_norm is not None
         h = self.subgoal_norm(h)
-        mu, _ = self._style_stats(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
+        mu, _ = gaussian_stats(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
         return {"h_embed": h, "z_embed": mu}
 
     # ---------------------------------------------------------------- inference

@@ -5,7 +5,8 @@ Design (DETR/ACT style, pre-norm):
 * Positions are passed *separately* from the content and added to the queries and keys of every
   attention layer, never to the values. The authors' HACT code added a per-*batch-index* table
   to the content (``pe[:x.size(0)]`` on batch-first input), so no token had a position at all
-  (research/hierarchical-act.md §9.1); the tests check that our encoders are order-sensitive.
+  (https://github.com/SamsungLabs/hierarchical-act, position_encoding_v2.py); the tests check
+  that our encoders are order-sensitive.
 * Masks are boolean: ``key_padding_mask`` is ``(B, L)`` with True = ignore that key, and
   ``attn_mask`` is ``(L, L)`` with True = may not attend. PyTorch *adds* float masks, which is
   how the authors' ``np.tril`` "causal" mask turned into a +1 logit bias (§9.2).
@@ -186,7 +187,8 @@ class TransformerDecoder(nn.Module):
         self_attn_mask: Tensor | None = None,
         memory_key_padding_mask: Tensor | None = None,
     ) -> Tensor:
-        # Unlike ACT's `[0]` quirk, the head reads the *last* layer (research/act-aloha-lerobot §3).
+        # Unlike ACT's `[0]` quirk (https://github.com/tonyzhaozh/act/issues/25), the head reads
+        # the *last* layer.
         for layer in self.layers:
             x = layer(x, memory, query_pos, memory_pos, self_attn_mask, memory_key_padding_mask)
         return self.norm(x)  # (B, T, D)

@@ -7,7 +7,8 @@
     loss   = ||sg[x] - x_q||^2 + beta * ||x - sg[x_q]||^2     (eq. 3, mean over elements)
 
 Codebook size ``n_codes`` and ``code_dim`` are independent (the authors' code forced them
-equal through mis-sized projections, research/hierarchical-act.md §9.3).
+equal through mis-sized projections: https://github.com/SamsungLabs/hierarchical-act at
+commit 9b75cc8).
 
 Collapse handling, in training mode only:
 

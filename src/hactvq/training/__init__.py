@@ -1,28 +1,8 @@
-"""The one training loop shared by both levels, its checkpoints, devices and DDP plumbing.
+"""The one training loop shared by both levels, its model files, devices and DDP plumbing.
 
-`train(policy, train_data, val_data, ...)` (loop.py) trains any nn.Module with
-`forward(batch) -> (loss, metrics)` and `spec()`; `full_pass` / `evaluate_loss` (passes.py)
-run a model over a dataset in order; checkpoint.py reads and writes finished models and
-resumable checkpoints.
+`loop.train(policy, train_data, val_data, ...)` trains any nn.Module with
+`forward(batch) -> (loss, metrics)` and `spec()`; `passes.full_pass` / `passes.evaluate_loss`
+run a model over a dataset in order; `checkpoint` reads and writes finished models and
+resumable checkpoints. Import the module you need: this package imports nothing, so reading
+a model file (evaluate) does not load the training loop.
 """
-
-from hactvq.training.checkpoint import (
-    CheckpointError,
-    load_checkpoint,
-    load_model,
-    save_checkpoint,
-)
-from hactvq.training.loop import TrainResult, build_optimizer, train
-from hactvq.training.passes import evaluate_loss, full_pass
-
-__all__ = [
-    "CheckpointError",
-    "TrainResult",
-    "build_optimizer",
-    "evaluate_loss",
-    "full_pass",
-    "load_checkpoint",
-    "load_model",
-    "save_checkpoint",
-    "train",
-]

@@ -45,7 +45,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from hactvq.io import atomic_path
+from hactvq.io import atomic_path, one_line
+from hactvq.models.base import to_plain
 
 FORMAT_VERSION = 2
 KINDS = ("model", "checkpoint")
@@ -114,7 +115,7 @@ def _torch_load(path: Path, map_location: str | torch.device) -> Any:
             "unread: not a hactvq file"
         ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as e:
-        first = " ".join(str(e).split())[:160]
+        first = one_line(e)[:160]
         raise CheckpointError(
             f"{path}: not a readable PyTorch file, truncated or corrupt ({first})"
         ) from None
@@ -147,17 +148,6 @@ def settings_diff(found: dict[str, Any], expected: dict[str, Any], limit: int = 
     keys = [k for k in sorted(set(a) | set(b)) if a.get(k, "<none>") != b.get(k, "<none>")]
     shown = [f"{k}: {a.get(k, '<none>')} -> {b.get(k, '<none>')}" for k in keys[:limit]]
     return ", ".join(shown) + (", ..." if len(keys) > limit else "")
-
-
-def to_plain(x: Any) -> Any:
-    """Tuples -> lists, numpy scalars -> python, recursively: specs compare by value."""
-    if isinstance(x, dict):
-        return {str(k): to_plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [to_plain(v) for v in x]
-    if hasattr(x, "item") and callable(x.item) and getattr(x, "ndim", 1) == 0:
-        return x.item()
-    return x
 
 
 def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:

@@ -32,16 +32,11 @@ from typing import Any, cast
 import numpy as np
 import torch
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from torch import nn
 
+from hactvq.config import TrainConfig
+from hactvq.models.base import to_plain
+from hactvq.progress import progress_bar
 from hactvq.provenance import git_commit
 from hactvq.training.checkpoint import (
     FORMAT_VERSION,
@@ -49,7 +44,6 @@ from hactvq.training.checkpoint import (
     load_checkpoint,
     save_checkpoint,
     spec_mismatch,
-    to_plain,
 )
 from hactvq.training.device import resolve_device, rng_state, seed_everything, set_rng_state
 from hactvq.training.device import set_threads as _set_threads
@@ -154,75 +148,46 @@ def train(
     policy: nn.Module,
     train_data: BatchSource,
     val_data: BatchSource | None,
+    cfg: TrainConfig,
     *,
-    steps: int,
-    batch_size: int,
-    lr: float,
-    weight_decay: float,
     seed: int,
     ckpt_path: str | Path,
     model_path: str | Path,
     fingerprint: dict[str, str] | None = None,
-    grad_clip: float | None = None,
-    backbone_lr: float | None = None,
-    log_every: int = 50,
-    val_every: int = 500,
-    val_batches: int = 8,
-    ckpt_every: int = 1000,
     device: str | torch.device = "auto",
     threads: int | None = None,
-    compile: bool = False,
     log_fn: LogFn | None = None,
     extra_ckpt: dict[str, Any] | None = None,
     progress: bool | None = None,
     ddp_find_unused: bool = False,
 ) -> TrainResult:
-    """Train `policy` (forward(batch) -> (loss, metrics)) for `steps` optimizer steps.
+    """Train `policy` (forward(batch) -> (loss, metrics)) as its train section `cfg` says.
 
-    Resumable checkpoints go to `ckpt_path` every `ckpt_every` steps; at the end the finished
-    model is written to `model_path` (training/checkpoint.py) and the checkpoint is removed.
-    A checkpoint is resumed only when its `fingerprint` (hash of the params and data the run
-    reads) and spec match this run's; any other is reported in one line and training starts
-    afresh, so a run never continues a different model. `extra_ckpt` is stored in both files:
-    put the params the run reads under "settings" and the data stats under "normalizer".
-    `progress`: None shows a rich bar on a terminal and plain lines every `val_every` steps
-    otherwise; False shows neither. A plain one-line summary is printed at the end either way.
+    Resumable checkpoints go to `ckpt_path` every `cfg.ckpt_every` steps; at the end the
+    finished model is written to `model_path` (training/checkpoint.py) and the checkpoint is
+    removed. A checkpoint is resumed only when its `fingerprint` (hash of the params and data
+    the run reads) and spec match this run's; any other is reported in one line and training
+    starts afresh, so a run never continues a different model. `extra_ckpt` is stored in both
+    files: put the params the run reads under "settings" and the data stats under
+    "normalizer". `progress`: None shows a bar on a terminal and plain lines every
+    `cfg.val_every` steps otherwise; False shows neither. A one-line summary ends the run.
     """
-    for name, value in (
-        ("steps", steps), ("batch_size", batch_size), ("log_every", log_every),
-        ("val_every", val_every), ("val_batches", val_batches), ("ckpt_every", ckpt_every),
-    ):  # fmt: skip
-        if value < 1:
-            raise ValueError(f"{name} must be >= 1, got {value}")
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
     extra = dict(extra_ckpt or {})
     clash = sorted(set(extra) & set(RESERVED_CKPT_KEYS))
     if clash:
         raise ValueError(f"extra_ckpt must not set the loop's own checkpoint keys {clash}")
-    spec_fn = getattr(policy, "spec", None)
-    if not callable(spec_fn):
+    if not callable(getattr(policy, "spec", None)):
         raise TypeError(f"{type(policy).__name__} has no spec() method; checkpoints need it")
 
     _set_threads(threads)
     dev = resolve_device(device)
     info = init_distributed(dev)
-    run = _Run(
-        steps=steps, batch_size=batch_size, seed=seed, ckpt_path=Path(ckpt_path),
-        model_path=Path(model_path), fingerprint=dict(fingerprint or {}), log_every=log_every,
-        val_every=val_every, val_batches=val_batches, ckpt_every=ckpt_every, extra=extra,
-        settings={
-            "steps": steps, "batch_size": batch_size, "lr": lr, "backbone_lr": backbone_lr,
-            "weight_decay": weight_decay, "grad_clip": grad_clip, "seed": seed,
-            "world_size": info.world_size,
-        },
-    )  # fmt: skip
+    run = _Run(cfg, seed, Path(ckpt_path), Path(model_path), dict(fingerprint or {}), extra)
     try:
-        return _train(
-            policy, train_data, val_data, run, info=info, device=dev, lr=lr,
-            weight_decay=weight_decay, grad_clip=grad_clip, backbone_lr=backbone_lr,
-            compile=compile, log_fn=log_fn, progress=progress, ddp_find_unused=ddp_find_unused,
-        )  # fmt: skip
+        trainer = _Trainer(policy, train_data, val_data, run, info, dev, log_fn, ddp_find_unused)
+        return trainer.fit(progress)
     finally:
         shutdown(info)
 
@@ -231,18 +196,12 @@ def train(
 class _Run:
     """The settings of one training run, and what it writes."""
 
-    steps: int
-    batch_size: int
+    cfg: TrainConfig
     seed: int
     ckpt_path: Path
     model_path: Path
     fingerprint: dict[str, str]
-    log_every: int
-    val_every: int
-    val_batches: int
-    ckpt_every: int
     extra: dict[str, Any]
-    settings: dict[str, Any]
 
 
 @dataclass
@@ -253,6 +212,197 @@ class _State:
     metrics: dict[str, float] = field(default_factory=dict)
     history: list[tuple[int, dict[str, float]]] = field(default_factory=list)
     window: _Window = field(default_factory=_Window)
+
+
+class _Trainer:
+    """One run, step by step: resume, wrap (DDP / compile), update, log, validate, save."""
+
+    def __init__(
+        self,
+        policy: nn.Module,
+        train_data: BatchSource,
+        val_data: BatchSource | None,
+        run: _Run,
+        info: DistInfo,
+        device: torch.device,
+        log_fn: LogFn | None,
+        ddp_find_unused: bool,
+    ) -> None:
+        cfg = run.cfg
+        if cfg.batch_size % info.world_size:
+            raise ValueError(
+                f"batch_size={cfg.batch_size} must be divisible by the world size "
+                f"{info.world_size}"
+            )
+        self.policy, self.train_data, self.val_data = policy, train_data, val_data
+        self.run, self.cfg, self.info, self.device, self.log_fn = run, cfg, info, device, log_fn
+        self.local_batch = cfg.batch_size // info.world_size
+        policy.to(device)
+        self.spec = to_plain(policy.spec())  # type: ignore[operator]
+        self.optimizer = build_optimizer(policy, lr=cfg.lr, weight_decay=cfg.weight_decay,
+                                         backbone_lr=cfg.backbone_lr)  # fmt: skip
+        self.state = _resume(run, policy, self.optimizer, self.spec, info)
+        self.start_step = self.state.step
+        self.model = self._wrap(ddp_find_unused)
+        self.params = [p for group in self.optimizer.param_groups for p in group["params"]]
+        self.val_idx = _validation_batches(val_data, run, info)
+        self.commit = git_commit() if info.is_main else None
+
+    def _wrap(self, ddp_find_unused: bool) -> nn.Module:
+        model: nn.Module = self.policy
+        if self.info.enabled:
+            model = nn.parallel.DistributedDataParallel(
+                self.policy,
+                device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=ddp_find_unused,
+            )
+        if self.cfg.compile:
+            model = torch.compile(model)  # type: ignore[assignment]
+        return model
+
+    # -------------------------------------------------------------------- one step
+
+    def update(self, step: int) -> None:
+        """One optimisation step on this rank's batch of `step` (LeRobot's update_policy)."""
+        idx = self.train_data.random_indices(self.local_batch, self.run.seed, step, self.info.rank)
+        batch = to_device(self.train_data.sample_batch(idx), self.device)
+        self.model.train()
+        loss, metrics = self.model(batch)
+        loss_value = float(loss.detach().item())
+        if not math.isfinite(loss_value):
+            raise FloatingPointError(
+                f"loss is {loss_value} at step {step}; the last checkpoint is {self.run.ckpt_path}"
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        max_norm = self.cfg.grad_clip if self.cfg.grad_clip else math.inf
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.params, max_norm)
+        self.optimizer.step()
+        self.state.window.add(
+            {k: as_float(v) for k, v in metrics.items()}
+            | {"loss": loss_value, "grad_norm": float(grad_norm.item())}
+        )
+
+    def emit(self, metrics: dict[str, float], step: int) -> None:
+        """To MLflow as they are; to the history (what files hold) without timings."""
+        if self.log_fn is not None:
+            self.log_fn(metrics, step)
+        kept = {k: v for k, v in metrics.items() if k not in TIMING_KEYS}
+        self.state.history.append((step, kept))
+        self.state.metrics.update(kept)
+
+    def log(self, done: int) -> float:
+        """The mean of the steps since the last log; returns their steps/s."""
+        rate = self.state.window.rate()
+        self.emit(self.state.window.mean() | {"train/steps_per_s": rate}, done)
+        self.state.window = _Window()
+        return rate
+
+    def validate(self, done: int) -> None:
+        assert self.val_data is not None
+        val = evaluate_loss(self.policy, self.val_data, batch_size=self.cfg.batch_size,
+                            device=self.device, batches=self.val_idx)  # fmt: skip
+        self.emit({f"val/{k}": v for k, v in val.items()}, done)
+
+    # -------------------------------------------------------------------- files
+
+    def record(self, kind: str, step: int) -> dict[str, Any]:
+        """The dict of a model file (`kind` "model") or of a resumable checkpoint."""
+        extra = self.run.extra
+        return {
+            "format_version": FORMAT_VERSION,
+            "kind": kind,
+            "finished": kind == "model",
+            "fingerprint": self.run.fingerprint,
+            "settings": extra.get("settings"),
+            "model": self.policy.state_dict(),
+            "spec": self.spec,
+            "normalizer": extra.get("normalizer"),
+            "train": self.settings(),
+            "step": step,
+            "metrics": dict(self.state.metrics),
+            "history": [[s, m] for s, m in self.state.history],
+            **{k: v for k, v in extra.items() if k not in ("settings", "normalizer")},
+        }
+
+    def settings(self) -> dict[str, Any]:
+        """The loop's own settings, as the model file records them."""
+        cfg = self.cfg
+        return {
+            "steps": cfg.steps, "batch_size": cfg.batch_size, "lr": cfg.lr,
+            "backbone_lr": cfg.backbone_lr, "weight_decay": cfg.weight_decay,
+            "grad_clip": cfg.grad_clip, "seed": self.run.seed, "world_size": self.info.world_size,
+        }  # fmt: skip
+
+    def checkpoint(self, step: int) -> None:
+        rngs = all_gather_objects(rng_state(), self.info)  # collective: every rank calls it
+        if self.info.enabled:
+            _check_replicas(self.policy, self.info, step)
+        if self.info.is_main:
+            save_checkpoint(self.run.ckpt_path, {
+                **self.record("checkpoint", step), "optimizer": self.optimizer.state_dict(),
+                "rng": rngs, "window": self.state.window.state(), "git_commit": self.commit,
+            })  # fmt: skip
+
+    def finish(self) -> None:
+        """The finished model, then no checkpoint: nothing is left to resume."""
+        if self.info.enabled:
+            _check_replicas(self.policy, self.info, self.cfg.steps)
+        if self.info.is_main:
+            save_checkpoint(self.run.model_path, self.record("model", self.cfg.steps))
+            self.run.ckpt_path.unlink(missing_ok=True)
+        barrier(self.info)  # the model exists before any rank returns
+
+    # -------------------------------------------------------------------- the run
+
+    def fit(self, progress: bool | None) -> TrainResult:
+        cfg, main = self.cfg, self.info.is_main
+        show = main and (progress is True or (progress is None and _on_terminal()))
+        plain_lines = main and progress is None and not show
+        bar = progress_bar("train", ["{task.fields[rate]} steps/s", "{task.fields[status]}"],
+                           show=show)  # fmt: skip
+        t_start = time.perf_counter()
+        with bar:
+            task = bar.add_task("train", total=cfg.steps, completed=self.start_step, rate="-",
+                                status="")  # fmt: skip
+            for step in range(self.start_step, cfg.steps):
+                self.update(step)
+                done = step + 1
+                last = done == cfg.steps
+                if main and (done % cfg.log_every == 0 or last):
+                    bar.update(task, rate=f"{self.log(done):.2f}")
+                if self.val_data is not None and self.val_idx and (
+                    done % cfg.val_every == 0 or last
+                ):
+                    self.validate(done)
+                bar.update(task, completed=done, status=_status(self.state.metrics))
+                if plain_lines and (done % cfg.val_every == 0 or last):
+                    print(f"step {done}/{cfg.steps} {_status(self.state.metrics)}", flush=True)
+                if done % cfg.ckpt_every == 0 and not last:
+                    self.checkpoint(done)
+        wall = time.perf_counter() - t_start
+        self.finish()
+        return self.result(wall)
+
+    def result(self, wall: float) -> TrainResult:
+        n_done = self.cfg.steps - self.start_step
+        result = TrainResult(
+            step=self.cfg.steps,
+            start_step=self.start_step,
+            train_loss=self.state.metrics.get("train/loss"),
+            val_loss=self.state.metrics.get("val/loss"),
+            steps_per_s=n_done / wall if n_done and wall > 0 else 0.0,
+            wall_s=wall,
+            model_path=self.run.model_path,
+            history=list(self.state.history),
+        )
+        if self.info.is_main:
+            print(_summary(result), flush=True)
+        return result
+
+
+def _on_terminal() -> bool:
+    return Console(stderr=True).is_terminal
 
 
 def _resume(
@@ -279,7 +429,7 @@ def _resume(
     else:  # another world size: continue deterministically, though not bit-identically
         seed_everything(run.seed + 1000 * info.rank + step)
     if info.is_main:
-        print(f"resuming {run.ckpt_path} from step {step}/{run.steps}", flush=True)
+        print(f"resuming {run.ckpt_path} from step {step}/{run.cfg.steps}", flush=True)
     if not info.is_main:  # only rank 0 logs and writes
         return _State(step)
     history = [(int(s), dict(m)) for s, m in ckpt.get("history") or []]
@@ -297,158 +447,13 @@ def _own_checkpoint(run: _Run, spec: dict[str, Any], info: DistInfo) -> dict[str
         why = str(e)
     else:
         diff = spec_mismatch(ckpt["spec"], spec)
-        if ckpt["fingerprint"] == run.fingerprint and diff is None and ckpt["step"] <= run.steps:
+        same = ckpt["fingerprint"] == run.fingerprint and diff is None
+        if same and ckpt["step"] <= run.cfg.steps:
             return ckpt
         why = f"{run.ckpt_path}: written by another run (other params, data or model)"
     if info.is_main:
         print(f"{why}; starting afresh", flush=True)
     return None
-
-
-def _train(
-    policy: nn.Module,
-    train_data: BatchSource,
-    val_data: BatchSource | None,
-    run: _Run,
-    *,
-    info: DistInfo,
-    device: torch.device,
-    lr: float,
-    weight_decay: float,
-    grad_clip: float | None,
-    backbone_lr: float | None,
-    compile: bool,
-    log_fn: LogFn | None,
-    progress: bool | None,
-    ddp_find_unused: bool,
-) -> TrainResult:
-    if run.batch_size % info.world_size:
-        raise ValueError(
-            f"batch_size={run.batch_size} must be divisible by the world size {info.world_size}"
-        )
-    local_batch = run.batch_size // info.world_size
-    steps = run.steps
-    policy.to(device)
-    spec = to_plain(policy.spec())  # type: ignore[operator]
-    optimizer = build_optimizer(policy, lr=lr, weight_decay=weight_decay, backbone_lr=backbone_lr)
-    state = _resume(run, policy, optimizer, spec, info)
-    start_step = state.step
-
-    model: nn.Module = policy
-    if info.enabled:
-        model = nn.parallel.DistributedDataParallel(
-            policy,
-            device_ids=[device.index] if device.type == "cuda" else None,
-            find_unused_parameters=ddp_find_unused,
-        )
-    if compile:
-        model = torch.compile(model)  # type: ignore[assignment]
-    params = [p for group in optimizer.param_groups for p in group["params"]]
-    max_norm = grad_clip if grad_clip else math.inf
-    val_idx = _validation_batches(val_data, run, info)
-    commit = git_commit() if info.is_main else None
-
-    def emit(metrics: dict[str, float], step: int) -> None:
-        if log_fn is not None:
-            log_fn(metrics, step)
-        kept = {k: v for k, v in metrics.items() if k not in TIMING_KEYS}
-        state.history.append((step, kept))
-        state.metrics.update(kept)
-
-    def record(kind: str, step: int) -> dict[str, Any]:
-        return {
-            "format_version": FORMAT_VERSION,
-            "kind": kind,
-            "finished": kind == "model",
-            "fingerprint": run.fingerprint,
-            "settings": run.extra.get("settings"),
-            "model": policy.state_dict(),
-            "spec": spec,
-            "normalizer": run.extra.get("normalizer"),
-            "train": run.settings,
-            "step": step,
-            "metrics": dict(state.metrics),
-            "history": [[s, m] for s, m in state.history],
-            **{k: v for k, v in run.extra.items() if k not in ("settings", "normalizer")},
-        }
-
-    def checkpoint(step: int) -> None:
-        rngs = all_gather_objects(rng_state(), info)  # collective: every rank calls it
-        if info.enabled:
-            _check_replicas(policy, info, step)
-        if info.is_main:
-            save_checkpoint(run.ckpt_path, {
-                **record("checkpoint", step), "optimizer": optimizer.state_dict(),
-                "rng": rngs, "window": state.window.state(), "git_commit": commit,
-            })  # fmt: skip
-
-    bar, show_bar = _progress_bar(progress, info)
-    plain_lines = info.is_main and progress is None and not show_bar
-    t_start = time.perf_counter()
-    with bar:
-        task = bar.add_task("train", total=steps, completed=start_step, rate="-", status="")
-        for step in range(start_step, steps):
-            batch = to_device(
-                train_data.sample_batch(
-                    train_data.random_indices(local_batch, run.seed, step, info.rank)
-                ),
-                device,
-            )
-            model.train()
-            loss, metrics = model(batch)
-            loss_value = float(loss.detach().item())
-            if not math.isfinite(loss_value):
-                raise FloatingPointError(
-                    f"loss is {loss_value} at step {step}; the last checkpoint is "
-                    f"{run.ckpt_path}"
-                )
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(params, max_norm)
-            optimizer.step()
-            done = step + 1
-            state.window.add(
-                {k: as_float(v) for k, v in metrics.items()}
-                | {"loss": loss_value, "grad_norm": float(grad_norm.item())}
-            )
-
-            if info.is_main and (done % run.log_every == 0 or done == steps):
-                rate = state.window.rate()
-                emit(state.window.mean() | {"train/steps_per_s": rate}, done)
-                bar.update(task, rate=f"{rate:.2f}", status=_status(state.metrics))
-                state.window = _Window()
-            if val_data is not None and val_idx and (done % run.val_every == 0 or done == steps):
-                val = evaluate_loss(policy, val_data, batch_size=run.batch_size, device=device,
-                                    batches=val_idx)  # fmt: skip
-                emit({f"val/{k}": v for k, v in val.items()}, done)
-                bar.update(task, status=_status(state.metrics))
-            if plain_lines and (done % run.val_every == 0 or done == steps):
-                print(f"step {done}/{steps} {_status(state.metrics)}", flush=True)
-            if done % run.ckpt_every == 0 and done < steps:
-                checkpoint(done)
-            bar.update(task, completed=done)
-    wall = time.perf_counter() - t_start
-    if info.enabled:
-        _check_replicas(policy, info, steps)
-    if info.is_main:
-        save_checkpoint(run.model_path, record("model", steps))
-        run.ckpt_path.unlink(missing_ok=True)  # finished: nothing is left to resume
-    barrier(info)  # the model exists before any rank returns
-
-    n_done = steps - start_step
-    result = TrainResult(
-        step=steps,
-        start_step=start_step,
-        train_loss=state.metrics.get("train/loss"),
-        val_loss=state.metrics.get("val/loss"),
-        steps_per_s=n_done / wall if n_done and wall > 0 else 0.0,
-        wall_s=wall,
-        model_path=run.model_path,
-        history=list(state.history),
-    )
-    if info.is_main:
-        print(_summary(result), flush=True)
-    return result
 
 
 def _validation_batches(
@@ -457,26 +462,10 @@ def _validation_batches(
     """Fixed validation samples, so successive val losses are comparable (the authors resampled)."""
     if val_data is None or not info.is_main:
         return []
-    n_val = min(run.val_batches * run.batch_size, len(val_data))
+    batch = run.cfg.batch_size
+    n_val = min(run.cfg.val_batches * batch, len(val_data))
     chosen = np.sort(np.random.default_rng((run.seed, 7)).choice(len(val_data), n_val, False))
-    return [chosen[lo : lo + run.batch_size] for lo in range(0, n_val, run.batch_size)]
-
-
-def _progress_bar(progress: bool | None, info: DistInfo) -> tuple[Progress, bool]:
-    console = Console(stderr=True)
-    show = info.is_main and (progress is True or (progress is None and console.is_terminal))
-    bar = Progress(
-        TextColumn("[progress.description]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[rate]} steps/s"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        TextColumn("{task.fields[status]}"),
-        console=console,
-        disable=not show,
-    )
-    return bar, show
+    return [chosen[lo : lo + batch] for lo in range(0, n_val, batch)]
 
 
 def _check_replicas(policy: nn.Module, info: DistInfo, step: int) -> None:

@@ -1,0 +1,56 @@
+"""encode_codes: the frozen encoders' codes of every frame of a dataset."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from hactvq.config import Params
+from hactvq.data.dataset import ChunkDataset
+from hactvq.data.store import EpisodeStore
+from hactvq.evaluation.metrics import code_perplexity
+from hactvq.experiment.common import load_low_level, low_params
+from hactvq.io import file_sha256
+from hactvq.models.policy import build_model, expected_spec
+from hactvq.paths import Paths
+from hactvq.training.checkpoint import check_spec
+from hactvq.training.passes import full_pass
+
+
+def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
+    """encode_codes: the frozen encoders' codes of every frame, as a new episode store."""
+
+    model = str(paths.model)
+    store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
+    hp = low_params(p, model, store)
+    ckpt = load_low_level(p, paths, store)
+    check_spec(ckpt, expected_spec(model, **hp), paths.gcact_ckpt)
+    net = build_model(model, **hp)
+    net.load_state_dict(ckpt["model"])
+    every = ChunkDataset(
+        store.data, store.episode_ends, np.arange(store.n_episodes), p.policy.chunk_size,
+        p.policy.subgoal_offset, p.sim.obs_type, p.sim.cameras,
+    )  # fmt: skip
+    codes = full_pass(net.eval().encode, every, batch_size=p.encode_codes.batch_size)
+    order = np.argsort(every.frame_index)  # rows come in frame_index order; store by frame
+    data = {k: np.ascontiguousarray(v[order]) for k, v in codes.items()}
+    return EpisodeStore(
+        data, store.episode_ends.copy(), dict(store.meta),
+        {**{k: v for k, v in store.attrs.items() if k != "schema_version"}, "model": model,
+         "low_model": paths.gcact_ckpt.as_posix(),
+         "low_model_sha256": file_sha256(paths.gcact_ckpt)},
+    )  # fmt: skip
+
+
+def code_usage(codes: EpisodeStore) -> dict[str, Any]:
+    """Histogram and perplexity of each codebook's indices over the training frames."""
+
+    out: dict[str, Any] = {}
+    for name, key in (("subgoal", "h_index"), ("style", "z_index")):
+        if key in codes.data:
+            counts = np.bincount(codes.data[key])
+            out[f"{name}_codes_used"] = int((counts > 0).sum())
+            out[f"{name}_perplexity"] = code_perplexity(dict(enumerate(counts.tolist())))
+            out[f"{name}_histogram"] = counts.tolist()
+    return out

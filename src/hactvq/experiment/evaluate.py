@@ -1,0 +1,102 @@
+"""evaluate: seeded rollouts of a trained variant, after checking both levels' model files."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any
+
+from hactvq.config import Params
+from hactvq.data.store import EpisodeStore
+from hactvq.evaluation.metrics import runtime_summary, summarize
+from hactvq.evaluation.rollout import evaluate_policy
+from hactvq.experiment.common import fingerprint, load_low_level, stage_settings
+from hactvq.io import file_sha256
+from hactvq.models.policy import VARIANTS, build_model_from_spec, build_policy
+from hactvq.paths import Paths
+from hactvq.training.checkpoint import CheckpointError, load_model
+
+
+def load_eval_policy(
+    variant: str,
+    low_ckpt: str,
+    high_ckpt: str | None,
+    n_action_steps: int,
+    temporal_ensemble_coeff: float | None,
+    n_samples: int,
+) -> Any:
+    """Rebuild a trained policy from its model files (picklable through functools.partial)."""
+
+    def load(path: str, **extra: Any) -> Any:
+        ckpt = load_model(path)
+        net = build_model_from_spec(ckpt["spec"], **extra)
+        net.load_state_dict(ckpt["model"])
+        return net.eval()
+
+    low = load(low_ckpt)
+    high = None
+    if VARIANTS[variant].high is not None:
+        if high_ckpt is None:
+            raise ValueError(f"variant {variant!r} needs a high-level model")
+        extra = {"n_samples": n_samples} if VARIANTS[variant].high == "to" else {}
+        high = load(high_ckpt, **extra)
+    return build_policy(variant, low, high, n_action_steps, temporal_ensemble_coeff).eval()
+
+
+def check_eval_models(p: Params, paths: Paths, hierarchical: bool) -> dict[str, Any]:
+    """The low-level model file, after checking that both levels are finished, trained with
+    these params, and that the high level was trained on this low level's codes."""
+
+    low = load_low_level(p, paths)
+    if hierarchical:
+        settings = stage_settings(p, "train_to", str(paths.model))
+        high = load_model(paths.high_ckpt, fingerprint(settings), settings)
+        if high.get("low_model_sha256") != file_sha256(paths.gcact_ckpt):
+            raise CheckpointError(
+                f"{paths.high_ckpt}: trained on the codes of another {paths.gcact_ckpt}: "
+                "rerun encode_codes and train_to"
+            )
+    return low
+
+
+def evaluate(
+    p: Params, paths: Paths, video_dir: Path
+) -> tuple[dict[str, Any], dict[str, Any], list[Path]]:
+    """evaluate: seeded rollouts of one variant.
+
+    Returns the eval metrics (a function of the models, params and seeds alone), the runtime
+    figures (latency, wall time) and the videos written to `video_dir`.
+    """
+
+    model, variant = str(paths.model), str(paths.variant)
+    if variant not in VARIANTS or VARIANTS[variant].low != model:
+        raise ValueError(f"variant {variant!r} is not an evaluation of model {model!r}")
+    store = EpisodeStore.open(paths.demos, load_images=False)
+    ev = p.evaluate
+    longest = int(store.episode_lengths.max())
+    if ev.max_steps < longest:
+        raise ValueError(
+            f"evaluate.max_steps={ev.max_steps} is shorter than the slowest demonstration "
+            f"({longest} steps in {paths.demos})"
+        )
+    hierarchical = VARIANTS[variant].high is not None
+    spec = check_eval_models(p, paths, hierarchical)["spec"]  # rollouts observe what it saw
+    factory = functools.partial(
+        load_eval_policy, variant, str(paths.gcact_ckpt),
+        str(paths.high_ckpt) if hierarchical else None,
+        ev.n_action_steps, ev.temporal_ensemble_coeff, ev.n_samples,
+    )  # fmt: skip
+    image_hw = spec["obs"]["image_hw"]
+    results = evaluate_policy(
+        factory, store.attrs["task"], list(range(ev.seed, ev.seed + ev.episodes)), ev.max_steps,
+        spec["obs"]["obs_type"], spec["obs"]["cameras"], tuple(image_hw) if image_hw else None,
+        store.attrs["render"], n_workers=ev.n_workers, n_videos=p.tracking.n_videos,
+        video_camera=ev.video_camera, post_success_steps=ev.post_success_steps,
+        video_dir=video_dir, fps=float(store.attrs["fps"]),
+    )  # fmt: skip
+    summary = summarize(
+        results, store.attrs["task"], store.attrs["dist"], variant,
+        demo_lengths=store.meta["success_step"], fps=float(store.attrs["fps"]),
+    )  # fmt: skip
+    videos = [Path(r.video) for r in results if r.video]
+    return summary, runtime_summary(results), videos

@@ -1,0 +1,142 @@
+"""train_gcact and train_to: build the model, split and normalize the data, run the loop."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hactvq.config import HIERARCHICAL_MODELS, Params, TrainConfig
+from hactvq.data.dataset import ChunkDataset, split_episodes
+from hactvq.data.stats import compute_stats
+from hactvq.data.store import EpisodeStore
+from hactvq.experiment.common import (
+    LogFn,
+    fingerprint,
+    high_kind,
+    high_params,
+    low_params,
+    stage_settings,
+)
+from hactvq.models.policy import build_model
+from hactvq.paths import Paths
+from hactvq.training.device import seed_everything
+from hactvq.training.loop import train
+
+
+def datasets(
+    p: Params, store: EpisodeStore, cfg: TrainConfig, label_keys: tuple[str, ...] = ()
+) -> tuple[ChunkDataset, ChunkDataset | None, np.ndarray]:
+    """Train/val split by episode, seeded by experiment.seed. Returns (train, val, train_eps)."""
+    train_eps, val_eps = split_episodes(store.n_episodes, cfg.val_fraction, p.experiment.seed)
+
+    def make(episodes: np.ndarray) -> ChunkDataset:
+        return ChunkDataset(
+            store.data, store.episode_ends, episodes, p.policy.chunk_size,
+            p.policy.subgoal_offset, p.sim.obs_type, p.sim.cameras, label_keys, cfg.sampling,
+        )  # fmt: skip
+
+    val = make(val_eps) if len(val_eps) else None
+    return make(train_eps), val, train_eps
+
+
+def _check_obs_type(p: Params, store: EpisodeStore) -> None:
+    if p.sim.obs_type == "image":
+        missing = [c for c in p.sim.cameras if f"images/{c}" not in store.data]
+        if missing:
+            raise ValueError(
+                f"sim.obs_type=image but {store.path} has no images for cameras {missing}: "
+                f"regenerate the demos (generate_demos) with these cameras"
+            )
+
+
+def _train(
+    p: Params,
+    model: Any,
+    store: EpisodeStore,
+    cfg: TrainConfig,
+    paths: tuple[Path, Path],
+    identity: dict[str, str],
+    log_fn: LogFn,
+    label_keys: tuple[str, ...] = (),
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Train `model` on `store`; `paths` = (resumable checkpoint, finished model)."""
+
+    train_ds, val_ds, train_eps = datasets(p, store, cfg, label_keys)
+    stats = compute_stats(store.data, store.episode_ends, train_eps,
+                          keys=tuple(model.normalizer.dims))
+    model.set_normalizer_stats(stats)
+    settings = extra.pop("settings") if extra else None
+    result = train(
+        model, train_ds, val_ds, cfg, seed=p.experiment.seed, ckpt_path=paths[0],
+        model_path=paths[1], fingerprint=identity, device=p.experiment.device,
+        threads=p.experiment.torch_threads, log_fn=log_fn,
+        extra_ckpt={"settings": settings, "normalizer": stats, **(extra or {})},
+    )  # fmt: skip
+    last = {k: v for _, m in result.history for k, v in m.items()}  # latest of each key
+    codebooks = {
+        name.removesuffix("_vq"): module.usage_histogram().tolist()
+        for name, module in model.named_modules()
+        if hasattr(module, "usage_histogram")
+    }
+    return {
+        "steps": result.step,
+        "train_loss": result.train_loss,
+        "val_loss": result.val_loss,
+        "train_episodes": len(train_eps),
+        **{k.replace("/", "_"): v for k, v in last.items() if k.startswith(("train/", "val/"))},
+        "codebook_usage": codebooks,  # training counts per code, for the report
+        "curve": learning_curve(result.history),
+        "runtime": {"steps_per_s": round(result.steps_per_s, 3),
+                    "resumed_from": result.start_step, "train_wall_s": round(result.wall_s, 2)},
+    }
+
+
+def learning_curve(history: list[tuple[int, dict[str, float]]]) -> list[dict[str, float]]:
+    """One row per logged step: the training loss and the latest validation loss so far."""
+    rows, val = [], None
+    for step, m in history:
+        val = m.get("val/loss", val)
+        if "train/loss" in m:
+            rows.append({"step": step, "train_loss": m["train/loss"],
+                         **({"val_loss": val} if val is not None else {})})
+    return rows
+
+
+def train_low_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
+    """train_gcact: GC-ACT (hact, hact_vq) or a flat baseline (act, act_vq)."""
+
+    model = str(paths.model)
+    store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
+    _check_obs_type(p, store)
+    settings = stage_settings(p, "train_gcact", model)
+    seed_everything(p.experiment.seed)  # the initial weights are part of the result
+    net = build_model(model, **low_params(p, model, store))
+    return _train(p, net, store, p.train_gcact, (paths.gcact_resume, paths.gcact_ckpt),
+                  fingerprint(settings, [store]), log_fn, extra={"settings": settings})
+
+
+def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
+    """train_to: the TO-Transformer (hact_vq) or the regressor (hact) on frozen codes."""
+
+    model = str(paths.model)
+    if model not in HIERARCHICAL_MODELS:
+        raise ValueError(f"model {model!r} has no high level (see {HIERARCHICAL_MODELS})")
+    store = EpisodeStore.open(paths.labeled,
+                              required=("qpos", "action", "env_state", "time_bin"))  # fmt: skip
+    keys = ("h_index", "z_index") if model == "hact_vq" else ("h_embed", "z_embed")
+    code_store = EpisodeStore.open(paths.codes, required=keys, required_meta=())
+    if not np.array_equal(code_store.episode_ends, store.episode_ends):
+        raise ValueError(f"{paths.codes}: episodes differ from {paths.labeled}; rerun encode_codes")
+    merged = store.with_data({k: code_store.data[k] for k in keys})
+    label_keys = (*keys, "time_bin") if model == "hact_vq" else keys
+    settings = stage_settings(p, "train_to", model)
+    seed_everything(p.experiment.seed)
+    net = build_model(high_kind(model), **high_params(p, model, store))
+    # The low-level model whose codes these are: evaluate refuses to pair it with another.
+    link = {"low_model_sha256": code_store.attrs["low_model_sha256"]}
+    return _train(p, net, merged, p.train_to, (paths.high_resume, paths.high_ckpt),
+                  fingerprint(settings, [store, code_store]), log_fn, label_keys,
+                  extra={"settings": settings, **link})  # fmt: skip

@@ -1,0 +1,127 @@
+"""dvc.yaml's dependencies cannot drift from the code: every `hactvq` module a stage can run
+(its script's imports, followed through every module, imports inside functions included) is
+covered by a declared dependency of that stage."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+import yaml
+
+from .conftest import REPO
+
+SRC = REPO / "src"
+# Logging and provenance only: changing them changes no output, so they are not declared (a
+# change to them would rerun the whole pipeline for nothing).
+NOT_DECLARED = {"src/hactvq/tracking.py", "src/hactvq/provenance.py"}
+STAGES = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+
+
+def module_file(module: str) -> Path | None:
+    base = SRC / Path(*module.split("."))
+    for candidate in (base / "__init__.py", base.with_suffix(".py")):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every hactvq module `path` imports, at module level or inside a function."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name.startswith("hactvq")}
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("hactvq"):
+            found.add(node.module)
+            found |= {f"{node.module}.{a.name}" for a in node.names
+                      if module_file(f"{node.module}.{a.name}")}  # fmt: skip
+    return found
+
+
+def reachable(script: Path) -> set[Path]:
+    """The files a script can execute: imports followed transitively, with the __init__ of
+    every package on the way (importing a.b runs a/__init__.py first)."""
+    seen: set[Path] = set()
+    todo = [script]
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        for module in imported_modules(path):
+            parts = module.split(".")
+            todo += [f for i in range(1, len(parts) + 1)
+                     if (f := module_file(".".join(parts[:i]))) is not None]  # fmt: skip
+    return seen
+
+
+def is_docstring_only(path: Path) -> bool:
+    body = ast.parse(path.read_text()).body
+    return all(isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant) for n in body)
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_every_module_a_stage_runs_is_a_declared_dependency(name: str) -> None:
+    stage = STAGES[name]
+    script = REPO / stage["cmd"].split()[1]
+    deps = [str(d).rstrip("/") for d in stage["deps"]]
+    assert str(script.relative_to(REPO)) in deps, f"{name}: its script is not a dependency"
+    undeclared = sorted(
+        rel for f in reachable(script)
+        if (rel := str(f.relative_to(REPO))) not in NOT_DECLARED
+        and not (f.name == "__init__.py" and is_docstring_only(f))
+        and not any(rel == d or rel.startswith(f"{d}/") for d in deps)
+    )  # fmt: skip
+    assert not undeclared, f"{name} runs {undeclared} but dvc.yaml does not declare them"
+
+
+def test_no_dependency_is_listed_twice() -> None:
+    for name, stage in STAGES.items():
+        deps = [str(d) for d in stage["deps"]]
+        assert len(deps) == len(set(deps)), f"{name} lists a dependency twice"
+
+
+def test_the_walk_sees_imports_inside_functions(tmp_path: Path) -> None:
+    script = tmp_path / "s.py"
+    script.write_text("def f():\n    from hactvq.io import write_json\n")
+    assert SRC / "hactvq" / "io.py" in reachable(script)
+
+
+# ---------------------------------------------------------------------------- outputs
+
+
+def _declared_outs(stage: dict) -> list[str]:
+    out = []
+    for kind in ("outs", "metrics", "plots"):
+        for entry in stage.get(kind, []):
+            out.append(next(iter(entry)) if isinstance(entry, dict) else entry)
+    return out
+
+
+def _known_paths(name: str, keys: dict[str, str]) -> set[str]:
+    """Every path `Paths` (and the report's constants) gives for this stage's matrix cell."""
+    import hactvq.paths as paths_mod
+    from hactvq.paths import Paths
+
+    model = keys.get("model")
+    variant = f"{model}_argmax" if name == "evaluate_argmax" else model
+    cell = Paths(keys.get("task", "T"), keys.get("dist", "D"), model, variant)
+    script = STAGES[name]["cmd"].split()[1].removeprefix("stages/").removesuffix(".py")
+    found = {getattr(cell, a) for a in dir(Paths)
+             if isinstance(getattr(Paths, a, None), property)}  # fmt: skip
+    found |= {cell.train_curve(script), cell.train_metrics(script), cell.runtime(script)}
+    found |= {v for v in vars(paths_mod).values() if isinstance(v, Path)}
+    return {str(p) for p in found if p is not None}
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_every_declared_output_is_a_paths_property(name: str) -> None:
+    """dvc.yaml, the stages and the report agree on where outputs are: paths.py."""
+    keys = {k: k[0].upper() for k in STAGES[name].get("matrix", {})}  # task -> "T", ...
+    known = _known_paths(name, keys)
+    for out in _declared_outs(STAGES[name]):
+        path = out.replace("${item.task}", "T").replace("${item.dist}", "D")
+        path = path.replace("${item.model}", "M")
+        assert path in known, f"{name}: {out} is not a hactvq.paths.Paths path"
