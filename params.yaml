@@ -1,145 +1,299 @@
 # Composed from conf/default.yaml by `hactvq config compose default`.
+# The comment above each key is its description in src/hactvq/config.py.
+# the sweep (DVC matrix: tasks x dists x models), seed and device
 experiment:
+  # MLflow experiment that every stage logs to
   name: hactvq
+  # seed of model initialization, batch sampling and the train/val split
   seed: 0
+  # auto: cuda when available, else cpu
   device: auto
+  # torch's intra-op CPU threads in training
   torch_threads: 2
+  # simulated tasks of the sweep
   tasks: [transfer_cube]
+  # speed distributions of the sweep: keys of speed_dists
   dists: [uniform, normal]
+  # models trained and evaluated: act, act_vq, hact, hact_vq
   models: [act, hact_vq]
+  # the hierarchical ones of models, in order: their high level is train_to's
   high_models: [hact_vq]
+  # also evaluated with argmax codes instead of TO: HACT-Vq (w/o TO)
   argmax_models: [hact_vq]
+
+# MLflow logging (a change reruns no stage)
 tracking:
+  # log runs, params, metrics and videos to MLflow
   enabled: true
+  # rollouts per evaluation saved as mp4
   n_videos: 2
+
+# the simulator: observations, cameras, rendering
 sim:
+  # state: qpos + env_state; image: cameras + qpos
   obs_type: state
+  # the policy's cameras in image mode; checked against the scenes in either mode
   cameras: [top]
+  # camera image height in pixels
   image_height: 120
+  # camera image width in pixels
   image_width: 160
+  # renderer settings
   render:
+    # cast shadows (about 10x slower on a CPU rasteriser)
     shadows: false
+    # MSAA samples of the offscreen buffer (0: off); drivers allow at most 8 to 32
     multisamples: 0
+  # steps the expert holds still after its plan ends
   hold_steps: 20
+
+# named distributions of the expert's speed factor v, each by its kind
 speed_dists:
   const:
+    # const: every episode at the same speed factor v
     kind: const
+    # v: the speed factor (2: twice as fast as ACT's plan)
     speed: 1.0
   uniform:
+    # uniform: v drawn uniformly from [low, high]
     kind: uniform
+    # slowest speed factor v
     low: 0.8
+    # fastest speed factor v: it sets the shortest episode
     high: 2.0
   normal:
+    # normal: v from a normal(mean, std) truncated to [low, high]
     kind: normal
+    # mean of v before truncation
     mean: 1.4
+    # standard deviation of v before truncation
     std: 0.3
+    # slowest speed factor v
     low: 0.8
+    # fastest speed factor v: it sets the shortest episode
     high: 2.0
   bimodal:
+    # bimodal: a fast and a slow population of operators, truncated normals
     kind: bimodal
+    # slowest speed factor v
     low: 0.8
+    # fastest speed factor v: it sets the shortest episode
     high: 2.0
+    # the fast (expert) operators; mean above slow.mean
     fast:
+      # mean speed factor v of this population
       mean: 1.8
+      # standard deviation of v in this population
       std: 0.1
+    # the slow (novice) operators
     slow:
+      # mean speed factor v of this population
       mean: 1.0
+      # standard deviation of v in this population
       std: 0.1
+    # (fast, slow): mixture weights of the populations, summing to 1
     weights: [0.3, 0.7]
+
+# the scripted experts' demonstrations, one dataset per (task, dist)
 generate_demos:
+  # successful demonstrations per dataset
   n_episodes: 100
+  # episode e is seeded seed + e, so datasets of different sizes share a prefix
   seed: 0
+  # give up after factor * n_episodes attempts (above 100 the expert is broken)
   max_attempts_factor: 1.5
+  # simulation processes
   n_workers: 2
+
+# time labels (Sec. IV-C): T_i, the steps left in the episode, binned
 label_time:
+  # control steps per time-cost bin of T_i
   bin_size: 10
+  # time-cost bins, one TO logit each; T_i past n_bins * bin_size is in the last
   n_bins: 60
+
+# what every low-level model shares (ACT, ACT-Vq, HACT, HACT-Vq's GC-ACT)
 policy:
+  # k: actions per chunk a_{i:i+k} (paper Sec. III-A); fits the shortest episode
   chunk_size: 20
+  # j - i: steps from s_i to its subgoal s_j; shorter than the shortest episode
   subgoal_offset: 20
+  # transformer width
   d_model: 128
+  # attention heads; they must divide d_model
   n_heads: 4
+  # feed-forward width of every transformer layer
   dim_feedforward: 512
+  # layers of the observation encoder
   n_encoder_layers: 2
+  # layers of the action decoder (k queries)
   n_decoder_layers: 2
+  # layers of phi_h and phi_z (GC-ACT) or of ACT's CVAE encoder
   n_latent_encoder_layers: 1
+  # dropout of every transformer layer
   dropout: 0.1
+  # ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512
   backbone_widths: [64, 128, 256, 512]
+  # ResNet normalization: batch or group norm
   backbone_norm: group
+  # a local torchvision-layout ResNet-18 weights file, or null (none downloaded)
   backbone_weights: null
+
+# what sets each low-level model apart
 models:
+  # ACT (Zhao et al. 2023): a Gaussian CVAE style
   act:
+    # dimension of the Gaussian style latent z
     latent_dim: 32
+    # weight of the KL term beside the L1 action loss
     kl_weight: 10.0
+  # ACT-Vq: ACT with a vector-quantized style
   act_vq:
+    # m: style codebook entries
     n_style_codes: 16
+    # dimension of each style code
     style_code_dim: 32
+    # weight of the style VQ loss (eq. 3) beside the L1 action loss
     style_weight: 1.0
+    # beta: commitment weight of the VQ loss (eq. 3)
     commitment_weight: 0.25
+    # re-initialize a dead code from a recent encoder output
     revive_dead_codes: true
+    # training steps without use after which a code is dead
     dead_code_window: 200
+  # HACT: GC-ACT with a continuous subgoal and style (no VQ)
   hact:
+    # dimension of the subgoal embedding h
     subgoal_code_dim: 32
+    # dimension of the Gaussian style latent z
     style_code_dim: 32
+    # weight of the style's KL(q(z) || N(0, I)) beside the L1 action loss
     kl_weight: 0.001
+  # HACT-Vq's GC-ACT: subgoal and style codebooks (eqs. 2-7)
   hact_vq:
+    # n: subgoal codebook entries (codes h^q)
     n_subgoal_codes: 32
+    # m: style codebook entries (codes z^q)
     n_style_codes: 16
+    # dimension of each subgoal code
     subgoal_code_dim: 32
+    # dimension of each style code
     style_code_dim: 32
+    # c1: weight of the subgoal VQ loss (eq. 7)
     subgoal_weight: 1.0
+    # c2: weight of the style VQ loss (eq. 7)
     style_weight: 1.0
+    # beta: commitment weight of both VQ losses (eq. 3)
     commitment_weight: 0.25
+    # re-initialize a dead code from a recent encoder output
     revive_dead_codes: true
+    # training steps without use after which a code is dead
     dead_code_window: 200
+
+# the high level: TO-Transformer (hact_vq) or the regressor (hact)
 high:
+  # transformer width
   d_model: 128
+  # attention heads; they must divide d_model
   n_heads: 4
+  # feed-forward width of every transformer layer
   dim_feedforward: 512
+  # layers of the observation encoder
   n_encoder_layers: 2
+  # layers of the causal decoder over (h, z, time) (TO-Transformer only)
   n_decoder_layers: 2
+  # dropout of every transformer layer
   dropout: 0.1
+  # c3: weight of the style-code cross-entropy in the TO loss (Sec. IV-B)
   style_ce_weight: 1.0
+  # c4: weight of the time-bin cross-entropy in the TO loss (Sec. IV-B)
   time_weight: 1.0
+
+# training of the low level (GC-ACT, or an ACT baseline)
 train_gcact:
+  # optimizer steps
   steps: 4000
+  # samples per step, global: each rank draws its share
   batch_size: 32
+  # AdamW learning rate
   lr: 0.0003
+  # AdamW learning rate of the ResNet backbone (image mode)
   backbone_lr: 0.0001
+  # AdamW weight decay
   weight_decay: 0.0001
+  # largest gradient norm, or null: no clipping
   grad_clip: 10.0
+  # fraction of the episodes held out for validation (seeded by experiment.seed)
   val_fraction: 0.1
+  # frame: uniform over frames; episode: an episode uniformly, then a frame
   sampling: frame
+  # steps between logs of the training metrics
   log_every: 50
+  # steps between validation passes
   val_every: 250
+  # batches of fixed validation samples per validation pass
   val_batches: 4
+  # steps between resumable checkpoints
   ckpt_every: 500
+  # wrap the model in torch.compile
   compile: false
+
+# the frozen low-level encoders' codes of every training frame
 encode_codes:
+  # frames per forward pass
   batch_size: 256
+
+# training of the high level (TO-Transformer or regressor)
 train_to:
+  # optimizer steps
   steps: 1000
+  # samples per step, global: each rank draws its share
   batch_size: 64
+  # AdamW learning rate
   lr: 0.0003
+  # AdamW learning rate of the ResNet backbone (image mode)
   backbone_lr: 0.0001
+  # AdamW weight decay
   weight_decay: 0.0001
+  # largest gradient norm, or null: no clipping
   grad_clip: 10.0
+  # fraction of the episodes held out for validation (seeded by experiment.seed)
   val_fraction: 0.1
+  # frame: uniform over frames; episode: an episode uniformly, then a frame
   sampling: frame
+  # steps between logs of the training metrics
   log_every: 50
+  # steps between validation passes
   val_every: 250
+  # batches of fixed validation samples per validation pass
   val_batches: 4
+  # steps between resumable checkpoints
   ckpt_every: 500
+  # wrap the model in torch.compile
   compile: false
+
+# seeded closed-loop rollouts of every variant
 evaluate:
+  # rollouts per (task, dist, variant)
   episodes: 50
+  # first rollout seed; must not overlap the demonstrations' seeds
   seed: 100000
+  # horizon in control steps: at least the slowest demonstration
   max_steps: 600
+  # steps still run after the first success
   post_success_steps: 10
+  # rollout processes
   n_workers: 2
+  # actions executed per query (1 with temporal ensembling)
   n_action_steps: 1
+  # ACT's m: chunks weighted exp(-m i), i = 0 the oldest; null: no ensembling
   temporal_ensemble_coeff: 0.01
+  # N: the TO-Transformer's (h, z) samples per query
   n_samples: 10
+  # camera of the rollout videos
   video_camera: top
+
+# the report: Table I and Fig. 3-5
 report:
+  # frames per t-SNE panel (Fig. 4); the bound keeps t-SNE to minutes
   tsne_points: 2000

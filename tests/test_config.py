@@ -4,13 +4,30 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import subprocess
 import sys
+from typing import get_args
 
 import pytest
 import yaml
+from pydantic import BaseModel
 
-from hactvq.config import ConfigError, compose_profile, dumps_params, load_params, validate
+from hactvq import config
+from hactvq.config import (
+    BimodalSpeed,
+    ConfigError,
+    ConstSpeed,
+    NormalSpeed,
+    Params,
+    Section,
+    SpeedMode,
+    UniformSpeed,
+    compose_profile,
+    dumps_params,
+    load_params,
+    validate,
+)
 
 from .conftest import REPO
 
@@ -173,8 +190,109 @@ def test_override_of_unknown_key_is_named() -> None:
 def test_params_dump_has_no_exponents_or_interpolations() -> None:
     text = dumps_params({"a": {"lr": 1e-5, "wd": 0.0001, "tasks": ["x", "y"]}})
     assert "e-" not in text and "0.00001" in text and "[x, y]" in text
+    assert "#" not in text  # keys the models do not know get no comment
     assert yaml.safe_load(text) == {"a": {"lr": 1e-5, "wd": 0.0001, "tasks": ["x", "y"]}}
     assert "${" not in (REPO / "params.yaml").read_text()
+
+
+def _models_in(annotation: object) -> list[type[BaseModel]]:
+    """The models an annotation names: itself, or inside dict[...], unions and Annotated."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [m for arg in get_args(annotation) for m in _models_in(arg)]
+
+
+def _sections() -> list[type[BaseModel]]:
+    """Params and every model reachable from its fields, speed distributions included."""
+    seen: list[type[BaseModel]] = []
+    todo: list[type[BaseModel]] = [Params]
+    while todo:
+        model = todo.pop()
+        if model not in seen:
+            seen.append(model)
+            todo.extend(m for f in model.model_fields.values() for m in _models_in(f.annotation))
+    return seen
+
+
+def test_every_setting_has_a_one_line_description() -> None:
+    sections = _sections()
+    assert set(sections) == set(Section.__subclasses__())  # every section is reached
+    assert {ConstSpeed, UniformSpeed, NormalSpeed, BimodalSpeed, SpeedMode} <= set(sections)
+    for model in sections:
+        for name, field in model.model_fields.items():
+            text = field.description or ""
+            assert text.strip() and "\n" not in text, f"{model.__name__}.{name}: {text!r}"
+            assert field.is_required(), f"{model.__name__}.{name} has a default"
+
+
+def _key_line(lines: list[str], dotted: str) -> int:
+    """Index of the line of the key `dotted` (a.b.c) in block-style YAML."""
+    path: list[str] = []
+    for i, line in enumerate(lines):
+        m = re.match(r"( *)([A-Za-z_]\w*):", line)
+        if m:
+            path = [*path[: len(m.group(1)) // 2], m.group(2)]
+            if ".".join(path) == dotted:
+                return i
+    raise AssertionError(f"{dotted} not found")
+
+
+@pytest.mark.parametrize(
+    ("dotted", "model", "name"),
+    [
+        ("policy", Params, "policy"),
+        ("policy.chunk_size", config.PolicyConfig, "chunk_size"),
+        ("sim.render.shadows", config.RenderConfig, "shadows"),
+        ("train_gcact.lr", config.TrainConfig, "lr"),
+        ("train_to.lr", config.TrainConfig, "lr"),
+        ("models.hact_vq.subgoal_weight", config.HactVqConfig, "subgoal_weight"),
+        ("speed_dists.uniform.low", UniformSpeed, "low"),
+        ("speed_dists.normal.kind", NormalSpeed, "kind"),
+        ("speed_dists.bimodal.weights", BimodalSpeed, "weights"),
+        ("speed_dists.bimodal.fast.mean", SpeedMode, "mean"),
+    ],
+)
+def test_dumped_params_describe_each_key(
+    params_raw: dict, dotted: str, model: type[BaseModel], name: str
+) -> None:
+    lines = dumps_params(params_raw).splitlines()
+    i = _key_line(lines, dotted)
+    indent = " " * (2 * dotted.count("."))
+    assert lines[i - 1] == f"{indent}# {model.model_fields[name].description}"
+
+
+def test_dumped_comments_leave_the_values_as_they_were(params_raw: dict) -> None:
+    text = dumps_params(params_raw)
+    plain = yaml.dump(params_raw, Dumper=config._ParamsDumper, sort_keys=False, width=100)
+    assert yaml.safe_load(text) == yaml.safe_load(plain) == params_raw
+    values = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    assert values == plain.splitlines()  # the same lines, comments and blank lines aside
+    assert text.count("\n\n") == len(params_raw) - 1  # a blank line between sections
+    assert "speed_dists:\n  const:\n    # const: " in text  # an entry named by the user: no comment
+
+
+@pytest.mark.parametrize("profile", ["smoke", "default", "paper"])
+def test_dumped_lines_fit_the_width(profile: str) -> None:
+    text = dumps_params(compose_profile(profile, REPO / "conf"))
+    assert max(len(line) for line in text.splitlines()) <= config.DUMP_WIDTH
+
+
+def test_long_descriptions_wrap_and_unknown_kinds_dump_plainly(params_raw: dict) -> None:
+    words = "a long description " * 12
+    assert all(len(line) <= 100 for line in config._comment(words, 8))
+    assert len(config._comment(words, 8)) > 1
+    params_raw["speed_dists"]["bad"] = {"kind": "gamma", "shape": 2.0}
+    text = dumps_params(params_raw)
+    assert "  bad:\n    kind: gamma\n    shape: 2.0\n" in text
+    assert yaml.safe_load(text) == params_raw
+
+
+def test_params_yaml_comments_are_the_current_descriptions() -> None:
+    res = _cli("config", "compose", "default")
+    assert res.returncode == 0, res.stderr
+    assert (REPO / "params.yaml").read_text() == res.stdout, (
+        "params.yaml is stale: run `hactvq config compose default -o params.yaml`"
+    )
 
 
 def _cli(*args: str, cwd=REPO) -> subprocess.CompletedProcess:

@@ -44,6 +44,7 @@ def _config_compose(args: argparse.Namespace) -> int:
         return 2
     header = (
         f"# Composed from conf/{args.profile}.yaml by `hactvq config compose {args.profile}`.\n"
+        "# The comment above each key is its description in src/hactvq/config.py.\n"
     )
     if args.output:
         dump_params(raw, args.output, header)

@@ -5,6 +5,8 @@ defaults for experiment settings, so a typo or a missing key stops a stage befor
 anything, with a one-line message that names the key (`ConfigError`). Types are strict (no
 `true` or `"4"` or `4.0` for an int; a float takes an int), floats are finite, counts have upper
 bounds, and the root checks the settings against the tasks' scenes (`hactvq.task_registry`).
+Every field has a one-line description, which `dumps_params` writes as a comment above its key
+in a composed params file, so `params.yaml` explains itself.
 
 Loading goes through Hydra's compose API (never `@hydra.main`, which litters `outputs/`), so
 a stage can be run by hand with overrides: `python stages/train_gcact.py train_gcact.steps=10`.
@@ -13,8 +15,9 @@ a stage can be run by hand with overrides: `python stages/train_gcact.py train_g
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args, get_origin
 
 import yaml
 from omegaconf import OmegaConf
@@ -75,15 +78,27 @@ class ExperimentConfig(Section):
     out because DVC cannot filter a list; they are checked against `models`.
     """
 
-    name: str = Field(min_length=1)  # MLflow experiment name
-    seed: Seed
-    device: Literal["auto", "cpu", "cuda"]
-    torch_threads: Workers
-    tasks: list[Task] = Field(min_length=1)
-    dists: list[str] = Field(min_length=1)  # keys of `speed_dists`
-    models: list[ModelName] = Field(min_length=1)
-    high_models: list[Literal["hact", "hact_vq"]]
-    argmax_models: list[Literal["hact_vq"]]
+    name: str = Field(min_length=1, description="MLflow experiment that every stage logs to")
+    seed: Seed = Field(
+        description="seed of model initialization, batch sampling and the train/val split"
+    )
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        description="auto: cuda when available, else cpu"
+    )
+    torch_threads: Workers = Field(description="torch's intra-op CPU threads in training")
+    tasks: list[Task] = Field(min_length=1, description="simulated tasks of the sweep")
+    dists: list[str] = Field(
+        min_length=1, description="speed distributions of the sweep: keys of speed_dists"
+    )
+    models: list[ModelName] = Field(
+        min_length=1, description="models trained and evaluated: act, act_vq, hact, hact_vq"
+    )
+    high_models: list[Literal["hact", "hact_vq"]] = Field(
+        description="the hierarchical ones of models, in order: their high level is train_to's"
+    )
+    argmax_models: list[Literal["hact_vq"]] = Field(
+        description="also evaluated with argmax codes instead of TO: HACT-Vq (w/o TO)"
+    )
 
     @model_validator(mode="after")
     def _model_lists(self) -> ExperimentConfig:
@@ -104,28 +119,39 @@ class ExperimentConfig(Section):
 
 
 class TrackingConfig(Section):
-    enabled: bool
-    n_videos: Annotated[int, Field(ge=0, le=MAX_EPISODES)]  # rollouts per evaluation as mp4
+    """MLflow logging. No stage declares it, so a change reruns nothing."""
+
+    enabled: bool = Field(description="log runs, params, metrics and videos to MLflow")
+    n_videos: Annotated[int, Field(ge=0, le=MAX_EPISODES)] = Field(
+        description="rollouts per evaluation saved as mp4"
+    )
 
 
 # --------------------------------------------------------------------------- simulation
 
 
 class RenderConfig(Section):
-    # Shadows and multisampling cost ~10x on a CPU rasteriser; demos and rollouts must agree.
-    shadows: bool
-    # MSAA samples of the offscreen buffer (0: off); GL drivers offer at most 8 to 32.
-    multisamples: Annotated[int, Field(ge=0, le=32)]
+    """How the cameras render: demos and rollouts must render identically."""
+
+    shadows: bool = Field(description="cast shadows (about 10x slower on a CPU rasteriser)")
+    multisamples: Annotated[int, Field(ge=0, le=32)] = Field(
+        description="MSAA samples of the offscreen buffer (0: off); drivers allow at most 8 to 32"
+    )
 
 
 class SimConfig(Section):
-    obs_type: Literal["state", "image"]
-    cameras: list[str]  # Params checks them against the tasks' scenes, in either obs_type
-    image_height: Pixels
-    image_width: Pixels
-    render: RenderConfig
-    # steps the expert holds still after its plan ends
-    hold_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)]
+    obs_type: Literal["state", "image"] = Field(
+        description="state: qpos + env_state; image: cameras + qpos"
+    )
+    cameras: list[str] = Field(
+        description="the policy's cameras in image mode; checked against the scenes in either mode"
+    )
+    image_height: Pixels = Field(description="camera image height in pixels")
+    image_width: Pixels = Field(description="camera image width in pixels")
+    render: RenderConfig = Field(description="renderer settings")
+    hold_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)] = Field(
+        description="steps the expert holds still after its plan ends"
+    )
 
     @model_validator(mode="after")
     def _cameras_for_images(self) -> SimConfig:
@@ -137,8 +163,10 @@ class SimConfig(Section):
 
 
 class ConstSpeed(Section):
-    kind: Literal["const"]
-    speed: PositiveFloat
+    """Every episode at one speed."""
+
+    kind: Literal["const"] = Field(description="const: every episode at the same speed factor v")
+    speed: PositiveFloat = Field(description="v: the speed factor (2: twice as fast as ACT's plan)")
 
     @property
     def fastest(self) -> float:
@@ -147,9 +175,11 @@ class ConstSpeed(Section):
 
 
 class UniformSpeed(Section):
-    kind: Literal["uniform"]
-    low: PositiveFloat
-    high: PositiveFloat
+    """Uniform on [low, high]."""
+
+    kind: Literal["uniform"] = Field(description="uniform: v drawn uniformly from [low, high]")
+    low: PositiveFloat = Field(description="slowest speed factor v")
+    high: PositiveFloat = Field(description="fastest speed factor v: it sets the shortest episode")
 
     @property
     def fastest(self) -> float:
@@ -164,11 +194,13 @@ class UniformSpeed(Section):
 class NormalSpeed(Section):
     """Truncated normal on [low, high]."""
 
-    kind: Literal["normal"]
-    mean: PositiveFloat
-    std: PositiveFloat
-    low: PositiveFloat
-    high: PositiveFloat
+    kind: Literal["normal"] = Field(
+        description="normal: v from a normal(mean, std) truncated to [low, high]"
+    )
+    mean: PositiveFloat = Field(description="mean of v before truncation")
+    std: PositiveFloat = Field(description="standard deviation of v before truncation")
+    low: PositiveFloat = Field(description="slowest speed factor v")
+    high: PositiveFloat = Field(description="fastest speed factor v: it sets the shortest episode")
 
     @property
     def fastest(self) -> float:
@@ -183,19 +215,25 @@ class NormalSpeed(Section):
 
 
 class SpeedMode(Section):
-    mean: PositiveFloat
-    std: PositiveFloat
+    """One population of a bimodal distribution: a normal truncated to its [low, high]."""
+
+    mean: PositiveFloat = Field(description="mean speed factor v of this population")
+    std: PositiveFloat = Field(description="standard deviation of v in this population")
 
 
 class BimodalSpeed(Section):
     """A fast and a slow operator population: a mixture of truncated normals on [low, high]."""
 
-    kind: Literal["bimodal"]
-    low: PositiveFloat
-    high: PositiveFloat
-    fast: SpeedMode
-    slow: SpeedMode
-    weights: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
+    kind: Literal["bimodal"] = Field(
+        description="bimodal: a fast and a slow population of operators, truncated normals"
+    )
+    low: PositiveFloat = Field(description="slowest speed factor v")
+    high: PositiveFloat = Field(description="fastest speed factor v: it sets the shortest episode")
+    fast: SpeedMode = Field(description="the fast (expert) operators; mean above slow.mean")
+    slow: SpeedMode = Field(description="the slow (novice) operators")
+    weights: Annotated[
+        list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)
+    ] = Field(description="(fast, slow): mixture weights of the populations, summing to 1")
 
     @property
     def fastest(self) -> float:
@@ -230,17 +268,25 @@ SpeedDist = Annotated[
 
 
 class GenerateDemosConfig(Section):
-    n_episodes: Episodes
-    seed: Seed  # episode e is seeded seed + e, so datasets of different sizes share a prefix
-    # give up after factor * n_episodes attempts; beyond 100 the expert is broken, not unlucky
-    max_attempts_factor: Annotated[float, Field(gt=0, le=100)]
-    n_workers: Workers
+    """The scripted experts' demonstrations, one dataset per (task, dist)."""
+
+    n_episodes: Episodes = Field(description="successful demonstrations per dataset")
+    seed: Seed = Field(
+        description="episode e is seeded seed + e, so datasets of different sizes share a prefix"
+    )
+    max_attempts_factor: Annotated[float, Field(gt=0, le=100)] = Field(
+        description="give up after factor * n_episodes attempts (above 100 the expert is broken)"
+    )
+    n_workers: Workers = Field(description="simulation processes")
 
 
 class LabelTimeConfig(Section):
-    bin_size: ControlSteps  # steps per time-cost bin
-    # T_i beyond n_bins * bin_size falls into the last bin; one logit per bin
-    n_bins: Annotated[int, Field(gt=0, le=MAX_CONTROL_STEPS)]
+    """Time labels (Sec. IV-C): T_i, the steps from frame i to its episode's end, binned."""
+
+    bin_size: ControlSteps = Field(description="control steps per time-cost bin of T_i")
+    n_bins: Annotated[int, Field(gt=0, le=MAX_CONTROL_STEPS)] = Field(
+        description="time-cost bins, one TO logit each; T_i past n_bins * bin_size is in the last"
+    )
 
 
 # --------------------------------------------------------------------------- models
@@ -249,18 +295,30 @@ class LabelTimeConfig(Section):
 class PolicyConfig(Section):
     """What every low-level model (ACT, ACT-Vq, HACT, HACT-Vq's GC-ACT) shares."""
 
-    chunk_size: ControlSteps  # k; Params checks it against the shortest episode
-    subgoal_offset: ControlSteps  # j - i: s_j is this many steps ahead of s_i (idem)
-    d_model: Width
-    n_heads: Layers
-    dim_feedforward: Width
-    n_encoder_layers: Layers
-    n_decoder_layers: Layers
-    n_latent_encoder_layers: Layers  # phi_h, phi_z, ACT's CVAE encoder
-    dropout: Fraction
-    backbone_widths: Annotated[list[Width], Field(min_length=4, max_length=4)]
-    backbone_norm: Literal["batch", "group"]
-    backbone_weights: str | None  # a local torchvision-layout ResNet-18 file, or null
+    chunk_size: ControlSteps = Field(
+        description="k: actions per chunk a_{i:i+k} (paper Sec. III-A); fits the shortest episode"
+    )
+    subgoal_offset: ControlSteps = Field(
+        description="j - i: steps from s_i to its subgoal s_j; shorter than the shortest episode"
+    )
+    d_model: Width = Field(description="transformer width")
+    n_heads: Layers = Field(description="attention heads; they must divide d_model")
+    dim_feedforward: Width = Field(description="feed-forward width of every transformer layer")
+    n_encoder_layers: Layers = Field(description="layers of the observation encoder")
+    n_decoder_layers: Layers = Field(description="layers of the action decoder (k queries)")
+    n_latent_encoder_layers: Layers = Field(
+        description="layers of phi_h and phi_z (GC-ACT) or of ACT's CVAE encoder"
+    )
+    dropout: Fraction = Field(description="dropout of every transformer layer")
+    backbone_widths: Annotated[list[Width], Field(min_length=4, max_length=4)] = Field(
+        description="ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512"
+    )
+    backbone_norm: Literal["batch", "group"] = Field(
+        description="ResNet normalization: batch or group norm"
+    )
+    backbone_weights: str | None = Field(
+        description="a local torchvision-layout ResNet-18 weights file, or null (none downloaded)"
+    )
 
     @model_validator(mode="after")
     def _heads(self) -> PolicyConfig:
@@ -274,61 +332,97 @@ def _check_heads(d_model: int, n_heads: int, where: str) -> None:
 
 
 class ActConfig(Section):
-    latent_dim: Width
-    kl_weight: Annotated[float, Field(ge=0)]
+    """ACT (Zhao et al. 2023): a Gaussian CVAE style, no subgoal."""
+
+    latent_dim: Width = Field(description="dimension of the Gaussian style latent z")
+    kl_weight: Annotated[float, Field(ge=0)] = Field(
+        description="weight of the KL term beside the L1 action loss"
+    )
 
 
 class VQStyleConfig(Section):
     """ACT-Vq: ACT with a vector-quantized style."""
 
-    n_style_codes: Codes  # m
-    style_code_dim: Width
-    style_weight: Annotated[float, Field(ge=0)]
-    commitment_weight: Annotated[float, Field(ge=0)]  # beta of eq. 3
-    revive_dead_codes: bool
-    dead_code_window: TrainSteps
+    n_style_codes: Codes = Field(description="m: style codebook entries")
+    style_code_dim: Width = Field(description="dimension of each style code")
+    style_weight: Annotated[float, Field(ge=0)] = Field(
+        description="weight of the style VQ loss (eq. 3) beside the L1 action loss"
+    )
+    commitment_weight: Annotated[float, Field(ge=0)] = Field(
+        description="beta: commitment weight of the VQ loss (eq. 3)"
+    )
+    revive_dead_codes: bool = Field(
+        description="re-initialize a dead code from a recent encoder output"
+    )
+    dead_code_window: TrainSteps = Field(
+        description="training steps without use after which a code is dead"
+    )
 
 
 class HactConfig(Section):
     """HACT: GC-ACT with continuous subgoal and style (no VQ)."""
 
-    subgoal_code_dim: Width
-    style_code_dim: Width
-    kl_weight: Annotated[float, Field(ge=0)]
+    subgoal_code_dim: Width = Field(description="dimension of the subgoal embedding h")
+    style_code_dim: Width = Field(description="dimension of the Gaussian style latent z")
+    kl_weight: Annotated[float, Field(ge=0)] = Field(
+        description="weight of the style's KL(q(z) || N(0, I)) beside the L1 action loss"
+    )
 
 
 class HactVqConfig(Section):
     """HACT-Vq's GC-ACT: the subgoal and style codebooks (eqs. 2-7)."""
 
-    n_subgoal_codes: Codes  # n
-    n_style_codes: Codes  # m
-    subgoal_code_dim: Width
-    style_code_dim: Width
-    subgoal_weight: Annotated[float, Field(ge=0)]  # c1
-    style_weight: Annotated[float, Field(ge=0)]  # c2
-    commitment_weight: Annotated[float, Field(ge=0)]
-    revive_dead_codes: bool
-    dead_code_window: TrainSteps
+    n_subgoal_codes: Codes = Field(description="n: subgoal codebook entries (codes h^q)")
+    n_style_codes: Codes = Field(description="m: style codebook entries (codes z^q)")
+    subgoal_code_dim: Width = Field(description="dimension of each subgoal code")
+    style_code_dim: Width = Field(description="dimension of each style code")
+    subgoal_weight: Annotated[float, Field(ge=0)] = Field(
+        description="c1: weight of the subgoal VQ loss (eq. 7)"
+    )
+    style_weight: Annotated[float, Field(ge=0)] = Field(
+        description="c2: weight of the style VQ loss (eq. 7)"
+    )
+    commitment_weight: Annotated[float, Field(ge=0)] = Field(
+        description="beta: commitment weight of both VQ losses (eq. 3)"
+    )
+    revive_dead_codes: bool = Field(
+        description="re-initialize a dead code from a recent encoder output"
+    )
+    dead_code_window: TrainSteps = Field(
+        description="training steps without use after which a code is dead"
+    )
 
 
 class ModelsConfig(Section):
-    act: ActConfig
-    act_vq: VQStyleConfig
-    hact: HactConfig
-    hact_vq: HactVqConfig
+    """What sets each low-level model apart."""
+
+    act: ActConfig = Field(description="ACT (Zhao et al. 2023): a Gaussian CVAE style")
+    act_vq: VQStyleConfig = Field(description="ACT-Vq: ACT with a vector-quantized style")
+    hact: HactConfig = Field(
+        description="HACT: GC-ACT with a continuous subgoal and style (no VQ)"
+    )
+    hact_vq: HactVqConfig = Field(
+        description="HACT-Vq's GC-ACT: subgoal and style codebooks (eqs. 2-7)"
+    )
 
 
 class HighConfig(Section):
     """The high level: TO-Transformer (hact_vq) or the regressor (hact)."""
 
-    d_model: Width
-    n_heads: Layers
-    dim_feedforward: Width
-    n_encoder_layers: Layers
-    n_decoder_layers: Layers
-    dropout: Fraction
-    style_ce_weight: Annotated[float, Field(ge=0)]  # c3
-    time_weight: Annotated[float, Field(ge=0)]  # c4
+    d_model: Width = Field(description="transformer width")
+    n_heads: Layers = Field(description="attention heads; they must divide d_model")
+    dim_feedforward: Width = Field(description="feed-forward width of every transformer layer")
+    n_encoder_layers: Layers = Field(description="layers of the observation encoder")
+    n_decoder_layers: Layers = Field(
+        description="layers of the causal decoder over (h, z, time) (TO-Transformer only)"
+    )
+    dropout: Fraction = Field(description="dropout of every transformer layer")
+    style_ce_weight: Annotated[float, Field(ge=0)] = Field(
+        description="c3: weight of the style-code cross-entropy in the TO loss (Sec. IV-B)"
+    )
+    time_weight: Annotated[float, Field(ge=0)] = Field(
+        description="c4: weight of the time-bin cross-entropy in the TO loss (Sec. IV-B)"
+    )
 
     @model_validator(mode="after")
     def _heads(self) -> HighConfig:
@@ -339,38 +433,60 @@ class HighConfig(Section):
 class TrainConfig(Section):
     """One training loop for both levels (sections train_gcact and train_to)."""
 
-    steps: TrainSteps
-    batch_size: BatchSize
-    lr: PositiveFloat
-    backbone_lr: PositiveFloat
-    weight_decay: Annotated[float, Field(ge=0)]
-    grad_clip: PositiveFloat | None
-    val_fraction: Fraction
-    sampling: Literal["frame", "episode"]  # uniform over frames, or over episodes first
-    log_every: TrainSteps
-    val_every: TrainSteps
-    val_batches: Samples
-    ckpt_every: TrainSteps
-    compile: bool
+    steps: TrainSteps = Field(description="optimizer steps")
+    batch_size: BatchSize = Field(description="samples per step, global: each rank draws its share")
+    lr: PositiveFloat = Field(description="AdamW learning rate")
+    backbone_lr: PositiveFloat = Field(
+        description="AdamW learning rate of the ResNet backbone (image mode)"
+    )
+    weight_decay: Annotated[float, Field(ge=0)] = Field(description="AdamW weight decay")
+    grad_clip: PositiveFloat | None = Field(
+        description="largest gradient norm, or null: no clipping"
+    )
+    val_fraction: Fraction = Field(
+        description="fraction of the episodes held out for validation (seeded by experiment.seed)"
+    )
+    sampling: Literal["frame", "episode"] = Field(
+        description="frame: uniform over frames; episode: an episode uniformly, then a frame"
+    )
+    log_every: TrainSteps = Field(description="steps between logs of the training metrics")
+    val_every: TrainSteps = Field(description="steps between validation passes")
+    val_batches: Samples = Field(
+        description="batches of fixed validation samples per validation pass"
+    )
+    ckpt_every: TrainSteps = Field(description="steps between resumable checkpoints")
+    compile: bool = Field(description="wrap the model in torch.compile")
 
 
 class EncodeConfig(Section):
-    batch_size: BatchSize
+    """The frozen low-level encoders' codes of every training frame (hierarchical models)."""
+
+    batch_size: BatchSize = Field(description="frames per forward pass")
 
 
 # --------------------------------------------------------------------------- evaluation
 
 
 class EvaluateConfig(Section):
-    episodes: Episodes
-    seed: Seed  # first rollout seed; must not overlap the demonstrations' seeds
-    max_steps: ControlSteps  # horizon: at least the slowest demonstration
-    post_success_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)]
-    n_workers: Workers
-    n_action_steps: ControlSteps  # steps executed per query (1 with temporal ensembling)
-    temporal_ensemble_coeff: Annotated[float, Field(ge=0)] | None  # m of exp(-m i), or null
-    n_samples: Samples  # TO-Transformer's (h, z) samples per query
-    video_camera: str  # Params checks it against the tasks' scenes
+    episodes: Episodes = Field(description="rollouts per (task, dist, variant)")
+    seed: Seed = Field(
+        description="first rollout seed; must not overlap the demonstrations' seeds"
+    )
+    max_steps: ControlSteps = Field(
+        description="horizon in control steps: at least the slowest demonstration"
+    )
+    post_success_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)] = Field(
+        description="steps still run after the first success"
+    )
+    n_workers: Workers = Field(description="rollout processes")
+    n_action_steps: ControlSteps = Field(
+        description="actions executed per query (1 with temporal ensembling)"
+    )
+    temporal_ensemble_coeff: Annotated[float, Field(ge=0)] | None = Field(
+        description="ACT's m: chunks weighted exp(-m i), i = 0 the oldest; null: no ensembling"
+    )
+    n_samples: Samples = Field(description="N: the TO-Transformer's (h, z) samples per query")
+    video_camera: str = Field(description="camera of the rollout videos")
 
     @model_validator(mode="after")
     def _ensemble(self) -> EvaluateConfig:
@@ -383,28 +499,50 @@ class EvaluateConfig(Section):
 
 
 class ReportConfig(Section):
-    # frames per t-SNE panel (Fig. 4); the bound keeps t-SNE's run time in minutes
-    tsne_points: Annotated[int, Field(ge=4, le=100_000)]
+    """reports/README.md: Table I and Fig. 3-5, from the artifacts only."""
+
+    tsne_points: Annotated[int, Field(ge=4, le=100_000)] = Field(
+        description="frames per t-SNE panel (Fig. 4); the bound keeps t-SNE to minutes"
+    )
 
 
 # --------------------------------------------------------------------------- root
 
 
 class Params(Section):
-    experiment: ExperimentConfig
-    tracking: TrackingConfig
-    sim: SimConfig
-    speed_dists: dict[str, SpeedDist] = Field(min_length=1)
-    generate_demos: GenerateDemosConfig
-    label_time: LabelTimeConfig
-    policy: PolicyConfig
-    models: ModelsConfig
-    high: HighConfig
-    train_gcact: TrainConfig
-    encode_codes: EncodeConfig
-    train_to: TrainConfig
-    evaluate: EvaluateConfig
-    report: ReportConfig
+    experiment: ExperimentConfig = Field(
+        description="the sweep (DVC matrix: tasks x dists x models), seed and device"
+    )
+    tracking: TrackingConfig = Field(description="MLflow logging (a change reruns no stage)")
+    sim: SimConfig = Field(description="the simulator: observations, cameras, rendering")
+    speed_dists: dict[str, SpeedDist] = Field(
+        min_length=1,
+        description="named distributions of the expert's speed factor v, each by its kind",
+    )
+    generate_demos: GenerateDemosConfig = Field(
+        description="the scripted experts' demonstrations, one dataset per (task, dist)"
+    )
+    label_time: LabelTimeConfig = Field(
+        description="time labels (Sec. IV-C): T_i, the steps left in the episode, binned"
+    )
+    policy: PolicyConfig = Field(
+        description="what every low-level model shares (ACT, ACT-Vq, HACT, HACT-Vq's GC-ACT)"
+    )
+    models: ModelsConfig = Field(description="what sets each low-level model apart")
+    high: HighConfig = Field(
+        description="the high level: TO-Transformer (hact_vq) or the regressor (hact)"
+    )
+    train_gcact: TrainConfig = Field(
+        description="training of the low level (GC-ACT, or an ACT baseline)"
+    )
+    encode_codes: EncodeConfig = Field(
+        description="the frozen low-level encoders' codes of every training frame"
+    )
+    train_to: TrainConfig = Field(
+        description="training of the high level (TO-Transformer or regressor)"
+    )
+    evaluate: EvaluateConfig = Field(description="seeded closed-loop rollouts of every variant")
+    report: ReportConfig = Field(description="the report: Table I and Fig. 3-5")
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Params:
@@ -565,8 +703,77 @@ def dump_params(raw: dict[str, Any], path: str | Path, header: str = "") -> None
         Path(tmp).write_text(header + dumps_params(raw))
 
 
+DUMP_WIDTH = 100  # the longest line of a dumped params file, comments included
+
+
 def dumps_params(raw: dict[str, Any]) -> str:
-    return yaml.dump(raw, Dumper=_ParamsDumper, sort_keys=False, width=100)
+    """A params dict as YAML, every known key under its field's description as `# ...` lines.
+
+    Values are written exactly as `yaml.dump(raw, Dumper=_ParamsDumper)` writes them, one key at
+    a time, so the text loads to `raw` whatever the comments. The descriptions come from the
+    models below (a `speed_dists` entry from the class its `kind` picks); keys the models do
+    not know get no comment. Top-level sections are set apart by a blank line.
+    """
+    if not raw:
+        return _dump(raw, DUMP_WIDTH)
+    return "".join(_dump_mapping(raw, Params, 0))
+
+
+def _dump(value: Any, width: int) -> str:
+    return yaml.dump(value, Dumper=_ParamsDumper, sort_keys=False, width=width)
+
+
+def _dump_mapping(mapping: dict[Any, Any], schema: Any, indent: int) -> list[str]:
+    """Lines of a block mapping at `indent`; `schema` is the model or type describing it."""
+    pad, out = " " * indent, []
+    for i, (key, value) in enumerate(mapping.items()):
+        if indent == 0 and i:
+            out.append("\n")
+        description, child = _describe(schema, mapping, key)
+        out.extend(_comment(description, indent))
+        head = _dump({key: None}, DUMP_WIDTH - indent).removesuffix(" null\n")
+        if isinstance(value, dict) and value and head.endswith(":") and "\n" not in head:
+            out.append(f"{pad}{head}\n")  # `key:`, then the nested block
+            out.extend(_dump_mapping(value, child, indent + 2))
+        else:
+            text = _dump({key: value}, DUMP_WIDTH - indent)
+            out.extend(f"{pad}{line}\n" for line in text.splitlines())
+    return out
+
+
+def _describe(schema: Any, mapping: dict[Any, Any], key: Any) -> tuple[str | None, Any]:
+    """(description of `key`, the schema of its value) under `schema`; (None, None): unknown."""
+    schema = _pick_member(schema, mapping)
+    if isinstance(schema, type) and issubclass(schema, BaseModel):
+        field = schema.model_fields.get(key) if isinstance(key, str) else None
+        return (field.description, field.annotation) if field is not None else (None, None)
+    if get_origin(schema) is dict:  # named entries, e.g. speed_dists: no description of its own
+        return None, get_args(schema)[1]
+    return None, None
+
+
+def _pick_member(schema: Any, mapping: dict[Any, Any]) -> Any:
+    """The model of a discriminated union that `mapping` is (by its tag), else `schema`."""
+    if get_origin(schema) is not Annotated:
+        return schema
+    inner, *meta = get_args(schema)
+    tags = [m.discriminator for m in meta if isinstance(getattr(m, "discriminator", None), str)]
+    if not tags:
+        return inner
+    for member in get_args(inner):
+        field = getattr(member, "model_fields", {}).get(tags[0])
+        if field is not None and mapping.get(tags[0]) in get_args(field.annotation):
+            return member
+    return None  # an unknown tag: no descriptions
+
+
+def _comment(description: str | None, indent: int) -> list[str]:
+    if not description:
+        return []
+    pad = " " * indent
+    lines = textwrap.wrap(description, DUMP_WIDTH - indent - 2, break_long_words=False,
+                          break_on_hyphens=False)
+    return [f"{pad}# {line}\n" for line in lines]
 
 
 class _ParamsDumper(yaml.SafeDumper):
