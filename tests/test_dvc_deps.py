@@ -13,9 +13,9 @@ import yaml
 from .conftest import REPO
 
 SRC = REPO / "src"
-# Logging and provenance only: changing them changes no output, so they are not declared (a
-# change to them would rerun the whole pipeline for nothing).
-NOT_DECLARED = {"src/hactvq/tracking.py", "src/hactvq/provenance.py"}
+# Logging, provenance and progress display only: changing them changes no output, so they are
+# not declared (a change to them would rerun the whole pipeline for nothing).
+NOT_DECLARED = {"src/hactvq/tracking.py", "src/hactvq/provenance.py", "src/hactvq/progress.py"}
 STAGES = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
 
 
