@@ -66,6 +66,7 @@ def one_line_error(res: subprocess.CompletedProcess, *needles: str) -> str:
     assert res.returncode == 2 and len(lines) == 1, (res.returncode, res.stderr)
     for needle in needles:
         assert needle in lines[0], (needle, lines[0])
+    print(f"one-line error: {lines[0]}")  # shown by `pytest -rP`: the fault table of issue 8
     return lines[0]
 
 
