@@ -21,6 +21,11 @@ from rich.progress import (
 )
 
 
+def on_terminal() -> bool:
+    """Whether stderr, where the bars draw, is a terminal (not under `dvc repro` or a pipe)."""
+    return Console(stderr=True).is_terminal
+
+
 def progress_bar(label: str, fields: Sequence[str] = (), *, show: bool | None = None) -> Progress:
     """A bar for `label`; `fields` are format strings of the task's fields shown after the count,
     e.g. `"success {task.fields[ok]}"`. `show`: None draws on a terminal only."""

@@ -38,6 +38,7 @@ from typing import Any, Concatenate, ParamSpec
 from urllib.parse import urlsplit, urlunsplit
 
 from hactvq.config import flatten
+from hactvq.io import one_line
 from hactvq.provenance import git_commit
 
 # MLflow caps a param value at 6000 characters and a batch at 100 params.
@@ -326,7 +327,7 @@ def _reason(error: BaseException) -> str:
     for e in _chain(error):
         if isinstance(e, (OSError, sqlite3.Error)):
             cause = e
-    text = " ".join(str(cause).split()) or type(cause).__name__
+    text = one_line(cause) or type(cause).__name__
     text = text if len(text) <= _MAX_REASON_CHARS else text[: _MAX_REASON_CHARS - 3] + "..."
     gloss = next((g for needle, g in _SQLITE_GLOSS.items() if needle in text), None)
     return f"{text} ({gloss})" if gloss else text

@@ -229,8 +229,7 @@ def check_manifest(root: Path, skip_prefix: str | None = None) -> str:
         f, where = root / rel, f"{root}: {rel} ({_array_of(rel)})"
         if not f.is_file():
             raise StoreError(f"{where} is missing: the store lost data")
-        if f.stat().st_size != size:
-            got = f.stat().st_size
+        if (got := f.stat().st_size) != size:
             raise StoreError(f"{where} is truncated or altered ({got} of {size} bytes)")
         if (skip_prefix is None or not rel.startswith(skip_prefix)) and file_sha256(f) != sha:
             raise StoreError(f"{where} fails its checksum: the chunk is corrupt")

@@ -62,18 +62,17 @@ def _train(
     label_keys: tuple[str, ...] = (),
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Train `model` on `store`; `paths` = (resumable checkpoint, finished model)."""
-
+    """Train `model` on `store`; `paths` = (resumable checkpoint, finished model). `extra`
+    goes into both files (the params it read under "settings")."""
     train_ds, val_ds, train_eps = datasets(p, store, cfg, label_keys)
     stats = compute_stats(store.data, store.episode_ends, train_eps,
                           keys=tuple(model.normalizer.dims))
     model.set_normalizer_stats(stats)
-    settings = extra.pop("settings") if extra else None
     result = train(
         model, train_ds, val_ds, cfg, seed=p.experiment.seed, ckpt_path=paths[0],
         model_path=paths[1], fingerprint=identity, device=p.experiment.device,
         threads=p.experiment.torch_threads, log_fn=log_fn,
-        extra_ckpt={"settings": settings, "normalizer": stats, **(extra or {})},
+        extra_ckpt={"normalizer": stats, **(extra or {})},
     )  # fmt: skip
     last = {k: v for _, m in result.history for k, v in m.items()}  # latest of each key
     codebooks = {

@@ -144,10 +144,21 @@ def check_fingerprint(
 
 def settings_diff(found: dict[str, Any], expected: dict[str, Any], limit: int = 3) -> str:
     """`train_gcact.steps: 10 -> 20, ...` for the first differing flattened keys."""
+    diffs = _differences(found, expected, "<none>")
+    shown = [f"{k}: {a} -> {b}" for k, a, b in diffs[:limit]]
+    return ", ".join(shown) + (", ..." if len(diffs) > limit else "")
+
+
+def _differences(found: dict, expected: dict, absent: str) -> list[tuple[str, Any, Any]]:
+    """(flattened key, found value, expected value) wherever they differ, sorted by key;
+    a key on one side only shows `absent` on the other."""
     a, b = _flatten(to_plain(found)), _flatten(to_plain(expected))
-    keys = [k for k in sorted(set(a) | set(b)) if a.get(k, "<none>") != b.get(k, "<none>")]
-    shown = [f"{k}: {a.get(k, '<none>')} -> {b.get(k, '<none>')}" for k in keys[:limit]]
-    return ", ".join(shown) + (", ..." if len(keys) > limit else "")
+    missing = object()
+    return [
+        (k, a.get(k, absent), b.get(k, absent))
+        for k in sorted(set(a) | set(b))
+        if a.get(k, missing) != b.get(k, missing)
+    ]
 
 
 def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
@@ -162,13 +173,8 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
 
 def spec_mismatch(found: dict, expected: dict) -> str | None:
     """One line naming every differing spec entry, or None when they agree."""
-    a, b = _flatten(to_plain(found)), _flatten(to_plain(expected))
-    missing = object()
-    diffs = [
-        f"{key}: {a.get(key, '<missing>')!r} in checkpoint, {b.get(key, '<missing>')!r} expected"
-        for key in sorted(set(a) | set(b))
-        if a.get(key, missing) != b.get(key, missing)
-    ]
+    diffs = [f"{k}: {a!r} in checkpoint, {b!r} expected"
+             for k, a, b in _differences(found, expected, "<missing>")]  # fmt: skip
     return "; ".join(diffs) if diffs else None
 
 

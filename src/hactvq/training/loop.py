@@ -31,12 +31,11 @@ from typing import Any, cast
 
 import numpy as np
 import torch
-from rich.console import Console
 from torch import nn
 
 from hactvq.config import TrainConfig
 from hactvq.models.base import to_plain
-from hactvq.progress import progress_bar
+from hactvq.progress import on_terminal, progress_bar
 from hactvq.provenance import git_commit
 from hactvq.training.checkpoint import (
     FORMAT_VERSION,
@@ -357,7 +356,7 @@ class _Trainer:
 
     def fit(self, progress: bool | None) -> TrainResult:
         cfg, main = self.cfg, self.info.is_main
-        show = main and (progress is True or (progress is None and _on_terminal()))
+        show = main and (progress is True or (progress is None and on_terminal()))
         plain_lines = main and progress is None and not show
         bar = progress_bar("train", ["{task.fields[rate]} steps/s", "{task.fields[status]}"],
                            show=show)  # fmt: skip
@@ -399,10 +398,6 @@ class _Trainer:
         if self.info.is_main:
             print(_summary(result), flush=True)
         return result
-
-
-def _on_terminal() -> bool:
-    return Console(stderr=True).is_terminal
 
 
 def _resume(
