@@ -18,6 +18,7 @@ stages:
       - src/hactvq/data/store.py
       - src/hactvq/config.py
       - src/hactvq/task_registry.py
+      - src/hactvq/registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -47,6 +48,7 @@ stages:
       - src/hactvq/evaluation/figures.py
       - src/hactvq/config.py
       - src/hactvq/task_registry.py
+      - src/hactvq/registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -82,6 +84,7 @@ stages:
       - src/hactvq/data/store.py
       - src/hactvq/config.py
       - src/hactvq/task_registry.py
+      - src/hactvq/registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -132,6 +135,7 @@ stages:
       - src/hactvq/data/store.py
       - src/hactvq/config.py
       - src/hactvq/task_registry.py
+      - src/hactvq/registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -151,8 +155,7 @@ stages:
       - reports/runtime/encode_codes/${item.task}-${item.dist}-${item.model}.json:
           cache: false
 
-  # The high level exists for the hierarchical models only. evaluate.n_samples is read to build
-  # the TO-Transformer but changes nothing in training, so it is not declared here.
+  # The high level exists for the hierarchical models only (experiment.high_models).
   train_to:
     matrix:
       task: ${experiment.tasks}
@@ -174,6 +177,7 @@ stages:
       - src/hactvq/data/store.py
       - src/hactvq/config.py
       - src/hactvq/task_registry.py
+      - src/hactvq/registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -232,6 +236,7 @@ stages:
       - src/hactvq/data/store.py
       - src/hactvq/config.py
       - src/hactvq/task_registry.py
+      - src/hactvq/registry.py
       - src/hactvq/stage.py
       - src/hactvq/paths.py
       - src/hactvq/io.py
@@ -277,6 +282,7 @@ stages:
       - src/hactvq/data/labels.py
       - src/hactvq/config.py
       - src/hactvq/task_registry.py
+      - src/hactvq/registry.py
       - src/hactvq/paths.py
       - src/hactvq/evaluation/figures.py
       - src/hactvq/data/store.py

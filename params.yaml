@@ -132,12 +132,12 @@ policy:
   n_latent_encoder_layers: 1
   # dropout of every transformer layer
   dropout: 0.1
-  # ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512
-  backbone_widths: [64, 128, 256, 512]
-  # ResNet normalization: batch or group norm
-  backbone_norm: group
-  # a local torchvision-layout ResNet-18 weights file, or null (none downloaded)
-  backbone_weights: null
+  # the ResNet-18 of the camera images (image mode), at both levels
+  backbone:
+    # ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512
+    widths: [64, 128, 256, 512]
+    # ResNet normalization: batch or group norm
+    norm: group
 
 # what sets each low-level model apart
 models:
@@ -155,12 +155,14 @@ models:
     style_code_dim: 32
     # weight of the style VQ loss (eq. 3) beside the L1 action loss
     style_weight: 1.0
-    # beta: commitment weight of the VQ loss (eq. 3)
-    commitment_weight: 0.25
-    # re-initialize a dead code from a recent encoder output
-    revive_dead_codes: true
-    # training steps without use after which a code is dead
-    dead_code_window: 200
+    # the style quantizer's settings
+    vq:
+      # beta: commitment weight of the VQ losses (eq. 3)
+      commitment_weight: 0.25
+      # re-initialize a dead code from a recent encoder output
+      revive_dead_codes: true
+      # training steps without use after which a code is dead
+      dead_code_window: 200
   # HACT: GC-ACT with a continuous subgoal and style (no VQ)
   hact:
     # dimension of the subgoal embedding h
@@ -183,12 +185,14 @@ models:
     subgoal_weight: 1.0
     # c2: weight of the style VQ loss (eq. 7)
     style_weight: 1.0
-    # beta: commitment weight of both VQ losses (eq. 3)
-    commitment_weight: 0.25
-    # re-initialize a dead code from a recent encoder output
-    revive_dead_codes: true
-    # training steps without use after which a code is dead
-    dead_code_window: 200
+    # settings of both quantizers, subgoal and style
+    vq:
+      # beta: commitment weight of the VQ losses (eq. 3)
+      commitment_weight: 0.25
+      # re-initialize a dead code from a recent encoder output
+      revive_dead_codes: true
+      # training steps without use after which a code is dead
+      dead_code_window: 200
 
 # the high level: TO-Transformer (hact_vq) or the regressor (hact)
 high:
@@ -219,6 +223,9 @@ train_gcact:
   lr: 0.0003
   # AdamW learning rate of the ResNet backbone (image mode)
   backbone_lr: 0.0001
+  # a local torchvision-layout ResNet-18 file that initializes the backbone (image mode), or null:
+  # random init (none can be downloaded)
+  backbone_weights: null
   # AdamW weight decay
   weight_decay: 0.0001
   # largest gradient norm, or null: no clipping
@@ -253,6 +260,9 @@ train_to:
   lr: 0.0003
   # AdamW learning rate of the ResNet backbone (image mode)
   backbone_lr: 0.0001
+  # a local torchvision-layout ResNet-18 file that initializes the backbone (image mode), or null:
+  # random init (none can be downloaded)
+  backbone_weights: null
   # AdamW weight decay
   weight_decay: 0.0001
   # largest gradient norm, or null: no clipping

@@ -60,9 +60,9 @@ policy:                        # shared by every low-level model
   n_decoder_layers: 2
   n_latent_encoder_layers: 1   # phi_h, phi_z, ACT's CVAE encoder
   dropout: 0.1
-  backbone_widths: [64, 128, 256, 512]   # ResNet-18 stages (image mode only)
-  backbone_norm: group
-  backbone_weights: null       # a local ResNet-18 weights file; none can be downloaded
+  backbone:                    # the ResNet-18 of image mode, at both levels
+    widths: [64, 128, 256, 512]
+    norm: group
 
 models:
   act:
@@ -72,9 +72,10 @@ models:
     n_style_codes: 16
     style_code_dim: 32
     style_weight: 1.0
-    commitment_weight: 0.25
-    revive_dead_codes: true
-    dead_code_window: 200
+    vq:
+      commitment_weight: 0.25
+      revive_dead_codes: true
+      dead_code_window: 200
   hact:
     subgoal_code_dim: 32
     style_code_dim: 32
@@ -86,9 +87,10 @@ models:
     style_code_dim: 32
     subgoal_weight: 1.0        # c1
     style_weight: 1.0          # c2
-    commitment_weight: 0.25
-    revive_dead_codes: true
-    dead_code_window: 200
+    vq:
+      commitment_weight: 0.25
+      revive_dead_codes: true
+      dead_code_window: 200
 
 high:                          # TO-Transformer (hact_vq) or the regressor (hact)
   d_model: 128
@@ -106,6 +108,7 @@ train_gcact:
   batch_size: 32
   lr: 0.0003
   backbone_lr: 0.0001
+  backbone_weights: null       # a local ResNet-18 weights file; none can be downloaded
   weight_decay: 0.0001
   grad_clip: 10.0
   val_fraction: 0.1
@@ -124,6 +127,7 @@ train_to:
   batch_size: 64
   lr: 0.0003
   backbone_lr: 0.0001
+  backbone_weights: null       # a local ResNet-18 weights file; none can be downloaded
   weight_decay: 0.0001
   grad_clip: 10.0
   val_fraction: 0.1

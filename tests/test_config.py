@@ -19,6 +19,7 @@ from hactvq.config import (
     ConfigError,
     ConstSpeed,
     NormalSpeed,
+    ObsSpec,
     Params,
     Section,
     SpeedMode,
@@ -106,6 +107,17 @@ def test_experiment_dists_must_exist(params_raw: dict) -> None:
     assert "experiment.dists names ['lognormal']" in _error(params_raw)
 
 
+def test_model_lists_follow_the_registry(params_raw: dict) -> None:
+    exp = params_raw["experiment"]
+    exp["models"] = ["act", "hact_vq"]
+    exp["high_models"] = []
+    assert "experiment.high_models must list the hierarchical models" in _error(params_raw)
+    exp["high_models"], exp["argmax_models"] = ["hact_vq"], ["act"]
+    assert "experiment.argmax_models ['act'] have no argmax variant" in _error(params_raw)
+    exp["models"] = ["act", "diffusion"]
+    assert "experiment.models.1" in _error(params_raw)
+
+
 def test_unknown_task_is_named(params_raw: dict) -> None:
     params_raw["experiment"]["tasks"] = ["transfer_cube", "fold_laundry"]
     msg = _error(params_raw)
@@ -170,8 +182,9 @@ def test_chunk_and_subgoal_may_reach_the_shortest_episode(params_raw: dict) -> N
 
 
 def test_config_imports_no_simulation() -> None:
-    """Every stage imports config; its task checks must not pull in MuJoCo or gymnasium."""
-    heavy = "{'mujoco', 'dm_control', 'gymnasium', 'hactvq.envs'}"
+    """Every stage imports config; its task and model checks must not pull in MuJoCo,
+    gymnasium or torch (the model registry names classes, it does not import them)."""
+    heavy = "{'mujoco', 'dm_control', 'gymnasium', 'hactvq.envs', 'torch'}"
     code = f"import sys, hactvq.config; print(sorted({heavy} & set(sys.modules)))"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip() == "[]"
@@ -216,7 +229,9 @@ def _sections() -> list[type[BaseModel]]:
 
 def test_every_setting_has_a_one_line_description() -> None:
     sections = _sections()
-    assert set(sections) == set(Section.__subclasses__())  # every section is reached
+    # every section is reached (ObsSpec is derived from a dataset, not a params section)
+    assert set(sections) == set(Section.__subclasses__()) - {ObsSpec}
+    sections.append(ObsSpec)
     assert {ConstSpeed, UniformSpeed, NormalSpeed, BimodalSpeed, SpeedMode} <= set(sections)
     for model in sections:
         for name, field in model.model_fields.items():

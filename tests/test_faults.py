@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from hactvq.paths import Paths
+from hactvq.training.checkpoint import FORMAT_VERSION
 
 from .pipeline_utils import copy_repo, env, write_profile
 
@@ -254,6 +255,12 @@ class _Foreign:  # not a tensor or plain container: weights_only refuses to unpi
     pass
 
 
+def _older_format(f: Path) -> None:
+    """A model file as the code before the config redesign wrote it (format_version 2)."""
+    ckpt = torch.load(f, weights_only=True)
+    torch.save({**ckpt, "format_version": FORMAT_VERSION - 1}, f)
+
+
 @pytest.mark.parametrize(
     ("damage", "needle"),
     [
@@ -263,8 +270,10 @@ class _Foreign:  # not a tensor or plain container: weights_only refuses to unpi
         (lambda f: torch.save({"weight": torch.zeros(3)}, f), "not a hactvq model"),
         (lambda f: torch.save([torch.zeros(3)], f), "not a hactvq model"),
         (lambda f: torch.save({"x": _Foreign()}, f), "objects other than tensors"),
+        (_older_format, f"format_version {FORMAT_VERSION - 1}, this code reads {FORMAT_VERSION}"),
     ],
-    ids=["empty", "truncated", "random-bytes", "foreign-dict", "foreign-list", "pickled-object"],
+    ids=["empty", "truncated", "random-bytes", "foreign-dict", "foreign-list", "pickled-object",
+         "older-format"],  # fmt: skip
 )
 def test_corrupt_model_file_is_one_line(repo: Path, damage, needle) -> None:
     damage(repo / PATHS.gcact_ckpt)

@@ -4,19 +4,16 @@ Everything is tiny (d_model 32, 32x40 images, chunk 8) and single-threaded: the 
 has 2 shared cores, and tiny matmuls run faster on one thread than on two contended ones.
 """
 
-import inspect
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import pytest
 import torch
 
+from hactvq.config import ConfigError, ObsSpec, Params
 from hactvq.models import (
-    GCACT,
-    KIND_PARAMS,
-    VARIANTS,
     ChunkPolicy,
     Normalizer,
     TemporalEnsembler,
@@ -25,15 +22,39 @@ from hactvq.models import (
     build_model,
     build_model_from_spec,
     build_policy,
-    check_compatible,
-    expected_spec,
+    network_class,
 )
 from hactvq.models.layers import causal_mask, sine_position_2d, sinusoidal_table
-from hactvq.models.policy import _CLASSES
+from hactvq.registry import MODELS, VARIANTS
+from tests import model_utils
 
 B, K, A, S = 4, 8, 14, 7  # batch, chunk, action dim, env_state dim
 N_H, N_Z, N_BINS, BIN = 6, 4, 10, 5
 LOW_KINDS = ("act", "act_vq", "hact", "hact_vq")
+# Test names of the six networks: (trained model, level).
+NETWORKS = {
+    **{m: (m, "low") for m in LOW_KINDS},
+    "to": ("hact_vq", "high"),
+    "hact_high": ("hact", "high"),
+}
+TINY = {  # every size small, dropout off; the rest is the smoke preset
+    "policy": {"chunk_size": K, "subgoal_offset": K, "d_model": 32, "n_heads": 2,
+               "dim_feedforward": 64, "n_encoder_layers": 1, "n_decoder_layers": 1,
+               "n_latent_encoder_layers": 1, "dropout": 0.0,
+               "backbone": {"widths": [8, 8, 16, 16], "norm": "group"}},
+    "high": {"d_model": 32, "n_heads": 2, "dim_feedforward": 64, "n_encoder_layers": 1,
+             "n_decoder_layers": 1, "dropout": 0.0, "style_ce_weight": 1.0, "time_weight": 1.0},
+    "label_time": {"n_bins": N_BINS, "bin_size": BIN},
+    "models": {
+        "act": {"latent_dim": 8, "kl_weight": 10.0},
+        "act_vq": {"n_style_codes": N_Z, "style_code_dim": 8, "style_weight": 1.0},
+        "hact": {"subgoal_code_dim": 8, "style_code_dim": 8, "kl_weight": 1.0},
+        "hact_vq": {"n_subgoal_codes": N_H, "n_style_codes": N_Z, "subgoal_code_dim": 8,
+                    "style_code_dim": 8, "subgoal_weight": 1.0, "style_weight": 1.0},
+    },
+    "evaluate": {"n_action_steps": 1, "temporal_ensemble_coeff": None, "n_samples": 10},
+}  # fmt: skip
+VQ = {"commitment_weight": 0.25, "revive_dead_codes": True, "dead_code_window": 50}
 
 
 @pytest.fixture(autouse=True)
@@ -44,46 +65,13 @@ def _one_thread() -> Iterator[None]:
     torch.set_num_threads(before)
 
 
-def params(kind: str, obs_type: str = "state", **overrides: Any) -> dict[str, Any]:
-    image = obs_type == "image"
-    every = {
-        "obs_type": obs_type,
-        "state_dim": 14,
-        "env_state_dim": S,
-        "action_dim": A,
-        "cameras": ["top", "left"] if image else [],
-        "image_hw": (32, 40) if image else None,
-        "backbone_widths": (8, 8, 16, 16),
-        "backbone_norm": "group",
-        "backbone_weights": None,
-        "d_model": 32,
-        "n_heads": 2,
-        "dim_feedforward": 64,
-        "n_encoder_layers": 1,
-        "n_decoder_layers": 1,
-        "n_latent_encoder_layers": 1,
-        "dropout": 0.0,
-        "chunk_size": K,
-        "latent_dim": 8,
-        "kl_weight": 10.0 if kind == "act" else 1.0,
-        "subgoal_code_dim": 8,
-        "style_code_dim": 8,
-        "n_subgoal_codes": N_H,
-        "n_style_codes": N_Z,
-        "commitment_weight": 0.25,
-        "subgoal_weight": 1.0,
-        "style_weight": 1.0,
-        "revive_dead_codes": True,
-        "dead_code_window": 50,
-        "n_time_bins": N_BINS,
-        "bin_size": BIN,
-        "style_ce_weight": 1.0,
-        "time_weight": 1.0,
-        "n_samples": 10,
-    }
-    hp = {k: v for k, v in every.items() if k in KIND_PARAMS[kind]}
-    hp.update(overrides)
-    return hp
+def tiny_params(overrides: Mapping[str, Any] | None = None) -> Params:
+    """Validated tiny params; `overrides`: {"models.hact_vq.subgoal_weight": 0.0, ...}."""
+    return model_utils.tiny_params(TINY, VQ, overrides)
+
+
+def obs_spec(obs_type: str = "state", **overrides: Any) -> ObsSpec:
+    return model_utils.obs_spec(obs_type, env_state_dim=S, **overrides)
 
 
 STATS = {
@@ -93,10 +81,15 @@ STATS = {
 }
 
 
-def make(kind: str, obs_type: str = "state", **overrides: Any) -> Any:
-    model = build_model(kind, **params(kind, obs_type, **overrides))
-    model.set_normalizer_stats(STATS)
-    return model
+def make(kind: str, obs_type: str = "state", overrides: Mapping[str, Any] | None = None) -> Any:
+    model, level = NETWORKS[kind]
+    net = build_model(tiny_params(overrides), model, level, obs_spec(obs_type))
+    net.set_normalizer_stats(STATS)
+    return net
+
+
+def eval_config(**overrides: Any) -> Any:
+    return tiny_params().evaluate.model_copy(update=overrides)
 
 
 def make_batch(obs_type: str = "state", b: int = B, seed: int = 0) -> dict[str, torch.Tensor]:
@@ -129,12 +122,15 @@ def obs_of(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {k: batch[k] for k in ("qpos", "env_state", "images") if k in batch}
 
 
-def make_policy(variant: str, obs_type: str = "state", **policy_kw: Any) -> ChunkPolicy:
-    v = VARIANTS[variant]
-    low = make(v.low, obs_type)
-    high = None if v.high is None else make(v.high, obs_type)
-    kw = {"n_action_steps": 1, "temporal_ensemble_coeff": None} | policy_kw
-    return build_policy(variant, low, high, **kw).eval()
+def make_policy(variant: str, obs_type: str = "state", **ev: Any) -> ChunkPolicy:
+    model = VARIANTS[variant].model
+    low = make(model, obs_type)
+    high = None if MODELS[model].high is None else make(_high_of(model), obs_type)
+    return build_policy(variant, low, high, eval_config(**ev)).eval()
+
+
+def _high_of(model: str) -> str:
+    return next(k for k, (m, level) in NETWORKS.items() if m == model and level == "high")
 
 
 # ---------------------------------------------------------------- shapes
@@ -144,7 +140,7 @@ def make_policy(variant: str, obs_type: str = "state", **policy_kw: Any) -> Chun
 def test_shapes_every_model(obs_type: str) -> None:
     torch.manual_seed(0)
     batch = make_batch(obs_type)
-    for kind in KIND_PARAMS:
+    for kind in NETWORKS:
         model = make(kind, obs_type)
         loss, metrics = model(batch)
         assert loss.dim() == 0 and torch.isfinite(loss), kind
@@ -174,7 +170,7 @@ def test_encode_and_codes(obs_type: str) -> None:
 
     to = make("to", obs_type).eval()
     for mode in ("to", "argmax"):
-        out = to.select_codes(obs_of(batch), mode)
+        out = to.select_codes(obs_of(batch), mode, n_samples=10)
         assert out["h_index"].shape == (B,) and out["z_index"].shape == (B,)
         assert int(out["h_index"].max()) < N_H and int(out["z_index"].max()) < N_Z
         assert out["expected_time"].shape == (B,)
@@ -195,22 +191,27 @@ def test_image_mode_needs_matching_images() -> None:
 
 def test_batchnorm_backbone_and_local_weights(tmp_path: Any) -> None:
     torch.manual_seed(0)
-    model = make("act", "image", backbone_norm="batch")
+    batch_norm = {"policy.backbone.norm": "batch"}
+    model = make("act", "image", batch_norm)
     model(make_batch("image"))  # BatchNorm running stats move in training
     backbone = model.obs_encoder.images.backbone
     path = tmp_path / "resnet18.pt"
     torch.save({**backbone.state_dict(), "fc.weight": torch.zeros(1)}, path)  # torchvision-like
-    loaded = make("act", "image", backbone_norm="batch", backbone_weights=str(path))
+    loaded = make("act", "image", batch_norm)
+    loaded.obs_encoder.load_backbone_weights(path)
     for key, value in backbone.state_dict().items():
         torch.testing.assert_close(loaded.obs_encoder.images.backbone.state_dict()[key], value)
-    assert "backbone_weights" not in loaded.spec()["hyperparams"]
+    assert "weights" not in json.dumps(loaded.spec())  # an initialization, not architecture
     obs = obs_of(make_batch("image", b=1))  # batch 1 works in eval (running stats)
     assert loaded.eval().predict_chunk(obs).shape == (1, K, A)
+    narrow = make("act", "image", {"policy.backbone.widths": [8, 8, 16, 32]})
     with pytest.raises(ValueError, match="do not fit"):
-        make("act", "image", backbone_widths=(8, 8, 16, 32), backbone_weights=str(path))
+        narrow.obs_encoder.load_backbone_weights(path)
+    with pytest.raises(ValueError, match="state mode has no backbone"):
+        make("act").obs_encoder.load_backbone_weights(path)
     path.write_bytes(path.read_bytes()[:100])  # truncated: one line, no torch advice
     with pytest.raises(ValueError, match=r"resnet18\.pt: unreadable") as err:
-        make("act", "image", backbone_norm="batch", backbone_weights=str(path))
+        loaded.obs_encoder.load_backbone_weights(path)
     assert "\n" not in str(err.value) and "weights_only" not in str(err.value)
 
 
@@ -259,11 +260,13 @@ def test_to_causal_prefixes_match_teacher_forcing() -> None:
 # ---------------------------------------------------------------- VQ
 
 
+def vq_config(**overrides: Any) -> Any:
+    return tiny_params().models.hact_vq.vq.model_copy(update=overrides)
+
+
 def test_vq_indices_and_straight_through() -> None:
     torch.manual_seed(0)
-    vq = VectorQuantizer(
-        n_codes=5, code_dim=3, commitment_weight=0.25, revive_dead_codes=False, dead_code_window=10
-    )
+    vq = VectorQuantizer(5, 3, vq_config(revive_dead_codes=False, dead_code_window=10))
     x = torch.randn(16, 3, requires_grad=True)
     out = vq(x)
     assert out.indices.shape == (16,) and int(out.indices.min()) >= 0
@@ -281,7 +284,8 @@ def test_vq_indices_and_straight_through() -> None:
 
 def test_gcact_decoder_gradient_reaches_encoders_through_codes() -> None:
     torch.manual_seed(0)
-    model = make("hact_vq", subgoal_weight=0.0, style_weight=0.0)  # only the L1 term
+    only_l1 = {"models.hact_vq.subgoal_weight": 0.0, "models.hact_vq.style_weight": 0.0}
+    model = make("hact_vq", overrides=only_l1)
     model(make_batch())  # initialize the codebooks from data
     loss, _ = model(make_batch(seed=1))
     loss.backward()
@@ -295,13 +299,7 @@ def test_dead_code_revival() -> None:
     torch.manual_seed(0)
 
     def collapsed(revive: bool) -> VectorQuantizer:
-        vq = VectorQuantizer(
-            n_codes=16,
-            code_dim=4,
-            commitment_weight=0.25,
-            revive_dead_codes=revive,
-            dead_code_window=5,
-        )
+        vq = VectorQuantizer(16, 4, vq_config(revive_dead_codes=revive, dead_code_window=5))
         vq.initialized.fill_(True)
         with torch.no_grad():
             vq.codebook.copy_(torch.full((16, 4), 50.0))  # all codes far away and equal
@@ -322,25 +320,17 @@ def test_dead_code_revival() -> None:
 def test_codebook_size_must_be_positive() -> None:
     for n in (0, -3):
         with pytest.raises(ValueError, match="n_codes"):
-            VectorQuantizer(
-                n_codes=n,
-                code_dim=4,
-                commitment_weight=1.0,
-                revive_dead_codes=False,
-                dead_code_window=5,
-            )
-    with pytest.raises(ValueError, match="n_subgoal_codes"):
-        build_model("hact_vq", **params("hact_vq", n_subgoal_codes=0))
-    with pytest.raises(ValueError, match="n_style_codes"):
-        build_model("act_vq", **params("act_vq", n_style_codes=0))
-    with pytest.raises(ValueError, match="n_style_codes"):
-        build_model("to", **params("to", n_style_codes=-1))
+            VectorQuantizer(n, 4, vq_config())
+    # params refuse it first, naming the key
+    for key in ("models.hact_vq.n_subgoal_codes", "models.act_vq.n_style_codes"):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            tiny_params({key: 0})
 
 
 # ---------------------------------------------------------------- learning
 
 
-@pytest.mark.parametrize("kind", list(KIND_PARAMS))
+@pytest.mark.parametrize("kind", list(NETWORKS))
 def test_overfits_a_tiny_batch(kind: str) -> None:
     torch.manual_seed(0)
     model = make(kind)
@@ -428,10 +418,10 @@ def test_to_picks_least_expected_time() -> None:
 def test_to_argmax_mode() -> None:
     bias = torch.zeros(N_H)
     bias[4] = 5.0
-    out = _hand_built_to(bias).select_codes(obs_of(make_batch(b=2)), "argmax")
+    out = _hand_built_to(bias).select_codes(obs_of(make_batch(b=2)), "argmax", n_samples=10)
     assert out["h_index"].tolist() == [4, 4] and out["z_index"].tolist() == [0, 0]
     with pytest.raises(ValueError, match="mode"):
-        _hand_built_to().select_codes(obs_of(make_batch()), "best")  # type: ignore[arg-type]
+        _hand_built_to().select_codes(obs_of(make_batch()), "best", 10)  # type: ignore[arg-type]
 
 
 def test_expected_time_uses_bin_centres() -> None:
@@ -502,13 +492,18 @@ def test_hierarchical_policy_requeries_codes_each_query() -> None:
 
 
 def test_level_mismatch_is_rejected() -> None:
-    low = make("hact_vq")
-    with pytest.raises(ValueError, match="n_style_codes"):
-        build_policy("hact_vq", low, make("to", n_style_codes=N_Z + 1), 1, None)
-    with pytest.raises(ValueError, match="needs model 'hact'"):
-        build_policy("hact", low, make("hact_high"), 1, None)
-    with pytest.raises(ValueError, match=r"obs\.obs_type"):
-        build_policy("hact_vq", low, make("to", "image"), 1, None)
+    low, ev = make("hact_vq"), eval_config()
+    other_codes = make("to", overrides={"models.hact_vq.n_style_codes": N_Z + 1})
+    with pytest.raises(ValueError, match=r"disagree on model \['n_style_codes'\]"):
+        build_policy("hact_vq", low, other_codes, ev)
+    with pytest.raises(ValueError, match="needs a 'hact' low level"):
+        build_policy("hact", low, make("hact_high"), ev)
+    with pytest.raises(ValueError, match=r"disagree on obs \['cameras', 'image_hw', 'obs_type'\]"):
+        build_policy("hact_vq", low, make("to", "image"), ev)
+    with pytest.raises(ValueError, match="do not pair"):
+        build_policy("hact_vq", make("hact_vq"), make("hact_vq"), ev)
+    with pytest.raises(ValueError, match="has no high level"):
+        build_policy("act", make("act"), make("to"), ev)
 
 
 # ---------------------------------------------------------------- persistence and specs
@@ -517,67 +512,60 @@ def test_level_mismatch_is_rejected() -> None:
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_state_dict_round_trip_gives_identical_actions(variant: str) -> None:
     torch.manual_seed(0)
-    v = VARIANTS[variant]
-    low = make(v.low)
+    model = VARIANTS[variant].model
+    low = make(model)
     low(make_batch())  # a training step: codebooks, usage EMA and buffers get non-default
-    high = None if v.high is None else make(v.high)
+    high = None if MODELS[model].high is None else make(_high_of(model))
     obs = obs_of(make_batch(seed=3))
-    policy = build_policy(variant, low, high, 1, None).eval()
+    policy = build_policy(variant, low, high, eval_config()).eval()
     torch.manual_seed(1)
     expected = policy.predict_action_chunk(obs)
 
-    torch.manual_seed(123)  # different init: everything must come from the state_dict
-    low2 = build_model_from_spec(json.loads(json.dumps(low.spec())))
-    low2.load_state_dict(low.state_dict())
-    high2 = None
-    if high is not None:
-        extra = {"n_samples": 10} if v.high == "to" else {}
-        high2 = build_model_from_spec(json.loads(json.dumps(high.spec())), **extra)
-        high2.load_state_dict(high.state_dict())
-    policy2 = build_policy(variant, low2, high2, 1, None).eval()
+    def rebuilt(net: Any) -> Any:  # from the JSON of its spec alone, then its weights
+        torch.manual_seed(123)  # another init: everything must come from the state_dict
+        copy = build_model_from_spec(json.loads(json.dumps(net.spec())))
+        copy.load_state_dict(net.state_dict())
+        assert copy.spec() == net.spec()
+        return copy
+
+    policy2 = build_policy(
+        variant, rebuilt(low), None if high is None else rebuilt(high), eval_config()
+    ).eval()
     torch.manual_seed(1)
     torch.testing.assert_close(policy2.predict_action_chunk(obs), expected, rtol=0, atol=0)
 
 
-def test_spec_and_check_compatible() -> None:
-    model = make("hact_vq")
-    spec = model.spec()
-    assert spec["kind"] == "hact_vq" and spec["obs"]["obs_type"] == "state"
-    assert "kl_weight" not in spec["hyperparams"] and "backbone_weights" not in spec["hyperparams"]
-    assert spec == expected_spec("hact_vq", **params("hact_vq"))
-    check_compatible(json.loads(json.dumps(spec)), spec)  # JSON round trip is compatible
-    with pytest.raises(ValueError, match="checkpoint is model 'act' but params ask for 'hact_vq'"):
-        check_compatible(make("act").spec(), spec)
-    with pytest.raises(ValueError, match=r"'hyperparams\.d_model' is 32 but params ask for 64"):
-        check_compatible(spec, expected_spec("hact_vq", **params("hact_vq", d_model=64)))
-    with pytest.raises(ValueError, match=r"obs\.image_hw"):
-        check_compatible(
-            make("to", "image").spec(),
-            expected_spec("to", **params("to", "image", image_hw=(64, 80))),
-        )
+def test_spec_records_the_sections_that_built_it() -> None:
+    p = tiny_params()
+    to = make("to")
+    spec = to.spec()
+    assert (spec["model"], spec["level"]) == ("hact_vq", "high")
+    assert spec["obs"] == obs_spec().model_dump(mode="json")
+    assert spec["config"] == {
+        "backbone": p.policy.backbone.model_dump(mode="json"),
+        "high": p.high.model_dump(mode="json"),
+        "model": p.models.hact_vq.model_dump(mode="json"),
+        "time": p.label_time.model_dump(mode="json"),
+    }
+    assert make("act").spec()["config"]["model"] == {"latent_dim": 8, "kl_weight": 10.0}
+    bad = json.loads(json.dumps(spec))
+    bad["config"]["high"]["n_heads"] = 0  # a hand-edited file is validated like params
+    with pytest.raises(ValueError, match="n_heads"):
+        build_model_from_spec(bad)
 
 
-def test_kind_params_cover_the_constructors() -> None:
-    for cls in set(_CLASSES.values()):
-        names = set(inspect.signature(cls.__init__).parameters) - {"self", "kind"}
-        kinds = [k for k, c in _CLASSES.items() if c is cls]
-        assert names == set().union(*(KIND_PARAMS[k] for k in kinds)), cls.__name__
-    to_spec = expected_spec("to", **params("to"))
-    assert "n_samples" not in to_spec["hyperparams"]  # an inference setting: vary it freely
-    check_compatible(make("to").spec(), expected_spec("to", **params("to", n_samples=3)))
-
-
-def test_build_model_parameter_errors() -> None:
-    hp = params("hact")
-    del hp["kl_weight"]
-    with pytest.raises(TypeError, match="missing parameters \\['kl_weight'\\]"):
-        build_model("hact", **hp)
-    with pytest.raises(TypeError, match="unexpected \\['n_style_codes'\\]"):
-        build_model("act", **params("act"), n_style_codes=4)
-    with pytest.raises(ValueError, match="unknown model kind"):
-        build_model("diffusion")
-    with pytest.raises(ValueError, match="leave them None"):
-        GCACT(kind="hact", **{**params("hact_vq"), "kl_weight": 1.0})
+def test_registry_builds_every_network() -> None:
+    for model, entry in MODELS.items():
+        assert network_class(model, "low").__name__ == entry.low.rsplit(".")[-1]
+        if entry.high is None:
+            with pytest.raises(ValueError, match="has no high level"):
+                network_class(model, "high")
+        else:
+            assert network_class(model, "high").__name__ == entry.high.rsplit(".")[-1]
+    with pytest.raises(ValueError, match="unknown model 'diffusion'"):
+        network_class("diffusion", "low")
+    with pytest.raises(TypeError, match="model"):
+        network_class("act", "low")(obs_spec(), policy=tiny_params().policy)  # type: ignore[call-arg]
 
 
 # ---------------------------------------------------------------- normalizer
@@ -599,7 +587,7 @@ def test_normalizer_errors_and_floor() -> None:
     torch.testing.assert_close(norm.unnormalize("qpos", norm.normalize("qpos", x)), x)
     with pytest.raises(KeyError, match="'env_state'"):
         norm.normalize("env_state", x)
-    model = build_model("act", **params("act"))
+    model = build_model(tiny_params(), "act", "low", obs_spec())
     with pytest.raises(KeyError, match="'env_state'"):
         model.set_normalizer_stats({k: v for k, v in STATS.items() if k != "env_state"})
     with pytest.raises(RuntimeError, match="never set"):

@@ -111,7 +111,8 @@ def resume_path(model_path: Path) -> Path:
 
 
 TRAIN = {
-    "steps": 20, "batch_size": 8, "lr": 1e-2, "backbone_lr": 1e-2, "weight_decay": 1e-4,
+    "steps": 20, "batch_size": 8, "lr": 1e-2, "backbone_lr": 1e-2, "backbone_weights": None,
+    "weight_decay": 1e-4,
     "grad_clip": 1.0, "val_fraction": 0.34, "sampling": "frame", "log_every": 1, "val_every": 5,
     "val_batches": 2, "ckpt_every": 10, "compile": False,
 }  # fmt: skip
@@ -468,29 +469,29 @@ def test_ddp_two_processes_on_cpu(tmp_path):
 # --------------------------------------------------------------------------- real models
 
 
-def _tiny(kind: str, **extra):
-    """A few-thousand-parameter model of hactvq.models (state mode, 3-D env_state)."""
-    from hactvq.models import build_model
+_TINY = {  # a few thousand parameters, 3-D env_state, chunk 4
+    "policy": {"chunk_size": 4, "subgoal_offset": 3, "d_model": 32, "n_heads": 2,
+               "dim_feedforward": 64, "n_encoder_layers": 1, "n_decoder_layers": 1,
+               "n_latent_encoder_layers": 1, "dropout": 0.1,
+               "backbone": {"widths": [8, 8, 8, 8], "norm": "group"}},
+    "high": {"d_model": 32, "n_heads": 2, "dim_feedforward": 64, "n_encoder_layers": 1,
+             "n_decoder_layers": 1, "dropout": 0.1, "style_ce_weight": 1.0, "time_weight": 1.0},
+    "label_time": {"n_bins": 4, "bin_size": 10},
+    "models": {"hact_vq": {"n_subgoal_codes": 8, "n_style_codes": 8, "subgoal_code_dim": 8,
+                           "style_code_dim": 8, "subgoal_weight": 1.0, "style_weight": 1.0}},
+}  # fmt: skip
+_VQ = {"commitment_weight": 0.25, "revive_dead_codes": True, "dead_code_window": 3}
 
-    common = dict(
-        obs_type="state", state_dim=14, env_state_dim=3, cameras=[], image_hw=None,
-        backbone_widths=[8, 8, 8, 8], backbone_norm="group", backbone_weights=None,
-        d_model=32, n_heads=2, dim_feedforward=64, n_encoder_layers=1, n_decoder_layers=1,
-        dropout=0.1,
-    )  # fmt: skip
-    if kind == "hact_vq":
-        extra = dict(
-            action_dim=14, n_latent_encoder_layers=1, chunk_size=4, subgoal_code_dim=8,
-            style_code_dim=8, n_subgoal_codes=8, n_style_codes=8, subgoal_weight=1.0,
-            style_weight=1.0, commitment_weight=0.25, revive_dead_codes=True, dead_code_window=3,
-        ) | extra  # fmt: skip
-    else:
-        extra = dict(
-            n_subgoal_codes=8, n_style_codes=8, n_time_bins=4, bin_size=10, style_ce_weight=1.0,
-            time_weight=1.0, n_samples=4,
-        ) | extra  # fmt: skip
+
+def _tiny(kind: str, overrides: dict | None = None):
+    """HACT-Vq's GC-ACT ("hact_vq") or TO-Transformer ("to") of hactvq.models, seeded."""
+    from hactvq.models import build_model
+    from tests.model_utils import obs_spec, tiny_params
+
+    p = tiny_params(_TINY, _VQ, overrides)
     torch.manual_seed(0)
-    return build_model(kind, **common, **extra)
+    level = "low" if kind == "hact_vq" else "high"
+    return build_model(p, "hact_vq", level, obs_spec(env_state_dim=3))
 
 
 def test_real_gcact_then_codes_then_to_transformer(tmp_path):
@@ -520,8 +521,9 @@ def test_real_gcact_then_codes_then_to_transformer(tmp_path):
     assert (tmp_path / "ref.pt").read_bytes() == (tmp_path / "gcact.pt").read_bytes()
 
     # Another latent layout cannot load this model.
+    fewer = _tiny("hact_vq", {"models.hact_vq.n_style_codes": 4})
     with pytest.raises(ValueError, match="n_style_codes"):
-        load_model(tmp_path / "gcact.pt", expected_spec=_tiny("hact_vq", n_style_codes=4).spec())
+        load_model(tmp_path / "gcact.pt", expected_spec=fewer.spec())
 
     # encode_codes: every frame of every episode, in order.
     everything = ChunkDataset(arrays, ends, np.arange(len(ends)), 4, 3, "state")

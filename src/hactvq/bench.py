@@ -49,14 +49,16 @@ def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
 def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     import torch
 
-    from hactvq.experiment.common import high_kind, high_params, low_params
+    from hactvq.experiment.common import obs_spec
     from hactvq.experiment.train import datasets
     from hactvq.models.policy import build_model, build_policy
+    from hactvq.registry import MODELS
 
     torch.manual_seed(0)
     torch.set_num_threads(p.experiment.torch_threads)
     store = _synthetic_store(p, n_episodes=4, length=max(2 * p.policy.chunk_size, 120))
-    low = build_model(model, **low_params(p, model, store))
+    obs = obs_spec(p, store)
+    low = build_model(p, model, "low", obs)
     train_ds, _, _ = datasets(p, store, p.train_gcact)
     stats = {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
              for k, d in low.normalizer.dims.items()}
@@ -75,13 +77,16 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     train_sps = bs / float(np.median(times[2:]))
 
     high = None
-    if model in ("hact", "hact_vq"):
-        high = build_model(high_kind(model), **high_params(p, model, store))
+    if MODELS[model].high is not None:
+        high = build_model(p, model, "high", obs)
         high.set_normalizer_stats({k: stats[k] for k in high.normalizer.dims})
         high.eval()
     # Query at every control step: the per-step cost without open-loop chunk execution.
     # Each trained model's own variant (HACT-Vq: with TO, its N samples included).
-    policy = build_policy(model, low.eval(), high, 1, None).eval()
+    every_step = p.evaluate.model_copy(
+        update={"n_action_steps": 1, "temporal_ensemble_coeff": None}
+    )
+    policy = build_policy(model, low.eval(), high, every_step).eval()
     policy.reset()
     torch.set_num_threads(1)  # as in rollouts: one thread per environment process
     obs_batch = train_ds.sample_batch(np.array([0]))

@@ -24,12 +24,11 @@ from omegaconf import OmegaConf
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hactvq.io import atomic_path, one_line
+from hactvq.registry import ARGMAX_MODELS, HIERARCHICAL_MODELS, MODELS
 from hactvq.task_registry import TASK_REGISTRY, episode_length
 
-HIERARCHICAL_MODELS = ("hact", "hact_vq")  # the ones with a high level (encode_codes, train_to)
-
 Task = Literal["transfer_cube", "insertion", "cube_stack", "cube_drop"]
-ModelName = Literal["act", "act_vq", "hact", "hact_vq"]
+ModelName = Literal[tuple(MODELS)]  # type: ignore[valid-type]  # the registry's models
 PositiveFloat = Annotated[float, Field(gt=0)]
 Fraction = Annotated[float, Field(ge=0, lt=1)]
 
@@ -92,12 +91,12 @@ class ExperimentConfig(Section):
         min_length=1, description="speed distributions of the sweep: keys of speed_dists"
     )
     models: list[ModelName] = Field(
-        min_length=1, description="models trained and evaluated: act, act_vq, hact, hact_vq"
+        min_length=1, description=f"models trained and evaluated: {', '.join(MODELS)}"
     )
-    high_models: list[Literal["hact", "hact_vq"]] = Field(
+    high_models: list[ModelName] = Field(
         description="the hierarchical ones of models, in order: their high level is train_to's"
     )
-    argmax_models: list[Literal["hact_vq"]] = Field(
+    argmax_models: list[ModelName] = Field(
         description="also evaluated with argmax codes instead of TO: HACT-Vq (w/o TO)"
     )
 
@@ -116,6 +115,12 @@ class ExperimentConfig(Section):
         stray = [m for m in self.argmax_models if m not in self.models]
         if stray:
             raise ValueError(f"experiment.argmax_models {stray} are not in experiment.models")
+        no_argmax = [m for m in self.argmax_models if m not in ARGMAX_MODELS]
+        if no_argmax:
+            raise ValueError(
+                f"experiment.argmax_models {no_argmax} have no argmax variant "
+                f"(those that do: {list(ARGMAX_MODELS)})"
+            )
         return self
 
 
@@ -293,6 +298,17 @@ class LabelTimeConfig(Section):
 # --------------------------------------------------------------------------- models
 
 
+class BackboneConfig(Section):
+    """The image backbone's architecture (its pretrained weights are a training choice)."""
+
+    widths: Annotated[list[Width], Field(min_length=4, max_length=4)] = Field(
+        description="ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512"
+    )
+    norm: Literal["batch", "group"] = Field(
+        description="ResNet normalization: batch or group norm"
+    )
+
+
 class PolicyConfig(Section):
     """What every low-level model (ACT, ACT-Vq, HACT, HACT-Vq's GC-ACT) shares."""
 
@@ -311,14 +327,8 @@ class PolicyConfig(Section):
         description="layers of phi_h and phi_z (GC-ACT) or of ACT's CVAE encoder"
     )
     dropout: Fraction = Field(description="dropout of every transformer layer")
-    backbone_widths: Annotated[list[Width], Field(min_length=4, max_length=4)] = Field(
-        description="ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512"
-    )
-    backbone_norm: Literal["batch", "group"] = Field(
-        description="ResNet normalization: batch or group norm"
-    )
-    backbone_weights: str | None = Field(
-        description="a local torchvision-layout ResNet-18 weights file, or null (none downloaded)"
+    backbone: BackboneConfig = Field(
+        description="the ResNet-18 of the camera images (image mode), at both levels"
     )
 
     @model_validator(mode="after")
@@ -341,6 +351,20 @@ class ActConfig(Section):
     )
 
 
+class VQConfig(Section):
+    """What every vector quantizer of a model shares (vq.py, eq. 3)."""
+
+    commitment_weight: Annotated[float, Field(ge=0)] = Field(
+        description="beta: commitment weight of the VQ losses (eq. 3)"
+    )
+    revive_dead_codes: bool = Field(
+        description="re-initialize a dead code from a recent encoder output"
+    )
+    dead_code_window: TrainSteps = Field(
+        description="training steps without use after which a code is dead"
+    )
+
+
 class VQStyleConfig(Section):
     """ACT-Vq: ACT with a vector-quantized style."""
 
@@ -349,15 +373,7 @@ class VQStyleConfig(Section):
     style_weight: Annotated[float, Field(ge=0)] = Field(
         description="weight of the style VQ loss (eq. 3) beside the L1 action loss"
     )
-    commitment_weight: Annotated[float, Field(ge=0)] = Field(
-        description="beta: commitment weight of the VQ loss (eq. 3)"
-    )
-    revive_dead_codes: bool = Field(
-        description="re-initialize a dead code from a recent encoder output"
-    )
-    dead_code_window: TrainSteps = Field(
-        description="training steps without use after which a code is dead"
-    )
+    vq: VQConfig = Field(description="the style quantizer's settings")
 
 
 class HactConfig(Section):
@@ -383,15 +399,7 @@ class HactVqConfig(Section):
     style_weight: Annotated[float, Field(ge=0)] = Field(
         description="c2: weight of the style VQ loss (eq. 7)"
     )
-    commitment_weight: Annotated[float, Field(ge=0)] = Field(
-        description="beta: commitment weight of both VQ losses (eq. 3)"
-    )
-    revive_dead_codes: bool = Field(
-        description="re-initialize a dead code from a recent encoder output"
-    )
-    dead_code_window: TrainSteps = Field(
-        description="training steps without use after which a code is dead"
-    )
+    vq: VQConfig = Field(description="settings of both quantizers, subgoal and style")
 
 
 class ModelsConfig(Section):
@@ -405,6 +413,45 @@ class ModelsConfig(Section):
     hact_vq: HactVqConfig = Field(
         description="HACT-Vq's GC-ACT: subgoal and style codebooks (eqs. 2-7)"
     )
+
+
+if list(ModelsConfig.model_fields) != list(MODELS):  # one section per registry line, in order
+    raise RuntimeError(
+        f"config.ModelsConfig sections {list(ModelsConfig.model_fields)} differ from "
+        f"hactvq.registry.MODELS {list(MODELS)}"
+    )
+
+
+def model_name_of(section: BaseModel) -> str:
+    """The registry name of a `models.<name>` section object (each class serves one model)."""
+    for name, field in ModelsConfig.model_fields.items():
+        if type(section) is field.annotation:
+            return name
+    raise TypeError(f"{type(section).__name__} is not a section of ModelsConfig")
+
+
+class ObsSpec(Section):
+    """A dataset's observations and actions, as every network is built for them.
+
+    Not a params section: `hactvq.experiment.common.obs_spec` derives it from a store (the
+    dimensions) and `sim` (the cameras), and a model file records it.
+    """
+
+    obs_type: Literal["state", "image"] = Field(description="state or image observations")
+    state_dim: Annotated[int, Field(gt=0)] = Field(description="qpos dimension")
+    env_state_dim: Annotated[int, Field(ge=0)] = Field(description="env_state dimension")
+    action_dim: Annotated[int, Field(gt=0)] = Field(description="action dimension")
+    cameras: list[str] = Field(description="the cameras the network sees (image mode)")
+    image_hw: Annotated[list[Pixels], Field(min_length=2, max_length=2)] | None = Field(
+        description="(height, width) of every camera image; null in state mode"
+    )
+
+    def state_dims(self, qpos: bool) -> dict[str, int]:
+        """The normalized state inputs: qpos (if seen) and, in state mode, env_state."""
+        dims = {"qpos": self.state_dim} if qpos else {}
+        if self.obs_type == "state":
+            dims["env_state"] = self.env_state_dim
+        return dims
 
 
 class HighConfig(Section):
@@ -439,6 +486,10 @@ class TrainConfig(Section):
     lr: PositiveFloat = Field(description="AdamW learning rate")
     backbone_lr: PositiveFloat = Field(
         description="AdamW learning rate of the ResNet backbone (image mode)"
+    )
+    backbone_weights: str | None = Field(
+        description="a local torchvision-layout ResNet-18 file that initializes the backbone "
+        "(image mode), or null: random init (none can be downloaded)"
     )
     weight_decay: Annotated[float, Field(ge=0)] = Field(description="AdamW weight decay")
     grad_clip: PositiveFloat | None = Field(
@@ -606,6 +657,28 @@ class Params(Section):
         """Control steps of an expert episode of `task` at the fastest speed of `dist`."""
         base = TASK_REGISTRY[task].base_episode_len
         return episode_length(base, self.speed_dists[dist].fastest, self.sim.hold_steps)
+
+
+def section_at(p: Params, dotted: str) -> BaseModel:
+    """The validated section at `dotted` ("policy.backbone", "models.hact_vq")."""
+    node: Any = p
+    for part in dotted.split("."):
+        node = getattr(node, part)
+    if not isinstance(node, BaseModel):
+        raise TypeError(f"params.{dotted} is a value, not a section")
+    return node
+
+
+def section_type(dotted: str) -> type[BaseModel]:
+    """The class of the section at `dotted`, read from the schema (no params needed)."""
+    node: Any = Params
+    for part in dotted.split("."):
+        field = node.model_fields.get(part) if isinstance(node, type) else None
+        if field is None or not (isinstance(field.annotation, type)
+                                 and issubclass(field.annotation, BaseModel)):  # fmt: skip
+            raise KeyError(f"params has no section {dotted!r}")
+        node = field.annotation
+    return node
 
 
 # --------------------------------------------------------------------------- loading

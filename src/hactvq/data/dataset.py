@@ -101,20 +101,7 @@ class ChunkDataset:
         label_keys: tuple[str, ...] = (),
         sampling: Sampling = "frame",
     ) -> None:
-        if obs_type not in ("state", "image"):
-            raise ValueError(f"obs_type must be 'state' or 'image', got {obs_type!r}")
-        if sampling not in ("frame", "episode"):
-            raise ValueError(f"sampling must be 'frame' or 'episode', got {sampling!r}")
-        if chunk_size < 1:
-            raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-        if subgoal_offset < 1:
-            raise ValueError(f"subgoal_offset must be >= 1, got {subgoal_offset}")
-        if obs_type == "image" and not cameras:
-            raise ValueError("obs_type='image' needs at least one camera in cameras")
-        unknown = [k for k in label_keys if k not in LABEL_KEYS]
-        if unknown:
-            raise ValueError(f"unknown label_keys {unknown}; known: {list(LABEL_KEYS)}")
-
+        _check_settings(obs_type, sampling, chunk_size, subgoal_offset, cameras, label_keys)
         self.obs_type = obs_type
         self.cameras = list(cameras) if obs_type == "image" else []
         self.label_keys = tuple(label_keys)
@@ -122,47 +109,14 @@ class ChunkDataset:
         self.subgoal_offset = int(subgoal_offset)
         self.sampling = sampling
 
-        obs_keys = ["qpos"] + (
+        self._obs_keys = ["qpos"] + (
             ["env_state"] if obs_type == "state" else [f"images/{c}" for c in self.cameras]
         )
-        needed = [*obs_keys, "action", *self.label_keys]
-        for key in needed:
-            if key not in arrays:
-                raise ValueError(
-                    f"missing array key {key!r} (obs_type={obs_type!r}, "
-                    f"label_keys={list(self.label_keys)}); present: {sorted(arrays)}"
-                )
-            if not isinstance(arrays[key], np.ndarray):
-                raise TypeError(
-                    f"arrays[{key!r}] must be a numpy array in RAM, "
-                    f"got {type(arrays[key]).__name__}"
-                )
-        self.arrays = {key: arrays[key] for key in needed}
-        self._obs_keys = obs_keys
-
-        ends_all = np.asarray(episode_ends, dtype=np.int64)
-        n_frames = len(self.arrays["action"])
-        if ends_all.ndim != 1 or len(ends_all) == 0:
-            raise ValueError(f"episode_ends must be a non-empty 1-D array, got {ends_all.shape}")
+        self.arrays = _pick_arrays(arrays, [*self._obs_keys, "action", *self.label_keys],
+                                   f"obs_type={obs_type!r}, label_keys={list(self.label_keys)}")
+        ends_all = _check_ends(episode_ends, self.arrays)
         starts_all, _ = episode_bounds(ends_all)
-        if np.any(ends_all <= starts_all):
-            raise ValueError("episode_ends must be strictly increasing (no empty episodes)")
-        if ends_all[-1] != n_frames:
-            raise ValueError(
-                f"episode_ends[-1]={ends_all[-1]} does not match the {n_frames} frames of 'action'"
-            )
-        for key, arr in self.arrays.items():
-            if len(arr) != n_frames:
-                raise ValueError(f"arrays[{key!r}] has {len(arr)} frames, 'action' has {n_frames}")
-
-        episodes = np.asarray(episodes, dtype=np.int64)
-        if episodes.ndim != 1 or len(episodes) == 0:
-            raise ValueError("episodes must be a non-empty 1-D array of episode indices")
-        if len(np.unique(episodes)) != len(episodes):
-            raise ValueError("episodes contains duplicates")
-        if episodes.min() < 0 or episodes.max() >= len(ends_all):
-            raise ValueError(f"episodes must lie in [0, {len(ends_all)}), got {episodes.tolist()}")
-        self.episodes = np.sort(episodes)
+        self.episodes = _check_episodes(episodes, len(ends_all))
 
         ep_start, ep_end = starts_all[self.episodes], ends_all[self.episodes]
         ep_len = ep_end - ep_start
@@ -244,3 +198,69 @@ class ChunkDataset:
         """Every sample once, in `frame_index` order; the last batch may be smaller."""
         for lo in range(0, len(self), batch_size):
             yield self.sample_batch(np.arange(lo, min(lo + batch_size, len(self))))
+
+
+def _check_settings(
+    obs_type: str, sampling: str, chunk_size: int, subgoal_offset: int,
+    cameras: Sequence[str], label_keys: tuple[str, ...],
+) -> None:  # fmt: skip
+    if obs_type not in ("state", "image"):
+        raise ValueError(f"obs_type must be 'state' or 'image', got {obs_type!r}")
+    if sampling not in ("frame", "episode"):
+        raise ValueError(f"sampling must be 'frame' or 'episode', got {sampling!r}")
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    if subgoal_offset < 1:
+        raise ValueError(f"subgoal_offset must be >= 1, got {subgoal_offset}")
+    if obs_type == "image" and not cameras:
+        raise ValueError("obs_type='image' needs at least one camera in cameras")
+    unknown = [k for k in label_keys if k not in LABEL_KEYS]
+    if unknown:
+        raise ValueError(f"unknown label_keys {unknown}; known: {list(LABEL_KEYS)}")
+
+
+def _pick_arrays(
+    arrays: dict[str, np.ndarray], needed: list[str], why: str
+) -> dict[str, np.ndarray]:
+    """The `needed` arrays, each a numpy array in RAM with as many frames as 'action'."""
+    for key in needed:
+        if key not in arrays:
+            raise ValueError(f"missing array key {key!r} ({why}); present: {sorted(arrays)}")
+        if not isinstance(arrays[key], np.ndarray):
+            raise TypeError(
+                f"arrays[{key!r}] must be a numpy array in RAM, got {type(arrays[key]).__name__}"
+            )
+    n_frames = len(arrays["action"])
+    for key in needed:
+        if len(arrays[key]) != n_frames:
+            raise ValueError(
+                f"arrays[{key!r}] has {len(arrays[key])} frames, 'action' has {n_frames}"
+            )
+    return {key: arrays[key] for key in needed}
+
+
+def _check_ends(episode_ends: np.ndarray, arrays: dict[str, np.ndarray]) -> np.ndarray:
+    ends = np.asarray(episode_ends, dtype=np.int64)
+    n_frames = len(arrays["action"])
+    if ends.ndim != 1 or len(ends) == 0:
+        raise ValueError(f"episode_ends must be a non-empty 1-D array, got {ends.shape}")
+    starts, _ = episode_bounds(ends)
+    if np.any(ends <= starts):
+        raise ValueError("episode_ends must be strictly increasing (no empty episodes)")
+    if ends[-1] != n_frames:
+        raise ValueError(
+            f"episode_ends[-1]={ends[-1]} does not match the {n_frames} frames of 'action'"
+        )
+    return ends
+
+
+def _check_episodes(episodes: np.ndarray, n_episodes: int) -> np.ndarray:
+    """Sorted episode indices: non-empty, distinct, in [0, n_episodes)."""
+    episodes = np.asarray(episodes, dtype=np.int64)
+    if episodes.ndim != 1 or len(episodes) == 0:
+        raise ValueError("episodes must be a non-empty 1-D array of episode indices")
+    if len(np.unique(episodes)) != len(episodes):
+        raise ValueError("episodes contains duplicates")
+    if episodes.min() < 0 or episodes.max() >= n_episodes:
+        raise ValueError(f"episodes must lie in [0, {n_episodes}), got {episodes.tolist()}")
+    return np.sort(episodes)

@@ -83,26 +83,7 @@ def generate(
         EpisodeJob(task, seed + a, float(speeds[a]), tuple(cameras), image_hw, hold_steps, render)
         for a in range(max_attempts)
     ]
-    kept: list[dict[str, Any]] = []
-    kept_jobs: list[EpisodeJob] = []
-    rejects: list[dict[str, Any]] = []
-    with progress_bar(f"{task}-{dist_name}", ["rejected {task.fields[rejected]}"]) as bar:
-        tid = bar.add_task("episodes", total=n_episodes, rejected=0)
-        # Attempts are submitted in rounds of what is still missing, so a reliable expert
-        # runs exactly n_episodes episodes and a flaky one is retried without waste.
-        next_job = 0
-        while len(kept) < n_episodes and next_job < len(jobs):
-            batch = jobs[next_job : next_job + max(n_workers, n_episodes - len(kept))]
-            next_job += len(batch)
-            for job, ep in zip(batch, _results(batch, min(n_workers, len(batch))), strict=True):
-                if ep["success"] and len(kept) < n_episodes:
-                    kept.append(ep)
-                    kept_jobs.append(job)
-                    bar.advance(tid)
-                elif not ep["success"]:
-                    rejects.append({"seed": job.seed, "speed": job.speed,
-                                    "max_reward": int(ep["max_reward"])})
-                    bar.update(tid, rejected=len(rejects))
+    kept, kept_jobs, rejects = _collect(jobs, n_episodes, n_workers, f"{task}-{dist_name}")
     if len(kept) < n_episodes:
         raise ValueError(
             f"{task}: only {len(kept)} of {n_episodes} episodes succeeded in {max_attempts} "
@@ -138,6 +119,33 @@ def generate(
         "rejects": rejects,
     }
     return store, summary
+
+
+def _collect(
+    jobs: list[EpisodeJob], n_episodes: int, n_workers: int, label: str
+) -> tuple[list[dict[str, Any]], list[EpisodeJob], list[dict[str, Any]]]:
+    """Run attempts in order until `n_episodes` succeed: (kept episodes, their jobs, rejects)."""
+    kept: list[dict[str, Any]] = []
+    kept_jobs: list[EpisodeJob] = []
+    rejects: list[dict[str, Any]] = []
+    with progress_bar(label, ["rejected {task.fields[rejected]}"]) as bar:
+        tid = bar.add_task("episodes", total=n_episodes, rejected=0)
+        # Attempts are submitted in rounds of what is still missing, so a reliable expert
+        # runs exactly n_episodes episodes and a flaky one is retried without waste.
+        next_job = 0
+        while len(kept) < n_episodes and next_job < len(jobs):
+            batch = jobs[next_job : next_job + max(n_workers, n_episodes - len(kept))]
+            next_job += len(batch)
+            for job, ep in zip(batch, _results(batch, min(n_workers, len(batch))), strict=True):
+                if ep["success"] and len(kept) < n_episodes:
+                    kept.append(ep)
+                    kept_jobs.append(job)
+                    bar.advance(tid)
+                elif not ep["success"]:
+                    rejects.append({"seed": job.seed, "speed": job.speed,
+                                    "max_reward": int(ep["max_reward"])})
+                    bar.update(tid, rejected=len(rejects))
+    return kept, kept_jobs, rejects
 
 
 def sim_versions() -> dict[str, str]:

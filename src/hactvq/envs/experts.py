@@ -166,6 +166,29 @@ def run_expert_episode(
     expert = ScriptedExpert(sim, speed)
     expert.reset()
 
+    arrays = _record(sim, expert, t_len)
+    reward = arrays["reward"]
+    max_reward = int(reward.max()) if t_len else 0
+    hit = np.flatnonzero(reward >= sim.task.max_reward)
+    return {
+        **arrays,
+        "success": bool(max_reward >= sim.task.max_reward),
+        "max_reward": max_reward,
+        "first_success_step": int(hit[0]) if hit.size else -1,
+        "task": sim.task.name,
+        "seed": int(seed),
+        "speed": float(speed),
+        "hold_steps": int(hold_steps),
+        "base_episode_len": int(sim.task.base_episode_len),
+        "cameras": list(sim.camera_names),
+        "image_hw": tuple(sim.image_hw) if sim.camera_names else None,
+        "render": sim.render_settings.as_dict(),
+    }
+
+
+def _record(sim: AlohaSim, expert: ScriptedExpert, t_len: int) -> dict[str, Any]:
+    """Step the expert `t_len` times: the observation before each action, the action, and the
+    reward after it (qpos, qvel, action, env_state, images, reward)."""
     qpos = np.empty((t_len, 14), np.float32)
     qvel = np.empty((t_len, 14), np.float32)
     action = np.empty((t_len, 14), np.float32)
@@ -182,27 +205,8 @@ def run_expert_episode(
         sim.set_action(action[t].astype(np.float64))  # execute exactly what is recorded
         sim.step_physics()
         reward[t] = sim.reward()
-    max_reward = int(reward.max()) if t_len else 0
-    hit = np.flatnonzero(reward >= sim.task.max_reward)
-    return {
-        "qpos": qpos,
-        "qvel": qvel,
-        "action": action,
-        "env_state": env_state,
-        "images": images,
-        "reward": reward,
-        "success": bool(max_reward >= sim.task.max_reward),
-        "max_reward": max_reward,
-        "first_success_step": int(hit[0]) if hit.size else -1,
-        "task": sim.task.name,
-        "seed": int(seed),
-        "speed": float(speed),
-        "hold_steps": int(hold_steps),
-        "base_episode_len": int(sim.task.base_episode_len),
-        "cameras": list(sim.camera_names),
-        "image_hw": tuple(sim.image_hw) if sim.camera_names else None,
-        "render": sim.render_settings.as_dict(),
-    }
+    return {"qpos": qpos, "qvel": qvel, "action": action, "env_state": env_state,
+            "images": images, "reward": reward}  # fmt: skip
 
 
 def run_experts_table(

@@ -27,6 +27,8 @@ import numpy as np
 
 from hactvq.evaluation.metrics import code_perplexity, validate_eval_metrics
 from hactvq.io import atomic_path
+from hactvq.registry import MODELS as REGISTRY_MODELS
+from hactvq.registry import VARIANTS as REGISTRY_VARIANTS
 
 TASKS = {
     "transfer_cube": "Cube Transfer",
@@ -35,20 +37,9 @@ TASKS = {
     "cube_drop": "Cube Drop",
 }
 DISTS = {"const": "Const.", "uniform": "Unif.", "normal": "Norm.", "bimodal": "Bimodal"}
-VARIANTS = {
-    "act": "ACT",
-    "act_vq": "ACT-Vq",
-    "hact": "HACT",
-    "hact_vq_argmax": "HACT-Vq (w/o TO)",
-    "hact_vq": "HACT-Vq",
-}
-MODELS = ("act", "act_vq", "hact", "hact_vq")  # trained models (code store suffixes)
-MODEL_LABELS = {
-    "act": "ACT (VAE latent)",
-    "act_vq": "ACT-Vq (VQ style)",
-    "hact": "HACT (continuous style)",
-    "hact_vq": "HACT-Vq (VQ style, pre-quantization)",
-}
+VARIANTS = {name: v.label for name, v in REGISTRY_VARIANTS.items()}  # Table I's rows, in order
+MODELS = tuple(REGISTRY_MODELS)  # trained models (code store suffixes)
+MODEL_LABELS = {name: e.style_label for name, e in REGISTRY_MODELS.items()}
 
 # Paper Table I, success rates in % for (Const., Unif., Norm.); no Bimodal column there.
 PAPER_TABLE_I: dict[str, dict[str, tuple[int, int, int]]] = {

@@ -107,33 +107,10 @@ def evaluate_policy(
         raise ValueError("evaluate_policy: no seeds given")
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"evaluate_policy: duplicate seeds in {seeds}")
-    if max_steps <= 0:
-        raise ValueError(f"evaluate_policy: max_steps must be > 0, got {max_steps}")
-    if obs_type not in ("state", "image"):
-        raise ValueError(f"evaluate_policy: obs_type must be 'state' or 'image', got {obs_type!r}")
-    if obs_type == "image" and not cameras:
-        raise ValueError("evaluate_policy: obs_type='image' needs at least one camera")
-    if n_workers < 1 or n_videos < 0 or post_success_steps < 0:
-        raise ValueError(
-            f"evaluate_policy: need n_workers >= 1, n_videos >= 0, post_success_steps >= 0; got "
-            f"{n_workers}, {n_videos}, {post_success_steps}"
-        )
-    if n_videos and video_camera is None:
-        if not cameras:
-            raise ValueError("evaluate_policy: n_videos > 0 needs video_camera (or cameras)")
-        video_camera = cameras[0]
-    spec = RolloutSpec(
-        task=task,
-        max_steps=int(max_steps),
-        obs_type=obs_type,
-        cameras=tuple(cameras),
-        image_hw=(int(image_hw[0]), int(image_hw[1])) if image_hw is not None else None,
-        render=dict(render or {}),
-        video_camera=video_camera if n_videos else None,
-        post_success_steps=int(post_success_steps),
-        video_dir=str(video_dir) if video_dir is not None else None,
-        fps=float(fps),
-    )
+    spec = _rollout_spec(
+        task, max_steps, obs_type, cameras, image_hw, render, n_workers, n_videos, video_camera,
+        post_success_steps, video_dir, fps,
+    )  # fmt: skip
     record = set(sorted(seeds)[:n_videos])
     jobs = [(s, s in record) for s in seeds]
     n_workers = min(n_workers, len(jobs))
@@ -151,6 +128,42 @@ def evaluate_policy(
         else:
             results = _run_pool(spec, policy_factory, jobs, n_workers, advance)
     return sorted(results, key=lambda r: r.seed)
+
+
+def _rollout_spec(
+    task: str, max_steps: int, obs_type: Literal["state", "image"], cameras: Sequence[str],
+    image_hw: tuple[int, int] | None, render: Mapping[str, Any] | None, n_workers: int,
+    n_videos: int, video_camera: str | None, post_success_steps: int,
+    video_dir: str | Path | None, fps: float,
+) -> RolloutSpec:  # fmt: skip
+    """Check `evaluate_policy`'s settings (one line naming the bad one) and bundle them."""
+    if max_steps <= 0:
+        raise ValueError(f"evaluate_policy: max_steps must be > 0, got {max_steps}")
+    if obs_type not in ("state", "image"):
+        raise ValueError(f"evaluate_policy: obs_type must be 'state' or 'image', got {obs_type!r}")
+    if obs_type == "image" and not cameras:
+        raise ValueError("evaluate_policy: obs_type='image' needs at least one camera")
+    if n_workers < 1 or n_videos < 0 or post_success_steps < 0:
+        raise ValueError(
+            f"evaluate_policy: need n_workers >= 1, n_videos >= 0, post_success_steps >= 0; got "
+            f"{n_workers}, {n_videos}, {post_success_steps}"
+        )
+    if n_videos and video_camera is None:
+        if not cameras:
+            raise ValueError("evaluate_policy: n_videos > 0 needs video_camera (or cameras)")
+        video_camera = cameras[0]
+    return RolloutSpec(
+        task=task,
+        max_steps=int(max_steps),
+        obs_type=obs_type,
+        cameras=tuple(cameras),
+        image_hw=(int(image_hw[0]), int(image_hw[1])) if image_hw is not None else None,
+        render=dict(render or {}),
+        video_camera=video_camera if n_videos else None,
+        post_success_steps=int(post_success_steps),
+        video_dir=str(video_dir) if video_dir is not None else None,
+        fps=float(fps),
+    )
 
 
 @contextlib.contextmanager

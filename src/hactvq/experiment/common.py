@@ -1,5 +1,5 @@
 """What the model stages share: the params each training reads (and their fingerprint), the
-models' arguments from params and the dataset, and the finished low-level model."""
+observation spec of a dataset, and the finished low-level model."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from hactvq.config import Params
+from hactvq.config import ObsSpec, Params
 from hactvq.data.store import EpisodeStore
 from hactvq.paths import Paths
 from hactvq.training.checkpoint import load_model
@@ -59,73 +59,20 @@ def _sha256_text(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-# ------------------------------------------------------------------------- model parameters
+# ------------------------------------------------------------------------- networks
 
 
-def obs_params(p: Params, store: EpisodeStore) -> dict[str, Any]:
-    """The observation layout of a dataset, in the models' parameter names."""
+def obs_spec(p: Params, store: EpisodeStore) -> ObsSpec:
+    """What the networks are built for: the dataset's dimensions and the policy's cameras."""
     image = p.sim.obs_type == "image"
-    return {
-        "obs_type": p.sim.obs_type,
-        "state_dim": int(store.data["qpos"].shape[1]),
-        "env_state_dim": int(store.data["env_state"].shape[1]),
-        "cameras": list(p.sim.cameras) if image else [],
-        "image_hw": [p.sim.image_height, p.sim.image_width] if image else None,
-        "backbone_widths": list(p.policy.backbone_widths),
-        "backbone_norm": p.policy.backbone_norm,
-        "backbone_weights": p.policy.backbone_weights,
-    }
-
-
-def low_params(p: Params, model: str, store: EpisodeStore) -> dict[str, Any]:
-    """Every keyword of `build_model(model, ...)` for a low-level model / flat baseline."""
-    pol = p.policy
-    shared = {
-        **obs_params(p, store),
-        "action_dim": int(store.data["action"].shape[1]),  # 14: 6 joints + gripper per arm
-        "d_model": pol.d_model,
-        "n_heads": pol.n_heads,
-        "dim_feedforward": pol.dim_feedforward,
-        "n_encoder_layers": pol.n_encoder_layers,
-        "n_decoder_layers": pol.n_decoder_layers,
-        "dropout": pol.dropout,
-        "n_latent_encoder_layers": pol.n_latent_encoder_layers,
-        "chunk_size": pol.chunk_size,
-    }
-    return {**shared, **getattr(p.models, model).model_dump()}
-
-
-def high_kind(model: str) -> str:
-    return {"hact_vq": "to", "hact": "hact_high"}[model]
-
-
-def high_params(p: Params, model: str, store: EpisodeStore) -> dict[str, Any]:
-    """Every keyword of the high level of a hierarchical model (TO-Transformer or regressor)."""
-    h = p.high
-    shared = {
-        **obs_params(p, store),
-        "d_model": h.d_model,
-        "n_heads": h.n_heads,
-        "dim_feedforward": h.dim_feedforward,
-        "n_encoder_layers": h.n_encoder_layers,
-        "dropout": h.dropout,
-    }
-    if model == "hact":
-        m = p.models.hact
-        return {**shared, "subgoal_code_dim": m.subgoal_code_dim,
-                "style_code_dim": m.style_code_dim}
-    m = p.models.hact_vq
-    return {
-        **shared,
-        "n_decoder_layers": h.n_decoder_layers,
-        "n_subgoal_codes": m.n_subgoal_codes,
-        "n_style_codes": m.n_style_codes,
-        "n_time_bins": p.label_time.n_bins,
-        "bin_size": p.label_time.bin_size,
-        "style_ce_weight": h.style_ce_weight,
-        "time_weight": h.time_weight,
-        "n_samples": p.evaluate.n_samples,
-    }
+    return ObsSpec(
+        obs_type=p.sim.obs_type,
+        state_dim=int(store.data["qpos"].shape[1]),
+        env_state_dim=int(store.data["env_state"].shape[1]),
+        action_dim=int(store.data["action"].shape[1]),  # 14: 6 joints + gripper per arm
+        cameras=list(p.sim.cameras) if image else [],
+        image_hw=[p.sim.image_height, p.sim.image_width] if image else None,
+    )
 
 
 def load_low_level(p: Params, paths: Paths, store: EpisodeStore | None = None) -> dict[str, Any]:

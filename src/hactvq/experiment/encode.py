@@ -10,11 +10,10 @@ from hactvq.config import Params
 from hactvq.data.dataset import ChunkDataset
 from hactvq.data.store import EpisodeStore
 from hactvq.evaluation.metrics import code_perplexity
-from hactvq.experiment.common import load_low_level, low_params
+from hactvq.experiment.common import load_low_level
 from hactvq.io import file_sha256
-from hactvq.models.policy import build_model, expected_spec
+from hactvq.models.policy import build_model_from_spec
 from hactvq.paths import Paths
-from hactvq.training.checkpoint import check_spec
 from hactvq.training.passes import full_pass
 
 
@@ -23,10 +22,8 @@ def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
 
     model = str(paths.model)
     store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
-    hp = low_params(p, model, store)
-    ckpt = load_low_level(p, paths, store)
-    check_spec(ckpt, expected_spec(model, **hp), paths.gcact_ckpt)
-    net = build_model(model, **hp)
+    ckpt = load_low_level(p, paths, store)  # trained with these params, on this store
+    net = build_model_from_spec(ckpt["spec"])
     net.load_state_dict(ckpt["model"])
     every = ChunkDataset(
         store.data, store.episode_ends, np.arange(store.n_episodes), p.policy.chunk_size,

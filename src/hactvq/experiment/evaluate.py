@@ -6,41 +6,34 @@ import functools
 from pathlib import Path
 from typing import Any
 
-from hactvq.config import Params
+from hactvq.config import EvaluateConfig, Params
 from hactvq.data.store import EpisodeStore
 from hactvq.evaluation.metrics import runtime_summary, summarize
 from hactvq.evaluation.rollout import evaluate_policy
 from hactvq.experiment.common import fingerprint, load_low_level, stage_settings
 from hactvq.io import file_sha256
-from hactvq.models.policy import VARIANTS, build_model_from_spec, build_policy
+from hactvq.models.policy import build_model_from_spec, build_policy
 from hactvq.paths import Paths
+from hactvq.registry import MODELS, VARIANTS
 from hactvq.training.checkpoint import CheckpointError, load_model
 
 
 def load_eval_policy(
-    variant: str,
-    low_ckpt: str,
-    high_ckpt: str | None,
-    n_action_steps: int,
-    temporal_ensemble_coeff: float | None,
-    n_samples: int,
+    variant: str, low_ckpt: str, high_ckpt: str | None, ev: EvaluateConfig
 ) -> Any:
     """Rebuild a trained policy from its model files (picklable through functools.partial)."""
 
-    def load(path: str, **extra: Any) -> Any:
+    def load(path: str) -> Any:
         ckpt = load_model(path)
-        net = build_model_from_spec(ckpt["spec"], **extra)
+        net = build_model_from_spec(ckpt["spec"])
         net.load_state_dict(ckpt["model"])
         return net.eval()
 
-    low = load(low_ckpt)
-    high = None
-    if VARIANTS[variant].high is not None:
-        if high_ckpt is None:
-            raise ValueError(f"variant {variant!r} needs a high-level model")
-        extra = {"n_samples": n_samples} if VARIANTS[variant].high == "to" else {}
-        high = load(high_ckpt, **extra)
-    return build_policy(variant, low, high, n_action_steps, temporal_ensemble_coeff).eval()
+    has_high = MODELS[VARIANTS[variant].model].high is not None
+    if has_high and high_ckpt is None:
+        raise ValueError(f"variant {variant!r} needs a high-level model")
+    high = load(high_ckpt) if has_high and high_ckpt else None
+    return build_policy(variant, load(low_ckpt), high, ev).eval()
 
 
 def check_eval_models(p: Params, paths: Paths, hierarchical: bool) -> dict[str, Any]:
@@ -69,7 +62,7 @@ def evaluate(
     """
 
     model, variant = str(paths.model), str(paths.variant)
-    if variant not in VARIANTS or VARIANTS[variant].low != model:
+    if variant not in VARIANTS or VARIANTS[variant].model != model:
         raise ValueError(f"variant {variant!r} is not an evaluation of model {model!r}")
     store = EpisodeStore.open(paths.demos, load_images=False)
     ev = p.evaluate
@@ -79,12 +72,11 @@ def evaluate(
             f"evaluate.max_steps={ev.max_steps} is shorter than the slowest demonstration "
             f"({longest} steps in {paths.demos})"
         )
-    hierarchical = VARIANTS[variant].high is not None
+    hierarchical = MODELS[model].high is not None
     spec = check_eval_models(p, paths, hierarchical)["spec"]  # rollouts observe what it saw
     factory = functools.partial(
         load_eval_policy, variant, str(paths.gcact_ckpt),
-        str(paths.high_ckpt) if hierarchical else None,
-        ev.n_action_steps, ev.temporal_ensemble_coeff, ev.n_samples,
+        str(paths.high_ckpt) if hierarchical else None, ev,
     )  # fmt: skip
     image_hw = spec["obs"]["image_hw"]
     results = evaluate_policy(

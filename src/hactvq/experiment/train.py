@@ -7,20 +7,15 @@ from typing import Any
 
 import numpy as np
 
-from hactvq.config import HIERARCHICAL_MODELS, Params, TrainConfig
+from hactvq.config import Params, TrainConfig
 from hactvq.data.dataset import ChunkDataset, split_episodes
 from hactvq.data.stats import compute_stats
 from hactvq.data.store import EpisodeStore
-from hactvq.experiment.common import (
-    LogFn,
-    fingerprint,
-    high_kind,
-    high_params,
-    low_params,
-    stage_settings,
-)
+from hactvq.experiment.common import LogFn, fingerprint, obs_spec, stage_settings
+from hactvq.models.base import HACTModule, Level
 from hactvq.models.policy import build_model
 from hactvq.paths import Paths
+from hactvq.registry import HIERARCHICAL_MODELS
 from hactvq.training.device import seed_everything
 from hactvq.training.loop import train
 
@@ -53,7 +48,7 @@ def _check_obs_type(p: Params, store: EpisodeStore) -> None:
 
 def _train(
     p: Params,
-    model: Any,
+    model: HACTModule,
     store: EpisodeStore,
     cfg: TrainConfig,
     paths: tuple[Path, Path],
@@ -104,6 +99,18 @@ def learning_curve(history: list[tuple[int, dict[str, float]]]) -> list[dict[str
     return rows
 
 
+def _init_model(
+    p: Params, model: str, level: Level, store: EpisodeStore, cfg: TrainConfig
+) -> HACTModule:
+    """The seeded initial network (the initial weights are part of the result), its image
+    backbone from `cfg.backbone_weights` if given."""
+    seed_everything(p.experiment.seed)
+    net = build_model(p, model, level, obs_spec(p, store))
+    if cfg.backbone_weights is not None:
+        net.obs_encoder.load_backbone_weights(cfg.backbone_weights)
+    return net
+
+
 def train_low_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     """train_gcact: GC-ACT (hact, hact_vq) or a flat baseline (act, act_vq)."""
 
@@ -111,8 +118,7 @@ def train_low_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
     _check_obs_type(p, store)
     settings = stage_settings(p, "train_gcact", model)
-    seed_everything(p.experiment.seed)  # the initial weights are part of the result
-    net = build_model(model, **low_params(p, model, store))
+    net = _init_model(p, model, "low", store, p.train_gcact)
     return _train(p, net, store, p.train_gcact, (paths.gcact_resume, paths.gcact_ckpt),
                   fingerprint(settings, [store]), log_fn, extra={"settings": settings})
 
@@ -132,8 +138,7 @@ def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     merged = store.with_data({k: code_store.data[k] for k in keys})
     label_keys = (*keys, "time_bin") if model == "hact_vq" else keys
     settings = stage_settings(p, "train_to", model)
-    seed_everything(p.experiment.seed)
-    net = build_model(high_kind(model), **high_params(p, model, store))
+    net = _init_model(p, model, "high", store, p.train_to)
     # The low-level model whose codes these are: evaluate refuses to pair it with another.
     link = {"low_model_sha256": code_store.attrs["low_model_sha256"]}
     return _train(p, net, merged, p.train_to, (paths.high_resume, paths.high_ckpt),

@@ -7,12 +7,9 @@ Paper symbol -> code: a_{t:t+k} -> ``action`` / ``chunk_size``; phi_h, phi_z ->
 """
 
 from hactvq.models.act import ACT
-from hactvq.models.base import check_compatible
 from hactvq.models.gc_act import GCACT
 from hactvq.models.normalizer import Normalizer
 from hactvq.models.policy import (
-    KIND_PARAMS,
-    VARIANTS,
     ACTPolicy,
     ChunkPolicy,
     HierarchicalPolicy,
@@ -20,7 +17,7 @@ from hactvq.models.policy import (
     build_model,
     build_model_from_spec,
     build_policy,
-    expected_spec,
+    network_class,
 )
 from hactvq.models.to_transformer import HighLevelRegressor, TOTransformer
 from hactvq.models.vq import VectorQuantizer
@@ -28,8 +25,6 @@ from hactvq.models.vq import VectorQuantizer
 __all__ = [
     "ACT",
     "GCACT",
-    "KIND_PARAMS",
-    "VARIANTS",
     "ACTPolicy",
     "ChunkPolicy",
     "HierarchicalPolicy",
@@ -41,6 +36,5 @@ __all__ = [
     "build_model",
     "build_model_from_spec",
     "build_policy",
-    "check_compatible",
-    "expected_spec",
+    "network_class",
 ]

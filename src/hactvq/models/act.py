@@ -13,130 +13,56 @@
   on every training step and saved in the state_dict (``VectorQuantizer.most_used_code``).
 """
 
-from collections.abc import Mapping, Sequence
-from typing import Literal
+from collections.abc import Mapping
+from typing import ClassVar
 
 import torch
 from torch import Tensor, nn
 
-from hactvq.models.backbones import NormKind, ObservationEncoder, ObsType
-from hactvq.models.base import HACTModule
-from hactvq.models.gc_act import check_kind_params
+from hactvq.config import ActConfig, ObsSpec, PolicyConfig, VQStyleConfig
+from hactvq.models.backbones import ObservationEncoder
+from hactvq.models.base import HACTModule, Level
 from hactvq.models.latents import gaussian_latent, masked_l1, vq_latent
 from hactvq.models.layers import ActionChunkTransformer, CLSEncoder, sinusoidal_table
 from hactvq.models.vq import VectorQuantizer
 
-ACTKind = Literal["act", "act_vq"]
-_VQ_ONLY = (
-    "n_style_codes",
-    "style_code_dim",
-    "commitment_weight",
-    "style_weight",
-    "revive_dead_codes",
-    "dead_code_window",
-)
-_GAUSSIAN_ONLY = ("latent_dim", "kl_weight")
-
 
 class ACT(HACTModule):
-    """ACT / ACT-Vq; build it through ``policy.build_model("act" | "act_vq", ...)``."""
+    """ACT (``models.act``: Gaussian style) or ACT-Vq (``models.act_vq``: VQ style)."""
+
+    LEVEL: ClassVar[Level] = "low"
+    SECTIONS: ClassVar[dict[str, str]] = {"policy": "policy", "model": "models.{model}"}
 
     def __init__(
-        self,
-        *,
-        kind: ACTKind,
-        obs_type: ObsType,
-        state_dim: int,
-        env_state_dim: int,
-        action_dim: int,
-        cameras: Sequence[str],
-        image_hw: Sequence[int] | None,
-        backbone_widths: Sequence[int],
-        backbone_norm: NormKind,
-        backbone_weights: str | None,
-        d_model: int,
-        n_heads: int,
-        dim_feedforward: int,
-        n_encoder_layers: int,
-        n_decoder_layers: int,
-        n_latent_encoder_layers: int,
-        dropout: float,
-        chunk_size: int,
-        latent_dim: int | None,
-        kl_weight: float | None,
-        n_style_codes: int | None,
-        style_code_dim: int | None,
-        commitment_weight: float | None,
-        style_weight: float | None,
-        revive_dead_codes: bool | None,
-        dead_code_window: int | None,
+        self, obs: ObsSpec, policy: PolicyConfig, model: ActConfig | VQStyleConfig
     ) -> None:
         super().__init__()
-        params = {k: v for k, v in locals().items() if k not in ("self", "__class__", "kind")}
-        if kind == "act":
-            spec_params = check_kind_params(kind, params, _GAUSSIAN_ONLY, _VQ_ONLY)
-        elif kind == "act_vq":
-            spec_params = check_kind_params(kind, params, _VQ_ONLY, _GAUSSIAN_ONLY)
-        else:
-            raise ValueError(f"ACT kind must be 'act' or 'act_vq', got {kind!r}")
-        if n_style_codes is not None and n_style_codes <= 0:
-            raise ValueError(f"n_style_codes (codebook size) must be >= 1, got {n_style_codes}")
-        norm_dims = {"qpos": state_dim, "action": action_dim}
-        if obs_type == "state":
-            norm_dims["env_state"] = env_state_dim
-        self._init_base(kind, spec_params, norm_dims)
-        self.use_vq = kind == "act_vq"
-        self.action_dim = action_dim
-        self.kl_weight = kl_weight
-        self.style_weight = style_weight
-        self.style_dim = int(style_code_dim if self.use_vq else latent_dim)  # type: ignore[arg-type]
+        self._init_base(obs, {"policy": policy, "model": model},
+                        {**obs.state_dims(qpos=True), "action": obs.action_dim})  # fmt: skip
+        d = policy.d_model
+        self.chunk_size = policy.chunk_size
+        self.vq_cfg = model if isinstance(model, VQStyleConfig) else None
+        self.gauss_cfg = model if isinstance(model, ActConfig) else None
+        self.style_dim = model.style_code_dim if self.vq_cfg else model.latent_dim  # type: ignore[union-attr]
 
-        self.obs_encoder = ObservationEncoder(
-            obs_type=obs_type,
-            state_dim=state_dim,
-            env_state_dim=env_state_dim,
-            cameras=cameras,
-            image_hw=image_hw,
-            d_model=d_model,
-            backbone_widths=backbone_widths,
-            backbone_norm=backbone_norm,
-            backbone_weights=backbone_weights,
-            use_qpos=True,
-        )
+        self.obs_encoder = ObservationEncoder(obs, policy.backbone, d, use_qpos=True)
         # CVAE encoder over [CLS, qpos, actions], as ACT (qpos and actions get their own
         # projections; the CLS position comes from CLSEncoder).
-        self.enc_qpos = nn.Linear(state_dim, d_model)
-        self.enc_action = nn.Linear(action_dim, d_model)
+        self.enc_qpos = nn.Linear(obs.state_dim, d)
+        self.enc_action = nn.Linear(obs.action_dim, d)
         self.register_buffer(
-            "enc_pos", sinusoidal_table(1 + chunk_size, d_model).unsqueeze(0), persistent=False
+            "enc_pos", sinusoidal_table(1 + policy.chunk_size, d).unsqueeze(0), persistent=False
         )  # (1, 1+k, D): qpos at 0, actions at 1..k
-        out_dim = self.style_dim if self.use_vq else 2 * self.style_dim
-        self.style_encoder = CLSEncoder(
-            d_model, n_heads, dim_feedforward, n_latent_encoder_layers, dropout, out_dim
+        out_dim = self.style_dim if self.vq_cfg else 2 * self.style_dim  # VQ code | mean, logvar
+        self.style_encoder = CLSEncoder(policy, policy.n_latent_encoder_layers, out_dim)
+        self.style_vq = (
+            VectorQuantizer(self.vq_cfg.n_style_codes, self.style_dim, self.vq_cfg.vq)
+            if self.vq_cfg
+            else None
         )
-        self.style_vq: VectorQuantizer | None = None
-        if self.use_vq:
-            assert n_style_codes is not None and commitment_weight is not None
-            assert dead_code_window is not None
-            self.style_vq = VectorQuantizer(
-                n_codes=n_style_codes,
-                code_dim=self.style_dim,
-                commitment_weight=commitment_weight,
-                revive_dead_codes=bool(revive_dead_codes),
-                dead_code_window=dead_code_window,
-            )
-        self.z_in = nn.Linear(self.style_dim, d_model)
-        self.z_pos = nn.Parameter(torch.randn(1, 1, d_model) * 0.02)
-        self.transformer = ActionChunkTransformer(
-            d_model=d_model,
-            n_heads=n_heads,
-            dim_feedforward=dim_feedforward,
-            n_encoder_layers=n_encoder_layers,
-            n_decoder_layers=n_decoder_layers,
-            dropout=dropout,
-            chunk_size=chunk_size,
-            action_dim=action_dim,
-        )
+        self.z_in = nn.Linear(self.style_dim, d)
+        self.z_pos = nn.Parameter(torch.randn(1, 1, d) * 0.02)
+        self.transformer = ActionChunkTransformer(policy, obs.action_dim)
 
     def _obs_keys(self) -> list[str]:
         return self.obs_encoder.required_keys()
@@ -185,12 +111,16 @@ class ACT(HACTModule):
         self, obs: Mapping[str, Tensor], actions: Tensor, is_pad: Tensor, style: Tensor
     ) -> tuple[Tensor, dict[str, float]]:
         metrics: dict[str, float] = {}
-        if self.style_vq is not None:
-            z, latent_loss, vq_metrics = vq_latent(self.style_vq, style, self.style_weight, "style")
+        if self.vq_cfg is not None:
+            assert self.style_vq is not None
+            z, latent_loss, vq_metrics = vq_latent(
+                self.style_vq, style, self.vq_cfg.style_weight, "style"
+            )
             metrics |= vq_metrics
         else:
+            assert self.gauss_cfg is not None
             z, kl = gaussian_latent(style)  # (B, Dz)
-            latent_loss = self.kl_weight * kl
+            latent_loss = self.gauss_cfg.kl_weight * kl
             metrics["kl"] = kl.item()
         pred = self._decode(obs, z)  # (B, k, A)
         l1 = masked_l1(pred, actions, is_pad)

@@ -7,8 +7,10 @@
     qpos (B, 14)      --Linear--> 1 token   (learned position)
     env_state (B, S)  --Linear--> 1 token   (learned position, state mode)
 
-``ObservationEncoder`` returns ``tokens (B, L, D)`` and ``pos (1, L, D)``; positions are kept
-apart from the content so the transformer adds them to queries and keys only (see layers.py).
+``ObservationEncoder(obs, backbone, d_model, use_qpos)`` is the one way every model (ACT,
+GC-ACT, the TO-Transformer and the regressor) tokenizes what it sees; it returns
+``tokens (B, L, D)`` and ``pos (1, L, D)``; positions are kept apart from the content so the
+transformer adds them to queries and keys only (see layers.py).
 Inputs must already be normalized (qpos/env_state by the model's Normalizer; images in [0, 1],
 standardized here with fixed ImageNet statistics so optional torchvision weights still fit).
 """
@@ -21,9 +23,9 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from hactvq.config import BackboneConfig, ObsSpec
 from hactvq.models.layers import sine_position_2d
 
-ObsType = Literal["state", "image"]
 NormKind = Literal["batch", "group"]
 
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -119,26 +121,13 @@ class ResNet18(nn.Module):
 class ImageTokenizer(nn.Module):
     """Cameras -> image tokens with 2-D sine positions plus a learned per-camera embedding."""
 
-    def __init__(
-        self,
-        *,
-        cameras: Sequence[str],
-        image_hw: Sequence[int],
-        d_model: int,
-        backbone_widths: Sequence[int],
-        backbone_norm: NormKind,
-        backbone_weights: str | None,
-    ) -> None:
+    def __init__(self, obs: ObsSpec, backbone: BackboneConfig, d_model: int) -> None:
         super().__init__()
-        if not cameras:
-            raise ValueError("obs_type 'image' needs at least one camera in cameras")
-        if len(image_hw) != 2:
-            raise ValueError(f"image_hw must be (height, width), got {image_hw}")
-        self.cameras = list(cameras)
-        self.image_hw = (int(image_hw[0]), int(image_hw[1]))
-        self.backbone = ResNet18(backbone_widths, backbone_norm)
-        if backbone_weights is not None:
-            self.backbone.load_weights(backbone_weights)
+        if not obs.cameras or obs.image_hw is None:
+            raise ValueError("obs_type 'image' needs at least one camera and image_hw")
+        self.cameras = list(obs.cameras)
+        self.image_hw = (obs.image_hw[0], obs.image_hw[1])
+        self.backbone = ResNet18(backbone.widths, backbone.norm)
         self.proj = nn.Conv2d(self.backbone.out_channels, d_model, 1)
         with torch.no_grad():  # the feature-map size fixes the number of tokens
             fmap = self.backbone.eval()(torch.zeros(1, 3, *self.image_hw))
@@ -176,44 +165,22 @@ class ObservationEncoder(nn.Module):
     """Observation -> tokens. ``state``: [qpos, env_state]; ``image``: [qpos?, image tokens]."""
 
     def __init__(
-        self,
-        *,
-        obs_type: ObsType,
-        state_dim: int,
-        env_state_dim: int,
-        cameras: Sequence[str],
-        image_hw: Sequence[int] | None,
-        d_model: int,
-        backbone_widths: Sequence[int],
-        backbone_norm: NormKind,
-        backbone_weights: str | None,
-        use_qpos: bool,
+        self, obs: ObsSpec, backbone: BackboneConfig, d_model: int, use_qpos: bool
     ) -> None:
         super().__init__()
-        if obs_type not in ("state", "image"):
-            raise ValueError(f"obs_type must be 'state' or 'image', got {obs_type!r}")
-        self.obs_type = obs_type
+        self.obs_type = obs.obs_type
         self.use_qpos = use_qpos
-        self.qpos_proj = nn.Linear(state_dim, d_model) if use_qpos else None
+        self.qpos_proj = nn.Linear(obs.state_dim, d_model) if use_qpos else None
         self.env_proj: nn.Linear | None = None
         self.images: ImageTokenizer | None = None
         n_state_tokens = int(use_qpos)
-        if obs_type == "state":
-            if env_state_dim < 1:
-                raise ValueError(f"obs_type 'state' needs env_state_dim >= 1, got {env_state_dim}")
-            self.env_proj = nn.Linear(env_state_dim, d_model)
+        if obs.obs_type == "state":
+            if obs.env_state_dim < 1:
+                raise ValueError(f"obs_type 'state' needs env_state_dim >= 1, got {obs}")
+            self.env_proj = nn.Linear(obs.env_state_dim, d_model)
             n_state_tokens += 1
         else:
-            if image_hw is None:
-                raise ValueError("obs_type 'image' needs image_hw")
-            self.images = ImageTokenizer(
-                cameras=cameras,
-                image_hw=image_hw,
-                d_model=d_model,
-                backbone_widths=backbone_widths,
-                backbone_norm=backbone_norm,
-                backbone_weights=backbone_weights,
-            )
+            self.images = ImageTokenizer(obs, backbone, d_model)
         if n_state_tokens == 0 and self.images is None:
             raise ValueError("observation encoder would produce no tokens")
         self.state_pos = nn.Parameter(torch.randn(1, max(n_state_tokens, 1), d_model) * 0.02)
@@ -222,6 +189,12 @@ class ObservationEncoder(nn.Module):
     @property
     def n_tokens(self) -> int:
         return self.n_state_tokens + (0 if self.images is None else self.images.n_tokens)
+
+    def load_backbone_weights(self, path: str | Path) -> None:
+        """Initialize the ResNet from a torchvision-layout file (train.backbone_weights)."""
+        if self.images is None:
+            raise ValueError("backbone weights need obs_type 'image': state mode has no backbone")
+        self.images.backbone.load_weights(path)
 
     def required_keys(self) -> list[str]:
         keys = ["qpos"] if self.use_qpos else []

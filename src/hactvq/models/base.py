@@ -1,32 +1,29 @@
-"""What every model shares: a ``spec()`` for checkpoint compatibility and raw-unit I/O.
+"""What every network shares: built from config objects, a ``spec()`` to rebuild it, raw units.
 
+A network is built from an ``ObsSpec`` (the dataset's layout) and validated params sections,
+one constructor argument each; ``SECTIONS`` says where each argument lives in params
+(``{model}``: the trained model's own section, ``models.<name>``), so ``policy.build_model``
+builds any network from ``Params`` and ``policy.build_model_from_spec`` from a model file.
 ``spec()`` is a plain, JSON-safe dict::
 
-    {"kind": "hact_vq",
-     "obs": {"obs_type": "state", "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
-             "cameras": [], "image_hw": None},
-     "hyperparams": {"d_model": 128, ...}}
-
-``check_compatible(saved, expected)`` raises ``ValueError`` with one line naming the first
-mismatching field, e.g. ``checkpoint is model 'act' but params ask for 'hact_vq'``.
+    {"model": "hact_vq", "level": "high",          # registry name; "low" or "high"
+     "obs": {"obs_type": "state", "state_dim": 14, ...},
+     "config": {"backbone": {...}, "high": {...}, "model": {...}, "time": {...}}}
 
 Models receive batches and observations in *raw units* (docs/contracts.md) and normalize
 inside, with statistics held as buffers (normalizer.py).
 """
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar, Literal
 
+from pydantic import BaseModel
 from torch import Tensor, nn
 
+from hactvq.config import ObsSpec, model_name_of
 from hactvq.models.normalizer import Normalizer
 
-OBS_FIELDS = ("obs_type", "state_dim", "env_state_dim", "action_dim", "cameras", "image_hw")
-# Not part of what a checkpoint *is*: backbone_weights only initializes weights that the
-# checkpoint already holds; n_samples (TO draws at inference) changes no weight, so it can be
-# varied at evaluation without retraining.
-NOT_IN_SPEC = ("backbone_weights", "n_samples")
-
+Level = Literal["low", "high"]
 STD_FLOOR = 1e-2  # ACT's clamp for per-dimension std (https://github.com/tonyzhaozh/act, utils.py)
 
 
@@ -42,57 +39,35 @@ def to_plain(value: Any) -> Any:
     return value
 
 
-def make_spec(kind: str, params: Mapping[str, Any]) -> dict[str, Any]:
-    obs = {k: to_plain(params[k]) for k in OBS_FIELDS if k in params}
-    hyper = {
-        k: to_plain(v) for k, v in params.items() if k not in OBS_FIELDS and k not in NOT_IN_SPEC
-    }
-    return {"kind": kind, "obs": obs, "hyperparams": dict(sorted(hyper.items()))}
-
-
-def check_compatible(saved_spec: Mapping[str, Any], expected_spec: Mapping[str, Any]) -> None:
-    """Raise ``ValueError`` naming the first field where a checkpoint differs from the params."""
-    saved_kind, expected_kind = saved_spec.get("kind"), expected_spec.get("kind")
-    if saved_kind != expected_kind:
-        raise ValueError(f"checkpoint is model {saved_kind!r} but params ask for {expected_kind!r}")
-    for section in ("obs", "hyperparams"):
-        saved = to_plain(saved_spec.get(section, {}))
-        expected = to_plain(expected_spec.get(section, {}))
-        for key in sorted(set(saved) | set(expected)):
-            if key not in saved:
-                raise ValueError(
-                    f"checkpoint has no field '{section}.{key}' but params set it to "
-                    f"{expected[key]!r}"
-                )
-            if key not in expected:
-                raise ValueError(
-                    f"checkpoint field '{section}.{key}' = {saved[key]!r} is not in the params"
-                )
-            if saved[key] != expected[key]:
-                raise ValueError(
-                    f"checkpoint field '{section}.{key}' is {saved[key]!r} "
-                    f"but params ask for {expected[key]!r}"
-                )
-
-
 class HACTModule(nn.Module):
     """Base class: holds the spec and the normalizer, normalizes observations."""
 
-    kind: str
+    LEVEL: ClassVar[Level]
+    SECTIONS: ClassVar[dict[str, str]]  # constructor argument -> its params section
+    name: str  # the trained model this network belongs to (hactvq.registry.MODELS)
+    obs: ObsSpec
     normalizer: Normalizer
 
     def _init_base(
-        self, kind: str, params: Mapping[str, Any], norm_dims: Mapping[str, int]
+        self, obs: ObsSpec, configs: Mapping[str, BaseModel], norm_dims: Mapping[str, int]
     ) -> None:
-        self.kind = kind
-        self._spec = make_spec(kind, params)
+        if set(configs) != set(self.SECTIONS):
+            raise TypeError(f"{type(self).__name__} takes {sorted(self.SECTIONS)}")
+        self.name = model_name_of(configs["model"])
+        self.obs = obs
+        self._configs = dict(configs)
         self.normalizer = Normalizer(norm_dims, STD_FLOOR)
+
+    @property
+    def level(self) -> Level:
+        return self.LEVEL
 
     def spec(self) -> dict[str, Any]:
         return {
-            "kind": self._spec["kind"],
-            "obs": dict(self._spec["obs"]),
-            "hyperparams": dict(self._spec["hyperparams"]),
+            "model": self.name,
+            "level": self.LEVEL,
+            "obs": self.obs.model_dump(mode="json"),
+            "config": {k: self._configs[k].model_dump(mode="json") for k in self.SECTIONS},
         }
 
     def set_normalizer_stats(self, stats: Mapping[str, Mapping[str, Any]]) -> None:
@@ -109,7 +84,7 @@ class HACTModule(nn.Module):
             name = prefix + key
             if name not in obs:
                 raise KeyError(
-                    f"{self.kind}: input is missing {name!r} (needs "
+                    f"{self.name} {self.LEVEL} level: input is missing {name!r} (needs "
                     f"{[prefix + k for k in self._obs_keys()]})"
                 )
             value = obs[name]

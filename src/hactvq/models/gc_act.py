@@ -11,7 +11,7 @@
     loss = L1(â, a) on normalized actions, masked where action_is_pad   (eq. 6)
          + c1 * L_h + c2 * L_z                                           (eqs. 4, 5, 7)
 
-Two latent modes (``kind``):
+Two latent modes, by the model section it is built with:
 
 * ``hact_vq``: h and z are vector-quantized (vq.py), with ``n_subgoal_codes`` and
   ``n_style_codes`` codes of ``subgoal_code_dim`` / ``style_code_dim`` dimensions.
@@ -25,61 +25,26 @@ in one batched call. Positions: learned for state/latent tokens, 2-D sine for im
 1-D sine for the action tokens of phi_z, whose padded steps are masked out of attention.
 """
 
-from collections.abc import Mapping, Sequence
-from typing import Any, Literal
+from collections.abc import Mapping
+from typing import ClassVar
 
 import torch
 from torch import Tensor, nn
 
-from hactvq.models.backbones import NormKind, ObservationEncoder, ObsType
-from hactvq.models.base import HACTModule
+from hactvq.config import HactConfig, HactVqConfig, ObsSpec, PolicyConfig
+from hactvq.models.backbones import ObservationEncoder
+from hactvq.models.base import HACTModule, Level
 from hactvq.models.latents import gaussian_latent, gaussian_stats, masked_l1, vq_latent
 from hactvq.models.layers import ActionChunkTransformer, CLSEncoder, sinusoidal_table
 from hactvq.models.vq import VectorQuantizer
-
-GCACTKind = Literal["hact", "hact_vq"]
-_VQ_ONLY = (
-    "n_subgoal_codes",
-    "n_style_codes",
-    "commitment_weight",
-    "subgoal_weight",
-    "style_weight",
-    "revive_dead_codes",
-    "dead_code_window",
-)
-_CONTINUOUS_ONLY = ("kl_weight",)
-
-
-def check_kind_params(
-    kind: str, params: Mapping[str, Any], needed: Sequence[str], unused: Sequence[str]
-) -> dict[str, Any]:
-    """Parameters of the other latent mode must be None; this mode's must be given.
-
-    Returns ``params`` without the unused ones (what goes into the spec).
-    """
-    missing = [k for k in needed if params[k] is None]
-    if missing:
-        raise ValueError(f"model {kind!r} needs {missing}")
-    extra = [k for k in unused if params[k] is not None]
-    if extra:
-        raise ValueError(f"model {kind!r} does not use {extra}; leave them None")
-    return {k: v for k, v in params.items() if k not in unused}
 
 
 class SubgoalEncoder(nn.Module):
     """phi_h(s_j): [CLS, goal observation tokens] -> h (B, subgoal_code_dim)."""
 
-    def __init__(
-        self,
-        d_model: int,
-        n_heads: int,
-        dim_feedforward: int,
-        n_layers: int,
-        dropout: float,
-        code_dim: int,
-    ) -> None:
+    def __init__(self, policy: PolicyConfig, code_dim: int) -> None:
         super().__init__()
-        self.encoder = CLSEncoder(d_model, n_heads, dim_feedforward, n_layers, dropout, code_dim)
+        self.encoder = CLSEncoder(policy, policy.n_latent_encoder_layers, code_dim)
 
     def forward(self, goal_tokens: Tensor, goal_pos: Tensor) -> Tensor:
         return self.encoder(goal_tokens, goal_pos)  # (B, Dh)
@@ -89,26 +54,17 @@ class StyleEncoder(nn.Module):
     """phi_z(s_i, a_{i:i+k}, h^q): [CLS, s_i tokens, h^q token, k action tokens] -> z."""
 
     def __init__(
-        self,
-        *,
-        d_model: int,
-        n_heads: int,
-        dim_feedforward: int,
-        n_layers: int,
-        dropout: float,
-        action_dim: int,
-        chunk_size: int,
-        subgoal_code_dim: int,
-        out_dim: int,
+        self, policy: PolicyConfig, action_dim: int, subgoal_code_dim: int, out_dim: int
     ) -> None:
         super().__init__()
-        self.action_proj = nn.Linear(action_dim, d_model)
-        self.h_proj = nn.Linear(subgoal_code_dim, d_model)
-        self.h_pos = nn.Parameter(torch.randn(1, 1, d_model) * 0.02)
+        d = policy.d_model
+        self.action_proj = nn.Linear(action_dim, d)
+        self.h_proj = nn.Linear(subgoal_code_dim, d)
+        self.h_pos = nn.Parameter(torch.randn(1, 1, d) * 0.02)
         self.register_buffer(
-            "action_pos", sinusoidal_table(chunk_size, d_model).unsqueeze(0), persistent=False
+            "action_pos", sinusoidal_table(policy.chunk_size, d).unsqueeze(0), persistent=False
         )  # (1, k, D)
-        self.encoder = CLSEncoder(d_model, n_heads, dim_feedforward, n_layers, dropout, out_dim)
+        self.encoder = CLSEncoder(policy, policy.n_latent_encoder_layers, out_dim)
 
     def forward(
         self, obs_tokens: Tensor, obs_pos: Tensor, h: Tensor, actions: Tensor, action_is_pad: Tensor
@@ -131,121 +87,40 @@ class StyleEncoder(nn.Module):
 
 
 class GCACT(HACTModule):
-    """Goal-conditioned ACT; build it through ``policy.build_model("hact_vq" | "hact", ...)``."""
+    """Goal-conditioned ACT: HACT-Vq's (``models.hact_vq``) or HACT's (``models.hact``)."""
+
+    LEVEL: ClassVar[Level] = "low"
+    SECTIONS: ClassVar[dict[str, str]] = {"policy": "policy", "model": "models.{model}"}
 
     def __init__(
-        self,
-        *,
-        kind: GCACTKind,
-        obs_type: ObsType,
-        state_dim: int,
-        env_state_dim: int,
-        action_dim: int,
-        cameras: Sequence[str],
-        image_hw: Sequence[int] | None,
-        backbone_widths: Sequence[int],
-        backbone_norm: NormKind,
-        backbone_weights: str | None,
-        d_model: int,
-        n_heads: int,
-        dim_feedforward: int,
-        n_encoder_layers: int,
-        n_decoder_layers: int,
-        n_latent_encoder_layers: int,
-        dropout: float,
-        chunk_size: int,
-        subgoal_code_dim: int,
-        style_code_dim: int,
-        n_subgoal_codes: int | None,
-        n_style_codes: int | None,
-        commitment_weight: float | None,
-        subgoal_weight: float | None,
-        style_weight: float | None,
-        revive_dead_codes: bool | None,
-        dead_code_window: int | None,
-        kl_weight: float | None,
+        self, obs: ObsSpec, policy: PolicyConfig, model: HactVqConfig | HactConfig
     ) -> None:
         super().__init__()
-        params = {k: v for k, v in locals().items() if k not in ("self", "__class__", "kind")}
-        if kind == "hact_vq":
-            spec_params = check_kind_params(kind, params, _VQ_ONLY, _CONTINUOUS_ONLY)
-        elif kind == "hact":
-            spec_params = check_kind_params(kind, params, _CONTINUOUS_ONLY, _VQ_ONLY)
-        else:
-            raise ValueError(f"GCACT kind must be 'hact' or 'hact_vq', got {kind!r}")
-        for name in ("n_subgoal_codes", "n_style_codes"):
-            if params[name] is not None and params[name] <= 0:
-                raise ValueError(f"{name} (codebook size) must be >= 1, got {params[name]}")
-        norm_dims = {"qpos": state_dim, "action": action_dim}
-        if obs_type == "state":
-            norm_dims["env_state"] = env_state_dim
-        self._init_base(kind, spec_params, norm_dims)
-        self.use_vq = kind == "hact_vq"
-        self.obs_type = obs_type
-        self.chunk_size = chunk_size
-        self.action_dim = action_dim
-        self.subgoal_code_dim = subgoal_code_dim
-        self.style_code_dim = style_code_dim
-        self.kl_weight = kl_weight
-        self.subgoal_weight = subgoal_weight
-        self.style_weight = style_weight
+        self._init_base(obs, {"policy": policy, "model": model},
+                        {**obs.state_dims(qpos=True), "action": obs.action_dim})  # fmt: skip
+        self.vq_cfg = model if isinstance(model, HactVqConfig) else None
+        self.cont_cfg = model if isinstance(model, HactConfig) else None
+        self.chunk_size = policy.chunk_size
+        self.subgoal_code_dim = dh = model.subgoal_code_dim
+        self.style_code_dim = dz = model.style_code_dim
 
-        self.obs_encoder = ObservationEncoder(
-            obs_type=obs_type,
-            state_dim=state_dim,
-            env_state_dim=env_state_dim,
-            cameras=cameras,
-            image_hw=image_hw,
-            d_model=d_model,
-            backbone_widths=backbone_widths,
-            backbone_norm=backbone_norm,
-            backbone_weights=backbone_weights,
-            use_qpos=True,
-        )
-        tf = {
-            "d_model": d_model,
-            "n_heads": n_heads,
-            "dim_feedforward": dim_feedforward,
-            "dropout": dropout,
-        }
-        self.subgoal_encoder = SubgoalEncoder(
-            d_model, n_heads, dim_feedforward, n_latent_encoder_layers, dropout, subgoal_code_dim
-        )
+        self.obs_encoder = ObservationEncoder(obs, policy.backbone, policy.d_model, use_qpos=True)
+        self.subgoal_encoder = SubgoalEncoder(policy, dh)
         self.style_encoder = StyleEncoder(
-            **tf,
-            n_layers=n_latent_encoder_layers,
-            action_dim=action_dim,
-            chunk_size=chunk_size,
-            subgoal_code_dim=subgoal_code_dim,
-            out_dim=style_code_dim if self.use_vq else 2 * style_code_dim,
+            policy, obs.action_dim, dh, out_dim=dz if self.vq_cfg else 2 * dz
         )
         self.subgoal_vq: VectorQuantizer | None = None
         self.style_vq: VectorQuantizer | None = None
         self.subgoal_norm: nn.Module | None = None
-        if self.use_vq:
-            assert n_subgoal_codes is not None and n_style_codes is not None
-            assert commitment_weight is not None and dead_code_window is not None
-            vq = {
-                "commitment_weight": commitment_weight,
-                "dead_code_window": dead_code_window,
-                "revive_dead_codes": bool(revive_dead_codes),
-            }
-            self.subgoal_vq = VectorQuantizer(
-                n_codes=n_subgoal_codes, code_dim=subgoal_code_dim, **vq
-            )
-            self.style_vq = VectorQuantizer(n_codes=n_style_codes, code_dim=style_code_dim, **vq)
+        if self.vq_cfg is not None:
+            self.subgoal_vq = VectorQuantizer(self.vq_cfg.n_subgoal_codes, dh, self.vq_cfg.vq)
+            self.style_vq = VectorQuantizer(self.vq_cfg.n_style_codes, dz, self.vq_cfg.vq)
         else:
-            self.subgoal_norm = nn.LayerNorm(subgoal_code_dim, elementwise_affine=False)
-        self.h_in = nn.Linear(subgoal_code_dim, d_model)
-        self.z_in = nn.Linear(style_code_dim, d_model)
-        self.latent_pos = nn.Parameter(torch.randn(1, 2, d_model) * 0.02)  # h^q, z^q tokens
-        self.transformer = ActionChunkTransformer(
-            **tf,
-            n_encoder_layers=n_encoder_layers,
-            n_decoder_layers=n_decoder_layers,
-            chunk_size=chunk_size,
-            action_dim=action_dim,
-        )
+            self.subgoal_norm = nn.LayerNorm(dh, elementwise_affine=False)
+        self.h_in = nn.Linear(dh, policy.d_model)
+        self.z_in = nn.Linear(dz, policy.d_model)
+        self.latent_pos = nn.Parameter(torch.randn(1, 2, policy.d_model) * 0.02)  # h^q, z^q
+        self.transformer = ActionChunkTransformer(policy, obs.action_dim)
 
     def _obs_keys(self) -> list[str]:
         return self.obs_encoder.required_keys()
@@ -276,18 +151,19 @@ class GCACT(HACTModule):
         is_pad = batch["action_is_pad"].bool()  # (B, k)
         metrics: dict[str, float] = {}
         h = self.subgoal_encoder(goal_tokens, pos)  # (B, Dh)
-        if self.use_vq:
+        if self.vq_cfg is not None:
             assert self.subgoal_vq is not None and self.style_vq is not None
-            h, h_loss, h_metrics = vq_latent(self.subgoal_vq, h, self.subgoal_weight, "subgoal")
+            c1, c2 = self.vq_cfg.subgoal_weight, self.vq_cfg.style_weight
+            h, h_loss, h_metrics = vq_latent(self.subgoal_vq, h, c1, "subgoal")
             style = self.style_encoder(obs_tokens, pos, h, actions, is_pad)  # given h^q (paper)
-            z, z_loss, z_metrics = vq_latent(self.style_vq, style, self.style_weight, "style")
+            z, z_loss, z_metrics = vq_latent(self.style_vq, style, c2, "style")
             latent_loss = h_loss + z_loss
             metrics |= h_metrics | z_metrics
         else:
-            assert self.subgoal_norm is not None
+            assert self.subgoal_norm is not None and self.cont_cfg is not None
             h = self.subgoal_norm(h)  # (B, Dh)
             z, kl = gaussian_latent(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
-            latent_loss = self.kl_weight * kl
+            latent_loss = self.cont_cfg.kl_weight * kl
             metrics["kl"] = kl.item()
         pred = self._decode(obs_tokens, pos, h, z)  # (B, k, A)
         l1 = masked_l1(pred, actions, is_pad)
@@ -311,7 +187,7 @@ class GCACT(HACTModule):
         actions = self.normalizer.normalize("action", batch["action"])  # (B, k, A)
         is_pad = batch["action_is_pad"].bool()  # (B, k)
         h = self.subgoal_encoder(goal_tokens, pos)  # (B, Dh)
-        if self.use_vq:
+        if self.vq_cfg is not None:
             assert self.subgoal_vq is not None and self.style_vq is not None
             h_index = self.subgoal_vq.nearest(h)  # (B,)
             z = self.style_encoder(

@@ -12,12 +12,31 @@ Design (DETR/ACT style, pre-norm):
   how the authors' ``np.tril`` "causal" mask turned into a +1 logit bias (§9.2).
 * Pre-norm residual blocks with a final LayerNorm: stable at small batch sizes and learning
   rates without warm-up, which matters for the CPU profile.
+
+Every block is built from its config (nanoGPT's ``Block(config)``): ``TransformerDims``, which
+the ``policy`` and ``high`` params sections both are, plus the one count that differs per use.
 """
 
 import math
+from typing import Protocol
 
 import torch
 from torch import Tensor, nn
+
+from hactvq.config import PolicyConfig
+
+
+class TransformerDims(Protocol):
+    """The widths every transformer block reads (``PolicyConfig``, ``HighConfig``)."""
+
+    @property
+    def d_model(self) -> int: ...
+    @property
+    def n_heads(self) -> int: ...
+    @property
+    def dim_feedforward(self) -> int: ...
+    @property
+    def dropout(self) -> float: ...
 
 
 def sinusoidal_table(length: int, dim: int) -> Tensor:
@@ -61,18 +80,22 @@ def causal_mask(length: int, device: torch.device | None = None) -> Tensor:
     return torch.triu(torch.ones(length, length, dtype=torch.bool, device=device), diagonal=1)
 
 
+def _attention(cfg: TransformerDims) -> nn.MultiheadAttention:
+    return nn.MultiheadAttention(cfg.d_model, cfg.n_heads, dropout=cfg.dropout, batch_first=True)
+
+
 def _with_pos(x: Tensor, pos: Tensor | None) -> Tensor:
     return x if pos is None else x + pos
 
 
 class FeedForward(nn.Module):
-    def __init__(self, d_model: int, dim_feedforward: int, dropout: float) -> None:
+    def __init__(self, cfg: TransformerDims) -> None:
         super().__init__()
         self.net = nn.Sequential(
-            nn.Linear(d_model, dim_feedforward),
+            nn.Linear(cfg.d_model, cfg.dim_feedforward),
             nn.ReLU(),
-            nn.Dropout(dropout),
-            nn.Linear(dim_feedforward, d_model),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(cfg.dim_feedforward, cfg.d_model),
         )
 
     def forward(self, x: Tensor) -> Tensor:
@@ -82,13 +105,13 @@ class FeedForward(nn.Module):
 class EncoderLayer(nn.Module):
     """Pre-norm self-attention block; ``pos`` is added to queries and keys only."""
 
-    def __init__(self, d_model: int, n_heads: int, dim_feedforward: int, dropout: float) -> None:
+    def __init__(self, cfg: TransformerDims) -> None:
         super().__init__()
-        self.norm1 = nn.LayerNorm(d_model)
-        self.self_attn = nn.MultiheadAttention(d_model, n_heads, dropout=dropout, batch_first=True)
-        self.norm2 = nn.LayerNorm(d_model)
-        self.ff = FeedForward(d_model, dim_feedforward, dropout)
-        self.dropout = nn.Dropout(dropout)
+        self.norm1 = nn.LayerNorm(cfg.d_model)
+        self.self_attn = _attention(cfg)
+        self.norm2 = nn.LayerNorm(cfg.d_model)
+        self.ff = FeedForward(cfg)
+        self.dropout = nn.Dropout(cfg.dropout)
 
     def forward(
         self,
@@ -109,15 +132,15 @@ class EncoderLayer(nn.Module):
 class DecoderLayer(nn.Module):
     """Pre-norm self-attention, cross-attention to the memory, feed-forward."""
 
-    def __init__(self, d_model: int, n_heads: int, dim_feedforward: int, dropout: float) -> None:
+    def __init__(self, cfg: TransformerDims) -> None:
         super().__init__()
-        self.norm1 = nn.LayerNorm(d_model)
-        self.self_attn = nn.MultiheadAttention(d_model, n_heads, dropout=dropout, batch_first=True)
-        self.norm2 = nn.LayerNorm(d_model)
-        self.cross_attn = nn.MultiheadAttention(d_model, n_heads, dropout=dropout, batch_first=True)
-        self.norm3 = nn.LayerNorm(d_model)
-        self.ff = FeedForward(d_model, dim_feedforward, dropout)
-        self.dropout = nn.Dropout(dropout)
+        self.norm1 = nn.LayerNorm(cfg.d_model)
+        self.self_attn = _attention(cfg)
+        self.norm2 = nn.LayerNorm(cfg.d_model)
+        self.cross_attn = _attention(cfg)
+        self.norm3 = nn.LayerNorm(cfg.d_model)
+        self.ff = FeedForward(cfg)
+        self.dropout = nn.Dropout(cfg.dropout)
 
     def forward(
         self,
@@ -147,14 +170,10 @@ class DecoderLayer(nn.Module):
 
 
 class TransformerEncoder(nn.Module):
-    def __init__(
-        self, d_model: int, n_heads: int, dim_feedforward: int, n_layers: int, dropout: float
-    ) -> None:
+    def __init__(self, cfg: TransformerDims, n_layers: int) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(
-            EncoderLayer(d_model, n_heads, dim_feedforward, dropout) for _ in range(n_layers)
-        )
-        self.norm = nn.LayerNorm(d_model)  # pre-norm stacks need a final norm
+        self.layers = nn.ModuleList(EncoderLayer(cfg) for _ in range(n_layers))
+        self.norm = nn.LayerNorm(cfg.d_model)  # pre-norm stacks need a final norm
 
     def forward(
         self,
@@ -169,14 +188,10 @@ class TransformerEncoder(nn.Module):
 
 
 class TransformerDecoder(nn.Module):
-    def __init__(
-        self, d_model: int, n_heads: int, dim_feedforward: int, n_layers: int, dropout: float
-    ) -> None:
+    def __init__(self, cfg: TransformerDims, n_layers: int) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(
-            DecoderLayer(d_model, n_heads, dim_feedforward, dropout) for _ in range(n_layers)
-        )
-        self.norm = nn.LayerNorm(d_model)
+        self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(n_layers))
+        self.norm = nn.LayerNorm(cfg.d_model)
 
     def forward(
         self,
@@ -201,20 +216,12 @@ class CLSEncoder(nn.Module):
     CLS token has its own learned position; the caller gives the positions of the other tokens.
     """
 
-    def __init__(
-        self,
-        d_model: int,
-        n_heads: int,
-        dim_feedforward: int,
-        n_layers: int,
-        dropout: float,
-        out_dim: int,
-    ) -> None:
+    def __init__(self, cfg: TransformerDims, n_layers: int, out_dim: int) -> None:
         super().__init__()
-        self.cls = nn.Parameter(torch.zeros(1, 1, d_model))
-        self.cls_pos = nn.Parameter(torch.randn(1, 1, d_model) * 0.02)
-        self.encoder = TransformerEncoder(d_model, n_heads, dim_feedforward, n_layers, dropout)
-        self.out = nn.Linear(d_model, out_dim)
+        self.cls = nn.Parameter(torch.zeros(1, 1, cfg.d_model))
+        self.cls_pos = nn.Parameter(torch.randn(1, 1, cfg.d_model) * 0.02)
+        self.encoder = TransformerEncoder(cfg, n_layers)
+        self.out = nn.Linear(cfg.d_model, out_dim)
 
     def forward(
         self, tokens: Tensor, pos: Tensor, key_padding_mask: Tensor | None = None
@@ -236,27 +243,12 @@ class ActionChunkTransformer(nn.Module):
     each query slot owns one step of the chunk.
     """
 
-    def __init__(
-        self,
-        *,
-        d_model: int,
-        n_heads: int,
-        dim_feedforward: int,
-        n_encoder_layers: int,
-        n_decoder_layers: int,
-        dropout: float,
-        chunk_size: int,
-        action_dim: int,
-    ) -> None:
+    def __init__(self, cfg: PolicyConfig, action_dim: int) -> None:
         super().__init__()
-        self.encoder = TransformerEncoder(
-            d_model, n_heads, dim_feedforward, n_encoder_layers, dropout
-        )
-        self.decoder = TransformerDecoder(
-            d_model, n_heads, dim_feedforward, n_decoder_layers, dropout
-        )
-        self.query_pos = nn.Parameter(torch.randn(1, chunk_size, d_model) * 0.02)
-        self.head = nn.Linear(d_model, action_dim)
+        self.encoder = TransformerEncoder(cfg, cfg.n_encoder_layers)
+        self.decoder = TransformerDecoder(cfg, cfg.n_decoder_layers)
+        self.query_pos = nn.Parameter(torch.randn(1, cfg.chunk_size, cfg.d_model) * 0.02)
+        self.head = nn.Linear(cfg.d_model, action_dim)
 
     def forward(self, tokens: Tensor, pos: Tensor) -> Tensor:
         """``tokens``/``pos``: ``(B, L, D)`` conditioning; returns ``(B, k, action_dim)``."""

@@ -1,6 +1,6 @@
-"""One policy interface for every model, plus the model registry and the eval variants.
+"""One policy interface for every model, and the networks built from params or a model file.
 
-Training uses the models directly: every model has ``forward(batch) -> (loss, metrics)``.
+Training uses the networks directly: every one has ``forward(batch) -> (loss, metrics)``.
 Evaluation wraps them in a policy (LeRobot style)::
 
     policy.reset()                           # at the start of every episode
@@ -11,143 +11,53 @@ loop, or (``temporal_ensemble_coeff`` set, ``n_action_steps == 1``) queries ever
 averages all chunks that cover the current step with weights ``exp(-m * i)``, i = 0 the
 oldest (ACT). The hierarchical policy re-chooses its codes at every query.
 
-Kinds (``build_model``): ``act``, ``act_vq``, ``hact``, ``hact_vq`` (low level), ``to``
-(TO-Transformer), ``hact_high`` (regressor). ``KIND_PARAMS[kind]`` lists the exact keyword
-parameters of each kind; all are required (experiment settings have no code defaults).
-Variants (``VARIANTS``): what ``evaluate`` runs, mapped to (low kind, high kind, mode).
+Which network a model has at each level, and which variants are evaluated, is
+``hactvq.registry``; each network's ``SECTIONS`` says which params sections build it.
 """
 
-import inspect
+import importlib
 from collections import deque
 from collections.abc import Mapping
-from typing import Any, NamedTuple
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
+from hactvq.config import EvaluateConfig, ObsSpec, Params, section_at, section_type
 from hactvq.models.act import ACT
-from hactvq.models.base import HACTModule, make_spec
+from hactvq.models.base import HACTModule, Level
 from hactvq.models.gc_act import GCACT
 from hactvq.models.to_transformer import HighLevelRegressor, TOTransformer
-
-_OBS = (
-    "obs_type",
-    "state_dim",
-    "env_state_dim",
-    "cameras",
-    "image_hw",
-    "backbone_widths",
-    "backbone_norm",
-    "backbone_weights",
-)
-_TRANSFORMER = (
-    "d_model",
-    "n_heads",
-    "dim_feedforward",
-    "n_encoder_layers",
-    "n_decoder_layers",
-    "dropout",
-)
-_LOW = (*_OBS, "action_dim", *_TRANSFORMER, "n_latent_encoder_layers", "chunk_size")
-_VQ = ("commitment_weight", "revive_dead_codes", "dead_code_window")
-
-KIND_PARAMS: dict[str, tuple[str, ...]] = {
-    "act": (*_LOW, "latent_dim", "kl_weight"),
-    "act_vq": (*_LOW, "n_style_codes", "style_code_dim", "style_weight", *_VQ),
-    "hact": (*_LOW, "subgoal_code_dim", "style_code_dim", "kl_weight"),
-    "hact_vq": (
-        *_LOW,
-        "subgoal_code_dim",
-        "style_code_dim",
-        "n_subgoal_codes",
-        "n_style_codes",
-        "subgoal_weight",
-        "style_weight",
-        *_VQ,
-    ),
-    "to": (
-        *_OBS,
-        *_TRANSFORMER,
-        "n_subgoal_codes",
-        "n_style_codes",
-        "n_time_bins",
-        "bin_size",
-        "style_ce_weight",
-        "time_weight",
-        "n_samples",
-    ),
-    "hact_high": (
-        *_OBS,
-        "d_model",
-        "n_heads",
-        "dim_feedforward",
-        "n_encoder_layers",
-        "dropout",
-        "subgoal_code_dim",
-        "style_code_dim",
-    ),
-}
-_CLASSES: dict[str, type[HACTModule]] = {
-    "act": ACT,
-    "act_vq": ACT,
-    "hact": GCACT,
-    "hact_vq": GCACT,
-    "to": TOTransformer,
-    "hact_high": HighLevelRegressor,
-}
+from hactvq.registry import MODELS, VARIANTS
 
 
-def _check_params(kind: str, hyperparams: Mapping[str, Any]) -> None:
-    if kind not in KIND_PARAMS:
-        raise ValueError(f"unknown model kind {kind!r}; choose one of {sorted(KIND_PARAMS)}")
-    expected = set(KIND_PARAMS[kind])
-    missing, extra = sorted(expected - set(hyperparams)), sorted(set(hyperparams) - expected)
-    if missing or extra:
-        raise TypeError(f"model {kind!r}: missing parameters {missing}, unexpected {extra}")
+def network_class(model: str, level: Level) -> type[HACTModule]:
+    """The class of `model`'s network at `level` ("low": train_gcact, "high": train_to)."""
+    if model not in MODELS:
+        raise ValueError(f"unknown model {model!r}; choose one of {list(MODELS)}")
+    where = MODELS[model].low if level == "low" else MODELS[model].high
+    if where is None:
+        raise ValueError(f"model {model!r} has no high level")
+    module, name = where.rsplit(".", 1)
+    return getattr(importlib.import_module(f"hactvq.models.{module}"), name)
 
 
-def build_model(kind: str, **hyperparams: Any) -> HACTModule:
-    """Build a model of ``kind`` from exactly the parameters in ``KIND_PARAMS[kind]``."""
-    _check_params(kind, hyperparams)
-    cls = _CLASSES[kind]
-    sig = inspect.signature(cls.__init__).parameters
-    full: dict[str, Any] = {n: None for n in sig if n not in ("self", "kind")}
-    full |= hyperparams
-    if "kind" in sig:
-        full["kind"] = kind
-    return cls(**full)
+def build_model(p: Params, model: str, level: Level, obs: ObsSpec) -> HACTModule:
+    """`model`'s network at `level`, built from its params sections for the data `obs`."""
+    cls = network_class(model, level)
+    sections = {arg: section_at(p, path.format(model=model)) for arg, path in cls.SECTIONS.items()}
+    return cls(obs, **sections)
 
 
-def expected_spec(kind: str, **hyperparams: Any) -> dict[str, Any]:
-    """The ``spec()`` a model built with these parameters would have (no model is built)."""
-    _check_params(kind, hyperparams)
-    return make_spec(kind, hyperparams)
-
-
-def build_model_from_spec(spec: Mapping[str, Any], **not_in_spec: Any) -> HACTModule:
-    """Rebuild an (untrained) model from a saved ``spec()``, then load its state_dict.
-
-    ``not_in_spec`` gives the settings a spec leaves out (``base.NOT_IN_SPEC``):
-    ``backbone_weights`` defaults to None (the state_dict has the weights); a ``to`` model
-    needs ``n_samples``.
-    """
-    params = {**spec["obs"], **spec["hyperparams"], "backbone_weights": None, **not_in_spec}
-    return build_model(spec["kind"], **params)
-
-
-class Variant(NamedTuple):
-    low: str  # trained model kind
-    high: str | None  # high-level model kind, None for the flat baselines
-    mode: str | None  # TO selection mode
-
-
-VARIANTS: dict[str, Variant] = {
-    "act": Variant("act", None, None),
-    "act_vq": Variant("act_vq", None, None),
-    "hact": Variant("hact", "hact_high", None),
-    "hact_vq_argmax": Variant("hact_vq", "to", "argmax"),
-    "hact_vq": Variant("hact_vq", "to", "to"),
-}
+def build_model_from_spec(spec: Mapping[str, Any]) -> HACTModule:
+    """An untrained network with the architecture a model file's ``spec`` records (load its
+    state_dict next). The sections are validated again, so a hand-edited spec fails here."""
+    cls = network_class(spec["model"], spec["level"])
+    sections = {
+        arg: section_type(path.format(model=spec["model"])).model_validate(spec["config"][arg])
+        for arg, path in cls.SECTIONS.items()
+    }
+    return cls(ObsSpec.model_validate(spec["obs"]), **sections)
 
 
 class TemporalEnsembler:
@@ -230,12 +140,8 @@ class ChunkPolicy(nn.Module):
 class ACTPolicy(ChunkPolicy):
     """Flat ``act`` / ``act_vq`` policy."""
 
-    def __init__(
-        self, model: ACT, n_action_steps: int, temporal_ensemble_coeff: float | None
-    ) -> None:
-        super().__init__(
-            model.spec()["hyperparams"]["chunk_size"], n_action_steps, temporal_ensemble_coeff
-        )
+    def __init__(self, model: ACT, ev: EvaluateConfig) -> None:
+        super().__init__(model.chunk_size, ev.n_action_steps, ev.temporal_ensemble_coeff)
         self.model = model
 
     def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
@@ -248,24 +154,24 @@ class ACTPolicy(ChunkPolicy):
 class HierarchicalPolicy(ChunkPolicy):
     """GC-ACT low level + a high level choosing its codes at every query.
 
-    ``high`` is a ``TOTransformer`` (``mode`` "to" or "argmax") for ``hact_vq``, or a
-    ``HighLevelRegressor`` (``mode`` None) for ``hact``. The two levels are trained apart, so
-    ``forward`` is not defined here: train ``low`` and ``high`` with their own ``forward``.
+    ``high`` is a ``TOTransformer`` for ``hact_vq`` (least expected time of ``ev.n_samples``
+    draws, or ``argmax`` codes), or a ``HighLevelRegressor`` for ``hact``. The two levels are
+    trained apart, so ``forward`` is not defined here: train ``low`` and ``high`` on their own.
     """
 
     def __init__(
         self,
         low: GCACT,
         high: TOTransformer | HighLevelRegressor,
-        mode: str | None,
-        n_action_steps: int,
-        temporal_ensemble_coeff: float | None,
+        argmax: bool,
+        ev: EvaluateConfig,
     ) -> None:
-        super().__init__(low.chunk_size, n_action_steps, temporal_ensemble_coeff)
-        _check_levels(low, high, mode)
+        super().__init__(low.chunk_size, ev.n_action_steps, ev.temporal_ensemble_coeff)
+        _check_levels(low, high, argmax)
         self.low = low
         self.high = high
-        self.mode = mode
+        self.mode = "argmax" if argmax else "to"
+        self.n_samples = ev.n_samples
         self.last_codes: dict[str, Tensor] = {}  # for logging: the codes of the last query
 
     def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
@@ -273,7 +179,7 @@ class HierarchicalPolicy(ChunkPolicy):
 
     def predict_action_chunk(self, obs: Mapping[str, Tensor]) -> Tensor:
         if isinstance(self.high, TOTransformer):
-            codes = self.high.select_codes(obs, self.mode)  # type: ignore[arg-type]
+            codes = self.high.select_codes(obs, self.mode, self.n_samples)  # type: ignore[arg-type]
             self.last_codes = codes
             return self.low.predict_chunk(obs, codes["h_index"], codes["z_index"])
         codes = self.high.select_codes(obs)
@@ -281,58 +187,42 @@ class HierarchicalPolicy(ChunkPolicy):
         return self.low.predict_chunk(obs, codes["h_embed"], codes["z_embed"])
 
 
-def _check_levels(low: GCACT, high: TOTransformer | HighLevelRegressor, mode: str | None) -> None:
+def _check_levels(low: HACTModule, high: HACTModule, argmax: bool) -> None:
+    """Both levels of one model, built for one obs layout and one model section."""
     lo, hi = low.spec(), high.spec()
-    for field in ("obs_type", "cameras", "image_hw", "state_dim", "env_state_dim"):
-        if lo["obs"][field] != hi["obs"][field]:
+    if lo["level"] != "low" or hi["level"] != "high" or lo["model"] != hi["model"]:
+        raise ValueError(
+            f"levels do not pair: {lo['model']!r} {lo['level']} with {hi['model']!r} {hi['level']}"
+        )
+    for key in ("obs", "model"):
+        a = lo["obs"] if key == "obs" else lo["config"]["model"]
+        b = hi["obs"] if key == "obs" else hi["config"]["model"]
+        diff = sorted(k for k in a if a[k] != b.get(k))
+        if diff:
             raise ValueError(
-                f"low and high level disagree on obs.{field}: {lo['obs'][field]!r} vs "
-                f"{hi['obs'][field]!r}"
+                f"low and high level disagree on {key} {diff}: "
+                f"{[a[k] for k in diff]} vs {[b.get(k) for k in diff]}"
             )
-    if isinstance(high, TOTransformer):
-        if low.kind != "hact_vq":
-            raise ValueError(f"a TO-Transformer needs a 'hact_vq' low level, got {low.kind!r}")
-        if mode not in ("to", "argmax"):
-            raise ValueError(f"TO mode must be 'to' or 'argmax', got {mode!r}")
-        for name in ("n_subgoal_codes", "n_style_codes"):
-            if lo["hyperparams"][name] != hi["hyperparams"][name]:
-                raise ValueError(
-                    f"{name}: low level has {lo['hyperparams'][name]}, "
-                    f"TO-Transformer has {hi['hyperparams'][name]}"
-                )
-    else:
-        if low.kind != "hact":
-            raise ValueError(f"the regressor needs a 'hact' low level, got {low.kind!r}")
-        if mode is not None:
-            raise ValueError(f"the hact regressor has no mode, got {mode!r}")
-        for name in ("subgoal_code_dim", "style_code_dim"):
-            if lo["hyperparams"][name] != hi["hyperparams"][name]:
-                raise ValueError(
-                    f"{name}: low level has {lo['hyperparams'][name]}, "
-                    f"regressor has {hi['hyperparams'][name]}"
-                )
+    if argmax and not MODELS[lo["model"]].argmax:
+        raise ValueError(f"model {lo['model']!r} has no argmax variant")
 
 
 def build_policy(
-    variant: str,
-    low: HACTModule,
-    high: HACTModule | None,
-    n_action_steps: int,
-    temporal_ensemble_coeff: float | None,
+    variant: str, low: HACTModule, high: HACTModule | None, ev: EvaluateConfig
 ) -> ChunkPolicy:
-    """The evaluation policy of ``variant`` from its trained model(s)."""
+    """The evaluation policy of ``variant`` from its trained network(s)."""
     if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
+        raise ValueError(f"unknown variant {variant!r}; choose one of {list(VARIANTS)}")
     v = VARIANTS[variant]
-    if low.kind != v.low:
-        raise ValueError(f"variant {variant!r} needs model {v.low!r}, got {low.kind!r}")
-    if v.high is None:
+    if low.name != v.model or low.level != "low":
+        raise ValueError(f"variant {variant!r} needs a {v.model!r} low level, got {low.name!r}")
+    if MODELS[v.model].high is None:
         if high is not None:
             raise ValueError(f"variant {variant!r} has no high level")
         assert isinstance(low, ACT)
-        return ACTPolicy(low, n_action_steps, temporal_ensemble_coeff)
-    if high is None or high.kind != v.high:
-        got = None if high is None else high.kind
-        raise ValueError(f"variant {variant!r} needs a {v.high!r} high level, got {got!r}")
+        return ACTPolicy(low, ev)
+    if high is None:
+        raise ValueError(f"variant {variant!r} needs a {v.model!r} high level")
+    _check_levels(low, high, v.argmax)  # before the classes: a wrong pair is one line
     assert isinstance(low, GCACT) and isinstance(high, TOTransformer | HighLevelRegressor)
-    return HierarchicalPolicy(low, high, v.mode, n_action_steps, temporal_ensemble_coeff)
+    return HierarchicalPolicy(low, high, v.argmax, ev)

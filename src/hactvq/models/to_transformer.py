@@ -23,118 +23,75 @@ Inference (``select_codes``):
 * ``mode="argmax"``: h = argmax p(h|s), z = argmax p(z|s,h) (the ``hact_vq_argmax`` variant).
 """
 
-from collections.abc import Mapping, Sequence
-from typing import Literal
+from collections.abc import Mapping
+from typing import ClassVar, Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from hactvq.models.backbones import NormKind, ObservationEncoder, ObsType
-from hactvq.models.base import HACTModule
+from hactvq.config import (
+    BackboneConfig,
+    HactConfig,
+    HactVqConfig,
+    HighConfig,
+    LabelTimeConfig,
+    ObsSpec,
+)
+from hactvq.models.backbones import ObservationEncoder
+from hactvq.models.base import HACTModule, Level
 from hactvq.models.layers import TransformerDecoder, TransformerEncoder, causal_mask
 
 SelectMode = Literal["to", "argmax"]
 
 
-def _high_obs_encoder(
-    obs_type: ObsType,
-    state_dim: int,
-    env_state_dim: int,
-    cameras: Sequence[str],
-    image_hw: Sequence[int] | None,
-    d_model: int,
-    backbone_widths: Sequence[int],
-    backbone_norm: NormKind,
-    backbone_weights: str | None,
-) -> ObservationEncoder:
+def high_obs_encoder(obs: ObsSpec, backbone: BackboneConfig, d_model: int) -> ObservationEncoder:
     # Paper Sec. V-A: the high level sees the images only; in state mode it sees the state.
-    return ObservationEncoder(
-        obs_type=obs_type,
-        state_dim=state_dim,
-        env_state_dim=env_state_dim,
-        cameras=cameras,
-        image_hw=image_hw,
-        d_model=d_model,
-        backbone_widths=backbone_widths,
-        backbone_norm=backbone_norm,
-        backbone_weights=backbone_weights,
-        use_qpos=obs_type == "state",
-    )
-
-
-def _norm_dims(obs_type: ObsType, state_dim: int, env_state_dim: int) -> dict[str, int]:
-    return {"qpos": state_dim, "env_state": env_state_dim} if obs_type == "state" else {}
+    return ObservationEncoder(obs, backbone, d_model, use_qpos=obs.obs_type == "state")
 
 
 class TOTransformer(HACTModule):
-    """Time-Optimization Transformer; build it through ``policy.build_model("to", ...)``."""
+    """Time-Optimization Transformer: HACT-Vq's high level, over its ``models.hact_vq`` codes."""
+
+    LEVEL: ClassVar[Level] = "high"
+    SECTIONS: ClassVar[dict[str, str]] = {
+        "backbone": "policy.backbone",
+        "high": "high",
+        "model": "models.{model}",
+        "time": "label_time",
+    }
 
     def __init__(
         self,
-        *,
-        obs_type: ObsType,
-        state_dim: int,
-        env_state_dim: int,
-        cameras: Sequence[str],
-        image_hw: Sequence[int] | None,
-        backbone_widths: Sequence[int],
-        backbone_norm: NormKind,
-        backbone_weights: str | None,
-        d_model: int,
-        n_heads: int,
-        dim_feedforward: int,
-        n_encoder_layers: int,
-        n_decoder_layers: int,
-        dropout: float,
-        n_subgoal_codes: int,
-        n_style_codes: int,
-        n_time_bins: int,
-        bin_size: int,
-        style_ce_weight: float,
-        time_weight: float,
-        n_samples: int,
+        obs: ObsSpec,
+        backbone: BackboneConfig,
+        high: HighConfig,
+        model: HactVqConfig,
+        time: LabelTimeConfig,
     ) -> None:
         super().__init__()
-        params = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
-        for name in ("n_subgoal_codes", "n_style_codes", "n_time_bins", "bin_size", "n_samples"):
-            if params[name] <= 0:
-                raise ValueError(f"{name} must be >= 1, got {params[name]}")
-        self._init_base("to", params, _norm_dims(obs_type, state_dim, env_state_dim))
-        self.n_subgoal_codes = n_subgoal_codes
-        self.n_style_codes = n_style_codes
-        self.n_time_bins = n_time_bins
-        self.bin_size = bin_size
-        self.style_ce_weight = style_ce_weight
-        self.time_weight = time_weight
-        self.n_samples = n_samples
-        self.obs_encoder = _high_obs_encoder(
-            obs_type,
-            state_dim,
-            env_state_dim,
-            cameras,
-            image_hw,
-            d_model,
-            backbone_widths,
-            backbone_norm,
-            backbone_weights,
-        )
-        self.encoder = TransformerEncoder(
-            d_model, n_heads, dim_feedforward, n_encoder_layers, dropout
-        )
-        self.decoder = TransformerDecoder(
-            d_model, n_heads, dim_feedforward, n_decoder_layers, dropout
-        )
-        self.queries = nn.Parameter(torch.randn(1, 3, d_model) * 0.02)  # subgoal, style, time
-        self.start = nn.Parameter(torch.zeros(1, 1, d_model))
-        self.h_embed = nn.Embedding(n_subgoal_codes, d_model)
-        self.z_embed = nn.Embedding(n_style_codes, d_model)
-        self.h_head = nn.Linear(d_model, n_subgoal_codes)
-        self.z_head = nn.Linear(d_model, n_style_codes)
-        self.time_head = nn.Linear(d_model, n_time_bins)
+        configs = {"backbone": backbone, "high": high, "model": model, "time": time}
+        self._init_base(obs, configs, obs.state_dims(qpos=obs.obs_type == "state"))
+        self.n_subgoal_codes = model.n_subgoal_codes
+        self.n_style_codes = model.n_style_codes
+        self.n_time_bins = time.n_bins
+        self.bin_size = time.bin_size
+        self.style_ce_weight = high.style_ce_weight
+        self.time_weight = high.time_weight
+        d = high.d_model
+        self.obs_encoder = high_obs_encoder(obs, backbone, d)
+        self.encoder = TransformerEncoder(high, high.n_encoder_layers)
+        self.decoder = TransformerDecoder(high, high.n_decoder_layers)
+        self.queries = nn.Parameter(torch.randn(1, 3, d) * 0.02)  # subgoal, style, time
+        self.start = nn.Parameter(torch.zeros(1, 1, d))
+        self.h_embed = nn.Embedding(model.n_subgoal_codes, d)
+        self.z_embed = nn.Embedding(model.n_style_codes, d)
+        self.h_head = nn.Linear(d, model.n_subgoal_codes)
+        self.z_head = nn.Linear(d, model.n_style_codes)
+        self.time_head = nn.Linear(d, time.n_bins)
         self.register_buffer(
             "bin_centres",
-            (torch.arange(n_time_bins, dtype=torch.float32) + 0.5) * bin_size,
+            (torch.arange(time.n_bins, dtype=torch.float32) + 0.5) * time.bin_size,
             persistent=False,
         )  # (n_bins,) steps
 
@@ -203,11 +160,11 @@ class TOTransformer(HACTModule):
         self,
         obs: Mapping[str, Tensor],
         mode: SelectMode,
-        n_samples: int | None = None,
+        n_samples: int,
         generator: torch.Generator | None = None,
     ) -> dict[str, Tensor]:
         """Choose (h, z) per batch row -> ``h_index (B,)``, ``z_index (B,)``,
-        ``expected_time (B,)`` in steps. ``n_samples`` overrides the trained setting."""
+        ``expected_time (B,)`` in steps; ``n_samples``: N, the pairs drawn per row ("to")."""
         memory, pos = self.encode_obs(obs)  # (B, L, D), (1, L, D)
         b = memory.shape[0]
         logits_h = self.h_logits(memory, pos)  # (B, n_h)
@@ -218,7 +175,7 @@ class TOTransformer(HACTModule):
             return {"h_index": h, "z_index": z, "expected_time": t}
         if mode != "to":
             raise ValueError(f"TO-Transformer mode must be 'to' or 'argmax', got {mode!r}")
-        n = self.n_samples if n_samples is None else n_samples
+        n = n_samples
         h = torch.multinomial(logits_h.softmax(1), n, replacement=True, generator=generator)
         h = h.reshape(b * n)  # (B*N,), row-major: sample s of row r at r*N + s
         mem_n = memory.repeat_interleave(n, dim=0)  # (B*N, L, D)
@@ -243,48 +200,26 @@ class HighLevelRegressor(HACTModule):
     mean, so it cannot represent several speeds: that is the baseline's point.
     """
 
+    LEVEL: ClassVar[Level] = "high"
+    SECTIONS: ClassVar[dict[str, str]] = {
+        "backbone": "policy.backbone",
+        "high": "high",
+        "model": "models.{model}",
+    }
+
     def __init__(
-        self,
-        *,
-        obs_type: ObsType,
-        state_dim: int,
-        env_state_dim: int,
-        cameras: Sequence[str],
-        image_hw: Sequence[int] | None,
-        backbone_widths: Sequence[int],
-        backbone_norm: NormKind,
-        backbone_weights: str | None,
-        d_model: int,
-        n_heads: int,
-        dim_feedforward: int,
-        n_encoder_layers: int,
-        dropout: float,
-        subgoal_code_dim: int,
-        style_code_dim: int,
+        self, obs: ObsSpec, backbone: BackboneConfig, high: HighConfig, model: HactConfig
     ) -> None:
         super().__init__()
-        params = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
-        self._init_base("hact_high", params, _norm_dims(obs_type, state_dim, env_state_dim))
-        self.subgoal_code_dim = subgoal_code_dim
-        self.style_code_dim = style_code_dim
-        self.obs_encoder = _high_obs_encoder(
-            obs_type,
-            state_dim,
-            env_state_dim,
-            cameras,
-            image_hw,
-            d_model,
-            backbone_widths,
-            backbone_norm,
-            backbone_weights,
-        )
-        self.queries = nn.Parameter(torch.randn(1, 2, d_model) * 0.02)
-        self.query_pos = nn.Parameter(torch.randn(1, 2, d_model) * 0.02)
-        self.encoder = TransformerEncoder(
-            d_model, n_heads, dim_feedforward, n_encoder_layers, dropout
-        )
-        self.h_head = nn.Linear(d_model, subgoal_code_dim)
-        self.z_head = nn.Linear(d_model, style_code_dim)
+        configs = {"backbone": backbone, "high": high, "model": model}
+        self._init_base(obs, configs, obs.state_dims(qpos=obs.obs_type == "state"))
+        d = high.d_model
+        self.obs_encoder = high_obs_encoder(obs, backbone, d)
+        self.queries = nn.Parameter(torch.randn(1, 2, d) * 0.02)
+        self.query_pos = nn.Parameter(torch.randn(1, 2, d) * 0.02)
+        self.encoder = TransformerEncoder(high, high.n_encoder_layers)
+        self.h_head = nn.Linear(d, model.subgoal_code_dim)
+        self.z_head = nn.Linear(d, model.style_code_dim)
 
     def _obs_keys(self) -> list[str]:
         return self.obs_encoder.required_keys()

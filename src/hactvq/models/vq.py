@@ -30,6 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from hactvq.config import VQConfig
+
 _EMA_DECAY = 0.99  # usage EMA: ~100 steps of memory
 
 
@@ -55,27 +57,18 @@ class VQOutput(NamedTuple):
 
 
 class VectorQuantizer(nn.Module):
-    def __init__(
-        self,
-        *,
-        n_codes: int,
-        code_dim: int,
-        commitment_weight: float,
-        revive_dead_codes: bool,
-        dead_code_window: int,
-    ) -> None:
+    """``n_codes`` codes of ``code_dim`` dimensions; ``cfg`` (validated params) sets beta and
+    the dead-code revival."""
+
+    def __init__(self, n_codes: int, code_dim: int, cfg: VQConfig) -> None:
         super().__init__()
-        if n_codes <= 0:
-            raise ValueError(f"n_codes (codebook size) must be >= 1, got {n_codes}")
-        if code_dim <= 0:
-            raise ValueError(f"code_dim must be >= 1, got {code_dim}")
-        if dead_code_window <= 0:
-            raise ValueError(f"dead_code_window must be >= 1, got {dead_code_window}")
+        if n_codes <= 0 or code_dim <= 0:
+            raise ValueError(f"a codebook needs n_codes, code_dim >= 1, got {n_codes}, {code_dim}")
         self.n_codes = n_codes
         self.code_dim = code_dim
-        self.commitment_weight = commitment_weight
-        self.revive_dead_codes = revive_dead_codes
-        self.dead_code_window = dead_code_window
+        self.commitment_weight = cfg.commitment_weight
+        self.revive_dead_codes = cfg.revive_dead_codes
+        self.dead_code_window = cfg.dead_code_window
         self.codebook = nn.Parameter(torch.randn(n_codes, code_dim))
         ring = max(256, 4 * n_codes)
         self.register_buffer("initialized", torch.tensor(False))

@@ -9,13 +9,13 @@ belongs to, and a model is used only with the params it was trained with.
 
 ```
 {
-  "format_version": 2,
+  "format_version": 3,
   "kind": "model" | "checkpoint",
   "finished": bool,              # True exactly for kind "model"
   "fingerprint": {"params": sha256, "data": sha256, ...},
   "settings": dict,              # the params the training read (what "params" hashes)
   "model": state_dict,           # unwrapped from DDP / torch.compile
-  "spec": dict,                  # policy.spec(): what the weights are for (model, obs layout)
+  "spec": dict,                  # network.spec(): model, level, obs layout, config sections
   "normalizer": dict | None,     # data/stats.py stats
   "train": dict,                 # the loop's own settings (steps, batch_size, lr, ...)
   "step": int,                   # optimizer steps done
@@ -48,7 +48,7 @@ from torch import nn
 from hactvq.io import atomic_path, one_line
 from hactvq.models.base import to_plain
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 KINDS = ("model", "checkpoint")
 
 

@@ -1,0 +1,53 @@
+"""Tiny networks for the model and training tests: validated params, built like the pipeline's."""
+
+from __future__ import annotations
+
+import copy
+import functools
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from hactvq.config import ObsSpec, Params, compose_profile, validate
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+
+@functools.cache
+def _smoke_raw() -> str:
+    return json.dumps(compose_profile("smoke", CONF))
+
+
+def tiny_params(
+    sizes: Mapping[str, Any], vq: Mapping[str, Any], overrides: Mapping[str, Any] | None = None
+) -> Params:
+    """The smoke preset with `sizes` merged into its sections (`sizes["models"][m]` into each
+    model section, `vq` into every quantizer), then `overrides` by dotted key, validated."""
+    raw = json.loads(_smoke_raw())
+    for section, values in sizes.items():
+        for key, value in values.items():
+            if section == "models":
+                raw["models"][key].update(copy.deepcopy(value))
+            else:
+                raw[section][key] = copy.deepcopy(value)
+    for section in raw["models"].values():
+        if "vq" in section:
+            section["vq"] = dict(vq)
+    for dotted, value in (overrides or {}).items():
+        *parents, key = dotted.split(".")
+        node = raw
+        for part in parents:
+            node = node[part]
+        node[key] = value
+    return validate(raw)
+
+
+def obs_spec(obs_type: str = "state", **overrides: Any) -> ObsSpec:
+    """14-D qpos and actions; two 32x40 cameras in image mode."""
+    image = obs_type == "image"
+    return ObsSpec(**{
+        "obs_type": obs_type, "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
+        "cameras": ["top", "left"] if image else [], "image_hw": [32, 40] if image else None,
+        **overrides,
+    })  # fmt: skip
