@@ -69,8 +69,10 @@ stages:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
       model: ${experiment.models}
+      seed: ${experiment.train_seeds}
     cmd: >-
       python stages/train_gcact.py --task ${item.task} --dist ${item.dist} --model ${item.model}
+      --train-seed ${item.seed}
     deps:
       - stages/train_gcact.py
       - src/hactvq/__init__.py
@@ -89,7 +91,6 @@ stages:
       - src/hactvq/paths.py
       - src/hactvq/io.py
     params:
-      - experiment.seed
       - experiment.device
       - experiment.torch_threads
       - sim.obs_type
@@ -100,14 +101,14 @@ stages:
       - models.${item.model}
       - train_gcact
     outs:
-      - models/${item.task}-${item.dist}-${item.model}/gcact.pt
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.pt
     metrics:
-      - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}.json:
+      - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
-      - reports/runtime/train_gcact/${item.task}-${item.dist}-${item.model}.json:
+      - reports/runtime/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
     plots:
-      - reports/curves/train_gcact/${item.task}-${item.dist}-${item.model}.json:
+      - reports/curves/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
           x: step
           y: train_loss
@@ -117,13 +118,15 @@ stages:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
       model: ${experiment.models}
+      seed: ${experiment.train_seeds}
     cmd: >-
       python stages/encode_codes.py --task ${item.task} --dist ${item.dist} --model ${item.model}
+      --train-seed ${item.seed}
     deps:
       - stages/encode_codes.py
       - src/hactvq/__init__.py
       - data/labeled/${item.task}-${item.dist}.zarr
-      - models/${item.task}-${item.dist}-${item.model}/gcact.pt
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.pt
       - src/hactvq/experiment/common.py
       - src/hactvq/experiment/encode.py
       - src/hactvq/evaluation/episode.py
@@ -148,11 +151,11 @@ stages:
       - models.${item.model}
       - encode_codes
     outs:
-      - data/codes/${item.task}-${item.dist}-${item.model}.zarr
+      - data/codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.zarr
     metrics:
-      - reports/metrics/encode_codes/${item.task}-${item.dist}-${item.model}.json:
+      - reports/metrics/encode_codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
-      - reports/runtime/encode_codes/${item.task}-${item.dist}-${item.model}.json:
+      - reports/runtime/encode_codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
 
   # The high level exists for the hierarchical models only (experiment.high_models).
@@ -161,13 +164,15 @@ stages:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
       model: ${experiment.high_models}
+      seed: ${experiment.train_seeds}
     cmd: >-
       python stages/train_to.py --task ${item.task} --dist ${item.dist} --model ${item.model}
+      --train-seed ${item.seed}
     deps:
       - stages/train_to.py
       - src/hactvq/__init__.py
       - data/labeled/${item.task}-${item.dist}.zarr
-      - data/codes/${item.task}-${item.dist}-${item.model}.zarr
+      - data/codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.zarr
       - src/hactvq/experiment/common.py
       - src/hactvq/experiment/train.py
       - src/hactvq/models
@@ -182,7 +187,6 @@ stages:
       - src/hactvq/paths.py
       - src/hactvq/io.py
     params:
-      - experiment.seed
       - experiment.device
       - experiment.torch_threads
       - sim.obs_type
@@ -195,14 +199,14 @@ stages:
       - label_time
       - train_to
     outs:
-      - models/${item.task}-${item.dist}-${item.model}/high.pt
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.pt
     metrics:
-      - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}.json:
+      - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
-      - reports/runtime/train_to/${item.task}-${item.dist}-${item.model}.json:
+      - reports/runtime/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
     plots:
-      - reports/curves/train_to/${item.task}-${item.dist}-${item.model}.json:
+      - reports/curves/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
           x: step
           y: train_loss
@@ -214,14 +218,15 @@ stages:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
       model: ${experiment.models}
+      seed: ${experiment.train_seeds}
     cmd: >-
       python stages/evaluate.py --task ${item.task} --dist ${item.dist} --model ${item.model}
-      --variant ${item.model}
+      --train-seed ${item.seed} --variant ${item.model}
     deps: &evaluate_deps
       - stages/evaluate.py
       - src/hactvq/__init__.py
       - data/demos/${item.task}-${item.dist}.zarr
-      - models/${item.task}-${item.dist}-${item.model}
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}
       - src/hactvq/experiment/common.py
       - src/hactvq/experiment/evaluate.py
       - src/hactvq/evaluation/episode.py
@@ -243,9 +248,9 @@ stages:
     params:
       - evaluate
     metrics:
-      - reports/eval/${item.task}-${item.dist}-${item.model}.json:
+      - reports/eval/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
-      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}.json:
+      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
 
   # HACT-Vq (w/o TO): the same trained model with argmax codes.
@@ -254,16 +259,17 @@ stages:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
       model: ${experiment.argmax_models}
+      seed: ${experiment.train_seeds}
     cmd: >-
       python stages/evaluate.py --task ${item.task} --dist ${item.dist} --model ${item.model}
-      --variant ${item.model}_argmax
+      --train-seed ${item.seed} --variant ${item.model}_argmax
     deps: *evaluate_deps
     params:
       - evaluate
     metrics:
-      - reports/eval/${item.task}-${item.dist}-${item.model}_argmax.json:
+      - reports/eval/${item.task}-${item.dist}-${item.model}_argmax-s${item.seed}.json:
           cache: false
-      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}_argmax.json:
+      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}_argmax-s${item.seed}.json:
           cache: false
 
   report:

@@ -1,11 +1,12 @@
 # Composed from conf/default.yaml by `hactvq config compose default`.
 # The comment above each key is its description in src/hactvq/config.py.
-# the sweep (DVC matrix: tasks x dists x models), seed and device
+# the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
   name: hactvq
-  # seed of model initialization, batch sampling and the train/val split
-  seed: 0
+  # training seeds (a DVC matrix axis): one model per seed and cell, each seed setting its initial
+  # weights, batches and train/val split
+  train_seeds: [0]
   # auto: cuda when available, else cpu
   device: auto
   # torch's intra-op CPU threads in training
@@ -27,6 +28,8 @@ tracking:
   enabled: true
   # rollouts per evaluation saved as mp4
   n_videos: 2
+  # failed rollouts per evaluation replayed (same seeds) and saved as mp4
+  n_failure_videos: 2
 
 # the simulator: observations, cameras, rendering
 sim:
@@ -163,6 +166,9 @@ models:
       revive_dead_codes: true
       # training steps without use after which a code is dead
       dead_code_window: 200
+      # no revival after this many training steps, so that the decoder learns the last revived
+      # codes; null: revive throughout
+      revive_until: null
   # HACT: GC-ACT with a continuous subgoal and style (no VQ)
   hact:
     # dimension of the subgoal embedding h
@@ -193,6 +199,9 @@ models:
       revive_dead_codes: true
       # training steps without use after which a code is dead
       dead_code_window: 200
+      # no revival after this many training steps, so that the decoder learns the last revived
+      # codes; null: revive throughout
+      revive_until: null
 
 # the high level: TO-Transformer (hact_vq) or the regressor (hact)
 high:
@@ -230,7 +239,7 @@ train_gcact:
   weight_decay: 0.0001
   # largest gradient norm, or null: no clipping
   grad_clip: 10.0
-  # fraction of the episodes held out for validation (seeded by experiment.seed)
+  # fraction of the episodes held out for validation (seeded by the train seed)
   val_fraction: 0.1
   # frame: uniform over frames; episode: an episode uniformly, then a frame
   sampling: frame
@@ -242,6 +251,9 @@ train_gcact:
   val_batches: 4
   # steps between resumable checkpoints
   ckpt_every: 500
+  # the finished model's weights: the last step's, or those of the validation pass with the least
+  # loss
+  keep: last
   # wrap the model in torch.compile
   compile: false
 
@@ -267,7 +279,7 @@ train_to:
   weight_decay: 0.0001
   # largest gradient norm, or null: no clipping
   grad_clip: 10.0
-  # fraction of the episodes held out for validation (seeded by experiment.seed)
+  # fraction of the episodes held out for validation (seeded by the train seed)
   val_fraction: 0.1
   # frame: uniform over frames; episode: an episode uniformly, then a frame
   sampling: frame
@@ -279,6 +291,9 @@ train_to:
   val_batches: 4
   # steps between resumable checkpoints
   ckpt_every: 500
+  # the finished model's weights: the last step's, or those of the validation pass with the least
+  # loss
+  keep: last
   # wrap the model in torch.compile
   compile: false
 
@@ -300,6 +315,15 @@ evaluate:
   temporal_ensemble_coeff: 0.01
   # N: the TO-Transformer's (h, z) samples per query
   n_samples: 10
+  # TO keeps the least expected time among the sampled (h, z) whose probability p(h|s) p(z|s,h) is
+  # at least this (else the most probable); 0: the paper
+  min_pair_prob: 0.0
+  # control steps a chosen (h, z) is held before the high level chooses again; 1: at every query
+  # (the paper)
+  code_period: 1
+  # temporal ensembling averages only chunks predicted under the current (h, z); false: every chunk
+  # (the paper)
+  ensemble_same_code: false
   # camera of the rollout videos
   video_camera: top
 

@@ -3,7 +3,7 @@
 # Every experiment setting lives here; nothing has a default in code.
 experiment:
   name: hactvq                 # MLflow experiment
-  seed: 0
+  train_seeds: [0]             # one trained model per seed and cell
   device: auto                 # auto: cuda when available, else cpu
   torch_threads: 2
   tasks: [transfer_cube]
@@ -15,6 +15,7 @@ experiment:
 tracking:
   enabled: true
   n_videos: 2
+  n_failure_videos: 2          # failed rollouts replayed as videos (MLflow only)
 
 sim:
   obs_type: state              # state: qpos + env_state; image: cameras + qpos
@@ -76,6 +77,7 @@ models:
       commitment_weight: 0.25
       revive_dead_codes: true
       dead_code_window: 200
+      revive_until: null
   hact:
     subgoal_code_dim: 32
     style_code_dim: 32
@@ -91,6 +93,7 @@ models:
       commitment_weight: 0.25
       revive_dead_codes: true
       dead_code_window: 200
+      revive_until: null
 
 high:                          # TO-Transformer (hact_vq) or the regressor (hact)
   d_model: 128
@@ -117,6 +120,7 @@ train_gcact:
   val_every: 250
   val_batches: 4
   ckpt_every: 500
+  keep: last                   # last: the last step's weights; best_val: the least val loss
   compile: false
 
 encode_codes:
@@ -136,6 +140,7 @@ train_to:
   val_every: 250
   val_batches: 4
   ckpt_every: 500
+  keep: last                   # last: the last step's weights; best_val: the least val loss
   compile: false
 
 # ---------------------------------------------------------------- evaluation
@@ -148,6 +153,9 @@ evaluate:
   n_action_steps: 1            # query every step...
   temporal_ensemble_coeff: 0.01  # ...and average the overlapping chunks (ACT's m)
   n_samples: 10                # TO's (h, z) samples per query
+  min_pair_prob: 0.0           # 0: the paper (any sampled pair may win on time)
+  code_period: 1               # 1: the high level chooses at every query (the paper)
+  ensemble_same_code: false    # false: ensemble every chunk (the paper)
   video_camera: top
 
 report:

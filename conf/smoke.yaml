@@ -4,6 +4,7 @@ defaults:
   - _self_
 
 experiment:
+  train_seeds: [0, 1]          # two, so that the seed axis and the seed means run end to end
   dists: [uniform]
   models: [act, hact_vq]
 

@@ -1,4 +1,4 @@
-"""encode_codes@{task}-{dist}-{model}: the frozen encoders' codes of every training frame."""
+"""encode_codes@{task}-{dist}-{model}-{seed}: the frozen encoders' codes of every training frame."""
 
 from __future__ import annotations
 
@@ -19,4 +19,4 @@ def encode(ctx: StageContext) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main("encode_codes", encode, keys=("task", "dist", "model"))
+    main("encode_codes", encode, keys=("task", "dist", "model", "train_seed"))

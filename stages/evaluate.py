@@ -1,4 +1,4 @@
-"""evaluate@{task}-{dist}-{model}: seeded rollouts of a trained policy (and its argmax variant).
+"""evaluate@{task}-{dist}-{model}-{seed}: seeded rollouts of one trained policy.
 
 `--variant` names what is evaluated: the model itself, or `hact_vq_argmax` (HACT-Vq w/o TO,
 the same trained model with argmax codes instead of the time-optimal sample).
@@ -32,4 +32,4 @@ def evaluate_stage(ctx: StageContext) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main("evaluate", evaluate_stage, keys=("task", "dist", "model", "variant"))
+    main("evaluate", evaluate_stage, keys=("task", "dist", "model", "train_seed", "variant"))

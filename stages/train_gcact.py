@@ -1,4 +1,4 @@
-"""train_gcact@{task}-{dist}-{model}: the low level (GC-ACT) or a flat baseline (ACT, ACT-Vq)."""
+"""train_gcact@{task}-{dist}-{model}-{seed}: the low level (GC-ACT) or a flat baseline."""
 
 from __future__ import annotations
 
@@ -18,4 +18,4 @@ def train_gcact(ctx: StageContext) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main("train_gcact", train_gcact, keys=("task", "dist", "model"))
+    main("train_gcact", train_gcact, keys=("task", "dist", "model", "train_seed"))

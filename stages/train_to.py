@@ -1,4 +1,4 @@
-"""train_to@{task}-{dist}-{model}: the high level on frozen codes (TO-Transformer or regressor)."""
+"""train_to@{task}-{dist}-{model}-{seed}: the high level on frozen codes (TO or regressor)."""
 
 from __future__ import annotations
 
@@ -18,4 +18,4 @@ def train_to(ctx: StageContext) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main("train_to", train_to, keys=("task", "dist", "model"))
+    main("train_to", train_to, keys=("task", "dist", "model", "train_seed"))

@@ -33,7 +33,7 @@ def tiny_params(
                 raw[section][key] = copy.deepcopy(value)
     for section in raw["models"].values():
         if "vq" in section:
-            section["vq"] = dict(vq)
+            section["vq"] = {**section["vq"], **vq}
     for dotted, value in (overrides or {}).items():
         *parents, key = dotted.split(".")
         node = raw

@@ -160,7 +160,11 @@ BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of 
     pytest.param({"evaluate.video_camera": "nocam"}, "evaluate.video_camera",
                  "'nocam' is not a camera of the transfer_cube scene", id="video-camera"),
     *(pytest.param({key: -1}, key, "greater than or equal to 0 (got -1)", id=key)
-      for key in ("experiment.seed", "generate_demos.seed", "evaluate.seed")),
+      for key in ("generate_demos.seed", "evaluate.seed")),
+    pytest.param({"experiment.train_seeds": [0, -1]}, "experiment.train_seeds.1",
+                 "greater than or equal to 0 (got -1)", id="train-seed"),
+    pytest.param({"experiment.train_seeds": [1, 1]}, "experiment",
+                 "experiment.train_seeds has duplicates", id="train-seed-twice"),
 ]
 
 

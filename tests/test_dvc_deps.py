@@ -100,6 +100,9 @@ def _declared_outs(stage: dict) -> list[str]:
     return out
 
 
+SEED = 7  # the training seed of the matrix cell the test fills in
+
+
 def _known_paths(name: str, keys: dict[str, str]) -> set[str]:
     """Every path `Paths` (and the report's constants) gives for this stage's matrix cell."""
     import hactvq.paths as paths_mod
@@ -107,11 +110,19 @@ def _known_paths(name: str, keys: dict[str, str]) -> set[str]:
 
     model = keys.get("model")
     variant = f"{model}_argmax" if name == "evaluate_argmax" else model
-    cell = Paths(keys.get("task", "T"), keys.get("dist", "D"), model, variant)
+    seed = SEED if "seed" in keys else None
+    cell = Paths(keys.get("task", "T"), keys.get("dist", "D"), model, variant, seed)
     script = STAGES[name]["cmd"].split()[1].removeprefix("stages/").removesuffix(".py")
-    found = {getattr(cell, a) for a in dir(Paths)
-             if isinstance(getattr(Paths, a, None), property)}  # fmt: skip
-    found |= {cell.train_curve(script), cell.train_metrics(script), cell.runtime(script)}
+    found = set()
+    for a in dir(Paths):
+        if isinstance(getattr(Paths, a, None), property):
+            try:
+                found.add(getattr(cell, a))
+            except ValueError:  # a model's path of a cell without a training seed
+                pass
+    found.add(cell.runtime(script))
+    if seed is not None:
+        found |= {cell.train_curve(script), cell.train_metrics(script)}
     found |= {v for v in vars(paths_mod).values() if isinstance(v, Path)}
     return {str(p) for p in found if p is not None}
 
@@ -123,5 +134,5 @@ def test_every_declared_output_is_a_paths_property(name: str) -> None:
     known = _known_paths(name, keys)
     for out in _declared_outs(STAGES[name]):
         path = out.replace("${item.task}", "T").replace("${item.dist}", "D")
-        path = path.replace("${item.model}", "M")
+        path = path.replace("${item.model}", "M").replace("${item.seed}", str(SEED))
         assert path in known, f"{name}: {out} is not a hactvq.paths.Paths path"

@@ -48,11 +48,12 @@ def test_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
     for task in exp["tasks"]:
         for dist in exp["dists"]:
             variants = exp["models"] + [f"{m}_argmax" for m in exp["argmax_models"]]
-            for variant in variants:
-                path = repo / "reports" / "eval" / f"{task}-{dist}-{variant}.json"
+            for variant, seed in ((v, s) for v in variants for s in exp["train_seeds"]):
+                path = repo / "reports" / "eval" / f"{task}-{dist}-{variant}-s{seed}.json"
                 metrics = json.loads(path.read_text())
                 validate_eval_metrics(metrics, where=str(path))
                 assert metrics["model"] == variant and metrics["episodes"] == 2
+                assert metrics["train_seed"] == seed
                 runtime = repo / "reports" / "runtime" / "evaluate" / path.name
                 assert json.loads(runtime.read_text())["mlflow_run_id"]
     report = (repo / "reports" / "README.md").read_text()
@@ -79,4 +80,4 @@ def test_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
     runs = find_runs(params["experiment"]["name"], "tags.`dvc.exp` = 'normal-speeds'",
                      uri=f"sqlite:///{repo / 'mlflow.db'}")
     stages = {r.data.tags["dvc.stage"] for r in runs}
-    assert "evaluate@transfer_cube-normal-hact_vq" in stages, stages
+    assert "evaluate@transfer_cube-normal-hact_vq-0" in stages, stages

@@ -75,6 +75,10 @@ def test_summarize_hand_built_results() -> None:
     assert m["demo_duration_fastest10"] == pytest.approx(205.0)
     assert m["code_usage"] == {"h": {"0": 1, "1": 3, "2": 2}, "z": {"0": 5, "3": 1}}
     assert [e["seed"] for e in m["per_episode"]] == [0, 1, 2, 3]
+    # (1,0) (1,0) (2,0): one change in two transitions; the one-step rollouts have none
+    assert m["code_switch_rate"] == 0.5
+    assert m["failure_max_reward"] == {"0": 1, "1": 0, "2": 1, "3": 0}  # where failures stop
+    assert m["pair_prob_mean"] is None  # no TO-Transformer recorded a probability
     validate_eval_metrics(json.loads(json.dumps(m)))  # JSON round trip stays valid
 
 
@@ -206,12 +210,14 @@ def test_evaluate_policy_rejects_bad_arguments() -> None:
 # ---------------------------------------------------------------------------- report
 
 
-def _write_eval(root, task, dist, variant, n_success, n, time_cost=120, codes=None) -> None:
+def _write_eval(
+    root, task, dist, variant, n_success, n, time_cost=120, codes=None, seed=0
+) -> None:
     res = [_result(s, s < n_success, time_cost if s < n_success else None,
                    4 if s < n_success else 1, codes=codes) for s in range(n)]  # fmt: skip
     m = summarize(res, task, dist, variant, np.array([150, 200, 250, 300]))
-    m |= {"stage": f"evaluate@{task}-{dist}-{variant}"}
-    (root / f"{task}-{dist}-{variant}.json").write_text(json.dumps(m))
+    m |= {"stage": f"evaluate@{task}-{dist}-{variant}-{seed}", "train_seed": seed}
+    (root / f"{task}-{dist}-{variant}-s{seed}.json").write_text(json.dumps(m))
 
 
 def _write_code_store(path, d: int, speeds: list[float], shift: float) -> None:
@@ -233,6 +239,7 @@ def test_report_from_artifacts(tmp_path) -> None:
         p.mkdir(parents=True)
     _write_eval(eval_dir, TASK, "uniform", "act", 3, 10)
     _write_eval(eval_dir, TASK, "uniform", "hact_vq", 8, 10, 90, codes={"h": [1, 2], "z": [4]})
+    _write_eval(eval_dir, TASK, "uniform", "hact_vq", 6, 10, 110, seed=1)  # a second seed
     _write_eval(eval_dir, TASK, "uniform", "hact_vq_argmax", 5, 10, 130)
     _write_eval(eval_dir, TASK, "bimodal", "hact_vq", 10, 10, 80)
     runtime = reports / "runtime"
@@ -246,8 +253,8 @@ def test_report_from_artifacts(tmp_path) -> None:
     }))  # fmt: skip
     (metrics_dir / "train_gcact" / "broken.json").write_text("{not json")
     (figs / f"speeds-{TASK}-uniform.png").write_bytes(b"\x89PNG")
-    _write_code_store(codes / f"{TASK}-uniform-act.zarr", 8, [0.8, 1.2, 1.6, 2.0], 0.0)
-    _write_code_store(codes / f"{TASK}-uniform-hact_vq.zarr", 8, [0.8, 1.2, 1.6, 2.0], 3.0)
+    _write_code_store(codes / f"{TASK}-uniform-act-s0.zarr", 8, [0.8, 1.2, 1.6, 2.0], 0.0)
+    _write_code_store(codes / f"{TASK}-uniform-hact_vq-s0.zarr", 8, [0.8, 1.2, 1.6, 2.0], 3.0)
 
     out = reports / "README.md"
     build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200, runtime)
@@ -260,11 +267,14 @@ def test_report_from_artifacts(tmp_path) -> None:
     # model | Const. | paper | Unif. | paper | Norm. | paper | Bimodal
     assert cells[0] == "HACT-Vq"
     assert cells[1] == "not run" and cells[2] == "100%"
-    assert cells[3].startswith("80% [") and cells[3].endswith("(8/10)") and cells[4] == "80%"
+    # two training seeds: their mean, the pooled interval and count, each seed's rate
+    assert cells[3].startswith("70% [") and cells[3].endswith("(14/20), seeds 80/60")
+    assert cells[4] == "80%"
     assert cells[5] == "not run" and cells[6] == "90%"
     assert cells[7].startswith("100% [") and len(cells) == 8  # Bimodal: ours only
     act = next(ln for ln in cube_transfer.splitlines() if ln.startswith("| ACT |"))
     assert "| 70% |" in act and "30% [" in act  # paper Const. ACT 70%, ours Unif. 3/10
+    assert "(3/10), 1 seed |" in act
     insertion = md.split("### Bimanual Insertion")[1].split("###")[0]
     assert "| HACT | not run | 0% |" in insertion
 
@@ -274,7 +284,9 @@ def test_report_from_artifacts(tmp_path) -> None:
     assert f"(figures/speeds-{TASK}-uniform.png)" in md
     assert "| 12.50 | 25.0% | 5.00 | - |" in md  # codebook stats, absent ones as "-"
     assert f"| train_gcact@{TASK}-uniform-hact_vq | 3600.0 |" in md  # wall times
-    assert f"| {TASK}-uniform | 2.60 (5/10) | 1.80 (8/10) | 3.00 | 4.50 |" in md  # Fig. 5 data
+    # Fig. 5 data: with TO, the mean of the seeds' mean times (90 and 110 steps)
+    assert f"| {TASK}-uniform | 2.60 (5/10) | 2.00 (14/20) | 3.00 | 4.50 |" in md
+    assert f"| {TASK}-uniform-hact_vq-s1 | 10 |" in md  # per-seed details
 
     (eval_dir / "bad.json").write_text(json.dumps({"task": TASK}))
     with pytest.raises(ValueError, match=r"bad\.json: key 'dist'"):

@@ -22,7 +22,7 @@ from hactvq.training.checkpoint import FORMAT_VERSION
 
 from .pipeline_utils import copy_repo, env, write_profile
 
-CELL = {"task": "transfer_cube", "dist": "uniform", "model": "hact_vq"}
+CELL = {"task": "transfer_cube", "dist": "uniform", "model": "hact_vq", "train_seed": 0}
 PATHS = Paths(**CELL)
 EVAL = Paths(**CELL, variant=CELL["model"])
 PROFILE = {
@@ -42,9 +42,9 @@ pytestmark = pytest.mark.slow
 
 def _cmd(name: str, *overrides: str) -> list[str]:
     keys = {"generate_demos": ("task", "dist"), "label_time": ("task", "dist")}.get(
-        name, ("task", "dist", "model")
+        name, ("task", "dist", "model", "train_seed")
     )
-    args = [a for k in keys for a in (f"--{k}", CELL[k])]
+    args = [a for k in keys for a in (f"--{k.replace('_', '-')}", str(CELL[k]))]
     if name == "evaluate":
         args += ["--variant", CELL["model"]]
     return [sys.executable, f"stages/{name}.py", *args, *overrides]
@@ -338,7 +338,7 @@ def test_locked_tracking_database_is_one_line(repo: Path) -> None:
         ("train_gcact.lr=inf", "train_gcact.lr"),
         ("train_gcact.batch_size=1e9", "train_gcact.batch_size"),
         ("sim.cameras=[nocam]", "sim.cameras"),
-        ("experiment.seed=-1", "experiment.seed"),
+        ("experiment.train_seeds=[-1]", "experiment.train_seeds.0"),
         ("policy.chunk_size=600", "policy.chunk_size"),
         ("evaluate.video_camera=nocam", "evaluate.video_camera"),
     ],

@@ -299,13 +299,15 @@ def test_dead_code_revival() -> None:
     torch.manual_seed(0)
 
     def collapsed(revive: bool) -> VectorQuantizer:
-        vq = VectorQuantizer(16, 4, vq_config(revive_dead_codes=revive, dead_code_window=5))
+        until = 1 if revive == "until 1" else None  # revival ends before the codes ever die
+        cfg = vq_config(revive_dead_codes=bool(revive), dead_code_window=5, revive_until=until)
+        vq = VectorQuantizer(16, 4, cfg)
         vq.initialized.fill_(True)
         with torch.no_grad():
             vq.codebook.copy_(torch.full((16, 4), 50.0))  # all codes far away and equal
         return vq
 
-    for revive, expect_alive in ((False, False), (True, True)):
+    for revive, expect_alive in ((False, False), (True, True), ("until 1", False)):
         vq = collapsed(revive)
         for _ in range(12):
             out = vq(torch.randn(64, 4))
@@ -489,6 +491,64 @@ def test_hierarchical_policy_requeries_codes_each_query() -> None:
     assert policy.last_codes is first
     policy.select_action(obs)
     assert policy.last_codes is not first
+
+
+class _CountingHigh:
+    """Wraps a TO-Transformer: counts its choices, and can cycle through given h codes."""
+
+    def __init__(self, to: TOTransformer, cycle: list[int] | None = None) -> None:
+        self.to, self.cycle, self.calls = to, cycle, 0
+
+    def __call__(self, obs, mode, n_samples, min_pair_prob):  # type: ignore[no-untyped-def]
+        out = self.to.__class__.select_codes(self.to, obs, mode, n_samples, min_pair_prob)
+        if self.cycle is not None:
+            out["h_index"] = torch.tensor([self.cycle[self.calls % len(self.cycle)]])
+        self.calls += 1
+        return out
+
+
+def test_codes_are_held_for_code_period_steps() -> None:
+    torch.manual_seed(0)
+    obs = obs_of(make_batch(b=1))
+    for period, chunked, expect in ((1, 1, 6), (3, 1, 2), (4, 2, 2), (5, 2, 1)):
+        policy = make_policy("hact_vq", code_period=period, n_action_steps=chunked)
+        high = policy.high.select_codes = _CountingHigh(policy.high)  # type: ignore[method-assign]
+        for _ in range(6):
+            policy.select_action(obs)
+        # 6 steps in queries of `chunked` steps: a new choice once `period` steps have passed
+        assert high.calls == expect, (period, chunked, high.calls)
+        policy.reset()
+        policy.select_action(obs)
+        assert high.calls == expect + 1  # an episode starts with a fresh choice
+
+
+def test_ensembling_only_chunks_of_the_current_codes() -> None:
+    torch.manual_seed(0)
+    obs = obs_of(make_batch(b=1))
+    for same_code, kept in ((False, [1, 2, 3, 4]), (True, [1, 1, 2, 1])):
+        policy = make_policy("hact_vq", temporal_ensemble_coeff=0.01, ensemble_same_code=same_code)
+        policy.high.select_codes = _CountingHigh(policy.high, [0, 1, 1, 2])  # type: ignore
+        sizes = []
+        for _ in range(4):
+            policy.select_action(obs)
+            sizes.append(len(policy.ensembler._chunks))
+        assert sizes == kept, (same_code, sizes)  # codes 0, 1, 1, 2: reset at each change
+
+
+def test_pair_probability_floor() -> None:
+    from hactvq.models.to_transformer import _least_time
+
+    t = torch.tensor([[5.0, 1.0, 3.0], [2.0, 1.0, 0.5]])
+    prob = torch.tensor([[0.5, 0.01, 0.2], [0.01, 0.02, 0.03]])
+    assert _least_time(t, prob, 0.0).tolist() == [1, 2]  # the paper: least time wins
+    assert _least_time(t, prob, 0.1).tolist() == [2, 2]  # row 1: none qualifies, most probable
+    to = _hand_built_to()
+    obs = obs_of(make_batch(b=2))
+    out = to.select_codes(obs, "to", 50, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(out["pair_prob"], torch.full((2,), 1 / (N_H * N_Z)))
+    # the fast pair (2, 1) is 1/24 probable: a floor above it takes the first sample instead
+    floor = to.select_codes(obs, "to", 50, 0.05, generator=torch.Generator().manual_seed(0))
+    assert floor["expected_time"].tolist() == [pytest.approx((N_BINS - 0.5) * BIN)] * 2
 
 
 def test_level_mismatch_is_rejected() -> None:

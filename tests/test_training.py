@@ -114,7 +114,7 @@ TRAIN = {
     "steps": 20, "batch_size": 8, "lr": 1e-2, "backbone_lr": 1e-2, "backbone_weights": None,
     "weight_decay": 1e-4,
     "grad_clip": 1.0, "val_fraction": 0.34, "sampling": "frame", "log_every": 1, "val_every": 5,
-    "val_batches": 2, "ckpt_every": 10, "compile": False,
+    "val_batches": 2, "ckpt_every": 10, "keep": "last", "compile": False,
 }  # fmt: skip
 
 
@@ -282,6 +282,38 @@ def test_toy_policy_learns_and_logs(tmp_path):
     assert res.step == 60 and res.start_step == 0 and res.val_loss == val_logs[-1][1]["val/loss"]
     untimed = [(s, {k: v for k, v in m.items() if k != "train/steps_per_s"}) for s, m in logged]
     assert res.history == untimed  # what goes into files: no timings
+
+
+def test_keep_best_val_keeps_the_least_validation_loss(tmp_path):
+    """train.keep=best_val: the model holds the weights of the best validation pass, also
+    across a resume; keep=last the last step's."""
+    tr, va, *_ = toy_data()
+    kw = dict(steps=40, lr=0.3, val_every=5, ckpt_every=10)  # a large lr: the val loss wobbles
+    ref = run(toy_policy(), tr, va, tmp_path / "best.pt", keep="best_val", **kw)
+    vals = [(s, m["val/loss"]) for s, m in ref.history if "val/loss" in m]
+    best_step, best_loss = min(vals, key=lambda sv: sv[1])
+    ckpt = load_model(tmp_path / "best.pt")
+    assert ckpt["kept"] == {"rule": "best_val", "step": best_step, "val_loss": best_loss}
+    assert ref.kept["step"] == best_step
+    # the kept weights really are that pass's: evaluated again, they give its loss
+    held = toy_policy()
+    held.load_state_dict(ckpt["model"])
+    again = run(held, tr, va, tmp_path / "again.pt", steps=1, lr=1e-12, val_every=1)
+    assert again.val_loss == pytest.approx(best_loss, rel=1e-3)
+
+    def crash_at_25(metrics, step):
+        if step == 25:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run(toy_policy(), tr, va, tmp_path / "resumed.pt", keep="best_val", log_fn=crash_at_25,
+            **kw)  # fmt: skip
+    run(toy_policy(), tr, va, tmp_path / "resumed.pt", keep="best_val", **kw)
+    assert (tmp_path / "resumed.pt").read_bytes() == (tmp_path / "best.pt").read_bytes()
+    last = run(toy_policy(), tr, va, tmp_path / "last.pt", keep="last", **kw)
+    assert load_model(tmp_path / "last.pt")["kept"]["step"] == 40 == last.kept["step"]
+    with pytest.raises(ValueError, match="val_fraction"):
+        TrainConfig(**(TRAIN | {"keep": "best_val", "val_fraction": 0.0}))
 
 
 def test_plain_progress_lines_off_a_terminal(tmp_path, capsys):

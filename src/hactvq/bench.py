@@ -59,7 +59,7 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     store = _synthetic_store(p, n_episodes=4, length=max(2 * p.policy.chunk_size, 120))
     obs = obs_spec(p, store)
     low = build_model(p, model, "low", obs)
-    train_ds, _, _ = datasets(p, store, p.train_gcact)
+    train_ds, _, _ = datasets(p, store, p.train_gcact, seed=0)
     stats = {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
              for k, d in low.normalizer.dims.items()}
     low.set_normalizer_stats(stats)

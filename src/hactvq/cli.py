@@ -4,6 +4,9 @@
   hactvq config compose PROFILE [-o F]  compose a preset of conf/ into a params file
   hactvq experts --tasks t1,t2 --speeds 0.5,2.0 --episodes N [--json]
                                         scripted-expert success table
+  hactvq eval --task T --dist D --model M --train-seed S [--variant V] [-o F] [k=v ...]
+                                        evaluate a trained model with other evaluate.*
+                                        settings, beside the pipeline (its outputs untouched)
   hactvq bench [--json]                 training and inference speed of every model
   hactvq sim-bench [--json]             demo generation speed against the raw MuJoCo loop
 """
@@ -75,6 +78,38 @@ def _guarded(fn, argv: list[str]) -> int:
         return 2
 
 
+def _eval(args: argparse.Namespace) -> int:
+    """Rollouts of a model the pipeline trained, under `evaluate.*` overrides, to `-o`."""
+    import tempfile
+    from pathlib import Path
+
+    from hactvq.experiment.evaluate import evaluate
+    from hactvq.io import write_json
+    from hactvq.paths import Paths
+
+    stray = [o for o in args.overrides if not o.startswith("evaluate.")]
+    if stray:
+        print(f"error: only evaluate.* settings may change here, got {stray}", file=sys.stderr)
+        return 2
+    try:
+        p = load_params(args.params, args.overrides)
+        paths = Paths(args.task, args.dist, args.model, args.variant or args.model,
+                      args.train_seed)  # fmt: skip
+        with tempfile.TemporaryDirectory() as videos:
+            summary, runtime, _ = evaluate(p, paths, Path(videos))
+    except ValueError as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    record = {**summary, "train_seed": args.train_seed, "overrides": list(args.overrides),
+              "evaluate": p.evaluate.model_dump(mode="json"), "runtime": runtime}  # fmt: skip
+    if args.output:
+        write_json(args.output, record)
+    rate, cost = summary["success_rate"], summary["time_cost_mean"]
+    print(f"{paths.eval_cell}: success {rate:.0%}, time cost "
+          f"{'-' if cost is None else f'{cost:.1f}'} steps")  # fmt: skip
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from hactvq.bench import run_bench
 
@@ -107,6 +142,16 @@ def build_parser() -> argparse.ArgumentParser:
     sb = sub.add_parser("sim-bench", add_help=False,
                         help="demo generation steps/s against the raw MuJoCo loop")
     sb.set_defaults(func=_sim_bench, passthrough=True)
+
+    ev = sub.add_parser("eval", help="evaluate a trained model under other evaluate.* settings")
+    for key in ("task", "dist", "model"):
+        ev.add_argument(f"--{key}", required=True)
+    ev.add_argument("--train-seed", type=int, required=True)
+    ev.add_argument("--variant", help="default: the model; hact_vq_argmax for argmax codes")
+    ev.add_argument("--params", default="params.yaml")
+    ev.add_argument("-o", "--output", help="write the eval JSON here")
+    ev.add_argument("overrides", nargs="*", help="evaluate.* overrides, e.g. evaluate.seed=200000")
+    ev.set_defaults(func=_eval)
 
     b = sub.add_parser("bench", help="training samples/s, memory and inference latency")
     b.add_argument("--json", action="store_true")

@@ -79,8 +79,10 @@ class ExperimentConfig(Section):
     """
 
     name: str = Field(min_length=1, description="MLflow experiment that every stage logs to")
-    seed: Seed = Field(
-        description="seed of model initialization, batch sampling and the train/val split"
+    train_seeds: list[Seed] = Field(
+        min_length=1,
+        description="training seeds (a DVC matrix axis): one model per seed and cell, each seed "
+        "setting its initial weights, batches and train/val split",
     )
     device: Literal["auto", "cpu", "cuda"] = Field(
         description="auto: cuda when available, else cpu"
@@ -102,7 +104,7 @@ class ExperimentConfig(Section):
 
     @model_validator(mode="after")
     def _model_lists(self) -> ExperimentConfig:
-        for name in ("tasks", "dists", "models"):
+        for name in ("tasks", "dists", "models", "train_seeds"):
             values = getattr(self, name)
             if len(set(values)) != len(values):
                 raise ValueError(f"experiment.{name} has duplicates: {values}")
@@ -130,6 +132,9 @@ class TrackingConfig(Section):
     enabled: bool = Field(description="log runs, params, metrics and videos to MLflow")
     n_videos: Annotated[int, Field(ge=0, le=MAX_EPISODES)] = Field(
         description="rollouts per evaluation saved as mp4"
+    )
+    n_failure_videos: Annotated[int, Field(ge=0, le=MAX_EPISODES)] = Field(
+        description="failed rollouts per evaluation replayed (same seeds) and saved as mp4"
     )
 
 
@@ -363,6 +368,10 @@ class VQConfig(Section):
     dead_code_window: TrainSteps = Field(
         description="training steps without use after which a code is dead"
     )
+    revive_until: TrainSteps | None = Field(
+        description="no revival after this many training steps, so that the decoder learns the "
+        "last revived codes; null: revive throughout"
+    )
 
 
 class VQStyleConfig(Section):
@@ -496,7 +505,7 @@ class TrainConfig(Section):
         description="largest gradient norm, or null: no clipping"
     )
     val_fraction: Fraction = Field(
-        description="fraction of the episodes held out for validation (seeded by experiment.seed)"
+        description="fraction of the episodes held out for validation (seeded by the train seed)"
     )
     sampling: Literal["frame", "episode"] = Field(
         description="frame: uniform over frames; episode: an episode uniformly, then a frame"
@@ -507,7 +516,17 @@ class TrainConfig(Section):
         description="batches of fixed validation samples per validation pass"
     )
     ckpt_every: TrainSteps = Field(description="steps between resumable checkpoints")
+    keep: Literal["last", "best_val"] = Field(
+        description="the finished model's weights: the last step's, or those of the validation "
+        "pass with the least loss"
+    )
     compile: bool = Field(description="wrap the model in torch.compile")
+
+    @model_validator(mode="after")
+    def _best_needs_validation(self) -> TrainConfig:
+        if self.keep == "best_val" and self.val_fraction == 0:
+            raise ValueError("keep=best_val needs validation episodes (val_fraction > 0)")
+        return self
 
 
 class EncodeConfig(Section):
@@ -538,6 +557,18 @@ class EvaluateConfig(Section):
         description="ACT's m: chunks weighted exp(-m i), i = 0 the oldest; null: no ensembling"
     )
     n_samples: Samples = Field(description="N: the TO-Transformer's (h, z) samples per query")
+    min_pair_prob: Fraction = Field(
+        description="TO keeps the least expected time among the sampled (h, z) whose "
+        "probability p(h|s) p(z|s,h) is at least this (else the most probable); 0: the paper"
+    )
+    code_period: ControlSteps = Field(
+        description="control steps a chosen (h, z) is held before the high level chooses "
+        "again; 1: at every query (the paper)"
+    )
+    ensemble_same_code: bool = Field(
+        description="temporal ensembling averages only chunks predicted under the current "
+        "(h, z); false: every chunk (the paper)"
+    )
     video_camera: str = Field(description="camera of the rollout videos")
 
     @model_validator(mode="after")
@@ -563,7 +594,7 @@ class ReportConfig(Section):
 
 class Params(Section):
     experiment: ExperimentConfig = Field(
-        description="the sweep (DVC matrix: tasks x dists x models), seed and device"
+        description="the sweep (DVC matrix: tasks x dists x models x train_seeds) and device"
     )
     tracking: TrackingConfig = Field(description="MLflow logging (a change reruns no stage)")
     sim: SimConfig = Field(description="the simulator: observations, cameras, rendering")

@@ -12,6 +12,7 @@ class Paths:
     dist: str
     model: str | None = None  # trained model: act, act_vq, hact, hact_vq
     variant: str | None = None  # evaluated variant: also hact_vq_argmax
+    train_seed: int | None = None  # one of experiment.train_seeds
     root: Path = Path(".")
 
     @property
@@ -19,8 +20,16 @@ class Paths:
         return f"{self.task}-{self.dist}"
 
     @property
+    def seed(self) -> int:
+        """The training seed, which every trained model's paths name."""
+        if self.train_seed is None:
+            raise ValueError("a trained model's paths need its training seed (--train-seed)")
+        return self.train_seed
+
+    @property
     def run(self) -> str:
-        return f"{self.dataset}-{self.model}"
+        """One trained model: `<task>-<dist>-<model>-s<seed>`."""
+        return f"{self.dataset}-{self.model}-s{self.seed}"
 
     # data
     @property
@@ -82,14 +91,19 @@ class Paths:
         return self.root / "reports" / "metrics" / stage / f"{self.run}.json"
 
     @property
+    def eval_cell(self) -> str:
+        """One evaluation: `<task>-<dist>-<variant>-s<seed>`."""
+        return f"{self.dataset}-{self.variant}-s{self.seed}"
+
+    @property
     def eval_json(self) -> Path:
-        return self.root / "reports" / "eval" / f"{self.dataset}-{self.variant}.json"
+        return self.root / "reports" / "eval" / f"{self.eval_cell}.json"
 
     def runtime(self, stage: str) -> Path:
         """Wall time, throughput, latency and the MLflow run of a stage: the figures that differ
         from run to run, kept out of the hashed outputs and the stable metrics files."""
         if self.variant is not None:
-            cell = f"{self.dataset}-{self.variant}"
+            cell = self.eval_cell
         elif self.model is not None:
             cell = self.run
         else:

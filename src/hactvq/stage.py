@@ -36,20 +36,20 @@ console = Console(stderr=True)
 class StageContext:
     stage: str  # e.g. "generate_demos"
     params: Params
-    keys: dict[str, str]  # matrix coordinates: task, dist, model or variant
+    keys: dict[str, Any]  # matrix coordinates: task, dist, model, train_seed, variant
     tracker: Tracker = field(default_factory=Tracker)
     started: float = field(default_factory=time.perf_counter)
     runtime: dict[str, Any] = field(default_factory=dict)  # timings for the runtime record
 
     @property
     def run_name(self) -> str:
-        """The DVC stage name, e.g. `train_gcact@transfer_cube-uniform-hact_vq`.
+        """The DVC stage name, e.g. `train_gcact@transfer_cube-uniform-hact_vq-0` (seed 0).
 
         Under DVC it is DVC's own; run by hand it is composed from the matrix keys.
         """
         if os.environ.get("DVC_STAGE"):
             return os.environ["DVC_STAGE"]
-        suffix = "-".join(dict.fromkeys(self.keys.values()))  # variant == model: once
+        suffix = "-".join(dict.fromkeys(map(str, self.keys.values())))  # variant == model: once
         return f"{self.stage}@{suffix}" if suffix else self.stage
 
     def elapsed(self) -> float:
@@ -91,8 +91,9 @@ def parse_args(
         description=f"hactvq pipeline stage `{stage}`; trailing a.b=c pairs override params.",
     )
     p.add_argument("--params", default="params.yaml", help="params file (default params.yaml)")
-    for k in keys:
-        p.add_argument(f"--{k}", required=True)
+    for k in keys:  # train_seed is --train-seed, an int; the rest are names
+        p.add_argument(f"--{k.replace('_', '-')}", dest=k, required=True,
+                       type=int if k == "train_seed" else str)  # fmt: skip
     p.add_argument("overrides", nargs="*", help="Hydra-style overrides, e.g. train_gcact.steps=10")
     return p.parse_args(argv)
 
@@ -114,7 +115,7 @@ def run_stage(
             experiment=params.experiment.name,
             params=raw,
             enabled=params.tracking.enabled and is_main_process(),
-            tags={f"hactvq.{k}": v for k, v in ctx.keys.items()},
+            tags={f"hactvq.{k}": str(v) for k, v in ctx.keys.items()},
         ) as tracker:
             ctx.tracker = tracker
             summary = body(ctx)
@@ -137,13 +138,15 @@ def run_stage(
 def _check_keys(ctx: StageContext) -> None:
     exp = ctx.params.experiment
     allowed = {
-        "task": exp.tasks,
-        "dist": exp.dists,
-        "model": exp.models,
+        "task": ("tasks", exp.tasks),
+        "dist": ("dists", exp.dists),
+        "model": ("models", exp.models),
+        "train_seed": ("train_seeds", exp.train_seeds),
     }
     for k, v in ctx.keys.items():
-        if k in allowed and v not in allowed[k]:
-            raise ValueError(f"--{k} {v!r} is not in experiment.{k}s {list(allowed[k])}")
+        if k in allowed and v not in allowed[k][1]:
+            name, values = allowed[k]
+            raise ValueError(f"--{k} {v!r} is not in experiment.{name} {list(values)}")
 
 
 def _fmt(v: Any) -> str:

@@ -23,6 +23,7 @@ class EpisodeResult:
     latency_ms_max: float
     wall_s: float  # the whole episode, rendering included
     codes: dict[str, list[int]] | None = None  # per step, from policy.last_codes
+    pair_prob_mean: float | None = None  # mean p(h|s) p(z|s,h) of the codes in use (TO)
     video: str | None = None  # mp4 path, when written by evaluate_policy(video_dir=...)
     frames: np.ndarray | None = field(default=None, repr=False)  # (T+1, H, W, 3) uint8
 
@@ -36,4 +37,5 @@ class EpisodeResult:
             "max_reward": self.max_reward,
             "steps": self.steps,
             "stage_steps": dict(self.stage_steps),
+            "pair_prob_mean": self.pair_prob_mean,
         }

@@ -7,6 +7,7 @@ Times are in control steps (``fps`` per second); the report converts them to sec
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import Counter
 from collections.abc import Mapping, Sequence
@@ -92,11 +93,36 @@ def summarize(
         "demo_duration_mean": float(demo_lengths.mean()),
         "demo_duration_fastest10": fastest_fraction_mean(demo_lengths, 0.1),
         "code_usage": usage,
+        "code_switch_rate": code_switch_rate(results),
+        "pair_prob_mean": _mean_or_none([r.pair_prob_mean for r in results]),
+        # where failures stop: failed episodes by the highest reward stage they reached
+        "failure_max_reward": {
+            str(s): sum(not r.success and r.max_reward == s for r in results)
+            for s in range(max_reward)
+        },
         "fps": float(fps),
         "time_unit": "steps",
         "seeds": [int(r.seed) for r in results],
         "per_episode": [r.to_dict() for r in results],
     }
+
+
+def code_switch_rate(results: Sequence[EpisodeResult]) -> float | None:
+    """Fraction of consecutive control steps whose (h, z) differ, over every rollout's steps;
+    None when no rollout recorded codes (the flat baselines)."""
+    changes = transitions = 0
+    for r in results:
+        if not r.codes or "h" not in r.codes:
+            continue
+        pairs = list(zip(r.codes["h"], r.codes.get("z", r.codes["h"]), strict=False))
+        changes += sum(a != b for a, b in itertools.pairwise(pairs))
+        transitions += max(len(pairs) - 1, 0)
+    return changes / transitions if transitions else None
+
+
+def _mean_or_none(values: Sequence[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return round(float(np.mean(known)), 6) if known else None
 
 
 def runtime_summary(results: Sequence[EpisodeResult]) -> dict[str, Any]:

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from hactvq.evaluation.metrics import code_perplexity, validate_eval_metrics
+from hactvq.evaluation.metrics import code_perplexity, validate_eval_metrics, wilson_interval
 from hactvq.io import atomic_path
 from hactvq.registry import MODELS as REGISTRY_MODELS
 from hactvq.registry import VARIANTS as REGISTRY_VARIANTS
@@ -100,6 +100,36 @@ def load_eval_results(eval_dir: str | Path) -> list[dict[str, Any]]:
     return out
 
 
+def seed_means(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One record per (task, dist, variant) from its training seeds' eval JSON.
+
+    ``success_rate``: the mean over seeds (each seed has the same rollout seeds, so it is also
+    the pooled rate); ``success_ci95``: the Wilson interval of the pooled rollouts;
+    ``seed_rates``: each seed's rate (their spread is the training noise);
+    ``time_cost_mean``: the mean of the seeds' mean time to success.
+    """
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in evals:
+        groups.setdefault((r["task"], r["dist"], r["model"]), []).append(r)
+    out = []
+    for rs in groups.values():
+        rs = sorted(rs, key=lambda r: r.get("train_seed", 0))
+        k, n = sum(r["successes"] for r in rs), sum(r["episodes"] for r in rs)
+        costs = [r["time_cost_mean"] for r in rs if r["time_cost_mean"] is not None]
+        out.append({
+            **{key: rs[0][key] for key in ("task", "dist", "model", "fps", "demo_duration_mean",
+                                            "demo_duration_fastest10") if key in rs[0]},
+            "successes": k,
+            "episodes": n,
+            "success_rate": float(np.mean([r["success_rate"] for r in rs])),
+            "success_ci95": list(wilson_interval(k, n)),
+            "seed_rates": [r["success_rate"] for r in rs],
+            "train_seeds": [r.get("train_seed") for r in rs],
+            "time_cost_mean": float(np.mean(costs)) if costs else None,
+        })  # fmt: skip
+    return out
+
+
 def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text())
@@ -148,10 +178,12 @@ def codebook_stats(record: Mapping[str, Any]) -> dict[str, float]:
 
 
 def _code_stores(codes_dir: Path) -> dict[tuple[str, str], dict[str, Path]]:
-    """{(task, dist): {model: path}} from ``<task>-<dist>-<model>.zarr`` names."""
+    """{(task, dist): {model: path}} from ``<task>-<dist>-<model>-s<seed>.zarr`` names, the
+    lowest training seed of each."""
     out: dict[tuple[str, str], dict[str, Path]] = {}
-    for path in sorted(codes_dir.glob("*.zarr")) if codes_dir.exists() else []:
-        stem = path.name.removesuffix(".zarr")
+    paths = sorted(codes_dir.glob("*.zarr"), key=_by_seed) if codes_dir.exists() else []
+    for path in paths:
+        stem = re.sub(r"-s\d+$", "", path.name.removesuffix(".zarr"))
         model = next((m for m in sorted(MODELS, key=len, reverse=True)
                       if stem.endswith(f"-{m}")), None)  # fmt: skip
         if model is None:
@@ -160,8 +192,13 @@ def _code_stores(codes_dir: Path) -> dict[tuple[str, str], dict[str, Path]]:
         if "-" not in dataset:
             continue
         task, dist = dataset.split("-", 1)
-        out.setdefault((task, dist), {})[model] = path
+        out.setdefault((task, dist), {}).setdefault(model, path)
     return out
+
+
+def _by_seed(path: Path) -> tuple[str, int]:
+    m = re.search(r"^(.*)-s(\d+)\.zarr$", path.name)
+    return (m[1], int(m[2])) if m else (path.name, -1)
 
 
 def style_embedding_sample(
@@ -191,7 +228,13 @@ def _cell(r: Mapping[str, Any] | None) -> str:
         return "not run"
     low, high = r["success_ci95"]
     k = r.get("successes", round(r["success_rate"] * r["episodes"]))
-    return f"{_pct(r['success_rate'])} [{100 * low:.0f}, {100 * high:.0f}] ({k}/{r['episodes']})"
+    cell = f"{_pct(r['success_rate'])} [{100 * low:.0f}, {100 * high:.0f}] ({k}/{r['episodes']})"
+    rates = r.get("seed_rates")
+    if rates is None:
+        return cell
+    if len(rates) == 1:
+        return f"{cell}, 1 seed"
+    return f"{cell}, seeds {'/'.join(f'{100 * x:.0f}' for x in rates)}"
 
 
 def _num(x: Any, fmt: str = "{:.2f}") -> str:
@@ -204,6 +247,11 @@ def _table(header: list[str], rows: Iterable[list[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
     return lines
+
+
+def _eval_name(r: Mapping[str, Any]) -> str:
+    seed = r.get("train_seed")
+    return f"{r['task']}-{r['dist']}-{r['model']}" + ("" if seed is None else f"-s{seed}")
 
 
 def _rel(path: Path, base: Path) -> str:
@@ -225,7 +273,8 @@ def _table_one(evals: list[dict[str, Any]]) -> list[str]:
     lines = [
         "## Table I: success rates",
         "",
-        "Ours: success rate, Wilson 95% interval in brackets, (successes/episodes). "
+        "Ours: success rate (the mean over training seeds), the Wilson 95% interval of all "
+        "their rollouts in brackets, (successes/episodes), and each seed's rate. "
         '"paper": the paper\'s Table I (it does not state its number of trials; every rate '
         'there is a multiple of 10%); the paper has no Bimodal dataset. A cell is "not run" '
         "when its eval JSON is absent.",
@@ -295,7 +344,8 @@ def _fig5(evals: list[dict[str, Any]], figures_dir: Path, base: Path) -> list[st
     lines = [
         "## Fig. 5: time cost with and without TO",
         "",
-        "Mean time to success (successful rollouts only) of HACT-Vq with time optimization "
+        "Mean time to success (successful rollouts only; the mean over training seeds) of "
+        "HACT-Vq with time optimization "
         "(`hact_vq`) and without it (`hact_vq_argmax`), next to the same measure on the "
         "dataset's demonstrations: the mean time to success of the fastest 10% of them (the "
         "physical floor of what imitation can retrieve) and of all of them.",
@@ -366,7 +416,7 @@ def _codebooks(evals: list[dict[str, Any]], metrics: list[dict[str, Any]]) -> li
         usage = r.get("code_usage") or {}
         if not usage:
             continue
-        cells = [f"{r['task']}-{r['dist']}-{r['model']}"]
+        cells = [_eval_name(r)]
         for key in ("h", "z"):
             hist = usage.get(key)
             used = sum(v > 0 for v in hist.values()) if hist else 0
@@ -381,21 +431,22 @@ def _eval_details(evals: list[dict[str, Any]], runtime: list[dict[str, Any]]) ->
     lines = ["## Evaluation details", ""]
     if not evals:
         return [*lines, "No eval JSON files yet.", ""]
-    latency = {(r.get("task"), r.get("dist"), r.get("variant")): r.get("latency_ms_mean")
-               for r in runtime if "latency_ms_mean" in r}  # fmt: skip
+    latency = {(r.get("task"), r.get("dist"), r.get("variant"), r.get("train_seed")):
+               r.get("latency_ms_mean") for r in runtime if "latency_ms_mean" in r}  # fmt: skip
     rows = []
-    for r in sorted(evals, key=lambda r: (r["task"], r["dist"], r["model"])):
+    for r in sorted(evals, key=lambda r: (r["task"], r["dist"], r["model"],
+                                          r.get("train_seed", 0))):  # fmt: skip
         fps = float(r.get("fps", 50.0))
         stages = " / ".join(_pct(r["stage_reached"][s])
                             for s in sorted(r["stage_reached"], key=int))  # fmt: skip
         rows.append([
-            f"{r['task']}-{r['dist']}-{r['model']}",
+            _eval_name(r),
             str(r["episodes"]),
             _cell(r),
             _num(_seconds(r["time_cost_mean"], fps)),
             _num(_seconds(r["time_cost_median"], fps)),
             stages,
-            _num(latency.get((r["task"], r["dist"], r["model"])), "{:.1f}"),
+            _num(latency.get((r["task"], r["dist"], r["model"], r.get("train_seed"))), "{:.1f}"),
         ])  # fmt: skip
     header = ["eval", "episodes", "success", "time cost mean [s]", "median [s]",
               "stage 1/2/3/4 reached", "latency [ms]"]  # fmt: skip
@@ -445,10 +496,10 @@ def build_report(
         "Generated by the `report` stage from the artifacts on disk (eval JSON, stage metrics, "
         "code stores); do not edit by hand. Times are seconds at the 50 Hz control rate.",
         "",
-        *_table_one(evals),
+        *_table_one(seed_means(evals)),
         *_fig3(figures_dir, base),
         *_fig4(codes_dir, out_figures_dir, base, tsne_points),
-        *_fig5(evals, out_figures_dir, base),
+        *_fig5(seed_means(evals), out_figures_dir, base),
         *_codebooks(evals, metrics),
         *_eval_details(evals, runtime),
         *_wall_times(runtime),

@@ -208,6 +208,7 @@ class EpisodeRunner:
         device = _policy_device(policy)
         latencies: list[float] = []
         codes: dict[str, list[int]] | None = None
+        probs: list[float] = []  # p(h|s) p(z|s,h) of the codes in use, per step (TO)
         stage_steps: dict[str, int | None] = {str(s): None for s in range(1, self.max_reward + 1)}
         best, time_cost, steps = 0, None, 0
         for t in range(spec.max_steps):
@@ -216,7 +217,10 @@ class EpisodeRunner:
             with torch.inference_mode():
                 action = _action_array(policy.select_action(x), seed, t)
             latencies.append(time.perf_counter() - tic)
-            codes = _record_codes(codes, getattr(policy, "last_codes", None))
+            last = getattr(policy, "last_codes", None) or {}
+            codes = _record_codes(codes, last)
+            if "pair_prob" in last:
+                probs.append(float(last["pair_prob"].reshape(-1)[0]))
             obs, reward = sim.step(action)
             steps = t + 1
             if frames is not None:
@@ -240,6 +244,7 @@ class EpisodeRunner:
             latency_ms_max=float(lat_ms.max()),
             wall_s=time.perf_counter() - started,
             codes=codes,
+            pair_prob_mean=round(float(np.mean(probs)), 6) if probs else None,
         )
         if frames is not None:
             video = np.stack(frames)

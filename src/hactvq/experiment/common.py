@@ -17,9 +17,10 @@ LogFn = Callable[[dict[str, float], int], None]
 
 # The params each training stage reads, as dvc.yaml declares them ({model}: the matrix model;
 # tests/test_dvc_pipeline.py keeps the two in step). A model file records their values and
-# hash, so that no stage uses a model trained with other params.
+# hash, and its training seed (a matrix axis, so in the stage's command, not its params), so
+# that no stage uses a model trained with other params or another seed.
 _SHARED_READS = (
-    "experiment.seed", "experiment.device", "experiment.torch_threads", "sim.obs_type",
+    "experiment.device", "experiment.torch_threads", "sim.obs_type",
     "sim.cameras", "sim.image_height", "sim.image_width", "policy", "models.{model}",
 )  # fmt: skip
 STAGE_READS = {
@@ -31,10 +32,11 @@ STAGE_READS = {
 # ------------------------------------------------------------------------- provenance
 
 
-def stage_settings(p: Params, stage: str, model: str) -> dict[str, Any]:
-    """{"train_gcact": {...}, "experiment.seed": 0, ...}: the params `stage` reads."""
+def stage_settings(p: Params, stage: str, paths: Paths) -> dict[str, Any]:
+    """{"train_seed": 0, "train_gcact": {...}, ...}: the seed and the params `stage` reads."""
     dumped = p.model_dump(mode="json")
-    out: dict[str, Any] = {}
+    model = str(paths.model)
+    out: dict[str, Any] = {"train_seed": paths.seed}
     for dotted in STAGE_READS[stage]:
         key = dotted.format(model=model)
         node: Any = dumped
@@ -79,6 +81,6 @@ def load_low_level(p: Params, paths: Paths, store: EpisodeStore | None = None) -
     """The finished low-level model file, refused (one line) if trained with other params or,
     given its training `store`, on other data."""
 
-    settings = stage_settings(p, "train_gcact", str(paths.model))
+    settings = stage_settings(p, "train_gcact", paths)
     return load_model(paths.gcact_ckpt, fingerprint(settings, [store] if store else []),
                       settings)  # fmt: skip

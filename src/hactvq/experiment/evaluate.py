@@ -42,7 +42,7 @@ def check_eval_models(p: Params, paths: Paths, hierarchical: bool) -> dict[str, 
 
     low = load_low_level(p, paths)
     if hierarchical:
-        settings = stage_settings(p, "train_to", str(paths.model))
+        settings = stage_settings(p, "train_to", paths)
         high = load_model(paths.high_ckpt, fingerprint(settings), settings)
         if high.get("low_model_sha256") != file_sha256(paths.gcact_ckpt):
             raise CheckpointError(
@@ -78,17 +78,22 @@ def evaluate(
         load_eval_policy, variant, str(paths.gcact_ckpt),
         str(paths.high_ckpt) if hierarchical else None, ev,
     )  # fmt: skip
-    image_hw = spec["obs"]["image_hw"]
-    results = evaluate_policy(
-        factory, store.attrs["task"], list(range(ev.seed, ev.seed + ev.episodes)), ev.max_steps,
-        spec["obs"]["obs_type"], spec["obs"]["cameras"], tuple(image_hw) if image_hw else None,
-        store.attrs["render"], n_workers=ev.n_workers, n_videos=p.tracking.n_videos,
-        video_camera=ev.video_camera, post_success_steps=ev.post_success_steps,
-        video_dir=video_dir, fps=float(store.attrs["fps"]),
+    rollout = functools.partial(
+        evaluate_policy, factory, store.attrs["task"], max_steps=ev.max_steps,
+        obs_type=spec["obs"]["obs_type"], cameras=spec["obs"]["cameras"],
+        image_hw=tuple(spec["obs"]["image_hw"]) if spec["obs"]["image_hw"] else None,
+        render=store.attrs["render"], n_workers=ev.n_workers, video_camera=ev.video_camera,
+        post_success_steps=ev.post_success_steps, video_dir=video_dir,
+        fps=float(store.attrs["fps"]),
     )  # fmt: skip
+    results = rollout(list(range(ev.seed, ev.seed + ev.episodes)), n_videos=p.tracking.n_videos)
+    videos = [Path(r.video) for r in results if r.video]
+    failed = [r.seed for r in results if not r.success][: p.tracking.n_failure_videos]
+    if failed:  # a rollout is a function of its seed: the replay fails the same way
+        replays = rollout(failed, n_videos=len(failed))
+        videos += [Path(r.video) for r in replays if r.video]
     summary = summarize(
         results, store.attrs["task"], store.attrs["dist"], variant,
         demo_lengths=store.meta["success_step"], fps=float(store.attrs["fps"]),
     )  # fmt: skip
-    videos = [Path(r.video) for r in results if r.video]
     return summary, runtime_summary(results), videos

@@ -21,10 +21,10 @@ from hactvq.training.loop import train
 
 
 def datasets(
-    p: Params, store: EpisodeStore, cfg: TrainConfig, label_keys: tuple[str, ...] = ()
+    p: Params, store: EpisodeStore, cfg: TrainConfig, seed: int, label_keys: tuple[str, ...] = ()
 ) -> tuple[ChunkDataset, ChunkDataset | None, np.ndarray]:
-    """Train/val split by episode, seeded by experiment.seed. Returns (train, val, train_eps)."""
-    train_eps, val_eps = split_episodes(store.n_episodes, cfg.val_fraction, p.experiment.seed)
+    """Train/val split by episode, seeded by the train seed. Returns (train, val, train_eps)."""
+    train_eps, val_eps = split_episodes(store.n_episodes, cfg.val_fraction, seed)
 
     def make(episodes: np.ndarray) -> ChunkDataset:
         return ChunkDataset(
@@ -51,6 +51,7 @@ def _train(
     model: HACTModule,
     store: EpisodeStore,
     cfg: TrainConfig,
+    seed: int,
     paths: tuple[Path, Path],
     identity: dict[str, str],
     log_fn: LogFn,
@@ -59,12 +60,12 @@ def _train(
 ) -> dict[str, Any]:
     """Train `model` on `store`; `paths` = (resumable checkpoint, finished model). `extra`
     goes into both files (the params it read under "settings")."""
-    train_ds, val_ds, train_eps = datasets(p, store, cfg, label_keys)
+    train_ds, val_ds, train_eps = datasets(p, store, cfg, seed, label_keys)
     stats = compute_stats(store.data, store.episode_ends, train_eps,
                           keys=tuple(model.normalizer.dims))
     model.set_normalizer_stats(stats)
     result = train(
-        model, train_ds, val_ds, cfg, seed=p.experiment.seed, ckpt_path=paths[0],
+        model, train_ds, val_ds, cfg, seed=seed, ckpt_path=paths[0],
         model_path=paths[1], fingerprint=identity, device=p.experiment.device,
         threads=p.experiment.torch_threads, log_fn=log_fn,
         extra_ckpt={"normalizer": stats, **(extra or {})},
@@ -80,6 +81,8 @@ def _train(
         "train_loss": result.train_loss,
         "val_loss": result.val_loss,
         "train_episodes": len(train_eps),
+        "kept_step": result.kept.get("step"),  # train.keep: the step of the weights kept
+        "kept_val_loss": result.kept.get("val_loss"),
         **{k.replace("/", "_"): v for k, v in last.items() if k.startswith(("train/", "val/"))},
         "codebook_usage": codebooks,  # training counts per code, for the report
         "curve": learning_curve(result.history),
@@ -100,11 +103,11 @@ def learning_curve(history: list[tuple[int, dict[str, float]]]) -> list[dict[str
 
 
 def _init_model(
-    p: Params, model: str, level: Level, store: EpisodeStore, cfg: TrainConfig
+    p: Params, model: str, level: Level, store: EpisodeStore, cfg: TrainConfig, seed: int
 ) -> HACTModule:
     """The seeded initial network (the initial weights are part of the result), its image
     backbone from `cfg.backbone_weights` if given."""
-    seed_everything(p.experiment.seed)
+    seed_everything(seed)
     net = build_model(p, model, level, obs_spec(p, store))
     if cfg.backbone_weights is not None:
         net.obs_encoder.load_backbone_weights(cfg.backbone_weights)
@@ -117,9 +120,10 @@ def train_low_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     model = str(paths.model)
     store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
     _check_obs_type(p, store)
-    settings = stage_settings(p, "train_gcact", model)
-    net = _init_model(p, model, "low", store, p.train_gcact)
-    return _train(p, net, store, p.train_gcact, (paths.gcact_resume, paths.gcact_ckpt),
+    settings = stage_settings(p, "train_gcact", paths)
+    seed = paths.seed
+    net = _init_model(p, model, "low", store, p.train_gcact, seed)
+    return _train(p, net, store, p.train_gcact, seed, (paths.gcact_resume, paths.gcact_ckpt),
                   fingerprint(settings, [store]), log_fn, extra={"settings": settings})
 
 
@@ -137,10 +141,11 @@ def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
         raise ValueError(f"{paths.codes}: episodes differ from {paths.labeled}; rerun encode_codes")
     merged = store.with_data({k: code_store.data[k] for k in keys})
     label_keys = (*keys, "time_bin") if model == "hact_vq" else keys
-    settings = stage_settings(p, "train_to", model)
-    net = _init_model(p, model, "high", store, p.train_to)
+    settings = stage_settings(p, "train_to", paths)
+    seed = paths.seed
+    net = _init_model(p, model, "high", store, p.train_to, seed)
     # The low-level model whose codes these are: evaluate refuses to pair it with another.
     link = {"low_model_sha256": code_store.attrs["low_model_sha256"]}
-    return _train(p, net, merged, p.train_to, (paths.high_resume, paths.high_ckpt),
+    return _train(p, net, merged, p.train_to, seed, (paths.high_resume, paths.high_ckpt),
                   fingerprint(settings, [store, code_store]), log_fn, label_keys,
                   extra={"settings": settings, **link})  # fmt: skip

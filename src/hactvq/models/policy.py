@@ -152,11 +152,14 @@ class ACTPolicy(ChunkPolicy):
 
 
 class HierarchicalPolicy(ChunkPolicy):
-    """GC-ACT low level + a high level choosing its codes at every query.
+    """GC-ACT low level + a high level choosing its codes.
 
     ``high`` is a ``TOTransformer`` for ``hact_vq`` (least expected time of ``ev.n_samples``
-    draws, or ``argmax`` codes), or a ``HighLevelRegressor`` for ``hact``. The two levels are
-    trained apart, so ``forward`` is not defined here: train ``low`` and ``high`` on their own.
+    draws at least ``ev.min_pair_prob`` probable, or ``argmax`` codes), or a
+    ``HighLevelRegressor`` for ``hact``. The codes are chosen afresh once ``ev.code_period``
+    control steps have passed since the last choice (1: at every query, the paper); with
+    ``ev.ensemble_same_code`` a change of codes drops the ensembled chunks of the old ones.
+    The two levels are trained apart, so ``forward`` is not defined here.
     """
 
     def __init__(
@@ -171,20 +174,46 @@ class HierarchicalPolicy(ChunkPolicy):
         self.low = low
         self.high = high
         self.mode = "argmax" if argmax else "to"
-        self.n_samples = ev.n_samples
-        self.last_codes: dict[str, Tensor] = {}  # for logging: the codes of the last query
+        self.ev = ev
+        # control steps between two queries: one with ensembling, else the executed actions
+        self.query_steps = 1 if self.ensembler is not None else ev.n_action_steps
+        self.last_codes: dict[str, Tensor] = {}  # the codes in use (also for logging)
+        self._age = 0  # control steps since the codes were chosen
+
+    def reset(self) -> None:
+        super().reset()
+        self.last_codes = {}
+        self._age = 0
 
     def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         raise TypeError("HierarchicalPolicy is inference only: train .low and .high separately")
 
     def predict_action_chunk(self, obs: Mapping[str, Tensor]) -> Tensor:
+        if not self.last_codes or self._age >= self.ev.code_period:
+            codes = self._choose(obs)
+            if self.ev.ensemble_same_code and self.ensembler is not None and _changed(
+                self.last_codes, codes
+            ):
+                self.ensembler.reset()  # average only chunks predicted under these codes
+            self.last_codes, self._age = codes, 0
+        self._age += self.query_steps
         if isinstance(self.high, TOTransformer):
-            codes = self.high.select_codes(obs, self.mode, self.n_samples)  # type: ignore[arg-type]
-            self.last_codes = codes
-            return self.low.predict_chunk(obs, codes["h_index"], codes["z_index"])
-        codes = self.high.select_codes(obs)
-        self.last_codes = codes
-        return self.low.predict_chunk(obs, codes["h_embed"], codes["z_embed"])
+            return self.low.predict_chunk(obs, self.last_codes["h_index"],
+                                          self.last_codes["z_index"])  # fmt: skip
+        return self.low.predict_chunk(obs, self.last_codes["h_embed"], self.last_codes["z_embed"])
+
+    def _choose(self, obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        if isinstance(self.high, TOTransformer):
+            return self.high.select_codes(
+                obs, self.mode, self.ev.n_samples, self.ev.min_pair_prob  # type: ignore[arg-type]
+            )
+        return self.high.select_codes(obs)
+
+
+def _changed(old: Mapping[str, Tensor], new: Mapping[str, Tensor]) -> bool:
+    """Whether the discrete codes (or the embeddings, for hact) differ."""
+    keys = ("h_index", "z_index") if "h_index" in new else ("h_embed", "z_embed")
+    return not old or any(not torch.equal(old[k], new[k]) for k in keys)
 
 
 def _check_levels(low: HACTModule, high: HACTModule, argmax: bool) -> None:

@@ -161,34 +161,54 @@ class TOTransformer(HACTModule):
         obs: Mapping[str, Tensor],
         mode: SelectMode,
         n_samples: int,
+        min_pair_prob: float = 0.0,
         generator: torch.Generator | None = None,
     ) -> dict[str, Tensor]:
         """Choose (h, z) per batch row -> ``h_index (B,)``, ``z_index (B,)``,
-        ``expected_time (B,)`` in steps; ``n_samples``: N, the pairs drawn per row ("to")."""
+        ``expected_time (B,)`` in steps and ``pair_prob (B,)`` = p(h|s) p(z|s,h).
+
+        ``n_samples``: N, the pairs drawn per row ("to"); ``min_pair_prob``: only pairs at
+        least this probable compete on time (none is: the most probable of the N).
+        """
         memory, pos = self.encode_obs(obs)  # (B, L, D), (1, L, D)
         b = memory.shape[0]
-        logits_h = self.h_logits(memory, pos)  # (B, n_h)
+        p_h = self.h_logits(memory, pos).softmax(1)  # (B, n_h)
         if mode == "argmax":
-            h = logits_h.argmax(dim=1)  # (B,)
-            z = self.z_logits(memory, pos, h).argmax(dim=1)  # (B,)
+            h = p_h.argmax(dim=1)  # (B,)
+            p_z = self.z_logits(memory, pos, h).softmax(1)  # (B, n_z)
+            z = p_z.argmax(dim=1)  # (B,)
             t = self.expected_time(self.time_logits(memory, pos, h, z))  # (B,)
-            return {"h_index": h, "z_index": z, "expected_time": t}
+            prob = p_h.gather(1, h[:, None]).squeeze(1) * p_z.gather(1, z[:, None]).squeeze(1)
+            return {"h_index": h, "z_index": z, "expected_time": t, "pair_prob": prob}
         if mode != "to":
             raise ValueError(f"TO-Transformer mode must be 'to' or 'argmax', got {mode!r}")
         n = n_samples
-        h = torch.multinomial(logits_h.softmax(1), n, replacement=True, generator=generator)
+        h = torch.multinomial(p_h, n, replacement=True, generator=generator)  # (B, N)
+        prob_h = p_h.gather(1, h)  # (B, N)
         h = h.reshape(b * n)  # (B*N,), row-major: sample s of row r at r*N + s
         mem_n = memory.repeat_interleave(n, dim=0)  # (B*N, L, D)
         z_probs = self.z_logits(mem_n, pos, h).softmax(1)  # (B*N, n_z)
         z = torch.multinomial(z_probs, 1, generator=generator).squeeze(1)  # (B*N,)
+        prob = prob_h * z_probs.gather(1, z[:, None]).reshape(b, n)  # (B, N)
         t = self.expected_time(self.time_logits(mem_n, pos, h, z)).reshape(b, n)  # (B, N)
-        best = t.argmin(dim=1)  # (B,)
+        best = _least_time(t, prob, min_pair_prob)  # (B,)
         rows = torch.arange(b, device=memory.device)
         return {
             "h_index": h.reshape(b, n)[rows, best],
             "z_index": z.reshape(b, n)[rows, best],
             "expected_time": t[rows, best],
+            "pair_prob": prob[rows, best],
         }
+
+
+def _least_time(t: Tensor, prob: Tensor, min_prob: float) -> Tensor:
+    """Per row of (B, N): the sample of least expected time among those with prob >=
+    min_prob; a row with none keeps its most probable sample. -> (B,) sample indices."""
+    if min_prob <= 0:
+        return t.argmin(dim=1)
+    allowed = prob >= min_prob  # (B, N)
+    best = t.masked_fill(~allowed, torch.inf).argmin(dim=1)  # (B,)
+    return torch.where(allowed.any(dim=1), best, prob.argmax(dim=1))
 
 
 class HighLevelRegressor(HACTModule):

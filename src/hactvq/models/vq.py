@@ -16,7 +16,9 @@ Collapse handling, in training mode only:
   little noise), so codes start where the encoder outputs are instead of around the origin;
 * every code counts the training steps since it was last chosen; with
   ``revive_dead_codes=True`` a code unused for ``dead_code_window`` steps is re-initialised
-  from a recent encoder output (a ring buffer of the last few batches). Choose the window
+  from a recent encoder output (a ring buffer of the last few batches), until
+  ``revive_until`` training steps (a code revived at the very end is one the decoder never
+  learned to follow). Choose the window
   well above ``n_codes / batch_size`` so rare but live codes survive.
 
 Usage is reported per batch (perplexity of the batch histogram), as the fraction of dead
@@ -69,6 +71,7 @@ class VectorQuantizer(nn.Module):
         self.commitment_weight = cfg.commitment_weight
         self.revive_dead_codes = cfg.revive_dead_codes
         self.dead_code_window = cfg.dead_code_window
+        self.revive_until = cfg.revive_until
         self.codebook = nn.Parameter(torch.randn(n_codes, code_dim))
         ring = max(256, 4 * n_codes)
         self.register_buffer("initialized", torch.tensor(False))
@@ -79,6 +82,7 @@ class VectorQuantizer(nn.Module):
         self.register_buffer("recent_filled", torch.tensor(0))
         self.register_buffer("recent_ptr", torch.tensor(0))
         self.register_buffer("n_revived", torch.tensor(0))
+        self.register_buffer("train_steps", torch.tensor(0))  # training forward passes
 
     def lookup(self, indices: Tensor) -> Tensor:
         """Code vectors for ``indices (B,)`` -> ``(B, D)``."""
@@ -124,7 +128,8 @@ class VectorQuantizer(nn.Module):
             self.codebook.data.copy_(x[pick] + noise)
             self.initialized.fill_(True)
             _sync_from_rank0(self.codebook.data)
-        if self.revive_dead_codes and int(self.recent_filled) > 0:
+        late = self.revive_until is not None and int(self.train_steps) >= self.revive_until
+        if self.revive_dead_codes and not late and int(self.recent_filled) > 0:
             dead = self.steps_unused >= self.dead_code_window  # (K,)
             n_dead = int(dead.sum())
             if n_dead:
@@ -139,6 +144,7 @@ class VectorQuantizer(nn.Module):
     @torch.no_grad()
     def _after_step(self, x: Tensor, counts: Tensor) -> None:
         used = counts > 0
+        self.train_steps += 1
         self.steps_unused.copy_(torch.where(used, 0, self.steps_unused + 1))
         self.code_counts += counts
         self.ema_usage.mul_(_EMA_DECAY).add_((1 - _EMA_DECAY) * counts.float() / counts.sum())
@@ -169,4 +175,5 @@ class VectorQuantizer(nn.Module):
             # Codes chosen in this batch: with revival on, dead_frac stays near 0 by
             # construction, so this is the direct view of collapse.
             f"{prefix}/usage_frac": out.indices.unique().numel() / self.n_codes,
+            f"{prefix}/revived": float(self.n_revived),  # codes revived so far
         }

@@ -59,7 +59,7 @@ LogFn = Callable[[dict[str, float], int], None]
 # Keys the loop writes itself; extra_ckpt may add others (and sets "settings" / "normalizer").
 RESERVED_CKPT_KEYS = (
     "format_version", "kind", "finished", "fingerprint", "model", "optimizer", "step", "spec",
-    "train", "metrics", "history", "git_commit", "rng", "window",
+    "train", "metrics", "history", "git_commit", "rng", "window", "best", "kept",
 )  # fmt: skip
 # Logged to MLflow but kept out of every file: a timing would make outputs differ run to run.
 TIMING_KEYS = ("train/steps_per_s",)
@@ -75,6 +75,7 @@ class TrainResult:
     wall_s: float
     model_path: Path  # the finished model
     history: list[tuple[int, dict[str, float]]] = field(default_factory=list)  # minus timings
+    kept: dict[str, Any] = field(default_factory=dict)  # which weights the model holds
 
 
 def build_optimizer(
@@ -211,6 +212,8 @@ class _State:
     metrics: dict[str, float] = field(default_factory=dict)
     history: list[tuple[int, dict[str, float]]] = field(default_factory=list)
     window: _Window = field(default_factory=_Window)
+    # keep=best_val: the weights of the validation pass with the least loss so far
+    best: dict[str, Any] | None = None  # {"step", "val_loss", "model"}
 
 
 class _Trainer:
@@ -302,6 +305,10 @@ class _Trainer:
         val = evaluate_loss(self.policy, self.val_data, batch_size=self.cfg.batch_size,
                             device=self.device, batches=self.val_idx)  # fmt: skip
         self.emit({f"val/{k}": v for k, v in val.items()}, done)
+        best = self.state.best
+        if self.cfg.keep == "best_val" and (best is None or val["loss"] < best["val_loss"]):
+            weights = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
+            self.state.best = {"step": done, "val_loss": val["loss"], "model": weights}
 
     # -------------------------------------------------------------------- files
 
@@ -314,7 +321,8 @@ class _Trainer:
             "finished": kind == "model",
             "fingerprint": self.run.fingerprint,
             "settings": extra.get("settings"),
-            "model": self.policy.state_dict(),
+            "model": self.kept_weights() if kind == "model" else self.policy.state_dict(),
+            "kept": self.kept(),
             "spec": self.spec,
             "normalizer": extra.get("normalizer"),
             "train": self.settings(),
@@ -324,13 +332,26 @@ class _Trainer:
             **{k: v for k, v in extra.items() if k not in ("settings", "normalizer")},
         }
 
+    def kept(self) -> dict[str, Any]:
+        """Which weights a finished model holds: {"rule", "step", "val_loss"}."""
+        best = self.state.best
+        if self.cfg.keep == "best_val" and best is not None:
+            return {"rule": "best_val", "step": best["step"], "val_loss": best["val_loss"]}
+        return {"rule": "last", "step": self.cfg.steps,
+                "val_loss": self.state.metrics.get("val/loss")}  # fmt: skip
+
+    def kept_weights(self) -> dict[str, Any]:
+        best = self.state.best
+        return best["model"] if self.cfg.keep == "best_val" and best else self.policy.state_dict()
+
     def settings(self) -> dict[str, Any]:
         """The loop's own settings, as the model file records them."""
         cfg = self.cfg
         return {
             "steps": cfg.steps, "batch_size": cfg.batch_size, "lr": cfg.lr,
             "backbone_lr": cfg.backbone_lr, "weight_decay": cfg.weight_decay,
-            "grad_clip": cfg.grad_clip, "seed": self.run.seed, "world_size": self.info.world_size,
+            "grad_clip": cfg.grad_clip, "keep": cfg.keep, "seed": self.run.seed,
+            "world_size": self.info.world_size,
         }  # fmt: skip
 
     def checkpoint(self, step: int) -> None:
@@ -341,6 +362,7 @@ class _Trainer:
             save_checkpoint(self.run.ckpt_path, {
                 **self.record("checkpoint", step), "optimizer": self.optimizer.state_dict(),
                 "rng": rngs, "window": self.state.window.state(), "git_commit": self.commit,
+                "best": self.state.best,
             })  # fmt: skip
 
     def finish(self) -> None:
@@ -394,6 +416,7 @@ class _Trainer:
             wall_s=wall,
             model_path=self.run.model_path,
             history=list(self.state.history),
+            kept=self.kept(),
         )
         if self.info.is_main:
             print(_summary(result), flush=True)
@@ -429,7 +452,7 @@ def _resume(
         return _State(step)
     history = [(int(s), dict(m)) for s, m in ckpt.get("history") or []]
     return _State(step, dict(ckpt.get("metrics") or {}), history,
-                  _Window.from_state(ckpt.get("window")))  # fmt: skip
+                  _Window.from_state(ckpt.get("window")), ckpt.get("best"))  # fmt: skip
 
 
 def _own_checkpoint(run: _Run, spec: dict[str, Any], info: DistInfo) -> dict[str, Any] | None:
