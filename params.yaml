@@ -6,7 +6,7 @@ experiment:
   name: hactvq
   # training seeds (a DVC matrix axis): one model per seed and cell, each seed setting its initial
   # weights, batches and train/val split
-  train_seeds: [0]
+  train_seeds: [0, 1, 2]
   # auto: cuda when available, else cpu
   device: auto
   # torch's intra-op CPU threads in training

@@ -3,7 +3,7 @@
 # Every experiment setting lives here; nothing has a default in code.
 experiment:
   name: hactvq                 # MLflow experiment
-  train_seeds: [0]             # one trained model per seed and cell
+  train_seeds: [0, 1, 2]       # one trained model per seed and cell: results are seed means
   device: auto                 # auto: cuda when available, else cpu
   torch_threads: 2
   tasks: [transfer_cube]
