@@ -34,3 +34,18 @@ def test_experts_unknown_task_is_one_line_exit_2() -> None:
 
 def test_unknown_flag_of_a_plain_command_is_refused() -> None:
     assert _cli("config", "check", "--bogus").returncode == 2
+
+
+def test_eval_refuses_other_than_evaluate_settings_and_missing_models(tmp_path) -> None:
+    cell = ["--task", "transfer_cube", "--dist", "uniform", "--model", "hact_vq",
+            "--train-seed", "0"]  # fmt: skip
+    res = _cli("eval", *cell, "train_gcact.steps=5")
+    assert res.returncode == 2 and "only evaluate.* settings" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    res = _cli("eval", *cell, "--variant", "act")
+    assert res.returncode == 2 and "not an evaluation of model 'hact_vq'" in res.stderr
+    out = tmp_path / "e.json"
+    res = _cli("eval", "--task", "transfer_cube", "--dist", "uniform", "--model", "act",
+               "--train-seed", "0", "--params", str(tmp_path / "none.yaml"), "-o", str(out))
+    assert res.returncode == 2 and "none.yaml: no such params file" in res.stderr
+    assert not out.exists()  # nothing written

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from hactvq.config import Params, load_params
+from hactvq.registry import MODELS
 
 
 def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
@@ -52,7 +53,6 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     from hactvq.experiment.common import obs_spec
     from hactvq.experiment.train import datasets
     from hactvq.models.policy import build_model, build_policy
-    from hactvq.registry import MODELS
 
     torch.manual_seed(0)
     torch.set_num_threads(p.experiment.torch_threads)

@@ -16,7 +16,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 
 from hactvq.config import (
     ConfigError,
@@ -26,6 +28,8 @@ from hactvq.config import (
     load_params,
     validate,
 )
+from hactvq.io import write_json
+from hactvq.paths import Paths
 
 
 def _config_check(args: argparse.Namespace) -> int:
@@ -80,12 +84,7 @@ def _guarded(fn, argv: list[str]) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     """Rollouts of a model the pipeline trained, under `evaluate.*` overrides, to `-o`."""
-    import tempfile
-    from pathlib import Path
-
-    from hactvq.experiment.evaluate import evaluate
-    from hactvq.io import write_json
-    from hactvq.paths import Paths
+    from hactvq.experiment.evaluate import evaluate  # torch and MuJoCo: only when evaluating
 
     stray = [o for o in args.overrides if not o.startswith("evaluate.")]
     if stray:
