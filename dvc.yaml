@@ -295,6 +295,11 @@ stages:
       - src/hactvq/stage.py
       - src/hactvq/io.py
     params:
+      - experiment.tasks
+      - experiment.dists
+      - experiment.models
+      - experiment.argmax_models
+      - experiment.train_seeds
       - report
     outs:
       - reports/README.md:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hactvq.evaluation.report import build_report
+from hactvq.evaluation.report import build_report, matrix_cells
 from hactvq.paths import (
     CODES_DIR,
     EVAL_DIR,
@@ -16,6 +16,8 @@ from hactvq.stage import StageContext, main
 
 
 def report(ctx: StageContext) -> dict[str, float]:
+    exp = ctx.params.experiment  # the sweep: no file of another enters the report
+    cells = matrix_cells(exp.tasks, exp.dists, exp.models, exp.argmax_models, exp.train_seeds)
     build_report(
         eval_dir=EVAL_DIR,
         metrics_dir=METRICS_DIR,
@@ -25,6 +27,7 @@ def report(ctx: StageContext) -> dict[str, float]:
         out_figures_dir=REPORT_FIGURES,
         tsne_points=ctx.params.report.tsne_points,
         runtime_dir=RUNTIME_DIR,
+        cells=cells,
     )
     ctx.tracker.log_artifact(REPORT_MD)
     return {"report": str(REPORT_MD)}

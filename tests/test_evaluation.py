@@ -291,3 +291,24 @@ def test_report_from_artifacts(tmp_path) -> None:
     (eval_dir / "bad.json").write_text(json.dumps({"task": TASK}))
     with pytest.raises(ValueError, match=r"bad\.json: key 'dist'"):
         build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200)
+
+
+def test_report_reads_only_its_sweep(tmp_path) -> None:
+    """A file of another sweep (a stale seed, another dist) never enters the tables."""
+    from hactvq.evaluation.report import build_report, matrix_cells
+
+    eval_dir, figs = tmp_path / "eval", tmp_path / "figures"
+    for p in (eval_dir, figs):
+        p.mkdir()
+    _write_eval(eval_dir, TASK, "uniform", "act", 5, 10)
+    _write_eval(eval_dir, TASK, "uniform", "act", 0, 10, seed=9)  # not a seed of this sweep
+    _write_eval(eval_dir, TASK, "normal", "act", 0, 10)  # not a dist of this sweep
+    (figs / f"speeds-{TASK}-normal.png").write_bytes(b"\x89PNG")
+    cells = matrix_cells([TASK], ["uniform"], ["act"], [], [0])
+    assert cells == {f"{TASK}-uniform", f"{TASK}-uniform-act-s0"}
+    out = tmp_path / "README.md"
+    build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, cells=cells)
+    md = out.read_text()
+    assert "(5/10), 1 seed" in md and "s9" not in md and "normal" not in md
+    build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200)  # all files
+    assert "(5/20), seeds 50/0" in out.read_text()

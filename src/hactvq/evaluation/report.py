@@ -27,6 +27,8 @@ import numpy as np
 
 from hactvq.evaluation.metrics import code_perplexity, validate_eval_metrics, wilson_interval
 from hactvq.io import atomic_path
+from hactvq.paths import Paths
+from hactvq.registry import ARGMAX_SUFFIX
 from hactvq.registry import MODELS as REGISTRY_MODELS
 from hactvq.registry import VARIANTS as REGISTRY_VARIANTS
 
@@ -90,10 +92,32 @@ def paper_success(task: str, dist: str, variant: str) -> int | None:
 # ---------------------------------------------------------------------------- loading
 
 
-def load_eval_results(eval_dir: str | Path) -> list[dict[str, Any]]:
-    """Every ``*.json`` in ``eval_dir``, validated; each gets ``_path`` (sorted by path)."""
+def matrix_cells(
+    tasks: Iterable[str], dists: Iterable[str], models: Iterable[str],
+    argmax_models: Iterable[str], train_seeds: Iterable[int],
+) -> set[str]:  # fmt: skip
+    """The names of every dataset, trained model and evaluation of a sweep (`experiment`):
+    the stems of the files the report may read, so that no file of another sweep enters it."""
+    out: set[str] = set()
+    for task, dist in ((t, d) for t in tasks for d in dists):
+        out.add(Paths(task, dist).dataset)
+        for model, seed in ((m, s) for m in models for s in train_seeds):
+            out.add(Paths(task, dist, model, train_seed=seed).run)
+            variants = [model] + [model + ARGMAX_SUFFIX] * (model in argmax_models)
+            out |= {Paths(task, dist, model, v, seed).eval_cell for v in variants}
+    return out
+
+
+def _in(path: Path, cells: set[str] | None, prefix: str = "") -> bool:
+    stem = path.name.removesuffix(".json").removesuffix(".zarr").removesuffix(".png")
+    return cells is None or stem.removeprefix(prefix) in cells
+
+
+def load_eval_results(eval_dir: str | Path, cells: set[str] | None = None) -> list[dict[str, Any]]:
+    """The ``*.json`` in ``eval_dir`` (those of `cells` only, if given), validated; each gets
+    ``_path`` (sorted by path)."""
     out = []
-    for path in sorted(Path(eval_dir).glob("*.json")):
+    for path in sorted(p for p in Path(eval_dir).glob("*.json") if _in(p, cells)):
         d = _read_json(path)
         validate_eval_metrics(d, where=str(path))
         out.append({**d, "_path": str(path)})
@@ -137,11 +161,14 @@ def _read_json(path: Path) -> Any:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
 
 
-def load_stage_metrics(metrics_dir: str | Path) -> list[dict[str, Any]]:
-    """Every JSON object under ``metrics_dir`` (recursive), with ``_path``; skips unreadable."""
+def load_stage_metrics(
+    metrics_dir: str | Path, cells: set[str] | None = None
+) -> list[dict[str, Any]]:
+    """Every JSON object under ``metrics_dir`` (recursive; of `cells` only, if given), with
+    ``_path``; skips unreadable files."""
     out = []
     root = Path(metrics_dir)
-    for path in sorted(root.rglob("*.json")) if root.exists() else []:
+    for path in sorted(p for p in root.rglob("*.json") if _in(p, cells)) if root.exists() else []:
         try:
             d = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
@@ -177,11 +204,14 @@ def codebook_stats(record: Mapping[str, Any]) -> dict[str, float]:
     return {k: v for k, (_, v) in found.items()}
 
 
-def _code_stores(codes_dir: Path) -> dict[tuple[str, str], dict[str, Path]]:
+def _code_stores(
+    codes_dir: Path, cells: set[str] | None = None
+) -> dict[tuple[str, str], dict[str, Path]]:
     """{(task, dist): {model: path}} from ``<task>-<dist>-<model>-s<seed>.zarr`` names, the
     lowest training seed of each."""
     out: dict[tuple[str, str], dict[str, Path]] = {}
-    paths = sorted(codes_dir.glob("*.zarr"), key=_by_seed) if codes_dir.exists() else []
+    found = [p for p in codes_dir.glob("*.zarr") if _in(p, cells)] if codes_dir.exists() else []
+    paths = sorted(found, key=_by_seed)
     for path in paths:
         stem = re.sub(r"-s\d+$", "", path.name.removesuffix(".zarr"))
         model = next((m for m in sorted(MODELS, key=len, reverse=True)
@@ -299,9 +329,10 @@ def _table_one(evals: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def _fig3(figures_dir: Path, base: Path) -> list[str]:
+def _fig3(figures_dir: Path, base: Path, cells: set[str] | None) -> list[str]:
     lines = ["## Fig. 3: demonstration speeds", ""]
-    figs = sorted(figures_dir.glob("speeds-*.png")) if figures_dir.exists() else []
+    figs = sorted(f for f in figures_dir.glob("speeds-*.png") if _in(f, cells, "speeds-")) \
+        if figures_dir.exists() else []  # fmt: skip
     if not figs:
         return [*lines, "No speed figures yet (the `label_time` stage draws them).", ""]
     for f in figs:
@@ -310,7 +341,9 @@ def _fig3(figures_dir: Path, base: Path) -> list[str]:
     return lines
 
 
-def _fig4(codes_dir: Path, figures_dir: Path, base: Path, tsne_points: int) -> list[str]:
+def _fig4(
+    codes_dir: Path, figures_dir: Path, base: Path, tsne_points: int, cells: set[str] | None
+) -> list[str]:
     from hactvq.evaluation.figures import save_figure, tsne_figure, tsne_projection
 
     lines = [
@@ -321,7 +354,7 @@ def _fig4(codes_dir: Path, figures_dir: Path, base: Path, tsne_points: int) -> l
         "against HACT-Vq's style encoder output (before quantization).",
         "",
     ]
-    stores = _code_stores(codes_dir)
+    stores = _code_stores(codes_dir, cells)
     if not stores:
         return [*lines, "No code stores yet (`encode_codes` writes them).", ""]
     for (task, dist), models in sorted(stores.items()):
@@ -476,20 +509,23 @@ def build_report(
     out_figures_dir: str | Path,
     tsne_points: int = TSNE_MAX_FRAMES,
     runtime_dir: str | Path | None = None,
+    cells: set[str] | None = None,
 ) -> None:
     """Write ``out_md`` and the Fig. 4/5 PNGs (into ``out_figures_dir``) from what is on disk.
 
     ``figures_dir`` holds the label_time stage's Fig. 3 PNGs; the report's own figures go to a
     directory of their own so that the DVC stage's inputs and outputs do not overlap.
+    ``cells`` (`matrix_cells`): read only the files of these datasets, runs and evaluations;
+    None reads every file.
     """
     eval_dir, metrics_dir = Path(eval_dir), Path(metrics_dir)
     figures_dir, codes_dir, out_md = Path(figures_dir), Path(codes_dir), Path(out_md)
     out_figures_dir = Path(out_figures_dir)
     base = out_md.parent
     base.mkdir(parents=True, exist_ok=True)
-    evals = load_eval_results(eval_dir) if eval_dir.exists() else []
-    metrics = load_stage_metrics(metrics_dir)
-    runtime = load_stage_metrics(runtime_dir) if runtime_dir is not None else []
+    evals = load_eval_results(eval_dir, cells) if eval_dir.exists() else []
+    metrics = load_stage_metrics(metrics_dir, cells)
+    runtime = load_stage_metrics(runtime_dir, cells) if runtime_dir is not None else []
     md = [
         "# HACT-Vq reproduction: results",
         "",
@@ -497,8 +533,8 @@ def build_report(
         "code stores); do not edit by hand. Times are seconds at the 50 Hz control rate.",
         "",
         *_table_one(seed_means(evals)),
-        *_fig3(figures_dir, base),
-        *_fig4(codes_dir, out_figures_dir, base, tsne_points),
+        *_fig3(figures_dir, base, cells),
+        *_fig4(codes_dir, out_figures_dir, base, tsne_points, cells),
         *_fig5(seed_means(evals), out_figures_dir, base),
         *_codebooks(evals, metrics),
         *_eval_details(evals, runtime),
