@@ -4,7 +4,7 @@ defaults:
   - _self_
 
 experiment:
-  train_seeds: [0, 1]          # two, so that the seed axis and the seed means run end to end
+  train_seeds: [0]             # one: the suite stays short; tests cover the seed axis
   dists: [uniform]
   models: [act, hact_vq]
 

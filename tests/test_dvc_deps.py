@@ -5,6 +5,7 @@ covered by a declared dependency of that stage."""
 from __future__ import annotations
 
 import ast
+import contextlib
 from pathlib import Path
 
 import pytest
@@ -116,10 +117,8 @@ def _known_paths(name: str, keys: dict[str, str]) -> set[str]:
     found = set()
     for a in dir(Paths):
         if isinstance(getattr(Paths, a, None), property):
-            try:
+            with contextlib.suppress(ValueError):  # a model's path of a cell without a seed
                 found.add(getattr(cell, a))
-            except ValueError:  # a model's path of a cell without a training seed
-                pass
     found.add(cell.runtime(script))
     if seed is not None:
         found |= {cell.train_curve(script), cell.train_metrics(script)}

@@ -273,7 +273,7 @@ def _older_format(f: Path) -> None:
         (_older_format, f"format_version {FORMAT_VERSION - 1}, this code reads {FORMAT_VERSION}"),
     ],
     ids=["empty", "truncated", "random-bytes", "foreign-dict", "foreign-list", "pickled-object",
-         "older-format"],  # fmt: skip
+         "older-format"],
 )
 def test_corrupt_model_file_is_one_line(repo: Path, damage, needle) -> None:
     damage(repo / PATHS.gcact_ckpt)
