@@ -91,7 +91,9 @@ def _eval(args: argparse.Namespace) -> int:
         print(f"error: only evaluate.* settings may change here, got {stray}", file=sys.stderr)
         return 2
     try:
-        p = load_params(args.params, args.overrides)
+        # its videos would be thrown away: record none, replay no failure
+        p = load_params(args.params, [*args.overrides, "tracking.n_videos=0",
+                                      "tracking.n_failure_videos=0"])  # fmt: skip
         paths = Paths(args.task, args.dist, args.model, args.variant or args.model,
                       args.train_seed)  # fmt: skip
         with tempfile.TemporaryDirectory() as videos:

@@ -88,7 +88,9 @@ def evaluate(
     )  # fmt: skip
     results = rollout(list(range(ev.seed, ev.seed + ev.episodes)), n_videos=p.tracking.n_videos)
     videos = [Path(r.video) for r in results if r.video]
-    failed = [r.seed for r in results if not r.success][: p.tracking.n_failure_videos]
+    # Replays only make videos, and videos only go to MLflow: none without tracking.
+    n_replays = p.tracking.n_failure_videos if p.tracking.enabled else 0
+    failed = [r.seed for r in results if not r.success][:n_replays]
     if failed:  # a rollout is a function of its seed: the replay fails the same way
         replays = rollout(failed, n_videos=len(failed))
         videos += [Path(r.video) for r in replays if r.video]
