@@ -92,13 +92,22 @@ def _train(
 
 
 def learning_curve(history: list[tuple[int, dict[str, float]]]) -> list[dict[str, float]]:
-    """One row per logged step: the training loss and the latest validation loss so far."""
-    rows, val = [], None
+    """One row per logged training step: the training loss, the latest validation loss so far
+    and, for a VQ model, each codebook's usage and revivals so far (late revivals are codes
+    the decoder had little time to learn). A validation pass logged at the same step as the
+    training metrics belongs to that row."""
+    merged: dict[int, dict[str, float]] = {}
     for step, m in history:
+        merged.setdefault(step, {}).update(m)
+    rows, val = [], None
+    for step, m in sorted(merged.items()):
         val = m.get("val/loss", val)
-        if "train/loss" in m:
-            rows.append({"step": step, "train_loss": m["train/loss"],
-                         **({"val_loss": val} if val is not None else {})})
+        if "train/loss" not in m:
+            continue
+        codebooks = {k.removeprefix("train/").replace("/", "_"): v for k, v in m.items()
+                     if k.endswith(("/usage_frac", "/revived")) and k.startswith("train/")}
+        rows.append({"step": step, "train_loss": m["train/loss"],
+                     **({"val_loss": val} if val is not None else {}), **codebooks})
     return rows
 
 
