@@ -49,3 +49,40 @@ def test_eval_refuses_other_than_evaluate_settings_and_missing_models(tmp_path) 
                "--train-seed", "0", "--params", str(tmp_path / "none.yaml"), "-o", str(out))
     assert res.returncode == 2 and "none.yaml: no such params file" in res.stderr
     assert not out.exists()  # nothing written
+
+
+def _eval_json(rate: float, cost: float | None, fails: dict[str, int], **extra) -> str:
+    return json.dumps({"success_rate": rate, "time_cost_mean": cost,
+                       "demo_duration_fastest10": 150.0, "failure_max_reward": fails, **extra})
+
+
+def test_stability_table_rows_are_means_over_training_seeds(tmp_path) -> None:
+    """One row per (dist, recipe, setting), uniform first: the mean over seeds, each seed by
+    its number (s10 after s2), the spread, time against the fastest demos, and failure stages."""
+    runs = {"episode/floor20-uniform-s0.json": _eval_json(1.0, 150.0, {}, code_switch_rate=0.1,
+                                                          pair_prob_mean=0.5),
+            "episode/floor20-uniform-s10.json": _eval_json(0.5, 120.0, {"1": 25},
+                                                           code_switch_rate=0.3,
+                                                           pair_prob_mean=0.7),
+            "episode/floor20-uniform-s2.json": _eval_json(0.9, 180.0, {"0": 1, "2": 4},
+                                                          code_switch_rate=0.2,
+                                                          pair_prob_mean=0.6),
+            "frame/act-normal-s0.json": _eval_json(0.0, None, {"3": 50})}  # fmt: skip
+    for name, text in runs.items():
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_text(text)
+    res = _cli("stability-table", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    header, _, uniform, normal = res.stdout.strip().splitlines()
+    assert "spread" in header
+    assert uniform == ("| uniform | episode | floor20 | 80.0% | 100/90/50 | 50 | 150 (150/180/120) "
+                       "| 1.00 | 0.20 | 0.60 | 1/25/4/0 |")
+    assert normal == "| normal | frame | act | 0.0% | 0 | 0 | - | - | - | - | 0/0/0/50 |"
+
+
+def test_stability_table_misnamed_file_is_one_line_exit_2(tmp_path) -> None:
+    (tmp_path / "frame").mkdir()
+    (tmp_path / "frame" / "floor20_uniform_s0.json").write_text(_eval_json(1.0, 150.0, {}))
+    res = _cli("stability-table", str(tmp_path))
+    assert res.returncode == 2 and res.stdout == ""
+    assert res.stderr.count("\n") == 1 and "floor20_uniform_s0.json: not named" in res.stderr

@@ -111,6 +111,17 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stability_table(args: argparse.Namespace) -> int:
+    from hactvq.evaluation.stability import stability_table
+
+    try:
+        print(stability_table(Path(args.root)))
+    except (ValueError, KeyError, json.JSONDecodeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from hactvq.bench import run_bench
 
@@ -153,6 +164,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("-o", "--output", help="write the eval JSON here")
     ev.add_argument("overrides", nargs="*", help="evaluate.* overrides, e.g. evaluate.seed=200000")
     ev.set_defaults(func=_eval)
+
+    st = sub.add_parser("stability-table",
+                        help="markdown table of a study: <recipe>/<setting>-<dist>-s<seed>.json")
+    st.add_argument("root")
+    st.set_defaults(func=_stability_table)
 
     b = sub.add_parser("bench", help="training samples/s, memory and inference latency")
     b.add_argument("--json", action="store_true")
