@@ -168,7 +168,7 @@ models:
       dead_code_window: 200
       # no revival after this many training steps, so that the decoder learns the last revived
       # codes; null: revive throughout
-      revive_until: null
+      revive_until: 2000
   # HACT: GC-ACT with a continuous subgoal and style (no VQ)
   hact:
     # dimension of the subgoal embedding h
@@ -201,7 +201,7 @@ models:
       dead_code_window: 200
       # no revival after this many training steps, so that the decoder learns the last revived
       # codes; null: revive throughout
-      revive_until: null
+      revive_until: 2000
 
 # the high level: TO-Transformer (hact_vq) or the regressor (hact)
 high:
@@ -242,7 +242,7 @@ train_gcact:
   # fraction of the episodes held out for validation (seeded by the train seed)
   val_fraction: 0.1
   # frame: uniform over frames; episode: an episode uniformly, then a frame
-  sampling: frame
+  sampling: episode
   # steps between logs of the training metrics
   log_every: 50
   # steps between validation passes
@@ -282,7 +282,7 @@ train_to:
   # fraction of the episodes held out for validation (seeded by the train seed)
   val_fraction: 0.1
   # frame: uniform over frames; episode: an episode uniformly, then a frame
-  sampling: frame
+  sampling: episode
   # steps between logs of the training metrics
   log_every: 50
   # steps between validation passes
@@ -317,7 +317,7 @@ evaluate:
   n_samples: 10
   # TO keeps the least expected time among the sampled (h, z) whose probability p(h|s) p(z|s,h) is
   # at least this (else the most probable); 0: the paper
-  min_pair_prob: 0.0
+  min_pair_prob: 0.2
   # control steps a chosen (h, z) is held before the high level chooses again; 1: at every query
   # (the paper)
   code_period: 1

@@ -42,6 +42,14 @@ high:
   n_encoder_layers: 4
   n_decoder_layers: 4
 
+models:                        # revival stops at half the training, as in default.yaml
+  act_vq:
+    vq:
+      revive_until: 15000
+  hact_vq:
+    vq:
+      revive_until: 15000
+
 train_gcact:
   steps: 30000
   batch_size: 8
