@@ -77,7 +77,7 @@ models:
       commitment_weight: 0.25
       revive_dead_codes: true
       dead_code_window: 200
-      revive_until: 2000         # half the training: codes revived later went unlearned (issue 10)
+      revive_until: 2000         # half the training: codes revived later went unlearned (reports/stability)
   hact:
     subgoal_code_dim: 32
     style_code_dim: 32
@@ -93,7 +93,7 @@ models:
       commitment_weight: 0.25
       revive_dead_codes: true
       dead_code_window: 200
-      revive_until: 2000         # half the training: codes revived later went unlearned (issue 10)
+      revive_until: 2000         # half the training: codes revived later went unlearned (reports/stability)
 
 high:                          # TO-Transformer (hact_vq) or the regressor (hact)
   d_model: 128
@@ -115,7 +115,7 @@ train_gcact:
   weight_decay: 0.0001
   grad_clip: 10.0
   val_fraction: 0.1
-  sampling: episode            # frame sampling weighs slow demos up to 2.5x (issue 10)
+  sampling: episode            # frame sampling weighs slow demos up to 2.5x (reports/stability)
   log_every: 50
   val_every: 250
   val_batches: 4
@@ -135,7 +135,7 @@ train_to:
   weight_decay: 0.0001
   grad_clip: 10.0
   val_fraction: 0.1
-  sampling: episode            # frame sampling weighs slow demos up to 2.5x (issue 10)
+  sampling: episode            # frame sampling weighs slow demos up to 2.5x (reports/stability)
   log_every: 50
   val_every: 250
   val_batches: 4
@@ -153,7 +153,7 @@ evaluate:
   n_action_steps: 1            # query every step...
   temporal_ensemble_coeff: 0.01  # ...and average the overlapping chunks (ACT's m)
   n_samples: 10                # TO's (h, z) samples per query
-  min_pair_prob: 0.2           # 0: the paper (any sampled pair may win on time; issue 10)
+  min_pair_prob: 0.2           # 0: the paper (any sampled pair may win on time; reports/stability)
   code_period: 1               # 1: the high level chooses at every query (the paper)
   ensemble_same_code: false    # false: ensemble every chunk (the paper)
   video_camera: top
