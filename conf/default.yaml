@@ -77,7 +77,7 @@ models:
       commitment_weight: 0.25
       revive_dead_codes: true
       dead_code_window: 200
-      revive_until: 2000         # half the training: codes revived later went unlearned (reports/stability)
+      revive_until: 2000         # half the steps: later revivals go unlearned (reports/stability)
   hact:
     subgoal_code_dim: 32
     style_code_dim: 32
@@ -93,7 +93,7 @@ models:
       commitment_weight: 0.25
       revive_dead_codes: true
       dead_code_window: 200
-      revive_until: 2000         # half the training: codes revived later went unlearned (reports/stability)
+      revive_until: 2000         # half the steps: later revivals go unlearned (reports/stability)
 
 high:                          # TO-Transformer (hact_vq) or the regressor (hact)
   d_model: 128
