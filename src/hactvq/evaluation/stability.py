@@ -1,4 +1,4 @@
-"""The stability study's table (issue 10): success and time of each setting over training seeds.
+"""The stability study's table (reports/stability/README.md): each setting over training seeds.
 
 A study directory holds one folder per training recipe, each with eval JSON files named
 `<setting>-<dist>-s<train seed>.json` (written by the pipeline's evaluate stages or by
