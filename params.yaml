@@ -230,6 +230,9 @@ train_gcact:
   batch_size: 32
   # AdamW learning rate
   lr: 0.0003
+  # constant: lr at every step (ACT, the paper); cosine: lr decayed to 0 over the steps by a half
+  # cosine
+  lr_schedule: constant
   # AdamW learning rate of the ResNet backbone (image mode)
   backbone_lr: 0.0001
   # a local torchvision-layout ResNet-18 file that initializes the backbone (image mode), or null:
@@ -270,6 +273,9 @@ train_to:
   batch_size: 64
   # AdamW learning rate
   lr: 0.0003
+  # constant: lr at every step (ACT, the paper); cosine: lr decayed to 0 over the steps by a half
+  # cosine
+  lr_schedule: constant
   # AdamW learning rate of the ResNet backbone (image mode)
   backbone_lr: 0.0001
   # a local torchvision-layout ResNet-18 file that initializes the backbone (image mode), or null:

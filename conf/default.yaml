@@ -110,6 +110,7 @@ train_gcact:
   steps: 4000
   batch_size: 32
   lr: 0.0003
+  lr_schedule: constant        # constant: ACT's; cosine: decayed to 0 over the steps
   backbone_lr: 0.0001
   backbone_weights: null       # a local ResNet-18 weights file; none can be downloaded
   weight_decay: 0.0001
@@ -130,6 +131,7 @@ train_to:
   steps: 1000                  # the val loss of the TO-Transformer bottoms out near here
   batch_size: 64
   lr: 0.0003
+  lr_schedule: constant        # constant: ACT's; cosine: decayed to 0 over the steps
   backbone_lr: 0.0001
   backbone_weights: null       # a local ResNet-18 weights file; none can be downloaded
   weight_decay: 0.0001

@@ -25,7 +25,7 @@ from hactvq.training.checkpoint import (
     spec_mismatch,
 )
 from hactvq.training.device import resolve_device
-from hactvq.training.loop import build_optimizer, train
+from hactvq.training.loop import build_optimizer, lr_scale, train
 from hactvq.training.passes import evaluate_loss, full_pass
 
 # --------------------------------------------------------------------------- fixtures
@@ -112,7 +112,8 @@ def resume_path(model_path: Path) -> Path:
 
 
 TRAIN = {
-    "steps": 20, "batch_size": 8, "lr": 1e-2, "backbone_lr": 1e-2, "backbone_weights": None,
+    "steps": 20, "batch_size": 8, "lr": 1e-2, "lr_schedule": "constant", "backbone_lr": 1e-2,
+    "backbone_weights": None,
     "weight_decay": 1e-4,
     "grad_clip": 1.0, "val_fraction": 0.34, "sampling": "frame", "log_every": 1, "val_every": 5,
     "val_batches": 2, "ckpt_every": 10, "keep": "last", "compile": False,
@@ -398,6 +399,27 @@ def test_resume_after_interrupt_equals_uninterrupted_run(tmp_path):
     assert res.start_step == 10 and res.step == 20
     assert (tmp_path / "ref.pt").read_bytes() == (tmp_path / "b.pt").read_bytes()
     assert not resume_path(tmp_path / "b.pt").exists()  # finished: nothing left to resume
+
+
+def test_cosine_schedule_decays_every_group_and_resumes_bit_identically(tmp_path):
+    """lr_schedule=cosine: the half cosine from 1 to 0, the same factor on every group (a
+    backbone keeps its ratio to the rest); a run cut at step 14 and resumed ends where the
+    uninterrupted one does, and elsewhere than a constant lr."""
+    cos = TrainConfig(**(TRAIN | {"lr_schedule": "cosine", "steps": 100}))
+    assert [round(lr_scale(cos, s), 6) for s in (0, 50, 100)] == [1.0, 0.5, 0.0]
+    assert lr_scale(TrainConfig(**TRAIN), 73) == 1.0
+    tr, va, *_ = toy_data()
+    run(toy_policy(), tr, va, tmp_path / "ref.pt", lr_schedule="cosine")
+    interrupted = toy_policy()
+    interrupted.crash_at = 14
+    with pytest.raises(KeyboardInterrupt):
+        run(interrupted, tr, va, tmp_path / "b.pt", lr_schedule="cosine")
+    run(toy_policy(seed=7), tr, va, tmp_path / "b.pt", lr_schedule="cosine")
+    assert (tmp_path / "ref.pt").read_bytes() == (tmp_path / "b.pt").read_bytes()
+    assert load_model(tmp_path / "ref.pt")["train"]["lr_schedule"] == "cosine"
+    run(toy_policy(), tr, va, tmp_path / "const.pt")
+    ref, const = (load_model(tmp_path / f)["model"] for f in ("ref.pt", "const.pt"))
+    assert any(not torch.equal(ref[k], const[k]) for k in ref)
 
 
 def test_checkpoint_of_another_run_is_not_resumed(tmp_path, capsys):

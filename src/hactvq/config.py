@@ -493,6 +493,10 @@ class TrainConfig(Section):
     steps: TrainSteps = Field(description="optimizer steps")
     batch_size: BatchSize = Field(description="samples per step, global: each rank draws its share")
     lr: PositiveFloat = Field(description="AdamW learning rate")
+    lr_schedule: Literal["constant", "cosine"] = Field(
+        description="constant: lr at every step (ACT, the paper); cosine: lr decayed to 0 over "
+        "the steps by a half cosine"
+    )
     backbone_lr: PositiveFloat = Field(
         description="AdamW learning rate of the ResNet backbone (image mode)"
     )

@@ -78,6 +78,15 @@ class TrainResult:
     kept: dict[str, Any] = field(default_factory=dict)  # which weights the model holds
 
 
+def lr_scale(cfg: TrainConfig, step: int) -> float:
+    """The factor on every group's lr at optimizer step `step` (0-based) of `cfg.steps`:
+    1 (constant), or a half cosine from 1 at the first step to 0 after the last (cosine, as
+    diffusion_policy and LeRobot's diffusion policy schedule their AdamW)."""
+    if cfg.lr_schedule == "constant":
+        return 1.0
+    return 0.5 * (1.0 + math.cos(math.pi * step / cfg.steps))
+
+
 def build_optimizer(
     policy: nn.Module, *, lr: float, weight_decay: float, backbone_lr: float | None = None
 ) -> torch.optim.AdamW:
@@ -243,6 +252,7 @@ class _Trainer:
         self.spec = to_plain(policy.spec())  # type: ignore[operator]
         self.optimizer = build_optimizer(policy, lr=cfg.lr, weight_decay=cfg.weight_decay,
                                          backbone_lr=cfg.backbone_lr)  # fmt: skip
+        self.base_lrs = [group["lr"] for group in self.optimizer.param_groups]
         self.state = _resume(run, policy, self.optimizer, self.spec, info)
         self.start_step = self.state.step
         self.model = self._wrap(ddp_find_unused)
@@ -279,6 +289,9 @@ class _Trainer:
         loss.backward()
         max_norm = self.cfg.grad_clip if self.cfg.grad_clip else math.inf
         grad_norm = torch.nn.utils.clip_grad_norm_(self.params, max_norm)
+        scale = lr_scale(self.cfg, step)  # a function of the step alone: resumes need no state
+        for group, base_lr in zip(self.optimizer.param_groups, self.base_lrs, strict=True):
+            group["lr"] = base_lr * scale
         self.optimizer.step()
         self.state.window.add(
             {k: as_float(v) for k, v in metrics.items()}
@@ -349,6 +362,7 @@ class _Trainer:
         cfg = self.cfg
         return {
             "steps": cfg.steps, "batch_size": cfg.batch_size, "lr": cfg.lr,
+            "lr_schedule": cfg.lr_schedule,
             "backbone_lr": cfg.backbone_lr, "weight_decay": cfg.weight_decay,
             "grad_clip": cfg.grad_clip, "keep": cfg.keep, "seed": self.run.seed,
             "world_size": self.info.world_size,
@@ -525,4 +539,4 @@ def _summary(r: TrainResult) -> str:
     )
 
 
-__all__ = ["TrainResult", "build_optimizer", "evaluate_loss", "train"]
+__all__ = ["TrainResult", "build_optimizer", "evaluate_loss", "lr_scale", "train"]
