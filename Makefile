@@ -6,7 +6,7 @@ export MUJOCO_GL ?= egl
 # dvc.yaml's commands call `python`: the project's venv must come first on PATH.
 export PATH := $(CURDIR)/.venv/bin:$(PATH)
 
-.PHONY: repro test lint ui bench clean-venv
+.PHONY: repro study test lint ui bench clean-venv
 
 # The venv is rebuilt when pyproject.toml changes. torch goes first and alone: asked for
 # by its exact version, pip takes the CPU wheel on this machine instead of a multi-GB CUDA build.
@@ -19,6 +19,10 @@ $(STAMP): pyproject.toml
 
 repro: $(STAMP)          ## run the main job: dvc repro on the committed params.yaml
 	.venv/bin/dvc repro
+
+study: $(STAMP)          ## run a study: make study NAME=table (conf/NAME.yaml -> studies/NAME/)
+	@test -n "$(NAME)" || (echo "usage: make study NAME=<preset in conf/>" >&2; exit 2)
+	.venv/bin/hactvq study run $(NAME)
 
 test: $(STAMP)           ## run the test suite
 	$(PY) -m pytest -q

@@ -24,7 +24,10 @@ stages:
       - src/hactvq/io.py
     params:
       - sim
-      - generate_demos
+      - generate_demos.n_episodes.${item.task}
+      - generate_demos.seed
+      - generate_demos.max_attempts_factor
+      - generate_demos.n_workers
       - speed_dists.${item.dist}
     outs:
       - data/demos/${item.task}-${item.dist}.zarr
@@ -64,7 +67,7 @@ stages:
       - reports/runtime/label_time/${item.task}-${item.dist}.json:
           cache: false
 
-  train_gcact:
+  train_gcact: &train_gcact
     matrix:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
@@ -113,7 +116,17 @@ stages:
           x: step
           y: train_loss
 
-  encode_codes:
+  # Each `*_more_seeds` group is the stage above it over experiment.more_seeds: more training
+  # seeds for a sub-matrix (DVC expands a matrix as a full product and cannot filter it).
+  train_gcact_more_seeds:
+    <<: *train_gcact
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.more_seeds.dists}
+      model: ${experiment.more_seeds.models}
+      seed: ${experiment.more_seeds.train_seeds}
+
+  encode_codes: &encode_codes
     matrix:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
@@ -158,8 +171,16 @@ stages:
       - reports/runtime/encode_codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
 
+  encode_codes_more_seeds:
+    <<: *encode_codes
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.more_seeds.dists}
+      model: ${experiment.more_seeds.models}
+      seed: ${experiment.more_seeds.train_seeds}
+
   # The high level exists for the hierarchical models only (experiment.high_models).
-  train_to:
+  train_to: &train_to
     matrix:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
@@ -211,9 +232,17 @@ stages:
           x: step
           y: train_loss
 
+  train_to_more_seeds:
+    <<: *train_to
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.more_seeds.dists}
+      model: ${experiment.more_seeds.high_models}
+      seed: ${experiment.more_seeds.train_seeds}
+
   # Each trained model as it is meant to run (HACT-Vq: with TO). The model directory holds
   # gcact.pt and, for hierarchical models, high.pt.
-  evaluate:
+  evaluate: &evaluate
     matrix:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
@@ -253,8 +282,16 @@ stages:
       - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
 
+  evaluate_more_seeds:
+    <<: *evaluate
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.more_seeds.dists}
+      model: ${experiment.more_seeds.models}
+      seed: ${experiment.more_seeds.train_seeds}
+
   # HACT-Vq (w/o TO): the same trained model with argmax codes.
-  evaluate_argmax:
+  evaluate_argmax: &evaluate_argmax
     matrix:
       task: ${experiment.tasks}
       dist: ${experiment.dists}
@@ -271,6 +308,14 @@ stages:
           cache: false
       - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}_argmax-s${item.seed}.json:
           cache: false
+
+  evaluate_argmax_more_seeds:
+    <<: *evaluate_argmax
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.more_seeds.dists}
+      model: ${experiment.more_seeds.argmax_models}
+      seed: ${experiment.more_seeds.train_seeds}
 
   report:
     cmd: python stages/report.py
@@ -300,6 +345,7 @@ stages:
       - experiment.models
       - experiment.argmax_models
       - experiment.train_seeds
+      - experiment.more_seeds
       - report
     outs:
       - reports/README.md:

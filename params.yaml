@@ -21,6 +21,18 @@ experiment:
   high_models: [hact_vq]
   # also evaluated with argmax codes instead of TO: HACT-Vq (w/o TO)
   argmax_models: [hact_vq]
+  # more training seeds for a sub-matrix (tasks x its dists x its models)
+  more_seeds:
+    # extra training seeds, none of them in experiment.train_seeds
+    train_seeds: []
+    # the speed distributions that get them: of experiment.dists
+    dists: []
+    # the models that get them: of experiment.models
+    models: []
+    # the hierarchical ones of models, in order
+    high_models: []
+    # the ones of models also evaluated with argmax codes
+    argmax_models: []
 
 # MLflow logging (a change reruns no stage)
 tracking:
@@ -99,8 +111,13 @@ speed_dists:
 
 # the scripted experts' demonstrations, one dataset per (task, dist)
 generate_demos:
-  # successful demonstrations per dataset
-  n_episodes: 100
+  # successful demonstrations per dataset, by task (the paper: 100 for transfer_cube and insertion,
+  # 300 for cube_stack and cube_drop)
+  n_episodes:
+    transfer_cube: 100
+    insertion: 100
+    cube_stack: 300
+    cube_drop: 300
   # episode e is seeded seed + e, so datasets of different sizes share a prefix
   seed: 0
   # give up after factor * n_episodes attempts (above 100 the expert is broken)

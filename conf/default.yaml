@@ -11,6 +11,12 @@ experiment:
   models: [act, hact_vq]        # trained: act, act_vq, hact, hact_vq
   high_models: [hact_vq]        # the hierarchical ones among them (train_to)
   argmax_models: [hact_vq]      # also evaluated without TO: HACT-Vq (w/o TO)
+  more_seeds:                   # more training seeds for a sub-matrix (a study's): none here
+    train_seeds: []
+    dists: []
+    models: []
+    high_models: []
+    argmax_models: []
 
 tracking:
   enabled: true
@@ -41,7 +47,11 @@ speed_dists:
     weights: [0.3, 0.7]        # (fast, slow): few experts, many novices
 
 generate_demos:
-  n_episodes: 100              # as the paper for the benchmark tasks
+  n_episodes:                  # by task, as the paper (Sec. V-B)
+    transfer_cube: 100
+    insertion: 100
+    cube_stack: 300
+    cube_drop: 300
   seed: 0
   max_attempts_factor: 1.5
   n_workers: 2

@@ -18,7 +18,6 @@ sim:
   image_width: 320
 
 generate_demos:
-  n_episodes: 100
   n_workers: 8
 
 label_time:

@@ -12,7 +12,7 @@ tracking:
   n_videos: 1
 
 generate_demos:
-  n_episodes: 4
+  n_episodes: {transfer_cube: 4, insertion: 4, cube_stack: 4, cube_drop: 4}
   n_workers: 1
 
 policy:

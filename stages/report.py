@@ -16,8 +16,10 @@ from hactvq.stage import StageContext, main
 
 
 def report(ctx: StageContext) -> dict[str, float]:
-    exp = ctx.params.experiment  # the sweep: no file of another enters the report
+    exp, more = ctx.params.experiment, ctx.params.experiment.more_seeds
+    # the sweep's files only: no file of another sweep enters the report
     cells = matrix_cells(exp.tasks, exp.dists, exp.models, exp.argmax_models, exp.train_seeds)
+    cells |= matrix_cells(exp.tasks, more.dists, more.models, more.argmax_models, more.train_seeds)
     build_report(
         eval_dir=EVAL_DIR,
         metrics_dir=METRICS_DIR,

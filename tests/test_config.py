@@ -66,7 +66,7 @@ def test_unknown_section_is_named(params_raw: dict) -> None:
 
 
 def test_wrong_type_is_named(params_raw: dict) -> None:
-    params_raw["generate_demos"]["n_episodes"] = "many"
+    params_raw["generate_demos"]["n_episodes"]["transfer_cube"] = "many"
     msg = _error(params_raw)
     assert "generate_demos.n_episodes" in msg and "'many'" in msg
 
@@ -125,7 +125,7 @@ def test_unknown_task_is_named(params_raw: dict) -> None:
 
 
 def test_zero_episodes_is_named(params_raw: dict) -> None:
-    params_raw["generate_demos"]["n_episodes"] = 0
+    params_raw["generate_demos"]["n_episodes"]["transfer_cube"] = 0
     assert "generate_demos.n_episodes" in _error(params_raw)
 
 
@@ -138,9 +138,11 @@ def _set(raw: dict, dotted: str, value: object) -> None:
 
 SHORTEST = "the shortest transfer_cube episode at speed 2.0 of speed_dists.uniform (220 steps)"
 BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of the reason)
-    pytest.param({"generate_demos.n_episodes": True}, "generate_demos.n_episodes",
+    pytest.param({"generate_demos.n_episodes.transfer_cube": True},
+                 "generate_demos.n_episodes.transfer_cube",
                  "valid integer (got True)", id="bool-as-int"),
-    pytest.param({"generate_demos.n_episodes": "4"}, "generate_demos.n_episodes",
+    pytest.param({"generate_demos.n_episodes.transfer_cube": "4"},
+                 "generate_demos.n_episodes.transfer_cube",
                  "valid integer (got '4')", id="str-as-int"),
     pytest.param({"train_gcact.batch_size": 1e9}, "train_gcact.batch_size",
                  "valid integer (got 1000000000.0)", id="float-as-int"),
@@ -195,8 +197,8 @@ def test_config_imports_no_simulation() -> None:
 
 
 def test_overrides_use_hydra_grammar() -> None:
-    p = load_params(REPO / "params.yaml", ["generate_demos.n_episodes=3", "sim.cameras=[top]"])
-    assert p.generate_demos.n_episodes == 3
+    p = load_params(REPO / "params.yaml", ["generate_demos.n_episodes.transfer_cube=3", "sim.cameras=[top]"])
+    assert p.generate_demos.n_episodes["transfer_cube"] == 3
 
 
 def test_override_of_unknown_key_is_named() -> None:
@@ -334,7 +336,8 @@ def test_cli_config_check_ok_and_error(tmp_path, params_raw: dict) -> None:
 @pytest.mark.parametrize(
     ("line", "bad", "key"),
     [
-        ("  n_episodes: 100", "  n_episodes: true", "generate_demos.n_episodes"),
+        ("    transfer_cube: 100", "    transfer_cube: true",
+         "generate_demos.n_episodes.transfer_cube"),
         ("  batch_size: 32", "  batch_size: 1e9", "train_gcact.batch_size"),
         ("  lr: 0.0003", "  lr: .inf", "train_gcact.lr"),
         ("  seed: 100000", "  seed: -5", "evaluate.seed"),
@@ -356,6 +359,56 @@ def test_cli_compose_writes_a_valid_file(tmp_path) -> None:
     out = tmp_path / "smoke.yaml"
     res = _cli("config", "compose", "smoke", "-o", str(out))
     assert res.returncode == 0, res.stderr
-    assert load_params(out).generate_demos.n_episodes < load_params(REPO / "params.yaml") \
-        .generate_demos.n_episodes
+    assert load_params(out).generate_demos.n_episodes["transfer_cube"] < load_params(
+        REPO / "params.yaml").generate_demos.n_episodes["transfer_cube"]
     assert _cli("config", "compose", "huge").returncode == 2
+
+
+def _more_seeds(raw: dict, **block: list) -> dict:
+    raw["experiment"]["more_seeds"] = {"train_seeds": [], "dists": [], "models": [],
+                                       "high_models": [], "argmax_models": [], **block}
+    return raw
+
+
+def test_more_seeds_add_seeds_to_their_cells_only(params_raw: dict) -> None:
+    raw = _more_seeds(params_raw, train_seeds=[7, 8], dists=["normal"], models=["hact_vq"],
+                      high_models=["hact_vq"], argmax_models=["hact_vq"])
+    exp = validate(raw).experiment
+    base = raw["experiment"]["train_seeds"]
+    assert exp.seeds_of("normal", "hact_vq") == [*base, 7, 8]
+    assert exp.seeds_of("normal", "act") == base
+    assert exp.seeds_of("uniform", "hact_vq") == base
+
+
+@pytest.mark.parametrize(
+    ("block", "fragment"),
+    [
+        ({"train_seeds": [0]}, "experiment.more_seeds.train_seeds [0] are already in"),
+        ({"dists": ["bimodal"]}, "experiment.more_seeds.dists ['bimodal'] are not in"),
+        ({"models": ["hact_vq"], "high_models": []}, "experiment.more_seeds.high_models must"),
+        ({"train_seeds": [5, 5]}, "experiment.more_seeds.train_seeds has duplicates"),
+    ],
+    ids=["seed-twice", "dist-outside", "high-models", "duplicate-seed"],
+)
+def test_bad_more_seeds_are_named(params_raw: dict, block: dict, fragment: str) -> None:
+    assert fragment in _error(_more_seeds(params_raw, **block))
+
+
+def test_every_task_of_the_sweep_needs_a_demo_count(params_raw: dict) -> None:
+    params_raw["experiment"]["tasks"] = ["transfer_cube", "insertion"]
+    del params_raw["generate_demos"]["n_episodes"]["insertion"]
+    assert "generate_demos.n_episodes has no count for the tasks ['insertion']" in _error(
+        params_raw)
+
+
+def test_study_matrix_lists_every_evaluation_once() -> None:
+    from hactvq.study import expected_evals
+
+    p = validate(compose_profile("table", REPO / "conf"))
+    evals = expected_evals(p)
+    assert len(evals) == len(set(evals))
+    # 4 tasks x 4 dists x 5 variants, and 2 more seeds for ACT, HACT-Vq and its argmax variant
+    # on uniform and normal
+    assert len(evals) == 4 * 4 * 5 + 4 * 2 * 3 * 2
+    assert "cube_drop-normal-hact_vq_argmax-s2" in evals
+    assert "cube_drop-const-hact_vq-s1" not in evals and "insertion-uniform-hact-s1" not in evals

@@ -6,6 +6,8 @@ Every declared output must exist and every metrics file must validate.
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -29,12 +31,18 @@ def _stable_outs(repo) -> dict[str, str]:
     return outs | evals
 
 
-@pytest.mark.slow
-def test_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
-    repo = copy_repo(tmp_path / "repo")
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory) -> tuple[Path, dict, str]:
+    """A copy of the repository after `dvc repro` of the smoke profile: (repo, params, output)."""
+    repo = copy_repo(tmp_path_factory.mktemp("e2e") / "repo")
     params = write_profile(repo, "smoke")
-    res = dvc(["repro"], repo)
-    stages = ran_stages(res.stdout)
+    return repo, params, dvc(["repro"], repo).stdout
+
+
+@pytest.mark.slow
+def test_smoke_profile_runs_the_whole_dag(smoke) -> None:
+    repo, params, output = smoke
+    stages = ran_stages(output)
     for group in ("generate_demos", "label_time", "train_gcact", "encode_codes", "train_to",
                   "evaluate", "evaluate_argmax", "report"):
         assert any(s.split("@")[0] == group for s in stages), (group, stages)
@@ -81,3 +89,50 @@ def test_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
                      uri=f"sqlite:///{repo / 'mlflow.db'}")
     stages = {r.data.tags["dvc.stage"] for r in runs}
     assert "evaluate@transfer_cube-normal-hact_vq-0" in stages, stages
+
+
+STUDY = """defaults:
+  - smoke
+  - _self_
+experiment:
+  more_seeds: {train_seeds: [1], dists: [uniform], models: [act], high_models: [],
+               argmax_models: []}
+"""
+
+
+@pytest.mark.slow
+def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke) -> None:
+    repo = smoke[0]
+    (repo / "conf" / "study_smoke.yaml").write_text(STUDY)
+    run(["git", "add", "-A"], repo)
+    run(["git", "commit", "-qm", "a study preset"], repo)
+    before = run(["git", "status", "--porcelain"], repo).stdout
+    hactvq = str(Path(sys.executable).parent / "hactvq")
+
+    first = run([hactvq, "study", "run", "study_smoke"], repo)
+    # The smoke cells come back from DVC's run cache; only the extra seed and the report run.
+    assert ran_stages(first.stdout) == [
+        "encode_codes_more_seeds@transfer_cube-uniform-act-1", "evaluate_more_seeds@transfer_cube-uniform-act-1",
+        "report", "train_gcact_more_seeds@transfer_cube-uniform-act-1"]  # fmt: skip
+    out = repo / "studies" / "study_smoke"
+    record = json.loads((out / "study.json").read_text())
+    assert record["complete"] and record["evaluations_total"] == 4
+    assert sorted(p.stem for p in (out / "reports" / "eval").glob("*.json")) == [
+        "transfer_cube-uniform-act-s0", "transfer_cube-uniform-act-s1",
+        "transfer_cube-uniform-hact_vq-s0", "transfer_cube-uniform-hact_vq_argmax-s0"]
+    assert "Table I" in (out / "reports" / "README.md").read_text()
+    assert yaml.safe_load((out / "params.yaml").read_text())["experiment"]["more_seeds"][
+        "train_seeds"] == [1]
+    assert "train_gcact_more_seeds@transfer_cube-uniform-act-1" in (out / "dvc.lock").read_text()
+    # The main workspace is untouched: only the study's folder is new.
+    after = run(["git", "status", "--porcelain"], repo).stdout
+    assert after.replace("?? studies/\n", "") == before
+
+    evals = {p.name: p.read_bytes() for p in (out / "reports" / "eval").glob("*.json")}
+    again = run([hactvq, "study", "run", "study_smoke"], repo)
+    assert ran_stages(again.stdout) == []
+    assert {p.name: p.read_bytes() for p in (out / "reports" / "eval").glob("*.json")} == evals
+
+    bad = run([hactvq, "study", "run", "nosuch"], repo, check=False)
+    assert bad.returncode == 2 and "conf/nosuch.yaml" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1

@@ -26,7 +26,7 @@ CELL = {"task": "transfer_cube", "dist": "uniform", "model": "hact_vq", "train_s
 PATHS = Paths(**CELL)
 EVAL = Paths(**CELL, variant=CELL["model"])
 PROFILE = {
-    "generate_demos.n_episodes": 4,
+    "generate_demos.n_episodes.transfer_cube": 4,
     "tracking.enabled": False,
     "train_gcact.steps": 150, "train_gcact.ckpt_every": 10, "train_gcact.log_every": 5,
     "train_gcact.val_every": 50,
@@ -198,7 +198,7 @@ def _after(seconds: float) -> Callable[[], bool]:
 def test_kill_during_generation_keeps_the_previous_store(repo: Path) -> None:
     demos = repo / PATHS.demos
     before = _tree_bytes(demos)
-    kill_when(repo, "generate_demos", _after(6), "generate_demos.n_episodes=200")
+    kill_when(repo, "generate_demos", _after(6), "generate_demos.n_episodes.transfer_cube=200")
     assert _tree_bytes(demos) == before and leftovers(demos.parent) == []
 
 
@@ -332,8 +332,8 @@ def test_locked_tracking_database_is_one_line(repo: Path) -> None:
 @pytest.mark.parametrize(
     ("override", "key"),
     [
-        ("generate_demos.n_episodes=true", "generate_demos.n_episodes"),
-        ("generate_demos.n_episodes='4'", "generate_demos.n_episodes"),
+        ("generate_demos.n_episodes.transfer_cube=true", "generate_demos.n_episodes.transfer_cube"),
+        ("generate_demos.n_episodes.transfer_cube='4'", "generate_demos.n_episodes.transfer_cube"),
         ("policy.subgoal_offset=100000", "policy.subgoal_offset"),
         ("train_gcact.lr=inf", "train_gcact.lr"),
         ("train_gcact.batch_size=1e9", "train_gcact.batch_size"),

@@ -7,7 +7,11 @@
   hactvq eval --task T --dist D --model M --train-seed S [--variant V] [-o F] [k=v ...]
                                         evaluate a trained model with other evaluate.*
                                         settings, beside the pipeline (its outputs untouched)
-  hactvq bench [--json]                 training and inference speed of every model
+  hactvq study run NAME [--keep-going]  run the preset conf/NAME.yaml as a study in its own
+                                        worktree (.studies/NAME), results in studies/NAME/
+  hactvq study collect NAME             copy a study's results so far into studies/NAME/
+  hactvq study status NAME              evaluations done / total of a study
+  hactvq bench [--json] [--params F]    training and inference speed of every model
   hactvq sim-bench [--json]             demo generation speed against the raw MuJoCo loop
 """
 
@@ -122,10 +126,32 @@ def _stability_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study(args: argparse.Namespace) -> int:
+    from hactvq.study import Study, collect, progress, repo_root, run_study
+
+    try:
+        if args.action == "run":
+            return run_study(args.name, keep_going=args.keep_going)
+        study = Study(args.name, repo_root())
+        if not (study.workspace / "params.yaml").is_file():
+            raise ValueError(f"study {args.name!r} has no workspace {study.workspace}: "
+                             f"run `hactvq study run {args.name}` first")  # fmt: skip
+        if args.action == "collect":
+            collect(study)
+        state = progress(study)
+    except ValueError as e:  # ConfigError included
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    print(f"study {args.name}: {state['done']}/{state['total']} evaluations")
+    for cell in state["missing"]:
+        print(f"  missing {cell}")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from hactvq.bench import run_bench
 
-    rows = run_bench(quick=args.quick)
+    rows = run_bench(args.params, quick=args.quick)
     if args.json:
         print(json.dumps(rows, indent=2))
     return 0
@@ -170,8 +196,22 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("root")
     st.set_defaults(func=_stability_table)
 
+    sd = sub.add_parser("study", help="run, collect or inspect a study (conf/NAME.yaml)")
+    sd_sub = sd.add_subparsers(dest="action", required=True)
+    for action, text in (("run", "prepare the worktree, dvc repro, collect"),
+                         ("collect", "copy the results so far into studies/NAME/"),
+                         ("status", "evaluations done / total")):  # fmt: skip
+        a = sd_sub.add_parser(action, help=text)
+        a.add_argument("name", help="the preset conf/NAME.yaml")
+        if action == "run":
+            a.add_argument("--keep-going", action="store_true",
+                           help="dvc repro --keep-going: run what does not depend on a failure")
+        a.set_defaults(func=_study)
+
     b = sub.add_parser("bench", help="training samples/s, memory and inference latency")
     b.add_argument("--json", action="store_true")
+    b.add_argument("--params", default="params.yaml",
+                   help="the settings to time, e.g. a study's .studies/NAME/params.yaml")
     b.add_argument("--quick", action="store_true", help="fewer timed steps (for tests)")
     b.set_defaults(func=_bench)
     return p

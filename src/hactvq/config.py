@@ -71,8 +71,61 @@ class Section(BaseModel):
 # --------------------------------------------------------------------------- experiment
 
 
+def _check_model_lists(
+    where: str, models: list[str], high_models: list[str], argmax_models: list[str]
+) -> None:
+    """`high_models` and `argmax_models` are spelled out because DVC cannot filter a list:
+    check them against `models`."""
+    hier = [m for m in models if m in HIERARCHICAL_MODELS]
+    if high_models != hier:
+        raise ValueError(
+            f"{where}.high_models must list the hierarchical models of {where}.models "
+            f"in order: {hier}, got {high_models}"
+        )
+    stray = [m for m in argmax_models if m not in models]
+    if stray:
+        raise ValueError(f"{where}.argmax_models {stray} are not in {where}.models")
+    no_argmax = [m for m in argmax_models if m not in ARGMAX_MODELS]
+    if no_argmax:
+        raise ValueError(
+            f"{where}.argmax_models {no_argmax} have no argmax variant "
+            f"(those that do: {list(ARGMAX_MODELS)})"
+        )
+
+
+def _check_unique(where: str, **lists: list[Any]) -> None:
+    for name, values in lists.items():
+        if len(set(values)) != len(values):
+            raise ValueError(f"{where}.{name} has duplicates: {values}")
+
+
+class MoreSeedsConfig(Section):
+    """More training seeds for a sub-matrix: every task of the sweep x these dists x these
+    models. DVC expands a matrix as a full product, so a study that wants three seeds only
+    where the comparison is made (Table I's ACT and HACT-Vq, uniform and normal) runs this
+    block as stage groups of its own (`*_more_seeds` in dvc.yaml); empty lists: none."""
+
+    train_seeds: list[Seed] = Field(
+        description="extra training seeds, none of them in experiment.train_seeds"
+    )
+    dists: list[str] = Field(description="the speed distributions that get them: of experiment.dists")
+    models: list[ModelName] = Field(description="the models that get them: of experiment.models")
+    high_models: list[ModelName] = Field(description="the hierarchical ones of models, in order")
+    argmax_models: list[ModelName] = Field(
+        description="the ones of models also evaluated with argmax codes"
+    )
+
+    @model_validator(mode="after")
+    def _lists(self) -> MoreSeedsConfig:
+        _check_unique("experiment.more_seeds", train_seeds=self.train_seeds, dists=self.dists,
+                      models=self.models)  # fmt: skip
+        _check_model_lists("experiment.more_seeds", self.models, self.high_models,
+                           self.argmax_models)  # fmt: skip
+        return self
+
+
 class ExperimentConfig(Section):
-    """The sweep: DVC `matrix` stages expand these lists.
+    """The sweep: DVC `matrix` stages expand these lists (and `more_seeds`' lists).
 
     `high_models` (train_to) and `argmax_models` (evaluate_argmax: HACT-Vq w/o TO) are spelled
     out because DVC cannot filter a list; they are checked against `models`.
@@ -101,29 +154,33 @@ class ExperimentConfig(Section):
     argmax_models: list[ModelName] = Field(
         description="also evaluated with argmax codes instead of TO: HACT-Vq (w/o TO)"
     )
+    more_seeds: MoreSeedsConfig = Field(
+        description="more training seeds for a sub-matrix (tasks x its dists x its models)"
+    )
 
     @model_validator(mode="after")
     def _model_lists(self) -> ExperimentConfig:
-        for name in ("tasks", "dists", "models", "train_seeds"):
-            values = getattr(self, name)
-            if len(set(values)) != len(values):
-                raise ValueError(f"experiment.{name} has duplicates: {values}")
-        hier = [m for m in self.models if m in HIERARCHICAL_MODELS]
-        if self.high_models != hier:
-            raise ValueError(
-                f"experiment.high_models must list the hierarchical models of experiment.models "
-                f"in order: {hier}, got {self.high_models}"
-            )
-        stray = [m for m in self.argmax_models if m not in self.models]
-        if stray:
-            raise ValueError(f"experiment.argmax_models {stray} are not in experiment.models")
-        no_argmax = [m for m in self.argmax_models if m not in ARGMAX_MODELS]
-        if no_argmax:
-            raise ValueError(
-                f"experiment.argmax_models {no_argmax} have no argmax variant "
-                f"(those that do: {list(ARGMAX_MODELS)})"
-            )
+        _check_unique("experiment", tasks=self.tasks, dists=self.dists, models=self.models,
+                      train_seeds=self.train_seeds)  # fmt: skip
+        _check_model_lists("experiment", self.models, self.high_models, self.argmax_models)
+        more = self.more_seeds
+        for name, outer in (("dists", self.dists), ("models", self.models),
+                            ("argmax_models", self.argmax_models)):  # fmt: skip
+            stray = [v for v in getattr(more, name) if v not in outer]
+            if stray:
+                raise ValueError(f"experiment.more_seeds.{name} {stray} are not in "
+                                 f"experiment.{name}")  # fmt: skip
+        twice = sorted(set(more.train_seeds) & set(self.train_seeds))
+        if twice:
+            raise ValueError(f"experiment.more_seeds.train_seeds {twice} are already in "
+                             f"experiment.train_seeds")  # fmt: skip
         return self
+
+    def seeds_of(self, dist: str, model: str) -> list[int]:
+        """The training seeds of one (dist, model) cell, `more_seeds` included."""
+        more = self.more_seeds
+        extra = more.train_seeds if dist in more.dists and model in more.models else []
+        return [*self.train_seeds, *extra]
 
 
 class TrackingConfig(Section):
@@ -281,7 +338,10 @@ SpeedDist = Annotated[
 class GenerateDemosConfig(Section):
     """The scripted experts' demonstrations, one dataset per (task, dist)."""
 
-    n_episodes: Episodes = Field(description="successful demonstrations per dataset")
+    n_episodes: dict[Task, Episodes] = Field(
+        description="successful demonstrations per dataset, by task (the paper: 100 for "
+        "transfer_cube and insertion, 300 for cube_stack and cube_drop)"
+    )
     seed: Seed = Field(
         description="episode e is seeded seed + e, so datasets of different sizes share a prefix"
     )
@@ -639,7 +699,11 @@ class Params(Section):
                 f"policy.chunk_size={self.policy.chunk_size}"
             )
         gen = self.generate_demos
-        last_demo_seed = gen.seed + math.ceil(gen.max_attempts_factor * gen.n_episodes)
+        missing = [t for t in self.experiment.tasks if t not in gen.n_episodes]
+        if missing:
+            raise ValueError(f"generate_demos.n_episodes has no count for the tasks {missing}")
+        most = max(gen.n_episodes.values())
+        last_demo_seed = gen.seed + math.ceil(gen.max_attempts_factor * most)
         first, last = self.evaluate.seed, self.evaluate.seed + self.evaluate.episodes
         if first < last_demo_seed and gen.seed < last:
             raise ValueError(

@@ -1,0 +1,211 @@
+"""Studies: a named preset `conf/NAME.yaml` run as a DVC pipeline of its own, its results
+committed under `studies/NAME/`.
+
+A study runs in a git worktree of the current commit at `.studies/NAME/` (ignored by git)
+that shares this repository's DVC cache:
+
+* the main workspace is never touched, so `dvc repro` of the committed params.yaml stays a
+  no-op after a study has run, and `make repro` stays the quick profile;
+* a study killed halfway resumes where it stopped: its finished outputs are still in the
+  worktree, and DVC's run cache restores any stage that ran before with the same command,
+  dependencies and params, here or in another study;
+* the study runs the committed code, so `studies/NAME/study.json` can name the commit that
+  produced its numbers.
+
+`collect` copies what the study produced so far (params.yaml, dvc.lock and the small files
+under `reports/`) into `studies/NAME/`, and writes a partial report when the pipeline's own
+`report` stage has not run yet. Models and datasets stay in the DVC cache; `dvc checkout` in
+the study's worktree (with its dvc.lock) brings them back.
+
+Why not `dvc exp run --queue`: queued experiments run in temporary copies that are deleted
+when they end or are killed (a 2-core study runs for hours and outlives a shell session), and
+their results live in hidden git refs, not in plain files a reader can browse on GitHub.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hactvq.config import ConfigError, Params, compose_profile, dump_params, load_params, validate
+from hactvq.paths import Paths
+from hactvq.registry import ARGMAX_SUFFIX
+
+WORKSPACES = Path(".studies")  # one git worktree per study (ignored)
+RESULTS = Path("studies")  # what a study commits: studies/<name>/
+# The small files of a study's workspace that its folder keeps (models and data stay in DVC).
+KEPT = ("params.yaml", "dvc.lock", "reports")
+
+
+@dataclass(frozen=True)
+class Study:
+    """One study of the repository at `root`."""
+
+    name: str
+    root: Path
+
+    @property
+    def preset(self) -> Path:
+        return self.root / "conf" / f"{self.name}.yaml"
+
+    @property
+    def workspace(self) -> Path:
+        return self.root / WORKSPACES / self.name
+
+    @property
+    def results(self) -> Path:
+        return self.root / RESULTS / self.name
+
+
+def repo_root(start: Path | None = None) -> Path:
+    out = _git(["rev-parse", "--show-toplevel"], start or Path.cwd())
+    return Path(out.strip())
+
+
+def _git(args: list[str], cwd: Path) -> str:
+    res = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise ValueError(f"git {' '.join(args)}: {res.stderr.strip().splitlines()[-1:]}")
+    return res.stdout
+
+
+def _env(root: Path) -> dict[str, str]:
+    """The stages' environment: this venv's tools first on PATH (dvc.yaml calls `python`), and
+    the main repository's MLflow store, so a study's runs sit beside every other run."""
+    bindir = str(Path(sys.executable).parent)
+    env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ.get('PATH', '')}"}
+    env.setdefault("MLFLOW_TRACKING_URI", f"sqlite:///{root / 'mlflow.db'}")
+    env.setdefault("MUJOCO_GL", "egl")
+    return env
+
+
+# ---------------------------------------------------------------------------- the matrix
+
+
+def expected_evals(p: Params) -> list[str]:
+    """The eval JSON names (`<task>-<dist>-<variant>-s<seed>`) of every cell of `p`'s matrix,
+    `experiment.more_seeds` included: what a finished study holds."""
+    exp = p.experiment
+    out = []
+    for task, dist, model in ((t, d, m) for t in exp.tasks for d in exp.dists for m in exp.models):
+        variants = [model] + [model + ARGMAX_SUFFIX] * (model in exp.argmax_models)
+        for seed in exp.seeds_of(dist, model):
+            out += [Paths(task, dist, model, v, seed).eval_cell for v in variants]
+    return out
+
+
+def progress(study: Study) -> dict[str, Any]:
+    """{"done": n, "total": N, "missing": [...]}: the evaluations the workspace holds."""
+    p = load_params(study.workspace / "params.yaml")
+    want = expected_evals(p)
+    eval_dir = study.workspace / "reports" / "eval"
+    missing = [c for c in want if not (eval_dir / f"{c}.json").is_file()]
+    return {"done": len(want) - len(missing), "total": len(want), "missing": missing}
+
+
+# ---------------------------------------------------------------------------- steps
+
+
+def prepare(study: Study) -> str:
+    """Create or update the study's worktree at the current commit, point its DVC cache at the
+    repository's, and compose its params.yaml from the preset. Returns the commit."""
+    if not study.preset.is_file():
+        known = sorted(p.stem for p in (study.root / "conf").glob("*.yaml"))
+        raise ConfigError(f"no study preset {study.preset} (presets: {', '.join(known)})")
+    commit = _git(["rev-parse", "HEAD"], study.root).strip()
+    ws = study.workspace
+    if (ws / ".git").exists():
+        # Outputs (ignored files) stay: the resumed study reruns only what changed.
+        _git(["checkout", "--quiet", "--force", "--detach", commit], ws)
+    else:
+        ws.parent.mkdir(parents=True, exist_ok=True)
+        _git(["worktree", "add", "--quiet", "--force", "--detach", str(ws), commit], study.root)
+    dvc = str(Path(sys.executable).parent / "dvc")
+    cache = study.root / ".dvc" / "cache"
+    subprocess.run([dvc, "cache", "dir", "--local", str(cache)], cwd=ws, check=True,
+                   env=_env(study.root), capture_output=True)  # fmt: skip
+    raw = compose_profile(study.name, ws / "conf")
+    validate(raw, source=str(study.preset))
+    header = (f"# Composed from conf/{study.name}.yaml by `hactvq study run {study.name}` "
+              f"(commit {commit[:12]}).\n")  # fmt: skip
+    dump_params(raw, ws / "params.yaml", header)
+    return commit
+
+
+def reproduce(study: Study, keep_going: bool = False) -> int:
+    """`dvc repro` in the study's worktree; its exit status."""
+    dvc = str(Path(sys.executable).parent / "dvc")
+    cmd = [dvc, "repro", *(["--keep-going"] if keep_going else [])]
+    return subprocess.run(cmd, cwd=study.workspace, env=_env(study.root)).returncode
+
+
+def collect(study: Study) -> dict[str, Any]:
+    """Copy the study's small outputs into `studies/<name>/`, replacing the previous copy
+    whole (a half-copied folder is never left behind), and write `study.json`."""
+    ws, dst = study.workspace, study.results
+    state = progress(study)
+    tmp = dst.with_name(f".{dst.name}.tmp-collect")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name in KEPT:
+        src = ws / name
+        if src.is_dir():
+            shutil.copytree(src, tmp / name)
+        elif src.is_file():
+            shutil.copy2(src, tmp / name)
+    if not (ws / "reports" / "README.md").is_file() or state["missing"]:
+        _partial_report(study, tmp)
+    record = {
+        "study": study.name,
+        "preset": f"conf/{study.name}.yaml",
+        "commit": _git(["rev-parse", "HEAD"], ws).strip(),
+        "command": f"make study NAME={study.name}",
+        "evaluations_done": state["done"],
+        "evaluations_total": state["total"],
+        "complete": not state["missing"],
+    }
+    (tmp / "study.json").write_text(json.dumps(record, indent=2) + "\n")
+    old = dst.with_name(f".{dst.name}.old-collect")
+    shutil.rmtree(old, ignore_errors=True)
+    if dst.exists():
+        dst.rename(old)
+    tmp.rename(dst)
+    shutil.rmtree(old, ignore_errors=True)
+    return record
+
+
+def _partial_report(study: Study, dst: Path) -> None:
+    """The report of the cells finished so far, from the copies in `dst` (so that its links
+    hold once `dst` is renamed); the `report` stage writes the final one."""
+    from hactvq.evaluation.report import build_report, matrix_cells
+
+    p = load_params(dst / "params.yaml")
+    exp, more = p.experiment, p.experiment.more_seeds
+    cells = matrix_cells(exp.tasks, exp.dists, exp.models, exp.argmax_models, exp.train_seeds)
+    cells |= matrix_cells(exp.tasks, more.dists, more.models, more.argmax_models, more.train_seeds)
+    reports = dst / "reports"
+    build_report(
+        eval_dir=reports / "eval", metrics_dir=reports / "metrics",
+        figures_dir=reports / "figures", codes_dir=study.workspace / "data" / "codes",
+        out_md=reports / "README.md", out_figures_dir=reports / "report_figures",
+        tsne_points=p.report.tsne_points, runtime_dir=reports / "runtime", cells=cells,
+    )  # fmt: skip
+
+
+def run_study(name: str, keep_going: bool = False, root: Path | None = None) -> int:
+    """`hactvq study run NAME`: prepare, `dvc repro`, collect. Returns dvc's exit status."""
+    study = Study(name, root or repo_root())
+    commit = prepare(study)
+    print(f"study {name}: commit {commit[:12]} in {study.workspace}", file=sys.stderr)
+    rc = reproduce(study, keep_going)
+    record = collect(study)
+    print(f"study {name}: {record['evaluations_done']}/{record['evaluations_total']} "
+          f"evaluations in {study.results}", file=sys.stderr)  # fmt: skip
+    return rc
+
