@@ -197,7 +197,8 @@ def test_config_imports_no_simulation() -> None:
 
 
 def test_overrides_use_hydra_grammar() -> None:
-    p = load_params(REPO / "params.yaml", ["generate_demos.n_episodes.transfer_cube=3", "sim.cameras=[top]"])
+    p = load_params(REPO / "params.yaml",
+                    ["generate_demos.n_episodes.transfer_cube=3", "sim.cameras=[top]"])
     assert p.generate_demos.n_episodes["transfer_cube"] == 3
 
 

@@ -12,12 +12,13 @@ from .conftest import REPO
 from .pipeline_utils import copy_repo, dvc, ran_stages, run, write_profile
 
 DATA_STAGES = ["generate_demos", "label_time"]
+DEMOS = "generate_demos.n_episodes.transfer_cube"
 
 
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory):
     dst = copy_repo(tmp_path_factory.mktemp("repo"))
-    write_profile(dst, "smoke", {"generate_demos.n_episodes.transfer_cube": 2, "tracking.enabled": False})
+    write_profile(dst, "smoke", {DEMOS: 2, "tracking.enabled": False})
     return dst
 
 
@@ -35,7 +36,7 @@ def test_repro_then_noop_then_only_dependents(repo) -> None:
     status = dvc(["status", *DATA_STAGES], repo)
     assert "up to date" in status.stdout.lower()
 
-    write_profile(repo, "smoke", {"generate_demos.n_episodes.transfer_cube": 2, "tracking.enabled": False,
+    write_profile(repo, "smoke", {DEMOS: 2, "tracking.enabled": False,
                                   "label_time.bin_size": 5})
     third = dvc(["repro", *DATA_STAGES], repo)
     assert ran_stages(third.stdout) == ["label_time@transfer_cube-uniform"]
@@ -44,7 +45,7 @@ def test_repro_then_noop_then_only_dependents(repo) -> None:
 def test_bad_params_stop_the_stage_before_writing(repo) -> None:
     out = repo / "data/labeled/transfer_cube-uniform.zarr"
     before = sorted(p.name for p in out.iterdir()) if out.exists() else None
-    write_profile(repo, "smoke", {"generate_demos.n_episodes.transfer_cube": 2, "tracking.enabled": False,
+    write_profile(repo, "smoke", {DEMOS: 2, "tracking.enabled": False,
                                   "label_time.bin_size": "ten"})
     res = run(["python", "stages/label_time.py", "--task", "transfer_cube", "--dist", "uniform"],
               repo, check=False)

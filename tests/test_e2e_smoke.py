@@ -111,9 +111,10 @@ def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke) -> None:
 
     first = run([hactvq, "study", "run", "study_smoke"], repo)
     # The smoke cells come back from DVC's run cache; only the extra seed and the report run.
+    cell = "transfer_cube-uniform-act-1"
     assert ran_stages(first.stdout) == [
-        "encode_codes_more_seeds@transfer_cube-uniform-act-1", "evaluate_more_seeds@transfer_cube-uniform-act-1",
-        "report", "train_gcact_more_seeds@transfer_cube-uniform-act-1"]  # fmt: skip
+        f"encode_codes_more_seeds@{cell}", f"evaluate_more_seeds@{cell}", "report",
+        f"train_gcact_more_seeds@{cell}"]  # fmt: skip
     out = repo / "studies" / "study_smoke"
     record = json.loads((out / "study.json").read_text())
     assert record["complete"] and record["evaluations_total"] == 4

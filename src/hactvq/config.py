@@ -108,7 +108,9 @@ class MoreSeedsConfig(Section):
     train_seeds: list[Seed] = Field(
         description="extra training seeds, none of them in experiment.train_seeds"
     )
-    dists: list[str] = Field(description="the speed distributions that get them: of experiment.dists")
+    dists: list[str] = Field(
+        description="the speed distributions that get them: of experiment.dists"
+    )
     models: list[ModelName] = Field(description="the models that get them: of experiment.models")
     high_models: list[ModelName] = Field(description="the hierarchical ones of models, in order")
     argmax_models: list[ModelName] = Field(
