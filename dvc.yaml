@@ -283,6 +283,7 @@ stages:
       - reports/figures
       - data/codes
       - src/hactvq/evaluation/report.py
+      - src/hactvq/evaluation/paired.py
       - src/hactvq/evaluation/metrics.py
       - src/hactvq/evaluation/episode.py
       - src/hactvq/data/labels.py

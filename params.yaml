@@ -333,7 +333,13 @@ evaluate:
   # camera of the rollout videos
   video_camera: top
 
-# the report: Table I and Fig. 3-5
+# the report: Table I, Fig. 3-5 and the paired comparisons
 report:
   # frames per t-SNE panel (Fig. 4); the bound keeps t-SNE to minutes
   tsne_points: 2000
+  # bootstrap resamples of the rollout seeds behind each paired comparison's 95% interval
+  bootstrap_resamples: 10000
+  # seed of the bootstrap's generator: the same report on every rerun
+  bootstrap_seed: 0
+  # scipy.stats.bootstrap's interval method (BCa: bias-corrected and accelerated)
+  bootstrap_method: BCa

@@ -162,3 +162,6 @@ evaluate:
 
 report:
   tsne_points: 2000
+  bootstrap_resamples: 10000
+  bootstrap_seed: 0
+  bootstrap_method: BCa

@@ -45,3 +45,4 @@ evaluate:
 
 report:
   tsne_points: 200
+  bootstrap_resamples: 1000

@@ -1,7 +1,9 @@
-"""report: reports/README.md (Table I, Fig. 3-5, codebook usage) rebuilt from artifacts only."""
+"""report: reports/README.md (Table I, paired comparisons, Fig. 3-5, codebook usage) rebuilt
+from artifacts only."""
 
 from __future__ import annotations
 
+from hactvq.evaluation.paired import Bootstrap
 from hactvq.evaluation.report import build_report, matrix_cells
 from hactvq.paths import (
     CODES_DIR,
@@ -16,7 +18,8 @@ from hactvq.stage import StageContext, main
 
 
 def report(ctx: StageContext) -> dict[str, float]:
-    exp = ctx.params.experiment  # the sweep: no file of another enters the report
+    exp, rep = ctx.params.experiment, ctx.params.report
+    # the sweep: no file of another enters the report
     cells = matrix_cells(exp.tasks, exp.dists, exp.models, exp.argmax_models, exp.train_seeds)
     build_report(
         eval_dir=EVAL_DIR,
@@ -25,9 +28,10 @@ def report(ctx: StageContext) -> dict[str, float]:
         codes_dir=CODES_DIR,
         out_md=REPORT_MD,
         out_figures_dir=REPORT_FIGURES,
-        tsne_points=ctx.params.report.tsne_points,
+        tsne_points=rep.tsne_points,
         runtime_dir=RUNTIME_DIR,
         cells=cells,
+        bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
     )
     ctx.tracker.log_artifact(REPORT_MD)
     return {"report": str(REPORT_MD)}

@@ -12,15 +12,20 @@ import torch
 from hactvq.evaluation.metrics import (
     code_perplexity,
     fastest_fraction_mean,
+    horizon_time_cost,
     runtime_summary,
     summarize,
+    time_cost_horizon_mean,
     validate_eval_metrics,
     wilson_interval,
 )
+from hactvq.evaluation.paired import Bootstrap
 from hactvq.evaluation.rollout import EpisodeResult, evaluate_policy, expert_policy
 
 TASK = "transfer_cube"
 SPEED = 2.0  # the expert finishes in ~150 steps: short episodes
+HORIZON = 600  # evaluate.max_steps of the hand-built results (their failures ran 310 steps)
+BOOT = Bootstrap(n_resamples=2000, seed=0, method="BCa")
 
 
 # ---------------------------------------------------------------------------- metrics
@@ -29,18 +34,43 @@ SPEED = 2.0  # the expert finishes in ~150 steps: short episodes
 @pytest.mark.parametrize(
     ("k", "n", "low", "high"),
     [(0, 10, 0.0, 0.27753), (10, 10, 0.72247, 1.0), (5, 10, 0.23659, 0.76341),
-     (8, 10, 0.49016, 0.94331), (1, 1, 0.20654, 1.0)],
+     (8, 10, 0.49016, 0.94331), (1, 1, 0.20654, 1.0), (46, 50, 0.81162, 0.96845),
+     (0, 50, 0.0, 0.07135), (140, 150, 0.88164, 0.96339)],
 )  # fmt: skip
 def test_wilson_interval_known_values(k, n, low, high) -> None:
     lo, hi = wilson_interval(k, n)
     assert lo == pytest.approx(low, abs=1e-5) and hi == pytest.approx(high, abs=1e-5)
+    assert isinstance(lo, float) and isinstance(hi, float)  # JSON-safe, not numpy scalars
+
+
+def test_wilson_interval_is_the_score_interval() -> None:
+    """scipy's interval equals the closed form (Wilson 1927), with exact 0 and 1 ends."""
+    z = 1.959963984540054
+    for k, n in ((0, 7), (3, 7), (7, 7), (46, 50), (1, 150)):
+        p = k / n
+        center = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        lo, hi = wilson_interval(k, n)
+        assert lo == pytest.approx(center - half, abs=1e-12)
+        assert hi == pytest.approx(center + half, abs=1e-12)
+    assert wilson_interval(0, 7)[0] == 0.0 and wilson_interval(7, 7)[1] == 1.0
+    # a wider z is a higher confidence level: the 99% interval contains the 95% one
+    lo99, hi99 = wilson_interval(46, 50, z=2.5758293035489)
+    lo95, hi95 = wilson_interval(46, 50)
+    assert lo99 < lo95 and hi95 < hi99
 
 
 def test_wilson_interval_rejects_bad_counts() -> None:
     with pytest.raises(ValueError, match="n > 0"):
         wilson_interval(0, 0)
+    with pytest.raises(ValueError, match="n > 0"):
+        wilson_interval(0, -3)
     with pytest.raises(ValueError, match="successes"):
         wilson_interval(11, 10)
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(-1, 10)
+    with pytest.raises(ValueError, match="z must be"):
+        wilson_interval(1, 10, z=0.0)
 
 
 def _result(seed, success, time_cost=None, max_reward=4, lat=2.0, codes=None) -> EpisodeResult:
@@ -61,11 +91,14 @@ def _results() -> list[EpisodeResult]:
 
 def test_summarize_hand_built_results() -> None:
     demo_lengths = np.array([200, 210, 300, 400, 250, 260, 270, 280, 290, 310, 320])
-    m = summarize(_results(), TASK, "uniform", "hact_vq", demo_lengths)
+    m = summarize(_results(), TASK, "uniform", "hact_vq", demo_lengths, HORIZON)
     assert (m["task"], m["dist"], m["model"], m["episodes"]) == (TASK, "uniform", "hact_vq", 4)
     assert m["success_rate"] == 0.5
     assert m["success_ci95"] == pytest.approx(list(wilson_interval(2, 4)))
     assert m["time_cost_mean"] == 120.0 and m["time_cost_median"] == 120.0
+    # every rollout, the two failures at the horizon (not at the 310 steps they ran)
+    assert m["time_cost_horizon_mean"] == (100 + 140 + 600 + 600) / 4
+    assert m["horizon"] == HORIZON
     assert m["stage_reached"] == {"1": 0.75, "2": 0.75, "3": 0.5, "4": 0.5}
     assert "latency_ms_mean" not in m and "wall_s" not in m["per_episode"][0]  # run-to-run
     rt = runtime_summary(_results())
@@ -84,10 +117,23 @@ def test_summarize_hand_built_results() -> None:
 
 def test_summarize_no_success_and_no_codes() -> None:
     res = [_result(0, False, max_reward=1, codes=None), _result(1, False, max_reward=0)]
-    m = summarize(res, TASK, "const", "act", np.array([100, 120]))
+    m = summarize(res, TASK, "const", "act", np.array([100, 120]), HORIZON)
     assert m["success_rate"] == 0 and m["time_cost_mean"] is None and m["code_usage"] is None
+    assert m["time_cost_horizon_mean"] == HORIZON  # defined although nothing succeeded
     assert m["success_ci95"][0] == 0.0 and m["stage_reached"]["1"] == 0.5
     validate_eval_metrics(m)
+
+
+def test_time_cost_with_failures_at_the_horizon() -> None:
+    eps = [r.to_dict() for r in _results()]  # successes at 100 and 140; failures ran 310
+    assert [horizon_time_cost(e, 500) for e in eps] == [100, 140, 500, 500]
+    assert time_cost_horizon_mean(eps, 500) == 310.0
+    # an eval JSON without `horizon`: a failure's own steps (max_steps in rollout.py)
+    assert time_cost_horizon_mean(eps, None) == (100 + 140 + 310 + 310) / 4
+    with pytest.raises(ValueError, match="no episodes"):
+        time_cost_horizon_mean([], 500)
+    with pytest.raises(ValueError, match="horizon 120 must cover"):
+        summarize(_results(), TASK, "uniform", "hact_vq", np.array([200]), horizon=120)
 
 
 def test_small_helpers() -> None:
@@ -97,7 +143,7 @@ def test_small_helpers() -> None:
 
 
 def test_validate_eval_metrics_names_the_bad_key() -> None:
-    m = summarize(_results(), TASK, "uniform", "hact_vq", np.array([200, 300]))
+    m = summarize(_results(), TASK, "uniform", "hact_vq", np.array([200, 300]), HORIZON)
     bad = dict(m)
     del bad["success_ci95"]
     with pytest.raises(ValueError, match="success_ci95"):
@@ -108,6 +154,10 @@ def test_validate_eval_metrics_names_the_bad_key() -> None:
         validate_eval_metrics({**m, "time_cost_mean": None})
     with pytest.raises(ValueError, match="stage_reached"):
         validate_eval_metrics({**m, "stage_reached": {"one": 0.5}})
+    with pytest.raises(ValueError, match="time_cost_horizon_mean"):  # below the successes'
+        validate_eval_metrics({**m, "time_cost_horizon_mean": 100.0})
+    old = {k: v for k, v in m.items() if k not in ("time_cost_horizon_mean", "horizon")}
+    validate_eval_metrics(old)  # eval JSON written before the keys existed still reads
 
 
 # ---------------------------------------------------------------------------- rollouts
@@ -187,7 +237,7 @@ def test_failed_rollout_records_codes_and_stages() -> None:
     assert not r.success and r.time_cost is None and r.steps == 12 and r.max_reward == 0
     assert r.stage_steps == {"1": None, "2": None, "3": None, "4": None}
     assert r.codes == {"h": [0] * 5 + [1] * 5 + [2] * 2, "z": [7] * 12}
-    m = summarize([r], TASK, "const", "hact_vq", np.array([100]))
+    m = summarize([r], TASK, "const", "hact_vq", np.array([100]), horizon=12)
     assert m["code_usage"] == {"h": {"0": 5, "1": 5, "2": 2}, "z": {"7": 12}}
 
 
@@ -215,7 +265,7 @@ def _write_eval(
 ) -> None:
     res = [_result(s, s < n_success, time_cost if s < n_success else None,
                    4 if s < n_success else 1, codes=codes) for s in range(n)]  # fmt: skip
-    m = summarize(res, task, dist, variant, np.array([150, 200, 250, 300]))
+    m = summarize(res, task, dist, variant, np.array([150, 200, 250, 300]), HORIZON)
     m |= {"stage": f"evaluate@{task}-{dist}-{variant}-{seed}", "train_seed": seed}
     (root / f"{task}-{dist}-{variant}-s{seed}.json").write_text(json.dumps(m))
 
@@ -257,7 +307,7 @@ def test_report_from_artifacts(tmp_path) -> None:
     _write_code_store(codes / f"{TASK}-uniform-hact_vq-s0.zarr", 8, [0.8, 1.2, 1.6, 2.0], 3.0)
 
     out = reports / "README.md"
-    build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200, runtime)
+    build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200, runtime, bootstrap=BOOT)
     md = out.read_text()
 
     assert "not run" in md and "HACT-Vq (w/o TO)" in md
@@ -274,23 +324,27 @@ def test_report_from_artifacts(tmp_path) -> None:
     assert cells[7].startswith("100% [") and len(cells) == 8  # Bimodal: ours only
     act = next(ln for ln in cube_transfer.splitlines() if ln.startswith("| ACT |"))
     assert "| 70% |" in act and "30% [" in act  # paper Const. ACT 70%, ours Unif. 3/10
-    assert "(3/10), 1 seed |" in act
+    assert "(3/10), **1 seed** |" in act
     insertion = md.split("### Bimanual Insertion")[1].split("###")[0]
     assert "| HACT | not run | 0% |" in insertion
 
-    for name in (f"tsne-{TASK}-uniform.png", "time-cost.png"):
+    for name in (f"tsne-{TASK}-uniform.png", "time-cost.png", "success-rate.png"):
         assert (figs / name).stat().st_size > 1000, name
         assert f"(figures/{name})" in md
     assert f"(figures/speeds-{TASK}-uniform.png)" in md
     assert "| 12.50 | 25.0% | 5.00 | - |" in md  # codebook stats, absent ones as "-"
     assert f"| train_gcact@{TASK}-uniform-hact_vq | 3600.0 |" in md  # wall times
-    # Fig. 5 data: with TO, the mean of the seeds' mean times (90 and 110 steps)
-    assert f"| {TASK}-uniform | 2.60 (5/10) | 2.00 (14/20) | 3.00 | 4.50 |" in md
+    # Fig. 5 data: with TO, the mean of the seeds' mean times (90 and 110 steps); failures at
+    # the 600-step horizon: w/o TO (5 * 130 + 5 * 600) / 10 = 365 steps, with TO the mean of
+    # (8 * 90 + 2 * 600) / 10 and (6 * 110 + 4 * 600) / 10, 249 steps
+    assert f"| {TASK}-uniform | 2.60 (5/10) | 2.00 (14/20) | 7.30 | 4.98 | 3.00 | 4.50 |" in md
+    assert md.index("## Table I") < md.index("(figures/success-rate.png)") < \
+        md.index("## Paired comparisons") < md.index("## Fig. 3")  # fmt: skip
     assert f"| {TASK}-uniform-hact_vq-s1 | 10 |" in md  # per-seed details
 
     (eval_dir / "bad.json").write_text(json.dumps({"task": TASK}))
     with pytest.raises(ValueError, match=r"bad\.json: key 'dist'"):
-        build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200)
+        build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200, bootstrap=BOOT)
 
 
 def test_report_reads_only_its_sweep(tmp_path) -> None:
@@ -307,8 +361,66 @@ def test_report_reads_only_its_sweep(tmp_path) -> None:
     cells = matrix_cells([TASK], ["uniform"], ["act"], [], [0])
     assert cells == {f"{TASK}-uniform", f"{TASK}-uniform-act-s0"}
     out = tmp_path / "README.md"
-    build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, cells=cells)
+    build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, cells=cells,
+                 bootstrap=BOOT)  # fmt: skip
     md = out.read_text()
-    assert "(5/10), 1 seed" in md and "s9" not in md and "normal" not in md
-    build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200)  # all files
+    assert "(5/10), **1 seed**" in md and "s9" not in md and "normal" not in md
+    # all files
+    build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, bootstrap=BOOT)
     assert "(5/20), seeds 50/0" in out.read_text()
+
+
+def _add_strict(path, held: int) -> None:
+    """What the strict-success change adds to an eval JSON: the first `held` rollouts hold."""
+    m = json.loads(path.read_text())
+    for i, e in enumerate(m["per_episode"]):
+        e["strict_success"] = i < held
+    m |= {"strict_successes": held, "strict_success_rate": held / m["episodes"],
+          "strict_success_ci95": list(wilson_interval(held, m["episodes"]))}  # fmt: skip
+    path.write_text(json.dumps(m))
+
+
+def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> None:
+    from hactvq.evaluation.report import build_report
+
+    eval_dir, figs = tmp_path / "eval", tmp_path / "figures"
+    for p in (eval_dir, figs):
+        p.mkdir()
+    _write_eval(eval_dir, TASK, "uniform", "act", 3, 10)
+    _write_eval(eval_dir, TASK, "uniform", "hact_vq", 8, 10, 90)
+    _write_eval(eval_dir, TASK, "uniform", "hact_vq", 6, 10, 110, seed=1)
+    _write_eval(eval_dir, TASK, "uniform", "hact_vq_argmax", 5, 10, 130)
+    _write_eval(eval_dir, TASK, "bimodal", "hact_vq", 10, 10, 80)
+    out = tmp_path / "README.md"
+
+    def build() -> tuple[str, bytes]:
+        build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200,
+                     bootstrap=BOOT)  # fmt: skip
+        return out.read_text(), (figs / "success-rate.png").read_bytes()
+
+    md, png = build()
+    paired = md.split("## Paired comparisons")[1].split("\n## ")[0]
+    rows = [ln for ln in paired.splitlines() if ln.startswith(f"| {TASK}-uniform |")]
+    # per rollout seed: hact_vq averages its 2 training seeds (1, 1, 1, 1, 1, 1, .5, .5, 0, 0);
+    # w/o TO succeeds on seeds 0-4, ACT on 0-2: +20 and +40 points; time cost with failures
+    # at 600 steps: -116 and -207 steps on average, -2.32 s and -4.14 s
+    assert rows[0].startswith(f"| {TASK}-uniform | HACT-Vq − HACT-Vq (w/o TO) | 10 | 2 / 1 | "
+                              "+20.0 [")  # fmt: skip
+    assert rows[1].startswith(f"| {TASK}-uniform | HACT-Vq − ACT | 10 | 2 / 1 | +40.0 [")
+    assert "| -2.32 [" in rows[0] and "| -4.14 [" in rows[1]
+    assert "strict" not in paired.split("|---")[0]  # no strict column: nothing records it
+    assert f"{TASK}-bimodal: HACT-Vq (w/o TO) not run" in paired
+    assert len(png) > 1000 and png.startswith(b"\x89PNG")
+    assert build() == (md, png)  # byte-stable: fixed bootstrap seed, no PNG timestamp
+
+    for name in (f"{TASK}-uniform-hact_vq-s0", f"{TASK}-uniform-hact_vq-s1",
+                 f"{TASK}-uniform-act-s0"):  # fmt: skip
+        _add_strict(eval_dir / f"{name}.json", held=2)
+    md, _ = build()
+    table = md.split("### Cube Transfer")[1].split("###")[0]
+    hact_vq = next(ln for ln in table.splitlines() if ln.startswith("| HACT-Vq |"))
+    assert "(14/20), strict 20%, seeds 80/60" in hact_vq
+    paired = md.split("## Paired comparisons")[1].split("\n## ")[0]
+    assert "Δ strict success [pp]" in paired  # HACT-Vq vs ACT: both record it, 0 difference
+    row = next(ln for ln in paired.splitlines() if "HACT-Vq − ACT" in ln)
+    assert "| +0.0 [+0.0, +0.0] |" in row

@@ -586,10 +586,21 @@ class EvaluateConfig(Section):
 
 
 class ReportConfig(Section):
-    """reports/README.md: Table I and Fig. 3-5, from the artifacts only."""
+    """reports/README.md: Table I and Fig. 3-5, paired comparisons, from the artifacts only."""
 
     tsne_points: Annotated[int, Field(ge=4, le=100_000)] = Field(
         description="frames per t-SNE panel (Fig. 4); the bound keeps t-SNE to minutes"
+    )
+    bootstrap_resamples: Annotated[int, Field(ge=100, le=1_000_000)] = Field(
+        description="bootstrap resamples of the rollout seeds behind each paired comparison's "
+        "95% interval"
+    )
+    bootstrap_seed: Seed = Field(
+        description="seed of the bootstrap's generator: the same report on every rerun"
+    )
+    bootstrap_method: Literal["percentile", "basic", "BCa"] = Field(
+        description="scipy.stats.bootstrap's interval method (BCa: bias-corrected and "
+        "accelerated)"
     )
 
 
@@ -629,7 +640,9 @@ class Params(Section):
         description="training of the high level (TO-Transformer or regressor)"
     )
     evaluate: EvaluateConfig = Field(description="seeded closed-loop rollouts of every variant")
-    report: ReportConfig = Field(description="the report: Table I and Fig. 3-5")
+    report: ReportConfig = Field(
+        description="the report: Table I, Fig. 3-5 and the paired comparisons"
+    )
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Params:

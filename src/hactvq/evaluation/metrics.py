@@ -24,22 +24,46 @@ MAX_REWARD = 4
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95% by default).
+    """Wilson score interval of a binomial proportion (95% by default), from scipy.
 
     Unlike the normal approximation it stays inside [0, 1] and is not empty at 0/n or n/n,
-    which matters at the 10-50 rollouts per cell this project can afford.
+    which matters at the 10-50 rollouts per cell this project can afford. Computed by
+    ``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``
+    (https://docs.scipy.org/doc/scipy/reference/generated/scipy.stats.binomtest.html);
+    ``z`` is the two-sided standard-normal quantile of the confidence level.
     """
+    from scipy.stats import binomtest, norm
+
     if n <= 0:
         raise ValueError(f"wilson_interval needs n > 0 trials, got {n}")
     if not 0 <= successes <= n:
         raise ValueError(f"wilson_interval: successes must be in [0, {n}], got {successes}")
-    p = successes / n
-    denom = 1.0 + z * z / n
-    center = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    low = 0.0 if successes == 0 else max(0.0, center - half)
-    high = 1.0 if successes == n else min(1.0, center + half)
-    return low, high
+    if not (math.isfinite(z) and z > 0):
+        raise ValueError(f"wilson_interval: z must be a positive quantile, got {z}")
+    level = float(2 * norm.cdf(z) - 1)  # z = Z95 -> 0.95
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def horizon_time_cost(episode: Mapping[str, Any], horizon: int | None) -> float:
+    """One rollout's time cost in steps with a failure counted at the horizon.
+
+    ``episode`` is a ``per_episode`` record (`EpisodeResult.to_dict`). ``horizon`` is the
+    evaluation's ``evaluate.max_steps``, the same for every rollout and variant; the eval JSON
+    records it as ``horizon``. None (eval JSON written before that key): the failure's own
+    ``steps``, which rollout.py's loop makes equal to ``max_steps`` for every failure.
+    """
+    if episode["success"]:
+        return float(episode["time_cost"])
+    return float(episode["steps"] if horizon is None else horizon)
+
+
+def time_cost_horizon_mean(per_episode: Sequence[Mapping[str, Any]], horizon: int | None) -> float:
+    """Mean time cost in steps over every rollout, a failure counted at the horizon
+    (:func:`horizon_time_cost`); unlike ``time_cost_mean`` it is defined when none succeeded."""
+    if not per_episode:
+        raise ValueError("time_cost_horizon_mean: no episodes")
+    return float(np.mean([horizon_time_cost(e, horizon) for e in per_episode]))
 
 
 def code_perplexity(counts: Mapping[str, int]) -> float:
@@ -57,16 +81,24 @@ def summarize(
     dist: str,
     variant: str,
     demo_lengths: np.ndarray,
+    horizon: int,
     fps: float = 50.0,
     max_reward: int = MAX_REWARD,
 ) -> dict[str, Any]:
-    """The eval JSON of one (task, dist, variant) cell. See :class:`EvalMetrics` for the keys."""
+    """The eval JSON of one (task, dist, variant) cell. See :class:`EvalMetrics` for the keys.
+
+    ``horizon``: ``evaluate.max_steps``, the time cost a failed rollout counts in
+    ``time_cost_horizon_mean`` (steps).
+    """
     if not results:
         raise ValueError("summarize: no episode results")
     n = len(results)
     k = sum(bool(r.success) for r in results)
     low, high = wilson_interval(k, n)
     costs = np.asarray([r.time_cost for r in results if r.success], dtype=np.float64)
+    if horizon <= 0 or (k and costs.max() > horizon):
+        raise ValueError(f"summarize: horizon {horizon} must cover every time cost (steps)")
+    per_episode = [r.to_dict() for r in results]
     demo_lengths = np.asarray(demo_lengths)
     usage: dict[str, dict[str, int]] | None = None
     for r in results:
@@ -86,6 +118,9 @@ def summarize(
         "time_cost_mean": float(costs.mean()) if k else None,
         "time_cost_median": float(np.median(costs)) if k else None,
         "time_cost_std": float(costs.std()) if k else None,
+        # every rollout, a failure at the horizon: defined even when nothing succeeded
+        "time_cost_horizon_mean": time_cost_horizon_mean(per_episode, horizon),
+        "horizon": int(horizon),
         "stage_reached": {
             str(s): sum(r.max_reward >= s for r in results) / n for s in range(1, max_reward + 1)
         },
@@ -103,7 +138,7 @@ def summarize(
         "fps": float(fps),
         "time_unit": "steps",
         "seeds": [int(r.seed) for r in results],
-        "per_episode": [r.to_dict() for r in results],
+        "per_episode": per_episode,
     }
 
 
@@ -151,6 +186,9 @@ class EvalMetrics(BaseModel):
     success_ci95: tuple[float, float]
     time_cost_mean: float | None
     time_cost_median: float | None
+    # absent from eval JSON written before it existed (the report then derives it)
+    time_cost_horizon_mean: float | None = None
+    horizon: int | None = Field(default=None, gt=0)
     stage_reached: dict[str, float]
     demo_duration_mean: float = Field(gt=0)
     demo_duration_fastest10: float = Field(gt=0)
@@ -167,6 +205,12 @@ class EvalMetrics(BaseModel):
             raise ValueError(
                 f"time_cost_mean must be None exactly when nothing succeeded "
                 f"(success_rate {self.success_rate}, time_cost_mean {self.time_cost_mean})"
+            )
+        if self.time_cost_horizon_mean is not None and self.time_cost_mean is not None and \
+                self.time_cost_horizon_mean < self.time_cost_mean - 1e-9:  # fmt: skip
+            raise ValueError(
+                f"time_cost_horizon_mean {self.time_cost_horizon_mean} must be at least "
+                f"time_cost_mean {self.time_cost_mean} (a failure counts the whole horizon)"
             )
         bad = [s for s, f in self.stage_reached.items() if not (s.isdigit() and 0 <= f <= 1)]
         if bad or not self.stage_reached:

@@ -9,8 +9,8 @@ Inputs (never a model run):
 * ``data/codes/<task>-<dist>-<model>.zarr``: code stores with ``data/z_embed`` (Fig. 4);
 * ``reports/figures/speeds-*.png``: Fig. 3, drawn by ``label_time``.
 
-Outputs: the markdown file plus ``tsne-<task>-<dist>.png`` and ``time-cost.png`` in the
-figures folder, all written atomically.
+Outputs: the markdown file plus ``success-rate.png``, ``tsne-<task>-<dist>.png`` and
+``time-cost.png`` in the figures folder, all written atomically.
 """
 
 from __future__ import annotations
@@ -25,7 +25,18 @@ from typing import Any
 
 import numpy as np
 
-from hactvq.evaluation.metrics import code_perplexity, validate_eval_metrics, wilson_interval
+from hactvq.evaluation.metrics import (
+    code_perplexity,
+    time_cost_horizon_mean,
+    validate_eval_metrics,
+    wilson_interval,
+)
+from hactvq.evaluation.paired import (
+    Bootstrap,
+    PairedComparison,
+    PairedDifference,
+    compare_variants,
+)
 from hactvq.io import atomic_path
 from hactvq.paths import Paths
 from hactvq.registry import ARGMAX_SUFFIX
@@ -124,20 +135,47 @@ def load_eval_results(eval_dir: str | Path, cells: set[str] | None = None) -> li
     return out
 
 
+def by_variant(evals: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
+    """The eval JSON grouped by (task, dist, variant), each group sorted by training seed."""
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in evals:
+        groups.setdefault((r["task"], r["dist"], r["model"]), []).append(r)
+    return {key: sorted(rs, key=lambda r: r.get("train_seed", 0)) for key, rs in groups.items()}
+
+
+def horizon_mean(r: Mapping[str, Any]) -> float:
+    """An eval JSON's ``time_cost_horizon_mean`` (steps), derived from its ``per_episode``
+    where it predates the key (metrics.time_cost_horizon_mean)."""
+    if r.get("time_cost_horizon_mean") is not None:
+        return float(r["time_cost_horizon_mean"])
+    return time_cost_horizon_mean(r["per_episode"], r.get("horizon"))
+
+
+def _strict_means(rs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The strict success of a group (pooled like `success_*`), where every seed has it."""
+    if not rs or not all(r.get("strict_successes") is not None for r in rs):
+        return {}
+    k, n = sum(r["strict_successes"] for r in rs), sum(r["episodes"] for r in rs)
+    return {
+        "strict_successes": k,
+        "strict_success_rate": float(np.mean([r["strict_successes"] / r["episodes"]
+                                              for r in rs])),
+        "strict_success_ci95": list(wilson_interval(k, n)),
+    }  # fmt: skip
+
+
 def seed_means(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One record per (task, dist, variant) from its training seeds' eval JSON.
 
     ``success_rate``: the mean over seeds (each seed has the same rollout seeds, so it is also
     the pooled rate); ``success_ci95``: the Wilson interval of the pooled rollouts;
     ``seed_rates``: each seed's rate (their spread is the training noise);
-    ``time_cost_mean``: the mean of the seeds' mean time to success.
+    ``time_cost_mean``: the mean of the seeds' mean time to success (successes only);
+    ``time_cost_horizon_mean``: the mean over seeds of the mean over every rollout, a failure
+    counted at the horizon (always defined); ``strict_success_*`` where every seed has it.
     """
-    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
-    for r in evals:
-        groups.setdefault((r["task"], r["dist"], r["model"]), []).append(r)
     out = []
-    for rs in groups.values():
-        rs = sorted(rs, key=lambda r: r.get("train_seed", 0))
+    for rs in by_variant(evals).values():
         k, n = sum(r["successes"] for r in rs), sum(r["episodes"] for r in rs)
         costs = [r["time_cost_mean"] for r in rs if r["time_cost_mean"] is not None]
         out.append({
@@ -150,6 +188,8 @@ def seed_means(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "seed_rates": [r["success_rate"] for r in rs],
             "train_seeds": [r.get("train_seed") for r in rs],
             "time_cost_mean": float(np.mean(costs)) if costs else None,
+            "time_cost_horizon_mean": float(np.mean([horizon_mean(r) for r in rs])),
+            **_strict_means(rs),
         })  # fmt: skip
     return out
 
@@ -259,11 +299,14 @@ def _cell(r: Mapping[str, Any] | None) -> str:
     low, high = r["success_ci95"]
     k = r.get("successes", round(r["success_rate"] * r["episodes"]))
     cell = f"{_pct(r['success_rate'])} [{100 * low:.0f}, {100 * high:.0f}] ({k}/{r['episodes']})"
+    if r.get("strict_successes") is not None:  # the final condition held success_hold steps
+        strict = r.get("strict_success_rate", r["strict_successes"] / r["episodes"])
+        cell += f", strict {_pct(strict)}"
     rates = r.get("seed_rates")
     if rates is None:
         return cell
     if len(rates) == 1:
-        return f"{cell}, 1 seed"
+        return f"{cell}, **1 seed**"
     return f"{cell}, seeds {'/'.join(f'{100 * x:.0f}' for x in rates)}"
 
 
@@ -304,7 +347,10 @@ def _table_one(evals: list[dict[str, Any]]) -> list[str]:
         "## Table I: success rates",
         "",
         "Ours: success rate (the mean over training seeds), the Wilson 95% interval of all "
-        "their rollouts in brackets, (successes/episodes), and each seed's rate. "
+        "their rollouts in brackets, (successes/episodes), and each seed's rate, or "
+        '"**1 seed**" where only one training seed was evaluated (its training noise is '
+        'unmeasured); "strict": the rate at which the final condition also held for '
+        "`evaluate.success_hold` steps, where the eval JSON records it. "
         '"paper": the paper\'s Table I (it does not state its number of trials; every rate '
         'there is a multiple of 10%); the paper has no Bimodal dataset. A cell is "not run" '
         "when its eval JSON is absent.",
@@ -327,6 +373,110 @@ def _table_one(evals: list[dict[str, Any]]) -> list[str]:
             rows.append(row)
         lines += [f"### {TASKS.get(task, task)} (`{task}`)", "", *_table(header, rows), ""]
     return lines
+
+
+def _ordered(present: set[str], known: Iterable[str]) -> list[str]:
+    """``present`` in ``known``'s order, then the unknown ones sorted."""
+    return [x for x in known if x in present] + sorted(present - set(known))
+
+
+def _success_figure(means: list[dict[str, Any]], figures_dir: Path, base: Path) -> list[str]:
+    """Table I as a figure (figures.success_rate_figure): ``success-rate.png``."""
+    from hactvq.evaluation.figures import SuccessBar, palette, save_figure, success_rate_figure
+
+    if not means:
+        return []
+    tasks = _ordered({r["task"] for r in means}, TASKS)
+    dists = _ordered({r["dist"] for r in means}, DISTS)
+    variants = _ordered({r["model"] for r in means}, VARIANTS)
+    panels: dict[str, dict[tuple[str, str], SuccessBar]] = {TASKS.get(t, t): {} for t in tasks}
+    for r in means:
+        paper = paper_success(r["task"], r["dist"], r["model"])
+        bar = SuccessBar(r["success_rate"], tuple(r["success_ci95"]), r["seed_rates"],
+                         None if paper is None else paper / 100)  # fmt: skip
+        key = (DISTS.get(r["dist"], r["dist"]), VARIANTS.get(r["model"], r["model"]))
+        panels[TASKS.get(r["task"], r["task"])][key] = bar
+    out = figures_dir / "success-rate.png"
+    labels = [VARIANTS.get(v, v) for v in variants]
+    colors = palette(list(dict.fromkeys([*VARIANTS.values(), *labels])))  # registry's first
+    fig = success_rate_figure(panels, [DISTS.get(d, d) for d in dists], labels, colors)
+    save_figure(fig, out)
+    return [
+        "Bars: the mean success rate over training seeds, with the Wilson 95% interval of all "
+        "their rollouts; dots: each training seed's rate; white diamonds: the paper's Table I.",
+        "",
+        f"![success rate]({_rel(out, base)})",
+        "",
+    ]
+
+
+PAIRS = (("hact_vq", "hact_vq_argmax"), ("hact_vq", "act"))  # (A, B): A - B is reported
+
+
+def _signed(x: float, scale: float, fmt: str) -> str:
+    """``x * scale`` with its sign; a value that rounds to zero is "+0.0", never "-0.0"."""
+    shown = float(f"{x * scale:{fmt}}")
+    return f"{shown if shown != 0 else 0.0:+{fmt}}"
+
+
+def _diff_cell(d: PairedDifference | None, scale: float, fmt: str) -> str:
+    """A paired difference as "+x [low, high]" (``scale``: to the shown unit)."""
+    if d is None:
+        return "-"
+    ci = "" if d.ci95 is None else \
+        f" [{_signed(d.ci95[0], scale, fmt)}, {_signed(d.ci95[1], scale, fmt)}]"  # fmt: skip
+    return _signed(d.mean, scale, fmt) + ci
+
+
+def _paired_row(task: str, dist: str, a: str, b: str, c: PairedComparison,
+                fps: float, strict: bool) -> list[str]:  # fmt: skip
+    o = c.outcomes
+    row = [
+        f"{task}-{dist}",
+        f"{VARIANTS.get(a, a)} − {VARIANTS.get(b, b)}",
+        str(len(c.seeds)),
+        f"{len(c.train_seeds_a)} / {len(c.train_seeds_b)}",
+        _diff_cell(o.get("success"), 100, ".1f"),
+    ]
+    if strict:
+        row.append(_diff_cell(o.get("strict_success"), 100, ".1f"))
+    return [*row, _diff_cell(o.get("time_cost_horizon"), 1 / fps, ".2f")]
+
+
+def _paired(evals: list[dict[str, Any]], bootstrap: Bootstrap) -> list[str]:
+    lines = [
+        "## Paired comparisons",
+        "",
+        "Every variant of a dataset is rolled out on the same seeds, so two variants can be "
+        "compared seed by seed: for each rollout seed, the difference of their outcomes "
+        "(each variant's outcome averaged over its training seeds), then the mean over the "
+        "rollout seeds both variants have (\"rollout seeds\"), with a paired bootstrap 95% "
+        f"interval that resamples rollout seeds ({bootstrap.method}, "
+        f"{bootstrap.n_resamples} resamples, seed {bootstrap.seed}; "
+        "evaluation/paired.py). Success in percentage points; time cost in seconds over "
+        "every rollout, a failure counted at the horizon; a negative time is faster. "
+        "An interval that excludes 0 is a difference the rollouts resolve.",
+        "",
+    ]
+    groups = by_variant(evals)
+    comparisons, missing = [], []
+    for task, dist in sorted({(t, d) for t, d, _ in groups}):
+        for a, b in PAIRS:
+            ea, eb = groups.get((task, dist, a)), groups.get((task, dist, b))
+            if ea and eb:
+                comparisons.append((task, dist, a, b, compare_variants(ea, eb, bootstrap),
+                                    float(ea[0].get("fps", 50.0))))  # fmt: skip
+            elif ea or eb:
+                missing.append(f"{task}-{dist}: {VARIANTS.get(b if ea else a)} not run")
+    note = ([f"Not compared: {'; '.join(missing)}.", ""] if missing else [])
+    if not comparisons:
+        return [*lines, "No dataset has both variants of a pair evaluated yet.", "", *note]
+    strict = any("strict_success" in c[4].outcomes for c in comparisons)
+    rows = [_paired_row(t, d, a, b, c, fps, strict) for t, d, a, b, c, fps in comparisons]
+    header = ["dataset", "A − B", "rollout seeds", "training seeds A / B",
+              "Δ success [pp]"] + ["Δ strict success [pp]"] * strict + \
+        ["Δ time cost, fail = horizon [s]"]  # fmt: skip
+    return [*lines, *_table(header, rows), "", *note]
 
 
 def _fig3(figures_dir: Path, base: Path, cells: set[str] | None) -> list[str]:
@@ -371,17 +521,56 @@ def _fig4(
     return lines
 
 
+FIG5_SERIES = {  # Fig. 5's bars: name -> (variant, seed_means key); None: the demonstrations
+    "HACT-Vq w/o TO": ("hact_vq_argmax", "time_cost_mean"),
+    "w/o TO, failures at horizon": ("hact_vq_argmax", "time_cost_horizon_mean"),
+    "HACT-Vq (TO)": ("hact_vq", "time_cost_mean"),
+    "TO, failures at horizon": ("hact_vq", "time_cost_horizon_mean"),
+    "fastest 10% demos": (None, "demo_duration_fastest10"),
+}
+
+
+def _fig5_values(by_cell: Mapping[tuple[str, str, str], Mapping[str, Any]], task: str,
+                 dist: str) -> tuple[dict[str, float | None], list[str]]:  # fmt: skip
+    """One dataset's Fig. 5 bars (seconds) and its table row."""
+    a, b = by_cell.get((task, dist, "hact_vq_argmax")), by_cell.get((task, dist, "hact_vq"))
+    ref = b or a
+    assert ref is not None
+    fps = float(ref.get("fps", 50.0))
+    values: dict[str, float | None] = {}
+    for name, (variant, key) in FIG5_SERIES.items():
+        r = ref if variant is None else by_cell.get((task, dist, variant))
+        values[name] = _seconds(r.get(key), fps) if r else None
+
+    def succ(r: Mapping[str, Any] | None) -> str:
+        return f" ({r['successes']}/{r['episodes']})" if r else " (not run)"
+
+    row = [
+        f"{task}-{dist}",
+        _num(values["HACT-Vq w/o TO"]) + succ(a),
+        _num(values["HACT-Vq (TO)"]) + succ(b),
+        _num(values["w/o TO, failures at horizon"]),
+        _num(values["TO, failures at horizon"]),
+        _num(values["fastest 10% demos"]),
+        _num(_seconds(ref["demo_duration_mean"], fps)),
+    ]
+    return values, row
+
+
 def _fig5(evals: list[dict[str, Any]], figures_dir: Path, base: Path) -> list[str]:
-    from hactvq.evaluation.figures import save_figure, time_cost_figure
+    from hactvq.evaluation.figures import palette, save_figure, time_cost_figure
 
     lines = [
         "## Fig. 5: time cost with and without TO",
         "",
-        "Mean time to success (successful rollouts only; the mean over training seeds) of "
-        "HACT-Vq with time optimization "
-        "(`hact_vq`) and without it (`hact_vq_argmax`), next to the same measure on the "
-        "dataset's demonstrations: the mean time to success of the fastest 10% of them (the "
-        "physical floor of what imitation can retrieve) and of all of them.",
+        "Time cost of HACT-Vq with time optimization (`hact_vq`) and without it "
+        "(`hact_vq_argmax`), the mean over training seeds, measured two ways: the mean time "
+        "to success over the successful rollouts only (the paper's measure; it rewards a "
+        "variant that fails its slow rollouts), and the mean over every rollout with a "
+        "failure counted at the horizon (`evaluate.max_steps`; hatched bars), which is "
+        "defined even when nothing succeeded. Beside them, the same measure on the dataset's "
+        "demonstrations: the mean time to success of the fastest 10% of them (the physical "
+        "floor of what imitation can retrieve) and of all of them.",
         "",
     ]
     by_cell = {(r["task"], r["dist"], r["model"]): r for r in evals}
@@ -389,35 +578,24 @@ def _fig5(evals: list[dict[str, Any]], figures_dir: Path, base: Path) -> list[st
                        if r["model"] in ("hact_vq", "hact_vq_argmax")})  # fmt: skip
     if not datasets:
         return [*lines, "No HACT-Vq evaluations yet.", ""]
-    rows, without, with_to, fastest = [], [], [], []
+    series: dict[str, list[float | None]] = {name: [] for name in FIG5_SERIES}
+    rows = []
     for task, dist in datasets:
-        a, b = by_cell.get((task, dist, "hact_vq_argmax")), by_cell.get((task, dist, "hact_vq"))
-        ref = b or a
-        assert ref is not None
-        fps = float(ref.get("fps", 50.0))
-        t_a = _seconds(a["time_cost_mean"], fps) if a else None
-        t_b = _seconds(b["time_cost_mean"], fps) if b else None
-        t_f = _seconds(ref["demo_duration_fastest10"], fps)
-        without.append(t_a)
-        with_to.append(t_b)
-        fastest.append(t_f)
-        rows.append([
-            f"{task}-{dist}",
-            _num(t_a) + (f" ({a['successes']}/{a['episodes']})" if a else " (not run)"),
-            _num(t_b) + (f" ({b['successes']}/{b['episodes']})" if b else " (not run)"),
-            _num(t_f),
-            _num(_seconds(ref["demo_duration_mean"], fps)),
-        ])  # fmt: skip
+        values, row = _fig5_values(by_cell, task, dist)
+        for name, v in values.items():
+            series[name].append(v)
+        rows.append(row)
     out = figures_dir / "time-cost.png"
-    fig = time_cost_figure(
-        [f"{t}-{d}" for t, d in datasets],
-        {"HACT-Vq w/o TO": without, "HACT-Vq (TO)": with_to, "fastest 10% demos": fastest},
-        ylabel="time [s]",
-        title="mean time cost",
-    )
+    by_variant_color = palette(list(VARIANTS))  # the success-rate figure's colours
+    colors = {name: by_variant_color.get(v, "tab:gray") if v else "tab:gray"
+              for name, (v, _) in FIG5_SERIES.items()}  # fmt: skip
+    fig = time_cost_figure([f"{t}-{d}" for t, d in datasets], series, ylabel="time [s]",
+                           title="mean time cost", colors=colors,
+                           hatched=[n for n in series if "horizon" in n])  # fmt: skip
     save_figure(fig, out)
-    header = ["dataset", "w/o TO [s] (succ.)", "with TO [s] (succ.)", "fastest 10% demos [s]",
-              "mean demo [s]"]  # fmt: skip
+    header = ["dataset", "w/o TO [s] (succ.)", "with TO [s] (succ.)",
+              "w/o TO, fail = horizon [s]", "with TO, fail = horizon [s]",
+              "fastest 10% demos [s]", "mean demo [s]"]  # fmt: skip
     return [*lines, f"![time cost]({_rel(out, base)})", "", *_table(header, rows), ""]
 
 
@@ -478,11 +656,12 @@ def _eval_details(evals: list[dict[str, Any]], runtime: list[dict[str, Any]]) ->
             _cell(r),
             _num(_seconds(r["time_cost_mean"], fps)),
             _num(_seconds(r["time_cost_median"], fps)),
+            _num(_seconds(horizon_mean(r), fps)),
             stages,
             _num(latency.get((r["task"], r["dist"], r["model"], r.get("train_seed"))), "{:.1f}"),
         ])  # fmt: skip
     header = ["eval", "episodes", "success", "time cost mean [s]", "median [s]",
-              "stage 1/2/3/4 reached", "latency [ms]"]  # fmt: skip
+              "mean, fail = horizon [s]", "stage 1/2/3/4 reached", "latency [ms]"]  # fmt: skip
     return [*lines, *_table(header, rows), ""]
 
 
@@ -510,13 +689,16 @@ def build_report(
     tsne_points: int = TSNE_MAX_FRAMES,
     runtime_dir: str | Path | None = None,
     cells: set[str] | None = None,
+    *,
+    bootstrap: Bootstrap,
 ) -> None:
-    """Write ``out_md`` and the Fig. 4/5 PNGs (into ``out_figures_dir``) from what is on disk.
+    """Write ``out_md`` and its PNGs (success rate, Fig. 4/5, into ``out_figures_dir``) from
+    what is on disk.
 
     ``figures_dir`` holds the label_time stage's Fig. 3 PNGs; the report's own figures go to a
     directory of their own so that the DVC stage's inputs and outputs do not overlap.
     ``cells`` (`matrix_cells`): read only the files of these datasets, runs and evaluations;
-    None reads every file.
+    None reads every file. ``bootstrap``: the paired comparisons' (`report.bootstrap_*`).
     """
     eval_dir, metrics_dir = Path(eval_dir), Path(metrics_dir)
     figures_dir, codes_dir, out_md = Path(figures_dir), Path(codes_dir), Path(out_md)
@@ -526,16 +708,19 @@ def build_report(
     evals = load_eval_results(eval_dir, cells) if eval_dir.exists() else []
     metrics = load_stage_metrics(metrics_dir, cells)
     runtime = load_stage_metrics(runtime_dir, cells) if runtime_dir is not None else []
+    means = seed_means(evals)
     md = [
         "# HACT-Vq reproduction: results",
         "",
         "Generated by the `report` stage from the artifacts on disk (eval JSON, stage metrics, "
         "code stores); do not edit by hand. Times are seconds at the 50 Hz control rate.",
         "",
-        *_table_one(seed_means(evals)),
+        *_table_one(means),
+        *_success_figure(means, out_figures_dir, base),
+        *_paired(evals, bootstrap),
         *_fig3(figures_dir, base, cells),
         *_fig4(codes_dir, out_figures_dir, base, tsne_points, cells),
-        *_fig5(seed_means(evals), out_figures_dir, base),
+        *_fig5(means, out_figures_dir, base),
         *_codebooks(evals, metrics),
         *_eval_details(evals, runtime),
         *_wall_times(runtime),

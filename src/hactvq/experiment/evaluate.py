@@ -96,6 +96,7 @@ def evaluate(
         videos += [Path(r.video) for r in replays if r.video]
     summary = summarize(
         results, store.attrs["task"], store.attrs["dist"], variant,
-        demo_lengths=store.meta["success_step"], fps=float(store.attrs["fps"]),
+        demo_lengths=store.meta["success_step"], horizon=ev.max_steps,
+        fps=float(store.attrs["fps"]),
     )  # fmt: skip
     return summary, runtime_summary(results), videos
