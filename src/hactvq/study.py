@@ -34,6 +34,8 @@ from pathlib import Path
 from typing import Any
 
 from hactvq.config import ConfigError, Params, compose_profile, dump_params, load_params, validate
+from hactvq.evaluation.paired import Bootstrap
+from hactvq.evaluation.report import build_report, sweep_cells
 from hactvq.paths import Paths
 from hactvq.registry import ARGMAX_SUFFIX
 
@@ -183,18 +185,16 @@ def collect(study: Study) -> dict[str, Any]:
 def _partial_report(study: Study, dst: Path) -> None:
     """The report of the cells finished so far, from the copies in `dst` (so that its links
     hold once `dst` is renamed); the `report` stage writes the final one."""
-    from hactvq.evaluation.report import build_report, matrix_cells
-
     p = load_params(dst / "params.yaml")
-    exp, more = p.experiment, p.experiment.more_seeds
-    cells = matrix_cells(exp.tasks, exp.dists, exp.models, exp.argmax_models, exp.train_seeds)
-    cells |= matrix_cells(exp.tasks, more.dists, more.models, more.argmax_models, more.train_seeds)
+    rep = p.report
     reports = dst / "reports"
     build_report(
         eval_dir=reports / "eval", metrics_dir=reports / "metrics",
         figures_dir=reports / "figures", codes_dir=study.workspace / "data" / "codes",
         out_md=reports / "README.md", out_figures_dir=reports / "report_figures",
-        tsne_points=p.report.tsne_points, runtime_dir=reports / "runtime", cells=cells,
+        tsne_points=rep.tsne_points, runtime_dir=reports / "runtime",
+        cells=sweep_cells(p.experiment),
+        bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
     )  # fmt: skip
 
 
