@@ -49,6 +49,9 @@ sim:
     multisamples: 0
   # steps the expert holds still after its plan ends
   hold_steps: 20
+  # control steps (20 ms each) the drawn objects fall and come to rest, arms held at the start pose,
+  # before the first observation of a demo or rollout; 0: none
+  settle_steps: 20
 
 # named distributions of the expert's speed factor v, each by its kind
 speed_dists:

@@ -26,6 +26,7 @@ sim:
     shadows: false
     multisamples: 0
   hold_steps: 20
+  settle_steps: 20             # 0.4 s: ACT's objects fall 3-4 cm, < 1e-4 m/s after 14 steps
 
 # Speed factor v of the scripted expert (v = 2: twice as fast as ACT's plan).
 speed_dists:

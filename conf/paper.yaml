@@ -16,6 +16,7 @@ sim:
   cameras: [top]
   image_height: 240
   image_width: 320
+  settle_steps: 20             # ACT's envs: 0, control starts while the cubes still fall
 
 generate_demos:
   n_episodes: 100

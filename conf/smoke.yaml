@@ -11,6 +11,9 @@ experiment:
 tracking:
   n_videos: 1
 
+sim:
+  settle_steps: 20             # as default.yaml: the DAG runs from the settled start
+
 generate_demos:
   n_episodes: 4
   n_workers: 1

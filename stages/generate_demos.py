@@ -25,6 +25,7 @@ def generate_demos(ctx: StageContext) -> dict[str, float]:
         hold_steps=p.sim.hold_steps,
         render=p.sim.render.model_dump(),
         n_workers=cfg.n_workers,
+        settle_steps=p.sim.settle_steps,
     )
     store.write(paths.demos)
     rejects = summary.pop("rejects")

@@ -76,6 +76,12 @@ def test_missing_key_is_named(params_raw: dict) -> None:
     assert "label_time.bin_size: missing key" in _error(params_raw)
 
 
+@pytest.mark.parametrize(("section", "key"), [("sim", "settle_steps")])
+def test_settle_and_hold_have_no_default(params_raw: dict, section: str, key: str) -> None:
+    del params_raw[section][key]
+    assert f"{section}.{key}: missing key" in _error(params_raw)
+
+
 def test_missing_section_is_named(params_raw: dict) -> None:
     del params_raw["sim"]
     assert "sim: missing key" in _error(params_raw)
@@ -165,6 +171,12 @@ BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of 
                  "greater than or equal to 0 (got -1)", id="train-seed"),
     pytest.param({"experiment.train_seeds": [1, 1]}, "experiment",
                  "experiment.train_seeds has duplicates", id="train-seed-twice"),
+    pytest.param({"sim.settle_steps": -1}, "sim.settle_steps",
+                 "greater than or equal to 0 (got -1)", id="settle-negative"),
+    pytest.param({"sim.settle_steps": 2.5}, "sim.settle_steps", "valid integer (got 2.5)",
+                 id="settle-float"),
+    pytest.param({"sim.settle_steps": 10**6}, "sim.settle_steps", "less than or equal to 100000",
+                 id="settle-bound"),
 ]
 
 

@@ -15,7 +15,7 @@ def _gen(**kw):
     args = dict(task="transfer_cube", dist_name="uniform",
                 dist={"kind": "uniform", "low": 0.8, "high": 2.0}, n_episodes=2, seed=3,
                 max_attempts=3, cameras=[], image_hw=None, hold_steps=5, render=RENDER,
-                n_workers=1)  # fmt: skip
+                n_workers=1, settle_steps=20)  # fmt: skip
     args.update(kw)
     return generate(**args)
 
@@ -53,6 +53,24 @@ def test_worker_count_does_not_change_the_data() -> None:
         np.testing.assert_array_equal(one.data[k], two.data[k])
 
 
+def test_demos_start_from_the_settled_scene() -> None:
+    """Row 0 of every episode is the scene after settling, recorded with the store."""
+    from hactvq.envs.sim import AlohaSim
+
+    store, _ = _gen()
+    assert store.attrs["settle_steps"] == 20
+    sim = AlohaSim("transfer_cube", settle_steps=20)
+    for e, seed in enumerate(store.meta["seed"]):
+        first = store.episode(e)["env_state"][0]
+        want = sim.reset(seed=int(seed))["env_state"].astype(np.float32)
+        np.testing.assert_array_equal(first, want)
+        assert first[2] == pytest.approx(0.02, abs=1e-4)  # resting on the table, not at 5 cm
+    sim.close()
+    unsettled, _ = _gen(settle_steps=0)
+    assert unsettled.attrs["settle_steps"] == 0
+    assert unsettled.episode(0)["env_state"][0][2] == np.float32(0.05)  # as drawn
+
+
 @pytest.mark.parametrize(
     ("kw", "needle"),
     [
@@ -61,6 +79,7 @@ def test_worker_count_does_not_change_the_data() -> None:
         ({"cameras": ["ceiling"], "image_hw": (24, 32)}, "ceiling"),
         ({"dist": {"kind": "uniform", "low": 2.0, "high": 1.0}}, "low"),
         ({"dist": {"kind": "const", "speed": -1.0}}, "speed"),
+        ({"settle_steps": -1}, "settle_steps"),
     ],
 )
 def test_bad_input_names_the_field(kw: dict, needle: str) -> None:

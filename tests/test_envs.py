@@ -49,7 +49,8 @@ def test_observation_shapes(task, state_dim):
     for img in obs["images"].values():
         assert img.shape == (*HW, 3) and img.dtype == np.uint8
         assert img.std() > 0  # a real picture, not a blank buffer
-    np.testing.assert_allclose(obs["qpos"], START_QPOS14)
+    # the servos hold the start pose against gravity while the scene settles: < 0.01 rad off
+    np.testing.assert_allclose(obs["qpos"], START_QPOS14, atol=0.01)
     assert make_task(task).env_state_names()[:3] == [
         f"{make_task(task).object_joints[0]}.{c}" for c in "xyz"
     ]
@@ -58,13 +59,13 @@ def test_observation_shapes(task, state_dim):
 
 
 def test_randomization_ranges():
-    sim = get_sim("insertion")
+    sim = get_sim("insertion", settle_steps=0)  # the draw itself: no fall onto the table
     for seed in range(20):
         es = sim.reset(seed=seed)["env_state"]
         assert 0.1 <= es[0] <= 0.2 and 0.4 <= es[1] <= 0.6 and es[2] == 0.05
         assert -0.2 <= es[7] <= -0.1 and 0.4 <= es[8] <= 0.6
         np.testing.assert_array_equal(es[3:7], [1, 0, 0, 0])
-    sim = get_sim("transfer_cube")
+    sim = get_sim("transfer_cube", settle_steps=0)
     poses = np.array([sim.reset(seed=s)["env_state"][:2] for s in range(20)])
     assert poses[:, 0].min() >= 0.0 and poses[:, 0].max() <= 0.2
     assert poses[:, 1].min() >= 0.4 and poses[:, 1].max() <= 0.6
@@ -149,6 +150,98 @@ def test_render_settings_round_trip():
     sim = get_sim("transfer_cube", ["top"], HW)
     assert sim.physics.model.light_castshadow.sum() == 0
     assert sim.physics.model.vis.quality.offsamples == 0
+
+
+# ----- settled start (envs/sim.py) --------------------------------------------------------------
+ALL_TASKS = ("transfer_cube", "insertion", "cube_stack", "cube_drop")
+
+
+def object_speeds(sim: AlohaSim) -> tuple[float, float]:
+    """The largest linear (m/s) and angular (rad/s) speed of the task's free objects."""
+    m, v = sim.physics.model, sim.physics.data.qvel
+    lin = ang = 0.0
+    for joint in sim.task.object_joints:
+        adr = int(m.jnt_dofadr[m.name2id(joint, "joint")])
+        lin = max(lin, float(np.linalg.norm(v[adr : adr + 3])))
+        ang = max(ang, float(np.linalg.norm(v[adr + 3 : adr + 6])))
+    return lin, ang
+
+
+@pytest.mark.parametrize("task", ALL_TASKS)
+def test_reset_leaves_the_objects_at_rest(task, params_raw):
+    """With the params' settle_steps, the first observation sees objects that no longer move."""
+    sim = get_sim(task, settle_steps=params_raw["sim"]["settle_steps"])
+    for seed in range(4):
+        obs = sim.reset(seed=seed)
+        lin, ang = object_speeds(sim)
+        assert lin < 1e-5 and ang < 1e-4, (seed, lin, ang)
+        assert np.abs(obs["qvel"]).max() < 1e-3 and sim.reward() == 0
+        np.testing.assert_array_equal(obs["env_state"], sim.initial_env_state)
+        for _ in range(10):  # held at the start pose, a scene at rest stays where it is
+            _, reward = sim.step(START_QPOS14)
+            assert reward == 0
+        assert np.abs(sim.env_state() - obs["env_state"]).max() < 1e-5, seed
+
+
+def test_settling_off_is_the_unsettled_reset():
+    """settle_steps=0: the objects as drawn, the arms at the start pose, no time elapsed."""
+    sim = AlohaSim("transfer_cube", settle_steps=0)
+    obs = sim.reset(seed=4)
+    drawn = sim.task.sample_env_state(np.random.default_rng(4))
+    np.testing.assert_array_equal(obs["env_state"], drawn)
+    np.testing.assert_array_equal(sim.initial_env_state, drawn)
+    np.testing.assert_allclose(obs["qpos"], START_QPOS14, rtol=0, atol=1e-12)
+    assert sim.physics.data.time == 0 and not np.any(sim.physics.data.qvel)
+    settled = AlohaSim("transfer_cube", settle_steps=20).reset(seed=4)["env_state"]
+    np.testing.assert_array_equal(settled[:2], drawn[:2])  # straight down...
+    assert settled[2] == pytest.approx(drawn[2] - 0.03, abs=1e-4)  # ...3 cm, onto the table
+
+
+def test_reset_is_a_function_of_the_seed():
+    fresh, used = AlohaSim("insertion"), get_sim("insertion")
+    used.reset(seed=3)
+    used.step(START_QPOS14 + 0.1)  # another episode first
+    a, b = fresh.reset(seed=9), used.reset(seed=9)
+    for k in ("qpos", "qvel", "env_state"):
+        np.testing.assert_array_equal(a[k], b[k])
+    np.testing.assert_array_equal(fresh.physics.data.qpos, used.physics.data.qpos)
+    np.testing.assert_array_equal(fresh.physics.data.qvel, used.physics.data.qvel)
+    assert not np.array_equal(fresh.reset(seed=10)["env_state"], a["env_state"])
+    fresh.close()
+
+
+@pytest.mark.parametrize("task", ALL_TASKS)
+def test_reset_from_env_state_rebuilds_the_settled_scene(task):
+    """ExpertPolicy's path: a recorded scene is placed exactly and is already at rest."""
+    sim = get_sim(task)
+    sim.reset(seed=2)
+    scene = sim.initial_env_state.copy()
+    sim.step(START_QPOS14 + 0.2)  # disturb the sim first
+    obs = sim.reset(env_state=scene)
+    np.testing.assert_array_equal(obs["env_state"], scene)
+    np.testing.assert_array_equal(sim.initial_env_state, scene)
+    assert sim.reward() == 0
+    sim.settle()  # a settled scene settles to itself
+    assert np.abs(sim.env_state() - scene).max() < 1e-7
+
+
+def test_settle_steps_is_checked_and_reaches_every_sim():
+    import gymnasium as gym
+
+    with pytest.raises(ValueError, match="settle_steps"):
+        AlohaSim("transfer_cube", settle_steps=-1)
+    other = AlohaSim("transfer_cube", settle_steps=5)
+    with pytest.raises(ValueError, match="settle_steps"):  # a sim that would start otherwise
+        run_expert_episode("transfer_cube", 0, 2.0, sim=other)
+    other.close()
+    env = gym.make("hactvq/TransferCube-v0", settle_steps=0)
+    unsettled, _ = env.reset(seed=7)
+    assert env.unwrapped.sim.settle_steps == 0 and unsettled["env_state"][2] == 0.05
+    env.close()
+    env = gym.make("hactvq/TransferCube-v0")
+    settled, _ = env.reset(seed=7)
+    assert settled["env_state"][2] < 0.021  # the default: resting on the table
+    env.close()
 
 
 # ----- experts -----------------------------------------------------------------------------------

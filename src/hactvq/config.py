@@ -163,6 +163,10 @@ class SimConfig(Section):
     hold_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)] = Field(
         description="steps the expert holds still after its plan ends"
     )
+    settle_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)] = Field(
+        description="control steps (20 ms each) the drawn objects fall and come to rest, arms "
+        "held at the start pose, before the first observation of a demo or rollout; 0: none"
+    )
 
     @model_validator(mode="after")
     def _cameras_for_images(self) -> SimConfig:

@@ -2,7 +2,9 @@
 
 Attempt a has seed `seed + a` and speed `speeds[a]` (all drawn up front from `seed`), so the
 data do not depend on the number of worker processes. Failed attempts are rejected and
-counted; successful ones are kept in attempt order until `n_episodes` are collected.
+counted; successful ones are kept in attempt order until `n_episodes` are collected. Every
+episode starts from its scene settled for `settle_steps` control steps (envs/sim.py), recorded
+in the store's attrs so that the evaluation rolls out from the same start.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ class EpisodeJob:
     image_hw: tuple[int, int] | None
     hold_steps: int
     render: dict[str, Any]
+    settle_steps: int
 
 
 def _run(job: EpisodeJob) -> dict[str, Any]:
@@ -43,6 +46,7 @@ def _run(job: EpisodeJob) -> dict[str, Any]:
         image_hw=job.image_hw,
         hold_steps=job.hold_steps,
         render=job.render,
+        settle_steps=job.settle_steps,
     )
 
 
@@ -72,6 +76,7 @@ def generate(
     hold_steps: int,
     render: dict[str, Any],
     n_workers: int,
+    settle_steps: int,
 ) -> tuple[EpisodeStore, dict[str, Any]]:
     """Run the expert until `n_episodes` succeed; returns the store and a summary."""
     from hactvq.envs.speed import sample_speeds
@@ -80,7 +85,8 @@ def generate(
         raise ValueError(f"generate_demos.n_episodes must be positive, got {n_episodes}")
     speeds = sample_speeds(dist, max_attempts, np.random.default_rng(seed))
     jobs = [
-        EpisodeJob(task, seed + a, float(speeds[a]), tuple(cameras), image_hw, hold_steps, render)
+        EpisodeJob(task, seed + a, float(speeds[a]), tuple(cameras), image_hw, hold_steps, render,
+                   settle_steps)
         for a in range(max_attempts)
     ]
     kept, kept_jobs, rejects = _collect(jobs, n_episodes, n_workers, f"{task}-{dist_name}")
@@ -107,6 +113,7 @@ def generate(
             "cameras": list(cameras),
             "image_hw": list(image_hw) if image_hw else None,
             "hold_steps": hold_steps,
+            "settle_steps": settle_steps,
             "render": render,
             **sim_versions(),
         },

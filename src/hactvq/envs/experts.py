@@ -20,7 +20,7 @@ import numpy as np
 from hactvq.envs.ik import ArmIK
 from hactvq.envs.render import RenderSettings
 from hactvq.envs.rotations import quat_nlerp
-from hactvq.envs.sim import AlohaSim
+from hactvq.envs.sim import DEFAULT_SETTLE_STEPS, AlohaSim
 from hactvq.envs.tasks.base import ARMS, EEPose, Waypoint
 from hactvq.task_registry import episode_length
 
@@ -112,6 +112,7 @@ def get_sim(
     cameras: Sequence[str] = (),
     image_hw: tuple[int, int] | None = None,
     render: RenderSettings | dict | None = None,
+    settle_steps: int = DEFAULT_SETTLE_STEPS,
 ) -> AlohaSim:
     """A simulator for these settings, reused across calls in this process (small cache).
 
@@ -120,10 +121,11 @@ def get_sim(
     """
     settings = RenderSettings.from_dict(render)
     hw = tuple(int(v) for v in image_hw) if image_hw is not None else None
-    key = (task, tuple(cameras), hw, tuple(sorted(settings.as_dict().items())))
+    key = (task, tuple(cameras), hw, tuple(sorted(settings.as_dict().items())), settle_steps)
     sim = _SIM_CACHE.get(key)
     if sim is None:
-        sim = AlohaSim(task, cameras=list(cameras), image_hw=hw, render=settings)
+        sim = AlohaSim(task, cameras=list(cameras), image_hw=hw, render=settings,
+                       settle_steps=settle_steps)  # fmt: skip
         if len(_SIM_CACHE) >= _SIM_CACHE_MAX:  # drop the oldest (freed once unreferenced)
             _SIM_CACHE.pop(next(iter(_SIM_CACHE)))
         _SIM_CACHE[key] = sim
@@ -139,18 +141,22 @@ def run_expert_episode(
     hold_steps: int = DEFAULT_HOLD_STEPS,
     render: RenderSettings | dict | None = None,
     *,
+    settle_steps: int = DEFAULT_SETTLE_STEPS,
     sim: AlohaSim | None = None,
 ) -> dict[str, Any]:
     """Roll out the scripted expert of ``task`` for one seeded episode at speed ``speed``.
 
-    The episode has ``T = ceil(base_episode_len / speed) + hold_steps`` steps. Row ``t`` of the
-    observation arrays is the observation *before* action ``t`` (ACT convention) and
-    ``reward[t]`` the reward right after action ``t``.
+    The scene is ``AlohaSim.reset(seed)``'s, settled for ``settle_steps`` control steps before
+    row 0 (envs/sim.py): the expert plans from the objects at rest. The episode has ``T =
+    ceil(base_episode_len / speed) + hold_steps`` steps. Row ``t`` of the observation arrays is
+    the observation *before* action ``t`` (ACT convention) and ``reward[t]`` the reward right
+    after action ``t``.
 
     Returns a dict with ``qpos``, ``qvel``, ``action`` (T, 14) float32, ``env_state`` (T, S)
     float32, ``images`` {cam: (T, H, W, 3) uint8}, ``reward`` (T,) int64, ``success`` (bool:
     max reward == task max), ``max_reward`` (int), ``first_success_step`` (int, -1 if none), and
-    the settings ``task, seed, speed, hold_steps, base_episode_len, cameras, image_hw, render``.
+    the settings ``task, seed, speed, hold_steps, settle_steps, base_episode_len, cameras,
+    image_hw, render``.
     Unknown task / camera names raise ValueError listing the valid names.
     """
     if not np.isfinite(speed) or not speed > 0:
@@ -158,9 +164,11 @@ def run_expert_episode(
     if int(hold_steps) != hold_steps or hold_steps < 0:
         raise ValueError(f"hold_steps must be an int >= 0, got {hold_steps!r}")
     if sim is None:
-        sim = get_sim(task, cameras, image_hw, render)
-    elif sim.task.name != task or list(sim.camera_names) != list(cameras):
-        raise ValueError("the given sim does not match task/cameras")
+        sim = get_sim(task, cameras, image_hw, render, settle_steps)
+    elif (sim.task.name, list(sim.camera_names), sim.settle_steps) != (
+        task, list(cameras), settle_steps
+    ):
+        raise ValueError("the given sim does not match task/cameras/settle_steps")
     t_len = episode_length(sim.task.base_episode_len, speed, int(hold_steps))
     sim.reset(seed=int(seed))
     expert = ScriptedExpert(sim, speed)
@@ -179,6 +187,7 @@ def run_expert_episode(
         "seed": int(seed),
         "speed": float(speed),
         "hold_steps": int(hold_steps),
+        "settle_steps": sim.settle_steps,
         "base_episode_len": int(sim.task.base_episode_len),
         "cameras": list(sim.camera_names),
         "image_hw": tuple(sim.image_hw) if sim.camera_names else None,
@@ -217,6 +226,7 @@ def run_experts_table(
     hold_steps: int = DEFAULT_HOLD_STEPS,
     details: bool = False,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    settle_steps: int = DEFAULT_SETTLE_STEPS,
 ) -> list[dict[str, Any]]:
     """Scripted-expert success per (task, speed) over seeds ``seed0 .. seed0 + episodes - 1``.
 
@@ -229,14 +239,16 @@ def run_experts_table(
     for v in speeds:
         if not np.isfinite(v) or not v > 0:
             raise ValueError(f"speeds must be positive, got {v!r}")
-    sims = {t: get_sim(t) for t in tasks}  # validates every task name before any work
+    # validates every task name before any work
+    sims = {t: get_sim(t, settle_steps=settle_steps) for t in tasks}
     rows = []
     for task in tasks:
         for v in speeds:
             counts = [0] * (sims[task].task.max_reward + 1)
             failed = []
             for i in range(int(episodes)):
-                ep = run_expert_episode(task, seed0 + i, v, hold_steps=hold_steps, sim=sims[task])
+                ep = run_expert_episode(task, seed0 + i, v, hold_steps=hold_steps,
+                                        settle_steps=settle_steps, sim=sims[task])  # fmt: skip
                 counts[ep["max_reward"]] += 1
                 if not ep["success"]:
                     failed.append(seed0 + i)
@@ -263,13 +275,16 @@ def _csv(kind: Callable[[str], Any], text: str) -> list:
 
 
 def main_experts(argv: Sequence[str] | None = None) -> int:
-    """``hactvq experts --tasks t1,t2 --speeds 0.5,2.0 --episodes N [--seed0 S] [--json]``."""
+    """``hactvq experts --tasks t1,t2 --speeds 0.5,2.0 --episodes N [--seed0 S]
+    [--settle-steps K] [--json]``."""
     p = argparse.ArgumentParser(prog="hactvq experts", description=main_experts.__doc__)
     p.add_argument("--tasks", type=lambda s: _csv(str, s), default=["transfer_cube", "insertion"])
     p.add_argument("--speeds", type=lambda s: _csv(float, s), default=[0.5, 1.0, 2.0])
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed0", type=int, default=0)
     p.add_argument("--hold-steps", type=int, default=DEFAULT_HOLD_STEPS)
+    p.add_argument("--settle-steps", type=int, default=DEFAULT_SETTLE_STEPS,
+                   help="control steps the objects settle before each episode (sim.settle_steps)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = p.parse_args(list(argv) if argv is not None else None)
 
@@ -285,7 +300,8 @@ def main_experts(argv: Sequence[str] | None = None) -> int:
             )
 
     rows = run_experts_table(
-        args.tasks, args.speeds, args.episodes, args.seed0, args.hold_steps, True, show
+        args.tasks, args.speeds, args.episodes, args.seed0, args.hold_steps, True, show,
+        settle_steps=args.settle_steps,
     )
     if args.json:
         print(json.dumps(rows, indent=2))

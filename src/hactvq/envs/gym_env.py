@@ -10,13 +10,14 @@ import numpy as np
 from gymnasium import spaces
 
 from hactvq.envs.render import RenderSettings
-from hactvq.envs.sim import AlohaSim
+from hactvq.envs.sim import DEFAULT_SETTLE_STEPS, AlohaSim
 
 
 class AlohaGymEnv(gym.Env):
     """Joint-position control of the bimanual ViperX on one registered task.
 
-    ``reset(seed=s)`` places the objects exactly like ``run_expert_episode(task, seed=s, ...)``.
+    ``reset(seed=s)`` places the objects exactly like ``run_expert_episode(task, seed=s, ...)``
+    with the same ``settle_steps``: settled, at rest before the first observation (envs/sim.py).
     Episodes truncate after ``max_episode_steps`` (default: the task's base length, 400 for
     ACT's tasks) and terminate on success only if ``terminate_on_success``. ``info`` holds
     ``is_success`` (reward == 4 at this step), ``seed`` and ``max_reward`` so far.
@@ -33,8 +34,10 @@ class AlohaGymEnv(gym.Env):
         max_episode_steps: int | None = None,
         terminate_on_success: bool = False,
         render_mode: str | None = None,
+        settle_steps: int = DEFAULT_SETTLE_STEPS,
     ):
-        self.sim = AlohaSim(task, cameras=cameras, image_hw=image_hw, render=render_settings)
+        self.sim = AlohaSim(task, cameras=cameras, image_hw=image_hw, render=render_settings,
+                            settle_steps=settle_steps)  # fmt: skip
         self.task = self.sim.task
         self.max_episode_steps = int(max_episode_steps or self.task.base_episode_len)
         self.terminate_on_success = bool(terminate_on_success)

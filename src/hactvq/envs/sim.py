@@ -8,6 +8,12 @@ Observation: ``qpos`` (14, same layout, grippers normalized), ``qvel`` (14, grip
 divided by the gripper range), ``env_state`` (object free-joint poses, see the task) and
 ``images`` ({camera: (H, W, 3) uint8}) rendered by persistent cameras with fixed
 :class:`~hactvq.envs.render.RenderSettings`.
+
+Settled start: a reset from a seed places the objects where the task draws them (ACT's objects
+3-4 cm above the table), then runs ``settle_steps`` control steps with the arms held at the start
+pose, so that ``initial_env_state``, the first observation and the first control step see the
+objects at rest; without it a policy could "succeed" by touching a cube still falling. Demos
+(envs/experts.py) and rollouts (evaluation/rollout.py) start alike through :meth:`AlohaSim.reset`.
 """
 
 from __future__ import annotations
@@ -31,6 +37,10 @@ from hactvq.envs.tasks.base import ARMS, Contacts, Task, geom_name_list
 CONTROL_DT = 0.02
 PHYSICS_DT = 0.002
 N_SUBSTEPS = 10
+DEFAULT_SETTLE_STEPS = 20
+"""Control steps a drawn scene settles for (params: ``sim.settle_steps``). The objects of
+transfer_cube and insertion spawn 3-4 cm above the table and fall for 4-5 steps; every task's
+objects are below 1e-4 m/s after 14 steps, below 1e-6 m/s after 20 (measured over 20 seeds)."""
 ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
 FINGER_JOINTS = ("left_finger", "right_finger")
 ACTION_DIM = 14
@@ -67,6 +77,8 @@ class AlohaSim:
         cameras: camera names to render each observation (``[]``: no images).
         image_hw: (height, width) of every camera image; ``None`` -> ``DEFAULT_IMAGE_HW``.
         render: render settings (default: fast, no shadows, no MSAA).
+        settle_steps: control steps (``N_SUBSTEPS`` physics steps each) the objects of a drawn
+            scene fall and come to rest before the episode starts; 0: none.
     """
 
     def __init__(
@@ -75,8 +87,12 @@ class AlohaSim:
         cameras: Sequence[str] = (),
         image_hw: tuple[int, int] | None = None,
         render: RenderSettings | dict | None = None,
+        settle_steps: int = DEFAULT_SETTLE_STEPS,
     ):
         self.task = make_task(task) if isinstance(task, str) else task
+        if isinstance(settle_steps, bool) or int(settle_steps) != settle_steps or settle_steps < 0:
+            raise ValueError(f"settle_steps must be an int >= 0, got {settle_steps!r}")
+        self.settle_steps = int(settle_steps)
         self.render_settings = RenderSettings.from_dict(render)
         self.physics = load_physics(self.task)
         self.render_settings.apply(self.physics)
@@ -114,7 +130,7 @@ class AlohaSim:
         self.ctrl_idx = np.array([jnt_to_act[j] for j in robot_jnts])
         self._obj_slices = self.task.object_qpos_slices(self.physics)
         self.initial_env_state: np.ndarray | None = None
-        """Object state the last :meth:`reset` started from."""
+        """Object state the last :meth:`reset` started from (after settling)."""
         self._geom_names = geom_name_list(self.physics)
 
         self.camera_names = list(cameras)
@@ -135,8 +151,19 @@ class AlohaSim:
 
     # ----- episode control -------------------------------------------------------------------
     def reset(self, seed: int | None = None, env_state: np.ndarray | None = None) -> dict:
-        """Start pose + objects drawn from ``np.random.default_rng(seed)`` (or ``env_state``)."""
-        if env_state is None:
+        """Start pose + objects drawn from ``np.random.default_rng(seed)``, settled; or
+        ``env_state`` placed as given.
+
+        A drawn scene settles (:meth:`settle`), so ``initial_env_state`` and the observation
+        returned are the objects at rest: a pure function of the seed. A given ``env_state``
+        is a recorded scene (``initial_env_state``, an observation's ``env_state``, a test's
+        pose) and is placed exactly, without settling: a settled scene settles to itself
+        (within 4e-9 m, measured), so settling again would only cost time and make the placed
+        scene differ from the recorded one in its last bits. ``ExpertPolicy``
+        (evaluation/rollout.py) rebuilds the expert's plan from such a scene.
+        """
+        drawn = env_state is None
+        if drawn:
             env_state = self.task.sample_env_state(np.random.default_rng(seed))
         env_state = np.asarray(env_state, dtype=np.float64)
         if env_state.shape != (self.task.env_state_dim,):
@@ -149,8 +176,17 @@ class AlohaSim:
         d.ctrl[self.ctrl_idx] = START_ARM_POSE
         self.task.set_env_state(self.physics, env_state)
         mujoco.mj_forward(self._mjm, self._mjd)
-        self.initial_env_state = env_state.copy()
+        if drawn:
+            self.settle()
+        self.initial_env_state = self.env_state()
         return self.observe()
+
+    def settle(self) -> None:
+        """Run ``settle_steps`` control steps with the current ctrl (the start pose after
+        :meth:`reset`): spawned objects fall onto the table and stop, the arms' servos take
+        up gravity. Deterministic: the same physics from the same state."""
+        if self.settle_steps:
+            mujoco.mj_step(self._mjm, self._mjd, nstep=N_SUBSTEPS * self.settle_steps)
 
     def set_action(self, action: np.ndarray) -> None:
         a = np.asarray(action, dtype=np.float64)

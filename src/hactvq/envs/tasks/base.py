@@ -234,6 +234,18 @@ def uniform_position(rng: np.random.Generator, x, y, z) -> np.ndarray:
     return rng.uniform(lo, hi)
 
 
+def spawn_position(xyz, z_range) -> np.ndarray:
+    """An object's position as drawn (``z`` of its ``z_range``, one value) from where it rests.
+
+    ACT's plans (transfer_cube, insertion) offset their grasps from the objects as spawned, 3-4
+    cm above the table; the settled start (envs/sim.py) lets them fall straight down (x, y
+    unchanged), so the plans keep ACT's heights with or without settling.
+    """
+    if z_range[0] != z_range[1]:
+        raise ValueError(f"spawn_position needs one spawn height, got z in {z_range}")
+    return np.array([xyz[0], xyz[1], z_range[0]], dtype=np.float64)
+
+
 def vec(x: float, y: float, z: float) -> np.ndarray:
     """A 3-vector (for waypoint offsets such as ``cube + vec(0, 0, 0.08)``)."""
     return np.array([x, y, z], dtype=np.float64)

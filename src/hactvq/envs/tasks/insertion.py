@@ -18,6 +18,7 @@ from hactvq.envs.tasks.base import (
     EEPose,
     Task,
     Waypoint,
+    spawn_position,
     uniform_position,
     upright_pose,
     vec,
@@ -70,8 +71,8 @@ class InsertionTask(Task):
 
     def plan(self, env_state: np.ndarray, start: dict[str, EEPose]) -> dict[str, list[Waypoint]]:
         # ACT's InsertionPolicy timings and offsets (end-effector frame, see base.py).
-        peg = np.asarray(env_state[:3], dtype=np.float64)
-        socket = np.asarray(env_state[7:10], dtype=np.float64)
+        peg = spawn_position(env_state[:3], OBJ_Z)
+        socket = spawn_position(env_state[7:10], OBJ_Z)
         meet = np.array([0.0, 0.5, 0.15])
         right_q = quat_axis_angle([0.0, 1.0, 0.0], np.deg2rad(-60.0))
         left_q = quat_axis_angle([0.0, 1.0, 0.0], np.deg2rad(60.0))

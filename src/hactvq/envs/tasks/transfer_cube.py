@@ -18,6 +18,7 @@ from hactvq.envs.tasks.base import (
     EEPose,
     Task,
     Waypoint,
+    spawn_position,
     uniform_position,
     upright_pose,
     vec,
@@ -55,7 +56,7 @@ class TransferCubeTask(Task):
 
     def plan(self, env_state: np.ndarray, start: dict[str, EEPose]) -> dict[str, list[Waypoint]]:
         # ACT's PickAndTransferPolicy timings and offsets (end-effector frame, see base.py).
-        cube = np.asarray(env_state[:3], dtype=np.float64)
+        cube = spawn_position(env_state[:3], CUBE_Z)
         meet = np.array([0.0, 0.5, 0.25])
         pick_q = quat_axis_angle([0.0, 1.0, 0.0], np.deg2rad(-60.0))
         left_meet_q = quat_axis_angle([1.0, 0.0, 0.0], np.deg2rad(90.0))
