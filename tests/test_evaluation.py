@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import functools
 import json
+from typing import ClassVar
 
 import numpy as np
 import pytest
 import torch
 
+from hactvq.envs.sim import DEFAULT_SETTLE_STEPS, AlohaSim
 from hactvq.evaluation.metrics import (
     code_perplexity,
     fastest_fraction_mean,
@@ -125,9 +127,10 @@ def test_expert_rollout_matches_the_expert_and_the_worker_count(tmp_path) -> Non
     assert all(c > 0 for c in expert_cost.values())
     factory = functools.partial(expert_policy, TASK, SPEED)
     kwargs = dict(task=TASK, seeds=seeds, max_steps=300, obs_type="state", cameras=["top"],
-                  image_hw=(48, 64), render={}, n_videos=1, video_camera="top")  # fmt: skip
-    one = evaluate_policy(factory, n_workers=1, post_success_steps=3, **kwargs)
-    two = evaluate_policy(factory, n_workers=2, post_success_steps=3, video_dir=tmp_path, **kwargs)
+                  image_hw=(48, 64), render={}, n_videos=1, video_camera="top",
+                  settle_steps=DEFAULT_SETTLE_STEPS, post_success_steps=3)  # fmt: skip
+    one = evaluate_policy(factory, n_workers=1, **kwargs)
+    two = evaluate_policy(factory, n_workers=2, video_dir=tmp_path, **kwargs)
 
     assert [r.seed for r in one] == [1, 3]  # sorted by seed
     for r in one:
@@ -183,7 +186,7 @@ class _ImagePolicy(_HoldPolicy):
 
 def test_failed_rollout_records_codes_and_stages() -> None:
     (r,) = evaluate_policy(_HoldPolicy, TASK, [0], max_steps=12, obs_type="state", cameras=[],
-                           image_hw=None, render={})  # fmt: skip
+                           image_hw=None, render={}, settle_steps=0)  # fmt: skip
     assert not r.success and r.time_cost is None and r.steps == 12 and r.max_reward == 0
     assert r.stage_steps == {"1": None, "2": None, "3": None, "4": None}
     assert r.codes == {"h": [0] * 5 + [1] * 5 + [2] * 2, "z": [7] * 12}
@@ -193,18 +196,85 @@ def test_failed_rollout_records_codes_and_stages() -> None:
 
 def test_image_observations_follow_the_contract() -> None:
     (r,) = evaluate_policy(_ImagePolicy, TASK, [0], max_steps=3, obs_type="image",
-                           cameras=["top"], image_hw=(24, 32), render={})  # fmt: skip
+                           cameras=["top"], image_hw=(24, 32), render={},
+                           settle_steps=0)  # fmt: skip
     assert r.steps == 3
 
 
 def test_evaluate_policy_rejects_bad_arguments() -> None:
-    common = dict(task=TASK, max_steps=5, obs_type="state", cameras=[], image_hw=None, render={})
+    common = dict(task=TASK, max_steps=5, obs_type="state", cameras=[], image_hw=None, render={},
+                  settle_steps=0)  # fmt: skip
     with pytest.raises(ValueError, match="duplicate seeds"):
         evaluate_policy(_HoldPolicy, seeds=[1, 1], **common)
     with pytest.raises(ValueError, match="video_camera"):
         evaluate_policy(_HoldPolicy, seeds=[1], n_videos=1, **common)
     with pytest.raises(ValueError, match="unknown video camera 'nope'"):
         evaluate_policy(_HoldPolicy, seeds=[1], n_videos=1, video_camera="nope", **common)
+    with pytest.raises(ValueError, match="settle_steps >= 0, got -1"):
+        evaluate_policy(_HoldPolicy, seeds=[1], **{**common, "settle_steps": -1})
+
+
+class _FirstObsPolicy(_HoldPolicy):
+    """Keeps the first observation of each episode (in-process rollouts only)."""
+
+    seen: ClassVar[list[np.ndarray]] = []
+
+    def select_action(self, obs):
+        if self.t == 0:
+            type(self).seen.append(obs["env_state"].numpy()[0])
+        self.t += 1
+        return self.action
+
+
+def test_rollouts_start_from_the_demos_settled_scene() -> None:
+    """settle_steps reaches the rollout's simulator: the first observation is the scene at
+    rest (as AlohaSim.reset gives it to the demos), or, with 0, the objects as drawn."""
+    common = dict(task=TASK, seeds=[5], max_steps=2, obs_type="state", cameras=[],
+                  image_hw=None, render={})  # fmt: skip
+    _FirstObsPolicy.seen = []
+    for k in (DEFAULT_SETTLE_STEPS, 0):
+        evaluate_policy(_FirstObsPolicy, settle_steps=k, **common)
+    settled, drawn = _FirstObsPolicy.seen
+    want = AlohaSim(TASK, settle_steps=DEFAULT_SETTLE_STEPS).reset(seed=5)["env_state"]
+    np.testing.assert_array_equal(settled, want.astype(np.float32))
+    assert drawn[2] == np.float32(0.05) and settled[2] < 0.021  # the cube fell onto the table
+
+
+def _demo_store(path, **attrs) -> None:
+    from hactvq.data.store import EpisodeStore
+
+    ep = {k: np.zeros((5, 14), np.float32) for k in ("qpos", "qvel", "action")}
+    ep["env_state"] = np.zeros((5, 7), np.float32)
+    meta = {"speed": [1.0], "seed": [0], "success_step": [5]}
+    base = {"fps": 50, "task": TASK, "dist": "uniform", "render": {}}
+    EpisodeStore.from_episodes([ep], meta, {**base, **attrs}).write(path)
+
+
+def test_evaluate_stage_rolls_out_from_the_demos_settle_steps(tmp_path, monkeypatch) -> None:
+    """experiment/evaluate.py: the demos' settle_steps reach the rollouts; a store made before
+    settling existed is refused in one line."""
+    import hactvq.experiment.evaluate as stage
+    from hactvq.config import load_params
+    from hactvq.paths import Paths
+    from tests.conftest import REPO
+
+    p = load_params(REPO / "params.yaml")
+    paths = Paths(TASK, "uniform", "act", "act", 0, root=tmp_path)
+    _demo_store(paths.demos)
+    with pytest.raises(ValueError, match=r"predates sim\.settle_steps.*rerun generate_demos"):
+        stage.evaluate(p, paths, tmp_path / "videos")
+    _demo_store(paths.demos, settle_steps=7)
+    seen: dict = {}
+
+    def fake_rollouts(factory, task, seeds, **kw):
+        seen.update(kw)
+        return [_result(s, True, 50) for s in seeds]
+
+    monkeypatch.setattr(stage, "check_eval_models", lambda *a: {
+        "spec": {"obs": {"obs_type": "state", "cameras": [], "image_hw": None}}})  # fmt: skip
+    monkeypatch.setattr(stage, "evaluate_policy", fake_rollouts)
+    summary, _, _ = stage.evaluate(p, paths, tmp_path / "videos")
+    assert seen["settle_steps"] == 7 and summary["success_rate"] == 1.0
 
 
 # ---------------------------------------------------------------------------- report

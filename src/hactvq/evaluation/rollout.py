@@ -3,10 +3,12 @@
 ::
 
     seed ─> sim.reset(seed) ─> obs ─> select_action ─> sim.step ─> reward ... until success
-                                      (timed: latency)              + post_success_steps
+            (settled)                 (timed: latency)              + post_success_steps
                                                                     or max_steps
 
 Each episode is a function of its seed alone: the scene comes from ``sim.reset(seed=seed)``,
+settled for the demos' ``settle_steps`` (the store's attrs, envs/sim.py) before the first
+observation,
 the global torch / numpy / random generators are seeded with the seed before ``policy.reset()``,
 and torch runs on one thread (CPU float reductions depend on the thread count). Results are
 therefore the same for any number of worker processes, and are returned sorted by seed.
@@ -63,6 +65,7 @@ class RolloutSpec:
     image_hw: tuple[int, int] | None
     render: dict[str, Any]
     video_camera: str | None
+    settle_steps: int
     post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS
     video_dir: str | None = None
     fps: float = 50.0
@@ -81,6 +84,7 @@ def evaluate_policy(
     n_videos: int = 0,
     video_camera: str | None = None,
     *,
+    settle_steps: int,
     post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS,
     video_dir: str | Path | None = None,
     fps: float = 50.0,
@@ -98,6 +102,8 @@ def evaluate_policy(
         n_videos: record frames of the first ``n_videos`` seeds (in sorted order).
         video_camera: camera of the videos, rendered at ``image_hw`` in either mode
             (default: the first of ``cameras``).
+        settle_steps: control steps each scene settles before the first observation: the
+            demos' (their store's attrs), so that rollouts start as the demos did.
         post_success_steps: steps still run after the first success.
         video_dir: if given, each recorded episode is written to ``<video_dir>/seed<s>.mp4``
             (``EpisodeResult.video``) instead of being returned in ``EpisodeResult.frames``.
@@ -109,7 +115,7 @@ def evaluate_policy(
         raise ValueError(f"evaluate_policy: duplicate seeds in {seeds}")
     spec = _rollout_spec(
         task, max_steps, obs_type, cameras, image_hw, render, n_workers, n_videos, video_camera,
-        post_success_steps, video_dir, fps,
+        post_success_steps, settle_steps, video_dir, fps,
     )  # fmt: skip
     record = set(sorted(seeds)[:n_videos])
     jobs = [(s, s in record) for s in seeds]
@@ -133,7 +139,7 @@ def evaluate_policy(
 def _rollout_spec(
     task: str, max_steps: int, obs_type: Literal["state", "image"], cameras: Sequence[str],
     image_hw: tuple[int, int] | None, render: Mapping[str, Any] | None, n_workers: int,
-    n_videos: int, video_camera: str | None, post_success_steps: int,
+    n_videos: int, video_camera: str | None, post_success_steps: int, settle_steps: int,
     video_dir: str | Path | None, fps: float,
 ) -> RolloutSpec:  # fmt: skip
     """Check `evaluate_policy`'s settings (one line naming the bad one) and bundle them."""
@@ -148,6 +154,8 @@ def _rollout_spec(
             f"evaluate_policy: need n_workers >= 1, n_videos >= 0, post_success_steps >= 0; got "
             f"{n_workers}, {n_videos}, {post_success_steps}"
         )
+    if settle_steps < 0:
+        raise ValueError(f"evaluate_policy: need settle_steps >= 0, got {settle_steps}")
     if n_videos and video_camera is None:
         if not cameras:
             raise ValueError("evaluate_policy: n_videos > 0 needs video_camera (or cameras)")
@@ -161,6 +169,7 @@ def _rollout_spec(
         render=dict(render or {}),
         video_camera=video_camera if n_videos else None,
         post_success_steps=int(post_success_steps),
+        settle_steps=int(settle_steps),
         video_dir=str(video_dir) if video_dir is not None else None,
         fps=float(fps),
     )
@@ -193,7 +202,7 @@ class EpisodeRunner:
         self.spec = spec
         obs_cams = list(spec.cameras) if spec.obs_type == "image" else []
         self.sim = AlohaSim(spec.task, cameras=obs_cams, image_hw=spec.image_hw,
-                            render=spec.render)  # fmt: skip
+                            render=spec.render, settle_steps=spec.settle_steps)  # fmt: skip
         self.max_reward = int(self.sim.task.max_reward)
         self.policy = policy_factory()
         self._video_cam: Any = None  # made on first use (a GL context costs ~0.3 s)
@@ -401,16 +410,19 @@ class ExpertPolicy:
     """The task's scripted IK expert behind the policy interface (a check of the harness).
 
     It sees only the observation: at the first call after ``reset()`` it rebuilds the expert's
-    plan from ``env_state`` (the initial object poses), then at every step it writes the
-    observed arm joints into a private, never-stepped simulator and solves the expert's IK
-    there. It therefore acts as the demos' expert does, to float32 rounding of the obs.
+    plan from ``env_state`` (the initial object poses, settled) and the observed arm joints,
+    placed as given (``AlohaSim.reset(env_state=...)`` does not settle again); then at every
+    step it writes the observed arm joints into a private, never-stepped simulator and solves
+    the expert's IK there. It therefore acts as the demos' expert does, to float32 rounding of
+    the obs.
     """
 
     def __init__(self, task: str, speed: float = 1.0, **expert_kwargs: float):
         from hactvq.envs.experts import ScriptedExpert
         from hactvq.envs.sim import AlohaSim
 
-        self.sim = AlohaSim(task)  # kinematics only, no cameras
+        # kinematics only, no cameras; never stepped, and reset(env_state=...) never settles
+        self.sim = AlohaSim(task, settle_steps=0)
         self.expert = ScriptedExpert(self.sim, speed, **expert_kwargs)
         self._t: int | None = None
         self.last_codes: dict[str, int] | None = None
@@ -423,14 +435,19 @@ class ExpertPolicy:
         if self._t is None:
             env_state = np.asarray(obs["env_state"].cpu(), dtype=np.float64)[0]
             self.sim.reset(env_state=env_state)
+            self._observe_arms(qpos)  # the plan starts at the settled arms, as the demos' did
             self.expert.reset()
             self._t = 0
-        q = self.sim.physics.data.qpos
-        q[self.sim.arm_qpos_idx["left"]] = qpos[0:6]
-        q[self.sim.arm_qpos_idx["right"]] = qpos[7:13]
+        self._observe_arms(qpos)
         action = self.expert.act(self._t)  # (14,)
         self._t += 1
         return torch.as_tensor(action, dtype=torch.float32).unsqueeze(0)  # (1, 14)
+
+    def _observe_arms(self, qpos: np.ndarray) -> None:
+        """Write the observed arm joints (14-dim ``qpos`` layout) into the private simulator."""
+        q = self.sim.physics.data.qpos
+        q[self.sim.arm_qpos_idx["left"]] = qpos[0:6]
+        q[self.sim.arm_qpos_idx["right"]] = qpos[7:13]
 
 
 def expert_policy(task: str, speed: float = 1.0) -> ExpertPolicy:

@@ -72,6 +72,11 @@ def evaluate(
             f"evaluate.max_steps={ev.max_steps} is shorter than the slowest demonstration "
             f"({longest} steps in {paths.demos})"
         )
+    if "settle_steps" not in store.attrs:
+        raise ValueError(
+            f"{paths.demos} predates sim.settle_steps (its demos start unsettled): rerun "
+            "generate_demos"
+        )
     hierarchical = MODELS[model].high is not None
     spec = check_eval_models(p, paths, hierarchical)["spec"]  # rollouts observe what it saw
     factory = functools.partial(
@@ -83,7 +88,8 @@ def evaluate(
         obs_type=spec["obs"]["obs_type"], cameras=spec["obs"]["cameras"],
         image_hw=tuple(spec["obs"]["image_hw"]) if spec["obs"]["image_hw"] else None,
         render=store.attrs["render"], n_workers=ev.n_workers, video_camera=ev.video_camera,
-        post_success_steps=ev.post_success_steps, video_dir=video_dir,
+        post_success_steps=ev.post_success_steps,
+        settle_steps=int(store.attrs["settle_steps"]), video_dir=video_dir,
         fps=float(store.attrs["fps"]),
     )  # fmt: skip
     results = rollout(list(range(ev.seed, ev.seed + ev.episodes)), n_videos=p.tracking.n_videos)
