@@ -314,8 +314,11 @@ evaluate:
   seed: 100000
   # horizon in control steps: at least the slowest demonstration
   max_steps: 600
-  # steps still run after the first success
+  # steps still run after the first success (more until a strict hold)
   post_success_steps: 10
+  # strict success: reward 4 held this many consecutive control steps (a rollout runs on until it is
+  # seen or max_steps); 1: the paper's success, 4 reached once
+  success_hold: 10
   # rollout processes
   n_workers: 2
   # actions executed per query (1 with temporal ensembling)

@@ -45,6 +45,7 @@ train_to:
 evaluate:
   episodes: 2
   n_workers: 1
+  success_hold: 10             # as default.yaml: the eval JSON carries the strict success
 
 report:
   tsne_points: 200

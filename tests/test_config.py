@@ -76,7 +76,8 @@ def test_missing_key_is_named(params_raw: dict) -> None:
     assert "label_time.bin_size: missing key" in _error(params_raw)
 
 
-@pytest.mark.parametrize(("section", "key"), [("sim", "settle_steps")])
+@pytest.mark.parametrize(("section", "key"), [("sim", "settle_steps"),
+                                              ("evaluate", "success_hold")])  # fmt: skip
 def test_settle_and_hold_have_no_default(params_raw: dict, section: str, key: str) -> None:
     del params_raw[section][key]
     assert f"{section}.{key}: missing key" in _error(params_raw)
@@ -177,6 +178,10 @@ BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of 
                  id="settle-float"),
     pytest.param({"sim.settle_steps": 10**6}, "sim.settle_steps", "less than or equal to 100000",
                  id="settle-bound"),
+    pytest.param({"evaluate.success_hold": 0}, "evaluate.success_hold",
+                 "greater than or equal to 1 (got 0)", id="hold-zero"),
+    pytest.param({"evaluate.success_hold": True}, "evaluate.success_hold",
+                 "valid integer (got True)", id="hold-bool"),
 ]
 
 

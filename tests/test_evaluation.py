@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from hactvq.envs.sim import DEFAULT_SETTLE_STEPS, AlohaSim
+from hactvq.evaluation.episode import strict_success
 from hactvq.evaluation.metrics import (
     code_perplexity,
     fastest_fraction_mean,
@@ -45,9 +46,12 @@ def test_wilson_interval_rejects_bad_counts() -> None:
         wilson_interval(11, 10)
 
 
-def _result(seed, success, time_cost=None, max_reward=4, lat=2.0, codes=None) -> EpisodeResult:
+def _result(seed, success, time_cost=None, max_reward=4, lat=2.0, codes=None,
+            strict=None) -> EpisodeResult:  # fmt: skip
     stages = {str(s): (10 * s if s <= max_reward else None) for s in range(1, 5)}
-    return EpisodeResult(seed=seed, success=success, time_cost=time_cost, max_reward=max_reward,
+    strict = success if strict is None else strict
+    return EpisodeResult(seed=seed, success=success, strict_success=strict, time_cost=time_cost,
+                         max_reward=max_reward,
                          steps=(time_cost or 300) + 10, stage_steps=stages, latency_ms_mean=lat,
                          latency_ms_max=2 * lat, wall_s=1.0, codes=codes)  # fmt: skip
 
@@ -55,7 +59,7 @@ def _result(seed, success, time_cost=None, max_reward=4, lat=2.0, codes=None) ->
 def _results() -> list[EpisodeResult]:
     return [
         _result(0, True, 100, codes={"h": [1, 1, 2], "z": [0, 0, 0]}),
-        _result(1, True, 140, codes={"h": [2], "z": [3]}),
+        _result(1, True, 140, codes={"h": [2], "z": [3]}, strict=False),
         _result(2, False, None, max_reward=2, lat=4.0, codes={"h": [1], "z": [0]}),
         _result(3, False, None, max_reward=0, lat=4.0, codes={"h": [0], "z": [0]}),
     ]
@@ -67,6 +71,9 @@ def test_summarize_hand_built_results() -> None:
     assert (m["task"], m["dist"], m["model"], m["episodes"]) == (TASK, "uniform", "hact_vq", 4)
     assert m["success_rate"] == 0.5
     assert m["success_ci95"] == pytest.approx(list(wilson_interval(2, 4)))
+    assert (m["strict_successes"], m["strict_success_rate"]) == (1, 0.25)  # seed 1 did not hold
+    assert m["strict_success_ci95"] == pytest.approx(list(wilson_interval(1, 4)))
+    assert [e["strict_success"] for e in m["per_episode"]] == [True, False, False, False]
     assert m["time_cost_mean"] == 120.0 and m["time_cost_median"] == 120.0
     assert m["stage_reached"] == {"1": 0.75, "2": 0.75, "3": 0.5, "4": 0.5}
     assert "latency_ms_mean" not in m and "wall_s" not in m["per_episode"][0]  # run-to-run
@@ -110,6 +117,64 @@ def test_validate_eval_metrics_names_the_bad_key() -> None:
         validate_eval_metrics({**m, "time_cost_mean": None})
     with pytest.raises(ValueError, match="stage_reached"):
         validate_eval_metrics({**m, "stage_reached": {"one": 0.5}})
+    no_strict = {k: v for k, v in m.items() if k != "strict_success_ci95"}
+    with pytest.raises(ValueError, match=r"key 'strict_success_ci95'"):
+        validate_eval_metrics(no_strict)
+    with pytest.raises(ValueError, match=r"strict_success_rate .* exceeds success_rate"):
+        validate_eval_metrics({**m, "strict_success_rate": 0.75, "strict_success_ci95": [0.3, 1]})
+    with pytest.raises(ValueError, match=r"strict_success_ci95 .* must bracket"):
+        validate_eval_metrics({**m, "strict_success_ci95": [0.5, 0.6]})
+
+
+# ---------------------------------------------------------------------------- strict success
+
+
+def test_strict_success_needs_the_hold() -> None:
+    assert strict_success([0, 0, 4, 0, 0], 4, hold=1)  # hold 1: the paper's, reached once
+    assert not strict_success([0, 0, 4, 0, 0], 4, hold=2)  # touched for one step
+    assert strict_success([0, 4, 4, 4], 4, hold=3) and not strict_success([0, 4, 4, 3], 4, hold=3)
+    assert not strict_success([4, 4, 0, 4, 4], 4, hold=3)  # a drop restarts the count
+    assert strict_success([4, 3, 4, 4, 4, 0], 4, hold=3)  # a later, lasting success counts
+    assert not strict_success([0, 0, 4, 4], 4, hold=3)  # cut short by the episode's end
+    assert not strict_success([], 4, hold=1) and not strict_success([3] * 20, 4, hold=1)
+    with pytest.raises(ValueError, match="hold"):
+        strict_success([4], 4, hold=0)
+
+
+# seed -> the reward after each step (then 0): what a fake task reports
+REWARDS = {
+    0: [0, 0, 4] + [0] * 40,  # touches 4 for one step
+    1: [0, 0, 4, 0] + [4] * 40,  # a blip, then a lasting success
+    2: [0, 0] + [4] * 40,  # holds from its first success
+    3: [4] * 40,  # holds before post_success_steps have passed
+}
+
+
+def test_rollout_tells_a_fleeting_success_from_a_strict_one(monkeypatch) -> None:
+    """A rollout whose reward touches 4 once is a success, not a strict one; one that holds
+    is both. A fleeting success runs on until a hold or max_steps, a held one stops as before."""
+    real_reset = AlohaSim.reset
+
+    def reset(self, seed=None, env_state=None):
+        self._fake_rewards = iter(REWARDS[seed])
+        return real_reset(self, seed=seed, env_state=env_state)
+
+    monkeypatch.setattr(AlohaSim, "reset", reset)
+    monkeypatch.setattr(AlohaSim, "reward", lambda self: next(self._fake_rewards, 0))
+    results = evaluate_policy(_HoldPolicy, TASK, list(REWARDS), max_steps=30, obs_type="state",
+                              cameras=[], image_hw=None, render={}, settle_steps=0,
+                              post_success_steps=2, success_hold=5)  # fmt: skip
+    got = [(r.success, r.strict_success, r.time_cost, r.steps) for r in results]
+    assert got == [
+        (True, False, 3, 30),  # no hold: it ran to max_steps looking for one
+        (True, True, 3, 9),  # held at steps 5..9
+        (True, True, 3, 7),  # held at steps 3..7, past time_cost + post_success_steps = 5
+        (True, True, 1, 5),  # held at steps 1..5
+    ]
+    m = summarize(results, TASK, "const", "act", np.array([100]))
+    assert (m["successes"], m["strict_successes"], m["strict_success_rate"]) == (4, 3, 0.75)
+    assert m["strict_success_ci95"] == pytest.approx(list(wilson_interval(3, 4)))
+    validate_eval_metrics(m)
 
 
 # ---------------------------------------------------------------------------- rollouts
@@ -128,13 +193,15 @@ def test_expert_rollout_matches_the_expert_and_the_worker_count(tmp_path) -> Non
     factory = functools.partial(expert_policy, TASK, SPEED)
     kwargs = dict(task=TASK, seeds=seeds, max_steps=300, obs_type="state", cameras=["top"],
                   image_hw=(48, 64), render={}, n_videos=1, video_camera="top",
-                  settle_steps=DEFAULT_SETTLE_STEPS, post_success_steps=3)  # fmt: skip
+                  settle_steps=DEFAULT_SETTLE_STEPS, post_success_steps=3,
+                  success_hold=4)  # fmt: skip
     one = evaluate_policy(factory, n_workers=1, **kwargs)
     two = evaluate_policy(factory, n_workers=2, video_dir=tmp_path, **kwargs)
 
     assert [r.seed for r in one] == [1, 3]  # sorted by seed
     for r in one:
-        assert r.success and r.max_reward == 4 and r.steps == r.time_cost + 3
+        assert r.success and r.strict_success and r.max_reward == 4
+        assert r.steps == r.time_cost + 3
         assert abs(r.time_cost - expert_cost[r.seed]) <= 2, (r.time_cost, expert_cost[r.seed])
         assert r.codes is None and r.latency_ms_max >= r.latency_ms_mean > 0
     assert [_deterministic(r) for r in one] == [_deterministic(r) for r in two]
@@ -187,7 +254,8 @@ class _ImagePolicy(_HoldPolicy):
 def test_failed_rollout_records_codes_and_stages() -> None:
     (r,) = evaluate_policy(_HoldPolicy, TASK, [0], max_steps=12, obs_type="state", cameras=[],
                            image_hw=None, render={}, settle_steps=0)  # fmt: skip
-    assert not r.success and r.time_cost is None and r.steps == 12 and r.max_reward == 0
+    assert not r.success and not r.strict_success and r.time_cost is None
+    assert r.steps == 12 and r.max_reward == 0
     assert r.stage_steps == {"1": None, "2": None, "3": None, "4": None}
     assert r.codes == {"h": [0] * 5 + [1] * 5 + [2] * 2, "z": [7] * 12}
     m = summarize([r], TASK, "const", "hact_vq", np.array([100]))
@@ -212,6 +280,8 @@ def test_evaluate_policy_rejects_bad_arguments() -> None:
         evaluate_policy(_HoldPolicy, seeds=[1], n_videos=1, video_camera="nope", **common)
     with pytest.raises(ValueError, match="settle_steps >= 0, got -1"):
         evaluate_policy(_HoldPolicy, seeds=[1], **{**common, "settle_steps": -1})
+    with pytest.raises(ValueError, match="success_hold >= 1, got 0"):
+        evaluate_policy(_HoldPolicy, seeds=[1], success_hold=0, **common)
 
 
 class _FirstObsPolicy(_HoldPolicy):
@@ -240,6 +310,15 @@ def test_rollouts_start_from_the_demos_settled_scene() -> None:
     assert drawn[2] == np.float32(0.05) and settled[2] < 0.021  # the cube fell onto the table
 
 
+@pytest.mark.parametrize("task", ["transfer_cube", "insertion", "cube_stack", "cube_drop"])
+def test_expert_rollouts_are_strict_successes(task) -> None:
+    """The scripted expert's successes last (the default hold, from the settled start)."""
+    (r,) = evaluate_policy(functools.partial(expert_policy, task, SPEED), task, [0],
+                           max_steps=300, obs_type="state", cameras=[], image_hw=None, render={},
+                           settle_steps=DEFAULT_SETTLE_STEPS)  # fmt: skip
+    assert r.success and r.strict_success, (task, r.max_reward, r.time_cost, r.steps)
+
+
 def _demo_store(path, **attrs) -> None:
     from hactvq.data.store import EpisodeStore
 
@@ -251,8 +330,8 @@ def _demo_store(path, **attrs) -> None:
 
 
 def test_evaluate_stage_rolls_out_from_the_demos_settle_steps(tmp_path, monkeypatch) -> None:
-    """experiment/evaluate.py: the demos' settle_steps reach the rollouts; a store made before
-    settling existed is refused in one line."""
+    """experiment/evaluate.py: the demos' settle_steps and evaluate.success_hold reach the
+    rollouts; a store made before settling existed is refused in one line."""
     import hactvq.experiment.evaluate as stage
     from hactvq.config import load_params
     from hactvq.paths import Paths
@@ -274,7 +353,8 @@ def test_evaluate_stage_rolls_out_from_the_demos_settle_steps(tmp_path, monkeypa
         "spec": {"obs": {"obs_type": "state", "cameras": [], "image_hw": None}}})  # fmt: skip
     monkeypatch.setattr(stage, "evaluate_policy", fake_rollouts)
     summary, _, _ = stage.evaluate(p, paths, tmp_path / "videos")
-    assert seen["settle_steps"] == 7 and summary["success_rate"] == 1.0
+    assert seen["settle_steps"] == 7 and seen["success_hold"] == p.evaluate.success_hold
+    assert summary["strict_success_rate"] == 1.0
 
 
 # ---------------------------------------------------------------------------- report

@@ -555,7 +555,11 @@ class EvaluateConfig(Section):
         description="horizon in control steps: at least the slowest demonstration"
     )
     post_success_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)] = Field(
-        description="steps still run after the first success"
+        description="steps still run after the first success (more until a strict hold)"
+    )
+    success_hold: Annotated[int, Field(ge=1, le=MAX_CONTROL_STEPS)] = Field(
+        description="strict success: reward 4 held this many consecutive control steps (a "
+        "rollout runs on until it is seen or max_steps); 1: the paper's success, 4 reached once"
     )
     n_workers: Workers = Field(description="rollout processes")
     n_action_steps: ControlSteps = Field(

@@ -1,5 +1,9 @@
 """Evaluation metrics: success rate with a Wilson interval, time cost, stages, latency, codes.
 
+Two success rates: the paper's (the reward reaches 4 once) and the strict one (that first
+success holds ``evaluate.success_hold`` steps, `hactvq.evaluation.episode.strict_success`),
+each with its Wilson interval; a gap between them is successes that did not last.
+
 ``summarize`` turns rollouts into the eval JSON of ``evaluate@{task}-{dist}-{variant}``
 (``reports/eval/{task}-{dist}-{variant}.json``); ``validate_eval_metrics`` checks one on read.
 Times are in control steps (``fps`` per second); the report converts them to seconds.
@@ -66,6 +70,7 @@ def summarize(
     n = len(results)
     k = sum(bool(r.success) for r in results)
     low, high = wilson_interval(k, n)
+    k_strict = sum(bool(r.strict_success) for r in results)
     costs = np.asarray([r.time_cost for r in results if r.success], dtype=np.float64)
     demo_lengths = np.asarray(demo_lengths)
     usage: dict[str, dict[str, int]] | None = None
@@ -83,6 +88,9 @@ def summarize(
         "successes": k,
         "success_rate": k / n,
         "success_ci95": [low, high],
+        "strict_successes": k_strict,
+        "strict_success_rate": k_strict / n,
+        "strict_success_ci95": list(wilson_interval(k_strict, n)),
         "time_cost_mean": float(costs.mean()) if k else None,
         "time_cost_median": float(np.median(costs)) if k else None,
         "time_cost_std": float(costs.std()) if k else None,
@@ -149,6 +157,8 @@ class EvalMetrics(BaseModel):
     episodes: int = Field(ge=1)
     success_rate: float = Field(ge=0, le=1)
     success_ci95: tuple[float, float]
+    strict_success_rate: float = Field(ge=0, le=1)
+    strict_success_ci95: tuple[float, float]
     time_cost_mean: float | None
     time_cost_median: float | None
     stage_reached: dict[str, float]
@@ -158,10 +168,12 @@ class EvalMetrics(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> EvalMetrics:
-        low, high = self.success_ci95
-        if not (0 <= low <= high <= 1 and low - 1e-9 <= self.success_rate <= high + 1e-9):
+        _check_bracket("success", self.success_rate, self.success_ci95)
+        _check_bracket("strict_success", self.strict_success_rate, self.strict_success_ci95)
+        if self.strict_success_rate > self.success_rate + 1e-9:
             raise ValueError(
-                f"success_ci95 {[low, high]} must bracket success_rate {self.success_rate}"
+                f"strict_success_rate {self.strict_success_rate} exceeds success_rate "
+                f"{self.success_rate}: a strict success is a success"
             )
         if (self.time_cost_mean is None) != (self.success_rate == 0):
             raise ValueError(
@@ -172,6 +184,13 @@ class EvalMetrics(BaseModel):
         if bad or not self.stage_reached:
             raise ValueError(f"stage_reached must map stages '1'.. to fractions, got {bad}")
         return self
+
+
+def _check_bracket(name: str, rate: float, ci: tuple[float, float]) -> None:
+    """`<name>_ci95` is an interval in [0, 1] around `<name>_rate`."""
+    low, high = ci
+    if not (0 <= low <= high <= 1 and low - 1e-9 <= rate <= high + 1e-9):
+        raise ValueError(f"{name}_ci95 {[low, high]} must bracket {name}_rate {rate}")
 
 
 def validate_eval_metrics(d: Mapping[str, Any], where: str = "eval metrics") -> EvalMetrics:

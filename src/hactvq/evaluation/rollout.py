@@ -4,6 +4,7 @@
 
     seed ─> sim.reset(seed) ─> obs ─> select_action ─> sim.step ─> reward ... until success
             (settled)                 (timed: latency)              + post_success_steps
+                                                                    and a strict hold,
                                                                     or max_steps
 
 Each episode is a function of its seed alone: the scene comes from ``sim.reset(seed=seed)``,
@@ -12,6 +13,14 @@ observation,
 the global torch / numpy / random generators are seeded with the seed before ``policy.reset()``,
 and torch runs on one thread (CPU float reductions depend on the thread count). Results are
 therefore the same for any number of worker processes, and are returned sorted by seed.
+
+Success is the paper's: the reward reaches the task's maximum (4) once; its step is the time
+cost. A strict success holds it for ``success_hold`` consecutive steps
+(:func:`~hactvq.evaluation.episode.strict_success`). The rollout runs ``post_success_steps``
+after the first success and, if no hold has been seen by then, on until one is or until
+``max_steps``: the strict measure is decided on every episode. With ``post_success_steps >=
+success_hold - 1`` (the defaults) a success that holds from its first step stops where it
+always did; only fleeting ones run longer.
 
 Observations follow docs/contracts.md: ``qpos (1, 14)``, ``env_state (1, S)`` and, in image
 mode, ``images (1, n_cam, 3, H, W)`` float32 in [0, 1], in the order of ``cameras``.
@@ -39,11 +48,12 @@ from typing import Any, Literal, Protocol
 import numpy as np
 import torch
 
-from hactvq.evaluation.episode import EpisodeResult
+from hactvq.evaluation.episode import EpisodeResult, success_run
 from hactvq.progress import progress_bar
 from hactvq.training.device import seed_everything
 
 DEFAULT_POST_SUCCESS_STEPS = 10  # 0.2 s at 50 Hz: the video shows the success settle
+DEFAULT_SUCCESS_HOLD = 10  # 0.2 s at 50 Hz; every scripted expert's episode holds longer
 CODE_KEYS = {"h_index": "h", "z_index": "z", "h": "h", "z": "z"}
 """``policy.last_codes`` keys recorded as discrete codes, and their names in the results."""
 
@@ -67,6 +77,7 @@ class RolloutSpec:
     video_camera: str | None
     settle_steps: int
     post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS
+    success_hold: int = DEFAULT_SUCCESS_HOLD
     video_dir: str | None = None
     fps: float = 50.0
 
@@ -86,6 +97,7 @@ def evaluate_policy(
     *,
     settle_steps: int,
     post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS,
+    success_hold: int = DEFAULT_SUCCESS_HOLD,
     video_dir: str | Path | None = None,
     fps: float = 50.0,
 ) -> list[EpisodeResult]:
@@ -104,7 +116,9 @@ def evaluate_policy(
             (default: the first of ``cameras``).
         settle_steps: control steps each scene settles before the first observation: the
             demos' (their store's attrs), so that rollouts start as the demos did.
-        post_success_steps: steps still run after the first success.
+        post_success_steps: steps still run after the first success (more until a hold).
+        success_hold: consecutive steps at the task's max reward of a strict success
+            (``strict_success``); the rollout runs on until it is seen or ``max_steps``.
         video_dir: if given, each recorded episode is written to ``<video_dir>/seed<s>.mp4``
             (``EpisodeResult.video``) instead of being returned in ``EpisodeResult.frames``.
     """
@@ -115,7 +129,7 @@ def evaluate_policy(
         raise ValueError(f"evaluate_policy: duplicate seeds in {seeds}")
     spec = _rollout_spec(
         task, max_steps, obs_type, cameras, image_hw, render, n_workers, n_videos, video_camera,
-        post_success_steps, settle_steps, video_dir, fps,
+        post_success_steps, success_hold, settle_steps, video_dir, fps,
     )  # fmt: skip
     record = set(sorted(seeds)[:n_videos])
     jobs = [(s, s in record) for s in seeds]
@@ -139,8 +153,8 @@ def evaluate_policy(
 def _rollout_spec(
     task: str, max_steps: int, obs_type: Literal["state", "image"], cameras: Sequence[str],
     image_hw: tuple[int, int] | None, render: Mapping[str, Any] | None, n_workers: int,
-    n_videos: int, video_camera: str | None, post_success_steps: int, settle_steps: int,
-    video_dir: str | Path | None, fps: float,
+    n_videos: int, video_camera: str | None, post_success_steps: int, success_hold: int,
+    settle_steps: int, video_dir: str | Path | None, fps: float,
 ) -> RolloutSpec:  # fmt: skip
     """Check `evaluate_policy`'s settings (one line naming the bad one) and bundle them."""
     if max_steps <= 0:
@@ -156,6 +170,8 @@ def _rollout_spec(
         )
     if settle_steps < 0:
         raise ValueError(f"evaluate_policy: need settle_steps >= 0, got {settle_steps}")
+    if success_hold < 1:
+        raise ValueError(f"evaluate_policy: need success_hold >= 1, got {success_hold}")
     if n_videos and video_camera is None:
         if not cameras:
             raise ValueError("evaluate_policy: n_videos > 0 needs video_camera (or cameras)")
@@ -169,6 +185,7 @@ def _rollout_spec(
         render=dict(render or {}),
         video_camera=video_camera if n_videos else None,
         post_success_steps=int(post_success_steps),
+        success_hold=int(success_hold),
         settle_steps=int(settle_steps),
         video_dir=str(video_dir) if video_dir is not None else None,
         fps=float(fps),
@@ -216,6 +233,7 @@ class EpisodeRunner:
         frames = [self._video_frame(obs)] if record else None
         device = _policy_device(policy)
         latencies: list[float] = []
+        run, held = 0, False  # steps at the max reward in a row; a strict hold seen
         codes: dict[str, list[int]] | None = None
         probs: list[float] = []  # p(h|s) p(z|s,h) of the codes in use, per step (TO)
         stage_steps: dict[str, int | None] = {str(s): None for s in range(1, self.max_reward + 1)}
@@ -232,6 +250,8 @@ class EpisodeRunner:
                 probs.append(float(last["pair_prob"].reshape(-1)[0]))
             obs, reward = sim.step(action)
             steps = t + 1
+            run = success_run(run, int(reward), self.max_reward)
+            held = held or run >= spec.success_hold
             if frames is not None:
                 frames.append(self._video_frame(obs))
             for s in range(best + 1, min(int(reward), self.max_reward) + 1):
@@ -239,12 +259,14 @@ class EpisodeRunner:
             best = max(best, int(reward))
             if time_cost is None and reward >= self.max_reward:
                 time_cost = steps
-            if time_cost is not None and steps >= time_cost + spec.post_success_steps:
+            # a fleeting success runs on: the strict measure is decided on every episode
+            if held and time_cost is not None and steps >= time_cost + spec.post_success_steps:
                 break
         lat_ms = np.asarray(latencies) * 1e3
         result = EpisodeResult(
             seed=int(seed),
             success=time_cost is not None,
+            strict_success=held,
             time_cost=time_cost,
             max_reward=min(best, self.max_reward),
             steps=steps,

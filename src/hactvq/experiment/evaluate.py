@@ -88,7 +88,7 @@ def evaluate(
         obs_type=spec["obs"]["obs_type"], cameras=spec["obs"]["cameras"],
         image_hw=tuple(spec["obs"]["image_hw"]) if spec["obs"]["image_hw"] else None,
         render=store.attrs["render"], n_workers=ev.n_workers, video_camera=ev.video_camera,
-        post_success_steps=ev.post_success_steps,
+        post_success_steps=ev.post_success_steps, success_hold=ev.success_hold,
         settle_steps=int(store.attrs["settle_steps"]), video_dir=video_dir,
         fps=float(store.attrs["fps"]),
     )  # fmt: skip
