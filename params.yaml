@@ -61,6 +61,9 @@ sim:
     multisamples: 0
   # steps the expert holds still after its plan ends
   hold_steps: 20
+  # control steps (20 ms each) the drawn objects fall and come to rest, arms held at the start pose,
+  # before the first observation of a demo or rollout; 0: none
+  settle_steps: 20
 
 # named distributions of the expert's speed factor v, each by its kind
 speed_dists:
@@ -328,8 +331,11 @@ evaluate:
   seed: 100000
   # horizon in control steps: at least the slowest demonstration
   max_steps: 600
-  # steps still run after the first success
+  # steps still run after the first success (more until a strict hold)
   post_success_steps: 10
+  # strict success: reward 4 held this many consecutive control steps (a rollout runs on until it is
+  # seen or max_steps); 1: the paper's success, 4 reached once
+  success_hold: 10
   # rollout processes
   n_workers: 2
   # actions executed per query (1 with temporal ensembling)

@@ -16,6 +16,7 @@ sim:
   cameras: [top]
   image_height: 240
   image_width: 320
+  settle_steps: 20             # ACT's envs: 0, control starts while the cubes still fall
 
 generate_demos:
   n_workers: 8
@@ -63,6 +64,7 @@ train_to:
 
 evaluate:
   max_steps: 1000
+  success_hold: 10             # strict success; the paper's (4 reached once) is reported too
   n_workers: 8
   n_action_steps: 1
   temporal_ensemble_coeff: 0.01

@@ -11,6 +11,9 @@ experiment:
 tracking:
   n_videos: 1
 
+sim:
+  settle_steps: 20             # as default.yaml: the DAG runs from the settled start
+
 generate_demos:
   n_episodes: {transfer_cube: 4, insertion: 4, cube_stack: 4, cube_drop: 4}
   n_workers: 1
@@ -42,6 +45,7 @@ train_to:
 evaluate:
   episodes: 2
   n_workers: 1
+  success_hold: 10             # as default.yaml: the eval JSON carries the strict success
 
 report:
   tsne_points: 200

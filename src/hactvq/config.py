@@ -222,6 +222,10 @@ class SimConfig(Section):
     hold_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)] = Field(
         description="steps the expert holds still after its plan ends"
     )
+    settle_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)] = Field(
+        description="control steps (20 ms each) the drawn objects fall and come to rest, arms "
+        "held at the start pose, before the first observation of a demo or rollout; 0: none"
+    )
 
     @model_validator(mode="after")
     def _cameras_for_images(self) -> SimConfig:
@@ -613,7 +617,11 @@ class EvaluateConfig(Section):
         description="horizon in control steps: at least the slowest demonstration"
     )
     post_success_steps: Annotated[int, Field(ge=0, le=MAX_CONTROL_STEPS)] = Field(
-        description="steps still run after the first success"
+        description="steps still run after the first success (more until a strict hold)"
+    )
+    success_hold: Annotated[int, Field(ge=1, le=MAX_CONTROL_STEPS)] = Field(
+        description="strict success: reward 4 held this many consecutive control steps (a "
+        "rollout runs on until it is seen or max_steps); 1: the paper's success, 4 reached once"
     )
     n_workers: Workers = Field(description="rollout processes")
     n_action_steps: ControlSteps = Field(
