@@ -110,7 +110,7 @@ def _known_paths(name: str, keys: dict[str, str]) -> set[str]:
     from hactvq.paths import Paths
 
     model = keys.get("model")
-    variant = f"{model}_argmax" if name == "evaluate_argmax" else model
+    variant = f"{model}_argmax" if name.startswith("evaluate_argmax") else model
     seed = SEED if "seed" in keys else None
     cell = Paths(keys.get("task", "T"), keys.get("dist", "D"), model, variant, seed)
     script = STAGES[name]["cmd"].split()[1].removeprefix("stages/").removesuffix(".py")

@@ -468,13 +468,13 @@ def test_report_from_artifacts(tmp_path) -> None:
     assert cells[0] == "HACT-Vq"
     assert cells[1] == "not run" and cells[2] == "100%"
     # two training seeds: their mean, the pooled interval and count, each seed's rate
-    assert cells[3].startswith("70% [") and cells[3].endswith("(14/20), seeds 80/60")
+    assert cells[3].startswith("70% [") and cells[3].endswith("(14/20), strict 70%, seeds 80/60")
     assert cells[4] == "80%"
     assert cells[5] == "not run" and cells[6] == "90%"
     assert cells[7].startswith("100% [") and len(cells) == 8  # Bimodal: ours only
     act = next(ln for ln in cube_transfer.splitlines() if ln.startswith("| ACT |"))
     assert "| 70% |" in act and "30% [" in act  # paper Const. ACT 70%, ours Unif. 3/10
-    assert "(3/10), **1 seed** |" in act
+    assert "(3/10), strict 30%, **1 seed** |" in act
     insertion = md.split("### Bimanual Insertion")[1].split("###")[0]
     assert "| HACT | not run | 0% |" in insertion
 
@@ -514,10 +514,10 @@ def test_report_reads_only_its_sweep(tmp_path) -> None:
     build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, cells=cells,
                  bootstrap=BOOT)  # fmt: skip
     md = out.read_text()
-    assert "(5/10), **1 seed**" in md and "s9" not in md and "normal" not in md
+    assert "(5/10), strict 50%, **1 seed**" in md and "s9" not in md and "normal" not in md
     # all files
     build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, bootstrap=BOOT)
-    assert "(5/20), seeds 50/0" in out.read_text()
+    assert "(5/20), strict 25%, seeds 50/0" in out.read_text()
 
 
 def _add_strict(path, held: int) -> None:
@@ -558,7 +558,7 @@ def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> N
                               "+20.0 [")  # fmt: skip
     assert rows[1].startswith(f"| {TASK}-uniform | HACT-Vq − ACT | 10 | 2 / 1 | +40.0 [")
     assert "| -2.32 [" in rows[0] and "| -4.14 [" in rows[1]
-    assert "strict" not in paired.split("|---")[0]  # no strict column: nothing records it
+    assert "Δ strict success" in paired.split("|---")[0]  # every eval JSON records it
     assert f"{TASK}-bimodal: HACT-Vq (w/o TO) not run" in paired
     assert len(png) > 1000 and png.startswith(b"\x89PNG")
     assert build() == (md, png)  # byte-stable: fixed bootstrap seed, no PNG timestamp
