@@ -154,7 +154,7 @@ policy:
   # layers of phi_h and phi_z (GC-ACT) or of ACT's CVAE encoder
   n_latent_encoder_layers: 1
   # dropout of every transformer layer
-  dropout: 0.1
+  dropout: 0.0
   # the ResNet-18 of the camera images (image mode), at both levels
   backbone:
     # ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512
@@ -188,7 +188,7 @@ models:
       dead_code_window: 200
       # no revival after this many training steps, so that the decoder learns the last revived
       # codes; null: revive throughout
-      revive_until: 2000
+      revive_until: 900
   # HACT: GC-ACT with a continuous subgoal and style (no VQ)
   hact:
     # dimension of the subgoal embedding h
@@ -221,7 +221,7 @@ models:
       dead_code_window: 200
       # no revival after this many training steps, so that the decoder learns the last revived
       # codes; null: revive throughout
-      revive_until: 2000
+      revive_until: 900
 
 # the high level: TO-Transformer (hact_vq) or the regressor (hact)
 high:
@@ -245,14 +245,14 @@ high:
 # training of the low level (GC-ACT, or an ACT baseline)
 train_gcact:
   # optimizer steps
-  steps: 4000
+  steps: 1800
   # samples per step, global: each rank draws its share
   batch_size: 32
   # AdamW learning rate
-  lr: 0.0003
+  lr: 0.001
   # constant: lr at every step (ACT, the paper); cosine: lr decayed to 0 over the steps by a half
   # cosine
-  lr_schedule: constant
+  lr_schedule: cosine
   # AdamW learning rate of the ResNet backbone (image mode)
   backbone_lr: 0.0001
   # a local torchvision-layout ResNet-18 file that initializes the backbone (image mode), or null:
@@ -269,11 +269,11 @@ train_gcact:
   # steps between logs of the training metrics
   log_every: 50
   # steps between validation passes
-  val_every: 250
+  val_every: 300
   # batches of fixed validation samples per validation pass
   val_batches: 4
   # steps between resumable checkpoints
-  ckpt_every: 500
+  ckpt_every: 600
   # the finished model's weights: the last step's, or those of the validation pass with the least
   # loss
   keep: last

@@ -71,7 +71,7 @@ policy:                        # shared by every low-level model
   n_encoder_layers: 2
   n_decoder_layers: 2
   n_latent_encoder_layers: 1   # phi_h, phi_z, ACT's CVAE encoder
-  dropout: 0.1
+  dropout: 0.0                 # ACT's 0.1: a third of a CPU step, and more val loss at this size
   backbone:                    # the ResNet-18 of image mode, at both levels
     widths: [64, 128, 256, 512]
     norm: group
@@ -88,7 +88,7 @@ models:
       commitment_weight: 0.25
       revive_dead_codes: true
       dead_code_window: 200
-      revive_until: 2000         # half the steps: later revivals go unlearned (reports/stability)
+      revive_until: 900          # half the steps: later revivals go unlearned (reports/stability)
   hact:
     subgoal_code_dim: 32
     style_code_dim: 32
@@ -104,7 +104,7 @@ models:
       commitment_weight: 0.25
       revive_dead_codes: true
       dead_code_window: 200
-      revive_until: 2000         # half the steps: later revivals go unlearned (reports/stability)
+      revive_until: 900          # half the steps: later revivals go unlearned (reports/stability)
 
 high:                          # TO-Transformer (hact_vq) or the regressor (hact)
   d_model: 128
@@ -117,11 +117,11 @@ high:                          # TO-Transformer (hact_vq) or the regressor (hact
   time_weight: 1.0             # c4
 
 # ---------------------------------------------------------------- training
-train_gcact:
-  steps: 4000
+train_gcact:                   # the fastest to ACT's and HACT-Vq's old val loss on 2 cores (README)
+  steps: 1800
   batch_size: 32
-  lr: 0.0003
-  lr_schedule: constant        # constant: ACT's; cosine: decayed to 0 over the steps
+  lr: 0.001
+  lr_schedule: cosine          # constant: ACT's; cosine: decayed to 0 over the steps
   backbone_lr: 0.0001
   backbone_weights: null       # a local ResNet-18 weights file; none can be downloaded
   weight_decay: 0.0001
@@ -129,9 +129,9 @@ train_gcact:
   val_fraction: 0.1
   sampling: episode            # frame sampling weighs slow demos up to 2.5x (reports/stability)
   log_every: 50
-  val_every: 250
+  val_every: 300
   val_batches: 4
-  ckpt_every: 500
+  ckpt_every: 600
   keep: last                   # last: the last step's weights; best_val: the least val loss
   compile: false
 

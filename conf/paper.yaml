@@ -34,6 +34,7 @@ policy:                        # the paper's sizes (ACT's)
   n_encoder_layers: 4
   n_decoder_layers: 7
   n_latent_encoder_layers: 4
+  dropout: 0.1
 
 high:
   d_model: 512
@@ -54,6 +55,7 @@ train_gcact:
   steps: 30000
   batch_size: 8
   lr: 0.00001
+  lr_schedule: constant
   backbone_lr: 0.00001
 
 train_to:

@@ -140,10 +140,22 @@ def prepare(study: Study) -> str:
     return commit
 
 
-def reproduce(study: Study, keep_going: bool = False) -> int:
-    """`dvc repro` in the study's worktree; its exit status."""
+def dataset_targets(p: Params) -> list[list[str]]:
+    """`dvc repro --glob` targets, one list per dataset of the matrix in its order: every
+    evaluation and code store of that dataset (with what they need upstream). Run one after
+    the other, a study finishes whole datasets early, so that their cells can be committed
+    while the rest still runs; a plain `dvc repro` would train every model first."""
+    exp = p.experiment
+    return [[f"evaluate*@{t}-{d}-*", f"encode_codes*@{t}-{d}-*"]
+            for t in exp.tasks for d in exp.dists]  # fmt: skip
+
+
+def reproduce(study: Study, targets: list[str] | None = None, keep_going: bool = False) -> int:
+    """`dvc repro` (of `targets`, glob patterns) in the study's worktree; its exit status."""
     dvc = str(Path(sys.executable).parent / "dvc")
     cmd = [dvc, "repro", *(["--keep-going"] if keep_going else [])]
+    if targets:
+        cmd += ["--glob", *targets]
     return subprocess.run(cmd, cwd=study.workspace, env=_env(study.root)).returncode
 
 
@@ -203,7 +215,13 @@ def run_study(name: str, keep_going: bool = False, root: Path | None = None) -> 
     study = Study(name, root or repo_root())
     commit = prepare(study)
     print(f"study {name}: commit {commit[:12]} in {study.workspace}", file=sys.stderr)
-    rc = reproduce(study, keep_going)
+    for targets in dataset_targets(load_params(study.workspace / "params.yaml")):
+        rc = reproduce(study, targets, keep_going)
+        if rc != 0 and not keep_going:
+            collect(study)
+            return rc
+        collect(study)  # commit-able as it lands
+    rc = reproduce(study, keep_going=keep_going)  # the report, and anything left
     record = collect(study)
     print(f"study {name}: {record['evaluations_done']}/{record['evaluations_total']} "
           f"evaluations in {study.results}", file=sys.stderr)  # fmt: skip
