@@ -17,10 +17,10 @@ def test_bench_cell_reports_positive_figures(model: str, image: bool) -> None:
     if image:
         p = image_variant(p)
     row = _cell(p, model, steps=1, queries=2)
-    assert set(row) == {"model", "obs", "train_samples_per_s", "train_min_per_model",
+    assert set(row) == {"model", "obs", "train_samples_per_s", "train_s_per_model",
                         "peak_mem_mb", "infer_ms_per_step"}
     assert row["model"] == model
     assert row["obs"] == ("image 120x160 x1" if image else "state")
     assert row["train_samples_per_s"] > 0 and row["peak_mem_mb"] > 0
-    assert row["train_min_per_model"] > 0
+    assert row["train_s_per_model"] > 0
     assert row["infer_ms_per_step"] > 0

@@ -357,7 +357,7 @@ def test_cli_config_check_ok_and_error(tmp_path, params_raw: dict) -> None:
         ("    transfer_cube: 100", "    transfer_cube: true",
          "generate_demos.n_episodes.transfer_cube"),
         ("  batch_size: 32", "  batch_size: 1e9", "train_gcact.batch_size"),
-        ("  lr: 0.0003", "  lr: .inf", "train_gcact.lr"),
+        ("  lr: 0.001", "  lr: .inf", "train_gcact.lr"),
         ("  seed: 100000", "  seed: -5", "evaluate.seed"),
     ],
     ids=["bool-as-int", "float-as-int", "inf", "negative-seed"],

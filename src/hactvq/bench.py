@@ -1,6 +1,6 @@
 """`hactvq bench`: training throughput, peak memory and control latency of every model.
 
-"train min/model" is the low level's whole training (`train_gcact.steps` x `batch_size`
+"train s/model" is the low level's whole training (`train_gcact.steps` x `batch_size`
 samples) at the measured rate, without validation passes or checkpoints; the stage's own
 wall time is in `reports/runtime/train_gcact/`.
 
@@ -108,7 +108,7 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
         f"image {p.sim.image_height}x{p.sim.image_width} x{len(p.sim.cameras)}",
         "train_samples_per_s": round(train_sps, 1),
         # the low level's whole training at this rate: train_gcact.steps x batch_size samples
-        "train_min_per_model": round(p.train_gcact.steps * bs / train_sps / 60, 2),
+        "train_s_per_model": round(p.train_gcact.steps * bs / train_sps, 1),
         "peak_mem_mb": round(peak_mb, 1),
         "infer_ms_per_step": round(1000 * float(np.median(lat[3:])), 2),
     }
@@ -144,12 +144,12 @@ def run_bench(
                                                     steps, queries),)))
     table = Table(title=f"hactvq bench ({params_path}; batch {p.train_gcact.batch_size}, "
                   f"chunk {p.policy.chunk_size}, {p.experiment.torch_threads} train threads)")
-    for col in ("model", "obs", "train samples/s", "train min/model", "peak MB",
+    for col in ("model", "obs", "train samples/s", "train s/model", "peak MB",
                 "infer ms/step"):  # fmt: skip
         table.add_column(col, justify="right")
     for r in rows:
         table.add_row(r["model"], r["obs"], f"{r['train_samples_per_s']:.1f}",
-                      f"{r['train_min_per_model']:.1f}", f"{r['peak_mem_mb']:.0f}",
+                      f"{r['train_s_per_model']:.1f}", f"{r['peak_mem_mb']:.0f}",
                       f"{r['infer_ms_per_step']:.2f}")  # fmt: skip
     Console(stderr=True).print(table)
     return rows
