@@ -574,3 +574,23 @@ def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> N
     assert "Δ strict success [pp]" in paired  # HACT-Vq vs ACT: both record it, 0 difference
     row = next(ln for ln in paired.splitlines() if "HACT-Vq − ACT" in ln)
     assert "| +0.0 [+0.0, +0.0] |" in row
+
+
+def test_study_compare_puts_runs_side_by_side(tmp_path) -> None:
+    from hactvq.study import compare
+
+    a, b = tmp_path / "episode", tmp_path / "frame"
+    for d in (a, b):
+        d.mkdir()
+    _write_eval(a, TASK, "uniform", "act", 9, 10, 100)
+    _write_eval(a, TASK, "uniform", "act", 7, 10, 100, seed=1)
+    _write_eval(a, TASK, "normal", "act", 1, 10, 100)
+    _write_eval(b, TASK, "uniform", "act", 5, 10, 140)
+    table = compare([a, b], dists=["uniform"])
+    rows = [ln for ln in table.splitlines()[2:]]
+    assert len(rows) == 2 and "normal" not in table
+    assert rows[0].startswith(f"| {a} | {TASK} | uniform | act | 80.0% [") and "| 90/70 |" in rows[0]
+    # time with failures at the horizon: (5 x 140 + 5 x HORIZON) / 10 steps
+    assert rows[1].endswith(f"| 140 | {(5 * 140 + 5 * HORIZON) / 10:.0f} |")
+    with pytest.raises(ValueError, match="no such folder"):
+        compare([tmp_path / "nope"])

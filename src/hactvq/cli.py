@@ -11,6 +11,8 @@
                                         worktree (.studies/NAME), results in studies/NAME/
   hactvq study collect NAME             copy a study's results so far into studies/NAME/
   hactvq study status NAME              evaluations done / total of a study
+  hactvq study compare DIR... [--dists D ...]
+                                        seed means of folders of eval JSON, side by side
   hactvq bench [--json] [--params F]    training and inference speed of every model
   hactvq sim-bench [--json]             demo generation speed against the raw MuJoCo loop
 """
@@ -127,9 +129,12 @@ def _stability_table(args: argparse.Namespace) -> int:
 
 
 def _study(args: argparse.Namespace) -> int:
-    from hactvq.study import Study, collect, progress, repo_root, run_study
+    from hactvq.study import Study, collect, compare, progress, repo_root, run_study
 
     try:
+        if args.action == "compare":
+            print(compare([Path(d) for d in args.eval_dirs], args.dists))
+            return 0
         if args.action == "run":
             return run_study(args.name, keep_going=args.keep_going)
         study = Study(args.name, repo_root())
@@ -207,6 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
             a.add_argument("--keep-going", action="store_true",
                            help="dvc repro --keep-going: run what does not depend on a failure")
         a.set_defaults(func=_study)
+    cmp_ = sd_sub.add_parser("compare", help="seed means of several folders of eval JSON")
+    cmp_.add_argument("eval_dirs", nargs="+", help="e.g. reports/eval studies/NAME/reports/eval")
+    cmp_.add_argument("--dists", nargs="*", help="only these speed distributions")
+    cmp_.set_defaults(func=_study)
 
     b = sub.add_parser("bench", help="training samples/s, memory and inference latency")
     b.add_argument("--json", action="store_true")

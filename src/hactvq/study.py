@@ -227,3 +227,31 @@ def run_study(name: str, keep_going: bool = False, root: Path | None = None) -> 
           f"evaluations in {study.results}", file=sys.stderr)  # fmt: skip
     return rc
 
+
+
+def compare(eval_dirs: list[Path], dists: list[str] | None = None) -> str:
+    """A markdown table of several runs' seed means, one row per (run, task, dist, variant):
+    success with its pooled Wilson interval and each seed's rate, the strict success, and the
+    time cost over successes and with failures at the horizon (steps). `eval_dirs`: folders of
+    eval JSON (`reports/eval`, `studies/NAME/reports/eval`)."""
+    from hactvq.evaluation.report import load_eval_results, seed_means
+
+    lines = ["| run | task | dist | variant | success | seeds | strict | time (succ.) | "
+             "time (fail = horizon) |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for d in eval_dirs:
+        if not d.is_dir():
+            raise ValueError(f"{d}: no such folder of eval JSON")
+        for r in seed_means(load_eval_results(d)):
+            if dists and r["dist"] not in dists:
+                continue
+            low, high = r["success_ci95"]
+            seeds = "/".join(f"{100 * x:.0f}" for x in r["seed_rates"])
+            strict = r.get("strict_success_rate")
+            cost = r["time_cost_mean"]
+            lines.append(
+                f"| {d} | {r['task']} | {r['dist']} | {r['model']} | "
+                f"{100 * r['success_rate']:.1f}% [{100 * low:.0f}, {100 * high:.0f}] | {seeds} | "
+                f"{'-' if strict is None else f'{100 * strict:.1f}%'} | "
+                f"{'-' if cost is None else f'{cost:.0f}'} | {r['time_cost_horizon_mean']:.0f} |"
+            )  # fmt: skip
+    return "\n".join(lines)
