@@ -587,9 +587,10 @@ def test_study_compare_puts_runs_side_by_side(tmp_path) -> None:
     _write_eval(a, TASK, "normal", "act", 1, 10, 100)
     _write_eval(b, TASK, "uniform", "act", 5, 10, 140)
     table = compare([a, b], dists=["uniform"])
-    rows = [ln for ln in table.splitlines()[2:]]
+    rows = table.splitlines()[2:]
     assert len(rows) == 2 and "normal" not in table
-    assert rows[0].startswith(f"| {a} | {TASK} | uniform | act | 80.0% [") and "| 90/70 |" in rows[0]
+    assert rows[0].startswith(f"| {a} | {TASK} | uniform | act | 80.0% [")
+    assert "| 90/70 |" in rows[0]
     # time with failures at the horizon: (5 x 140 + 5 x HORIZON) / 10 steps
     assert rows[1].endswith(f"| 140 | {(5 * 140 + 5 * HORIZON) / 10:.0f} |")
     with pytest.raises(ValueError, match="no such folder"):
