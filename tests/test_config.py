@@ -430,3 +430,16 @@ def test_study_matrix_lists_every_evaluation_once() -> None:
     assert len(evals) == 4 * 4 * 5 + 4 * 2 * 3 * 2
     assert "cube_drop-normal-hact_vq_argmax-s2" in evals
     assert "cube_drop-const-hact_vq-s1" not in evals and "insertion-uniform-hact-s1" not in evals
+
+
+def test_a_stage_takes_the_more_seeds_of_its_cell_only(params_raw: dict) -> None:
+    from hactvq.stage import StageContext, _check_keys
+
+    p = validate(_more_seeds(params_raw, train_seeds=[7], dists=["normal"], models=["act"],
+                             high_models=[], argmax_models=[]))  # fmt: skip
+    cell = {"task": "transfer_cube", "dist": "normal", "model": "act"}
+    _check_keys(StageContext("train_gcact", p, {**cell, "train_seed": 7}))
+    with pytest.raises(ValueError, match=r"--train_seed 7 is not a training seed of uniform/act"):
+        _check_keys(StageContext("train_gcact", p, {**cell, "dist": "uniform", "train_seed": 7}))
+    with pytest.raises(ValueError, match=r"--train_seed 9 is not in experiment.train_seeds"):
+        _check_keys(StageContext("train_gcact", p, {**cell, "train_seed": 9}))

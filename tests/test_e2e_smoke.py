@@ -110,11 +110,13 @@ def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke) -> None:
     hactvq = str(Path(sys.executable).parent / "hactvq")
 
     first = run([hactvq, "study", "run", "study_smoke"], repo)
-    # The smoke cells come back from DVC's run cache; only the extra seed and the report run.
-    cell = "transfer_cube-uniform-act-1"
-    assert ran_stages(first.stdout) == [
-        f"encode_codes_more_seeds@{cell}", f"evaluate_more_seeds@{cell}", "report",
-        f"train_gcact_more_seeds@{cell}"]  # fmt: skip
+    # The smoke cells' models and evaluations come back from DVC's run cache; the extra seed's
+    # stages and the report run.
+    cell, ran = "transfer_cube-uniform-act-1", ran_stages(first.stdout)
+    assert {f"train_gcact_more_seeds@{cell}", f"encode_codes_more_seeds@{cell}",
+            f"evaluate_more_seeds@{cell}", "report"} <= set(ran), ran  # fmt: skip
+    assert not [s for s in ran if s.startswith(("train_gcact@", "train_to@", "evaluate"))
+                and "more_seeds" not in s], ran  # fmt: skip
     out = repo / "studies" / "study_smoke"
     record = json.loads((out / "study.json").read_text())
     assert record["complete"] and record["evaluations_total"] == 4

@@ -141,12 +141,20 @@ def _check_keys(ctx: StageContext) -> None:
         "task": ("tasks", exp.tasks),
         "dist": ("dists", exp.dists),
         "model": ("models", exp.models),
-        "train_seed": ("train_seeds", exp.train_seeds),
+        "train_seed": ("train_seeds", [*exp.train_seeds, *exp.more_seeds.train_seeds]),
     }
     for k, v in ctx.keys.items():
         if k in allowed and v not in allowed[k][1]:
             name, values = allowed[k]
             raise ValueError(f"--{k} {v!r} is not in experiment.{name} {list(values)}")
+    seed, dist, model = (ctx.keys.get(k) for k in ("train_seed", "dist", "model"))
+    if seed is not None and dist is not None and model is not None:
+        seeds = exp.seeds_of(dist, model)  # experiment.more_seeds included
+        if seed not in seeds:
+            raise ValueError(
+                f"--train_seed {seed} is not a training seed of {dist}/{model}: {seeds} "
+                "(experiment.train_seeds and experiment.more_seeds)"
+            )
 
 
 def _fmt(v: Any) -> str:
