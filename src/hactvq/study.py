@@ -114,6 +114,33 @@ def progress(study: Study) -> dict[str, Any]:
 # ---------------------------------------------------------------------------- steps
 
 
+def _checkout(ws: Path, commit: str, root: Path) -> None:
+    """The worktree at `commit`, holding only the study's own outputs under KEPT.
+
+    git tracks the main profile's reports/ and dvc.lock: in the worktree they would pass for
+    the study's (a cell not rerun yet would show the main profile's numbers). So git's copies
+    are deleted, and the study's own are set aside while git updates the code. Outputs git
+    ignores (data/, models/) stay where they are."""
+    aside = {name: ws / f".{name}.study" for name in ("reports", "dvc.lock")}
+    if (ws / ".git").exists():
+        for name, tmp in aside.items():
+            if (ws / name).exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+                (ws / name).rename(tmp)
+        _git(["checkout", "--quiet", "--force", "--detach", commit], ws)
+    else:
+        ws.parent.mkdir(parents=True, exist_ok=True)
+        _git(["worktree", "add", "--quiet", "--force", "--detach", str(ws), commit], root)
+    for name, tmp in aside.items():
+        path = ws / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+        if tmp.exists():
+            tmp.rename(path)
+
+
 def prepare(study: Study) -> str:
     """Create or update the study's worktree at the current commit, point its DVC cache at the
     repository's, and compose its params.yaml from the preset. Returns the commit."""
@@ -121,13 +148,8 @@ def prepare(study: Study) -> str:
         known = sorted(p.stem for p in (study.root / "conf").glob("*.yaml"))
         raise ConfigError(f"no study preset {study.preset} (presets: {', '.join(known)})")
     commit = _git(["rev-parse", "HEAD"], study.root).strip()
+    _checkout(study.workspace, commit, study.root)
     ws = study.workspace
-    if (ws / ".git").exists():
-        # Outputs (ignored files) stay: the resumed study reruns only what changed.
-        _git(["checkout", "--quiet", "--force", "--detach", commit], ws)
-    else:
-        ws.parent.mkdir(parents=True, exist_ok=True)
-        _git(["worktree", "add", "--quiet", "--force", "--detach", str(ws), commit], study.root)
     dvc = str(Path(sys.executable).parent / "dvc")
     cache = study.root / ".dvc" / "cache"
     subprocess.run([dvc, "cache", "dir", "--local", str(cache)], cwd=ws, check=True,
