@@ -77,11 +77,16 @@ def _git(args: list[str], cwd: Path) -> str:
     return res.stdout
 
 
-def _env(root: Path) -> dict[str, str]:
-    """The stages' environment: this venv's tools first on PATH (dvc.yaml calls `python`), and
-    the main repository's MLflow store, so a study's runs sit beside every other run."""
+def _env(root: Path, ws: Path | None = None) -> dict[str, str]:
+    """The stages' environment: this venv's tools first on PATH (dvc.yaml calls `python`), the
+    worktree's own package first on PYTHONPATH (an editable install would import the main
+    checkout's code, not the commit the study runs and its dvc.lock hashes), and the main
+    repository's MLflow store, so a study's runs sit beside every other run."""
     bindir = str(Path(sys.executable).parent)
     env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ.get('PATH', '')}"}
+    if ws is not None:
+        inherited = os.environ.get("PYTHONPATH")
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ws / "src"), inherited]))
     env.setdefault("MLFLOW_TRACKING_URI", f"sqlite:///{root / 'mlflow.db'}")
     env.setdefault("MUJOCO_GL", "egl")
     return env
@@ -178,7 +183,8 @@ def reproduce(study: Study, targets: list[str] | None = None, keep_going: bool =
     cmd = [dvc, "repro", *(["--keep-going"] if keep_going else [])]
     if targets:
         cmd += ["--glob", *targets]
-    return subprocess.run(cmd, cwd=study.workspace, env=_env(study.root)).returncode
+    env = _env(study.root, study.workspace)
+    return subprocess.run(cmd, cwd=study.workspace, env=env).returncode
 
 
 def collect(study: Study) -> dict[str, Any]:
