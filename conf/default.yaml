@@ -71,7 +71,7 @@ policy:                        # shared by every low-level model
   n_encoder_layers: 2
   n_decoder_layers: 2
   n_latent_encoder_layers: 1   # phi_h, phi_z, ACT's CVAE encoder
-  dropout: 0.0                 # ACT's 0.1: a third of a CPU step, and more val loss at this size
+  dropout: 0.1                 # ACT's; 0.0 trains faster to a lower val loss but rolls out worse
   backbone:                    # the ResNet-18 of image mode, at both levels
     widths: [64, 128, 256, 512]
     norm: group

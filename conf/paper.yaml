@@ -34,7 +34,6 @@ policy:                        # the paper's sizes (ACT's)
   n_encoder_layers: 4
   n_decoder_layers: 7
   n_latent_encoder_layers: 4
-  dropout: 0.1
 
 high:
   d_model: 512
