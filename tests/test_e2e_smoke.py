@@ -128,8 +128,8 @@ def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke) -> None:
         "train_seeds"] == [1]
     assert "train_gcact_more_seeds@transfer_cube-uniform-act-1" in (out / "dvc.lock").read_text()
     # The main workspace is untouched: only the study's folder is new.
-    after = run(["git", "status", "--porcelain"], repo).stdout
-    assert after.replace("?? studies/\n", "") == before
+    after = run(["git", "status", "--porcelain"], repo).stdout.splitlines()
+    assert [ln for ln in after if not ln.startswith("?? studies/")] == before.splitlines()
 
     evals = {p.name: p.read_bytes() for p in (out / "reports" / "eval").glob("*.json")}
     again = run([hactvq, "study", "run", "study_smoke"], repo)

@@ -136,7 +136,8 @@ def _checkout(ws: Path, commit: str, root: Path) -> None:
     else:
         ws.parent.mkdir(parents=True, exist_ok=True)
         _git(["worktree", "add", "--quiet", "--force", "--detach", str(ws), commit], root)
-    for stray in ws.glob("models/*/.gitignore"):  # written by DVC before /models/*/*.pt was ignored
+    # written by DVC before the top-level .gitignore covered models and stores
+    for stray in [*ws.glob("models/*/.gitignore"), *ws.glob("data/*/.gitignore")]:
         stray.unlink()
     for name, tmp in aside.items():
         path = ws / name
