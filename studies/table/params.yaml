@@ -1,4 +1,4 @@
-# Composed from conf/table.yaml by `hactvq study run table` (commit a2cba6c380ac).
+# Composed from conf/table.yaml by `hactvq study run table` (commit c4ca7565ff56).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
@@ -153,7 +153,7 @@ policy:
   # layers of phi_h and phi_z (GC-ACT) or of ACT's CVAE encoder
   n_latent_encoder_layers: 1
   # dropout of every transformer layer
-  dropout: 0.0
+  dropout: 0.1
   # the ResNet-18 of the camera images (image mode), at both levels
   backbone:
     # ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512
