@@ -24,7 +24,6 @@ their results live in hidden git refs, not in plain files a reader can browse on
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import subprocess
@@ -36,6 +35,7 @@ from typing import Any
 from hactvq.config import ConfigError, Params, compose_profile, dump_params, load_params, validate
 from hactvq.evaluation.paired import Bootstrap
 from hactvq.evaluation.report import build_report, sweep_cells
+from hactvq.io import write_json
 from hactvq.paths import Paths
 from hactvq.registry import ARGMAX_SUFFIX
 
@@ -215,7 +215,7 @@ def collect(study: Study) -> dict[str, Any]:
         "evaluations_total": state["total"],
         "complete": not state["missing"],
     }
-    (tmp / "study.json").write_text(json.dumps(record, indent=2) + "\n")
+    write_json(tmp / "study.json", record)
     old = dst.with_name(f".{dst.name}.old-collect")
     shutil.rmtree(old, ignore_errors=True)
     if dst.exists():
