@@ -6,6 +6,7 @@ Every declared output must exist and every metrics file must validate.
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -135,6 +136,17 @@ def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke) -> None:
     again = run([hactvq, "study", "run", "study_smoke"], repo)
     assert ran_stages(again.stdout) == []
     assert {p.name: p.read_bytes() for p in (out / "reports" / "eval").glob("*.json")} == evals
+
+    # A machine without the study's worktree and DVC cache (a new session's): the committed
+    # cells carry over, nothing reruns, and the report is rebuilt from them.
+    shutil.rmtree(repo / ".studies")
+    shutil.rmtree(repo / ".dvc" / "cache")
+    fresh = run([hactvq, "study", "run", "study_smoke"], repo)
+    assert ran_stages(fresh.stdout) == [] and "transfer_cube-uniform carried over" in fresh.stderr
+    assert {p.name: p.read_bytes() for p in (out / "reports" / "eval").glob("*.json")} == evals
+    record = json.loads((out / "study.json").read_text())
+    assert record["complete"] and record["report"] == "hactvq study collect"
+    assert "Table I" in (out / "reports" / "README.md").read_text()
 
     bad = run([hactvq, "study", "run", "nosuch"], repo, check=False)
     assert bad.returncode == 2 and "conf/nosuch.yaml" in bad.stderr

@@ -12,6 +12,10 @@ that shares this repository's DVC cache:
 * the study runs the committed code, so `studies/NAME/study.json` can name the commit that
   produced its numbers.
 
+A study that outlives its machine carries its committed cells over to the next one instead
+of rerunning them (`carry_over`, `hactvq.carryover`), when the code and params their stages
+read are unchanged.
+
 `collect` copies what the study produced so far (params.yaml, dvc.lock and the small files
 under `reports/`) into `studies/NAME/`, and writes a partial report when the pipeline's own
 `report` stage has not run yet. Models and datasets stay in the DVC cache; `dvc checkout` in
@@ -24,6 +28,7 @@ their results live in hidden git refs, not in plain files a reader can browse on
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -32,6 +37,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import yaml
+
+from hactvq import carryover
 from hactvq.config import ConfigError, Params, compose_profile, dump_params, load_params, validate
 from hactvq.evaluation.paired import Bootstrap
 from hactvq.evaluation.report import build_report, sweep_cells
@@ -107,6 +115,21 @@ def expected_evals(p: Params) -> list[str]:
     return out
 
 
+def datasets(p: Params) -> list[str]:
+    """The matrix's datasets (`<task>-<dist>`) in the order a study runs them."""
+    return [Paths(t, d).dataset for t in p.experiment.tasks for d in p.experiment.dists]
+
+
+def dataset_evals(p: Params, dataset: str) -> list[str]:
+    return [c for c in expected_evals(p) if carryover.owns(c, dataset)]
+
+
+def evaluated(lock: dict[str, dict[str, Any]]) -> set[str]:
+    """The eval cells whose JSON a dvc.lock's stages wrote."""
+    return {Path(out["path"]).stem for entry in lock.values() for out in entry.get("outs", [])
+            if out["path"].startswith("reports/eval/")}  # fmt: skip
+
+
 def progress(study: Study) -> dict[str, Any]:
     """{"done": n, "total": N, "missing": [...]}: the evaluations the workspace holds."""
     p = load_params(study.workspace / "params.yaml")
@@ -170,14 +193,45 @@ def prepare(study: Study) -> str:
     return commit
 
 
-def dataset_targets(p: Params) -> list[list[str]]:
-    """`dvc repro --glob` targets, one list per dataset of the matrix in its order: every
-    evaluation and code store of that dataset (with what they need upstream). Run one after
-    the other, a study finishes whole datasets early, so that their cells can be committed
-    while the rest still runs; a plain `dvc repro` would train every model first."""
-    exp = p.experiment
-    return [[f"evaluate*@{t}-{d}-*", f"encode_codes*@{t}-{d}-*"]
-            for t in exp.tasks for d in exp.dists]  # fmt: skip
+def dataset_targets(dataset: str) -> list[str]:
+    """`dvc repro --glob` targets of one dataset: every evaluation and code store of it (with
+    what they need upstream). Run dataset after dataset, a study finishes whole datasets early,
+    so that their cells can be committed while the rest still runs; a plain `dvc repro` would
+    train every model first."""
+    return [f"evaluate*@{dataset}-*", f"encode_codes*@{dataset}-*"]
+
+
+def carry_over(study: Study) -> dict[str, str]:
+    """Copy into the worktree the committed files of every dataset that `studies/<name>/`
+    holds whole, that the worktree did not run, and whose stages would give the same outputs
+    today (`hactvq.carryover`). Returns {dataset: the commit that ran it}."""
+    ws, res = study.workspace, study.results
+    p = load_params(ws / "params.yaml")
+    params = yaml.safe_load((ws / "params.yaml").read_text())
+    record = _record(res)
+    lock, here = carryover.read_lock(res / "dvc.lock"), carryover.read_lock(ws / "dvc.lock")
+    out: dict[str, str] = {}
+    for dataset in datasets(p):
+        want = set(dataset_evals(p, dataset))
+        stages = carryover.dataset_stages(lock, dataset)
+        on_disk = {c for c in want if (res / "reports" / "eval" / f"{c}.json").is_file()}
+        if want <= evaluated(here) or not want <= evaluated(stages) & on_disk:
+            continue  # ran here, or not committed whole
+        commit = record.get("datasets", {}).get(dataset) or record.get("commit", "")
+        reason = carryover.stale(study.root, commit, stages, params)
+        if reason:
+            print(f"study {study.name}: {dataset} reruns: {reason}", file=sys.stderr)
+            continue
+        n = carryover.carry(res / "reports", ws / "reports", dataset)
+        print(f"study {study.name}: {dataset} carried over from {res} ({n} files, commit "
+              f"{commit[:12]})", file=sys.stderr)  # fmt: skip
+        out[dataset] = commit
+    return out
+
+
+def _record(results: Path) -> dict[str, Any]:
+    path = results / "study.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
 
 
 def reproduce(study: Study, targets: list[str] | None = None, keep_going: bool = False) -> int:
@@ -192,9 +246,12 @@ def reproduce(study: Study, targets: list[str] | None = None, keep_going: bool =
 
 def collect(study: Study) -> dict[str, Any]:
     """Copy the study's small outputs into `studies/<name>/`, replacing the previous copy
-    whole (a half-copied folder is never left behind), and write `study.json`."""
+    whole (a half-copied folder is never left behind), and write `study.json`. The lock
+    entries of datasets carried over from an earlier copy are kept in its dvc.lock."""
     ws, dst = study.workspace, study.results
     state = progress(study)
+    head = _git(["rev-parse", "HEAD"], ws).strip()
+    produced, carried = _produced_by(study, head, state["missing"])
     tmp = dst.with_name(f".{dst.name}.tmp-collect")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -204,16 +261,20 @@ def collect(study: Study) -> dict[str, Any]:
             shutil.copytree(src, tmp / name)
         elif src.is_file():
             shutil.copy2(src, tmp / name)
-    if not (ws / "reports" / "README.md").is_file() or state["missing"]:
+    _keep_carried_lock(tmp / "dvc.lock", dst / "dvc.lock", carried)
+    by_stage = (ws / "reports" / "README.md").is_file() and not state["missing"] and not carried
+    if not by_stage:
         _partial_report(study, tmp)
     record = {
         "study": study.name,
         "preset": f"conf/{study.name}.yaml",
-        "commit": _git(["rev-parse", "HEAD"], ws).strip(),
+        "commit": head,
         "command": f"make study NAME={study.name}",
         "evaluations_done": state["done"],
         "evaluations_total": state["total"],
         "complete": not state["missing"],
+        "report": "the report stage" if by_stage else "hactvq study collect",
+        "datasets": produced,  # each finished dataset: the commit whose code produced it
     }
     write_json(tmp / "study.json", record)
     old = dst.with_name(f".{dst.name}.old-collect")
@@ -225,9 +286,42 @@ def collect(study: Study) -> dict[str, Any]:
     return record
 
 
+def _produced_by(study: Study, head: str, missing: list[str]) -> tuple[dict[str, str], set[str]]:
+    """({finished dataset: commit}, the carried ones): `head` for those the worktree's
+    dvc.lock ran, the earlier study.json's commit for those carried over."""
+    p = load_params(study.workspace / "params.yaml")
+    here = evaluated(carryover.read_lock(study.workspace / "dvc.lock"))
+    before = _record(study.results)
+    earlier = before.get("datasets", {})
+    produced, carried = {}, set()
+    for dataset in datasets(p):
+        want = set(dataset_evals(p, dataset))
+        if not want or want & set(missing):
+            continue
+        if want <= here:
+            produced[dataset] = head
+        else:
+            produced[dataset] = earlier.get(dataset) or before.get("commit", "unknown")
+            carried.add(dataset)
+    return produced, carried
+
+
+def _keep_carried_lock(lock: Path, before: Path, carried: set[str]) -> None:
+    """Add the earlier dvc.lock's entries of the `carried` datasets to `lock` (the worktree's
+    copy): the record of the stages that produced their cells."""
+    old = carryover.read_lock(before)
+    keep = {n: e for n, e in old.items() if carryover.stage_dataset(n) in carried}
+    if not keep:
+        return
+    doc = yaml.safe_load(lock.read_text()) if lock.is_file() else {"schema": "2.0"}
+    doc["stages"] = {**keep, **(doc.get("stages") or {})}
+    lock.write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
 def _partial_report(study: Study, dst: Path) -> None:
-    """The report of the cells finished so far, from the copies in `dst` (so that its links
-    hold once `dst` is renamed); the `report` stage writes the final one."""
+    """The report of the cells finished so far, or of a study with carried cells, from the
+    copies in `dst` (so that its links hold once `dst` is renamed); otherwise the `report`
+    stage writes the final one."""
     p = load_params(dst / "params.yaml")
     rep = p.report
     reports = dst / "reports"
@@ -238,6 +332,8 @@ def _partial_report(study: Study, dst: Path) -> None:
         tsne_points=rep.tsne_points, runtime_dir=reports / "runtime",
         cells=sweep_cells(p.experiment),
         bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
+        generator=f"`hactvq study collect {study.name}` (see study.json: the cells finished so "
+        "far, or carried over from the machine that ran them)",
     )  # fmt: skip
 
 
@@ -246,18 +342,22 @@ def run_study(name: str, keep_going: bool = False, root: Path | None = None) -> 
     study = Study(name, root or repo_root())
     commit = prepare(study)
     print(f"study {name}: commit {commit[:12]} in {study.workspace}", file=sys.stderr)
-    for targets in dataset_targets(load_params(study.workspace / "params.yaml")):
-        rc = reproduce(study, targets, keep_going)
+    carried = carry_over(study)
+    for dataset in datasets(load_params(study.workspace / "params.yaml")):
+        if dataset in carried:
+            continue
+        rc = reproduce(study, dataset_targets(dataset), keep_going)
         if rc != 0 and not keep_going:
             collect(study)
             return rc
         collect(study)  # commit-able as it lands
-    rc = reproduce(study, keep_going=keep_going)  # the report, and anything left
+    # The report stage reads the whole matrix from disk: with carried cells (no models here)
+    # DVC would rerun them all, so `collect` builds the report from the files instead.
+    rc = 0 if carried else reproduce(study, keep_going=keep_going)
     record = collect(study)
     print(f"study {name}: {record['evaluations_done']}/{record['evaluations_total']} "
           f"evaluations in {study.results}", file=sys.stderr)  # fmt: skip
     return rc
-
 
 
 def compare(eval_dirs: list[Path], dists: list[str] | None = None) -> str:

@@ -1,0 +1,119 @@
+"""Carrying a study's committed cells over to a machine that lacks their DVC cache.
+
+A study's worktree and DVC's cache make it resumable on the machine that ran it. A study that
+outlives its machine (the `table` study takes longer on 2 cores than a session lasts) would
+start over on the next one: its models are in the old machine's cache, not in git. What git
+does hold is `studies/NAME/`: each finished dataset's eval JSON, metrics and figures, and the
+`dvc.lock` entries of the stages that made them.
+
+A dataset is carried over, instead of rerun, when all of these hold:
+
+* `studies/NAME/` holds every evaluation of it that the matrix asks for, and its `dvc.lock`
+  holds the stages that wrote them (so DVC, not a hand edit, produced them);
+* this worktree's own `dvc.lock` does not hold them (it did not run them here);
+* nothing those stages read has changed since the commit that ran them: the params values
+  their lock entries recorded equal today's, the library files they declare as deps are the
+  same in git at that commit and now, and `dvc.yaml`'s stage definitions are the same.
+
+Training is seeded and deterministic on a CPU (the e2e test checks that a forced rerun gives
+byte-identical models and eval JSON), so a carried cell is the number a rerun would give. The
+carried files are copied into the worktree's `reports/`, so that `collect` and the report see
+the whole matrix; `study.json` names, for each dataset, the commit that produced it.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+# What the stages write: the deps under these roots are outputs of upstream stages, whose own
+# lock entries are checked in turn; every other dep is a file of the repository's code.
+OUTPUT_ROOTS = ("data/", "models/", "reports/")
+REPORT_STAGE = "report"  # reads the whole matrix: rerun by whoever finishes the study
+
+
+def stage_dataset(stage: str) -> str | None:
+    """The dataset (`<task>-<dist>`) of a stage's matrix item: `train_gcact@transfer_cube-
+    uniform-act-0` -> `transfer_cube-uniform`; None for a stage without one (`report`)."""
+    _, _, item = stage.partition("@")
+    parts = item.split("-")
+    return "-".join(parts[:2]) if len(parts) >= 2 else None
+
+
+def owns(name: str, dataset: str) -> bool:
+    """Whether a file under reports/ is one of `dataset`'s: `<dataset>.json`,
+    `<dataset>-<run>.json`, `speeds-<dataset>.png`, `tsne-<dataset>.png`."""
+    stem = re.sub(r"^(speeds|tsne)-", "", name.rsplit(".", 1)[0])
+    return stem == dataset or stem.startswith(f"{dataset}-")
+
+
+def read_lock(path: Path) -> dict[str, dict[str, Any]]:
+    """The `stages` of a dvc.lock; {} when there is none."""
+    if not path.is_file():
+        return {}
+    return (yaml.safe_load(path.read_text()) or {}).get("stages") or {}
+
+
+def dataset_stages(lock: dict[str, dict[str, Any]], dataset: str) -> dict[str, dict[str, Any]]:
+    return {name: entry for name, entry in lock.items() if stage_dataset(name) == dataset}
+
+
+def _lookup(params: dict[str, Any], dotted: str) -> Any:
+    node: Any = params
+    for key in dotted.split("."):
+        if not isinstance(node, dict) or key not in node:
+            return KeyError  # a sentinel no recorded value equals
+        node = node[key]
+    return node
+
+
+def _git(args: list[str], root: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True)
+
+
+def _stage_definitions(root: Path, rev: str) -> dict[str, Any] | None:
+    res = _git(["show", f"{rev}:dvc.yaml"], root)
+    if res.returncode != 0:
+        return None
+    stages = dict((yaml.safe_load(res.stdout) or {}).get("stages") or {})
+    stages.pop(REPORT_STAGE, None)
+    return stages
+
+
+def stale(root: Path, commit: str, stages: dict[str, dict[str, Any]],
+          params: dict[str, Any]) -> str | None:  # fmt: skip
+    """Why the lock entries `stages`, recorded at `commit`, would not come out the same from
+    the code at HEAD and `params` (a params.yaml as a dict); None when they would."""
+    if _git(["cat-file", "-e", f"{commit}^{{commit}}"], root).returncode != 0:
+        return f"commit {commit[:12]} is not in this repository"
+    for name, entry in stages.items():
+        for values in (entry.get("params") or {}).values():
+            for key, value in values.items():
+                if _lookup(params, key) != value:
+                    return f"{name}: param {key} is no longer {value!r}"
+    code = sorted({dep["path"] for entry in stages.values() for dep in entry.get("deps", [])
+                   if not dep["path"].startswith(OUTPUT_ROOTS)})  # fmt: skip
+    changed = _git(["diff", "--name-only", commit, "HEAD", "--", *code], root)
+    if changed.returncode != 0 or changed.stdout.strip():
+        files = changed.stdout.split() or [changed.stderr.strip()]
+        return f"code changed since {commit[:12]}: {', '.join(files[:3])}"
+    if _stage_definitions(root, commit) != _stage_definitions(root, "HEAD"):
+        return f"dvc.yaml's stages changed since {commit[:12]}"
+    return None
+
+
+def carry(src_reports: Path, dst_reports: Path, dataset: str) -> int:
+    """Copy `dataset`'s files from one reports/ folder to another; how many."""
+    n = 0
+    for path in sorted(p for p in src_reports.rglob("*") if p.is_file()):
+        if owns(path.name, dataset):
+            out = dst_reports / path.relative_to(src_reports)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, out)
+            n += 1
+    return n

@@ -1,0 +1,134 @@
+"""Carrying a study's committed cells to a machine without their DVC cache (hactvq.carryover).
+
+The study here never runs DVC: its committed folder is built by hand, as a finished dataset
+would leave it (eval JSON, figures, the lock entries that wrote them, study.json).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+import yaml
+
+from hactvq import carryover
+from hactvq.config import load_params
+from hactvq.study import Study, carry_over, collect, dataset_evals, prepare, run_study
+
+from .pipeline_utils import copy_repo, run
+from .test_evaluation import _write_eval
+
+DATASET = "transfer_cube-uniform"
+PRESET = "defaults:\n  - smoke\n  - _self_\n"
+CODE = "src/hactvq/experiment/evaluate.py"
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory):
+    repo = copy_repo(tmp_path_factory.mktemp("carry") / "repo")
+    (repo / "conf" / "study_t.yaml").write_text(PRESET)
+    run(["git", "add", "-A"], repo)
+    run(["git", "commit", "-qm", "a study preset"], repo)
+    return repo
+
+
+def _head(repo) -> str:
+    return run(["git", "rev-parse", "HEAD"], repo).stdout.strip()
+
+
+def _commit_study(study: Study) -> dict:
+    """studies/study_t/ as a finished run of DATASET at HEAD leaves it; its lock stages."""
+    ws, res = study.workspace, study.results
+    shutil.rmtree(res, ignore_errors=True)
+    shutil.rmtree(ws / "reports", ignore_errors=True)
+    params = yaml.safe_load((ws / "params.yaml").read_text())
+    cells = dataset_evals(load_params(ws / "params.yaml"), DATASET)
+    (res / "reports" / "eval").mkdir(parents=True)
+    stages = {}
+    for cell in cells:
+        task, dist, variant, seed = cell.replace("-s", "-").split("-")
+        _write_eval(res / "reports" / "eval", task, dist, variant, 3, 4, seed=int(seed))
+        name = ("evaluate_argmax" if variant.endswith("_argmax") else "evaluate") + (
+            f"@{DATASET}-{variant.removesuffix('_argmax')}-{seed}"
+        )
+        stages[name] = {
+            "cmd": "python stages/evaluate.py",
+            "deps": [{"path": CODE, "md5": "0"}, {"path": f"models/{DATASET}-x", "md5": "0"}],
+            "params": {"params.yaml": {"evaluate": params["evaluate"]}},
+            "outs": [{"path": f"reports/eval/{cell}.json", "md5": "0"}],
+        }
+    stages[f"generate_demos@{DATASET}"] = {"cmd": "x", "params": {"params.yaml": {
+        "generate_demos.n_episodes.transfer_cube": 4}}}  # fmt: skip
+    (res / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": stages}))
+    (res / "reports" / "figures").mkdir()
+    (res / "reports" / "figures" / f"speeds-{DATASET}.png").write_bytes(b"png")
+    _write_eval(res / "reports" / "eval", "transfer_cube", "normal", "act", 1, 4)  # not its
+    (res / "params.yaml").write_text((ws / "params.yaml").read_text())
+    (res / "study.json").write_text(json.dumps({"commit": _head(study.root)}))
+    return stages
+
+
+def test_a_committed_dataset_is_carried_to_a_fresh_workspace(repo) -> None:
+    study = Study("study_t", repo)
+    prepare(study)
+    _commit_study(study)
+    head = _head(repo)
+
+    assert carry_over(study) == {DATASET: head}
+    ws_eval = study.workspace / "reports" / "eval"
+    res_eval = study.results / "reports" / "eval"
+    assert sorted(p.name for p in ws_eval.glob("*.json")) == sorted(
+        p.name for p in res_eval.glob(f"{DATASET}-*.json")
+    )
+    assert (ws_eval / f"{DATASET}-act-s0.json").read_bytes() == (
+        res_eval / f"{DATASET}-act-s0.json"
+    ).read_bytes()
+    assert (study.workspace / "reports" / "figures" / f"speeds-{DATASET}.png").is_file()
+
+    record = collect(study)
+    assert record["complete"] and record["datasets"] == {DATASET: head}
+    assert record["report"] == "hactvq study collect"  # no models here: DVC's stage can't run
+    lock = carryover.read_lock(study.results / "dvc.lock")
+    assert f"evaluate@{DATASET}-act-0" in lock and f"generate_demos@{DATASET}" in lock
+    assert "Table I" in (study.results / "reports" / "README.md").read_text()
+    # The folder it rebuilt carries over again, and a study run has nothing left to run.
+    assert carry_over(study) == {DATASET: head}
+    evals = {p.name: p.read_bytes() for p in res_eval.glob("*.json")}
+    assert run_study("study_t", root=repo) == 0
+    assert {p.name: p.read_bytes() for p in res_eval.glob("*.json")} == evals
+
+
+def test_a_dataset_whose_inputs_changed_is_not_carried(repo, capsys) -> None:
+    study = Study("study_t", repo)
+    prepare(study)
+    stages = _commit_study(study)
+    head = _head(repo)
+    params = yaml.safe_load((study.workspace / "params.yaml").read_text())
+    assert carryover.stale(repo, head, stages, params) is None
+
+    params["evaluate"]["episodes"] += 1
+    assert "param evaluate is no longer" in carryover.stale(repo, head, stages, params)
+    params["evaluate"]["episodes"] -= 1
+    assert "not in this repository" in carryover.stale(repo, "0" * 40, stages, params)
+
+    (repo / CODE).write_text((repo / CODE).read_text() + "\n# changed\n")
+    run(["git", "commit", "-qam", "evaluate changed"], repo)
+    assert carryover.stale(repo, head, stages, params) == (
+        f"code changed since {head[:12]}: {CODE}"
+    )
+    assert carry_over(study) == {}
+    assert f"{DATASET} reruns: code changed" in capsys.readouterr().err
+    run(["git", "revert", "--no-edit", "HEAD"], repo)
+
+
+def test_which_files_and_stages_are_a_datasets() -> None:
+    assert carryover.stage_dataset("train_gcact@transfer_cube-uniform-act-0") == DATASET
+    assert carryover.stage_dataset(f"generate_demos@{DATASET}") == DATASET
+    assert carryover.stage_dataset("report") is None
+    for name in (f"{DATASET}.json", f"{DATASET}-act-s0.json", f"speeds-{DATASET}.png",
+                 f"tsne-{DATASET}.png"):  # fmt: skip
+        assert carryover.owns(name, DATASET), name
+    for name in ("transfer_cube-uniformish-act-s0.json", "transfer_cube-normal-act-s0.json",
+                 "success-rate.png"):  # fmt: skip
+        assert not carryover.owns(name, DATASET), name
