@@ -87,7 +87,8 @@ def test_a_committed_dataset_is_carried_to_a_fresh_workspace(repo) -> None:
     assert (study.workspace / "reports" / "figures" / f"speeds-{DATASET}.png").is_file()
 
     record = collect(study)
-    assert record["complete"] and record["datasets"] == {DATASET: head}
+    assert record["complete"]
+    assert record["datasets"] == {DATASET: {"commit": head, "machine": "unknown"}}
     assert record["report"] == "hactvq study collect"  # no models here: DVC's stage can't run
     lock = carryover.read_lock(study.results / "dvc.lock")
     assert f"evaluate@{DATASET}-act-0" in lock and f"generate_demos@{DATASET}" in lock

@@ -144,8 +144,9 @@ def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke) -> None:
     fresh = run([hactvq, "study", "run", "study_smoke"], repo)
     assert ran_stages(fresh.stdout) == [] and "transfer_cube-uniform carried over" in fresh.stderr
     assert {p.name: p.read_bytes() for p in (out / "reports" / "eval").glob("*.json")} == evals
-    record = json.loads((out / "study.json").read_text())
-    assert record["complete"] and record["report"] == "hactvq study collect"
+    carried = json.loads((out / "study.json").read_text())
+    assert carried["complete"] and carried["report"] == "hactvq study collect"
+    assert carried["datasets"] == record["datasets"]  # the commit and machine that ran them
     assert "Table I" in (out / "reports" / "README.md").read_text()
 
     bad = run([hactvq, "study", "run", "nosuch"], repo, check=False)

@@ -15,8 +15,10 @@ A dataset is carried over, instead of rerun, when all of these hold:
   their lock entries recorded equal today's, the library files they declare as deps are the
   same in git at that commit and now, and `dvc.yaml`'s stage definitions are the same.
 
-Training is seeded and deterministic on a CPU (the e2e test checks that a forced rerun gives
-byte-identical models and eval JSON), so a carried cell is the number a rerun would give. The
+Training is seeded and deterministic on one machine (the e2e test checks that a forced rerun
+gives byte-identical models and eval JSON), so a carried cell is the number a rerun there would
+give; on another CPU the last bits of floating point differ and a rerun is another draw of the
+same cell (docs/DESIGN.md, "Studies"). The
 carried files are copied into the worktree's `reports/`, so that `collect` and the report see
 the whole matrix; `study.json` names, for each dataset, the commit that produced it.
 """

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import json
 import os
+import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -217,7 +219,7 @@ def carry_over(study: Study) -> dict[str, str]:
         on_disk = {c for c in want if (res / "reports" / "eval" / f"{c}.json").is_file()}
         if want <= evaluated(here) or not want <= evaluated(stages) & on_disk:
             continue  # ran here, or not committed whole
-        commit = record.get("datasets", {}).get(dataset) or record.get("commit", "")
+        commit = _origin(record, dataset)["commit"]
         reason = carryover.stale(study.root, commit, stages, params)
         if reason:
             print(f"study {study.name}: {dataset} reruns: {reason}", file=sys.stderr)
@@ -274,7 +276,7 @@ def collect(study: Study) -> dict[str, Any]:
         "evaluations_total": state["total"],
         "complete": not state["missing"],
         "report": "the report stage" if by_stage else "hactvq study collect",
-        "datasets": produced,  # each finished dataset: the commit whose code produced it
+        "datasets": produced,  # each finished dataset: the commit and machine that ran it
     }
     write_json(tmp / "study.json", record)
     old = dst.with_name(f".{dst.name}.old-collect")
@@ -286,24 +288,43 @@ def collect(study: Study) -> dict[str, Any]:
     return record
 
 
-def _produced_by(study: Study, head: str, missing: list[str]) -> tuple[dict[str, str], set[str]]:
-    """({finished dataset: commit}, the carried ones): `head` for those the worktree's
-    dvc.lock ran, the earlier study.json's commit for those carried over."""
+def _produced_by(
+    study: Study, head: str, missing: list[str]
+) -> tuple[dict[str, dict[str, str]], set[str]]:
+    """({finished dataset: {"commit", "machine"}}, the carried ones): `head` and this machine
+    for those the worktree's dvc.lock ran, the earlier study.json's for those carried over.
+
+    The machine is recorded because floating point is not bit-identical across CPUs (numpy's
+    and oneDNN's kernels are chosen by instruction set), so a rerun elsewhere gives another
+    draw of the same cell; the cells of one dataset always run on one machine."""
     p = load_params(study.workspace / "params.yaml")
     here = evaluated(carryover.read_lock(study.workspace / "dvc.lock"))
     before = _record(study.results)
-    earlier = before.get("datasets", {})
     produced, carried = {}, set()
     for dataset in datasets(p):
         want = set(dataset_evals(p, dataset))
         if not want or want & set(missing):
             continue
         if want <= here:
-            produced[dataset] = head
+            produced[dataset] = {"commit": head, "machine": machine()}
         else:
-            produced[dataset] = earlier.get(dataset) or before.get("commit", "unknown")
+            produced[dataset] = _origin(before, dataset)
             carried.add(dataset)
     return produced, carried
+
+
+def _origin(record: dict[str, Any], dataset: str) -> dict[str, str]:
+    """{"commit", "machine"} of a dataset in a study.json (older ones name only the commit)."""
+    default = {"commit": record.get("commit", "unknown"), "machine": "unknown"}
+    return record.get("datasets", {}).get(dataset) or default
+
+
+def machine() -> str:
+    """This machine's CPU model and core count, and the OS."""
+    cpuinfo = Path("/proc/cpuinfo")
+    models = re.findall(r"model name\s*:\s*(.+)", cpuinfo.read_text()) if cpuinfo.is_file() else []
+    cpu = models[0].strip() if models else (platform.processor() or platform.machine())
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}"
 
 
 def _keep_carried_lock(lock: Path, before: Path, carried: set[str]) -> None:
