@@ -105,6 +105,9 @@ stages:
       - train_gcact
     outs:
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.pt
+      # its export for hactvq.load_policy: weights and config (models/pretrained.py)
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.safetensors
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.json
     metrics:
       - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
@@ -140,6 +143,8 @@ stages:
       - src/hactvq/__init__.py
       - data/labeled/${item.task}-${item.dist}.zarr
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.pt
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.safetensors
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.json
       - src/hactvq/experiment/common.py
       - src/hactvq/experiment/encode.py
       - src/hactvq/evaluation/episode.py
@@ -221,6 +226,8 @@ stages:
       - train_to
     outs:
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.pt
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.safetensors
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.json
     metrics:
       - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
@@ -241,7 +248,8 @@ stages:
       seed: ${experiment.more_seeds.train_seeds}
 
   # Each trained model as it is meant to run (HACT-Vq: with TO). The model directory holds
-  # gcact.pt and, for hierarchical models, high.pt.
+  # gcact.pt and, for hierarchical models, high.pt, each with its safetensors export, which
+  # the policy is loaded from (hactvq.load_policy).
   evaluate: &evaluate
     matrix:
       task: ${experiment.tasks}

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from hactvq.experiment.common import export_model
 from hactvq.experiment.train import train_high_level
 from hactvq.paths import Paths
-from hactvq.stage import StageContext, main
+from hactvq.stage import StageContext, is_main_process, main
 
 
 def train_to(ctx: StageContext) -> dict[str, float]:
@@ -14,6 +15,11 @@ def train_to(ctx: StageContext) -> dict[str, float]:
     ctx.write_output(paths.train_curve("train_to"), summary.pop("curve"))  # DVC plots
     ctx.tracker.log_dict(summary.pop("codebook_usage"), "codebook_usage.json")
     ctx.write_metrics(paths.train_metrics("train_to"), summary)
+    if is_main_process():  # safetensors + JSON beside the model file: what load_policy reads
+        for path in export_model(paths.high_ckpt):
+            ctx.tracker.log_artifact(path, "model")  # a model to download without retraining
+        if ctx.tracker.enabled:
+            ctx.runtime["model_artifacts"] = f"runs:/{ctx.tracker.run_id}/model"
     return {k: summary[k] for k in ("steps", "train_loss", "val_loss")} | ctx.runtime
 
 

@@ -57,6 +57,23 @@ class Paths:
     def high_ckpt(self) -> Path:
         return self.model_dir / "high.pt"
 
+    # Each model file's export, what hactvq.load_policy reads (models/pretrained.py's names).
+    @property
+    def gcact_weights(self) -> Path:
+        return self.model_dir / "gcact.safetensors"
+
+    @property
+    def gcact_config(self) -> Path:
+        return self.model_dir / "gcact.json"
+
+    @property
+    def high_weights(self) -> Path:
+        return self.model_dir / "high.safetensors"
+
+    @property
+    def high_config(self) -> Path:
+        return self.model_dir / "high.json"
+
     # Resumable checkpoints of a training in progress: outside every DVC output and dependency
     # (`models/<run>` is one of evaluate's), so DVC neither deletes nor hashes them.
     @property

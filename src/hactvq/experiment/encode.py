@@ -12,7 +12,7 @@ from hactvq.data.store import EpisodeStore
 from hactvq.evaluation.metrics import code_perplexity
 from hactvq.experiment.common import load_low_level
 from hactvq.io import file_sha256
-from hactvq.models.policy import build_model_from_spec
+from hactvq.models.pretrained import load_level
 from hactvq.paths import Paths
 from hactvq.training.passes import full_pass
 
@@ -22,14 +22,13 @@ def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
 
     model = str(paths.model)
     store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
-    ckpt = load_low_level(p, paths, store)  # trained with these params, on this store
-    net = build_model_from_spec(ckpt["spec"])
-    net.load_state_dict(ckpt["model"])
+    load_low_level(p, paths, store)  # trained with these params, on this store
+    net, _ = load_level(paths.model_dir, "low")  # its export: what load_policy reads
     every = ChunkDataset(
         store.data, store.episode_ends, np.arange(store.n_episodes), p.policy.chunk_size,
         p.policy.subgoal_offset, p.sim.obs_type, p.sim.cameras,
     )  # fmt: skip
-    codes = full_pass(net.eval().encode, every, batch_size=p.encode_codes.batch_size)
+    codes = full_pass(net.encode, every, batch_size=p.encode_codes.batch_size)
     order = np.argsort(every.frame_index)  # rows come in frame_index order; store by frame
     data = {k: np.ascontiguousarray(v[order]) for k, v in codes.items()}
     return EpisodeStore(

@@ -18,6 +18,8 @@ Which network a model has at each level, and which variants are evaluated, is
 import importlib
 from collections import deque
 from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -90,8 +92,24 @@ class TemporalEnsembler:
         return action
 
 
+@dataclass(frozen=True)
+class PretrainedConfig:
+    """What a policy is, beside its weights: ``policy.config``."""
+
+    variant: str  # what is evaluated (hactvq.registry.VARIANTS): the model, or its argmax
+    model: str  # the trained model (hactvq.registry.MODELS)
+    obs: ObsSpec  # what it observes: state or images, dimensions, cameras
+    evaluate: EvaluateConfig  # its inference settings (ensembling, TO's samples, code period)
+
+
 class ChunkPolicy(nn.Module):
-    """Base: turns ``predict_action_chunk(obs) -> (B, k, A)`` into ``select_action``."""
+    """Base: turns ``predict_action_chunk(obs) -> (B, k, A)`` into ``select_action``.
+
+    ``ChunkPolicy.from_pretrained(dir)`` loads any trained policy (models/pretrained.py);
+    ``policy.save_pretrained(dir)`` writes one.
+    """
+
+    ev: EvaluateConfig
 
     def __init__(
         self, chunk_size: int, n_action_steps: int, temporal_ensemble_coeff: float | None
@@ -118,6 +136,39 @@ class ChunkPolicy(nn.Module):
     def predict_action_chunk(self, obs: Mapping[str, Tensor]) -> Tensor:
         raise NotImplementedError
 
+    def networks(self) -> dict[Level, HACTModule]:
+        """The trained network of each level."""
+        raise NotImplementedError
+
+    @property
+    def config(self) -> PretrainedConfig:
+        low = self.networks()["low"]
+        argmax = getattr(self, "mode", None) == "argmax"
+        variant = next(v for v, spec in VARIANTS.items()
+                       if spec.model == low.name and spec.argmax == argmax)  # fmt: skip
+        return PretrainedConfig(variant, low.name, low.obs, self.ev)
+
+    @property
+    def normalizer(self) -> nn.Module:
+        """The low level's normalizer: the units of its observations and actions."""
+        return self.networks()["low"].normalizer
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path, **kwargs: Any) -> "ChunkPolicy":
+        """``hactvq.load_policy(path, **kwargs)``, checked to be a ``cls``."""
+        from hactvq.models.pretrained import load_policy
+
+        policy = load_policy(path, **kwargs)
+        if not isinstance(policy, cls):
+            raise ValueError(f"{path}: holds a {type(policy).__name__}, not a {cls.__name__}")
+        return policy
+
+    def save_pretrained(self, path: str | Path) -> list[Path]:
+        """Write every level (safetensors + JSON) and ``policy.json``; returns the paths."""
+        from hactvq.models.pretrained import save_pretrained
+
+        return save_pretrained(self, path)
+
     def reset(self) -> None:
         """Forget queued actions and ensembling history (call at every episode start)."""
         self._queue.clear()
@@ -137,12 +188,20 @@ class ChunkPolicy(nn.Module):
         return self._queue.popleft()
 
 
+Policy = ChunkPolicy
+"""The one policy interface (LeRobot's name): ``Policy.from_pretrained(dir)``."""
+
+
 class ACTPolicy(ChunkPolicy):
     """Flat ``act`` / ``act_vq`` policy."""
 
     def __init__(self, model: ACT, ev: EvaluateConfig) -> None:
         super().__init__(model.chunk_size, ev.n_action_steps, ev.temporal_ensemble_coeff)
         self.model = model
+        self.ev = ev
+
+    def networks(self) -> dict[Level, HACTModule]:
+        return {"low": self.model}
 
     def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         return self.model(batch)
@@ -179,6 +238,9 @@ class HierarchicalPolicy(ChunkPolicy):
         self.query_steps = 1 if self.ensembler is not None else ev.n_action_steps
         self.last_codes: dict[str, Tensor] = {}  # the codes in use (also for logging)
         self._age = 0  # control steps since the codes were chosen
+
+    def networks(self) -> dict[Level, HACTModule]:
+        return {"low": self.low, "high": self.high}
 
     def reset(self) -> None:
         super().reset()
