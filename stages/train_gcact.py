@@ -11,7 +11,9 @@ def train_gcact(ctx: StageContext) -> dict[str, float]:
     paths = Paths(**ctx.keys)
     summary = train_low_level(ctx.params, paths, ctx.tracker.log_metrics)
     ctx.runtime |= summary.pop("runtime")
-    ctx.write_output(paths.train_curve("train_gcact"), summary.pop("curve"))  # DVC plots
+    curves = summary.pop("curves")  # DVC plots: reports/curves/train_gcact/{train,val}/
+    ctx.write_output(paths.train_curve("train_gcact"), curves["train"])
+    ctx.write_output(paths.val_curve("train_gcact"), curves["val"])
     ctx.tracker.log_dict(summary.pop("codebook_usage"), "codebook_usage.json")
     ctx.write_metrics(paths.train_metrics("train_gcact"), summary)
     return {k: summary[k] for k in ("steps", "train_loss", "val_loss")} | ctx.runtime

@@ -11,7 +11,9 @@ def train_to(ctx: StageContext) -> dict[str, float]:
     paths = Paths(**ctx.keys)
     summary = train_high_level(ctx.params, paths, ctx.tracker.log_metrics)
     ctx.runtime |= summary.pop("runtime")
-    ctx.write_output(paths.train_curve("train_to"), summary.pop("curve"))  # DVC plots
+    curves = summary.pop("curves")  # DVC plots: reports/curves/train_to/{train,val}/
+    ctx.write_output(paths.train_curve("train_to"), curves["train"])
+    ctx.write_output(paths.val_curve("train_to"), curves["val"])
     ctx.tracker.log_dict(summary.pop("codebook_usage"), "codebook_usage.json")
     ctx.write_metrics(paths.train_metrics("train_to"), summary)
     return {k: summary[k] for k in ("steps", "train_loss", "val_loss")} | ctx.runtime

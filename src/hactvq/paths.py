@@ -85,7 +85,12 @@ class Paths:
         return self.root / "reports" / "figures" / f"speeds-{self.dataset}.png"
 
     def train_curve(self, stage: str) -> Path:
-        return self.root / "reports" / "curves" / stage / f"{self.run}.json"
+        """The training loss (and codebook usage) at every logged step: a DVC plot."""
+        return self.root / "reports" / "curves" / stage / "train" / f"{self.run}.json"
+
+    def val_curve(self, stage: str) -> Path:
+        """The validation loss at every validation pass: a DVC plot."""
+        return self.root / "reports" / "curves" / stage / "val" / f"{self.run}.json"
 
     def train_metrics(self, stage: str) -> Path:
         return self.root / "reports" / "metrics" / stage / f"{self.run}.json"
@@ -120,3 +125,8 @@ CODES_DIR = Path("data") / "codes"
 REPORT_MD = Path("reports") / "README.md"
 REPORT_FIGURES = Path("reports") / "report_figures"  # Fig. 4 and 5: apart from its inputs
 REPORT_RUNTIME = Path("reports") / "report_runtime.json"  # outside RUNTIME_DIR, a report input
+# What `dvc metrics show` and `dvc exp show` show: success, its interval and the time cost of
+# every (task, dist, variant), written by the report (the detail stays in EVAL_DIR, METRICS_DIR).
+REPORT_SUMMARY = Path("reports") / "summary.json"
+CURVES_DIR = Path("reports") / "curves"  # every run's learning curves, from the training stages
+REPORT_PLOTS = Path("reports") / "plots"  # the curves of the sweep's runs, side by side

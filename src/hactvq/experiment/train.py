@@ -85,30 +85,38 @@ def _train(
         "kept_val_loss": result.kept.get("val_loss"),
         **{k.replace("/", "_"): v for k, v in last.items() if k.startswith(("train/", "val/"))},
         "codebook_usage": codebooks,  # training counts per code, for the report
-        "curve": learning_curve(result.history),
+        "curves": learning_curves(result.history),  # DVC plots
         "runtime": {"steps_per_s": round(result.steps_per_s, 3),
                     "resumed_from": result.start_step, "train_wall_s": round(result.wall_s, 2)},
     }
 
 
-def learning_curve(history: list[tuple[int, dict[str, float]]]) -> list[dict[str, float]]:
-    """One row per logged training step: the training loss, the latest validation loss so far
-    and, for a VQ model, each codebook's usage and revivals so far (late revivals are codes
-    the decoder had little time to learn). A validation pass logged at the same step as the
-    training metrics belongs to that row."""
-    merged: dict[int, dict[str, float]] = {}
+def learning_curves(
+    history: list[tuple[int, dict[str, float]]],
+) -> dict[str, list[dict[str, float]]]:
+    """The learning curves of a run, each row with the same keys (DVC plots drop a file whose
+    rows differ):
+
+    * ``train``: one row per logged training step, the training loss and, for a VQ model, each
+      codebook's usage and revivals so far (late revivals are codes the decoder had little time
+      to learn);
+    * ``val``: one row per validation pass, at the step it ran.
+
+    The validation loss is not carried over to the training rows in between: plotted there, a
+    pass's value held until the next pass drew a staircase that lagged the true curve by up to a
+    validation period.
+    """
+    train: list[dict[str, float]] = []
+    val: list[dict[str, float]] = []
     for step, m in history:
-        merged.setdefault(step, {}).update(m)
-    rows, val = [], None
-    for step, m in sorted(merged.items()):
-        val = m.get("val/loss", val)
-        if "train/loss" not in m:
-            continue
-        codebooks = {k.removeprefix("train/").replace("/", "_"): v for k, v in m.items()
-                     if k.endswith(("/usage_frac", "/revived")) and k.startswith("train/")}
-        rows.append({"step": step, "train_loss": m["train/loss"],
-                     **({"val_loss": val} if val is not None else {}), **codebooks})
-    return rows
+        if "val/loss" in m:
+            val.append({"step": step, "val_loss": m["val/loss"]})
+        if "train/loss" in m:
+            codebooks = {k.removeprefix("train/").replace("/", "_"): v for k, v in m.items()
+                         if k.startswith("train/") and k.endswith(("/usage_frac", "/revived"))}
+            train.append({"step": step, "train_loss": m["train/loss"], **codebooks})
+    shared = set.intersection(*(set(r) for r in train)) if train else set()
+    return {"train": [{k: v for k, v in r.items() if k in shared} for r in train], "val": val}
 
 
 def _init_model(
