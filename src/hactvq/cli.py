@@ -7,6 +7,9 @@
   hactvq eval --task T --dist D --model M --train-seed S [--variant V] [-o F] [k=v ...]
                                         evaluate a trained model with other evaluate.*
                                         settings, beside the pipeline (its outputs untouched)
+  hactvq export --format lerobot|replay-buffer --store S --out DIR [--no-images]
+                                        an episode store as a LeRobot dataset (v3.0) or a
+                                        diffusion_policy replay buffer (zarr 2)
   hactvq study run NAME [--keep-going]  run the preset conf/NAME.yaml as a study in its own
                                         worktree (.studies/NAME), results in studies/NAME/
   hactvq study collect NAME             copy a study's results so far into studies/NAME/
@@ -117,6 +120,22 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    """An episode store in another tool's layout (data/export.py)."""
+    from hactvq.data.export import export
+    from hactvq.data.store import EpisodeStore
+
+    try:
+        store = EpisodeStore.open(args.store, required=(), required_meta=(),
+                                  load_images=not args.no_images)  # fmt: skip
+        out = export(store, args.format, args.out, images=not args.no_images)
+    except ValueError as e:  # StoreError included
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}: {args.format}, {store.n_episodes} episodes, {store.n_frames} frames")
+    return 0
+
+
 def _stability_table(args: argparse.Namespace) -> int:
     from hactvq.evaluation.stability import stability_table
 
@@ -195,6 +214,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("-o", "--output", help="write the eval JSON here")
     ev.add_argument("overrides", nargs="*", help="evaluate.* overrides, e.g. evaluate.seed=200000")
     ev.set_defaults(func=_eval)
+
+    xp = sub.add_parser("export", help="an episode store as a LeRobot dataset or a "
+                        "diffusion_policy replay buffer")  # fmt: skip
+    xp.add_argument("--format", required=True, choices=("lerobot", "replay-buffer"))
+    xp.add_argument("--store", required=True, help="e.g. data/demos/transfer_cube-uniform.zarr")
+    xp.add_argument("--out", required=True, help="a new directory")
+    xp.add_argument("--no-images", action="store_true", help="leave the camera images out")
+    xp.set_defaults(func=_export)
 
     st = sub.add_parser("stability-table",
                         help="markdown table of a study: <recipe>/<setting>-<dist>-s<seed>.json")
