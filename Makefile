@@ -29,7 +29,7 @@ test: $(STAMP)           ## run the test suite
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
-	.venv/bin/ruff check src stages tests
+	.venv/bin/ruff check src stages tests scripts
 
 ui: $(STAMP)             ## browse the runs of this repository in MLflow
 	.venv/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
