@@ -227,7 +227,7 @@ class EpisodeRunner:
     def run(self, seed: int, record: bool = False) -> EpisodeResult:
         spec, env, policy = self.spec, self.env, self.policy
         started = time.perf_counter()
-        obs, _ = self.env.reset(seed=seed)
+        obs, _ = env.reset(seed=seed)
         seed_everything(seed)
         policy.reset()
         frames = [self._video_frame(obs)] if record else None
