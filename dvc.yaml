@@ -162,6 +162,7 @@ stages:
       - sim.image_width
       - policy
       - models.${item.model}
+      - high.image_encoder
       - encode_codes
     outs:
       - data/codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.zarr

@@ -11,6 +11,7 @@ from typing import Any
 from hactvq.config import ObsSpec, Params
 from hactvq.data.store import EpisodeStore
 from hactvq.paths import Paths
+from hactvq.registry import MODELS
 from hactvq.training.checkpoint import load_model
 
 LogFn = Callable[[dict[str, float], int], None]
@@ -75,6 +76,13 @@ def obs_spec(p: Params, store: EpisodeStore) -> ObsSpec:
         cameras=list(p.sim.cameras) if image else [],
         image_hw=[p.sim.image_height, p.sim.image_width] if image else None,
     )
+
+
+def high_reads_image_features(p: Params, model: str) -> bool:
+    """Whether `model`'s high level reads its GC-ACT's frozen image features (which
+    encode_codes then stores beside the codes) instead of the images."""
+    hierarchical = MODELS[model].high is not None
+    return hierarchical and p.sim.obs_type == "image" and p.high.image_encoder == "shared"
 
 
 def load_low_level(p: Params, paths: Paths, store: EpisodeStore | None = None) -> dict[str, Any]:

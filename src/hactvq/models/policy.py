@@ -9,7 +9,9 @@ Evaluation wraps them in a policy (LeRobot style)::
 ``select_action`` either queries a chunk every ``n_action_steps`` steps and executes it open
 loop, or (``temporal_ensemble_coeff`` set, ``n_action_steps == 1``) queries every step and
 averages all chunks that cover the current step with weights ``exp(-m * i)``, i = 0 the
-oldest (ACT). The hierarchical policy re-chooses its codes at every query.
+oldest (ACT). The hierarchical policy re-chooses its codes at every query; when its high
+level reads the GC-ACT's image features (``high.image_encoder: shared``), it computes them
+once per query and gives them to both levels: one CNN pass per control step.
 
 Which network a model has at each level, and which variants are evaluated, is
 ``hactvq.registry``; each network's ``SECTIONS`` says which params sections build it.
@@ -159,7 +161,9 @@ class HierarchicalPolicy(ChunkPolicy):
     ``HighLevelRegressor`` for ``hact``. The codes are chosen afresh once ``ev.code_period``
     control steps have passed since the last choice (1: at every query, the paper); with
     ``ev.ensemble_same_code`` a change of codes drops the ensembled chunks of the old ones.
-    The two levels are trained apart, so ``forward`` is not defined here.
+    The two levels are trained apart, so ``forward`` is not defined here. A high level that
+    reads image features (``high.reads_image_features``) gets the low level's, computed once
+    per query for both.
     """
 
     def __init__(
@@ -179,6 +183,7 @@ class HierarchicalPolicy(ChunkPolicy):
         self.query_steps = 1 if self.ensembler is not None else ev.n_action_steps
         self.last_codes: dict[str, Tensor] = {}  # the codes in use (also for logging)
         self._age = 0  # control steps since the codes were chosen
+        self.share_features = high.reads_image_features
 
     def reset(self) -> None:
         super().reset()
@@ -189,8 +194,10 @@ class HierarchicalPolicy(ChunkPolicy):
         raise TypeError("HierarchicalPolicy is inference only: train .low and .high separately")
 
     def predict_action_chunk(self, obs: Mapping[str, Tensor]) -> Tensor:
+        # One CNN pass for both levels: the high level reads the GC-ACT's image features.
+        features = self.low.image_features(obs) if self.share_features else None
         if not self.last_codes or self._age >= self.ev.code_period:
-            codes = self._choose(obs)
+            codes = self._choose(obs if features is None else {**obs, "image_features": features})
             if self.ev.ensemble_same_code and self.ensembler is not None and _changed(
                 self.last_codes, codes
             ):
@@ -198,9 +205,10 @@ class HierarchicalPolicy(ChunkPolicy):
             self.last_codes, self._age = codes, 0
         self._age += self.query_steps
         if isinstance(self.high, TOTransformer):
-            return self.low.predict_chunk(obs, self.last_codes["h_index"],
-                                          self.last_codes["z_index"])  # fmt: skip
-        return self.low.predict_chunk(obs, self.last_codes["h_embed"], self.last_codes["z_embed"])
+            h, z = self.last_codes["h_index"], self.last_codes["z_index"]
+        else:
+            h, z = self.last_codes["h_embed"], self.last_codes["z_embed"]
+        return self.low.predict_chunk(obs, h, z, image_features=features)
 
     def _choose(self, obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
         if isinstance(self.high, TOTransformer):
@@ -223,9 +231,10 @@ def _check_levels(low: HACTModule, high: HACTModule, argmax: bool) -> None:
         raise ValueError(
             f"levels do not pair: {lo['model']!r} {lo['level']} with {hi['model']!r} {hi['level']}"
         )
-    for key in ("obs", "model"):
-        a = lo["obs"] if key == "obs" else lo["config"]["model"]
-        b = hi["obs"] if key == "obs" else hi["config"]["model"]
+    # policy: a high level reads the low level's image features (or has its backbone's layout)
+    for key in ("obs", "model", "policy"):
+        a = lo["obs"] if key == "obs" else lo["config"][key]
+        b = hi["obs"] if key == "obs" else hi["config"][key]
         diff = sorted(k for k in a if a[k] != b.get(k))
         if diff:
             raise ValueError(
