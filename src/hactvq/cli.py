@@ -13,7 +13,9 @@
   hactvq study status NAME              evaluations done / total of a study
   hactvq study compare DIR... [--dists D ...]
                                         seed means of folders of eval JSON, side by side
-  hactvq bench [--json] [--params F]    training and inference speed of every model
+  hactvq bench [--json] [--params F | --preset NAME]
+                                        training and inference speed of every model (image
+                                        HACT-Vq beside issue 12's targets)
   hactvq sim-bench [--json]             demo generation speed against the raw MuJoCo loop
 """
 
@@ -156,7 +158,11 @@ def _study(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from hactvq.bench import run_bench
 
-    rows = run_bench(args.params, quick=args.quick)
+    try:
+        rows = run_bench(args.params, quick=args.quick, preset=args.preset)
+    except ConfigError as e:  # a bad params file or preset: one line, nothing timed
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(rows, indent=2))
     return 0
@@ -221,6 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.add_argument("--params", default="params.yaml",
                    help="the settings to time, e.g. a study's .studies/NAME/params.yaml")
+    b.add_argument("--preset", help="time a conf/ preset instead, e.g. image (conf/image.yaml)")
     b.add_argument("--quick", action="store_true", help="fewer timed steps (for tests)")
     b.set_defaults(func=_bench)
     return p
