@@ -349,6 +349,25 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
     assert high["finished"] and not [k for k in high["model"] if "backbone" in k]
     monkeypatch.undo()
 
+    # evaluate: the two model files roll out in the simulator, one CNN pass per control step
+    from hactvq.evaluation.rollout import evaluate_policy
+    from hactvq.experiment.evaluate import load_eval_policy
+
+    counted: dict[str, list[int]] = {}
+
+    def factory() -> Any:
+        policy = load_eval_policy("hact_vq", str(paths.gcact_ckpt), str(paths.high_ckpt),
+                                  p.evaluate)  # fmt: skip
+        counted["calls"] = _count_cnn_passes(policy)
+        return policy
+
+    (result,) = evaluate_policy(
+        factory, "transfer_cube", [p.evaluate.seed], max_steps=5, obs_type="image",
+        cameras=p.sim.cameras, image_hw=(p.sim.image_height, p.sim.image_width),
+        render=p.sim.render.model_dump(), settle_steps=0,
+    )  # fmt: skip
+    assert result.steps == 5 and counted["calls"] == [5] and result.codes is not None
+
     # own: nothing stored beside the codes (the GC-ACT does not depend on high.*)
     assert "image_features" not in encode_codes(_stage_params("own"), paths).data
 
