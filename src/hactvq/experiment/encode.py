@@ -4,9 +4,11 @@ that reads them (high.image_encoder: shared), the GC-ACT's image features of eve
 from __future__ import annotations
 
 import functools
-from typing import Any
+from collections.abc import Callable
+from typing import Any, cast
 
 import numpy as np
+from torch import Tensor
 
 from hactvq.config import Params
 from hactvq.data.dataset import ChunkDataset
@@ -32,7 +34,8 @@ def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
         store.data, store.episode_ends, np.arange(store.n_episodes), p.policy.chunk_size,
         p.policy.subgoal_offset, p.sim.obs_type, p.sim.cameras,
     )  # fmt: skip
-    encode = net.eval().encode  # eval: no dropout, no augmentation (the centre crop)
+    net.eval()  # no dropout, no augmentation (the centre crop)
+    encode = cast(Callable[..., dict[str, Tensor]], net.encode)
     if high_reads_image_features(p, model):
         encode = functools.partial(encode, image_features=True)
     codes = full_pass(encode, every, batch_size=p.encode_codes.batch_size)

@@ -52,8 +52,8 @@ class ImageAugment(nn.Module):
             return crop(x, top, left, (h, w))  # (N, 3, H, W)
         ch, cw = self.out_hw
         if not self.training:
-            top, left = (h - ch) // 2, (w - cw) // 2
-            return x[:, :, top : top + ch, left : left + cw]  # (N, 3, h, w)
+            y0, x0 = (h - ch) // 2, (w - cw) // 2
+            return x[:, :, y0 : y0 + ch, x0 : x0 + cw]  # (N, 3, h, w)
         top = torch.randint(0, h - ch + 1, (n,), device=x.device)
         left = torch.randint(0, w - cw + 1, (n,), device=x.device)
         return crop(x, top, left, (ch, cw))  # (N, 3, h, w)

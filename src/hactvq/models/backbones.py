@@ -177,6 +177,10 @@ class _TokenGrid(nn.Module):
     """Positions of a camera grid of tokens: 2-D sine per feature map, plus a learned embedding
     per camera, camera-major (the order of the tokens)."""
 
+    cameras: list[str]
+    tokens_per_camera: int
+    pos_2d: Tensor
+
     def _init_grid(self, cameras: list[str], fmap_hw: tuple[int, int], d_model: int) -> None:
         self.cameras = list(cameras)
         fh, fw = fmap_hw

@@ -44,7 +44,7 @@ from hactvq.config import (
     ObsSpec,
     PolicyConfig,
 )
-from hactvq.models.backbones import ObservationEncoder
+from hactvq.models.backbones import ImageInput, ObservationEncoder
 from hactvq.models.base import HACTModule, Level
 from hactvq.models.layers import TransformerDecoder, TransformerEncoder, causal_mask
 
@@ -53,7 +53,7 @@ SelectMode = Literal["to", "argmax"]
 
 def high_obs_encoder(obs: ObsSpec, policy: PolicyConfig, high: HighConfig) -> ObservationEncoder:
     # Paper Sec. V-A: the high level sees the images only; in state mode it sees the state.
-    image_input = "features" if high.image_encoder == "shared" else "images"
+    image_input: ImageInput = "features" if high.image_encoder == "shared" else "images"
     return ObservationEncoder(obs, policy, high.d_model, use_qpos=obs.obs_type == "state",
                               image_input=image_input)  # fmt: skip
 
