@@ -317,6 +317,7 @@ def _stage_params(image_encoder: str) -> Any:
 
 
 def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypatch) -> None:
+    from hactvq.experiment.common import export_model
     from hactvq.experiment.encode import encode_codes
     from hactvq.experiment.train import train_high_level, train_low_level
     from hactvq.paths import Paths
@@ -327,6 +328,7 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
     store = _image_store(p)
     store.write(paths.labeled)
     train_low_level(p, paths, lambda m, s: None)
+    export_model(paths.gcact_ckpt)  # as the stage does: what encode_codes and evaluate load
     codes = encode_codes(p, paths)
     features = codes.data["image_features"]  # (N, N_img, policy.d_model)
     assert features.shape == (store.n_frames, 2, p.policy.d_model)
@@ -345,19 +347,19 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
 
     monkeypatch.setattr(ResNet18, "forward", no_cnn)
     train_high_level(p, paths, lambda m, s: None)
+    export_model(paths.high_ckpt)
     high = load_model(paths.high_ckpt)
     assert high["finished"] and not [k for k in high["model"] if "backbone" in k]
     monkeypatch.undo()
 
     # evaluate: the two model files roll out in the simulator, one CNN pass per control step
     from hactvq.evaluation.rollout import evaluate_policy
-    from hactvq.experiment.evaluate import load_eval_policy
+    from hactvq.models.pretrained import load_policy
 
     counted: dict[str, list[int]] = {}
 
     def factory() -> Any:
-        policy = load_eval_policy("hact_vq", str(paths.gcact_ckpt), str(paths.high_ckpt),
-                                  p.evaluate)  # fmt: skip
+        policy = load_policy(paths.model_dir, "hact_vq", p.evaluate)
         counted["calls"] = _count_cnn_passes(policy)
         return policy
 
