@@ -14,7 +14,15 @@ import yaml
 
 from hactvq import carryover
 from hactvq.config import load_params
-from hactvq.study import Study, carry_over, collect, dataset_evals, prepare, run_study
+from hactvq.study import (
+    Study,
+    _uncollected,
+    carry_over,
+    collect,
+    dataset_evals,
+    prepare,
+    run_study,
+)
 
 from .pipeline_utils import copy_repo, run
 from .test_evaluation import _write_eval
@@ -93,6 +101,13 @@ def test_a_committed_dataset_is_carried_to_a_fresh_workspace(repo) -> None:
     lock = carryover.read_lock(study.results / "dvc.lock")
     assert f"evaluate@{DATASET}-act-0" in lock and f"generate_demos@{DATASET}" in lock
     assert "Table I" in (study.results / "reports" / "README.md").read_text()
+    # Nothing new in the worktree: no new copy is needed until an eval JSON changes.
+    assert not _uncollected(study, DATASET)
+    cell = ws_eval / f"{DATASET}-act-s0.json"
+    cell.write_bytes(cell.read_bytes() + b" ")
+    assert _uncollected(study, DATASET)
+    collect(study)
+
     # The folder it rebuilt carries over again, and a study run has nothing left to run.
     assert carry_over(study) == {DATASET: head}
     evals = {p.name: p.read_bytes() for p in res_eval.glob("*.json")}

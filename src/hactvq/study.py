@@ -231,6 +231,18 @@ def carry_over(study: Study) -> dict[str, str]:
     return out
 
 
+def _uncollected(study: Study, dataset: str) -> bool:
+    """Whether the worktree holds eval JSON of `dataset` that `studies/<name>/` lacks or holds
+    otherwise: a dataset up to date since the last `collect` needs no new copy (each copy
+    redraws the partial report, minutes of t-SNE)."""
+    here, there = study.workspace / "reports" / "eval", study.results / "reports" / "eval"
+    for path in here.glob(f"{dataset}-*.json") if here.is_dir() else ():
+        kept = there / path.name
+        if not kept.is_file() or kept.read_bytes() != path.read_bytes():
+            return True
+    return False
+
+
 def _record(results: Path) -> dict[str, Any]:
     path = results / "study.json"
     return json.loads(path.read_text()) if path.is_file() else {}
@@ -371,7 +383,8 @@ def run_study(name: str, keep_going: bool = False, root: Path | None = None) -> 
         if rc != 0 and not keep_going:
             collect(study)
             return rc
-        collect(study)  # commit-able as it lands
+        if _uncollected(study, dataset):
+            collect(study)  # commit-able as it lands
     # The report stage reads the whole matrix from disk: with carried cells (no models here)
     # DVC would rerun them all, so `collect` builds the report from the files instead.
     rc = 0 if carried else reproduce(study, keep_going=keep_going)
