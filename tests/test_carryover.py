@@ -50,6 +50,7 @@ def _commit_study(study: Study) -> dict:
     ws, res = study.workspace, study.results
     shutil.rmtree(res, ignore_errors=True)
     shutil.rmtree(ws / "reports", ignore_errors=True)
+    (ws / "dvc.lock").unlink(missing_ok=True)  # a fresh worktree: it ran nothing
     params = yaml.safe_load((ws / "params.yaml").read_text())
     cells = dataset_evals(load_params(ws / "params.yaml"), DATASET)
     (res / "reports" / "eval").mkdir(parents=True)
@@ -113,6 +114,23 @@ def test_a_committed_dataset_is_carried_to_a_fresh_workspace(repo) -> None:
     evals = {p.name: p.read_bytes() for p in res_eval.glob("*.json")}
     assert run_study("study_t", root=repo) == 0
     assert {p.name: p.read_bytes() for p in res_eval.glob("*.json")} == evals
+
+
+def test_a_dataset_run_here_keeps_the_record_of_its_first_run(repo) -> None:
+    study = Study("study_t", repo)
+    prepare(study)
+    stages = _commit_study(study)
+    first = {"commit": "0" * 40, "machine": "the machine that ran it"}
+    (study.results / "study.json").write_text(json.dumps({"datasets": {DATASET: first}}))
+    # The worktree ran it: its lock holds the same stages, its reports the same files.
+    shutil.copy(study.results / "dvc.lock", study.workspace / "dvc.lock")
+    carryover.carry(study.results / "reports", study.workspace / "reports", DATASET)
+    assert collect(study)["datasets"] == {DATASET: first}  # resumed later: still its first run
+
+    stages[f"generate_demos@{DATASET}"]["cmd"] = "rerun"
+    lock = {"schema": "2.0", "stages": stages}
+    (study.workspace / "dvc.lock").write_text(yaml.safe_dump(lock))
+    assert collect(study)["datasets"][DATASET]["commit"] == _head(repo)  # rerun here and now
 
 
 def test_a_dataset_whose_inputs_changed_is_not_carried(repo, capsys) -> None:

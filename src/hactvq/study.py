@@ -304,24 +304,30 @@ def _produced_by(
     study: Study, head: str, missing: list[str]
 ) -> tuple[dict[str, dict[str, str]], set[str]]:
     """({finished dataset: {"commit", "machine"}}, the carried ones): `head` and this machine
-    for those the worktree's dvc.lock ran, the earlier study.json's for those carried over.
+    for those the worktree's dvc.lock ran since the last `collect`, the earlier study.json's
+    for those carried over or unchanged since.
 
     The machine is recorded because floating point is not bit-identical across CPUs (numpy's
     and oneDNN's kernels are chosen by instruction set), so a rerun elsewhere gives another
     draw of the same cell; the cells of one dataset always run on one machine."""
     p = load_params(study.workspace / "params.yaml")
-    here = evaluated(carryover.read_lock(study.workspace / "dvc.lock"))
+    lock = carryover.read_lock(study.workspace / "dvc.lock")
+    kept = carryover.read_lock(study.results / "dvc.lock")
+    here = evaluated(lock)
     before = _record(study.results)
     produced, carried = {}, set()
     for dataset in datasets(p):
         want = set(dataset_evals(p, dataset))
         if not want or want & set(missing):
             continue
-        if want <= here:
-            produced[dataset] = {"commit": head, "machine": machine()}
-        else:
+        same = carryover.dataset_stages(lock, dataset) == carryover.dataset_stages(kept, dataset)
+        if not want <= here:  # carried over
             produced[dataset] = _origin(before, dataset)
             carried.add(dataset)
+        elif same and dataset in before.get("datasets", {}):  # unchanged since recorded
+            produced[dataset] = _origin(before, dataset)
+        else:
+            produced[dataset] = {"commit": head, "machine": machine()}
     return produced, carried
 
 
