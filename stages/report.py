@@ -1,5 +1,5 @@
 """report: reports/README.md (Table I, paired comparisons, Fig. 3-5, codebook usage) rebuilt
-from artifacts only."""
+from artifacts only, with the sweep's summary metrics and overlaid learning curves for DVC."""
 
 from __future__ import annotations
 
@@ -7,11 +7,14 @@ from hactvq.evaluation.paired import Bootstrap
 from hactvq.evaluation.report import build_report, sweep_cells
 from hactvq.paths import (
     CODES_DIR,
+    CURVES_DIR,
     EVAL_DIR,
     FIGURES_DIR,
     METRICS_DIR,
     REPORT_FIGURES,
     REPORT_MD,
+    REPORT_PLOTS,
+    REPORT_SUMMARY,
     RUNTIME_DIR,
 )
 from hactvq.stage import StageContext, main
@@ -31,6 +34,9 @@ def report(ctx: StageContext) -> dict[str, float]:
         runtime_dir=RUNTIME_DIR,
         cells=cells,
         bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
+        curves_dir=CURVES_DIR,
+        out_summary=REPORT_SUMMARY,  # what `dvc metrics show` shows
+        out_plots=REPORT_PLOTS,  # what `dvc plots show` shows
     )
     ctx.tracker.log_artifact(REPORT_MD)
     return {"report": str(REPORT_MD)}

@@ -50,7 +50,7 @@ def test_params_yaml_is_the_composed_default_profile(params_raw: dict) -> None:
     assert compose_profile("default", REPO / "conf") == params_raw
 
 
-@pytest.mark.parametrize("profile", ["smoke", "default", "paper"])
+@pytest.mark.parametrize("profile", ["smoke", "default", "paper", "image", "image_smoke"])
 def test_every_profile_validates(profile: str) -> None:
     validate(compose_profile(profile, REPO / "conf"))
 
@@ -310,7 +310,7 @@ def test_dumped_comments_leave_the_values_as_they_were(params_raw: dict) -> None
     assert "speed_dists:\n  const:\n    # const: " in text  # an entry named by the user: no comment
 
 
-@pytest.mark.parametrize("profile", ["smoke", "default", "paper"])
+@pytest.mark.parametrize("profile", ["smoke", "default", "paper", "image", "image_smoke"])
 def test_dumped_lines_fit_the_width(profile: str) -> None:
     text = dumps_params(compose_profile(profile, REPO / "conf"))
     assert max(len(line) for line in text.splitlines()) <= config.DUMP_WIDTH

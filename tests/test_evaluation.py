@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+import hactvq
 from hactvq.envs.sim import DEFAULT_SETTLE_STEPS, AlohaSim
 from hactvq.evaluation.episode import strict_success
 from hactvq.evaluation.metrics import (
@@ -396,15 +397,20 @@ def test_evaluate_stage_rolls_out_from_the_demos_settle_steps(tmp_path, monkeypa
     seen: dict = {}
 
     def fake_rollouts(factory, task, seeds, **kw):
-        seen.update(kw)
+        seen.update(kw, factory=factory)
         return [_result(s, True, 50) for s in seeds]
 
-    monkeypatch.setattr(stage, "check_eval_models", lambda *a: {
-        "spec": {"obs": {"obs_type": "state", "cameras": [], "image_hw": None}}})  # fmt: skip
+    obs = {"obs_type": "state", "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
+           "cameras": [], "image_hw": None}  # fmt: skip
+    monkeypatch.setattr(stage, "check_eval_models", lambda *a: {"spec": {"obs": obs}})
     monkeypatch.setattr(stage, "evaluate_policy", fake_rollouts)
     summary, _, _ = stage.evaluate(p, paths, tmp_path / "videos")
     assert seen["settle_steps"] == 7 and seen["success_hold"] == p.evaluate.success_hold
     assert summary["strict_success_rate"] == 1.0
+    # the policy of every worker is the user's: hactvq.load_policy(models/<run>), one path
+    factory = seen["factory"]
+    assert factory.func is hactvq.load_policy
+    assert factory.args == (str(paths.model_dir), "act", p.evaluate)
 
 
 # ---------------------------------------------------------------------------- report

@@ -371,6 +371,8 @@ def _partial_report(study: Study, dst: Path) -> None:
         tsne_points=rep.tsne_points, runtime_dir=reports / "runtime",
         cells=sweep_cells(p.experiment),
         bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
+        curves_dir=reports / "curves", out_summary=reports / "summary.json",
+        out_plots=reports / "plots",
         generator=f"`hactvq study collect {study.name}` (see study.json: the cells finished so "
         "far, or carried over from the machine that ran them)",
     )  # fmt: skip

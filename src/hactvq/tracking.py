@@ -242,7 +242,7 @@ def _open_run(
         mlflow.set_tracking_uri(uri)
         _ensure_experiment(mlflow, experiment)
         all_tags = _run_tags(stage, tags)
-        run = mlflow.start_run(run_name=all_tags["dvc.stage"], tags=all_tags)
+        run = mlflow.start_run(run_name=run_title(all_tags), tags=all_tags)
         _log_params(mlflow, params)
     except Exception as e:
         if run is not None:
@@ -265,6 +265,23 @@ def _run_tags(stage: str, tags: Mapping[str, str]) -> dict[str, str]:
         "hactvq.stage": stage,
         **tags,
     }
+
+
+def run_title(tags: Mapping[str, str]) -> str:
+    """The run's name in `mlflow ui`, what differs first: `hact_vq · transfer_cube · uniform ·
+    s0 · evaluate` (the variant, task, dist, training seed, then the stage).
+
+    The DVC stage name (`evaluate@transfer_cube-uniform-hact_vq-0`, tag `dvc.stage`) leads
+    with the stage, so the UI's run column, cut after ~25 characters, showed only that. The
+    stage is the DVC one without its `_more_seeds` / `_argmax` group suffix (the variant
+    says argmax; the seed says which)."""
+    kind = tags.get("dvc.stage", "").split("@", 1)[0] or tags.get("hactvq.stage", "")
+    kind = kind.removesuffix("_more_seeds").removesuffix("_argmax")
+    what = tags.get("hactvq.variant") or tags.get("hactvq.model")
+    seed = tags.get("hactvq.train_seed")
+    parts = [what, tags.get("hactvq.task"), tags.get("hactvq.dist"),
+             None if seed is None else f"s{seed}", kind]  # fmt: skip
+    return " · ".join(p for p in parts if p)
 
 
 def _probe_server(uri: str, store: str) -> None:
@@ -367,6 +384,38 @@ def _ensure_experiment(mlflow: Any, name: str) -> None:
             if mlflow.get_experiment_by_name(name) is None:  # not a lost creation race
                 raise
     mlflow.set_experiment(name)
+
+
+def download_model(
+    experiment: str, run: Mapping[str, Any], dst: str | Path, uri: str | None = None
+) -> Path:
+    """A trained policy from MLflow, no retraining: the `model/` artifacts (safetensors +
+    JSON) of the newest finished training runs of one model, both levels, into `dst`, ready
+    for `hactvq.load_policy(dst)`. `run`: {"task", "dist", "model", "train_seed"}.
+
+    Raises ValueError (one line) when the store has no such finished training."""
+    import mlflow
+
+    dst = Path(dst)
+    tags = " and ".join(f"tags.`hactvq.{k}` = '{run[k]}'"
+                        for k in ("task", "dist", "model", "train_seed"))  # fmt: skip
+    found = find_runs(experiment, f"{tags} and attributes.status = 'FINISHED'", uri)
+    stages = {}
+    for r in found:  # newest first: the first of each stage wins
+        stages.setdefault(r.data.tags.get("dvc.stage", "").split("@", 1)[0]
+                          .removesuffix("_more_seeds"), r)  # fmt: skip
+    if "train_gcact" not in stages:
+        raise ValueError(f"no finished train_gcact run of {dict(run)} in experiment "
+                         f"{experiment!r} of {describe_store(uri or tracking_uri())}")
+    dst.mkdir(parents=True, exist_ok=True)
+    for stage in ("train_gcact", "train_to"):  # each into dst/model/, then moved up
+        if stage in stages:
+            mlflow.artifacts.download_artifacts(run_id=stages[stage].info.run_id,
+                                                artifact_path="model", dst_path=str(dst))
+    for f in sorted((dst / "model").iterdir()):
+        f.replace(dst / f.name)
+    (dst / "model").rmdir()
+    return dst
 
 
 def find_runs(

@@ -37,6 +37,7 @@ from hactvq.evaluation.paired import (
     PairedDifference,
     compare_variants,
 )
+from hactvq.evaluation.summary import write_sweep_views
 from hactvq.io import atomic_path
 from hactvq.paths import Paths
 from hactvq.registry import ARGMAX_SUFFIX
@@ -717,6 +718,9 @@ def build_report(
     *,
     bootstrap: Bootstrap,
     generator: str = "the `report` stage",
+    curves_dir: str | Path | None = None,
+    out_summary: str | Path | None = None,
+    out_plots: str | Path | None = None,
 ) -> None:
     """Write ``out_md`` and its PNGs (success rate, Fig. 4/5, into ``out_figures_dir``) from
     what is on disk.
@@ -725,7 +729,9 @@ def build_report(
     directory of their own so that the DVC stage's inputs and outputs do not overlap.
     ``cells`` (`matrix_cells`): read only the files of these datasets, runs and evaluations;
     None reads every file. ``bootstrap``: the paired comparisons' (`report.bootstrap_*`).
-    ``generator``: what wrote the report, named in its header.
+    ``generator``: what wrote the report, named in its header. ``out_summary`` and
+    ``out_plots``, if given: the compact metrics and the overlaid learning curves of the runs
+    in ``curves_dir`` that DVC shows (evaluation/summary.py).
     """
     eval_dir, metrics_dir = Path(eval_dir), Path(metrics_dir)
     figures_dir, codes_dir, out_md = Path(figures_dir), Path(codes_dir), Path(out_md)
@@ -754,3 +760,5 @@ def build_report(
     ]
     with atomic_path(out_md) as tmp:
         tmp.write_text("\n".join(md).rstrip() + "\n")
+    if out_summary is not None and out_plots is not None and curves_dir is not None:
+        write_sweep_views(means, Path(curves_dir), Path(out_summary), Path(out_plots), cells)
