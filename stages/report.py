@@ -39,6 +39,10 @@ def report(ctx: StageContext) -> dict[str, float]:
         out_plots=REPORT_PLOTS,  # what `dvc plots show` shows
     )
     ctx.tracker.log_artifact(REPORT_MD)
+    # the study's success-rate chart (Table I as bars) and the rest, beside the report in MLflow
+    for figure in sorted(REPORT_FIGURES.glob("*.png")):
+        ctx.tracker.log_artifact(figure, artifact_path="figures")
+    ctx.tracker.log_artifact(REPORT_SUMMARY)
     return {"report": str(REPORT_MD)}
 
 

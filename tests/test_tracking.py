@@ -44,6 +44,39 @@ def test_stage_run_records_params_metrics_tags(tmp_db) -> None:
     assert exp.artifact_location == (tmp_db / "mlartifacts").as_uri()
 
 
+def test_artifacts_sit_beside_the_database_not_in_the_stage_worktree(tmp_db, monkeypatch):
+    # a study's stages run in .studies/NAME/ (DVC_ROOT) and write to the main repository's
+    # database: the experiment they create must not keep its artifacts in that worktree
+    worktree = tmp_db / ".studies" / "table"
+    worktree.mkdir(parents=True)
+    monkeypatch.setenv("DVC_ROOT", str(worktree))
+    monkeypatch.setenv("HACTVQ_STUDY", "table")
+    with tracking.stage_run("evaluate", "unit-test", {}, enabled=True) as t:
+        t.log_dict({"a": 1}, "a.json")
+    import mlflow
+
+    exp = mlflow.get_experiment_by_name("unit-test")
+    assert exp.artifact_location == (tmp_db / "mlartifacts").as_uri()
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"  # UI: runs table
+    (run,) = tracking.find_runs("unit-test")
+    assert run.data.tags["hactvq.study"] == "table"
+    assert (tmp_db / "mlartifacts").is_dir() and not (worktree / "mlartifacts").exists()
+    assert tracking.artifact_location("http://tracking:5000") is None  # the server decides
+
+
+def test_a_killed_stage_closes_its_run_as_killed(tmp_db) -> None:
+    import os
+    import signal
+
+    with pytest.raises(SystemExit) as exit_, \
+            tracking.stage_run("train_gcact", "unit-test", {}, enabled=True):  # fmt: skip
+        os.kill(os.getpid(), signal.SIGTERM)  # what DVC and make send their children
+    assert exit_.value.code == 128 + signal.SIGTERM
+    (run,) = tracking.find_runs("unit-test")
+    assert run.info.status == "KILLED"
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is put back
+
+
 def test_disabled_tracking_writes_nothing(tmp_db) -> None:
     with tracking.stage_run("x", "unit-test", {"a": 1}, enabled=False) as t:
         t.log_metrics({"loss": 1.0})

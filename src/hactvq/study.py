@@ -91,12 +91,13 @@ def _env(root: Path, ws: Path | None = None) -> dict[str, str]:
     """The stages' environment: this venv's tools first on PATH (dvc.yaml calls `python`), the
     worktree's own package first on PYTHONPATH (an editable install would import the main
     checkout's code, not the commit the study runs and its dvc.lock hashes), and the main
-    repository's MLflow store, so a study's runs sit beside every other run."""
+    repository's MLflow store, so a study's runs sit beside every other run, tagged with it."""
     bindir = str(Path(sys.executable).parent)
     env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ.get('PATH', '')}"}
     if ws is not None:
         inherited = os.environ.get("PYTHONPATH")
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ws / "src"), inherited]))
+        env["HACTVQ_STUDY"] = ws.name  # MLflow tag `hactvq.study`: the UI filters one study
     env.setdefault("MLFLOW_TRACKING_URI", f"sqlite:///{root / 'mlflow.db'}")
     env.setdefault("MUJOCO_GL", "egl")
     return env

@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import logging
 import os
+import signal
 import sqlite3
 import sys
 import threading
@@ -56,6 +57,9 @@ _PROBE_TIMEOUT_S = 5.0
 # at the start of a run; asking for the write lock first fails in this long instead.
 _LOCK_PROBE_TIMEOUT_S = 3.0
 _MAX_REASON_CHARS = 300
+# MLflow 3's UI opens an experiment without this tag on its GenAI (traces) page; this one on
+# its training runs table.
+_KIND_TAG, _KIND_TRAINING = "mlflow.experimentKind", "custom_model_development"
 
 # What sqlite's terse messages mean for the user.
 _SQLITE_GLOSS = {
@@ -214,12 +218,34 @@ def stage_run(
     tracker = _open_run(stage, experiment, params, tags or {})
     status = "FINISHED"
     try:
-        yield tracker
+        with _sigterm_raises():
+            yield tracker
+    except (KeyboardInterrupt, SystemExit):  # Ctrl-C, or killed: DVC's and make's SIGTERM
+        status = "KILLED"
+        raise
     except BaseException:
         status = "FAILED"
         raise
     finally:
         tracker.end(status)
+
+
+@contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM raises SystemExit(143) inside the block, so a killed stage closes its run as
+    KILLED: by default the process dies at once and the run stays RUNNING in the UI forever."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+
+    def _raise(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _open_run(
@@ -263,6 +289,8 @@ def _run_tags(stage: str, tags: Mapping[str, str]) -> dict[str, str]:
         "dvc.baseline_rev": os.environ.get("DVC_EXP_BASELINE_REV", ""),
         "git.commit": git_commit(repo_root()) or "unknown",
         "hactvq.stage": stage,
+        # the study whose worktree runs the stage (set by `hactvq study run`), else empty
+        "hactvq.study": os.environ.get("HACTVQ_STUDY", ""),
         **tags,
     }
 
@@ -373,17 +401,32 @@ def _quiet_reraised_db_errors() -> None:
         log.addFilter(_DropReraisedDbErrors())
 
 
+def artifact_location(uri: str) -> str | None:
+    """Where a new experiment of the store `uri` keeps its artifacts: `mlartifacts/` beside a
+    SQLite database, the server's own artifact root (None) for a tracking server.
+
+    Beside the database, not under the repository that runs the stage: an implicitly created
+    experiment puts artifacts under the cwd, which for `dvc exp run` is a temporary directory
+    that DVC deletes, and a study's stages run in a worktree (`.studies/NAME/`) that writes to
+    the main repository's database and is removed when the study is done."""
+    if not uri.startswith("sqlite:"):
+        return None
+    return (Path(uri.removeprefix("sqlite:///")).resolve().parent / "mlartifacts").as_uri()
+
+
 def _ensure_experiment(mlflow: Any, name: str) -> None:
-    # An implicitly created experiment puts artifacts under the cwd, which for `dvc exp run`
-    # is a temporary directory that DVC deletes: always give an absolute artifact location.
     if mlflow.get_experiment_by_name(name) is None:
-        location = (repo_root() / "mlartifacts").as_uri()
         try:
-            mlflow.create_experiment(name, artifact_location=location)
+            mlflow.create_experiment(
+                name, artifact_location=artifact_location(mlflow.get_tracking_uri()),
+                tags={_KIND_TAG: _KIND_TRAINING},
+            )  # fmt: skip
         except mlflow.exceptions.MlflowException:
             if mlflow.get_experiment_by_name(name) is None:  # not a lost creation race
                 raise
-    mlflow.set_experiment(name)
+    exp = mlflow.set_experiment(name)
+    if _KIND_TAG not in exp.tags:  # an experiment made before the tag existed
+        mlflow.set_experiment_tag(_KIND_TAG, _KIND_TRAINING)
 
 
 def download_model(
