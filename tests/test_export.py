@@ -1,10 +1,12 @@
 """`hactvq export`: an episode store read back by the other tools' readers, LeRobot's own
-`LeRobotDataset` (the `[export]` extra) and the steps of diffusion_policy's
-`ReplayBuffer.copy_from_path` (zarr 2)."""
+`LeRobotDataset` (the `[export]` extra) and diffusion_policy's own `ReplayBuffer` (its
+replay_buffer.py under zarr 2, in a venv of its own; a zarr 3 rendering of its read steps runs
+here too, fast)."""
 
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
 import types
 from pathlib import Path
@@ -77,6 +79,53 @@ def test_replay_buffer_export_reads_back_as_diffusion_policy_does(tmp_path) -> N
     np.testing.assert_array_equal(buf["data"]["top_image"], store.data["images/top"])
     np.testing.assert_array_equal(buf["meta"]["speed"], store.meta["speed"])
     assert zarr.open_group(str(out), mode="r", zarr_format=2).attrs["task"] == "transfer_cube"
+
+
+ZARR2 = ("zarr==2.18.7", "numcodecs", "numpy")  # diffusion_policy's own zarr: 2 (it pins 2.12)
+THIRD_PARTY = Path(__file__).parent / "third_party" / "diffusion_policy"
+READ = """
+import json, sys, zarr
+sys.path.insert(0, sys.argv[2])
+from replay_buffer import ReplayBuffer
+out = {}
+for backend, store in (("numpy", None), ("zarr", zarr.MemoryStore())):
+    rb = ReplayBuffer.copy_from_path(sys.argv[1], store=store)
+    out[backend] = {"backend": rb.backend, "n_episodes": rb.n_episodes,
+                    "lengths": rb.episode_lengths.tolist(), "keys": sorted(rb.keys()),
+                    "action_ep1": rb.get_episode(1)["action"].tolist(),
+                    "top_image_sum": int(rb["top_image"][:].astype("int64").sum())}
+print(json.dumps(out))
+"""
+
+
+def _zarr2_python() -> Path:
+    """A venv with zarr 2, made once under ~/.cache/hactvq: zarr 2 and 3 cannot share one."""
+    venv = Path.home() / ".cache" / "hactvq" / ("zarr2-" + "-".join(ZARR2).replace("=", ""))
+    python = venv / "bin" / "python"
+    if not (venv / ".done").is_file():
+        subprocess.run([sys.executable, "-m", "venv", "--clear", str(venv)], check=True)
+        subprocess.run([str(python), "-m", "pip", "install", "-q", *ZARR2], check=True)
+        (venv / ".done").touch()
+    return python
+
+
+@pytest.mark.slow
+def test_replay_buffer_export_loads_in_diffusion_policys_own_replay_buffer(tmp_path) -> None:
+    # diffusion_policy's replay_buffer.py itself (tests/third_party/, unmodified), under zarr 2
+    store = make_store(tmp_path / "demos.zarr", images=True)
+    out = tmp_path / "rb.zarr"
+    assert main(["export", "--format", "replay-buffer", "--store", str(store.path),
+                 "--out", str(out)]) == 0  # fmt: skip
+    res = subprocess.run([str(_zarr2_python()), "-c", READ, str(out), str(THIRD_PARTY)],
+                         capture_output=True, text=True)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    ep1 = slice(LENGTHS[0], LENGTHS[0] + LENGTHS[1])
+    for backend, got in json.loads(res.stdout).items():
+        assert got["backend"] == backend
+        assert (got["n_episodes"], got["lengths"]) == (3, list(LENGTHS))
+        assert {"qpos", "qvel", "action", "env_state", "top_image"} <= set(got["keys"])
+        np.testing.assert_array_equal(np.float32(got["action_ep1"]), store.data["action"][ep1])
+        assert got["top_image_sum"] == int(store.data["images/top"][:].astype(np.int64).sum())
 
 
 def test_export_refuses_what_it_would_overwrite_or_cannot_read(tmp_path, capsys) -> None:
