@@ -3,41 +3,13 @@ from artifacts only, with the sweep's summary metrics and overlaid learning curv
 
 from __future__ import annotations
 
-from hactvq.evaluation.paired import Bootstrap
-from hactvq.evaluation.report import build_report, sweep_cells
-from hactvq.paths import (
-    CODES_DIR,
-    CURVES_DIR,
-    EVAL_DIR,
-    FIGURES_DIR,
-    METRICS_DIR,
-    REPORT_FIGURES,
-    REPORT_MD,
-    REPORT_PLOTS,
-    REPORT_SUMMARY,
-    RUNTIME_DIR,
-)
+from hactvq.evaluation.report import report_of
+from hactvq.paths import REPORT_FIGURES, REPORT_MD, REPORT_SUMMARY
 from hactvq.stage import StageContext, main
 
 
 def report(ctx: StageContext) -> dict[str, float]:
-    exp, rep = ctx.params.experiment, ctx.params.report
-    cells = sweep_cells(exp)  # the sweep's files only: no file of another enters the report
-    build_report(
-        eval_dir=EVAL_DIR,
-        metrics_dir=METRICS_DIR,
-        figures_dir=FIGURES_DIR,
-        codes_dir=CODES_DIR,
-        out_md=REPORT_MD,
-        out_figures_dir=REPORT_FIGURES,
-        tsne_points=rep.tsne_points,
-        runtime_dir=RUNTIME_DIR,
-        cells=cells,
-        bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
-        curves_dir=CURVES_DIR,
-        out_summary=REPORT_SUMMARY,  # what `dvc metrics show` shows
-        out_plots=REPORT_PLOTS,  # what `dvc plots show` shows
-    )
+    report_of(".", ctx.params)  # the sweep's files only: no file of another enters the report
     ctx.tracker.log_artifact(REPORT_MD)
     # the study's success-rate chart (Table I as bars) and the rest, beside the report in MLflow
     for figure in sorted(REPORT_FIGURES.glob("*.png")):

@@ -43,10 +43,9 @@ import yaml
 
 from hactvq import carryover
 from hactvq.config import ConfigError, Params, compose_profile, dump_params, load_params, validate
-from hactvq.evaluation.paired import Bootstrap
-from hactvq.evaluation.report import build_report, sweep_cells
+from hactvq.evaluation.report import report_of
 from hactvq.io import write_json
-from hactvq.paths import Paths
+from hactvq.paths import CODES_DIR, Paths
 from hactvq.registry import ARGMAX_SUFFIX
 
 WORKSPACES = Path(".studies")  # one git worktree per study (ignored)
@@ -362,18 +361,8 @@ def _partial_report(study: Study, dst: Path) -> None:
     """The report of the cells finished so far, or of a study with carried cells, from the
     copies in `dst` (so that its links hold once `dst` is renamed); otherwise the `report`
     stage writes the final one."""
-    p = load_params(dst / "params.yaml")
-    rep = p.report
-    reports = dst / "reports"
-    build_report(
-        eval_dir=reports / "eval", metrics_dir=reports / "metrics",
-        figures_dir=reports / "figures", codes_dir=study.workspace / "data" / "codes",
-        out_md=reports / "README.md", out_figures_dir=reports / "report_figures",
-        tsne_points=rep.tsne_points, runtime_dir=reports / "runtime",
-        cells=sweep_cells(p.experiment),
-        bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
-        curves_dir=reports / "curves", out_summary=reports / "summary.json",
-        out_plots=reports / "plots",
+    report_of(
+        dst, load_params(dst / "params.yaml"), codes_dir=study.workspace / CODES_DIR,
         generator=f"`hactvq study collect {study.name}` (see study.json: the cells finished so "
         "far, or carried over from the machine that ran them)",
     )  # fmt: skip

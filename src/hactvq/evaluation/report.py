@@ -21,7 +21,7 @@ import os
 import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -39,10 +39,25 @@ from hactvq.evaluation.paired import (
 )
 from hactvq.evaluation.summary import write_sweep_views
 from hactvq.io import atomic_path
-from hactvq.paths import Paths
+from hactvq.paths import (
+    CODES_DIR,
+    CURVES_DIR,
+    EVAL_DIR,
+    FIGURES_DIR,
+    METRICS_DIR,
+    REPORT_FIGURES,
+    REPORT_MD,
+    REPORT_PLOTS,
+    REPORT_SUMMARY,
+    RUNTIME_DIR,
+    Paths,
+)
 from hactvq.registry import ARGMAX_SUFFIX
 from hactvq.registry import MODELS as REGISTRY_MODELS
 from hactvq.registry import VARIANTS as REGISTRY_VARIANTS
+
+if TYPE_CHECKING:
+    from hactvq.config import Params
 
 TASKS = {
     "transfer_cube": "Cube Transfer",
@@ -703,6 +718,26 @@ def _wall_times(records: list[dict[str, Any]]) -> list[str]:
 
 
 # ---------------------------------------------------------------------------- entry point
+
+
+def report_of(
+    root: str | Path, p: Params, *, codes_dir: str | Path | None = None,
+    generator: str = "the `report` stage",
+) -> None:  # fmt: skip
+    """The report of `p`'s matrix from a results folder laid out as the pipeline's
+    (`root`/reports/..., paths.py): the `report` stage's (root ".") and a study's partial one.
+    ``codes_dir``: the code stores for the t-SNE figures, where they are not under `root`."""
+    root, rep = Path(root), p.report
+    build_report(
+        eval_dir=root / EVAL_DIR, metrics_dir=root / METRICS_DIR, figures_dir=root / FIGURES_DIR,
+        codes_dir=codes_dir or root / CODES_DIR, out_md=root / REPORT_MD,
+        out_figures_dir=root / REPORT_FIGURES, tsne_points=rep.tsne_points,
+        runtime_dir=root / RUNTIME_DIR, cells=sweep_cells(p.experiment),
+        bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
+        generator=generator, curves_dir=root / CURVES_DIR,
+        out_summary=root / REPORT_SUMMARY,  # what `dvc metrics show` shows
+        out_plots=root / REPORT_PLOTS,  # what `dvc plots show` shows
+    )  # fmt: skip
 
 
 def build_report(
