@@ -503,9 +503,11 @@ def test_report_from_artifacts(tmp_path) -> None:
         build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200, bootstrap=BOOT)
 
 
-def test_report_reads_only_its_sweep(tmp_path) -> None:
+def test_report_reads_only_its_sweep(tmp_path, params_raw) -> None:
     """A file of another sweep (a stale seed, another dist) never enters the tables."""
-    from hactvq.evaluation.report import build_report, matrix_cells
+    raw = params_raw
+    from hactvq.config import validate
+    from hactvq.evaluation.report import build_report, sweep_cells
 
     eval_dir, figs = tmp_path / "eval", tmp_path / "figures"
     for p in (eval_dir, figs):
@@ -514,7 +516,11 @@ def test_report_reads_only_its_sweep(tmp_path) -> None:
     _write_eval(eval_dir, TASK, "uniform", "act", 0, 10, seed=9)  # not a seed of this sweep
     _write_eval(eval_dir, TASK, "normal", "act", 0, 10)  # not a dist of this sweep
     (figs / f"speeds-{TASK}-normal.png").write_bytes(b"\x89PNG")
-    cells = matrix_cells([TASK], ["uniform"], ["act"], [], [0])
+    raw["experiment"].update(tasks=[TASK], dists=["uniform"], models=["act"], high_models=[],
+                             argmax_models=[], train_seeds=[0])  # fmt: skip
+    raw["experiment"]["more_seeds"].update(train_seeds=[], dists=[], models=[], high_models=[],
+                                           argmax_models=[])  # fmt: skip
+    cells = sweep_cells(validate(raw).experiment)
     assert cells == {f"{TASK}-uniform", f"{TASK}-uniform-act-s0"}
     out = tmp_path / "README.md"
     build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, cells=cells,

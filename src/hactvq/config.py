@@ -17,14 +17,14 @@ from __future__ import annotations
 import math
 import textwrap
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args, get_origin
+from typing import Annotated, Any, Literal, NamedTuple, get_args, get_origin
 
 import yaml
 from omegaconf import OmegaConf
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hactvq.io import atomic_path, one_line
-from hactvq.registry import ARGMAX_MODELS, HIERARCHICAL_MODELS, MODELS
+from hactvq.registry import ARGMAX_MODELS, ARGMAX_SUFFIX, HIERARCHICAL_MODELS, MODELS
 from hactvq.task_registry import TASK_REGISTRY, episode_length
 
 Task = Literal["transfer_cube", "insertion", "cube_stack", "cube_drop"]
@@ -126,6 +126,16 @@ class MoreSeedsConfig(Section):
         return self
 
 
+class Evaluation(NamedTuple):
+    """One evaluation of a sweep: `variant` is the model or its argmax twin (HACT-Vq w/o TO)."""
+
+    task: str
+    dist: str
+    model: str
+    variant: str
+    train_seed: int
+
+
 class ExperimentConfig(Section):
     """The sweep: DVC `matrix` stages expand these lists (and `more_seeds`' lists).
 
@@ -183,6 +193,24 @@ class ExperimentConfig(Section):
         more = self.more_seeds
         extra = more.train_seeds if dist in more.dists and model in more.models else []
         return [*self.train_seeds, *extra]
+
+    def evaluations(self) -> list[Evaluation]:
+        """Every evaluation the DAG runs, dataset by dataset: dvc.yaml's `evaluate` and
+        `evaluate_argmax` stages over this matrix, and their `_more_seeds` twins over
+        `more_seeds`' sub-matrix, whose own `argmax_models` say which get an argmax variant.
+        The one enumeration that a study's progress and a report's file filter both read."""
+        more = self.more_seeds
+        out = []
+        for task, dist, model in ((t, d, m) for t in self.tasks for d in self.dists
+                                  for m in self.models):  # fmt: skip
+            runs = [(s, self.argmax_models) for s in self.train_seeds]
+            if dist in more.dists and model in more.models:
+                runs += [(s, more.argmax_models) for s in more.train_seeds]
+            for seed, argmax_models in runs:
+                out.append(Evaluation(task, dist, model, model, seed))
+                if model in argmax_models:
+                    out.append(Evaluation(task, dist, model, model + ARGMAX_SUFFIX, seed))
+        return out
 
 
 class TrackingConfig(Section):

@@ -46,7 +46,6 @@ from hactvq.config import ConfigError, Params, compose_profile, dump_params, loa
 from hactvq.evaluation.report import report_of
 from hactvq.io import write_json
 from hactvq.paths import CODES_DIR, Paths
-from hactvq.registry import ARGMAX_SUFFIX
 
 WORKSPACES = Path(".studies")  # one git worktree per study (ignored)
 RESULTS = Path("studies")  # what a study commits: studies/<name>/
@@ -108,13 +107,7 @@ def _env(root: Path, ws: Path | None = None) -> dict[str, str]:
 def expected_evals(p: Params) -> list[str]:
     """The eval JSON names (`<task>-<dist>-<variant>-s<seed>`) of every cell of `p`'s matrix,
     `experiment.more_seeds` included: what a finished study holds."""
-    exp = p.experiment
-    out = []
-    for task, dist, model in ((t, d, m) for t in exp.tasks for d in exp.dists for m in exp.models):
-        variants = [model] + [model + ARGMAX_SUFFIX] * (model in exp.argmax_models)
-        for seed in exp.seeds_of(dist, model):
-            out += [Paths(task, dist, model, v, seed).eval_cell for v in variants]
-    return out
+    return [Paths(*e).eval_cell for e in p.experiment.evaluations()]
 
 
 def datasets(p: Params) -> list[str]:

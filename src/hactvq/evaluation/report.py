@@ -52,12 +52,11 @@ from hactvq.paths import (
     RUNTIME_DIR,
     Paths,
 )
-from hactvq.registry import ARGMAX_SUFFIX
 from hactvq.registry import MODELS as REGISTRY_MODELS
 from hactvq.registry import VARIANTS as REGISTRY_VARIANTS
 
 if TYPE_CHECKING:
-    from hactvq.config import Params
+    from hactvq.config import ExperimentConfig, Params
 
 TASKS = {
     "transfer_cube": "Cube Transfer",
@@ -119,28 +118,15 @@ def paper_success(task: str, dist: str, variant: str) -> int | None:
 # ---------------------------------------------------------------------------- loading
 
 
-def matrix_cells(
-    tasks: Iterable[str], dists: Iterable[str], models: Iterable[str],
-    argmax_models: Iterable[str], train_seeds: Iterable[int],
-) -> set[str]:  # fmt: skip
-    """The names of every dataset, trained model and evaluation of a sweep (`experiment`):
-    the stems of the files the report may read, so that no file of another sweep enters it."""
+def sweep_cells(exp: ExperimentConfig) -> set[str]:
+    """The names of every dataset, trained model and evaluation of a sweep (`experiment`,
+    `more_seeds` included): the stems of the files the report may read, so that no file of
+    another sweep enters it."""
     out: set[str] = set()
-    for task, dist in ((t, d) for t in tasks for d in dists):
-        out.add(Paths(task, dist).dataset)
-        for model, seed in ((m, s) for m in models for s in train_seeds):
-            out.add(Paths(task, dist, model, train_seed=seed).run)
-            variants = [model] + [model + ARGMAX_SUFFIX] * (model in argmax_models)
-            out |= {Paths(task, dist, model, v, seed).eval_cell for v in variants}
+    for task, dist, model, variant, seed in exp.evaluations():
+        out |= {Paths(task, dist).dataset, Paths(task, dist, model, train_seed=seed).run,
+                Paths(task, dist, model, variant, seed).eval_cell}  # fmt: skip
     return out
-
-
-def sweep_cells(exp: Any) -> set[str]:
-    """`matrix_cells` of a params file's `experiment` section, its `more_seeds` included."""
-    more = exp.more_seeds
-    cells = matrix_cells(exp.tasks, exp.dists, exp.models, exp.argmax_models, exp.train_seeds)
-    return cells | matrix_cells(exp.tasks, more.dists, more.models, more.argmax_models,
-                                more.train_seeds)  # fmt: skip
 
 
 def _in(path: Path, cells: set[str] | None, prefix: str = "") -> bool:
@@ -762,7 +748,7 @@ def build_report(
 
     ``figures_dir`` holds the label_time stage's Fig. 3 PNGs; the report's own figures go to a
     directory of their own so that the DVC stage's inputs and outputs do not overlap.
-    ``cells`` (`matrix_cells`): read only the files of these datasets, runs and evaluations;
+    ``cells`` (`sweep_cells`): read only the files of these datasets, runs and evaluations;
     None reads every file. ``bootstrap``: the paired comparisons' (`report.bootstrap_*`).
     ``generator``: what wrote the report, named in its header. ``out_summary`` and
     ``out_plots``, if given: the compact metrics and the overlaid learning curves of the runs
