@@ -47,6 +47,10 @@ DEFAULT_CANDIDATES: list[dict[str, Any]] = [
     {"augment": "none"},
     {"image_encoder": "own"},
     {"cameras": ["top", "left_wrist"]},
+    # before issue 12: what `hactvq bench` timed at 16 samples/s and 71 ms per step, a
+    # torchvision-width ResNet-18 with batch norm at 120x160 for each level
+    {"hw": [120, 160], "widths": [64, 128, 256, 512], "norm": "batch", "augment": "none",
+     "image_encoder": "own"},
 ]
 
 
