@@ -6,7 +6,6 @@ Tiny networks (tests/test_models.py's sizes, 32x40 images) on one thread."""
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -30,13 +29,7 @@ from tests.test_models import (
 
 from .conftest import REPO
 
-
-@pytest.fixture(autouse=True)
-def _one_thread() -> Iterator[None]:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _policy(variant: str, image_encoder: str, **ev: Any) -> Any:

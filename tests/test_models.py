@@ -6,7 +6,7 @@ has 2 shared cores, and tiny matmuls run faster on one thread than on two conten
 
 import json
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import pytest
@@ -58,12 +58,7 @@ TINY = {  # every size small, dropout off; the rest is the smoke preset
 VQ = {"commitment_weight": 0.25, "revive_dead_codes": True, "dead_code_window": 50}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> Iterator[None]:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny_params(overrides: Mapping[str, Any] | None = None) -> Params:

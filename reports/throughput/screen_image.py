@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from hactvq.bench import _synthetic_store, run_cell
+from hactvq.bench import _synthetic_store, run_cell, train_rate
 from hactvq.config import Params, compose_profile, validate
 
 DEFAULT_CANDIDATES: list[dict[str, Any]] = [
@@ -97,17 +97,7 @@ def high_rate(raw: dict[str, Any], steps: int) -> float:
     train_ds, _, _ = datasets(p, store.with_data(labels), p.train_to, 0,
                               ("h_index", "z_index", "time_bin"),
                               "image_features" if shared else None)  # fmt: skip
-    opt = torch.optim.AdamW(high.parameters(), lr=p.train_to.lr)
-    bs, times = p.train_to.batch_size, []
-    for step in range(steps + 2):  # two warm-up steps
-        batch = train_ds.sample_batch(train_ds.random_indices(bs, 0, step))
-        t0 = time.perf_counter()
-        loss, _ = high(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        times.append(time.perf_counter() - t0)
-    return round(bs / float(np.median(times[2:])), 1)
+    return round(train_rate(high, train_ds, p.train_to.batch_size, p.train_to.lr, steps), 1)
 
 
 def validation_loss(p: Params, store_path: str, steps: int) -> dict[str, Any]:

@@ -62,6 +62,24 @@ def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
     return label_store(store, p.label_time.bin_size, p.label_time.n_bins)
 
 
+def train_rate(net: Any, train_ds: Any, batch_size: int, lr: float, steps: int) -> float:
+    """Training samples/s of `net` on `train_ds`: the median of `steps` AdamW steps (data
+    loading excluded), after two warm-up steps."""
+    import torch
+
+    opt = torch.optim.AdamW(net.parameters(), lr=lr)
+    times = []
+    for step in range(steps + 2):
+        batch = train_ds.sample_batch(train_ds.random_indices(batch_size, 0, step))
+        t0 = time.perf_counter()
+        loss, _ = net(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    return batch_size / float(np.median(times[2:]))
+
+
 def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     import torch
 
@@ -78,18 +96,8 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     stats = {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
              for k, d in low.normalizer.dims.items()}
     low.set_normalizer_stats(stats)
-    opt = torch.optim.AdamW(low.parameters(), lr=p.train_gcact.lr)
     bs = p.train_gcact.batch_size
-    times = []
-    for step in range(steps + 2):  # two warm-up steps
-        batch = train_ds.sample_batch(train_ds.random_indices(bs, 0, step))
-        t0 = time.perf_counter()
-        loss, _ = low(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        times.append(time.perf_counter() - t0)
-    train_sps = bs / float(np.median(times[2:]))
+    train_sps = train_rate(low, train_ds, bs, p.train_gcact.lr, steps)
 
     high = None
     if MODELS[model].high is not None:
