@@ -21,12 +21,6 @@ Inference (``select_codes``):
   with the observation memory repeated per sample), score each by its expected remaining time
   ``sum_b p_b * (b + 0.5) * bin_size`` (steps), keep the pair with the least, per batch row;
 * ``mode="argmax"``: h = argmax p(h|s), z = argmax p(z|s,h) (the ``hact_vq_argmax`` variant).
-
-Image tokens (``high.image_encoder``): ``shared`` reads the GC-ACT's frozen image features
-(``image_features (B, N_img, policy.d_model)``, stored by encode_codes, computed once per
-control step by the hierarchical policy) through a linear map; ``own`` runs a ResNet-18 of its
-own on the images (the paper). Both high levels (TO and the regressor) take ``policy`` for it:
-the backbone and augmentation of ``own``, the feature width and grid of ``shared``.
 """
 
 from collections.abc import Mapping
@@ -37,42 +31,31 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from hactvq.config import (
+    BackboneConfig,
     HactConfig,
     HactVqConfig,
     HighConfig,
     LabelTimeConfig,
     ObsSpec,
-    PolicyConfig,
 )
-from hactvq.models.backbones import ImageInput, ObservationEncoder
+from hactvq.models.backbones import ObservationEncoder
 from hactvq.models.base import HACTModule, Level
 from hactvq.models.layers import TransformerDecoder, TransformerEncoder, causal_mask
 
 SelectMode = Literal["to", "argmax"]
 
 
-def high_obs_encoder(obs: ObsSpec, policy: PolicyConfig, high: HighConfig) -> ObservationEncoder:
+def high_obs_encoder(obs: ObsSpec, backbone: BackboneConfig, d_model: int) -> ObservationEncoder:
     # Paper Sec. V-A: the high level sees the images only; in state mode it sees the state.
-    image_input: ImageInput = "features" if high.image_encoder == "shared" else "images"
-    return ObservationEncoder(obs, policy, high.d_model, use_qpos=obs.obs_type == "state",
-                              image_input=image_input)  # fmt: skip
+    return ObservationEncoder(obs, backbone, d_model, use_qpos=obs.obs_type == "state")
 
 
-class _HighLevel(HACTModule):
-    obs_encoder: ObservationEncoder
-
-    @property
-    def reads_image_features(self) -> bool:
-        """Whether it reads its low level's ``image_features`` instead of the images."""
-        return self.obs_encoder.reads_features
-
-
-class TOTransformer(_HighLevel):
+class TOTransformer(HACTModule):
     """Time-Optimization Transformer: HACT-Vq's high level, over its ``models.hact_vq`` codes."""
 
     LEVEL: ClassVar[Level] = "high"
     SECTIONS: ClassVar[dict[str, str]] = {
-        "policy": "policy",
+        "backbone": "policy.backbone",
         "high": "high",
         "model": "models.{model}",
         "time": "label_time",
@@ -81,13 +64,13 @@ class TOTransformer(_HighLevel):
     def __init__(
         self,
         obs: ObsSpec,
-        policy: PolicyConfig,
+        backbone: BackboneConfig,
         high: HighConfig,
         model: HactVqConfig,
         time: LabelTimeConfig,
     ) -> None:
         super().__init__()
-        configs = {"policy": policy, "high": high, "model": model, "time": time}
+        configs = {"backbone": backbone, "high": high, "model": model, "time": time}
         self._init_base(obs, configs, obs.state_dims(qpos=obs.obs_type == "state"))
         self.n_subgoal_codes = model.n_subgoal_codes
         self.n_style_codes = model.n_style_codes
@@ -96,7 +79,7 @@ class TOTransformer(_HighLevel):
         self.style_ce_weight = high.style_ce_weight
         self.time_weight = high.time_weight
         d = high.d_model
-        self.obs_encoder = high_obs_encoder(obs, policy, high)
+        self.obs_encoder = high_obs_encoder(obs, backbone, d)
         self.encoder = TransformerEncoder(high, high.n_encoder_layers)
         self.decoder = TransformerDecoder(high, high.n_decoder_layers)
         self.queries = nn.Parameter(torch.randn(1, 3, d) * 0.02)  # subgoal, style, time
@@ -228,7 +211,7 @@ def _least_time(t: Tensor, prob: Tensor, min_prob: float) -> Tensor:
     return torch.where(allowed.any(dim=1), best, prob.argmax(dim=1))
 
 
-class HighLevelRegressor(_HighLevel):
+class HighLevelRegressor(HACTModule):
     """High level of the continuous ``hact`` baseline: regress h and z embeddings (MSE).
 
     A transformer encoder over [h query, z query, observation tokens]; the two query outputs
@@ -239,19 +222,19 @@ class HighLevelRegressor(_HighLevel):
 
     LEVEL: ClassVar[Level] = "high"
     SECTIONS: ClassVar[dict[str, str]] = {
-        "policy": "policy",
+        "backbone": "policy.backbone",
         "high": "high",
         "model": "models.{model}",
     }
 
     def __init__(
-        self, obs: ObsSpec, policy: PolicyConfig, high: HighConfig, model: HactConfig
+        self, obs: ObsSpec, backbone: BackboneConfig, high: HighConfig, model: HactConfig
     ) -> None:
         super().__init__()
-        configs = {"policy": policy, "high": high, "model": model}
+        configs = {"backbone": backbone, "high": high, "model": model}
         self._init_base(obs, configs, obs.state_dims(qpos=obs.obs_type == "state"))
         d = high.d_model
-        self.obs_encoder = high_obs_encoder(obs, policy, high)
+        self.obs_encoder = high_obs_encoder(obs, backbone, d)
         self.queries = nn.Parameter(torch.randn(1, 2, d) * 0.02)
         self.query_pos = nn.Parameter(torch.randn(1, 2, d) * 0.02)
         self.encoder = TransformerEncoder(high, high.n_encoder_layers)
