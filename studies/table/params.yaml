@@ -1,4 +1,4 @@
-# Composed from conf/table.yaml by `hactvq study run table` (commit 82121d7bd879).
+# Composed from conf/table.yaml by `hactvq study run table` (commit 967343397898).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
