@@ -133,6 +133,17 @@ def test_a_dataset_run_here_keeps_the_record_of_its_first_run(repo) -> None:
     assert collect(study)["datasets"][DATASET]["commit"] == _head(repo)  # rerun here and now
 
 
+def test_a_worktree_lock_without_its_outputs_does_not_stop_the_carry(repo) -> None:
+    """A worktree recovered on a new machine: its dvc.lock lists the dataset as run, but the
+    files its stages wrote are gone, so DVC would rerun it all; the committed cells carry."""
+    study = Study("study_t", repo)
+    prepare(study)
+    _commit_study(study)
+    shutil.copy(study.results / "dvc.lock", study.workspace / "dvc.lock")
+    assert carry_over(study) == {DATASET: _head(repo)}  # no outputs here: carried
+    assert carry_over(study) == {}  # now they are here: it counts as run here
+
+
 def test_a_dataset_whose_inputs_changed_is_not_carried(repo, capsys) -> None:
     study = Study("study_t", repo)
     prepare(study)

@@ -217,7 +217,7 @@ def carry_over(study: Study) -> dict[str, str]:
         want = set(dataset_evals(p, dataset))
         stages = carryover.dataset_stages(lock, dataset)
         on_disk = {c for c in want if (res / "reports" / "eval" / f"{c}.json").is_file()}
-        if want <= evaluated(here) or not want <= evaluated(stages) & on_disk:
+        if _ran_here(ws, here, dataset, want) or not want <= evaluated(stages) & on_disk:
             continue  # ran here, or not committed whole
         commit = _origin(record, dataset)["commit"]
         reason = carryover.stale(study.root, commit, stages, params)
@@ -229,6 +229,17 @@ def carry_over(study: Study) -> dict[str, str]:
               f"{commit[:12]})", file=sys.stderr)  # fmt: skip
         out[dataset] = commit
     return out
+
+
+def _ran_here(ws: Path, lock: dict[str, dict[str, Any]], dataset: str, want: set[str]) -> bool:
+    """Whether the worktree ran every cell of `dataset` and still holds what its stages wrote.
+
+    A worktree recovered on a new machine keeps its dvc.lock but not its models and datasets
+    (ignored files, and the DVC cache is gone): DVC would rerun the whole dataset, so such a
+    lock does not count and the committed cells are carried over instead."""
+    stages = carryover.dataset_stages(lock, dataset)
+    outs = [out["path"] for entry in stages.values() for out in entry.get("outs", [])]
+    return want <= evaluated(stages) and all((ws / path).exists() for path in outs)
 
 
 def _uncollected(study: Study, dataset: str) -> bool:
