@@ -139,9 +139,21 @@ def test_a_worktree_lock_without_its_outputs_does_not_stop_the_carry(repo) -> No
     study = Study("study_t", repo)
     prepare(study)
     _commit_study(study)
-    shutil.copy(study.results / "dvc.lock", study.workspace / "dvc.lock")
+    first = {"commit": _head(repo), "machine": "the machine that ran it"}
+    (study.results / "study.json").write_text(json.dumps({"datasets": {DATASET: first}}))
+    committed = carryover.read_lock(study.results / "dvc.lock")
+    # It had started rerunning here before it was stopped: one stage with new hashes.
+    stale = {**committed, f"generate_demos@{DATASET}": {"cmd": "x", "outs": [
+        {"path": "data/demos/x", "md5": "1"}]}}  # fmt: skip
+    lock = {"schema": "2.0", "stages": stale}
+    (study.workspace / "dvc.lock").write_text(yaml.safe_dump(lock))
+
     assert carry_over(study) == {DATASET: _head(repo)}  # no outputs here: carried
-    assert carry_over(study) == {}  # now they are here: it counts as run here
+    assert carryover.dataset_stages(carryover.read_lock(study.workspace / "dvc.lock"),
+                                    DATASET) == {}  # fmt: skip
+    record = collect(study)
+    assert record["datasets"] == {DATASET: first}  # the cells are still its first run's
+    assert carryover.read_lock(study.results / "dvc.lock") == committed
 
 
 def test_a_dataset_whose_inputs_changed_is_not_carried(repo, capsys) -> None:

@@ -225,6 +225,7 @@ def carry_over(study: Study) -> dict[str, str]:
             print(f"study {study.name}: {dataset} reruns: {reason}", file=sys.stderr)
             continue
         n = carryover.carry(res / "reports", ws / "reports", dataset)
+        _drop_stages(ws / "dvc.lock", {dataset})  # a recovered worktree's entries are stale
         print(f"study {study.name}: {dataset} carried over from {res} ({n} files, commit "
               f"{commit[:12]})", file=sys.stderr)  # fmt: skip
         out[dataset] = commit
@@ -364,8 +365,23 @@ def _keep_carried_lock(lock: Path, before: Path, carried: set[str]) -> None:
     if not keep:
         return
     doc = yaml.safe_load(lock.read_text()) if lock.is_file() else {"schema": "2.0"}
-    doc["stages"] = {**keep, **(doc.get("stages") or {})}
+    stages = (doc.get("stages") or {}).items()
+    ours = {n: e for n, e in stages if carryover.stage_dataset(n) not in carried}
+    doc["stages"] = {**keep, **ours}  # a carried dataset's cells are the earlier run's
     lock.write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
+def _drop_stages(lock: Path, drop: set[str]) -> None:
+    """Remove the entries of the datasets `drop` from a dvc.lock, if it has any: a worktree
+    recovered on a new machine (or stopped mid-dataset there) records stages whose outputs are
+    gone, and the cells carried in their place were produced by the committed entries."""
+    if not lock.is_file():
+        return
+    doc = yaml.safe_load(lock.read_text()) or {}
+    stages = doc.get("stages") or {}
+    kept = {n: e for n, e in stages.items() if carryover.stage_dataset(n) not in drop}
+    if len(kept) < len(stages):
+        lock.write_text(yaml.safe_dump({**doc, "stages": kept}, sort_keys=False))
 
 
 def _partial_report(study: Study, dst: Path) -> None:
