@@ -1,4 +1,4 @@
-# Composed from conf/table.yaml by `hactvq study run table` (commit 967343397898).
+# Composed from conf/table.yaml by `hactvq study run table` (commit 598330852874).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
