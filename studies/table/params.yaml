@@ -1,4 +1,4 @@
-# Composed from conf/table.yaml by `hactvq study run table` (commit 6c63a0e5fce9).
+# Composed from conf/table.yaml by `hactvq study run table` (commit 976117c88f50).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
