@@ -10,11 +10,12 @@ export PATH := $(CURDIR)/.venv/bin:$(PATH)
 
 # The venv is rebuilt when pyproject.toml changes. torch goes first and alone: asked for
 # by its exact version, pip takes the CPU wheel on this machine instead of a multi-GB CUDA build.
+# The `export` extra is LeRobot's dataset reader, which tests/test_export.py reads an export with.
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3.11 -m venv .venv || python3 -m venv .venv
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e '.[dev]'
+	$(PIP) install -q -e '.[dev,export]'
 	touch $(STAMP)
 
 repro: $(STAMP)          ## run the main job: dvc repro on the committed params.yaml
@@ -28,7 +29,7 @@ test: $(STAMP)           ## run the test suite
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
-	.venv/bin/ruff check src stages tests
+	.venv/bin/ruff check src stages tests scripts
 
 ui: $(STAMP)             ## browse the runs of this repository in MLflow
 	.venv/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000

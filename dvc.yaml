@@ -1,9 +1,12 @@
 # The pipeline: generate_demos -> label_time -> train_gcact -> encode_codes -> train_to -> evaluate
 # -> report. Each stage lists the params it reads and the library code it imports. What only
 # affects logging (experiment.name, tracking.*, src/hactvq/tracking.py) is deliberately not
-# declared, so changing it reruns nothing. Every stage writes two metrics files: its results
+# declared, so changing it reruns nothing. Every stage writes two JSON files: its results
 # (reports/metrics, reports/eval: the same bytes on every rerun) and its runtime record
 # (reports/runtime: wall time, throughput, latency, MLflow run id, which differ run to run).
+# They are outputs (cache: false), not metrics: `dvc metrics show` and `dvc exp show` show the
+# report's compact summary, reports/summary.json (success, its interval and the time cost of
+# every task x dist x variant), and `dvc plots show` the learning curves (plots: at the end).
 stages:
   generate_demos:
     matrix:
@@ -31,7 +34,6 @@ stages:
       - speed_dists.${item.dist}
     outs:
       - data/demos/${item.task}-${item.dist}.zarr
-    metrics:
       - reports/metrics/generate_demos/${item.task}-${item.dist}.json:
           cache: false
       - reports/runtime/generate_demos/${item.task}-${item.dist}.json:
@@ -61,7 +63,6 @@ stages:
       - data/labeled/${item.task}-${item.dist}.zarr
       - reports/figures/speeds-${item.task}-${item.dist}.png:
           cache: false
-    metrics:
       - reports/metrics/label_time/${item.task}-${item.dist}.json:
           cache: false
       - reports/runtime/label_time/${item.task}-${item.dist}.json:
@@ -105,16 +106,17 @@ stages:
       - train_gcact
     outs:
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.pt
-    metrics:
+      # its export for hactvq.load_policy: weights and config (models/pretrained.py)
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.safetensors
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.json
       - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
       - reports/runtime/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
-    plots:
-      - reports/curves/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
+      - reports/curves/train_gcact/train/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
-          x: step
-          y: train_loss
+      - reports/curves/train_gcact/val/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
+          cache: false
 
   # Each `*_more_seeds` group is the stage above it over experiment.more_seeds: more training
   # seeds for a sub-matrix (DVC expands a matrix as a full product and cannot filter it).
@@ -140,6 +142,8 @@ stages:
       - src/hactvq/__init__.py
       - data/labeled/${item.task}-${item.dist}.zarr
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.pt
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.safetensors
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.json
       - src/hactvq/experiment/common.py
       - src/hactvq/experiment/encode.py
       - src/hactvq/evaluation/episode.py
@@ -162,10 +166,10 @@ stages:
       - sim.image_width
       - policy
       - models.${item.model}
+      - high.image_encoder
       - encode_codes
     outs:
       - data/codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.zarr
-    metrics:
       - reports/metrics/encode_codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
       - reports/runtime/encode_codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
@@ -221,16 +225,16 @@ stages:
       - train_to
     outs:
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.pt
-    metrics:
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.safetensors
+      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.json
       - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
       - reports/runtime/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
-    plots:
-      - reports/curves/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
+      - reports/curves/train_to/train/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
-          x: step
-          y: train_loss
+      - reports/curves/train_to/val/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
+          cache: false
 
   train_to_more_seeds:
     <<: *train_to
@@ -241,7 +245,8 @@ stages:
       seed: ${experiment.more_seeds.train_seeds}
 
   # Each trained model as it is meant to run (HACT-Vq: with TO). The model directory holds
-  # gcact.pt and, for hierarchical models, high.pt.
+  # gcact.pt and, for hierarchical models, high.pt, each with its safetensors export, which
+  # the policy is loaded from (hactvq.load_policy).
   evaluate: &evaluate
     matrix:
       task: ${experiment.tasks}
@@ -276,7 +281,7 @@ stages:
       - src/hactvq/io.py
     params:
       - evaluate
-    metrics:
+    outs:
       - reports/eval/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
           cache: false
       - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
@@ -303,7 +308,7 @@ stages:
     deps: *evaluate_deps
     params:
       - evaluate
-    metrics:
+    outs:
       - reports/eval/${item.task}-${item.dist}-${item.model}_argmax-s${item.seed}.json:
           cache: false
       - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}_argmax-s${item.seed}.json:
@@ -326,8 +331,10 @@ stages:
       - reports/metrics
       - reports/runtime
       - reports/figures
+      - reports/curves
       - data/codes
       - src/hactvq/evaluation/report.py
+      - src/hactvq/evaluation/summary.py
       - src/hactvq/evaluation/paired.py
       - src/hactvq/evaluation/metrics.py
       - src/hactvq/evaluation/episode.py
@@ -353,15 +360,44 @@ stages:
           cache: false
       - reports/report_figures:
           cache: false
-    metrics:
+      - reports/plots:
+          cache: false
       - reports/report_runtime.json:
           cache: false
+    metrics:
+      - reports/summary.json:
+          cache: false
 
-# `dvc plots show`: the training curves of every run, one figure per level.
+# `dvc plots show`: one figure per level and loss, every run of the sweep a line (the report
+# gathers the training stages' curve files, reports/curves/<stage>/{train,val}/<run>.json, into
+# reports/plots/: DVC overlays several files only when each is listed here). Template:
+# .dvc/plots/runs.json, the linear plot coloured by run, log loss axis.
 plots:
-  - reports/curves/train_gcact:
+  - reports/plots/train_gcact-train_loss.json:
+      template: runs
       x: step
-      y: [train_loss, val_loss]
-  - reports/curves/train_to:
+      y: train_loss
+      title: "Low level (train_gcact): training loss"
+      x_label: optimizer step
+      y_label: training loss (mean over the log window)
+  - reports/plots/train_gcact-val_loss.json:
+      template: runs
       x: step
-      y: [train_loss, val_loss]
+      y: val_loss
+      title: "Low level (train_gcact): validation loss"
+      x_label: optimizer step
+      y_label: validation loss (fixed held-out samples)
+  - reports/plots/train_to-train_loss.json:
+      template: runs
+      x: step
+      y: train_loss
+      title: "High level (train_to): training loss"
+      x_label: optimizer step
+      y_label: training loss (mean over the log window)
+  - reports/plots/train_to-val_loss.json:
+      template: runs
+      x: step
+      y: val_loss
+      title: "High level (train_to): validation loss"
+      x_label: optimizer step
+      y_label: validation loss (fixed held-out samples)

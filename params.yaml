@@ -159,8 +159,19 @@ policy:
   backbone:
     # ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512
     widths: [64, 128, 256, 512]
-    # ResNet normalization: batch or group norm
+    # ResNet normalization: batch (ACT's; its statistics frozen when backbone_weights loads a file,
+    # as ACT does) or group (batch-independent: diffusion_policy's for CNNs trained from scratch)
     norm: group
+  # augmentation of the camera images in training (image mode), at both levels
+  augment:
+    # none; shift: DrQ's random shift (edge-padded by shift_pad, cropped back to the image size;
+    # eval sees the image as it is); crop: diffusion_policy's random crop of crop_fraction of each
+    # side (eval: the centre crop)
+    kind: shift
+    # shift: padding in pixels, so shifts of up to +-shift_pad (DrQ: 4 at 84x84)
+    shift_pad: 4
+    # crop: the crop's sides as a fraction of the image's (diffusion_policy: 76/84, 0.9)
+    crop_fraction: 0.9
 
 # what sets each low-level model apart
 models:
@@ -237,6 +248,10 @@ high:
   n_decoder_layers: 2
   # dropout of every transformer layer
   dropout: 0.1
+  # image mode: shared: the high level reads its GC-ACT's frozen image features (computed once per
+  # frame by encode_codes, and once per control step at inference), so train_to runs no CNN; own: a
+  # ResNet-18 of its own (policy.backbone), trained on the images (the paper)
+  image_encoder: shared
   # c3: weight of the style-code cross-entropy in the TO loss (Sec. IV-B)
   style_ce_weight: 1.0
   # c4: weight of the time-bin cross-entropy in the TO loss (Sec. IV-B)

@@ -75,6 +75,10 @@ policy:                        # shared by every low-level model
   backbone:                    # the ResNet-18 of image mode, at both levels
     widths: [64, 128, 256, 512]
     norm: group
+  augment:                     # image mode, training only (conf/image.yaml: the CPU preset's)
+    kind: shift                # DrQ's random shift
+    shift_pad: 4
+    crop_fraction: 0.9         # diffusion_policy's 76/84, when kind is crop
 
 models:
   act:
@@ -113,6 +117,7 @@ high:                          # TO-Transformer (hact_vq) or the regressor (hact
   n_encoder_layers: 2
   n_decoder_layers: 2
   dropout: 0.1
+  image_encoder: shared        # image mode: reads GC-ACT's frozen image features (docs/DESIGN.md)
   style_ce_weight: 1.0         # c3
   time_weight: 1.0             # c4
 

@@ -34,6 +34,8 @@ policy:                        # the paper's sizes (ACT's)
   n_encoder_layers: 4
   n_decoder_layers: 7
   n_latent_encoder_layers: 4
+  augment:
+    kind: none                 # ACT's and the paper's: no image augmentation
 
 high:
   d_model: 512
@@ -41,6 +43,7 @@ high:
   dim_feedforward: 3200
   n_encoder_layers: 4
   n_decoder_layers: 4
+  image_encoder: own           # the paper trains the TO-Transformer on its own image input
 
 models:                        # revival stops at half the training, as in default.yaml
   act_vq:

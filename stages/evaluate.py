@@ -9,6 +9,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
+from hactvq.evaluation.metrics import tracking_scalars
 from hactvq.experiment.evaluate import evaluate
 from hactvq.paths import Paths
 from hactvq.stage import StageContext, main
@@ -20,13 +21,14 @@ def evaluate_stage(ctx: StageContext) -> dict[str, float]:
         summary, runtime, videos = evaluate(ctx.params, paths, Path(video_dir))
         for video in videos:
             ctx.tracker.log_artifact(video, "videos")
-    # Where each video is: an artifact of this stage's MLflow run (its id is in the record).
-    videos_logged = [f"videos/{v.name}" for v in videos] if ctx.tracker.enabled else []
-    ctx.runtime |= runtime | {"videos": videos_logged}
+    # Where each video is kept: an artifact of this stage's MLflow run, never the temporary
+    # folder (gone now). None is kept without tracking.
+    kept = [f"runs:/{ctx.tracker.run_id}/videos/{v.name}" for v in videos] \
+        if ctx.tracker.enabled else []  # fmt: skip
+    ctx.runtime |= runtime | {"videos": kept}
     ctx.write_metrics(paths.eval_json, summary)
-    scalars = {k: v for k, v in summary.items() if isinstance(v, int | float)}
-    ctx.tracker.log_metrics(scalars | runtime)
-    ctx.tracker.log_dict(summary, "eval.json")
+    ctx.tracker.log_metrics(tracking_scalars(summary) | runtime)
+    ctx.tracker.log_dict(summary | {"videos": kept}, "eval.json")
     return {k: summary[k] for k in ("success_rate", "time_cost_mean")
             if summary.get(k) is not None} | {"latency_ms_mean": runtime["latency_ms_mean"]}
 

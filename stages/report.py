@@ -1,38 +1,20 @@
 """report: reports/README.md (Table I, paired comparisons, Fig. 3-5, codebook usage) rebuilt
-from artifacts only."""
+from artifacts only, with the sweep's summary metrics and overlaid learning curves for DVC."""
 
 from __future__ import annotations
 
-from hactvq.evaluation.paired import Bootstrap
-from hactvq.evaluation.report import build_report, sweep_cells
-from hactvq.paths import (
-    CODES_DIR,
-    EVAL_DIR,
-    FIGURES_DIR,
-    METRICS_DIR,
-    REPORT_FIGURES,
-    REPORT_MD,
-    RUNTIME_DIR,
-)
+from hactvq.evaluation.report import report_of
+from hactvq.paths import REPORT_FIGURES, REPORT_MD, REPORT_SUMMARY
 from hactvq.stage import StageContext, main
 
 
 def report(ctx: StageContext) -> dict[str, float]:
-    exp, rep = ctx.params.experiment, ctx.params.report
-    cells = sweep_cells(exp)  # the sweep's files only: no file of another enters the report
-    build_report(
-        eval_dir=EVAL_DIR,
-        metrics_dir=METRICS_DIR,
-        figures_dir=FIGURES_DIR,
-        codes_dir=CODES_DIR,
-        out_md=REPORT_MD,
-        out_figures_dir=REPORT_FIGURES,
-        tsne_points=rep.tsne_points,
-        runtime_dir=RUNTIME_DIR,
-        cells=cells,
-        bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
-    )
+    report_of(".", ctx.params)  # the sweep's files only: no file of another enters the report
     ctx.tracker.log_artifact(REPORT_MD)
+    # the study's success-rate chart (Table I as bars) and the rest, beside the report in MLflow
+    for figure in sorted(REPORT_FIGURES.glob("*.png")):
+        ctx.tracker.log_artifact(figure, artifact_path="figures")
+    ctx.tracker.log_artifact(REPORT_SUMMARY)
     return {"report": str(REPORT_MD)}
 
 

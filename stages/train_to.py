@@ -2,18 +2,26 @@
 
 from __future__ import annotations
 
+from hactvq.experiment.common import export_model
 from hactvq.experiment.train import train_high_level
 from hactvq.paths import Paths
-from hactvq.stage import StageContext, main
+from hactvq.stage import StageContext, is_main_process, main
 
 
 def train_to(ctx: StageContext) -> dict[str, float]:
     paths = Paths(**ctx.keys)
     summary = train_high_level(ctx.params, paths, ctx.tracker.log_metrics)
     ctx.runtime |= summary.pop("runtime")
-    ctx.write_output(paths.train_curve("train_to"), summary.pop("curve"))  # DVC plots
+    curves = summary.pop("curves")  # DVC plots: reports/curves/train_to/{train,val}/
+    ctx.write_output(paths.train_curve("train_to"), curves["train"])
+    ctx.write_output(paths.val_curve("train_to"), curves["val"])
     ctx.tracker.log_dict(summary.pop("codebook_usage"), "codebook_usage.json")
     ctx.write_metrics(paths.train_metrics("train_to"), summary)
+    if is_main_process():  # safetensors + JSON beside the model file: what load_policy reads
+        for path in export_model(paths.high_ckpt):
+            ctx.tracker.log_artifact(path, "model")  # a model to download without retraining
+        if ctx.tracker.enabled:
+            ctx.runtime["model_artifacts"] = f"runs:/{ctx.tracker.run_id}/model"
     return {k: summary[k] for k in ("steps", "train_loss", "val_loss")} | ctx.runtime
 
 

@@ -51,3 +51,24 @@ def obs_spec(obs_type: str = "state", **overrides: Any) -> ObsSpec:
         "cameras": ["top", "left"] if image else [], "image_hw": [32, 40] if image else None,
         **overrides,
     })  # fmt: skip
+
+
+def save_trained(directory: Path, *nets: Any) -> None:
+    """What the training stages leave in models/<run>/: each network's finished model file
+    (`gcact.pt`, `high.pt`) and its export (safetensors + JSON), written as train_gcact and
+    train_to write them (training/checkpoint.py, experiment/common.py: export_model)."""
+    from hactvq.experiment.common import export_model
+    from hactvq.io import file_sha256
+    from hactvq.training.checkpoint import FORMAT_VERSION, save_checkpoint
+
+    for net in nets:
+        path = directory / ("gcact.pt" if net.level == "low" else "high.pt")
+        link = {"low_model_sha256": file_sha256(directory / "gcact.pt")} \
+            if net.level == "high" else {}  # fmt: skip
+        save_checkpoint(path, {
+            "format_version": FORMAT_VERSION, "kind": "model", "finished": True,
+            "fingerprint": {"params": "test"}, "settings": {}, "model": net.state_dict(),
+            "spec": net.spec(), "normalizer": None, "train": {}, "step": 0, "metrics": {},
+            "history": [], **link,
+        })  # fmt: skip
+        export_model(path)

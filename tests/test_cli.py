@@ -86,3 +86,25 @@ def test_stability_table_misnamed_file_is_one_line_exit_2(tmp_path) -> None:
     res = _cli("stability-table", str(tmp_path))
     assert res.returncode == 2 and res.stdout == ""
     assert res.stderr.count("\n") == 1 and "floor20_uniform_s0.json: not named" in res.stderr
+
+
+def test_eval_summary_lines_read_the_eval_json() -> None:
+    """`hactvq eval` prints the figures summarize() wrote, with the success branch's times."""
+    import numpy as np
+
+    from hactvq.cli import summary_lines
+    from hactvq.evaluation.episode import EpisodeResult
+    from hactvq.evaluation.metrics import summarize
+
+    def result(seed: int, cost: int | None) -> EpisodeResult:
+        return EpisodeResult(seed, cost is not None, cost == 100, cost, 4 if cost else 2,
+                             cost or 600, {}, 1.0, 1.0, 0.1)  # fmt: skip
+
+    s = summarize([result(5, 100), result(6, 150), result(7, None)], "transfer_cube", "uniform",
+                  "act", np.array([120, 200]), horizon=600, fps=50.0)  # fmt: skip
+    lines = summary_lines("cell", s)
+    assert lines[0] == "cell: 3 rollouts from seed 5, horizon 600 steps"
+    assert lines[1] == ("success 67% [21%, 94%] (2/3) (95% Wilson); "
+                        "strict success 33% [6%, 79%] (1/3)")  # fmt: skip
+    assert lines[2] == ("time cost 125.0 steps (2.50 s) mean, 125 median over successes; "
+                        "283.3 steps with failures at the horizon")  # fmt: skip

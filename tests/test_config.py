@@ -50,7 +50,7 @@ def test_params_yaml_is_the_composed_default_profile(params_raw: dict) -> None:
     assert compose_profile("default", REPO / "conf") == params_raw
 
 
-@pytest.mark.parametrize("profile", ["smoke", "default", "paper"])
+@pytest.mark.parametrize("profile", ["smoke", "default", "paper", "image", "image_smoke"])
 def test_every_profile_validates(profile: str) -> None:
     validate(compose_profile(profile, REPO / "conf"))
 
@@ -310,7 +310,7 @@ def test_dumped_comments_leave_the_values_as_they_were(params_raw: dict) -> None
     assert "speed_dists:\n  const:\n    # const: " in text  # an entry named by the user: no comment
 
 
-@pytest.mark.parametrize("profile", ["smoke", "default", "paper"])
+@pytest.mark.parametrize("profile", ["smoke", "default", "paper", "image", "image_smoke"])
 def test_dumped_lines_fit_the_width(profile: str) -> None:
     text = dumps_params(compose_profile(profile, REPO / "conf"))
     assert max(len(line) for line in text.splitlines()) <= config.DUMP_WIDTH
@@ -430,6 +430,50 @@ def test_study_matrix_lists_every_evaluation_once() -> None:
     assert len(evals) == 4 * 4 * 5 + 4 * 2 * 3 * 2
     assert "cube_drop-normal-hact_vq_argmax-s2" in evals
     assert "cube_drop-const-hact_vq-s1" not in evals and "insertion-uniform-hact-s1" not in evals
+
+
+def _dvc_evaluations(p: dict) -> set[str]:
+    """The eval JSON that dvc.yaml's `evaluate*` stages write for the params `p`: each stage's
+    matrix expanded as DVC does (its `${...}` lists read from `p`) into its first output."""
+    import itertools
+    import re
+
+    import yaml
+
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    out = set()
+    for name, stage in stages.items():
+        if not name.startswith("evaluate"):
+            continue
+        axes = {}
+        for key, ref in stage["matrix"].items():
+            value = p
+            for part in re.fullmatch(r"\$\{(.+)\}", ref).group(1).split("."):
+                value = value[part]
+            axes[key] = value
+        (path,) = stage["outs"][0]
+        for combo in itertools.product(*axes.values()):
+            item = dict(zip(axes, combo, strict=True))
+            out.add(re.sub(r"\$\{item\.(\w+)\}", lambda m, i=item: str(i[m.group(1)]), path))
+    return {o.removeprefix("reports/eval/").removesuffix(".json") for o in out
+            if o.startswith("reports/eval/")}  # fmt: skip
+
+
+@pytest.mark.parametrize("more_argmax", [["hact_vq"], []], ids=["argmax", "no-argmax"])
+def test_the_study_expects_exactly_what_dvc_yaml_evaluates(params_raw: dict, more_argmax) -> None:
+    # the more seeds' own argmax list decides their argmax evaluations, as dvc.yaml's
+    # evaluate_argmax_more_seeds does (a study counting its outer list would wait forever)
+    from hactvq.study import expected_evals
+
+    params_raw["experiment"].update(dists=["uniform", "normal"], models=["act", "hact_vq"],
+                                    high_models=["hact_vq"], argmax_models=["hact_vq"])
+    raw = _more_seeds(params_raw, train_seeds=[7], dists=["normal"], models=["hact_vq"],
+                      high_models=["hact_vq"], argmax_models=more_argmax)  # fmt: skip
+    p = validate(raw)
+    evals = expected_evals(p)
+    assert len(evals) == len(set(evals))
+    assert set(evals) == _dvc_evaluations(p.model_dump())
+    assert ("transfer_cube-normal-hact_vq_argmax-s7" in evals) == bool(more_argmax)
 
 
 def test_a_stage_takes_the_more_seeds_of_its_cell_only(params_raw: dict) -> None:

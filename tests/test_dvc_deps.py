@@ -121,7 +121,7 @@ def _known_paths(name: str, keys: dict[str, str]) -> set[str]:
                 found.add(getattr(cell, a))
     found.add(cell.runtime(script))
     if seed is not None:
-        found |= {cell.train_curve(script), cell.train_metrics(script)}
+        found |= {cell.train_curve(script), cell.val_curve(script), cell.train_metrics(script)}
     found |= {v for v in vars(paths_mod).values() if isinstance(v, Path)}
     return {str(p) for p in found if p is not None}
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+import hactvq
 from hactvq.envs.sim import DEFAULT_SETTLE_STEPS, AlohaSim
 from hactvq.evaluation.episode import strict_success
 from hactvq.evaluation.metrics import (
@@ -396,15 +397,20 @@ def test_evaluate_stage_rolls_out_from_the_demos_settle_steps(tmp_path, monkeypa
     seen: dict = {}
 
     def fake_rollouts(factory, task, seeds, **kw):
-        seen.update(kw)
+        seen.update(kw, factory=factory)
         return [_result(s, True, 50) for s in seeds]
 
-    monkeypatch.setattr(stage, "check_eval_models", lambda *a: {
-        "spec": {"obs": {"obs_type": "state", "cameras": [], "image_hw": None}}})  # fmt: skip
+    obs = {"obs_type": "state", "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
+           "cameras": [], "image_hw": None}  # fmt: skip
+    monkeypatch.setattr(stage, "check_eval_models", lambda *a: {"spec": {"obs": obs}})
     monkeypatch.setattr(stage, "evaluate_policy", fake_rollouts)
     summary, _, _ = stage.evaluate(p, paths, tmp_path / "videos")
     assert seen["settle_steps"] == 7 and seen["success_hold"] == p.evaluate.success_hold
     assert summary["strict_success_rate"] == 1.0
+    # the policy of every worker is the user's: hactvq.load_policy(models/<run>), one path
+    factory = seen["factory"]
+    assert factory.func is hactvq.load_policy
+    assert factory.args == (str(paths.model_dir), "act", p.evaluate)
 
 
 # ---------------------------------------------------------------------------- report
@@ -497,9 +503,11 @@ def test_report_from_artifacts(tmp_path) -> None:
         build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200, bootstrap=BOOT)
 
 
-def test_report_reads_only_its_sweep(tmp_path) -> None:
+def test_report_reads_only_its_sweep(tmp_path, params_raw) -> None:
     """A file of another sweep (a stale seed, another dist) never enters the tables."""
-    from hactvq.evaluation.report import build_report, matrix_cells
+    raw = params_raw
+    from hactvq.config import validate
+    from hactvq.evaluation.report import build_report, sweep_cells
 
     eval_dir, figs = tmp_path / "eval", tmp_path / "figures"
     for p in (eval_dir, figs):
@@ -508,7 +516,11 @@ def test_report_reads_only_its_sweep(tmp_path) -> None:
     _write_eval(eval_dir, TASK, "uniform", "act", 0, 10, seed=9)  # not a seed of this sweep
     _write_eval(eval_dir, TASK, "normal", "act", 0, 10)  # not a dist of this sweep
     (figs / f"speeds-{TASK}-normal.png").write_bytes(b"\x89PNG")
-    cells = matrix_cells([TASK], ["uniform"], ["act"], [], [0])
+    raw["experiment"].update(tasks=[TASK], dists=["uniform"], models=["act"], high_models=[],
+                             argmax_models=[], train_seeds=[0])  # fmt: skip
+    raw["experiment"]["more_seeds"].update(train_seeds=[], dists=[], models=[], high_models=[],
+                                           argmax_models=[])  # fmt: skip
+    cells = sweep_cells(validate(raw).experiment)
     assert cells == {f"{TASK}-uniform", f"{TASK}-uniform-act-s0"}
     out = tmp_path / "README.md"
     build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, cells=cells,

@@ -6,7 +6,7 @@ has 2 shared cores, and tiny matmuls run faster on one thread than on two conten
 
 import json
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import pytest
@@ -29,6 +29,7 @@ from hactvq.registry import MODELS, VARIANTS
 from tests import model_utils
 
 B, K, A, S = 4, 8, 14, 7  # batch, chunk, action dim, env_state dim
+N_IMG = 4  # image tokens: 2 cameras x a 1x2 feature map of 32x40 images
 N_H, N_Z, N_BINS, BIN = 6, 4, 10, 5
 LOW_KINDS = ("act", "act_vq", "hact", "hact_vq")
 # Test names of the six networks: (trained model, level).
@@ -57,12 +58,7 @@ TINY = {  # every size small, dropout off; the rest is the smoke preset
 VQ = {"commitment_weight": 0.25, "revive_dead_codes": True, "dead_code_window": 50}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> Iterator[None]:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny_params(overrides: Mapping[str, Any] | None = None) -> Params:
@@ -115,11 +111,19 @@ def make_batch(obs_type: str = "state", b: int = B, seed: int = 0) -> dict[str, 
     if obs_type == "image":
         batch["images"] = torch.rand(b, 2, 3, 32, 40, generator=g)
         batch["goal_images"] = torch.rand(b, 2, 3, 32, 40, generator=g)
+        # what a high level with high.image_encoder=shared reads: GC-ACT's (d_model 32) features
+        batch["image_features"] = torch.randn(b, N_IMG, 32, generator=g)
     return batch
 
 
 def obs_of(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {k: batch[k] for k in ("qpos", "env_state", "images") if k in batch}
+
+
+def high_obs_of(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """What a high level sees: obs_of, and the image features a shared one reads."""
+    return obs_of(batch) | ({"image_features": batch["image_features"]}
+                            if "image_features" in batch else {})  # fmt: skip
 
 
 def make_policy(variant: str, obs_type: str = "state", **ev: Any) -> ChunkPolicy:
@@ -170,11 +174,11 @@ def test_encode_and_codes(obs_type: str) -> None:
 
     to = make("to", obs_type).eval()
     for mode in ("to", "argmax"):
-        out = to.select_codes(obs_of(batch), mode, n_samples=10)
+        out = to.select_codes(high_obs_of(batch), mode, n_samples=10)
         assert out["h_index"].shape == (B,) and out["z_index"].shape == (B,)
         assert int(out["h_index"].max()) < N_H and int(out["z_index"].max()) < N_Z
         assert out["expected_time"].shape == (B,)
-    reg = make("hact_high", obs_type).eval().select_codes(obs_of(batch))
+    reg = make("hact_high", obs_type).eval().select_codes(high_obs_of(batch))
     assert reg["h_embed"].shape == (B, 8) and reg["z_embed"].shape == (B, 8)
 
 
@@ -230,7 +234,7 @@ def test_style_encoder_sees_order_and_ignores_padding() -> None:
     torch.manual_seed(0)
     model = make("hact_vq").eval()
     batch = make_batch()
-    obs_tokens, _, pos = model._tokens(batch, with_goal=True)
+    obs_tokens, _, pos, _ = model._tokens(batch)
     actions = model.normalizer.normalize("action", batch["action"])
     h = torch.randn(B, 8)
     pad = batch["action_is_pad"]
@@ -602,7 +606,7 @@ def test_spec_records_the_sections_that_built_it() -> None:
     assert (spec["model"], spec["level"]) == ("hact_vq", "high")
     assert spec["obs"] == obs_spec().model_dump(mode="json")
     assert spec["config"] == {
-        "backbone": p.policy.backbone.model_dump(mode="json"),
+        "policy": p.policy.model_dump(mode="json"),
         "high": p.high.model_dump(mode="json"),
         "model": p.models.hact_vq.model_dump(mode="json"),
         "time": p.label_time.model_dump(mode="json"),

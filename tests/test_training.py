@@ -15,7 +15,7 @@ from torch import nn
 from hactvq.config import TrainConfig
 from hactvq.data.dataset import ChunkDataset, episode_frames, split_episodes
 from hactvq.data.stats import compute_stats
-from hactvq.experiment.train import learning_curve
+from hactvq.experiment.train import learning_curves
 from hactvq.training import device as device_mod
 from hactvq.training.checkpoint import (
     CheckpointError,
@@ -286,21 +286,27 @@ def test_toy_policy_learns_and_logs(tmp_path):
     assert res.history == untimed  # what goes into files: no timings
 
 
-def test_learning_curve_rows_hold_the_validation_pass_of_their_step(tmp_path):
-    """The last validation pass shares its step with the last training log: its row has it
-    (not the pass before), and each codebook's usage and revivals come along."""
+def test_learning_curves_have_the_same_keys_on_every_row_and_no_lag(tmp_path):
+    """DVC plots need the same keys on every row: the training and the validation curve are
+    two files. Each validation row is the pass of its own step (the last one included), never a
+    value carried over from an earlier pass; codebook usage and revivals ride the training rows."""
     tr, va, *_ = toy_data()
     res = run(toy_policy(), tr, va, tmp_path / "m.pt", steps=60, log_every=10, val_every=30)
-    curve = learning_curve(res.history)
+    curves = learning_curves(res.history)
     vals = {s: m["val/loss"] for s, m in res.history if "val/loss" in m}
-    assert [r["step"] for r in curve] == [10, 20, 30, 40, 50, 60]
-    assert curve[-1]["val_loss"] == vals[60] and curve[3]["val_loss"] == vals[30]
-    assert "val_loss" not in curve[0]
+    assert [r["step"] for r in curves["train"]] == [10, 20, 30, 40, 50, 60]
+    assert curves["val"] == [{"step": 30, "val_loss": vals[30]}, {"step": 60, "val_loss": vals[60]}]
+    for rows in curves.values():
+        assert len({tuple(r) for r in rows}) == 1
     history = [(10, {"train/loss": 1.0, "train/subgoal/revived": 2.0,
                      "train/subgoal/usage_frac": 0.5, "train/subgoal/perplexity": 3.0}),
-               (10, {"val/loss": 0.7})]  # fmt: skip
-    assert learning_curve(history) == [{"step": 10, "train_loss": 1.0, "val_loss": 0.7,
-                                        "subgoal_revived": 2.0, "subgoal_usage_frac": 0.5}]
+               (10, {"val/loss": 0.7}),
+               (20, {"train/loss": 0.9, "train/subgoal/usage_frac": 0.6})]  # fmt: skip
+    assert learning_curves(history) == {
+        "train": [{"step": 10, "train_loss": 1.0, "subgoal_usage_frac": 0.5},
+                  {"step": 20, "train_loss": 0.9, "subgoal_usage_frac": 0.6}],
+        "val": [{"step": 10, "val_loss": 0.7}],
+    }  # fmt: skip
 
 
 def test_keep_best_val_keeps_the_least_validation_loss(tmp_path):

@@ -4,11 +4,17 @@
 samples) at the measured rate, without validation passes or checkpoints; the stage's own
 wall time is in `reports/runtime/train_gcact/`.
 
-Two observation configs: the committed params (state by default) and the same params in image
-mode with one 120x160 camera. Each (model, obs) cell runs in a fresh process so that its peak
-resident memory is its own. Inference is timed per control step with a query at every step
-(the worst case: no open-loop chunk execution), HACT-Vq's N TO samples included; 50 Hz real
-time is 20 ms.
+The params' own observations and, for state params, the same params in image mode with one
+120x160 camera; image params (`--preset image`, conf/image.yaml) are timed as they are. Each
+(model, obs) cell runs in a fresh process so that its peak resident memory is its own.
+Inference is timed per control step with a query at every step (the worst case: no open-loop
+chunk execution), HACT-Vq's N TO samples and its one image-encoder pass included (with
+`high.image_encoder: shared` both levels read the GC-ACT's image features).
+
+With image observations the HACT-Vq row carries issue 12's targets on 2 cores: at most 20 ms
+per control step (50 Hz real time, ACT's own budget) and at least 100 GC-ACT training samples
+per second; the table shows each beside its figure, met or not. They are figures to read, not
+assertions: timings depend on the machine and its load.
 """
 
 from __future__ import annotations
@@ -20,8 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from hactvq.config import Params, load_params
+from hactvq.config import Params, compose_profile, load_params, validate
 from hactvq.registry import MODELS
+
+# issue 12's targets for image observations on 2 cores: (metric, "max" | "min", value)
+IMAGE_TARGETS = {
+    "hact_vq": (("infer_ms_per_step", "max", 20.0), ("train_samples_per_s", "min", 100.0)),
+}
 
 
 def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
@@ -51,6 +62,24 @@ def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
     return label_store(store, p.label_time.bin_size, p.label_time.n_bins)
 
 
+def train_rate(net: Any, train_ds: Any, batch_size: int, lr: float, steps: int) -> float:
+    """Training samples/s of `net` on `train_ds`: the median of `steps` AdamW steps (data
+    loading excluded), after two warm-up steps."""
+    import torch
+
+    opt = torch.optim.AdamW(net.parameters(), lr=lr)
+    times = []
+    for step in range(steps + 2):
+        batch = train_ds.sample_batch(train_ds.random_indices(batch_size, 0, step))
+        t0 = time.perf_counter()
+        loss, _ = net(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    return batch_size / float(np.median(times[2:]))
+
+
 def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     import torch
 
@@ -67,18 +96,8 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     stats = {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
              for k, d in low.normalizer.dims.items()}
     low.set_normalizer_stats(stats)
-    opt = torch.optim.AdamW(low.parameters(), lr=p.train_gcact.lr)
     bs = p.train_gcact.batch_size
-    times = []
-    for step in range(steps + 2):  # two warm-up steps
-        batch = train_ds.sample_batch(train_ds.random_indices(bs, 0, step))
-        t0 = time.perf_counter()
-        loss, _ = low(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        times.append(time.perf_counter() - t0)
-    train_sps = bs / float(np.median(times[2:]))
+    train_sps = train_rate(low, train_ds, bs, p.train_gcact.lr, steps)
 
     high = None
     if MODELS[model].high is not None:
@@ -102,7 +121,7 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
             policy.select_action(obs)
             lat.append(time.perf_counter() - t0)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    return {
+    row = {
         "model": model,
         "obs": p.sim.obs_type if p.sim.obs_type == "state" else
         f"image {p.sim.image_height}x{p.sim.image_width} x{len(p.sim.cameras)}",
@@ -112,9 +131,30 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
         "peak_mem_mb": round(peak_mb, 1),
         "infer_ms_per_step": round(1000 * float(np.median(lat[3:])), 2),
     }
+    return row | targets(p, model, row)
 
 
-def _run_cell(args: tuple[dict[str, Any], str, int, int]) -> dict[str, Any]:
+def targets(p: Params, model: str, row: dict[str, Any]) -> dict[str, Any]:
+    """{"targets": {metric: {"max"|"min": value, "met": bool}}} for an image HACT-Vq row."""
+    if p.sim.obs_type != "image" or model not in IMAGE_TARGETS:
+        return {}
+    out = {}
+    for metric, kind, value in IMAGE_TARGETS[model]:
+        met = row[metric] <= value if kind == "max" else row[metric] >= value
+        out[metric] = {kind: value, "met": bool(met)}
+    return {"targets": out}
+
+
+def _with_target(row: dict[str, Any], metric: str, text: str) -> str:
+    target = row.get("targets", {}).get(metric)
+    if target is None:
+        return text
+    bound = f"<= {target['max']:g}" if "max" in target else f">= {target['min']:g}"
+    return f"{text} ({bound}: {'met' if target['met'] else 'missed'})"
+
+
+def run_cell(args: tuple[dict[str, Any], str, int, int]) -> dict[str, Any]:
+    """One (params dict, model, timed steps, timed queries) cell, for a fresh process."""
     raw, model, steps, queries = args
     return _cell(Params.model_validate(raw), model, steps, queries)
 
@@ -126,30 +166,39 @@ def image_variant(p: Params) -> Params:
     return Params.model_validate(raw)
 
 
+def bench_params(params_path: str, preset: str | None) -> tuple[Params, str]:
+    """The params to time: a conf/ preset composed in memory, else a params file."""
+    if preset is not None:
+        return validate(compose_profile(preset), source=f"conf/{preset}.yaml"), f"conf/{preset}"
+    return load_params(params_path), params_path
+
+
 def run_bench(
-    params_path: str = "params.yaml", quick: bool = False, models: list[str] | None = None
-) -> list[dict[str, Any]]:
+    params_path: str = "params.yaml", quick: bool = False, models: list[str] | None = None,
+    preset: str | None = None,
+) -> list[dict[str, Any]]:  # fmt: skip
     from rich.console import Console
     from rich.table import Table
 
-    p = load_params(params_path)
+    p, source = bench_params(params_path, preset)
     steps, queries = (2, 5) if quick else (10, 50)
     models = models or ["act", "act_vq", "hact", "hact_vq"]
     rows = []
     ctx = mp.get_context("spawn")
-    for cfg in (p, image_variant(p)):
+    for cfg in (p,) if p.sim.obs_type == "image" else (p, image_variant(p)):
         for model in models:
             with ctx.Pool(1) as pool:  # a fresh process: its peak memory is this cell's alone
-                rows.append(pool.apply(_run_cell, ((cfg.model_dump(mode="json"), model,
+                rows.append(pool.apply(run_cell, ((cfg.model_dump(mode="json"), model,
                                                     steps, queries),)))
-    table = Table(title=f"hactvq bench ({params_path}; batch {p.train_gcact.batch_size}, "
+    table = Table(title=f"hactvq bench ({source}; batch {p.train_gcact.batch_size}, "
                   f"chunk {p.policy.chunk_size}, {p.experiment.torch_threads} train threads)")
     for col in ("model", "obs", "train samples/s", "train s/model", "peak MB",
                 "infer ms/step"):  # fmt: skip
         table.add_column(col, justify="right")
     for r in rows:
-        table.add_row(r["model"], r["obs"], f"{r['train_samples_per_s']:.1f}",
-                      f"{r['train_s_per_model']:.1f}", f"{r['peak_mem_mb']:.0f}",
-                      f"{r['infer_ms_per_step']:.2f}")  # fmt: skip
+        train = _with_target(r, "train_samples_per_s", f"{r['train_samples_per_s']:.1f}")
+        infer = _with_target(r, "infer_ms_per_step", f"{r['infer_ms_per_step']:.2f}")
+        table.add_row(r["model"], r["obs"], train, f"{r['train_s_per_model']:.1f}",
+                      f"{r['peak_mem_mb']:.0f}", infer)  # fmt: skip
     Console(stderr=True).print(table)
     return rows

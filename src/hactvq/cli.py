@@ -7,13 +7,20 @@
   hactvq eval --task T --dist D --model M --train-seed S [--variant V] [-o F] [k=v ...]
                                         evaluate a trained model with other evaluate.*
                                         settings, beside the pipeline (its outputs untouched)
+  hactvq eval --policy DIR --task T --episodes N [--seed S] [--video F.mp4] [k=v ...]
+                                        seeded rollouts of a policy directory on any task
+  hactvq export --format lerobot|replay-buffer --store S --out DIR [--no-images]
+                                        an episode store as a LeRobot dataset (v3.0) or a
+                                        diffusion_policy replay buffer (zarr 2)
   hactvq study run NAME [--keep-going]  run the preset conf/NAME.yaml as a study in its own
                                         worktree (.studies/NAME), results in studies/NAME/
   hactvq study collect NAME             copy a study's results so far into studies/NAME/
   hactvq study status NAME              evaluations done / total of a study
   hactvq study compare DIR... [--dists D ...]
                                         seed means of folders of eval JSON, side by side
-  hactvq bench [--json] [--params F]    training and inference speed of every model
+  hactvq bench [--json] [--params F | --preset NAME]
+                                        training and inference speed of every model (image
+                                        HACT-Vq beside issue 12's targets)
   hactvq sim-bench [--json]             demo generation speed against the raw MuJoCo loop
 """
 
@@ -21,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -89,31 +97,92 @@ def _guarded(fn, argv: list[str]) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    """Rollouts of a model the pipeline trained, under `evaluate.*` overrides, to `-o`."""
-    from hactvq.experiment.evaluate import evaluate  # torch and MuJoCo: only when evaluating
-
-    stray = [o for o in args.overrides if not o.startswith("evaluate.")]
-    if stray:
-        print(f"error: only evaluate.* settings may change here, got {stray}", file=sys.stderr)
+    """Rollouts of a trained policy under `evaluate.*` overrides: a model of the pipeline
+    (--dist --model --train-seed) or a policy directory (--policy), printed, and to `-o`."""
+    stray = [o for o in args.overrides if not o.startswith(("evaluate.", "sim."))]
+    if stray or (args.policy is None and any(o.startswith("sim.") for o in args.overrides)):
+        print(f"error: only evaluate.* settings (and sim.* with --policy) may change here, got "
+              f"{stray or args.overrides}", file=sys.stderr)  # fmt: skip
         return 2
     try:
-        # its videos would be thrown away: record none, replay no failure
-        p = load_params(args.params, [*args.overrides, "tracking.n_videos=0",
-                                      "tracking.n_failure_videos=0"])  # fmt: skip
-        paths = Paths(args.task, args.dist, args.model, args.variant or args.model,
-                      args.train_seed)  # fmt: skip
-        with tempfile.TemporaryDirectory() as videos:
-            summary, runtime, _ = evaluate(p, paths, Path(videos))
-    except ValueError as e:
+        summary, runtime, name = _run_eval(args)
+    except ValueError as e:  # ConfigError, CheckpointError, PretrainedError included
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     record = {**summary, "train_seed": args.train_seed, "overrides": list(args.overrides),
-              "evaluate": p.evaluate.model_dump(mode="json"), "runtime": runtime}  # fmt: skip
+              "video": args.video, "runtime": runtime}  # fmt: skip
     if args.output:
         write_json(args.output, record)
-    rate, cost = summary["success_rate"], summary["time_cost_mean"]
-    print(f"{paths.eval_cell}: success {rate:.0%}, time cost "
-          f"{'-' if cost is None else f'{cost:.1f}'} steps")  # fmt: skip
+    print("\n".join(summary_lines(name, summary)))
+    if args.video:
+        print(f"video: {args.video}")
+    return 0
+
+
+def _run_eval(args: argparse.Namespace) -> tuple[dict, dict, str]:
+    """(eval JSON figures, runtime figures, what was evaluated) of either kind of `hactvq eval`."""
+    from hactvq.experiment.evaluate import evaluate, evaluate_pretrained
+
+    chosen = [f"evaluate.{k}={v}" for k, v in (("episodes", args.episodes), ("seed", args.seed))
+              if v is not None]  # fmt: skip
+    video = Path(args.video) if args.video else None
+    if args.policy is not None:
+        if args.episodes is None:
+            raise ValueError("--policy needs --episodes N")
+        p = load_params(args.params, [*args.overrides, *chosen])
+        summary, runtime = evaluate_pretrained(Path(args.policy), args.task, p, args.variant,
+                                               video)  # fmt: skip
+        return summary, runtime, f"{args.policy} on {args.task}"
+    missing = [f"--{k}" for k in ("dist", "model", "train-seed")
+               if getattr(args, k.replace("-", "_")) is None]  # fmt: skip
+    if missing:
+        raise ValueError(f"give --policy DIR, or {' '.join(missing)} of a pipeline model")
+    # its videos would be thrown away: record only the one asked for, replay no failure
+    p = load_params(args.params, [*args.overrides, *chosen, f"tracking.n_videos={int(bool(video))}",
+                                  "tracking.n_failure_videos=0"])  # fmt: skip
+    paths = Paths(args.task, args.dist, args.model, args.variant or args.model, args.train_seed)
+    with tempfile.TemporaryDirectory() as videos:
+        summary, runtime, written = evaluate(p, paths, Path(videos))
+        if video is not None:  # the temporary folder may be on another disk: a copy
+            video.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(written[0], video)
+    summary |= {"evaluate": p.evaluate.model_dump(mode="json")}
+    return summary, runtime, paths.eval_cell
+
+
+def summary_lines(name: str, s: dict) -> list[str]:
+    """The eval JSON's headline figures (evaluation/metrics.py summarize), as three lines."""
+    n, fps = s["episodes"], s["fps"]
+
+    def rate(key: str) -> str:
+        low, high = s[f"{key}_ci95"]
+        return f"{s[f'{key}_rate']:.0%} [{low:.0%}, {high:.0%}] ({s[f'{key}es']}/{n})"
+
+    cost = s["time_cost_mean"]
+    over = "none (no success)" if cost is None else (
+        f"{cost:.1f} steps ({cost / fps:.2f} s) mean, {s['time_cost_median']:.0f} median over "
+        "successes")  # fmt: skip
+    horizon = s["time_cost_horizon_mean"]
+    return [
+        f"{name}: {n} rollouts from seed {s['seeds'][0]}, horizon {s['horizon']} steps",
+        f"success {rate('success')} (95% Wilson); strict success {rate('strict_success')}",
+        f"time cost {over}; {horizon:.1f} steps with failures at the horizon",
+    ]
+
+
+def _export(args: argparse.Namespace) -> int:
+    """An episode store in another tool's layout (data/export.py)."""
+    from hactvq.data.export import export
+    from hactvq.data.store import EpisodeStore
+
+    try:
+        store = EpisodeStore.open(args.store, required=(), required_meta=(),
+                                  load_images=not args.no_images)  # fmt: skip
+        out = export(store, args.format, args.out, images=not args.no_images)
+    except ValueError as e:  # StoreError included
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}: {args.format}, {store.n_episodes} episodes, {store.n_frames} frames")
     return 0
 
 
@@ -156,7 +225,11 @@ def _study(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from hactvq.bench import run_bench
 
-    rows = run_bench(args.params, quick=args.quick)
+    try:
+        rows = run_bench(args.params, quick=args.quick, preset=args.preset)
+    except ConfigError as e:  # a bad params file or preset: one line, nothing timed
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(rows, indent=2))
     return 0
@@ -186,15 +259,30 @@ def build_parser() -> argparse.ArgumentParser:
                         help="demo generation steps/s against the raw MuJoCo loop")
     sb.set_defaults(func=_sim_bench, passthrough=True)
 
-    ev = sub.add_parser("eval", help="evaluate a trained model under other evaluate.* settings")
-    for key in ("task", "dist", "model"):
-        ev.add_argument(f"--{key}", required=True)
-    ev.add_argument("--train-seed", type=int, required=True)
+    ev = sub.add_parser("eval", help="seeded rollouts of a trained policy: a pipeline model "
+                        "under other evaluate.* settings, or a policy directory on any task")
+    ev.add_argument("--policy", help="a policy directory (models/<run>, or one downloaded)")
+    ev.add_argument("--task", required=True)
+    for key in ("dist", "model"):
+        ev.add_argument(f"--{key}", help="of a pipeline model (instead of --policy)")
+    ev.add_argument("--train-seed", type=int, help="of a pipeline model (instead of --policy)")
     ev.add_argument("--variant", help="default: the model; hact_vq_argmax for argmax codes")
-    ev.add_argument("--params", default="params.yaml")
+    ev.add_argument("--episodes", type=int, help="rollouts (default: evaluate.episodes)")
+    ev.add_argument("--seed", type=int, help="first rollout seed (default: evaluate.seed)")
+    ev.add_argument("--video", help="write the first rollout's video to this mp4")
+    ev.add_argument("--params", default="params.yaml",
+                    help="evaluate.* and sim.* settings (default params.yaml)")
     ev.add_argument("-o", "--output", help="write the eval JSON here")
     ev.add_argument("overrides", nargs="*", help="evaluate.* overrides, e.g. evaluate.seed=200000")
     ev.set_defaults(func=_eval)
+
+    xp = sub.add_parser("export", help="an episode store as a LeRobot dataset or a "
+                        "diffusion_policy replay buffer")  # fmt: skip
+    xp.add_argument("--format", required=True, choices=("lerobot", "replay-buffer"))
+    xp.add_argument("--store", required=True, help="e.g. data/demos/transfer_cube-uniform.zarr")
+    xp.add_argument("--out", required=True, help="a new directory")
+    xp.add_argument("--no-images", action="store_true", help="leave the camera images out")
+    xp.set_defaults(func=_export)
 
     st = sub.add_parser("stability-table",
                         help="markdown table of a study: <recipe>/<setting>-<dist>-s<seed>.json")
@@ -221,6 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.add_argument("--params", default="params.yaml",
                    help="the settings to time, e.g. a study's .studies/NAME/params.yaml")
+    b.add_argument("--preset", help="time a conf/ preset instead, e.g. image (conf/image.yaml)")
     b.add_argument("--quick", action="store_true", help="fewer timed steps (for tests)")
     b.set_defaults(func=_bench)
     return p

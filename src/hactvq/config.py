@@ -17,14 +17,14 @@ from __future__ import annotations
 import math
 import textwrap
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args, get_origin
+from typing import Annotated, Any, Literal, NamedTuple, get_args, get_origin
 
 import yaml
 from omegaconf import OmegaConf
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hactvq.io import atomic_path, one_line
-from hactvq.registry import ARGMAX_MODELS, HIERARCHICAL_MODELS, MODELS
+from hactvq.registry import ARGMAX_MODELS, ARGMAX_SUFFIX, HIERARCHICAL_MODELS, MODELS
 from hactvq.task_registry import TASK_REGISTRY, episode_length
 
 Task = Literal["transfer_cube", "insertion", "cube_stack", "cube_drop"]
@@ -126,6 +126,16 @@ class MoreSeedsConfig(Section):
         return self
 
 
+class Evaluation(NamedTuple):
+    """One evaluation of a sweep: `variant` is the model or its argmax twin (HACT-Vq w/o TO)."""
+
+    task: str
+    dist: str
+    model: str
+    variant: str
+    train_seed: int
+
+
 class ExperimentConfig(Section):
     """The sweep: DVC `matrix` stages expand these lists (and `more_seeds`' lists).
 
@@ -183,6 +193,24 @@ class ExperimentConfig(Section):
         more = self.more_seeds
         extra = more.train_seeds if dist in more.dists and model in more.models else []
         return [*self.train_seeds, *extra]
+
+    def evaluations(self) -> list[Evaluation]:
+        """Every evaluation the DAG runs, dataset by dataset: dvc.yaml's `evaluate` and
+        `evaluate_argmax` stages over this matrix, and their `_more_seeds` twins over
+        `more_seeds`' sub-matrix, whose own `argmax_models` say which get an argmax variant.
+        The one enumeration that a study's progress and a report's file filter both read."""
+        more = self.more_seeds
+        out = []
+        for task, dist, model in ((t, d, m) for t in self.tasks for d in self.dists
+                                  for m in self.models):  # fmt: skip
+            runs = [(s, self.argmax_models) for s in self.train_seeds]
+            if dist in more.dists and model in more.models:
+                runs += [(s, more.argmax_models) for s in more.train_seeds]
+            for seed, argmax_models in runs:
+                out.append(Evaluation(task, dist, model, model, seed))
+                if model in argmax_models:
+                    out.append(Evaluation(task, dist, model, model + ARGMAX_SUFFIX, seed))
+        return out
 
 
 class TrackingConfig(Section):
@@ -376,7 +404,27 @@ class BackboneConfig(Section):
         description="ResNet-18 stage widths (image mode only); torchvision's: 64, 128, 256, 512"
     )
     norm: Literal["batch", "group"] = Field(
-        description="ResNet normalization: batch or group norm"
+        description="ResNet normalization: batch (ACT's; its statistics frozen when "
+        "backbone_weights loads a file, as ACT does) or group (batch-independent: "
+        "diffusion_policy's for CNNs trained from scratch)"
+    )
+
+
+class AugmentConfig(Section):
+    """Camera-image augmentation in training only (image mode): a CNN trained from scratch on
+    100 demonstrations overfits its pixels without it (DrQ, diffusion_policy)."""
+
+    kind: Literal["none", "shift", "crop"] = Field(
+        description="none; shift: DrQ's random shift (edge-padded by shift_pad, cropped back to "
+        "the image size; eval sees the image as it is); crop: diffusion_policy's random crop of "
+        "crop_fraction of each side (eval: the centre crop)"
+    )
+    shift_pad: Annotated[int, Field(ge=0, le=MAX_PIXELS)] = Field(
+        description="shift: padding in pixels, so shifts of up to +-shift_pad (DrQ: 4 at 84x84)"
+    )
+    crop_fraction: Annotated[float, Field(gt=0, le=1)] = Field(
+        description="crop: the crop's sides as a fraction of the image's (diffusion_policy: "
+        "76/84, 0.9)"
     )
 
 
@@ -400,6 +448,9 @@ class PolicyConfig(Section):
     dropout: Fraction = Field(description="dropout of every transformer layer")
     backbone: BackboneConfig = Field(
         description="the ResNet-18 of the camera images (image mode), at both levels"
+    )
+    augment: AugmentConfig = Field(
+        description="augmentation of the camera images in training (image mode), at both levels"
     )
 
     @model_validator(mode="after")
@@ -540,6 +591,12 @@ class HighConfig(Section):
         description="layers of the causal decoder over (h, z, time) (TO-Transformer only)"
     )
     dropout: Fraction = Field(description="dropout of every transformer layer")
+    image_encoder: Literal["shared", "own"] = Field(
+        description="image mode: shared: the high level reads its GC-ACT's frozen image "
+        "features (computed once per frame by encode_codes, and once per control step at "
+        "inference), so train_to runs no CNN; own: a ResNet-18 of its own (policy.backbone), "
+        "trained on the images (the paper)"
+    )
     style_ce_weight: Annotated[float, Field(ge=0)] = Field(
         description="c3: weight of the style-code cross-entropy in the TO loss (Sec. IV-B)"
     )
@@ -741,7 +798,27 @@ class Params(Section):
             )
         self._check_cameras()
         self._check_episode_fits()
+        self._check_crop()
+        self._check_backbone_weights()
         return self
+
+    def _check_backbone_weights(self) -> None:
+        shared = self.sim.obs_type == "image" and self.high.image_encoder == "shared"
+        if shared and self.train_to.backbone_weights is not None:
+            raise ValueError(
+                "train_to.backbone_weights: with high.image_encoder=shared the high level reads "
+                "the GC-ACT's image features and has no backbone to load (null, or own)"
+            )
+
+    def _check_crop(self) -> None:
+        aug, sim = self.policy.augment, self.sim
+        if aug.kind == "crop" and sim.obs_type == "image":
+            sides = [round(aug.crop_fraction * n) for n in (sim.image_height, sim.image_width)]
+            if min(sides) < 1:
+                raise ValueError(
+                    f"policy.augment.crop_fraction={aug.crop_fraction} crops the "
+                    f"{sim.image_height}x{sim.image_width} images to nothing"
+                )
 
     def _check_cameras(self) -> None:
         # In state mode too: a switch to images should not be the first to find a typo.

@@ -57,6 +57,23 @@ class Paths:
     def high_ckpt(self) -> Path:
         return self.model_dir / "high.pt"
 
+    # Each model file's export, what hactvq.load_policy reads (models/pretrained.py's names).
+    @property
+    def gcact_weights(self) -> Path:
+        return self.model_dir / "gcact.safetensors"
+
+    @property
+    def gcact_config(self) -> Path:
+        return self.model_dir / "gcact.json"
+
+    @property
+    def high_weights(self) -> Path:
+        return self.model_dir / "high.safetensors"
+
+    @property
+    def high_config(self) -> Path:
+        return self.model_dir / "high.json"
+
     # Resumable checkpoints of a training in progress: outside every DVC output and dependency
     # (`models/<run>` is one of evaluate's), so DVC neither deletes nor hashes them.
     @property
@@ -85,7 +102,12 @@ class Paths:
         return self.root / "reports" / "figures" / f"speeds-{self.dataset}.png"
 
     def train_curve(self, stage: str) -> Path:
-        return self.root / "reports" / "curves" / stage / f"{self.run}.json"
+        """The training loss (and codebook usage) at every logged step: a DVC plot."""
+        return self.root / "reports" / "curves" / stage / "train" / f"{self.run}.json"
+
+    def val_curve(self, stage: str) -> Path:
+        """The validation loss at every validation pass: a DVC plot."""
+        return self.root / "reports" / "curves" / stage / "val" / f"{self.run}.json"
 
     def train_metrics(self, stage: str) -> Path:
         return self.root / "reports" / "metrics" / stage / f"{self.run}.json"
@@ -120,3 +142,8 @@ CODES_DIR = Path("data") / "codes"
 REPORT_MD = Path("reports") / "README.md"
 REPORT_FIGURES = Path("reports") / "report_figures"  # Fig. 4 and 5: apart from its inputs
 REPORT_RUNTIME = Path("reports") / "report_runtime.json"  # outside RUNTIME_DIR, a report input
+# What `dvc metrics show` and `dvc exp show` show: success, its interval and the time cost of
+# every (task, dist, variant), written by the report (the detail stays in EVAL_DIR, METRICS_DIR).
+REPORT_SUMMARY = Path("reports") / "summary.json"
+CURVES_DIR = Path("reports") / "curves"  # every run's learning curves, from the training stages
+REPORT_PLOTS = Path("reports") / "plots"  # the curves of the sweep's runs, side by side

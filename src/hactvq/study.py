@@ -43,11 +43,9 @@ import yaml
 
 from hactvq import carryover
 from hactvq.config import ConfigError, Params, compose_profile, dump_params, load_params, validate
-from hactvq.evaluation.paired import Bootstrap
-from hactvq.evaluation.report import build_report, sweep_cells
+from hactvq.evaluation.report import report_of
 from hactvq.io import write_json
-from hactvq.paths import Paths
-from hactvq.registry import ARGMAX_SUFFIX
+from hactvq.paths import CODES_DIR, Paths
 
 WORKSPACES = Path(".studies")  # one git worktree per study (ignored)
 RESULTS = Path("studies")  # what a study commits: studies/<name>/
@@ -91,12 +89,13 @@ def _env(root: Path, ws: Path | None = None) -> dict[str, str]:
     """The stages' environment: this venv's tools first on PATH (dvc.yaml calls `python`), the
     worktree's own package first on PYTHONPATH (an editable install would import the main
     checkout's code, not the commit the study runs and its dvc.lock hashes), and the main
-    repository's MLflow store, so a study's runs sit beside every other run."""
+    repository's MLflow store, so a study's runs sit beside every other run, tagged with it."""
     bindir = str(Path(sys.executable).parent)
     env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ.get('PATH', '')}"}
     if ws is not None:
         inherited = os.environ.get("PYTHONPATH")
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ws / "src"), inherited]))
+        env["HACTVQ_STUDY"] = ws.name  # MLflow tag `hactvq.study`: the UI filters one study
     env.setdefault("MLFLOW_TRACKING_URI", f"sqlite:///{root / 'mlflow.db'}")
     env.setdefault("MUJOCO_GL", "egl")
     return env
@@ -108,13 +107,7 @@ def _env(root: Path, ws: Path | None = None) -> dict[str, str]:
 def expected_evals(p: Params) -> list[str]:
     """The eval JSON names (`<task>-<dist>-<variant>-s<seed>`) of every cell of `p`'s matrix,
     `experiment.more_seeds` included: what a finished study holds."""
-    exp = p.experiment
-    out = []
-    for task, dist, model in ((t, d, m) for t in exp.tasks for d in exp.dists for m in exp.models):
-        variants = [model] + [model + ARGMAX_SUFFIX] * (model in exp.argmax_models)
-        for seed in exp.seeds_of(dist, model):
-            out += [Paths(task, dist, model, v, seed).eval_cell for v in variants]
-    return out
+    return [Paths(*e).eval_cell for e in p.experiment.evaluations()]
 
 
 def datasets(p: Params) -> list[str]:
@@ -388,16 +381,8 @@ def _partial_report(study: Study, dst: Path) -> None:
     """The report of the cells finished so far, or of a study with carried cells, from the
     copies in `dst` (so that its links hold once `dst` is renamed); otherwise the `report`
     stage writes the final one."""
-    p = load_params(dst / "params.yaml")
-    rep = p.report
-    reports = dst / "reports"
-    build_report(
-        eval_dir=reports / "eval", metrics_dir=reports / "metrics",
-        figures_dir=reports / "figures", codes_dir=study.workspace / "data" / "codes",
-        out_md=reports / "README.md", out_figures_dir=reports / "report_figures",
-        tsne_points=rep.tsne_points, runtime_dir=reports / "runtime",
-        cells=sweep_cells(p.experiment),
-        bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
+    report_of(
+        dst, load_params(dst / "params.yaml"), codes_dir=study.workspace / CODES_DIR,
         generator=f"`hactvq study collect {study.name}` (see study.json: the cells finished so "
         "far, or carried over from the machine that ran them)",
     )  # fmt: skip

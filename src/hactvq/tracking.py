@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import logging
 import os
+import signal
 import sqlite3
 import sys
 import threading
@@ -56,6 +57,9 @@ _PROBE_TIMEOUT_S = 5.0
 # at the start of a run; asking for the write lock first fails in this long instead.
 _LOCK_PROBE_TIMEOUT_S = 3.0
 _MAX_REASON_CHARS = 300
+# MLflow 3's UI opens an experiment without this tag on its GenAI (traces) page; this one on
+# its training runs table.
+_KIND_TAG, _KIND_TRAINING = "mlflow.experimentKind", "custom_model_development"
 
 # What sqlite's terse messages mean for the user.
 _SQLITE_GLOSS = {
@@ -214,12 +218,34 @@ def stage_run(
     tracker = _open_run(stage, experiment, params, tags or {})
     status = "FINISHED"
     try:
-        yield tracker
+        with _sigterm_raises():
+            yield tracker
+    except (KeyboardInterrupt, SystemExit):  # Ctrl-C, or killed: DVC's and make's SIGTERM
+        status = "KILLED"
+        raise
     except BaseException:
         status = "FAILED"
         raise
     finally:
         tracker.end(status)
+
+
+@contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM raises SystemExit(143) inside the block, so a killed stage closes its run as
+    KILLED: by default the process dies at once and the run stays RUNNING in the UI forever."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+
+    def _raise(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _open_run(
@@ -242,7 +268,7 @@ def _open_run(
         mlflow.set_tracking_uri(uri)
         _ensure_experiment(mlflow, experiment)
         all_tags = _run_tags(stage, tags)
-        run = mlflow.start_run(run_name=all_tags["dvc.stage"], tags=all_tags)
+        run = mlflow.start_run(run_name=run_title(all_tags), tags=all_tags)
         _log_params(mlflow, params)
     except Exception as e:
         if run is not None:
@@ -263,8 +289,27 @@ def _run_tags(stage: str, tags: Mapping[str, str]) -> dict[str, str]:
         "dvc.baseline_rev": os.environ.get("DVC_EXP_BASELINE_REV", ""),
         "git.commit": git_commit(repo_root()) or "unknown",
         "hactvq.stage": stage,
+        # the study whose worktree runs the stage (set by `hactvq study run`), else empty
+        "hactvq.study": os.environ.get("HACTVQ_STUDY", ""),
         **tags,
     }
+
+
+def run_title(tags: Mapping[str, str]) -> str:
+    """The run's name in `mlflow ui`, what differs first: `hact_vq · transfer_cube · uniform ·
+    s0 · evaluate` (the variant, task, dist, training seed, then the stage).
+
+    The DVC stage name (`evaluate@transfer_cube-uniform-hact_vq-0`, tag `dvc.stage`) leads
+    with the stage, so the UI's run column, cut after ~25 characters, showed only that. The
+    stage is the DVC one without its `_more_seeds` / `_argmax` group suffix (the variant
+    says argmax; the seed says which)."""
+    kind = tags.get("dvc.stage", "").split("@", 1)[0] or tags.get("hactvq.stage", "")
+    kind = kind.removesuffix("_more_seeds").removesuffix("_argmax")
+    what = tags.get("hactvq.variant") or tags.get("hactvq.model")
+    seed = tags.get("hactvq.train_seed")
+    parts = [what, tags.get("hactvq.task"), tags.get("hactvq.dist"),
+             None if seed is None else f"s{seed}", kind]  # fmt: skip
+    return " · ".join(p for p in parts if p)
 
 
 def _probe_server(uri: str, store: str) -> None:
@@ -356,17 +401,64 @@ def _quiet_reraised_db_errors() -> None:
         log.addFilter(_DropReraisedDbErrors())
 
 
+def artifact_location(uri: str) -> str | None:
+    """Where a new experiment of the store `uri` keeps its artifacts: `mlartifacts/` beside a
+    SQLite database, the server's own artifact root (None) for a tracking server.
+
+    Beside the database, not under the repository that runs the stage: an implicitly created
+    experiment puts artifacts under the cwd, which for `dvc exp run` is a temporary directory
+    that DVC deletes, and a study's stages run in a worktree (`.studies/NAME/`) that writes to
+    the main repository's database and is removed when the study is done."""
+    if not uri.startswith("sqlite:"):
+        return None
+    return (Path(uri.removeprefix("sqlite:///")).resolve().parent / "mlartifacts").as_uri()
+
+
 def _ensure_experiment(mlflow: Any, name: str) -> None:
-    # An implicitly created experiment puts artifacts under the cwd, which for `dvc exp run`
-    # is a temporary directory that DVC deletes: always give an absolute artifact location.
     if mlflow.get_experiment_by_name(name) is None:
-        location = (repo_root() / "mlartifacts").as_uri()
         try:
-            mlflow.create_experiment(name, artifact_location=location)
+            mlflow.create_experiment(
+                name, artifact_location=artifact_location(mlflow.get_tracking_uri()),
+                tags={_KIND_TAG: _KIND_TRAINING},
+            )  # fmt: skip
         except mlflow.exceptions.MlflowException:
             if mlflow.get_experiment_by_name(name) is None:  # not a lost creation race
                 raise
-    mlflow.set_experiment(name)
+    exp = mlflow.set_experiment(name)
+    if _KIND_TAG not in exp.tags:  # an experiment made before the tag existed
+        mlflow.set_experiment_tag(_KIND_TAG, _KIND_TRAINING)
+
+
+def download_model(
+    experiment: str, run: Mapping[str, Any], dst: str | Path, uri: str | None = None
+) -> Path:
+    """A trained policy from MLflow, no retraining: the `model/` artifacts (safetensors +
+    JSON) of the newest finished training runs of one model, both levels, into `dst`, ready
+    for `hactvq.load_policy(dst)`. `run`: {"task", "dist", "model", "train_seed"}.
+
+    Raises ValueError (one line) when the store has no such finished training."""
+    import mlflow
+
+    dst = Path(dst)
+    tags = " and ".join(f"tags.`hactvq.{k}` = '{run[k]}'"
+                        for k in ("task", "dist", "model", "train_seed"))  # fmt: skip
+    found = find_runs(experiment, f"{tags} and attributes.status = 'FINISHED'", uri)
+    stages = {}
+    for r in found:  # newest first: the first of each stage wins
+        stages.setdefault(r.data.tags.get("dvc.stage", "").split("@", 1)[0]
+                          .removesuffix("_more_seeds"), r)  # fmt: skip
+    if "train_gcact" not in stages:
+        raise ValueError(f"no finished train_gcact run of {dict(run)} in experiment "
+                         f"{experiment!r} of {describe_store(uri or tracking_uri())}")
+    dst.mkdir(parents=True, exist_ok=True)
+    for stage in ("train_gcact", "train_to"):  # each into dst/model/, then moved up
+        if stage in stages:
+            mlflow.artifacts.download_artifacts(run_id=stages[stage].info.run_id,
+                                                artifact_path="model", dst_path=str(dst))
+    for f in sorted((dst / "model").iterdir()):
+        f.replace(dst / f.name)
+    (dst / "model").rmdir()
+    return dst
 
 
 def find_runs(

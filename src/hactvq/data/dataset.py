@@ -23,7 +23,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-ObsType = Literal["state", "image"]
+# image_features: a high level's view with high.image_encoder=shared: qpos and the GC-ACT's
+# frozen image features of every frame (the code store's data/image_features), no images.
+ObsType = Literal["state", "image", "image_features"]
 Sampling = Literal["frame", "episode"]
 
 # Integer labels the dataset can carry through (per frame, (N,) arrays); all become int64.
@@ -79,7 +81,8 @@ class ChunkDataset:
         episodes: indices of the episodes in this split (sorted; duplicates are an error).
         chunk_size: k, the number of actions a_{i:i+k} per sample.
         subgoal_offset: j - i, the goal frame is s_j with j = min(i + subgoal_offset, end - 1).
-        obs_type: "state" (qpos + env_state) or "image" (qpos + camera images).
+        obs_type: "state" (qpos + env_state), "image" (qpos + camera images) or
+            "image_features" (qpos + `arrays["image_features"]`, (N, N_img, D) per frame).
         cameras: camera names for image mode, read from `arrays["images/<cam>"]`.
         label_keys: per-frame labels to carry (subset of LABEL_KEYS).
         sampling: how `random_indices` draws: "frame" (every frame equally likely) or "episode"
@@ -109,9 +112,11 @@ class ChunkDataset:
         self.subgoal_offset = int(subgoal_offset)
         self.sampling = sampling
 
-        self._obs_keys = ["qpos"] + (
-            ["env_state"] if obs_type == "state" else [f"images/{c}" for c in self.cameras]
-        )
+        if obs_type == "image":
+            seen = [f"images/{c}" for c in self.cameras]
+        else:
+            seen = ["env_state" if obs_type == "state" else "image_features"]
+        self._obs_keys = ["qpos", *seen]
         self.arrays = _pick_arrays(arrays, [*self._obs_keys, "action", *self.label_keys],
                                    f"obs_type={obs_type!r}, label_keys={list(self.label_keys)}")
         ends_all = _check_ends(episode_ends, self.arrays)
@@ -155,10 +160,11 @@ class ChunkDataset:
         batch: dict[str, Tensor] = {}
         for prefix, frames in (("", i), ("goal_", j)):
             batch[f"{prefix}qpos"] = torch.from_numpy(self.arrays["qpos"][frames])  # (B, 14)
-            if self.obs_type == "state":
-                batch[f"{prefix}env_state"] = torch.from_numpy(self.arrays["env_state"][frames])
-            else:
+            if self.obs_type == "image":
                 batch[f"{prefix}images"] = self._images(frames)  # (B, n_cam, 3, H, W)
+            else:  # env_state (B, S) or image_features (B, N_img, D)
+                key = self._obs_keys[1]
+                batch[f"{prefix}{key}"] = torch.from_numpy(self.arrays[key][frames])
         batch["action"] = torch.from_numpy(self.arrays["action"][t])  # (B, k, 14)
         batch["action_is_pad"] = torch.from_numpy(is_pad)  # (B, k)
         for key in self.label_keys:
@@ -204,8 +210,10 @@ def _check_settings(
     obs_type: str, sampling: str, chunk_size: int, subgoal_offset: int,
     cameras: Sequence[str], label_keys: tuple[str, ...],
 ) -> None:  # fmt: skip
-    if obs_type not in ("state", "image"):
-        raise ValueError(f"obs_type must be 'state' or 'image', got {obs_type!r}")
+    if obs_type not in ("state", "image", "image_features"):
+        raise ValueError(
+            f"obs_type must be 'state', 'image' or 'image_features', got {obs_type!r}"
+        )
     if sampling not in ("frame", "episode"):
         raise ValueError(f"sampling must be 'frame' or 'episode', got {sampling!r}")
     if chunk_size < 1:

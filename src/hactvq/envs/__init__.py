@@ -2,7 +2,15 @@
 
 Importing this package registers the gymnasium ids ``hactvq/TransferCube-v0``,
 ``hactvq/Insertion-v0``, ``hactvq/CubeStack-v0`` and ``hactvq/CubeDrop-v0`` (cheap: the task
-modules, MuJoCo and dm_control load only when an environment is made). Public API::
+modules, MuJoCo and dm_control load only when an environment is made). Gymnasium 1.0 removed
+the ``gymnasium.envs`` entry-point plugins that once registered a package's ids when gymnasium
+was imported; its way to make an id of a package not yet imported is the module prefix, which
+imports this package first::
+
+    env = gymnasium.make("hactvq.envs:hactvq/TransferCube-v0", max_episode_steps=600)
+
+No horizon is registered: pass the one you evaluate with (the pipeline's ``evaluate.max_steps``).
+Public API::
 
     from hactvq.envs import (AlohaSim, RenderSettings, run_expert_episode, run_experts_table,
                              main_experts, sample_speeds, make_task, task_names, TASK_REGISTRY)

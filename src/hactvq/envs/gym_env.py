@@ -1,4 +1,8 @@
-"""Gymnasium wrapper of :class:`~hactvq.envs.sim.AlohaSim` (ids ``hactvq/<Task>-v0``)."""
+"""Gymnasium wrapper of :class:`~hactvq.envs.sim.AlohaSim` (ids ``hactvq/<Task>-v0``).
+
+The evaluate stage's rollouts (evaluation/rollout.py) go through this environment, made by
+``gymnasium.make`` like any user's, so the pipeline and a notebook step the same code.
+"""
 
 from __future__ import annotations
 
@@ -18,8 +22,10 @@ class AlohaGymEnv(gym.Env):
 
     ``reset(seed=s)`` places the objects exactly like ``run_expert_episode(task, seed=s, ...)``
     with the same ``settle_steps``: settled, at rest before the first observation (envs/sim.py).
-    Episodes truncate after ``max_episode_steps`` (default: the task's base length, 400 for
-    ACT's tasks) and terminate on success only if ``terminate_on_success``. ``info`` holds
+    The horizon is gymnasium's ``TimeLimit``: ``gymnasium.make(id, max_episode_steps=N)``; the
+    pipeline passes ``evaluate.max_steps`` (the ids register none: no horizon fits every speed
+    distribution, and a hidden one once cut rollouts short of the slowest demonstration).
+    Episodes terminate on success only if ``terminate_on_success``. ``info`` holds
     ``is_success`` (reward == 4 at this step), ``seed`` and ``max_reward`` so far.
     """
 
@@ -31,7 +37,6 @@ class AlohaGymEnv(gym.Env):
         cameras: Sequence[str] = (),
         image_hw: tuple[int, int] | None = None,
         render_settings: RenderSettings | dict | None = None,
-        max_episode_steps: int | None = None,
         terminate_on_success: bool = False,
         render_mode: str | None = None,
         settle_steps: int = DEFAULT_SETTLE_STEPS,
@@ -39,7 +44,6 @@ class AlohaGymEnv(gym.Env):
         self.sim = AlohaSim(task, cameras=cameras, image_hw=image_hw, render=render_settings,
                             settle_steps=settle_steps)  # fmt: skip
         self.task = self.sim.task
-        self.max_episode_steps = int(max_episode_steps or self.task.base_episode_len)
         self.terminate_on_success = bool(terminate_on_success)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unsupported render_mode {render_mode!r}; valid: rgb_array")
@@ -61,7 +65,6 @@ class AlohaGymEnv(gym.Env):
         low = np.concatenate([rng[0:6, 0], [0.0], rng[8:14, 0], [0.0]])
         high = np.concatenate([rng[0:6, 1], [1.0], rng[8:14, 1], [1.0]])
         self.action_space = spaces.Box(low, high, dtype=np.float64)
-        self._steps = 0
         self._max_reward = 0
         self._seed: int | None = None
         self._render_cam = None
@@ -76,21 +79,18 @@ class AlohaGymEnv(gym.Env):
         super().reset(seed=seed)
         self._seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
         self.sim.reset(seed=self._seed)
-        self._steps = 0
         self._max_reward = 0
         return self._obs(), {"seed": self._seed, "is_success": False}
 
     def step(self, action):
         self.sim.set_action(np.asarray(action, dtype=np.float64))
         self.sim.step_physics()
-        self._steps += 1
         reward = self.sim.reward()
         self._max_reward = max(self._max_reward, reward)
         success = self.task.is_success(reward)
         terminated = bool(success and self.terminate_on_success)
-        truncated = self._steps >= self.max_episode_steps
         info = {"is_success": success, "seed": self._seed, "max_reward": self._max_reward}
-        return self._obs(), float(reward), terminated, truncated, info
+        return self._obs(), float(reward), terminated, False, info  # truncation: TimeLimit
 
     def render(self):
         if self.sim.camera_names:

@@ -82,9 +82,9 @@ def code_perplexity(counts: Mapping[str, int]) -> float:
 def summarize(
     results: Sequence[EpisodeResult],
     task: str,
-    dist: str,
+    dist: str | None,
     variant: str,
-    demo_lengths: np.ndarray,
+    demo_lengths: np.ndarray | None,
     horizon: int,
     fps: float = 50.0,
     max_reward: int = MAX_REWARD,
@@ -92,7 +92,9 @@ def summarize(
     """The eval JSON of one (task, dist, variant) cell. See :class:`EvalMetrics` for the keys.
 
     ``horizon``: ``evaluate.max_steps``, the time cost a failed rollout counts in
-    ``time_cost_horizon_mean`` (steps).
+    ``time_cost_horizon_mean`` (steps). ``demo_lengths``: the demonstrations' time costs, None
+    for a task evaluated without its demos (`hactvq eval --policy`): ``demo_*`` are then None,
+    as is ``dist`` when it is not known.
     """
     if not results:
         raise ValueError("summarize: no episode results")
@@ -104,7 +106,7 @@ def summarize(
     if horizon <= 0 or (k and costs.max() > horizon):
         raise ValueError(f"summarize: horizon {horizon} must cover every time cost (steps)")
     per_episode = [r.to_dict() for r in results]
-    demo_lengths = np.asarray(demo_lengths)
+    demos = None if demo_lengths is None else np.asarray(demo_lengths)
     usage: dict[str, dict[str, int]] | None = None
     for r in results:
         for key, seq in (r.codes or {}).items():
@@ -132,9 +134,9 @@ def summarize(
         "stage_reached": {
             str(s): sum(r.max_reward >= s for r in results) / n for s in range(1, max_reward + 1)
         },
-        "demo_episodes": len(demo_lengths),
-        "demo_duration_mean": float(demo_lengths.mean()),
-        "demo_duration_fastest10": fastest_fraction_mean(demo_lengths, 0.1),
+        "demo_episodes": 0 if demos is None else len(demos),
+        "demo_duration_mean": None if demos is None else float(demos.mean()),
+        "demo_duration_fastest10": None if demos is None else fastest_fraction_mean(demos, 0.1),
         "code_usage": usage,
         "code_switch_rate": code_switch_rate(results),
         "pair_prob_mean": _mean_or_none([r.pair_prob_mean for r in results]),
@@ -148,6 +150,28 @@ def summarize(
         "seeds": [int(r.seed) for r in results],
         "per_episode": per_episode,
     }
+
+
+# Logged to MLflow on every evaluation, NaN when undefined (no success: no time cost; a flat
+# baseline: no codes), so that every run has the column and a chart or a sort over runs shows
+# the gap instead of dropping the run.
+_MAYBE_UNDEFINED = (
+    "time_cost_mean", "time_cost_median", "time_cost_std", "code_switch_rate", "pair_prob_mean",
+)  # fmt: skip
+
+
+def tracking_scalars(summary: Mapping[str, Any]) -> dict[str, float]:
+    """The eval JSON's figures as MLflow metrics: the numbers as they are, each interval as
+    `<name>_ci95_low` / `_high`, an undefined value as NaN, and `time_cost_defined` (1: some
+    rollout succeeded, so the time cost over successes exists; 0: it is NaN)."""
+    out = {k: float(v) for k, v in summary.items()
+           if isinstance(v, int | float) and not isinstance(v, bool)}  # fmt: skip
+    out |= {k: math.nan if summary.get(k) is None else float(summary[k]) for k in _MAYBE_UNDEFINED}
+    out["time_cost_defined"] = float(summary.get("time_cost_mean") is not None)
+    for name in ("success", "strict_success"):
+        low, high = summary[f"{name}_ci95"]
+        out[f"{name}_ci95_low"], out[f"{name}_ci95_high"] = float(low), float(high)
+    return out
 
 
 def code_switch_rate(results: Sequence[EpisodeResult]) -> float | None:

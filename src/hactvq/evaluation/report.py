@@ -21,7 +21,7 @@ import os
 import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -37,11 +37,26 @@ from hactvq.evaluation.paired import (
     PairedDifference,
     compare_variants,
 )
+from hactvq.evaluation.summary import write_sweep_views
 from hactvq.io import atomic_path
-from hactvq.paths import Paths
-from hactvq.registry import ARGMAX_SUFFIX
+from hactvq.paths import (
+    CODES_DIR,
+    CURVES_DIR,
+    EVAL_DIR,
+    FIGURES_DIR,
+    METRICS_DIR,
+    REPORT_FIGURES,
+    REPORT_MD,
+    REPORT_PLOTS,
+    REPORT_SUMMARY,
+    RUNTIME_DIR,
+    Paths,
+)
 from hactvq.registry import MODELS as REGISTRY_MODELS
 from hactvq.registry import VARIANTS as REGISTRY_VARIANTS
+
+if TYPE_CHECKING:
+    from hactvq.config import ExperimentConfig, Params
 
 TASKS = {
     "transfer_cube": "Cube Transfer",
@@ -103,28 +118,15 @@ def paper_success(task: str, dist: str, variant: str) -> int | None:
 # ---------------------------------------------------------------------------- loading
 
 
-def matrix_cells(
-    tasks: Iterable[str], dists: Iterable[str], models: Iterable[str],
-    argmax_models: Iterable[str], train_seeds: Iterable[int],
-) -> set[str]:  # fmt: skip
-    """The names of every dataset, trained model and evaluation of a sweep (`experiment`):
-    the stems of the files the report may read, so that no file of another sweep enters it."""
+def sweep_cells(exp: ExperimentConfig) -> set[str]:
+    """The names of every dataset, trained model and evaluation of a sweep (`experiment`,
+    `more_seeds` included): the stems of the files the report may read, so that no file of
+    another sweep enters it."""
     out: set[str] = set()
-    for task, dist in ((t, d) for t in tasks for d in dists):
-        out.add(Paths(task, dist).dataset)
-        for model, seed in ((m, s) for m in models for s in train_seeds):
-            out.add(Paths(task, dist, model, train_seed=seed).run)
-            variants = [model] + [model + ARGMAX_SUFFIX] * (model in argmax_models)
-            out |= {Paths(task, dist, model, v, seed).eval_cell for v in variants}
+    for task, dist, model, variant, seed in exp.evaluations():
+        out |= {Paths(task, dist).dataset, Paths(task, dist, model, train_seed=seed).run,
+                Paths(task, dist, model, variant, seed).eval_cell}  # fmt: skip
     return out
-
-
-def sweep_cells(exp: Any) -> set[str]:
-    """`matrix_cells` of a params file's `experiment` section, its `more_seeds` included."""
-    more = exp.more_seeds
-    cells = matrix_cells(exp.tasks, exp.dists, exp.models, exp.argmax_models, exp.train_seeds)
-    return cells | matrix_cells(exp.tasks, more.dists, more.models, more.argmax_models,
-                                more.train_seeds)  # fmt: skip
 
 
 def _in(path: Path, cells: set[str] | None, prefix: str = "") -> bool:
@@ -704,6 +706,26 @@ def _wall_times(records: list[dict[str, Any]]) -> list[str]:
 # ---------------------------------------------------------------------------- entry point
 
 
+def report_of(
+    root: str | Path, p: Params, *, codes_dir: str | Path | None = None,
+    generator: str = "the `report` stage",
+) -> None:  # fmt: skip
+    """The report of `p`'s matrix from a results folder laid out as the pipeline's
+    (`root`/reports/..., paths.py): the `report` stage's (root ".") and a study's partial one.
+    ``codes_dir``: the code stores for the t-SNE figures, where they are not under `root`."""
+    root, rep = Path(root), p.report
+    build_report(
+        eval_dir=root / EVAL_DIR, metrics_dir=root / METRICS_DIR, figures_dir=root / FIGURES_DIR,
+        codes_dir=codes_dir or root / CODES_DIR, out_md=root / REPORT_MD,
+        out_figures_dir=root / REPORT_FIGURES, tsne_points=rep.tsne_points,
+        runtime_dir=root / RUNTIME_DIR, cells=sweep_cells(p.experiment),
+        bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
+        generator=generator, curves_dir=root / CURVES_DIR,
+        out_summary=root / REPORT_SUMMARY,  # what `dvc metrics show` shows
+        out_plots=root / REPORT_PLOTS,  # what `dvc plots show` shows
+    )  # fmt: skip
+
+
 def build_report(
     eval_dir: str | Path,
     metrics_dir: str | Path,
@@ -717,15 +739,20 @@ def build_report(
     *,
     bootstrap: Bootstrap,
     generator: str = "the `report` stage",
+    curves_dir: str | Path | None = None,
+    out_summary: str | Path | None = None,
+    out_plots: str | Path | None = None,
 ) -> None:
     """Write ``out_md`` and its PNGs (success rate, Fig. 4/5, into ``out_figures_dir``) from
     what is on disk.
 
     ``figures_dir`` holds the label_time stage's Fig. 3 PNGs; the report's own figures go to a
     directory of their own so that the DVC stage's inputs and outputs do not overlap.
-    ``cells`` (`matrix_cells`): read only the files of these datasets, runs and evaluations;
+    ``cells`` (`sweep_cells`): read only the files of these datasets, runs and evaluations;
     None reads every file. ``bootstrap``: the paired comparisons' (`report.bootstrap_*`).
-    ``generator``: what wrote the report, named in its header.
+    ``generator``: what wrote the report, named in its header. ``out_summary`` and
+    ``out_plots``, if given: the compact metrics and the overlaid learning curves of the runs
+    in ``curves_dir`` that DVC shows (evaluation/summary.py).
     """
     eval_dir, metrics_dir = Path(eval_dir), Path(metrics_dir)
     figures_dir, codes_dir, out_md = Path(figures_dir), Path(codes_dir), Path(out_md)
@@ -754,3 +781,5 @@ def build_report(
     ]
     with atomic_path(out_md) as tmp:
         tmp.write_text("\n".join(md).rstrip() + "\n")
+    if out_summary is not None and out_plots is not None and curves_dir is not None:
+        write_sweep_views(means, Path(curves_dir), Path(out_summary), Path(out_plots), cells)

@@ -1,13 +1,15 @@
-"""Seeded closed-loop rollouts of a policy in the demos' simulator (`AlohaSim`).
+"""Seeded closed-loop rollouts of a policy in the registered gymnasium env of the task.
 
 ::
 
-    seed ─> sim.reset(seed) ─> obs ─> select_action ─> sim.step ─> reward ... until success
+    seed ─> env.reset(seed) ─> obs ─> select_action ─> env.step ─> reward ... until success
             (settled)                 (timed: latency)              + post_success_steps
                                                                     and a strict hold,
-                                                                    or max_steps
+                                                                    or truncation at max_steps
 
-Each episode is a function of its seed alone: the scene comes from ``sim.reset(seed=seed)``,
+The environment is ``gymnasium.make(<the task's id>, max_episode_steps=max_steps, ...)``
+(envs/gym_env.py, the demos' simulator behind gymnasium's API), the one a user makes.
+Each episode is a function of its seed alone: the scene comes from ``env.reset(seed=seed)``,
 settled for the demos' ``settle_steps`` (the store's attrs, envs/sim.py) before the first
 observation,
 the global torch / numpy / random generators are seeded with the seed before ``policy.reset()``,
@@ -36,6 +38,7 @@ embeddings, the predicted time) are not recorded.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import multiprocessing as mp
 import os
 import time
@@ -214,20 +217,17 @@ class EpisodeRunner:
     """One simulator and one policy, reused across episodes (one per process)."""
 
     def __init__(self, spec: RolloutSpec, policy_factory: Callable[[], Policy]):
-        from hactvq.envs.sim import AlohaSim
-
         self.spec = spec
-        obs_cams = list(spec.cameras) if spec.obs_type == "image" else []
-        self.sim = AlohaSim(spec.task, cameras=obs_cams, image_hw=spec.image_hw,
-                            render=spec.render, settle_steps=spec.settle_steps)  # fmt: skip
+        self.env = make_env(spec)
+        self.sim = self.env.unwrapped.sim  # type: ignore[attr-defined]  # for the video camera
         self.max_reward = int(self.sim.task.max_reward)
         self.policy = policy_factory()
         self._video_cam: Any = None  # made on first use (a GL context costs ~0.3 s)
 
     def run(self, seed: int, record: bool = False) -> EpisodeResult:
-        spec, sim, policy = self.spec, self.sim, self.policy
+        spec, env, policy = self.spec, self.env, self.policy
         started = time.perf_counter()
-        obs = sim.reset(seed=seed)
+        obs, _ = env.reset(seed=seed)
         seed_everything(seed)
         policy.reset()
         frames = [self._video_frame(obs)] if record else None
@@ -238,7 +238,7 @@ class EpisodeRunner:
         probs: list[float] = []  # p(h|s) p(z|s,h) of the codes in use, per step (TO)
         stage_steps: dict[str, int | None] = {str(s): None for s in range(1, self.max_reward + 1)}
         best, time_cost, steps = 0, None, 0
-        for t in range(spec.max_steps):
+        for t in itertools.count():
             x = self._obs_tensors(obs, device)
             tic = time.perf_counter()
             with torch.inference_mode():
@@ -248,7 +248,8 @@ class EpisodeRunner:
             codes = _record_codes(codes, last)
             if "pair_prob" in last:
                 probs.append(float(last["pair_prob"].reshape(-1)[0]))
-            obs, reward = sim.step(action)
+            obs, reward, _, truncated, _ = env.step(action)  # truncated: at max_steps
+            reward = int(reward)
             steps = t + 1
             run = success_run(run, int(reward), self.max_reward)
             held = held or run >= spec.success_hold
@@ -260,7 +261,8 @@ class EpisodeRunner:
             if time_cost is None and reward >= self.max_reward:
                 time_cost = steps
             # a fleeting success runs on: the strict measure is decided on every episode
-            if held and time_cost is not None and steps >= time_cost + spec.post_success_steps:
+            done = held and time_cost is not None and steps >= time_cost + spec.post_success_steps
+            if done or truncated:
                 break
         lat_ms = np.asarray(latencies) * 1e3
         result = EpisodeResult(
@@ -325,7 +327,20 @@ class EpisodeRunner:
 
     def close(self) -> None:
         self._video_cam = None
-        self.sim.close()
+        self.env.close()
+
+
+def make_env(spec: RolloutSpec) -> Any:
+    """The task's registered gymnasium env with the rollout's horizon, cameras and settling."""
+    import gymnasium as gym
+
+    from hactvq.envs import GYM_IDS  # importing it registers the ids
+
+    return gym.make(
+        GYM_IDS[spec.task], max_episode_steps=spec.max_steps,
+        cameras=list(spec.cameras) if spec.obs_type == "image" else [],
+        image_hw=spec.image_hw, render_settings=spec.render, settle_steps=spec.settle_steps,
+    )  # fmt: skip
 
 
 def _policy_device(policy: Any) -> torch.device:
@@ -486,4 +501,5 @@ __all__ = [
     "RolloutSpec",
     "evaluate_policy",
     "expert_policy",
+    "make_env",
 ]

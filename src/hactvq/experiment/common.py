@@ -1,16 +1,21 @@
 """What the model stages share: the params each training reads (and their fingerprint), the
-observation spec of a dataset, and the finished low-level model."""
+observation spec of a dataset, the finished low-level model, and its safetensors export."""
 
 from __future__ import annotations
 
 import hashlib
 import json
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from hactvq.config import ObsSpec, Params
 from hactvq.data.store import EpisodeStore
+from hactvq.io import file_sha256
+from hactvq.models.policy import build_model_from_spec
+from hactvq.models.pretrained import save_level
 from hactvq.paths import Paths
+from hactvq.registry import MODELS
 from hactvq.training.checkpoint import load_model
 
 LogFn = Callable[[dict[str, float], int], None]
@@ -77,6 +82,13 @@ def obs_spec(p: Params, store: EpisodeStore) -> ObsSpec:
     )
 
 
+def high_reads_image_features(p: Params, model: str) -> bool:
+    """Whether `model`'s high level reads its GC-ACT's frozen image features (which
+    encode_codes then stores beside the codes) instead of the images."""
+    hierarchical = MODELS[model].high is not None
+    return hierarchical and p.sim.obs_type == "image" and p.high.image_encoder == "shared"
+
+
 def load_low_level(p: Params, paths: Paths, store: EpisodeStore | None = None) -> dict[str, Any]:
     """The finished low-level model file, refused (one line) if trained with other params or,
     given its training `store`, on other data."""
@@ -84,3 +96,20 @@ def load_low_level(p: Params, paths: Paths, store: EpisodeStore | None = None) -
     settings = stage_settings(p, "train_gcact", paths)
     return load_model(paths.gcact_ckpt, fingerprint(settings, [store] if store else []),
                       settings)  # fmt: skip
+
+
+# What the safetensors config carries of the model file: where it came from and how it was
+# trained (no optimizer, no history: the learning curve is reports/curves/).
+_PROVENANCE = ("fingerprint", "settings", "train", "step", "metrics", "low_model_sha256")
+
+
+def export_model(model_file: Path) -> list[Path]:
+    """Write a finished model file (`gcact.pt`, `high.pt`) as `<level>.safetensors` and
+    `<level>.json` beside it (models/pretrained.py), what `hactvq.load_policy` reads. Returns
+    the two paths. The same model file gives the same bytes."""
+    ckpt = load_model(model_file)
+    net = build_model_from_spec(ckpt["spec"])
+    net.load_state_dict(ckpt["model"])
+    meta = {"source": model_file.name, "source_sha256": file_sha256(model_file),
+            **{k: ckpt[k] for k in _PROVENANCE if k in ckpt}}  # fmt: skip
+    return save_level(model_file.parent, net, meta)

@@ -1,35 +1,43 @@
-"""encode_codes: the frozen encoders' codes of every frame of a dataset."""
+"""encode_codes: the frozen encoders' codes of every frame of a dataset and, for a high level
+that reads them (high.image_encoder: shared), the GC-ACT's image features of every frame."""
 
 from __future__ import annotations
 
-from typing import Any
+import functools
+from collections.abc import Callable
+from typing import Any, cast
 
 import numpy as np
+from torch import Tensor
 
 from hactvq.config import Params
 from hactvq.data.dataset import ChunkDataset
 from hactvq.data.store import EpisodeStore
 from hactvq.evaluation.metrics import code_perplexity
-from hactvq.experiment.common import load_low_level
+from hactvq.experiment.common import high_reads_image_features, load_low_level
 from hactvq.io import file_sha256
-from hactvq.models.policy import build_model_from_spec
+from hactvq.models.pretrained import load_level
 from hactvq.paths import Paths
 from hactvq.training.passes import full_pass
 
 
 def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
-    """encode_codes: the frozen encoders' codes of every frame, as a new episode store."""
+    """encode_codes: the frozen encoders' codes of every frame, as a new episode store;
+    `data/image_features (N, N_img, policy.d_model)` too where the high level reads them."""
 
     model = str(paths.model)
     store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
-    ckpt = load_low_level(p, paths, store)  # trained with these params, on this store
-    net = build_model_from_spec(ckpt["spec"])
-    net.load_state_dict(ckpt["model"])
+    load_low_level(p, paths, store)  # trained with these params, on this store
+    net, _ = load_level(paths.model_dir, "low")  # its export: what load_policy reads
     every = ChunkDataset(
         store.data, store.episode_ends, np.arange(store.n_episodes), p.policy.chunk_size,
         p.policy.subgoal_offset, p.sim.obs_type, p.sim.cameras,
     )  # fmt: skip
-    codes = full_pass(net.eval().encode, every, batch_size=p.encode_codes.batch_size)
+    net.eval()  # no dropout, no augmentation (the centre crop)
+    encode = cast(Callable[..., dict[str, Tensor]], net.encode)
+    if high_reads_image_features(p, model):
+        encode = functools.partial(encode, image_features=True)
+    codes = full_pass(encode, every, batch_size=p.encode_codes.batch_size)
     order = np.argsort(every.frame_index)  # rows come in frame_index order; store by frame
     data = {k: np.ascontiguousarray(v[order]) for k, v in codes.items()}
     return EpisodeStore(

@@ -1,39 +1,129 @@
-"""evaluate: seeded rollouts of a trained variant, after checking both levels' model files."""
+"""evaluate: seeded rollouts of a trained variant, after checking both levels' model files.
+
+The policy is built by `hactvq.load_policy` from the model directory, as a user builds it, and
+rolled out by `rollouts`, which `hactvq eval --policy` and `hactvq.rollout` share.
+"""
 
 from __future__ import annotations
 
 import functools
+import os
+import tempfile
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from hactvq.config import EvaluateConfig, Params
+from hactvq.config import EvaluateConfig, ObsSpec, Params, load_params
 from hactvq.data.store import EpisodeStore
+from hactvq.evaluation.episode import EpisodeResult
 from hactvq.evaluation.metrics import runtime_summary, summarize
-from hactvq.evaluation.rollout import evaluate_policy
+from hactvq.evaluation.rollout import Policy, evaluate_policy
 from hactvq.experiment.common import fingerprint, load_low_level, stage_settings
 from hactvq.io import file_sha256
-from hactvq.models.policy import build_model_from_spec, build_policy
+from hactvq.models.policy import ChunkPolicy
+from hactvq.models.pretrained import load_policy
 from hactvq.paths import Paths
 from hactvq.registry import MODELS, VARIANTS
 from hactvq.training.checkpoint import CheckpointError, load_model
 
 
-def load_eval_policy(
-    variant: str, low_ckpt: str, high_ckpt: str | None, ev: EvaluateConfig
-) -> Any:
-    """Rebuild a trained policy from its model files (picklable through functools.partial)."""
+def rollouts(
+    factory: Callable[[], Policy],
+    task: str,
+    seeds: Sequence[int],
+    ev: EvaluateConfig,
+    obs: ObsSpec,
+    scene: Mapping[str, Any],
+    n_videos: int = 0,
+    video_dir: Path | None = None,
+) -> list[EpisodeResult]:
+    """Seeded rollouts of `factory()`'s policy on `task` under the `evaluate.*` settings `ev`,
+    observing what `obs` says. `scene`: `render`, `settle_steps`, `fps` (a demo store's attrs,
+    or params' `sim` section for a task without demos)."""
+    return evaluate_policy(
+        factory, task, list(seeds), max_steps=ev.max_steps, obs_type=obs.obs_type,
+        cameras=obs.cameras, image_hw=tuple(obs.image_hw) if obs.image_hw else None,
+        render=scene["render"], n_workers=ev.n_workers, n_videos=n_videos,
+        video_camera=ev.video_camera, post_success_steps=ev.post_success_steps,
+        success_hold=ev.success_hold, settle_steps=int(scene["settle_steps"]),
+        video_dir=video_dir, fps=float(scene["fps"]),
+    )  # fmt: skip
 
-    def load(path: str) -> Any:
-        ckpt = load_model(path)
-        net = build_model_from_spec(ckpt["spec"])
-        net.load_state_dict(ckpt["model"])
-        return net.eval()
 
-    has_high = MODELS[VARIANTS[variant].model].high is not None
-    if has_high and high_ckpt is None:
-        raise ValueError(f"variant {variant!r} needs a high-level model")
-    high = load(high_ckpt) if has_high and high_ckpt else None
-    return build_policy(variant, load(low_ckpt), high, ev).eval()
+def sim_scene(p: Params) -> dict[str, Any]:
+    """The rollout scene of params (`sim.render`, `sim.settle_steps`) at the simulator's rate."""
+    from hactvq.envs.sim import CONTROL_DT
+
+    return {"render": p.sim.render.model_dump(), "settle_steps": p.sim.settle_steps,
+            "fps": round(1.0 / CONTROL_DT, 6)}  # fmt: skip
+
+
+def keep_video(result: EpisodeResult, out: Path) -> Path:
+    """Move a rollout's video from its temporary folder to `out` (one rename)."""
+    if result.video is None:
+        raise ValueError(f"seed {result.seed}: no video was recorded")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(result.video, out)
+    result.video = str(out)
+    return out
+
+
+def rollout(
+    policy: ChunkPolicy,
+    task: str,
+    seed: int,
+    video: str | Path | None = None,
+    params: str | Path = "params.yaml",
+) -> EpisodeResult:
+    """One seeded episode of a loaded policy on `task`, rolled out as the pipeline does: its
+    own inference settings (`policy.config.evaluate`: horizon, strict hold, video camera),
+    the scene of `params` (`sim.render`, `sim.settle_steps`). `video`: an mp4 to write."""
+    ev = policy.config.evaluate.model_copy(update={"n_workers": 1})  # this process's policy
+    scene, obs = sim_scene(load_params(params)), policy.config.obs
+    if video is None:
+        [result] = rollouts(lambda: policy, task, [seed], ev, obs, scene)
+        return result
+    out = Path(video)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:  # the same disk: one rename
+        [result] = rollouts(lambda: policy, task, [seed], ev, obs, scene, 1, Path(tmp))
+        keep_video(result, out)
+    return result
+
+
+
+def evaluate_pretrained(
+    directory: Path, task: str, p: Params, variant: str | None = None, video: Path | None = None
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """`hactvq eval --policy`: the pipeline's seeded rollouts (`evaluate.*` of `p`: seeds,
+    episodes, horizon, inference settings) of a policy directory on any task, in the scene of
+    `p`'s `sim`; the eval JSON's figures (no demos: `demo_*` are None) and the runtime ones.
+    `video`: the first seed's episode as an mp4 there. Bad input is one ValueError line."""
+    from hactvq.envs.tasks import make_task, task_names
+
+    if task not in task_names():
+        raise ValueError(f"unknown task {task!r}; choose one of {', '.join(task_names())}")
+    ev = p.evaluate
+    policy = load_policy(directory, variant, ev)  # refuses a bad directory in one line
+    cfg, need = policy.config, make_task(task).env_state_dim
+    if cfg.obs.env_state_dim != need:
+        raise ValueError(f"{directory}: observes {cfg.obs.env_state_dim} object coordinates, "
+                         f"task {task!r} has {need}: a policy of another task's objects")
+    factory = functools.partial(load_policy, str(directory), cfg.variant, ev)
+    seeds, scene = range(ev.seed, ev.seed + ev.episodes), sim_scene(p)
+    with tempfile.TemporaryDirectory(dir=_made(video.parent) if video else None) as tmp:
+        results = rollouts(factory, task, seeds, ev, cfg.obs, scene, int(video is not None),
+                           Path(tmp))  # fmt: skip
+        if video is not None:
+            keep_video(results[0], video)
+    summary = summarize(results, task, None, cfg.variant, demo_lengths=None,
+                        horizon=ev.max_steps, fps=scene["fps"])  # fmt: skip
+    return summary, runtime_summary(results)
+
+
+def _made(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
 
 
 def check_eval_models(p: Params, paths: Paths, hierarchical: bool) -> dict[str, Any]:
@@ -79,18 +169,11 @@ def evaluate(
         )
     hierarchical = MODELS[model].high is not None
     spec = check_eval_models(p, paths, hierarchical)["spec"]  # rollouts observe what it saw
-    factory = functools.partial(
-        load_eval_policy, variant, str(paths.gcact_ckpt),
-        str(paths.high_ckpt) if hierarchical else None, ev,
-    )  # fmt: skip
+    # the policy a user gets from hactvq.load_policy(models/<run>), built in each worker
+    factory = functools.partial(load_policy, str(paths.model_dir), variant, ev)
     rollout = functools.partial(
-        evaluate_policy, factory, store.attrs["task"], max_steps=ev.max_steps,
-        obs_type=spec["obs"]["obs_type"], cameras=spec["obs"]["cameras"],
-        image_hw=tuple(spec["obs"]["image_hw"]) if spec["obs"]["image_hw"] else None,
-        render=store.attrs["render"], n_workers=ev.n_workers, video_camera=ev.video_camera,
-        post_success_steps=ev.post_success_steps, success_hold=ev.success_hold,
-        settle_steps=int(store.attrs["settle_steps"]), video_dir=video_dir,
-        fps=float(store.attrs["fps"]),
+        rollouts, factory, store.attrs["task"], ev=ev, obs=ObsSpec.model_validate(spec["obs"]),
+        scene=store.attrs, video_dir=video_dir,
     )  # fmt: skip
     results = rollout(list(range(ev.seed, ev.seed + ev.episodes)), n_videos=p.tracking.n_videos)
     videos = [Path(r.video) for r in results if r.video]

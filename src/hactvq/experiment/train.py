@@ -8,10 +8,16 @@ from typing import Any
 import numpy as np
 
 from hactvq.config import Params, TrainConfig
-from hactvq.data.dataset import ChunkDataset, split_episodes
+from hactvq.data.dataset import ChunkDataset, ObsType, split_episodes
 from hactvq.data.stats import compute_stats
 from hactvq.data.store import EpisodeStore
-from hactvq.experiment.common import LogFn, fingerprint, obs_spec, stage_settings
+from hactvq.experiment.common import (
+    LogFn,
+    fingerprint,
+    high_reads_image_features,
+    obs_spec,
+    stage_settings,
+)
 from hactvq.models.base import HACTModule, Level
 from hactvq.models.policy import build_model
 from hactvq.paths import Paths
@@ -21,15 +27,18 @@ from hactvq.training.loop import train
 
 
 def datasets(
-    p: Params, store: EpisodeStore, cfg: TrainConfig, seed: int, label_keys: tuple[str, ...] = ()
+    p: Params, store: EpisodeStore, cfg: TrainConfig, seed: int, label_keys: tuple[str, ...] = (),
+    obs_type: ObsType | None = None,
 ) -> tuple[ChunkDataset, ChunkDataset | None, np.ndarray]:
-    """Train/val split by episode, seeded by the train seed. Returns (train, val, train_eps)."""
+    """Train/val split by episode, seeded by the train seed. Returns (train, val, train_eps).
+    `obs_type`: what the samples observe, `sim.obs_type` unless given ("image_features")."""
     train_eps, val_eps = split_episodes(store.n_episodes, cfg.val_fraction, seed)
+    seen = p.sim.obs_type if obs_type is None else obs_type
 
     def make(episodes: np.ndarray) -> ChunkDataset:
         return ChunkDataset(
             store.data, store.episode_ends, episodes, p.policy.chunk_size,
-            p.policy.subgoal_offset, p.sim.obs_type, p.sim.cameras, label_keys, cfg.sampling,
+            p.policy.subgoal_offset, seen, p.sim.cameras, label_keys, cfg.sampling,
         )  # fmt: skip
 
     val = make(val_eps) if len(val_eps) else None
@@ -57,10 +66,11 @@ def _train(
     log_fn: LogFn,
     label_keys: tuple[str, ...] = (),
     extra: dict[str, Any] | None = None,
+    obs_type: ObsType | None = None,
 ) -> dict[str, Any]:
     """Train `model` on `store`; `paths` = (resumable checkpoint, finished model). `extra`
-    goes into both files (the params it read under "settings")."""
-    train_ds, val_ds, train_eps = datasets(p, store, cfg, seed, label_keys)
+    goes into both files (the params it read under "settings"); `obs_type` as `datasets`."""
+    train_ds, val_ds, train_eps = datasets(p, store, cfg, seed, label_keys, obs_type)
     stats = compute_stats(store.data, store.episode_ends, train_eps,
                           keys=tuple(model.normalizer.dims))
     model.set_normalizer_stats(stats)
@@ -85,30 +95,38 @@ def _train(
         "kept_val_loss": result.kept.get("val_loss"),
         **{k.replace("/", "_"): v for k, v in last.items() if k.startswith(("train/", "val/"))},
         "codebook_usage": codebooks,  # training counts per code, for the report
-        "curve": learning_curve(result.history),
+        "curves": learning_curves(result.history),  # DVC plots
         "runtime": {"steps_per_s": round(result.steps_per_s, 3),
                     "resumed_from": result.start_step, "train_wall_s": round(result.wall_s, 2)},
     }
 
 
-def learning_curve(history: list[tuple[int, dict[str, float]]]) -> list[dict[str, float]]:
-    """One row per logged training step: the training loss, the latest validation loss so far
-    and, for a VQ model, each codebook's usage and revivals so far (late revivals are codes
-    the decoder had little time to learn). A validation pass logged at the same step as the
-    training metrics belongs to that row."""
-    merged: dict[int, dict[str, float]] = {}
+def learning_curves(
+    history: list[tuple[int, dict[str, float]]],
+) -> dict[str, list[dict[str, float]]]:
+    """The learning curves of a run, each row with the same keys (DVC plots drop a file whose
+    rows differ):
+
+    * ``train``: one row per logged training step, the training loss and, for a VQ model, each
+      codebook's usage and revivals so far (late revivals are codes the decoder had little time
+      to learn);
+    * ``val``: one row per validation pass, at the step it ran.
+
+    The validation loss is not carried over to the training rows in between: plotted there, a
+    pass's value held until the next pass drew a staircase that lagged the true curve by up to a
+    validation period.
+    """
+    train: list[dict[str, float]] = []
+    val: list[dict[str, float]] = []
     for step, m in history:
-        merged.setdefault(step, {}).update(m)
-    rows, val = [], None
-    for step, m in sorted(merged.items()):
-        val = m.get("val/loss", val)
-        if "train/loss" not in m:
-            continue
-        codebooks = {k.removeprefix("train/").replace("/", "_"): v for k, v in m.items()
-                     if k.endswith(("/usage_frac", "/revived")) and k.startswith("train/")}
-        rows.append({"step": step, "train_loss": m["train/loss"],
-                     **({"val_loss": val} if val is not None else {}), **codebooks})
-    return rows
+        if "val/loss" in m:
+            val.append({"step": step, "val_loss": m["val/loss"]})
+        if "train/loss" in m:
+            codebooks = {k.removeprefix("train/").replace("/", "_"): v for k, v in m.items()
+                         if k.startswith("train/") and k.endswith(("/usage_frac", "/revived"))}
+            train.append({"step": step, "train_loss": m["train/loss"], **codebooks})
+    shared = set.intersection(*(set(r) for r in train)) if train else set()
+    return {"train": [{k: v for k, v in r.items() if k in shared} for r in train], "val": val}
 
 
 def _init_model(
@@ -142,13 +160,16 @@ def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     model = str(paths.model)
     if model not in HIERARCHICAL_MODELS:
         raise ValueError(f"model {model!r} has no high level (see {HIERARCHICAL_MODELS})")
-    store = EpisodeStore.open(paths.labeled,
-                              required=("qpos", "action", "env_state", "time_bin"))  # fmt: skip
+    # With shared image features the high level never sees an image: none is loaded.
+    shared = high_reads_image_features(p, model)
+    store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state", "time_bin"),
+                              load_images=not shared)  # fmt: skip
     keys = ("h_index", "z_index") if model == "hact_vq" else ("h_embed", "z_embed")
-    code_store = EpisodeStore.open(paths.codes, required=keys, required_meta=())
+    features = ("image_features",) if shared else ()
+    code_store = EpisodeStore.open(paths.codes, required=(*keys, *features), required_meta=())
     if not np.array_equal(code_store.episode_ends, store.episode_ends):
         raise ValueError(f"{paths.codes}: episodes differ from {paths.labeled}; rerun encode_codes")
-    merged = store.with_data({k: code_store.data[k] for k in keys})
+    merged = store.with_data({k: code_store.data[k] for k in (*keys, *features)})
     label_keys = (*keys, "time_bin") if model == "hact_vq" else keys
     settings = stage_settings(p, "train_to", paths)
     seed = paths.seed
@@ -157,4 +178,5 @@ def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     link = {"low_model_sha256": code_store.attrs["low_model_sha256"]}
     return _train(p, net, merged, p.train_to, seed, (paths.high_resume, paths.high_ckpt),
                   fingerprint(settings, [store, code_store]), log_fn, label_keys,
-                  extra={"settings": settings, **link})  # fmt: skip
+                  extra={"settings": settings, **link},
+                  obs_type="image_features" if shared else None)  # fmt: skip

@@ -13,12 +13,15 @@ from hactvq.models.policy import (
     ACTPolicy,
     ChunkPolicy,
     HierarchicalPolicy,
+    Policy,
+    PretrainedConfig,
     TemporalEnsembler,
     build_model,
     build_model_from_spec,
     build_policy,
     network_class,
 )
+from hactvq.models.pretrained import PretrainedError, load_level, load_policy, save_level
 from hactvq.models.to_transformer import HighLevelRegressor, TOTransformer
 from hactvq.models.vq import VectorQuantizer
 
@@ -30,11 +33,17 @@ __all__ = [
     "HierarchicalPolicy",
     "HighLevelRegressor",
     "Normalizer",
+    "Policy",
+    "PretrainedConfig",
+    "PretrainedError",
     "TOTransformer",
     "TemporalEnsembler",
     "VectorQuantizer",
     "build_model",
     "build_model_from_spec",
     "build_policy",
+    "load_level",
+    "load_policy",
     "network_class",
+    "save_level",
 ]

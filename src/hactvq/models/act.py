@@ -45,7 +45,7 @@ class ACT(HACTModule):
         self.gauss_cfg = model if isinstance(model, ActConfig) else None
         self.style_dim = model.style_code_dim if self.vq_cfg else model.latent_dim  # type: ignore[union-attr]
 
-        self.obs_encoder = ObservationEncoder(obs, policy.backbone, d, use_qpos=True)
+        self.obs_encoder = ObservationEncoder(obs, policy, d, use_qpos=True, image_input="images")
         # CVAE encoder over [CLS, qpos, actions], as ACT (qpos and actions get their own
         # projections; the CLS position comes from CLSEncoder).
         self.enc_qpos = nn.Linear(obs.state_dim, d)

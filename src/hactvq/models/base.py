@@ -8,7 +8,7 @@ builds any network from ``Params`` and ``policy.build_model_from_spec`` from a m
 
     {"model": "hact_vq", "level": "high",          # registry name; "low" or "high"
      "obs": {"obs_type": "state", "state_dim": 14, ...},
-     "config": {"backbone": {...}, "high": {...}, "model": {...}, "time": {...}}}
+     "config": {"policy": {...}, "high": {...}, "model": {...}, "time": {...}}}
 
 Models receive batches and observations in *raw units* (docs/contracts.md) and normalize
 inside, with statistics held as buffers (normalizer.py).
@@ -21,6 +21,7 @@ from pydantic import BaseModel
 from torch import Tensor, nn
 
 from hactvq.config import ObsSpec, model_name_of
+from hactvq.models.backbones import ResNet18
 from hactvq.models.normalizer import Normalizer
 
 Level = Literal["low", "high"]
@@ -70,6 +71,12 @@ class HACTModule(nn.Module):
             "config": {k: self._configs[k].model_dump(mode="json") for k in self.SECTIONS},
         }
 
+    def param_groups(self) -> dict[str, list[nn.Parameter]]:
+        """{"backbone": the ResNet's parameters}, trained at ``train_*.backbone_lr`` (ACT: 1e-5
+        for its pretrained ResNet); the training loop puts every other parameter at ``lr``."""
+        return {"backbone": [p for m in self.modules() if isinstance(m, ResNet18)
+                             for p in m.parameters()]}  # fmt: skip
+
     def set_normalizer_stats(self, stats: Mapping[str, Mapping[str, Any]]) -> None:
         """Set ``{key: {"mean", "std"}}`` for every key in ``normalizer.dims``."""
         self.normalizer.set_stats(stats)
@@ -88,5 +95,6 @@ class HACTModule(nn.Module):
                     f"{[prefix + k for k in self._obs_keys()]})"
                 )
             value = obs[name]
-            out[key] = value if key == "images" else self.normalizer.normalize(key, value)
+            raw = key in ("images", "image_features")  # in [0, 1]; the low level's outputs
+            out[key] = value if raw else self.normalizer.normalize(key, value)
         return out

@@ -21,8 +21,12 @@ Two latent modes, by the model section it is built with:
   regularized by ``kl_weight * KL(q(z) || N(0, I))`` (summed over dims, batch mean, as ACT).
 
 The observation encoder (backbone included) is shared between s_i and s_j; both go through it
-in one batched call. Positions: learned for state/latent tokens, 2-D sine for image tokens,
-1-D sine for the action tokens of phi_z, whose padded steps are masked out of attention.
+in one batched call. ``image_features(obs)`` are its image tokens before positions: the
+hierarchical policy computes them once per control step and gives them to both levels
+(``predict_chunk(..., image_features=...)``), and ``encode(..., image_features=True)`` stores
+them for a high level that reads them (``high.image_encoder: shared``).
+Positions: learned for state/latent tokens, 2-D sine for image tokens, 1-D sine for the action
+tokens of phi_z, whose padded steps are masked out of attention.
 """
 
 from collections.abc import Mapping
@@ -104,7 +108,8 @@ class GCACT(HACTModule):
         self.subgoal_code_dim = dh = model.subgoal_code_dim
         self.style_code_dim = dz = model.style_code_dim
 
-        self.obs_encoder = ObservationEncoder(obs, policy.backbone, policy.d_model, use_qpos=True)
+        self.obs_encoder = ObservationEncoder(obs, policy, policy.d_model, use_qpos=True,
+                                              image_input="images")  # fmt: skip
         self.subgoal_encoder = SubgoalEncoder(policy, dh)
         self.style_encoder = StyleEncoder(
             policy, obs.action_dim, dh, out_dim=dz if self.vq_cfg else 2 * dz
@@ -126,16 +131,26 @@ class GCACT(HACTModule):
         return self.obs_encoder.required_keys()
 
     # ---------------------------------------------------------------- shared pieces
-    def _tokens(self, batch: Mapping[str, Tensor], with_goal: bool) -> tuple[Tensor, ...]:
-        """Current (and goal) observation tokens through one batched encoder call."""
+    def _tokens(
+        self, batch: Mapping[str, Tensor]
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+        """Current and goal observation tokens through one batched encoder call:
+        (tokens (B, L, D), goal tokens (B, L, D), pos (1, L, D), image features of s_i)."""
         obs = self.normalize_obs(batch)
-        if not with_goal:
-            return self.obs_encoder(obs)  # (B, L, D), (1, L, D)
         goal = self.normalize_obs(batch, prefix="goal_")
         b = obs["qpos"].shape[0]
         both = {k: torch.cat((obs[k], goal[k]), dim=0) for k in obs}  # 2B rows
-        tokens, pos = self.obs_encoder(both)  # (2B, L, D), (1, L, D)
-        return tokens[:b], tokens[b:], pos
+        features = self.obs_encoder.image_features(both)  # (2B, N_img, D) or None
+        tokens, pos = self.obs_encoder(both, features)  # (2B, L, D), (1, L, D)
+        return tokens[:b], tokens[b:], pos, None if features is None else features[:b]
+
+    def image_features(self, obs: Mapping[str, Tensor]) -> Tensor:
+        """The image tokens of ``obs`` before positions, ``(B, n_cam*h*w, d_model)``: what a
+        high level with ``high.image_encoder: shared`` reads (image mode only)."""
+        features = self.obs_encoder.image_features(self.normalize_obs(obs))
+        if features is None:
+            raise ValueError("image features need obs_type 'image': state mode has none")
+        return features
 
     def _decode(self, obs_tokens: Tensor, obs_pos: Tensor, h: Tensor, z: Tensor) -> Tensor:
         b = obs_tokens.shape[0]
@@ -146,7 +161,7 @@ class GCACT(HACTModule):
 
     # ---------------------------------------------------------------- training
     def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
-        obs_tokens, goal_tokens, pos = self._tokens(batch, with_goal=True)  # (B, L, D) each
+        obs_tokens, goal_tokens, pos, _ = self._tokens(batch)  # (B, L, D) each
         actions = self.normalizer.normalize("action", batch["action"])  # (B, k, A)
         is_pad = batch["action_is_pad"].bool()  # (B, k)
         metrics: dict[str, float] = {}
@@ -173,17 +188,25 @@ class GCACT(HACTModule):
 
     # ---------------------------------------------------------------- encode_codes stage
     @torch.no_grad()
-    def encode(self, batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    def encode(
+        self, batch: Mapping[str, Tensor], image_features: bool = False
+    ) -> dict[str, Tensor]:
         """Codes of a labelled batch, for the ``encode_codes`` stage (needs ``eval()``).
 
         Returns ``h_embed (B, Dh)`` and ``z_embed (B, Dz)``, the continuous encoder outputs
         (before quantization in ``hact_vq``; in ``hact`` exactly what the decoder is
         conditioned on: LayerNorm'd h and the mean of z), plus ``h_index``/``z_index``
         ``(B,)`` int64 in ``hact_vq`` only. z is encoded given the *quantized* h (paper).
+        ``image_features``: also return s_i's ``image_features (B, N_img, D)`` (image mode).
         """
         if self.training:
             raise RuntimeError("GCACT.encode needs model.eval() (dropout/BatchNorm off)")
-        obs_tokens, goal_tokens, pos = self._tokens(batch, with_goal=True)
+        obs_tokens, goal_tokens, pos, features = self._tokens(batch)
+        extra: dict[str, Tensor] = {}
+        if image_features:
+            if features is None:
+                raise ValueError("image features need obs_type 'image': state mode has none")
+            extra["image_features"] = features
         actions = self.normalizer.normalize("action", batch["action"])  # (B, k, A)
         is_pad = batch["action_is_pad"].bool()  # (B, k)
         h = self.subgoal_encoder(goal_tokens, pos)  # (B, Dh)
@@ -194,11 +217,11 @@ class GCACT(HACTModule):
                 obs_tokens, pos, self.subgoal_vq.lookup(h_index), actions, is_pad
             )  # (B, Dz)
             z_index = self.style_vq.nearest(z)  # (B,)
-            return {"h_index": h_index, "z_index": z_index, "h_embed": h, "z_embed": z}
+            return {"h_index": h_index, "z_index": z_index, "h_embed": h, "z_embed": z} | extra
         assert self.subgoal_norm is not None
         h = self.subgoal_norm(h)
         mu, _ = gaussian_stats(self.style_encoder(obs_tokens, pos, h, actions, is_pad))
-        return {"h_embed": h, "z_embed": mu}
+        return {"h_embed": h, "z_embed": mu} | extra
 
     # ---------------------------------------------------------------- inference
     def _code_vector(self, code: Tensor, vq: VectorQuantizer | None, dim: int) -> Tensor:
@@ -210,13 +233,17 @@ class GCACT(HACTModule):
             raise ValueError(f"expected a (B, {dim}) embedding, got {tuple(code.shape)}")
         return code
 
-    def predict_chunk(self, obs: Mapping[str, Tensor], h_code: Tensor, z_code: Tensor) -> Tensor:
+    def predict_chunk(
+        self, obs: Mapping[str, Tensor], h_code: Tensor, z_code: Tensor,
+        image_features: Tensor | None = None,
+    ) -> Tensor:  # fmt: skip
         """Raw-unit action chunk ``(B, k, action_dim)`` for given codes.
 
         ``h_code``/``z_code``: code indices ``(B,)`` int64 (``hact_vq``) or embeddings
         ``(B, Dh)`` / ``(B, Dz)`` float (``hact``: the regressor's outputs).
+        ``image_features``: ``self.image_features(obs)`` if already computed (no CNN pass).
         """
-        obs_tokens, pos = self._tokens(obs, with_goal=False)  # (B, L, D), (1, L, D)
+        obs_tokens, pos = self.obs_encoder(self.normalize_obs(obs), image_features)  # (B, L, D)
         h = self._code_vector(h_code, self.subgoal_vq, self.subgoal_code_dim)  # (B, Dh)
         z = self._code_vector(z_code, self.style_vq, self.style_code_dim)  # (B, Dz)
         pred = self._decode(obs_tokens, pos, h, z)  # (B, k, A)

@@ -9,7 +9,9 @@ Evaluation wraps them in a policy (LeRobot style)::
 ``select_action`` either queries a chunk every ``n_action_steps`` steps and executes it open
 loop, or (``temporal_ensemble_coeff`` set, ``n_action_steps == 1``) queries every step and
 averages all chunks that cover the current step with weights ``exp(-m * i)``, i = 0 the
-oldest (ACT). The hierarchical policy re-chooses its codes at every query.
+oldest (ACT). The hierarchical policy re-chooses its codes at every query; when its high
+level reads the GC-ACT's image features (``high.image_encoder: shared``), it computes them
+once per query and gives them to both levels: one CNN pass per control step.
 
 Which network a model has at each level, and which variants are evaluated, is
 ``hactvq.registry``; each network's ``SECTIONS`` says which params sections build it.
@@ -18,6 +20,8 @@ Which network a model has at each level, and which variants are evaluated, is
 import importlib
 from collections import deque
 from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -90,8 +94,24 @@ class TemporalEnsembler:
         return action
 
 
+@dataclass(frozen=True)
+class PretrainedConfig:
+    """What a policy is, beside its weights: ``policy.config``."""
+
+    variant: str  # what is evaluated (hactvq.registry.VARIANTS): the model, or its argmax
+    model: str  # the trained model (hactvq.registry.MODELS)
+    obs: ObsSpec  # what it observes: state or images, dimensions, cameras
+    evaluate: EvaluateConfig  # its inference settings (ensembling, TO's samples, code period)
+
+
 class ChunkPolicy(nn.Module):
-    """Base: turns ``predict_action_chunk(obs) -> (B, k, A)`` into ``select_action``."""
+    """Base: turns ``predict_action_chunk(obs) -> (B, k, A)`` into ``select_action``.
+
+    ``ChunkPolicy.from_pretrained(dir)`` loads any trained policy (models/pretrained.py);
+    ``policy.save_pretrained(dir)`` writes one.
+    """
+
+    ev: EvaluateConfig
 
     def __init__(
         self, chunk_size: int, n_action_steps: int, temporal_ensemble_coeff: float | None
@@ -118,6 +138,39 @@ class ChunkPolicy(nn.Module):
     def predict_action_chunk(self, obs: Mapping[str, Tensor]) -> Tensor:
         raise NotImplementedError
 
+    def networks(self) -> dict[Level, HACTModule]:
+        """The trained network of each level."""
+        raise NotImplementedError
+
+    @property
+    def config(self) -> PretrainedConfig:
+        low = self.networks()["low"]
+        argmax = getattr(self, "mode", None) == "argmax"
+        variant = next(v for v, spec in VARIANTS.items()
+                       if spec.model == low.name and spec.argmax == argmax)  # fmt: skip
+        return PretrainedConfig(variant, low.name, low.obs, self.ev)
+
+    @property
+    def normalizer(self) -> nn.Module:
+        """The low level's normalizer: the units of its observations and actions."""
+        return self.networks()["low"].normalizer
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path, **kwargs: Any) -> "ChunkPolicy":
+        """``hactvq.load_policy(path, **kwargs)``, checked to be a ``cls``."""
+        from hactvq.models.pretrained import load_policy
+
+        policy = load_policy(path, **kwargs)
+        if not isinstance(policy, cls):
+            raise ValueError(f"{path}: holds a {type(policy).__name__}, not a {cls.__name__}")
+        return policy
+
+    def save_pretrained(self, path: str | Path) -> list[Path]:
+        """Write every level (safetensors + JSON) and ``policy.json``; returns the paths."""
+        from hactvq.models.pretrained import save_pretrained
+
+        return save_pretrained(self, path)
+
     def reset(self) -> None:
         """Forget queued actions and ensembling history (call at every episode start)."""
         self._queue.clear()
@@ -137,12 +190,20 @@ class ChunkPolicy(nn.Module):
         return self._queue.popleft()
 
 
+Policy = ChunkPolicy
+"""The one policy interface (LeRobot's name): ``Policy.from_pretrained(dir)``."""
+
+
 class ACTPolicy(ChunkPolicy):
     """Flat ``act`` / ``act_vq`` policy."""
 
     def __init__(self, model: ACT, ev: EvaluateConfig) -> None:
         super().__init__(model.chunk_size, ev.n_action_steps, ev.temporal_ensemble_coeff)
         self.model = model
+        self.ev = ev
+
+    def networks(self) -> dict[Level, HACTModule]:
+        return {"low": self.model}
 
     def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         return self.model(batch)
@@ -159,7 +220,9 @@ class HierarchicalPolicy(ChunkPolicy):
     ``HighLevelRegressor`` for ``hact``. The codes are chosen afresh once ``ev.code_period``
     control steps have passed since the last choice (1: at every query, the paper); with
     ``ev.ensemble_same_code`` a change of codes drops the ensembled chunks of the old ones.
-    The two levels are trained apart, so ``forward`` is not defined here.
+    The two levels are trained apart, so ``forward`` is not defined here. A high level that
+    reads image features (``high.reads_image_features``) gets the low level's, computed once
+    per query for both.
     """
 
     def __init__(
@@ -179,6 +242,10 @@ class HierarchicalPolicy(ChunkPolicy):
         self.query_steps = 1 if self.ensembler is not None else ev.n_action_steps
         self.last_codes: dict[str, Tensor] = {}  # the codes in use (also for logging)
         self._age = 0  # control steps since the codes were chosen
+        self.share_features = high.reads_image_features
+
+    def networks(self) -> dict[Level, HACTModule]:
+        return {"low": self.low, "high": self.high}
 
     def reset(self) -> None:
         super().reset()
@@ -189,8 +256,10 @@ class HierarchicalPolicy(ChunkPolicy):
         raise TypeError("HierarchicalPolicy is inference only: train .low and .high separately")
 
     def predict_action_chunk(self, obs: Mapping[str, Tensor]) -> Tensor:
+        # One CNN pass for both levels: the high level reads the GC-ACT's image features.
+        features = self.low.image_features(obs) if self.share_features else None
         if not self.last_codes or self._age >= self.ev.code_period:
-            codes = self._choose(obs)
+            codes = self._choose(obs if features is None else {**obs, "image_features": features})
             if self.ev.ensemble_same_code and self.ensembler is not None and _changed(
                 self.last_codes, codes
             ):
@@ -198,9 +267,10 @@ class HierarchicalPolicy(ChunkPolicy):
             self.last_codes, self._age = codes, 0
         self._age += self.query_steps
         if isinstance(self.high, TOTransformer):
-            return self.low.predict_chunk(obs, self.last_codes["h_index"],
-                                          self.last_codes["z_index"])  # fmt: skip
-        return self.low.predict_chunk(obs, self.last_codes["h_embed"], self.last_codes["z_embed"])
+            h, z = self.last_codes["h_index"], self.last_codes["z_index"]
+        else:
+            h, z = self.last_codes["h_embed"], self.last_codes["z_embed"]
+        return self.low.predict_chunk(obs, h, z, image_features=features)
 
     def _choose(self, obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
         if isinstance(self.high, TOTransformer):
@@ -223,9 +293,10 @@ def _check_levels(low: HACTModule, high: HACTModule, argmax: bool) -> None:
         raise ValueError(
             f"levels do not pair: {lo['model']!r} {lo['level']} with {hi['model']!r} {hi['level']}"
         )
-    for key in ("obs", "model"):
-        a = lo["obs"] if key == "obs" else lo["config"]["model"]
-        b = hi["obs"] if key == "obs" else hi["config"]["model"]
+    # policy: a high level reads the low level's image features (or has its backbone's layout)
+    for key in ("obs", "model", "policy"):
+        a = lo["obs"] if key == "obs" else lo["config"][key]
+        b = hi["obs"] if key == "obs" else hi["config"][key]
         diff = sorted(k for k in a if a[k] != b.get(k))
         if diff:
             raise ValueError(

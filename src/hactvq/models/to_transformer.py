@@ -21,6 +21,12 @@ Inference (``select_codes``):
   with the observation memory repeated per sample), score each by its expected remaining time
   ``sum_b p_b * (b + 0.5) * bin_size`` (steps), keep the pair with the least, per batch row;
 * ``mode="argmax"``: h = argmax p(h|s), z = argmax p(z|s,h) (the ``hact_vq_argmax`` variant).
+
+Image tokens (``high.image_encoder``): ``shared`` reads the GC-ACT's frozen image features
+(``image_features (B, N_img, policy.d_model)``, stored by encode_codes, computed once per
+control step by the hierarchical policy) through a linear map; ``own`` runs a ResNet-18 of its
+own on the images (the paper). Both high levels (TO and the regressor) take ``policy`` for it:
+the backbone and augmentation of ``own``, the feature width and grid of ``shared``.
 """
 
 from collections.abc import Mapping
@@ -31,31 +37,42 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from hactvq.config import (
-    BackboneConfig,
     HactConfig,
     HactVqConfig,
     HighConfig,
     LabelTimeConfig,
     ObsSpec,
+    PolicyConfig,
 )
-from hactvq.models.backbones import ObservationEncoder
+from hactvq.models.backbones import ImageInput, ObservationEncoder
 from hactvq.models.base import HACTModule, Level
 from hactvq.models.layers import TransformerDecoder, TransformerEncoder, causal_mask
 
 SelectMode = Literal["to", "argmax"]
 
 
-def high_obs_encoder(obs: ObsSpec, backbone: BackboneConfig, d_model: int) -> ObservationEncoder:
+def high_obs_encoder(obs: ObsSpec, policy: PolicyConfig, high: HighConfig) -> ObservationEncoder:
     # Paper Sec. V-A: the high level sees the images only; in state mode it sees the state.
-    return ObservationEncoder(obs, backbone, d_model, use_qpos=obs.obs_type == "state")
+    image_input: ImageInput = "features" if high.image_encoder == "shared" else "images"
+    return ObservationEncoder(obs, policy, high.d_model, use_qpos=obs.obs_type == "state",
+                              image_input=image_input)  # fmt: skip
 
 
-class TOTransformer(HACTModule):
+class _HighLevel(HACTModule):
+    obs_encoder: ObservationEncoder
+
+    @property
+    def reads_image_features(self) -> bool:
+        """Whether it reads its low level's ``image_features`` instead of the images."""
+        return self.obs_encoder.reads_features
+
+
+class TOTransformer(_HighLevel):
     """Time-Optimization Transformer: HACT-Vq's high level, over its ``models.hact_vq`` codes."""
 
     LEVEL: ClassVar[Level] = "high"
     SECTIONS: ClassVar[dict[str, str]] = {
-        "backbone": "policy.backbone",
+        "policy": "policy",
         "high": "high",
         "model": "models.{model}",
         "time": "label_time",
@@ -64,13 +81,13 @@ class TOTransformer(HACTModule):
     def __init__(
         self,
         obs: ObsSpec,
-        backbone: BackboneConfig,
+        policy: PolicyConfig,
         high: HighConfig,
         model: HactVqConfig,
         time: LabelTimeConfig,
     ) -> None:
         super().__init__()
-        configs = {"backbone": backbone, "high": high, "model": model, "time": time}
+        configs = {"policy": policy, "high": high, "model": model, "time": time}
         self._init_base(obs, configs, obs.state_dims(qpos=obs.obs_type == "state"))
         self.n_subgoal_codes = model.n_subgoal_codes
         self.n_style_codes = model.n_style_codes
@@ -79,7 +96,7 @@ class TOTransformer(HACTModule):
         self.style_ce_weight = high.style_ce_weight
         self.time_weight = high.time_weight
         d = high.d_model
-        self.obs_encoder = high_obs_encoder(obs, backbone, d)
+        self.obs_encoder = high_obs_encoder(obs, policy, high)
         self.encoder = TransformerEncoder(high, high.n_encoder_layers)
         self.decoder = TransformerDecoder(high, high.n_decoder_layers)
         self.queries = nn.Parameter(torch.randn(1, 3, d) * 0.02)  # subgoal, style, time
@@ -211,7 +228,7 @@ def _least_time(t: Tensor, prob: Tensor, min_prob: float) -> Tensor:
     return torch.where(allowed.any(dim=1), best, prob.argmax(dim=1))
 
 
-class HighLevelRegressor(HACTModule):
+class HighLevelRegressor(_HighLevel):
     """High level of the continuous ``hact`` baseline: regress h and z embeddings (MSE).
 
     A transformer encoder over [h query, z query, observation tokens]; the two query outputs
@@ -222,19 +239,19 @@ class HighLevelRegressor(HACTModule):
 
     LEVEL: ClassVar[Level] = "high"
     SECTIONS: ClassVar[dict[str, str]] = {
-        "backbone": "policy.backbone",
+        "policy": "policy",
         "high": "high",
         "model": "models.{model}",
     }
 
     def __init__(
-        self, obs: ObsSpec, backbone: BackboneConfig, high: HighConfig, model: HactConfig
+        self, obs: ObsSpec, policy: PolicyConfig, high: HighConfig, model: HactConfig
     ) -> None:
         super().__init__()
-        configs = {"backbone": backbone, "high": high, "model": model}
+        configs = {"policy": policy, "high": high, "model": model}
         self._init_base(obs, configs, obs.state_dims(qpos=obs.obs_type == "state"))
         d = high.d_model
-        self.obs_encoder = high_obs_encoder(obs, backbone, d)
+        self.obs_encoder = high_obs_encoder(obs, policy, high)
         self.queries = nn.Parameter(torch.randn(1, 2, d) * 0.02)
         self.query_pos = nn.Parameter(torch.randn(1, 2, d) * 0.02)
         self.encoder = TransformerEncoder(high, high.n_encoder_layers)

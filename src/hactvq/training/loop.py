@@ -35,7 +35,7 @@ from torch import nn
 
 from hactvq.config import TrainConfig
 from hactvq.models.base import to_plain
-from hactvq.progress import on_terminal, progress_bar
+from hactvq.progress import eta, on_terminal, progress_bar
 from hactvq.provenance import git_commit
 from hactvq.training.checkpoint import (
     FORMAT_VERSION,
@@ -416,7 +416,8 @@ class _Trainer:
                     self.validate(done)
                 bar.update(task, completed=done, status=_status(self.state.metrics))
                 if plain_lines and (done % cfg.val_every == 0 or last):
-                    print(f"step {done}/{cfg.steps} {_status(self.state.metrics)}", flush=True)
+                    print(f"step {done}/{cfg.steps} {_status(self.state.metrics)} "
+                          f"eta {eta(bar, task)}", flush=True)  # fmt: skip
                 if done % cfg.ckpt_every == 0 and not last:
                     self.checkpoint(done)
         wall = time.perf_counter() - t_start

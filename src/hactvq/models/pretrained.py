@@ -1,0 +1,244 @@
+"""Trained policies as plain files, and the one loader the pipeline and users share.
+
+A policy directory follows Hugging Face's convention (weights in safetensors, a JSON config
+beside them), one pair per level, since the two levels are trained by different stages::
+
+    models/<run>/
+      gcact.safetensors  gcact.json   low level: GC-ACT, or the flat ACT / ACT-Vq (train_gcact)
+      high.safetensors   high.json    high level: TO-Transformer or regressor (train_to)
+      policy.json                     optional: variant and inference settings (save_pretrained)
+
+``<level>.json``::
+
+    {"format": "hactvq-level", "format_version": 1, "level": "low", "model": "hact_vq",
+     "spec": {...},                     # network.spec(): rebuilds the network (policy.py)
+     "weights": "gcact.safetensors", "weights_sha256": "...",
+     "source": "gcact.pt", "source_sha256": "...",   # the training's model file (provenance)
+     "fingerprint": {...}, "settings": {...}, "train": {...}, "step": N, "metrics": {...},
+     "low_model_sha256": "..."}         # high level only: the low-level file of its codes
+
+The normalizer's statistics are buffers of each network, so they travel in the safetensors
+file. Inference settings (``evaluate.*``: ensembling, TO's samples, code period) are not the
+training's, so the training stages do not write them: :func:`load_policy` takes them as an
+argument, else from the directory's ``policy.json``, else from the ``evaluate`` section of the
+repository's params file. Writes are atomic and byte-stable (the same network gives the same
+bytes); reads are checked, and every problem is one ``PretrainedError`` line naming the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from hactvq.config import ConfigError, EvaluateConfig, load_params
+from hactvq.io import atomic_path, file_sha256, one_line, write_json
+from hactvq.models.base import HACTModule, Level
+from hactvq.models.policy import ChunkPolicy, build_model_from_spec, build_policy
+from hactvq.registry import MODELS
+
+FORMAT_VERSION = 1
+LEVEL_FILES: dict[Level, str] = {"low": "gcact", "high": "high"}
+"""File stem of each level: `gcact.safetensors` / `gcact.json` (the name of train_gcact's
+model file, `gcact.pt`, for the flat baselines too), `high.*`."""
+POLICY_FILE = "policy.json"
+
+
+class PretrainedError(ValueError):
+    """A missing, damaged, stale or mismatched policy file; the message is one line."""
+
+
+def weights_path(directory: str | Path, level: Level) -> Path:
+    return Path(directory) / f"{LEVEL_FILES[level]}.safetensors"
+
+
+def config_path(directory: str | Path, level: Level) -> Path:
+    return Path(directory) / f"{LEVEL_FILES[level]}.json"
+
+
+# ---------------------------------------------------------------------------- writing
+
+
+def save_level(
+    directory: str | Path, net: HACTModule, meta: Mapping[str, Any] | None = None
+) -> list[Path]:
+    """Write `net` as `<dir>/<level>.safetensors` and `<level>.json`; returns both paths.
+
+    `meta` (provenance: fingerprint, settings, source file, ...) goes into the JSON. The
+    weights are written first and the config, which names their sha256, last: a reader never
+    pairs a config with weights it was not written for.
+    """
+    from safetensors.torch import save
+
+    # Clones: safetensors refuses tensors that share storage; on the CPU for any device.
+    state = {k: v.detach().to("cpu").clone().contiguous() for k, v in net.state_dict().items()}
+    blob = save(state, metadata={"format": "pt"})  # in memory: no temporary name in the bytes
+    weights, config = weights_path(directory, net.level), config_path(directory, net.level)
+    with atomic_path(weights) as tmp:
+        tmp.write_bytes(blob)
+    record = {
+        "format": "hactvq-level", "format_version": FORMAT_VERSION, "level": net.level,
+        "model": net.name, "spec": net.spec(), "weights": weights.name,
+        "weights_sha256": hashlib.sha256(blob).hexdigest(), **dict(meta or {}),
+    }  # fmt: skip
+    write_json(config, record)
+    return [weights, config]
+
+
+def save_pretrained(policy: ChunkPolicy, directory: str | Path) -> list[Path]:
+    """Every level of `policy` and its `policy.json` (variant and inference settings)."""
+    written: list[Path] = []
+    for net in policy.networks().values():
+        written += save_level(directory, net)
+    cfg = policy.config
+    path = Path(directory) / POLICY_FILE
+    write_json(path, {"format": "hactvq-policy", "format_version": FORMAT_VERSION,
+                      "variant": cfg.variant, "evaluate": cfg.evaluate.model_dump(mode="json")})
+    return [*written, path]
+
+
+# ---------------------------------------------------------------------------- reading
+
+
+def read_config(path: Path, kind: str) -> dict[str, Any]:
+    """A JSON config of `kind` ("hactvq-level", "hactvq-policy"), checked."""
+    if not path.is_file():
+        raise PretrainedError(f"{path}: no such file")
+    try:
+        record = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise PretrainedError(f"{path}: not valid JSON ({one_line(e)})") from None
+    if not isinstance(record, dict) or record.get("format") != kind:
+        raise PretrainedError(f"{path}: not a {kind} config (format {_get(record, 'format')!r})")
+    if record.get("format_version") != FORMAT_VERSION:
+        raise PretrainedError(f"{path}: format_version {record.get('format_version')!r}, this "
+                              f"code reads {FORMAT_VERSION}: rerun its training stage")
+    return record
+
+
+def _get(record: Any, key: str) -> Any:
+    return record.get(key) if isinstance(record, dict) else None
+
+
+def load_level(
+    directory: str | Path, level: Level, device: str | torch.device = "cpu"
+) -> tuple[HACTModule, dict[str, Any]]:
+    """The trained network of `level` in `directory` (in eval mode) and its JSON config."""
+    cfg_path = config_path(directory, level)
+    cfg = read_config(cfg_path, "hactvq-level")
+    if cfg.get("level") != level:
+        raise PretrainedError(f"{cfg_path}: holds level {cfg.get('level')!r}, expected {level!r}")
+    _check_source(cfg_path, cfg)
+    state = _read_weights(Path(directory) / str(cfg.get("weights")), cfg_path, cfg)
+    try:
+        net = build_model_from_spec(cfg["spec"])
+    except (KeyError, TypeError, ValueError) as e:  # pydantic's ValidationError included
+        raise PretrainedError(f"{cfg_path}: its spec builds no network ({one_line(e)})") from None
+    missing, unexpected = _key_diff(net.state_dict(), state)
+    if missing or unexpected:
+        raise PretrainedError(f"{cfg_path}: weights do not fit its spec (missing {missing[:3]}, "
+                              f"unexpected {unexpected[:3]})")  # fmt: skip
+    try:
+        net.load_state_dict(state)
+    except RuntimeError as e:  # a shape that differs
+        raise PretrainedError(f"{cfg_path}: weights do not fit its spec ({one_line(e)[:200]})") \
+            from None  # fmt: skip
+    return net.to(device).eval(), cfg
+
+
+def _check_source(cfg_path: Path, cfg: Mapping[str, Any]) -> None:
+    """A copy without its training file is fine; one beside a different file is stale."""
+    source = cfg_path.parent / str(cfg.get("source", ""))
+    if cfg.get("source") and source.is_file() and file_sha256(source) != cfg.get("source_sha256"):
+        raise PretrainedError(f"{cfg_path}: exported from another {source} (its sha256 "
+                              "differs): rerun its training stage")  # fmt: skip
+
+
+def _read_weights(path: Path, cfg_path: Path, cfg: Mapping[str, Any]) -> dict[str, Tensor]:
+    from safetensors import SafetensorError
+    from safetensors.torch import load
+
+    if not path.is_file():
+        raise PretrainedError(f"{path}: no such file (named by {cfg_path})")
+    blob = path.read_bytes()
+    if hashlib.sha256(blob).hexdigest() != cfg.get("weights_sha256"):
+        raise PretrainedError(f"{path}: sha256 differs from {cfg_path} (a partial copy, or the "
+                              "weights of another training)")  # fmt: skip
+    try:
+        return load(blob)
+    except (SafetensorError, ValueError) as e:
+        raise PretrainedError(f"{path}: not a readable safetensors file ({one_line(e)})") \
+            from None  # fmt: skip
+
+
+def _key_diff(expected: Mapping[str, Any], found: Mapping[str, Any]) -> tuple[list, list]:
+    return sorted(set(expected) - set(found)), sorted(set(found) - set(expected))
+
+
+def load_policy(
+    path: str | Path,
+    variant: str | None = None,
+    evaluate: EvaluateConfig | None = None,
+    params: str | Path = "params.yaml",
+    device: str | torch.device = "cpu",
+) -> ChunkPolicy:
+    """A ready policy from a policy directory, e.g. ``models/transfer_cube-uniform-hact_vq-s0``.
+
+    Returns a policy in eval mode (``reset()``, ``select_action(obs)``) holding its networks,
+    their normalizer (``policy.normalizer``) and its config (``policy.config``: variant,
+    model, observations, inference settings). ``variant``: what to evaluate (default:
+    ``policy.json``'s, else the trained model itself; ``hact_vq_argmax`` for argmax codes).
+    ``evaluate``: the inference settings; default ``policy.json``'s, else the ``evaluate``
+    section of ``params``. A hierarchical model needs both levels, trained on one another.
+    """
+    directory = Path(path)
+    if not directory.is_dir():
+        raise PretrainedError(f"{directory}: no such policy directory")
+    if not config_path(directory, "low").is_file():
+        raise PretrainedError(f"{directory}: not a policy directory (no "
+                              f"{config_path(directory, 'low').name})")  # fmt: skip
+    saved = _saved_policy(directory)
+    low, low_cfg = load_level(directory, "low", device)
+    high = None
+    if MODELS[low.name].high is not None:
+        if not config_path(directory, "high").is_file():
+            raise PretrainedError(f"{directory}: model {low.name!r} needs its high level "
+                                  f"({config_path(directory, 'high').name}): run train_to")
+        high, high_cfg = load_level(directory, "high", device)
+        _check_pair(directory, low_cfg, high_cfg)
+    chosen = variant or saved.get("variant") or low.name
+    ev = evaluate or _inference_settings(directory, saved, params)
+    return build_policy(chosen, low, high, ev).to(device).eval()
+
+
+def _saved_policy(directory: Path) -> dict[str, Any]:
+    path = directory / POLICY_FILE
+    return read_config(path, "hactvq-policy") if path.is_file() else {}
+
+
+def _check_pair(directory: Path, low: Mapping[str, Any], high: Mapping[str, Any]) -> None:
+    """The high level was trained on this low level's codes (when both files say so)."""
+    link, source = high.get("low_model_sha256"), low.get("source_sha256")
+    if link and source and link != source:
+        raise PretrainedError(f"{directory}: the high level was trained on the codes of another "
+                              "low level: rerun encode_codes and train_to")  # fmt: skip
+
+
+def _inference_settings(
+    directory: Path, saved: Mapping[str, Any], params: str | Path
+) -> EvaluateConfig:
+    if "evaluate" in saved:
+        try:
+            return EvaluateConfig.model_validate(saved["evaluate"])
+        except ValueError as e:
+            raise PretrainedError(f"{directory / POLICY_FILE}: evaluate: {one_line(e)}") from None
+    try:
+        return load_params(params).evaluate
+    except ConfigError as e:
+        raise PretrainedError(f"{directory}: has no {POLICY_FILE}, and the inference settings "
+                              f"of params could not be read: {e}") from None  # fmt: skip

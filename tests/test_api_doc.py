@@ -1,0 +1,88 @@
+"""docs/API.md's example runs as written, on a tiny policy saved the way the training stages
+save theirs, and `hactvq eval --policy` prints the pipeline's figures of the same rollouts."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from hactvq.cli import main
+from hactvq.config import dump_params
+from tests.conftest import REPO
+from tests.model_utils import save_trained
+from tests.test_models import make, tiny_params
+
+RUN = "models/transfer_cube-uniform-hact_vq-s0"  # the directory the example loads
+HORIZON = 30  # evaluate.max_steps of the test's params: a tiny policy fails, in 30 steps
+
+
+def example_code(doc: Path = REPO / "docs" / "API.md") -> str:
+    """The first fenced python block of the page."""
+    found = re.search(r"```python\n(.*?)```", doc.read_text(), re.S)
+    assert found, f"{doc} has no python example"
+    return found[1]
+
+
+@pytest.fixture
+def repo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A working directory like the repository's after `make repro`, with tiny models."""
+    save_trained(tmp_path / RUN, make("hact_vq"), make("to"))
+    raw = tiny_params({"evaluate.max_steps": HORIZON, "evaluate.n_workers": 1}).model_dump(
+        mode="json")  # fmt: skip
+    dump_params(raw, tmp_path / "params.yaml")
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def test_the_api_example_runs_as_written(repo: Path, capsys: pytest.CaptureFixture) -> None:
+    from hactvq.evaluation.video import read_video
+
+    code = example_code()
+    assert len([line for line in code.splitlines() if line.strip()]) <= 10  # ten lines
+    exec(compile(code, "docs/API.md", "exec"), {})
+    out = capsys.readouterr().out
+    assert "hact_vq state 10" in out  # variant, observations, TO's samples from params.yaml
+    assert "success False, time cost None steps, video episode.mp4" in out
+    frames = read_video(repo / "episode.mp4")  # the first observation and one per step
+    assert frames.shape[0] == HORIZON + 1 and frames.shape[-1] == 3
+    assert sorted(p.name for p in repo.iterdir()) == ["episode.mp4", "models", "params.yaml"]
+
+
+def test_eval_policy_prints_the_pipelines_figures(repo: Path, capsys) -> None:
+    """Seeded rollouts of a policy directory: the summary the pipeline writes (metrics.py
+    summarize), a kept video, and the episode hactvq.rollout gives for the same seed."""
+    import hactvq
+
+    rc = main(["eval", "--policy", RUN, "--task", "transfer_cube", "--episodes", "2",
+               "--seed", "7", "--video", "out/first.mp4", "-o", "eval.json"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert f"{RUN} on transfer_cube: 2 rollouts from seed 7, horizon {HORIZON} steps" in out
+    assert "success 0% [0%, 66%] (0/2) (95% Wilson); strict success 0% [0%, 66%] (0/2)" in out
+    assert f"time cost none (no success); {HORIZON:.1f} steps with failures at the" in out
+    record = json.loads((repo / "eval.json").read_text())
+    assert record["seeds"] == [7, 8] and record["success_ci95"][1] == pytest.approx(0.658, 1e-3)
+    assert record["video"] == "out/first.mp4" and (repo / "out" / "first.mp4").stat().st_size
+    assert record["time_cost_mean"] is None and record["demo_duration_mean"] is None
+    policy = hactvq.load_policy(RUN)
+    one = hactvq.rollout(policy, "transfer_cube", seed=8)
+    assert one.to_dict() == record["per_episode"][1]  # one rollout path for both
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--policy", "nowhere"], "nowhere: no such policy directory"),
+    (["--policy", RUN, "--task", "stack_cups"], "unknown task 'stack_cups'"),
+    (["--policy", RUN, "--task", "insertion"], "observes 7 object coordinates, task "
+                                               "'insertion' has 14"),
+    (["--policy", RUN, "--episodes", "0"], "evaluate.episodes"),
+    (["--policy", RUN, "train_to.steps=3"], "only evaluate.* settings"),
+])  # fmt: skip
+def test_eval_policy_bad_input_is_one_line_exit_2(repo: Path, capsys, args, needle) -> None:
+    argv = ["eval", "--task", "transfer_cube", "--episodes", "1", *args, "-o", "e.json"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1
+    assert not (repo / "e.json").exists()

@@ -1,0 +1,99 @@
+"""The registered gymnasium ids: gymnasium's own checker passes for each, they can be made in a
+fresh interpreter, the horizon is the caller's, and the evaluation's rollouts go through them."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from hactvq.envs import GYM_IDS
+from hactvq.evaluation.rollout import EpisodeRunner, _rollout_spec, evaluate_policy
+from hactvq.task_registry import TASK_REGISTRY
+
+from .conftest import REPO
+
+# check_env's advice on space bounds: the observations are physical (joint velocities, object
+# poses: unbounded) and so are the actions (joint targets in rad, gym-aloha's layout).
+SPACE_ADVICE = ("we recommend using a symmetric and normalized space", "infinity")
+
+
+@pytest.mark.parametrize("env_id", sorted(GYM_IDS.values()))
+def test_check_env_passes(env_id: str) -> None:
+    env = gym.make(f"hactvq.envs:{env_id}", max_episode_steps=20, render_mode="rgb_array",
+                   image_hw=(48, 64))  # fmt: skip
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    other = [str(w.message) for w in caught
+             if not any(advice in str(w.message) for advice in SPACE_ADVICE)]  # fmt: skip
+    assert not other, other
+    env.reset(seed=0)
+    assert env.render().shape == (48, 64, 3)
+    env.close()
+
+
+def test_ids_match_the_task_registry_and_register_no_horizon() -> None:
+    assert {name: e.gym_id for name, e in TASK_REGISTRY.items()} == GYM_IDS
+    for env_id in GYM_IDS.values():
+        assert gym.spec(env_id).max_episode_steps is None  # the caller's: evaluate.max_steps
+
+
+def test_a_fresh_interpreter_makes_an_id_by_its_module_prefix() -> None:
+    """No `import hactvq.envs` first: gymnasium imports the prefix, and the horizon passed in is
+    where the episode truncates (past the expert's 400 steps at speed 1)."""
+    code = (
+        "import sys, gymnasium as gym\n"
+        "env = gym.make('hactvq.envs:hactvq/TransferCube-v0', max_episode_steps=450)\n"
+        "assert 'hactvq.envs' in sys.modules\n"
+        "obs, _ = env.reset(seed=0)\n"
+        "a = env.unwrapped.sim.qpos14()\n"
+        "ends = [env.step(a)[3] for _ in range(450)]\n"
+        "print(ends.index(True) + 1, sum(ends))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                         check=True)  # fmt: skip
+    assert out.stdout.split() == ["450", "1"]
+
+
+class _Hold:
+    """Holds the observed joints: never succeeds, so the rollout runs to the horizon."""
+
+    def reset(self) -> None:
+        pass
+
+    def select_action(self, obs):
+        return obs["qpos"]
+
+
+def test_rollouts_step_the_registered_env_to_the_evaluation_horizon() -> None:
+    spec = _rollout_spec("transfer_cube", 430, "state", [], None, {}, 1, 0, None, 10, 10, 20,
+                         None, 50.0)  # fmt: skip
+    runner = EpisodeRunner(spec, _Hold)
+    assert runner.env.spec.id == GYM_IDS["transfer_cube"]
+    assert runner.env.spec.max_episode_steps == 430
+    runner.close()
+    (r,) = evaluate_policy(_Hold, "transfer_cube", [0], max_steps=430, obs_type="state",
+                           cameras=[], image_hw=None, render=None, settle_steps=20)  # fmt: skip
+    assert not r.success and r.steps == 430  # not cut at the task's 400 expert steps
+
+
+def test_the_env_and_the_runner_see_the_same_scene() -> None:
+    env = gym.make(f"hactvq.envs:{GYM_IDS['insertion']}", max_episode_steps=5)
+    obs, _ = env.reset(seed=11)
+    seen: list[np.ndarray] = []
+
+    class Record(_Hold):
+        def select_action(self, o):
+            seen.append(o["env_state"].numpy()[0])
+            return o["qpos"]
+
+    evaluate_policy(Record, "insertion", [11], max_steps=1, obs_type="state", cameras=[],
+                    image_hw=None, render=None, settle_steps=20)  # fmt: skip
+    np.testing.assert_array_equal(seen[0], obs["env_state"].astype(np.float32))
+    env.close()

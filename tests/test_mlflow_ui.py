@@ -1,0 +1,60 @@
+"""`mlflow ui` shows the runs as the README says: checked in headless Chromium (slow)."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import pytest
+
+from hactvq import tracking
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(shutil.which("chromium") is None, reason="needs Debian's chromium"),
+]
+
+
+def _log_study(root: Path, monkeypatch) -> None:
+    """A study's runs as the stages log them: trainings, evaluations, the report's figure."""
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{root / 'mlflow.db'}")
+    monkeypatch.setenv("DVC_ROOT", str(root / ".studies" / "table"))
+    monkeypatch.setenv("HACTVQ_STUDY", "table")
+    monkeypatch.delenv("HACTVQ_TRACKING", raising=False)
+    cell = {"hactvq.task": "transfer_cube", "hactvq.dist": "uniform", "hactvq.train_seed": "0"}
+    for model, rate in (("act", 0.9), ("hact_vq", 0.96)):
+        monkeypatch.setenv("DVC_STAGE", f"train_gcact@transfer_cube-uniform-{model}-0")
+        with tracking.stage_run("train_gcact", "hactvq", {"lr": 1e-4}, True,
+                                {**cell, "hactvq.model": model}) as t:  # fmt: skip
+            t.log_metrics({"loss": 0.1})
+        monkeypatch.setenv("DVC_STAGE", f"evaluate@transfer_cube-uniform-{model}-0")
+        with tracking.stage_run("evaluate", "hactvq", {}, True,
+                                {**cell, "hactvq.model": model, "hactvq.variant": model}) as t:
+            t.log_metrics({"success_rate": rate, "time_cost_mean": 150.0})
+    figures = root / "report_figures"
+    figures.mkdir()
+    fig, ax = plt.subplots()
+    ax.bar(["act", "hact_vq"], [0.9, 0.96])
+    fig.savefig(figures / "success-rate.png")
+    monkeypatch.setenv("DVC_STAGE", "report")
+    with tracking.stage_run("report", "hactvq", {}, True) as t:
+        t.log_artifact(figures / "success-rate.png", artifact_path="figures")
+
+
+def test_the_runs_page_shows_each_run_by_what_differs(tmp_path, monkeypatch) -> None:
+    import check_mlflow_ui
+
+    _log_study(tmp_path, monkeypatch)
+    out = tmp_path / "shots"
+    status = check_mlflow_ui.main(["--db", str(tmp_path / "mlflow.db"), "--study", "table",
+                                   "--out", str(out)])  # fmt: skip
+    assert status == 0
+    assert {p.name for p in out.glob("*.png")} == {"runs.png", "charts.png", "report.png"}

@@ -1,0 +1,86 @@
+"""A dry run of the `paper` preset, the GPU profile: every stage of its DAG through `dvc repro`
+with the paper's networks (d_model 512, 4 + 7 layers, chunk 100, 240x320 images, the TO's own
+ResNet), on two episodes and two training steps, so that the profile is known to run before
+anyone pays for a GPU.
+
+What it shrinks is the data and the loop counts, never a network: one task and distribution
+(the four models, so every network), two demonstrations, two optimizer steps per level, one
+rollout per variant executing a whole chunk per query (temporal ensembling queries the
+paper-sized network at every one of up to 1000 steps, which on a CPU is the rollout's whole
+cost and says nothing about whether the profile runs). About 15-25 minutes on 2 CPU cores,
+a few GB of disk (paper-sized model files, twice: the workspace and DVC's cache)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import pytest
+import yaml
+
+from hactvq.config import compose_profile, validate
+from hactvq.evaluation.metrics import validate_eval_metrics
+from hactvq.registry import MODELS
+
+from .conftest import REPO
+from .pipeline_utils import copy_repo, dvc, ran_stages, write_profile
+
+TASK, DIST = "transfer_cube", "uniform"
+LOOPS = {"steps": 2, "log_every": 1, "val_every": 2, "ckpt_every": 2, "val_batches": 1}
+OVERRIDES: dict[str, Any] = {
+    "experiment.tasks": [TASK],
+    "experiment.dists": [DIST],
+    "tracking.enabled": False,
+    "generate_demos.n_episodes": dict.fromkeys(("transfer_cube", "insertion", "cube_stack",
+                                                "cube_drop"), 2),
+    "generate_demos.n_workers": 2,
+    "evaluate.episodes": 1,
+    "evaluate.n_workers": 1,
+    "evaluate.n_action_steps": 100,
+    "evaluate.temporal_ensemble_coeff": None,
+    "report.tsne_points": 100,
+    "report.bootstrap_resamples": 100,
+    **{f"{s}.{k}": v for s in ("train_gcact", "train_to") for k, v in LOOPS.items()},
+}
+STAGE_GROUPS = ("generate_demos", "label_time", "train_gcact", "encode_codes", "train_to",
+                "evaluate", "evaluate_argmax", "report")  # fmt: skip
+
+
+def dry_run_params() -> dict[str, Any]:
+    raw = compose_profile("paper", REPO / "conf")
+    for dotted, value in OVERRIDES.items():
+        *parents, key = dotted.split(".")
+        node = raw
+        for part in parents:
+            node = node[part]
+        node[key] = value
+    return raw
+
+
+def test_the_dry_run_keeps_the_papers_networks() -> None:
+    """The cheap part: the shrunk params validate, and no network setting is shrunk."""
+    paper, dry = compose_profile("paper", REPO / "conf"), dry_run_params()
+    validate(dry)
+    for section in ("sim", "policy", "models", "high", "label_time"):
+        assert dry[section] == paper[section], section
+    assert dry["experiment"]["models"] == list(MODELS)  # every network of the registry
+    assert dry["sim"]["obs_type"] == "image" and dry["high"]["image_encoder"] == "own"
+
+
+@pytest.mark.slow
+def test_paper_preset_dry_run(tmp_path) -> None:
+    repo = copy_repo(tmp_path / "repo")
+    write_profile(repo, "paper", OVERRIDES)
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    stages = ran_stages(dvc(["repro"], repo).stdout)
+    for group in STAGE_GROUPS:
+        assert any(s.split("@")[0] == group for s in stages), (group, stages)
+    exp = params["experiment"]
+    variants = exp["models"] + [f"{m}_argmax" for m in exp["argmax_models"]]
+    for variant in variants:
+        path = repo / "reports" / "eval" / f"{TASK}-{DIST}-{variant}-s0.json"
+        validate_eval_metrics(json.loads(path.read_text()), where=str(path))
+    for model in exp["models"]:
+        metrics = repo / "reports" / "metrics" / "train_gcact" / f"{TASK}-{DIST}-{model}-s0.json"
+        assert json.loads(metrics.read_text())["steps"] == 2
+    assert "Table I" in (repo / "reports" / "README.md").read_text()
