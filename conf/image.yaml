@@ -3,9 +3,8 @@
 # image only) on 2 cores, transfer_cube with mixed speeds, ACT against HACT-Vq (with and
 # without TO), 100 demonstrations and 50 rollouts per cell, as the default profile.
 #
-# The image settings below are reasoned guesses, not measurements: on a quiet machine,
-# reports/throughput/screen_image.py measures the candidates (resolution, cameras, backbone
-# widths, norm, augmentation, the high level's image encoder), and
+# The image settings below were chosen by reports/throughput/screen_image.py on a quiet 2-core
+# machine (rows in reports/throughput/image.jsonl, read in reports/throughput/README.md):
 # `hactvq bench --preset image` shows this preset's figures beside the issue's targets
 # (HACT-Vq <= 20 ms per control step, GC-ACT training >= 100 samples/s).
 defaults:
@@ -15,7 +14,7 @@ defaults:
 experiment:
   train_seeds: [0]             # one seed: the study's 3-hour budget on 2 cores (issue 12)
   tasks: [transfer_cube]
-  dists: [uniform, normal]
+  dists: [uniform, normal, const]  # const last: the study commits each dataset as it lands
   models: [act, hact_vq]
   high_models: [hact_vq]
   argmax_models: [hact_vq]     # HACT-Vq (w/o TO)
@@ -28,16 +27,27 @@ sim:
 
 policy:
   backbone:
-    widths: [32, 64, 128, 256]   # half torchvision's: about a quarter of the convolutions' cost
+    widths: [16, 32, 64, 128]    # a quarter of torchvision's: GC-ACT 176-196 samples/s and
+                                 # HACT-Vq 11-16 ms per step, where 32-256 measured 92-103
+                                 # samples/s and 15-21 ms, on the targets' edges
     norm: group                  # from scratch: GroupNorm (diffusion_policy), batch-independent
   augment:
     kind: shift                  # DrQ's random shift: the same 6 tokens in training and eval
     shift_pad: 4                 # up to +-4 px (DrQ: 4 at 84x84)
     crop_fraction: 0.9
 
+models:
+  hact_vq:
+    vq:
+      revive_until: 1800       # half the steps, as the default's 900 of 1800
+
 high:
   image_encoder: shared        # one CNN pass per control step; train_to runs no CNN
 
 train_gcact:
+  steps: 3600                  # 115k samples: between ACT's sim run (2000 epochs of 40
+                               # samples, 80k) and the HACT authors' (2500 of 50, 125k); a CNN
+                               # from scratch needs more than the state models' 57.6k, and the
+                               # narrow ResNet trains them in the time 32-256 took for 1800
   backbone_lr: 0.001           # from scratch: the CNN at the transformer's lr (diffusion_policy);
                                # ACT's lower backbone lr is for a pretrained ResNet

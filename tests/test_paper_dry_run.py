@@ -4,11 +4,12 @@ ResNet), on two episodes and two training steps, so that the profile is known to
 anyone pays for a GPU.
 
 What it shrinks is the data and the loop counts, never a network: one task and distribution
-(the four models, so every network), two demonstrations, two optimizer steps per level, one
+(the four models, so every network), one training seed (the others run the same code and
+would triple the run and its paper-sized model files), two demonstrations, two optimizer steps per level, one
 rollout per variant executing a whole chunk per query (temporal ensembling queries the
 paper-sized network at every one of up to 1000 steps, which on a CPU is the rollout's whole
-cost and says nothing about whether the profile runs). About 15-25 minutes on 2 CPU cores,
-a few GB of disk (paper-sized model files, twice: the workspace and DVC's cache)."""
+cost and says nothing about whether the profile runs). About 8 minutes on 2 CPU cores and
+about 6 GB of disk (a paper-sized GC-ACT file is 336 MB, in the workspace and DVC's cache)."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ TASK, DIST = "transfer_cube", "uniform"
 LOOPS = {"steps": 2, "log_every": 1, "val_every": 2, "ckpt_every": 2, "val_batches": 1}
 OVERRIDES: dict[str, Any] = {
     "experiment.tasks": [TASK],
+    "experiment.train_seeds": [0],
     "experiment.dists": [DIST],
     "tracking.enabled": False,
     "generate_demos.n_episodes": dict.fromkeys(("transfer_cube", "insertion", "cube_stack",
