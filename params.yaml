@@ -59,6 +59,9 @@ sim:
     shadows: false
     # MSAA samples of the offscreen buffer (0: off); drivers allow at most 8 to 32
     multisamples: 0
+    # vertical field of view in degrees per camera, replacing the scene's (gym-aloha's top camera:
+    # 78); {}: the scene's. A narrower one zooms onto the table
+    fovy: {}
   # steps the expert holds still after its plan ends
   hold_steps: 20
   # control steps (20 ms each) the drawn objects fall and come to rest, arms held at the start pose,
@@ -162,6 +165,9 @@ policy:
     # ResNet normalization: batch (ACT's; its statistics frozen when backbone_weights loads a file,
     # as ACT does) or group (batch-independent: diffusion_policy's for CNNs trained from scratch)
     norm: group
+    # DETR's DC5: layer4 dilated instead of strided, so stride 16 instead of 32 and 4x the image
+    # tokens (a small object spans more of the feature map); same weights
+    dilation: false
   # augmentation of the camera images in training (image mode), at both levels
   augment:
     # none; shift: DrQ's random shift (edge-padded by shift_pad, cropped back to the image size;

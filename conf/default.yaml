@@ -31,6 +31,7 @@ sim:
   render:                      # demos and rollouts must render identically
     shadows: false
     multisamples: 0
+    fovy: {}                   # the scene's fields of view (gym-aloha's: top 78 degrees)
   hold_steps: 20
   settle_steps: 20             # 0.4 s: ACT's objects fall 3-4 cm, < 1e-4 m/s after 14 steps
 
@@ -75,6 +76,7 @@ policy:                        # shared by every low-level model
   backbone:                    # the ResNet-18 of image mode, at both levels
     widths: [64, 128, 256, 512]
     norm: group
+    dilation: false            # ACT's and the paper's stride 32
   augment:                     # image mode, training only (conf/image.yaml: the CPU preset's)
     kind: shift                # DrQ's random shift
     shift_pad: 4

@@ -24,6 +24,11 @@ sim:
   cameras: [top]               # ACT's sim tasks train on the top camera alone
   image_height: 60             # 480x640 / 8, the camera's 3:4; a 2x3 feature map (6 tokens),
   image_width: 80              # as the 64x80 that trained image ACT 3x faster than 120x160
+  render:
+    fovy: {top: 50}            # zoomed onto the table: at gym-aloha's 78 degrees the cube is
+                               # 2-4 pixels, the CNN's features did not change with it and
+                               # image ACT reached it in 14% of rollouts (6% success); at 50 it
+                               # is 12 pixels and ACT succeeds in 63% (reports/throughput)
 
 policy:
   backbone:

@@ -8,7 +8,7 @@ import pytest
 from hactvq.data.demos import generate
 from hactvq.data.store import EpisodeStore
 
-RENDER = {"shadows": False, "multisamples": 0}
+RENDER = {"shadows": False, "multisamples": 0, "fovy": {}}
 
 
 def _gen(**kw):

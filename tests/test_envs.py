@@ -142,7 +142,7 @@ def test_unknown_task_and_camera():
 
 def test_render_settings_round_trip():
     rs = RenderSettings()
-    assert rs.as_dict() == {"shadows": False, "multisamples": 0}
+    assert rs.as_dict() == {"shadows": False, "multisamples": 0, "fovy": {}}
     assert RenderSettings.from_dict(rs.as_dict()) == rs
     assert RenderSettings.from_dict({"shadows": True, "multisamples": 4}).shadows is True
     with pytest.raises(ValueError, match="shadow"):
@@ -150,6 +150,29 @@ def test_render_settings_round_trip():
     sim = get_sim("transfer_cube", ["top"], HW)
     assert sim.physics.model.light_castshadow.sum() == 0
     assert sim.physics.model.vis.quality.offsamples == 0
+
+
+def _red_pixels(image: np.ndarray) -> int:
+    r, g, b = (image[..., i].astype(int) for i in range(3))
+    return int(((r > 150) & (g < 80) & (b < 80)).sum())
+
+
+def test_a_narrower_field_of_view_shows_the_cube_larger():
+    """render.fovy zooms a camera: at 60x80 gym-aloha's top camera (78 degrees) shows the cube
+    over 2-4 pixels, too few for a CNN to find (conf/image.yaml); 50 degrees over 12."""
+    zoomed = RenderSettings.from_dict({"fovy": {"top": 50}})
+    assert RenderSettings.from_dict(zoomed.as_dict()) == zoomed and hash(zoomed) == hash(
+        RenderSettings.from_dict({"fovy": {"top": 50.0}}))  # fmt: skip
+    red = []
+    for render in (None, zoomed):
+        sim = get_sim("transfer_cube", ["top"], (60, 80), render)
+        sim.reset(seed=0)
+        red.append(_red_pixels(sim.render_images()["top"]))
+    assert 0 < red[0] <= 4 and red[1] >= 3 * red[0], red
+    with pytest.raises(ValueError, match="no camera 'nope'"):
+        AlohaSim("transfer_cube", cameras=["top"], image_hw=(60, 80), render={"fovy": {"nope": 40}})
+    with pytest.raises(ValueError, match=r"fovy.top must be in \(0, 180\)"):
+        RenderSettings.from_dict({"fovy": {"top": 180}})
 
 
 # ----- settled start (envs/sim.py) --------------------------------------------------------------
@@ -300,7 +323,7 @@ def test_expert_episode_deterministic():
             np.testing.assert_array_equal(a[k], other[k])
         np.testing.assert_array_equal(a["images"]["top"], other["images"]["top"])
     assert a["qpos"].dtype == np.float32 and a["images"]["top"].shape == (len(a["reward"]), *HW, 3)
-    assert a["render"] == {"shadows": False, "multisamples": 0}
+    assert a["render"] == {"shadows": False, "multisamples": 0, "fovy": {}}
     d = run_expert_episode("insertion", 12, 2.0, **kw)
     assert not np.array_equal(a["env_state"][0], d["env_state"][0])
     fresh.close()

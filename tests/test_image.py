@@ -66,6 +66,18 @@ def test_feature_map_size_is_the_backbones() -> None:
         assert tuple(out.shape[-2:]) == feature_hw(hw), hw
 
 
+def test_dc5_doubles_the_feature_map_with_the_same_weights() -> None:
+    plain, dc5 = ResNet18([8, 8, 16, 16], "group"), ResNet18([8, 8, 16, 16], "group", True)
+    assert {k: v.shape for k, v in plain.state_dict().items()} == {
+        k: v.shape for k, v in dc5.state_dict().items()}  # a torchvision file loads into both
+    dc5.load_state_dict(plain.state_dict())
+    for hw in ((60, 80), (33, 47)):
+        with torch.no_grad():
+            out = dc5.eval()(torch.zeros(1, 3, *hw))
+        assert tuple(out.shape[-2:]) == feature_hw(hw, dilation=True), hw
+    assert feature_hw((60, 80), dilation=True) == (4, 5) and feature_hw((60, 80)) == (2, 3)
+
+
 @pytest.mark.parametrize("variant", ["hact_vq", "hact_vq_argmax", "hact"])
 def test_shared_features_give_the_same_actions_as_the_unshared_path(variant: str) -> None:
     torch.manual_seed(0)

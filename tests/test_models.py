@@ -42,7 +42,7 @@ TINY = {  # every size small, dropout off; the rest is the smoke preset
     "policy": {"chunk_size": K, "subgoal_offset": K, "d_model": 32, "n_heads": 2,
                "dim_feedforward": 64, "n_encoder_layers": 1, "n_decoder_layers": 1,
                "n_latent_encoder_layers": 1, "dropout": 0.0,
-               "backbone": {"widths": [8, 8, 16, 16], "norm": "group"}},
+               "backbone": {"widths": [8, 8, 16, 16], "norm": "group", "dilation": False}},
     "high": {"d_model": 32, "n_heads": 2, "dim_feedforward": 64, "n_encoder_layers": 1,
              "n_decoder_layers": 1, "dropout": 0.0, "style_ce_weight": 1.0, "time_weight": 1.0},
     "label_time": {"n_bins": N_BINS, "bin_size": BIN},

@@ -551,7 +551,7 @@ _TINY = {  # a few thousand parameters, 3-D env_state, chunk 4
     "policy": {"chunk_size": 4, "subgoal_offset": 3, "d_model": 32, "n_heads": 2,
                "dim_feedforward": 64, "n_encoder_layers": 1, "n_decoder_layers": 1,
                "n_latent_encoder_layers": 1, "dropout": 0.1,
-               "backbone": {"widths": [8, 8, 8, 8], "norm": "group"}},
+               "backbone": {"widths": [8, 8, 8, 8], "norm": "group", "dilation": False}},
     "high": {"d_model": 32, "n_heads": 2, "dim_feedforward": 64, "n_encoder_layers": 1,
              "n_decoder_layers": 1, "dropout": 0.1, "style_ce_weight": 1.0, "time_weight": 1.0},
     "label_time": {"n_bins": 4, "bin_size": 10},

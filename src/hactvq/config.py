@@ -235,6 +235,10 @@ class RenderConfig(Section):
     multisamples: Annotated[int, Field(ge=0, le=32)] = Field(
         description="MSAA samples of the offscreen buffer (0: off); drivers allow at most 8 to 32"
     )
+    fovy: dict[str, Annotated[float, Field(gt=0, lt=180)]] = Field(
+        description="vertical field of view in degrees per camera, replacing the scene's "
+        "(gym-aloha's top camera: 78); {}: the scene's. A narrower one zooms onto the table"
+    )
 
 
 class SimConfig(Section):
@@ -407,6 +411,10 @@ class BackboneConfig(Section):
         description="ResNet normalization: batch (ACT's; its statistics frozen when "
         "backbone_weights loads a file, as ACT does) or group (batch-independent: "
         "diffusion_policy's for CNNs trained from scratch)"
+    )
+    dilation: bool = Field(
+        description="DETR's DC5: layer4 dilated instead of strided, so stride 16 instead of 32 "
+        "and 4x the image tokens (a small object spans more of the feature map); same weights"
     )
 
 

@@ -121,7 +121,7 @@ def get_sim(
     """
     settings = RenderSettings.from_dict(render)
     hw = tuple(int(v) for v in image_hw) if image_hw is not None else None
-    key = (task, tuple(cameras), hw, tuple(sorted(settings.as_dict().items())), settle_steps)
+    key = (task, tuple(cameras), hw, settings, settle_steps)  # settings are hashable
     sim = _SIM_CACHE.get(key)
     if sim is None:
         sim = AlohaSim(task, cameras=list(cameras), image_hw=hw, render=settings,

@@ -17,20 +17,31 @@ class RenderSettings:
 
     shadows: keep the scene's shadow-casting lights (False: no light casts a shadow).
     multisamples: MSAA samples of the offscreen buffer (the scene asks for 4; 0 = off).
+    fovy: vertical field of view in degrees per camera name, replacing the scene's (gym-aloha's
+        top camera: 78); a narrower one zooms onto the table, so a small image still shows the
+        cube over several pixels.
     """
 
     shadows: bool = False
     multisamples: int = 0
+    fovy: Mapping[str, float] | tuple[tuple[str, float], ...] = ()  # kept as sorted pairs
 
     def __post_init__(self):
         if not isinstance(self.shadows, bool):
             raise ValueError(f"render.shadows must be a bool, got {self.shadows!r}")
         if int(self.multisamples) != self.multisamples or self.multisamples < 0:
             raise ValueError(f"render.multisamples must be an int >= 0, got {self.multisamples!r}")
+        pairs = self.fovy.items() if isinstance(self.fovy, Mapping) else self.fovy
+        # sorted (name, degrees) pairs: hashable, so a settings object keys the sim cache
+        object.__setattr__(self, "fovy", tuple(sorted((str(c), float(v)) for c, v in pairs)))
+        for cam, deg in self.fovy:
+            if not 0 < deg < 180:
+                raise ValueError(f"render.fovy.{cam} must be in (0, 180) degrees, got {deg!r}")
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict of the settings (round-trips through :meth:`from_dict`)."""
-        return {"shadows": self.shadows, "multisamples": int(self.multisamples)}
+        return {"shadows": self.shadows, "multisamples": int(self.multisamples),
+                "fovy": dict(self.fovy)}  # fmt: skip
 
     @staticmethod
     def from_dict(d: Mapping[str, Any] | RenderSettings | None) -> RenderSettings:
@@ -50,6 +61,11 @@ class RenderSettings:
         if not self.shadows:
             model.light_castshadow[:] = 0
         model.vis.quality.offsamples = int(self.multisamples)
+        for cam, deg in self.fovy:
+            try:
+                model.cam_fovy[model.name2id(cam, "camera")] = deg
+            except Exception:  # dm_control raises its own error type for an unknown name
+                raise ValueError(f"render.fovy: no camera {cam!r} in the scene") from None
 
 
 def render_backend_info() -> dict[str, str]:

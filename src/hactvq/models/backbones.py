@@ -3,7 +3,7 @@
 ::
 
     images (B, n_cam, 3, H, W) --augment (training only)--> --ResNet-18 (shared by cameras)-->
-        (B*n_cam, C, h, w), h, w = the (cropped) size / 32 --1x1 conv--> image features
+        (B*n_cam, C, h, w), h, w = the (cropped) size / 32 (/ 16 with DC5) --1x1 conv--> features
         (B, n_cam*h*w, D) + positions: 2-D sine + a learned camera embedding
     image_features (B, n_cam*h*w, D_low) --Linear--> tokens    (a high level reading GC-ACT's)
     qpos (B, 14)      --Linear--> 1 token   (learned position)
@@ -78,11 +78,12 @@ def freeze_batch_norms(root: nn.Module) -> int:
     return n
 
 
-def feature_hw(image_hw: tuple[int, int]) -> tuple[int, int]:
+def feature_hw(image_hw: tuple[int, int], dilation: bool = False) -> tuple[int, int]:
     """The layer4 map size of a (H, W) input: five stride-2 stages (conv1, maxpool, layer2-4),
-    each ceil(x / 2), so the tokens of an image are known without running the CNN."""
+    four with `dilation` (layer4 dilated instead), each ceil(x / 2), so the tokens of an image
+    are known without running the CNN."""
     h, w = image_hw
-    for _ in range(5):
+    for _ in range(4 if dilation else 5):
         h, w = (h - 1) // 2 + 1, (w - 1) // 2 + 1
     return h, w
 
@@ -95,15 +96,19 @@ def backbone_input_hw(augment: AugmentConfig, image_hw: tuple[int, int]) -> tupl
 class BasicBlock(nn.Module):
     """ResNet basic block; attribute names follow torchvision so its weights can be loaded."""
 
-    def __init__(self, in_ch: int, out_ch: int, stride: int, norm: NormKind) -> None:
+    def __init__(
+        self, in_ch: int, out_ch: int, stride: int, norm: NormKind, dilation: int = 1,
+        project: bool = False,
+    ) -> None:  # fmt: skip
         super().__init__()
-        self.conv1 = nn.Conv2d(in_ch, out_ch, 3, stride, 1, bias=False)
+        d = dilation  # dilated 3x3 convs keep their weights' shapes (torchvision-loadable)
+        self.conv1 = nn.Conv2d(in_ch, out_ch, 3, stride, d, dilation=d, bias=False)
         self.bn1 = _norm(norm, out_ch)
-        self.conv2 = nn.Conv2d(out_ch, out_ch, 3, 1, 1, bias=False)
+        self.conv2 = nn.Conv2d(out_ch, out_ch, 3, 1, d, dilation=d, bias=False)
         self.bn2 = _norm(norm, out_ch)
         self.relu = nn.ReLU(inplace=True)
         self.downsample: nn.Module | None = None
-        if stride != 1 or in_ch != out_ch:
+        if project or stride != 1 or in_ch != out_ch:
             self.downsample = nn.Sequential(
                 nn.Conv2d(in_ch, out_ch, 1, stride, bias=False), _norm(norm, out_ch)
             )
@@ -120,9 +125,12 @@ class ResNet18(nn.Module):
 
     ``widths=(64, 128, 256, 512)`` is torchvision's layout; smaller widths make CPU training
     affordable. The classifier head is dropped: ``forward`` returns the layer4 feature map.
+    ``dilation`` is DETR's DC5 (https://arxiv.org/abs/2005.12872, Sec. 4): layer4 keeps
+    layer3's resolution (stride 1, its later convolutions dilated by 2), so the map has twice
+    the rows and columns (stride 16) with the same weights.
     """
 
-    def __init__(self, widths: Sequence[int], norm: NormKind) -> None:
+    def __init__(self, widths: Sequence[int], norm: NormKind, dilation: bool = False) -> None:
         super().__init__()
         if len(widths) != 4:
             raise ValueError(f"backbone_widths needs 4 stage widths, got {list(widths)}")
@@ -134,8 +142,12 @@ class ResNet18(nn.Module):
         ins = [w[0], *w[:3]]
         strides = [1, 2, 2, 2]
         for i in range(4):
+            # torchvision's replace_stride_with_dilation: the stage's first block at the old
+            # dilation, the second at twice it; the 1x1 projection stays (the same weights)
+            dc5 = dilation and i == 3
             blocks = nn.Sequential(
-                BasicBlock(ins[i], w[i], strides[i], norm), BasicBlock(w[i], w[i], 1, norm)
+                BasicBlock(ins[i], w[i], 1 if dc5 else strides[i], norm, project=strides[i] > 1),
+                BasicBlock(w[i], w[i], 1, norm, dilation=2 if dc5 else 1),
             )
             self.add_module(f"layer{i + 1}", blocks)
         self.out_channels = w[3]
@@ -145,7 +157,7 @@ class ResNet18(nn.Module):
         x = self.layer1(x)
         x = self.layer2(x)
         x = self.layer3(x)
-        return self.layer4(x)  # (N, w3, H/32, W/32)
+        return self.layer4(x)  # (N, w3, H/32, W/32); H/16, W/16 with dilation
 
     def load_weights(self, path: str | Path) -> None:
         """Load a torchvision-format ResNet-18 state_dict from a local file (fc is ignored);
@@ -206,9 +218,10 @@ class ImageTokenizer(_TokenGrid):
             raise ValueError("obs_type 'image' needs at least one camera and image_hw")
         self.image_hw = (obs.image_hw[0], obs.image_hw[1])
         self.augment = ImageAugment(policy.augment, self.image_hw)
-        self.backbone = ResNet18(policy.backbone.widths, policy.backbone.norm)
+        bb = policy.backbone
+        self.backbone = ResNet18(bb.widths, bb.norm, bb.dilation)
         self.proj = nn.Conv2d(self.backbone.out_channels, d_model, 1)
-        self._init_grid(obs.cameras, feature_hw(self.augment.out_hw), d_model)
+        self._init_grid(obs.cameras, feature_hw(self.augment.out_hw, bb.dilation), d_model)
         self.register_buffer(
             "mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
         )
@@ -241,7 +254,7 @@ class FeatureTokenizer(_TokenGrid):
         self.in_dim = policy.d_model
         self.proj = nn.Linear(policy.d_model, d_model)
         hw = backbone_input_hw(policy.augment, (obs.image_hw[0], obs.image_hw[1]))
-        self._init_grid(obs.cameras, feature_hw(hw), d_model)
+        self._init_grid(obs.cameras, feature_hw(hw, policy.backbone.dilation), d_model)
 
     def features(self, image_features: Tensor) -> Tensor:
         """``(B, n_cam*h*w, D_low)`` -> ``(B, n_cam*h*w, D)``."""
