@@ -40,7 +40,7 @@ DEFAULT_CANDIDATES: list[dict[str, Any]] = [
     {"hw": [64, 80]},
     {"hw": [96, 128]},
     {"hw": [120, 160]},
-    {"widths": [16, 32, 64, 128]},
+    {"widths": [32, 64, 128, 256]},  # the first preset's (reports/throughput/README.md)
     {"widths": [64, 128, 256, 512]},
     {"norm": "batch"},
     {"augment": "crop"},
