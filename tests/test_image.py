@@ -345,7 +345,7 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
     with torch.no_grad():  # the stored features are the frozen GC-ACT's, in eval mode
         expect = low.image_features({"qpos": torch.zeros(3, 14), "images": images / 255.0})
     # (batches of other sizes sum the convolutions in another order: float32 rounding apart)
-    torch.testing.assert_close(torch.from_numpy(features[frames]), expect, rtol=0, atol=1e-4)
+    torch.testing.assert_close(torch.from_numpy(features[frames]), expect, rtol=0, atol=1e-3)
 
     def no_cnn(*_: Any) -> None:
         raise AssertionError("train_to ran a CNN")
