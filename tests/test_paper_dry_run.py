@@ -8,7 +8,7 @@ What it shrinks is the data and the loop counts, never a network: one task and d
 would triple the run and its paper-sized model files), two demonstrations, two optimizer
 steps per level, one rollout per variant executing a whole chunk per query (temporal
 ensembling queries the paper-sized network at every one of up to 1000 steps, which on a CPU
-is the rollout's whole cost and says nothing about whether the profile runs). About 8
+is the rollout's whole cost and says nothing about whether the profile runs). About 12
 minutes on 2 CPU cores and about 6 GB of disk (a paper-sized GC-ACT file is 336 MB, in the
 workspace and DVC's cache)."""
 
