@@ -4,9 +4,14 @@
 # declared, so changing it reruns nothing. Every stage writes two JSON files: its results
 # (reports/metrics, reports/eval: the same bytes on every rerun) and its runtime record
 # (reports/runtime: wall time, throughput, latency, MLflow run id, which differ run to run).
-# They are outputs (cache: false), not metrics: `dvc metrics show` and `dvc exp show` show the
-# report's compact summary, reports/summary.json (success, its interval and the time cost of
-# every task x dist x variant), and `dvc plots show` the learning curves (plots: at the end).
+# They are cached outputs, not metrics: `dvc metrics show` and `dvc exp show` show the report's
+# compact summary, reports/summary.json (success, its interval and the time cost of every task x
+# dist x variant), and `dvc plots show` the learning curves (plots: at the end). Cached, not
+# `cache: false`: DVC keeps no run cache of a stage with an uncached output that is neither a
+# metric nor a plot (treeverse/dvc#8738), and the run cache is what restores a trained model
+# when a sweep returns to a params value or a study's worktree meets a stage that ran before.
+# Only the report's outputs are git-tracked (cache: false); the detail is in DVC's cache and,
+# for a study, copied into studies/<name>/ by `hactvq study collect`.
 stages:
   generate_demos:
     matrix:
@@ -34,10 +39,8 @@ stages:
       - speed_dists.${item.dist}
     outs:
       - data/demos/${item.task}-${item.dist}.zarr
-      - reports/metrics/generate_demos/${item.task}-${item.dist}.json:
-          cache: false
-      - reports/runtime/generate_demos/${item.task}-${item.dist}.json:
-          cache: false
+      - reports/metrics/generate_demos/${item.task}-${item.dist}.json
+      - reports/runtime/generate_demos/${item.task}-${item.dist}.json
 
   label_time:
     matrix:
@@ -61,12 +64,9 @@ stages:
       - label_time
     outs:
       - data/labeled/${item.task}-${item.dist}.zarr
-      - reports/figures/speeds-${item.task}-${item.dist}.png:
-          cache: false
-      - reports/metrics/label_time/${item.task}-${item.dist}.json:
-          cache: false
-      - reports/runtime/label_time/${item.task}-${item.dist}.json:
-          cache: false
+      - reports/figures/speeds-${item.task}-${item.dist}.png
+      - reports/metrics/label_time/${item.task}-${item.dist}.json
+      - reports/runtime/label_time/${item.task}-${item.dist}.json
 
   train_gcact: &train_gcact
     matrix:
@@ -109,14 +109,10 @@ stages:
       # its export for hactvq.load_policy: weights and config (models/pretrained.py)
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.safetensors
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.json
-      - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
-      - reports/runtime/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
-      - reports/curves/train_gcact/train/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
-      - reports/curves/train_gcact/val/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
+      - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
+      - reports/runtime/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
+      - reports/curves/train_gcact/train/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
+      - reports/curves/train_gcact/val/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
 
   # Each `*_more_seeds` group is the stage above it over experiment.more_seeds: more training
   # seeds for a sub-matrix (DVC expands a matrix as a full product and cannot filter it).
@@ -170,10 +166,8 @@ stages:
       - encode_codes
     outs:
       - data/codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.zarr
-      - reports/metrics/encode_codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
-      - reports/runtime/encode_codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
+      - reports/metrics/encode_codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
+      - reports/runtime/encode_codes/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
 
   encode_codes_more_seeds:
     <<: *encode_codes
@@ -227,14 +221,10 @@ stages:
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.pt
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.safetensors
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.json
-      - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
-      - reports/runtime/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
-      - reports/curves/train_to/train/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
-      - reports/curves/train_to/val/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
+      - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
+      - reports/runtime/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
+      - reports/curves/train_to/train/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
+      - reports/curves/train_to/val/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
 
   train_to_more_seeds:
     <<: *train_to
@@ -282,10 +272,8 @@ stages:
     params:
       - evaluate
     outs:
-      - reports/eval/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
-      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}-s${item.seed}.json:
-          cache: false
+      - reports/eval/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
+      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
 
   evaluate_more_seeds:
     <<: *evaluate
@@ -309,10 +297,8 @@ stages:
     params:
       - evaluate
     outs:
-      - reports/eval/${item.task}-${item.dist}-${item.model}_argmax-s${item.seed}.json:
-          cache: false
-      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}_argmax-s${item.seed}.json:
-          cache: false
+      - reports/eval/${item.task}-${item.dist}-${item.model}_argmax-s${item.seed}.json
+      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}_argmax-s${item.seed}.json
 
   evaluate_argmax_more_seeds:
     <<: *evaluate_argmax

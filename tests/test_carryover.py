@@ -178,6 +178,20 @@ def test_a_dataset_whose_inputs_changed_is_not_carried(repo, capsys) -> None:
     assert f"{DATASET} reruns: code changed" in capsys.readouterr().err
     run(["git", "revert", "--no-edit", "HEAD"], repo)
 
+    # Where DVC keeps an output is not what the stage writes; a new command is.
+    before, dvc_yaml = _head(repo), repo / "dvc.yaml"
+    demos = "      - data/demos/${item.task}-${item.dist}.zarr\n"
+    assert demos in dvc_yaml.read_text()
+    dvc_yaml.write_text(dvc_yaml.read_text().replace(
+        demos, demos.replace(".zarr\n", ".zarr:\n          cache: false\n"), 1))
+    run(["git", "commit", "-qam", "demos uncached"], repo)
+    assert carryover.stale(repo, head, stages, params) is None
+    dvc_yaml.write_text(dvc_yaml.read_text().replace("python stages/", "python -u stages/"))
+    run(["git", "commit", "-qam", "another command"], repo)
+    assert carryover.stale(repo, head, stages, params) == (
+        f"dvc.yaml's stages changed since {head[:12]}")
+    run(["git", "reset", "-q", "--hard", before], repo)
+
 
 def test_which_files_and_stages_are_a_datasets() -> None:
     assert carryover.stage_dataset("train_gcact@transfer_cube-uniform-act-0") == DATASET

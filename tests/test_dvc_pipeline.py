@@ -4,6 +4,7 @@ stages that read it. Runs the two data stages for real on a tiny profile."""
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 import yaml
@@ -35,11 +36,40 @@ def test_repro_then_noop_then_only_dependents(repo) -> None:
     assert ran_stages(again.stdout) == []
     status = dvc(["status", *DATA_STAGES], repo)
     assert "up to date" in status.stdout.lower()
+    # Bytecode that Python writes beside the sources (a study's worktree imports its own src/)
+    # is not part of the folders the stages depend on: .dvcignore.
+    run([sys.executable, "-m", "compileall", "-q", "src"], repo)
+    assert list((repo / "src" / "hactvq" / "envs").glob("__pycache__/*.pyc"))
+    assert "up to date" in dvc(["status", *DATA_STAGES], repo).stdout.lower()
 
     write_profile(repo, "smoke", {DEMOS: 2, "tracking.enabled": False,
                                   "label_time.bin_size": 5})
     third = dvc(["repro", *DATA_STAGES], repo)
     assert ran_stages(third.stdout) == ["label_time@transfer_cube-uniform"]
+
+    # Back to the first value: DVC's run cache restores the first run's outputs, detail files
+    # included, instead of running the stage again (a sweep returning to a point).
+    metrics_path = repo / "reports/metrics/label_time/transfer_cube-uniform.json"
+    metrics_path.unlink()
+    write_profile(repo, "smoke", {DEMOS: 2, "tracking.enabled": False})
+    back = dvc(["repro", *DATA_STAGES], repo)
+    assert ran_stages(back.stdout) == []
+    assert "Stage 'label_time@transfer_cube-uniform' is cached" in back.stdout, back.stdout
+    assert json.loads(metrics_path.read_text()) == metrics
+
+
+def test_every_stage_but_the_report_can_be_restored_from_the_run_cache(repo) -> None:
+    """DVC keeps no run cache of a stage with a persistent output, or with an uncached one that
+    is neither a metric nor a plot (Stage.run in dvc/stage/__init__.py; treeverse/dvc#8738): such
+    a stage would retrain whenever a sweep or a study's worktree meets params it ran before."""
+    from dvc.repo import Repo
+
+    with Repo(str(repo)) as dvc_repo:
+        stages = list(dvc_repo.index.stages)
+    assert len(stages) > 10
+    never = {s.name for s in stages if any(
+        o.persist or not (o.use_cache or o.is_metric or o.is_plot) for o in s.outs)}
+    assert never == {"report"}  # its outputs are git's: README, figures, plots, summary
 
 
 def test_bad_params_stop_the_stage_before_writing(repo) -> None:

@@ -220,7 +220,7 @@ def test_a_trained_model_is_an_artifact_that_loads_without_retraining(tmp_db, mo
     def fake_train(p, paths, log_fn):
         save_trained(paths.model_dir, net)  # the model file; the stage exports it again
         return {"steps": 1, "train_loss": 1.0, "val_loss": None, "runtime": {},
-                "curve": [], "codebook_usage": {}}  # fmt: skip
+                "curves": {"train": [], "val": []}, "codebook_usage": {}}  # fmt: skip
 
     monkeypatch.setattr(stage, "train_low_level", fake_train)
     keys = ("task", "dist", "model", "train_seed")

@@ -84,7 +84,19 @@ def _stage_definitions(root: Path, rev: str) -> dict[str, Any] | None:
         return None
     stages = dict((yaml.safe_load(res.stdout) or {}).get("stages") or {})
     stages.pop(REPORT_STAGE, None)
-    return stages
+    return {name: _without_cache_flags(stage) for name, stage in stages.items()}
+
+
+def _without_cache_flags(stage: dict[str, Any]) -> dict[str, Any]:
+    """A stage definition with its outputs as bare paths: whether DVC caches an output (or
+    declares it a metric or plot) changes where the file is kept, not what the stage writes."""
+    out = dict(stage)
+    for kind in ("outs", "metrics", "plots"):
+        if kind in out:
+            out.pop(kind)
+            paths = [next(iter(o)) if isinstance(o, dict) else o for o in stage[kind]]
+            out["outs"] = sorted({*out.get("outs", []), *paths})
+    return out
 
 
 def stale(root: Path, commit: str, stages: dict[str, dict[str, Any]],
