@@ -451,7 +451,8 @@ def _dvc_evaluations(p: dict) -> set[str]:
             for part in re.fullmatch(r"\$\{(.+)\}", ref).group(1).split("."):
                 value = value[part]
             axes[key] = value
-        (path,) = stage["outs"][0]
+        first = stage["outs"][0]  # a path, or {path: flags}
+        path = first if isinstance(first, str) else next(iter(first))
         for combo in itertools.product(*axes.values()):
             item = dict(zip(axes, combo, strict=True))
             out.add(re.sub(r"\$\{item\.(\w+)\}", lambda m, i=item: str(i[m.group(1)]), path))
