@@ -1,4 +1,4 @@
-# Composed from conf/image.yaml by `hactvq study run image` (commit ae5d6d90637d).
+# Composed from conf/image.yaml by `hactvq study run image` (commit 591ca27bc643).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
