@@ -13,7 +13,8 @@ A dataset is carried over, instead of rerun, when all of these hold:
 * this worktree's own `dvc.lock` does not hold them (it did not run them here);
 * nothing those stages read has changed since the commit that ran them: the params values
   their lock entries recorded equal today's, the library files they declare as deps are the
-  same in git at that commit and now, and `dvc.yaml`'s stage definitions are the same.
+  same in git at that commit and now, and `dvc.yaml`'s stage definitions are the same (but for
+  how DVC keeps an output: cached or not, a metric or plot).
 
 Training is seeded and deterministic on one machine (the e2e test checks that a forced rerun
 gives byte-identical models and eval JSON), so a carried cell is the number a rerun there would
