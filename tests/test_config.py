@@ -440,6 +440,8 @@ def _dvc_evaluations(p: dict) -> set[str]:
 
     import yaml
 
+    from hactvq.carryover import declared_outs
+
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
     out = set()
     for name, stage in stages.items():
@@ -451,8 +453,7 @@ def _dvc_evaluations(p: dict) -> set[str]:
             for part in re.fullmatch(r"\$\{(.+)\}", ref).group(1).split("."):
                 value = value[part]
             axes[key] = value
-        first = stage["outs"][0]  # a path, or {path: flags}
-        path = first if isinstance(first, str) else next(iter(first))
+        path = declared_outs(stage)[0]  # the eval JSON
         for combo in itertools.product(*axes.values()):
             item = dict(zip(axes, combo, strict=True))
             out.add(re.sub(r"\$\{item\.(\w+)\}", lambda m, i=item: str(i[m.group(1)]), path))

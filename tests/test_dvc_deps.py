@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from hactvq.carryover import declared_outs
+
 from .conftest import REPO
 
 SRC = REPO / "src"
@@ -93,14 +95,6 @@ def test_the_walk_sees_imports_inside_functions(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------- outputs
 
 
-def _declared_outs(stage: dict) -> list[str]:
-    out = []
-    for kind in ("outs", "metrics", "plots"):
-        for entry in stage.get(kind, []):
-            out.append(next(iter(entry)) if isinstance(entry, dict) else entry)
-    return out
-
-
 SEED = 7  # the training seed of the matrix cell the test fills in
 
 
@@ -131,7 +125,7 @@ def test_every_declared_output_is_a_paths_property(name: str) -> None:
     """dvc.yaml, the stages and the report agree on where outputs are: paths.py."""
     keys = {k: k[0].upper() for k in STAGES[name].get("matrix", {})}  # task -> "T", ...
     known = _known_paths(name, keys)
-    for out in _declared_outs(STAGES[name]):
+    for out in declared_outs(STAGES[name]):
         path = out.replace("${item.task}", "T").replace("${item.dist}", "D")
         path = path.replace("${item.model}", "M").replace("${item.seed}", str(SEED))
         assert path in known, f"{name}: {out} is not a hactvq.paths.Paths path"

@@ -88,16 +88,21 @@ def _stage_definitions(root: Path, rev: str) -> dict[str, Any] | None:
     return {name: _without_cache_flags(stage) for name, stage in stages.items()}
 
 
+OUTPUT_KINDS = ("outs", "metrics", "plots")  # what a dvc.yaml stage writes, by how DVC keeps it
+
+
+def declared_outs(stage: dict[str, Any]) -> list[str]:
+    """The paths a dvc.yaml stage definition declares as outputs, of every kind, in order (an
+    entry is a path, or {path: flags})."""
+    return [next(iter(entry)) if isinstance(entry, dict) else entry
+            for kind in OUTPUT_KINDS for entry in stage.get(kind, [])]  # fmt: skip
+
+
 def _without_cache_flags(stage: dict[str, Any]) -> dict[str, Any]:
     """A stage definition with its outputs as bare paths: whether DVC caches an output (or
     declares it a metric or plot) changes where the file is kept, not what the stage writes."""
-    out = dict(stage)
-    for kind in ("outs", "metrics", "plots"):
-        if kind in out:
-            out.pop(kind)
-            paths = [next(iter(o)) if isinstance(o, dict) else o for o in stage[kind]]
-            out["outs"] = sorted({*out.get("outs", []), *paths})
-    return out
+    rest = {key: value for key, value in stage.items() if key not in OUTPUT_KINDS}
+    return rest | {"outs": sorted(declared_outs(stage))}
 
 
 def stale(root: Path, commit: str, stages: dict[str, dict[str, Any]],
