@@ -4,17 +4,19 @@
                                       [--out DIR]
 
 1. `mlflow server` serves the database on a free local port (this interpreter's mlflow);
-2. Chromium (Debian's: `apt-get install -y chromium`) loads three pages headless, dumps each
-   page's DOM after its scripts ran and takes a screenshot (`<out>/{runs,charts,report}.png`):
+2. Chromium (Debian's: `apt-get install -y chromium`), headless and driven over the DevTools
+   protocol (scripts/devtools.py), visits three pages as a person does, waiting for each to
+   fill, and takes a screenshot of each (`<out>/{runs,charts,report}.png`):
    - the runs table of the experiment (of one study with `--study`: the search
      ``tags.`hactvq.study` = 'NAME'``), newest first;
-   - the same runs as charts, one per metric;
+   - the same runs as charts, with `success_rate` typed into the chart search box: the UI
+     draws a chart only once it is in view, and a study's train/ and val/ charts come first;
    - the artifacts of the newest `report` run, where the study's success-rate chart is;
 3. the newest runs' names (as many as the table shows without scrolling) must be in the table,
    each evaluation's name must lead with its variant (`hact_vq · transfer_cube · ...`, what the
-   UI's cut-off run column shows first), the chart page must draw the evaluation metrics
-   (`success_rate` among the chart titles), the report's artifacts must list its
-   success-rate figure, and no screenshot may be blank.
+   UI's cut-off run column shows first), the chart page must draw a chart titled
+   `success_rate`, the report's artifacts must list its success-rate figure, and no
+   screenshot may be blank.
 
 Exit status 0 when all hold; 1 with each failure on a line.
 """
@@ -22,6 +24,7 @@ Exit status 0 when all hold; 1 with each failure on a line.
 from __future__ import annotations
 
 import argparse
+import json
 import socket
 import subprocess
 import sys
@@ -32,7 +35,8 @@ import urllib.request
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from check_dvc_plots import CHROMIUM_FLAGS, _read_png
+from check_dvc_plots import _read_png
+from devtools import Tab
 
 BIN = Path(sys.executable).parent
 ROWS_SHOWN = 10  # rows of the runs table a 1100-pixel window shows without scrolling
@@ -100,25 +104,36 @@ def page(port: int, exp_id: str, view: str, study: str | None) -> str:
     return f"{base}/runs?{urllib.parse.urlencode(query, quote_via=urllib.parse.quote)}"
 
 
-def browse(url: str, shot: Path, ready: str) -> str:
-    """The DOM of `url` after its scripts ran; its screenshot goes to `shot`.
+# The charts page's search box, and whether a chart titled success_rate is drawn: the UI draws
+# a chart card (a plotly SVG) only once it is scrolled into view, so a real study's charts page
+# (its train/ and val/ sections first) shows none of its evaluation charts unless searched for.
+SEARCH = 'input[placeholder="Search metric charts"]'
+CHART_DRAWN = """[...document.querySelectorAll('.js-plotly-plot')].some(plot => {
+    for (let card = plot; card; card = card.parentElement)
+        if ([...card.querySelectorAll('*')].some(e => e.childElementCount === 0
+                && e.textContent.trim() === 'success_rate' && !plot.contains(e)))
+            return true;
+    return false;
+})"""
 
-    The UI fills its pages after further requests to the server; on a busy machine a page can
-    be dumped before, so a DOM without the text `ready` is taken again (3 tries)."""
-    browser = next((b for b in ("/usr/bin/chromium", "/usr/bin/chromium-browser")
-                    if Path(b).is_file()), None)  # fmt: skip
-    if browser is None:
-        raise SystemExit("no chromium: apt-get install -y chromium")
-    for _ in range(3):
-        with tempfile.TemporaryDirectory() as profile:
-            flags = [*CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--window-size=1600,1100"]
-            dom = subprocess.run([browser, *flags, "--dump-dom", url], capture_output=True,
-                                 text=True, check=True, timeout=180).stdout  # fmt: skip
-            subprocess.run([browser, *flags, f"--screenshot={shot}", url], capture_output=True,
-                           check=True, timeout=180)  # fmt: skip
-        if ready in dom:
-            break
-    return dom
+
+def visit(tab: Tab, url: str, shot: Path, ready: str, search: str | None = None) -> str:
+    """The visible text of `url` once `ready` (a JavaScript expression) holds, after typing
+    `search` into the chart search box; its screenshot goes to `shot`. The UI fills its pages
+    after further requests to the server, so the page is polled rather than dumped once."""
+    tab.goto(url)
+    if search is not None and tab.wait_for(f"document.querySelector({SEARCH!r})"):
+        tab.type_into(SEARCH, search)
+    tab.wait_for(ready)
+    time.sleep(1.0)  # the charts' drawing transition
+    tab.screenshot(shot)
+    return tab.text()
+
+
+def has_text(*texts: str) -> str:
+    """A JavaScript expression: whether the page shows all of `texts`."""
+    shown = " && ".join(f"document.body.innerText.includes({json.dumps(t)})" for t in texts)
+    return f"document.body && {shown}"
 
 
 def evaluated(want: dict) -> bool:
@@ -126,26 +141,52 @@ def evaluated(want: dict) -> bool:
     return any("success_rate" in r.data.metrics for r in want["runs"])
 
 
-def check(want: dict, doms: dict[str, str], shots: dict[str, Path]) -> list[str]:
+def check(want: dict, texts: dict[str, str], shots: dict[str, Path], charted: bool) -> list[str]:
+    """The failures, each on a line: `texts` are the pages' visible text, `charted` whether
+    the charts page drew a chart of success_rate."""
     failures = []
     for run in want["runs"]:
         name = run.info.run_name
-        if name not in doms["runs"]:
+        if name not in texts["runs"]:
             failures.append(f"runs table: run {name!r} is not shown")
         variant = run.data.tags.get("hactvq.variant")
         if run.data.tags.get("hactvq.stage", "").startswith("evaluate") and variant \
                 and not name.startswith(f"{variant} · "):  # fmt: skip
             failures.append(f"runs table: {name!r} does not lead with its variant {variant}")
-    if evaluated(want) and "success_rate" not in doms["charts"]:
-        failures.append("charts: no chart of success_rate")
+    if evaluated(want) and not charted:
+        failures.append("charts: no chart of success_rate drawn (searched for)")
     if want["report"] is None:
         failures.append("no report run to show the success-rate chart")
-    elif SUCCESS_FIGURE not in doms["report"]:
+    elif SUCCESS_FIGURE not in texts["report"]:
         failures.append(f"report run: its artifacts do not list {SUCCESS_FIGURE}")
     for shot in shots.values():
         if (_read_png(shot) < 250).any(axis=-1).mean() < 0.01:
             failures.append(f"{shot}: the screenshot is blank")
     return failures
+
+
+def browse_pages(port: int, want: dict, study: str | None, out: Path) -> tuple:
+    """Visit the runs, charts and report pages in one headless tab: their visible texts, their
+    screenshots and whether a success_rate chart was drawn."""
+    urls = {v: page(port, want["id"], v, study) for v in ("runs", "charts")}
+    if want["report"] is not None:
+        urls["report"] = f"{page(port, want['id'], 'report', None)}/runs/" \
+            f"{want['report'].info.run_id}/artifacts/figures/{SUCCESS_FIGURE}"  # fmt: skip
+    shots = {v: out / f"{v}.png" for v in urls}
+    texts = {"report": ""}
+    with Tab(width=1600, height=1100, timeout=120) as tab:
+        names = [r.info.run_name for r in want["runs"]]
+        texts["runs"] = visit(tab, urls["runs"], shots["runs"], has_text(*names))
+        if evaluated(want):
+            texts["charts"] = visit(tab, urls["charts"], shots["charts"], CHART_DRAWN,
+                                    search="success_rate")  # fmt: skip
+            charted = bool(tab.js(CHART_DRAWN))
+        else:
+            texts["charts"] = visit(tab, urls["charts"], shots["charts"], has_text("metrics"))
+            charted = False
+        if "report" in urls:
+            texts["report"] = visit(tab, urls["report"], shots["report"], has_text(SUCCESS_FIGURE))
+    return texts, shots, charted
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -165,24 +206,14 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             out = (args.out or Path(tmp)).resolve()
             out.mkdir(parents=True, exist_ok=True)
-            urls = {v: page(port, want["id"], v, args.study) for v in ("runs", "charts")}
-            if want["report"] is not None:
-                run_id = want["report"].info.run_id
-                urls["report"] = f"{page(port, want['id'], 'report', None)}/runs/{run_id}" \
-                    f"/artifacts/figures/{SUCCESS_FIGURE}"  # fmt: skip
-            shots = {v: out / f"{v}.png" for v in urls}
-            ready = {"runs": want["runs"][0].info.run_name, "report": SUCCESS_FIGURE,
-                     "charts": "success_rate" if evaluated(want) else "Model metrics"}
-            doms = {v: browse(u, shots[v], ready[v]) for v, u in urls.items()}
-            doms.setdefault("report", "")
-            failures = check(want, doms, shots)
+            failures = check(want, *browse_pages(port, want, args.study, out))
     finally:
         server.terminate()
         server.wait(timeout=30)
     for f in failures:
         print(f"FAIL {f}")
     if not failures:
-        print(f"ok: {len(want['runs'])} newest runs shown by name, charts of their metrics, "
+        print(f"ok: {len(want['runs'])} newest runs shown by name, a chart of success_rate, "
               f"the report's {SUCCESS_FIGURE} among its artifacts")  # fmt: skip
     return 1 if failures else 0
 
