@@ -22,13 +22,15 @@ import argparse
 import html
 import json
 import re
-import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from devtools import browser
 
 VEGA = ("vega@5", "vega-lite@5", "vega-embed@6")
 BUNDLES = ("vega/build/vega.min.js", "vega-lite/build/vega-lite.min.js",
@@ -85,15 +87,13 @@ def render(repo: Path, out: Path, js_dir: Path) -> tuple[str, Path]:
     subprocess.run([DVC, "plots", "show", "-o", str(out / "page"), "--html-template",
                     str(template)], cwd=repo, check=True, capture_output=True)  # fmt: skip
     page = (out / "page" / "index.html").as_uri()
-    browser = shutil.which("chromium") or shutil.which("chromium-browser")
-    if browser is None:
-        raise SystemExit("no chromium on PATH: apt-get install -y chromium")
+    chromium = browser()
     with tempfile.TemporaryDirectory() as profile:
         flags = [*CHROMIUM_FLAGS, f"--user-data-dir={profile}"]
-        dom = subprocess.run([browser, *flags, "--dump-dom", page], capture_output=True,
+        dom = subprocess.run([chromium, *flags, "--dump-dom", page], capture_output=True,
                              text=True, check=True, timeout=120).stdout  # fmt: skip
         shot = out / "plots.png"
-        subprocess.run([browser, *flags, "--window-size=1100,1500", f"--screenshot={shot}", page],
+        subprocess.run([chromium, *flags, "--window-size=1100,1500", f"--screenshot={shot}", page],
                        capture_output=True, check=True, timeout=120)  # fmt: skip
     return dom, shot
 

@@ -24,7 +24,6 @@ Exit status 0 when all hold; 1 with each failure on a line.
 from __future__ import annotations
 
 import argparse
-import json
 import socket
 import subprocess
 import sys
@@ -36,7 +35,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from check_dvc_plots import _read_png
-from devtools import Tab
+from devtools import Tab, shows
 
 BIN = Path(sys.executable).parent
 ROWS_SHOWN = 10  # rows of the runs table a 1100-pixel window shows without scrolling
@@ -117,23 +116,19 @@ CHART_DRAWN = """[...document.querySelectorAll('.js-plotly-plot')].some(plot => 
 })"""
 
 
-def visit(tab: Tab, url: str, shot: Path, ready: str, search: str | None = None) -> str:
-    """The visible text of `url` once `ready` (a JavaScript expression) holds, after typing
-    `search` into the chart search box; its screenshot goes to `shot`. The UI fills its pages
-    after further requests to the server, so the page is polled rather than dumped once."""
+def visit(tab: Tab, url: str, shot: Path, ready: str,
+          search: str | None = None) -> tuple[str, bool]:  # fmt: skip
+    """The visible text of `url`, and whether `ready` (a JavaScript expression) came to hold,
+    after typing `search` into the chart search box; its screenshot goes to `shot`. The UI
+    fills its pages after further requests to the server, so the page is polled rather than
+    dumped once."""
     tab.goto(url)
     if search is not None and tab.wait_for(f"document.querySelector({SEARCH!r})"):
         tab.type_into(SEARCH, search)
-    tab.wait_for(ready)
+    held = tab.wait_for(ready)
     time.sleep(1.0)  # the charts' drawing transition
     tab.screenshot(shot)
-    return tab.text()
-
-
-def has_text(*texts: str) -> str:
-    """A JavaScript expression: whether the page shows all of `texts`."""
-    shown = " && ".join(f"document.body.innerText.includes({json.dumps(t)})" for t in texts)
-    return f"document.body && {shown}"
+    return tab.text(), held
 
 
 def evaluated(want: dict) -> bool:
@@ -176,16 +171,16 @@ def browse_pages(port: int, want: dict, study: str | None, out: Path) -> tuple:
     texts = {"report": ""}
     with Tab(width=1600, height=1100, timeout=120) as tab:
         names = [r.info.run_name for r in want["runs"]]
-        texts["runs"] = visit(tab, urls["runs"], shots["runs"], has_text(*names))
+        texts["runs"], _ = visit(tab, urls["runs"], shots["runs"], shows(*names))
         if evaluated(want):
-            texts["charts"] = visit(tab, urls["charts"], shots["charts"], CHART_DRAWN,
-                                    search="success_rate")  # fmt: skip
-            charted = bool(tab.js(CHART_DRAWN))
+            texts["charts"], charted = visit(tab, urls["charts"], shots["charts"], CHART_DRAWN,
+                                             search="success_rate")  # fmt: skip
         else:
-            texts["charts"] = visit(tab, urls["charts"], shots["charts"], has_text("metrics"))
+            texts["charts"], _ = visit(tab, urls["charts"], shots["charts"], shows("metrics"))
             charted = False
         if "report" in urls:
-            texts["report"] = visit(tab, urls["report"], shots["report"], has_text(SUCCESS_FIGURE))
+            texts["report"], _ = visit(tab, urls["report"], shots["report"],
+                                       shows(SUCCESS_FIGURE))  # fmt: skip
     return texts, shots, charted
 
 

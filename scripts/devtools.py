@@ -9,7 +9,7 @@ it (the `dev` extra).
 
     with Tab(width=1600, height=1100) as tab:
         tab.goto(url)
-        tab.wait_for_text("success_rate")
+        tab.wait_for(shows("success_rate"))
         tab.screenshot(Path("page.png"))
 """
 
@@ -29,16 +29,22 @@ from typing import Any
 
 from websockets.sync.client import connect
 
-BROWSERS = ("/usr/bin/chromium", "/usr/bin/chromium-browser")
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
          "--hide-scrollbars", "--remote-debugging-port=0")  # fmt: skip
 
 
 def browser() -> str:
-    found = next((b for b in BROWSERS if Path(b).is_file()), None) or shutil.which("chromium")
+    """Debian's Chromium, found on PATH (the headless checks' one browser)."""
+    found = shutil.which("chromium") or shutil.which("chromium-browser")
     if found is None:
-        raise SystemExit("no chromium: apt-get install -y chromium")
+        raise SystemExit("no chromium on PATH: apt-get install -y chromium")
     return found
+
+
+def shows(*texts: str) -> str:
+    """A JavaScript expression: whether the page's visible text holds all of `texts`."""
+    held = " && ".join(f"document.body.innerText.includes({json.dumps(t)})" for t in texts)
+    return f"document.body && {held}"
 
 
 class Tab:
@@ -49,8 +55,7 @@ class Tab:
         self._ids = itertools.count(1)
 
     def __enter__(self) -> Tab:
-        self._stack = contextlib.ExitStack()
-        with self._stack as stack:  # closes what was opened if the start fails
+        with contextlib.ExitStack() as stack:  # closes what was opened if the start fails
             self._profile = stack.enter_context(tempfile.TemporaryDirectory())
             flags = [*FLAGS, f"--user-data-dir={self._profile}",
                      f"--window-size={self.width},{self.height}", "about:blank"]  # fmt: skip
@@ -121,10 +126,6 @@ class Tab:
             time.sleep(0.5)
         return False
 
-    def wait_for_text(self, text: str, timeout: float | None = None) -> bool:
-        return self.wait_for(f"document.body && document.body.innerText.includes({text!r})",
-                             timeout)  # fmt: skip
-
     def type_into(self, selector: str, text: str) -> None:
         """Set an input's value as typing does, so that a React page sees it: React keeps its
         own copy of the value and reads it from the native setter's input event."""
@@ -138,9 +139,6 @@ class Tab:
     def text(self) -> str:
         """The page's visible text."""
         return self.js("document.body ? document.body.innerText : ''") or ""
-
-    def dom(self) -> str:
-        return self.js("document.documentElement.outerHTML") or ""
 
     def screenshot(self, path: Path) -> None:
         shot = self.call("Page.captureScreenshot", format="png")
