@@ -257,6 +257,7 @@ stages:
       - src/hactvq/data/labels.py
       - src/hactvq/training/device.py
       - src/hactvq/evaluation/rollout.py
+      - src/hactvq/evaluation/rollout_env.py
       - src/hactvq/evaluation/metrics.py
       - src/hactvq/evaluation/video.py
       - src/hactvq/envs

@@ -357,8 +357,14 @@ evaluate:
   # strict success: reward 4 held this many consecutive control steps (a rollout runs on until it is
   # seen or max_steps); 1: the paper's success, 4 reached once
   success_hold: 10
-  # rollout processes
-  n_workers: 2
+  # episodes rolled out together, with one batched policy forward per control step for all that
+  # still run; 1: one episode at a time
+  batch_size: 50
+  # where a batch's simulators run: async, each in a subprocess (gymnasium's AsyncVectorEnv); sync,
+  # one after another in the evaluating process (SyncVectorEnv)
+  vector_env: async
+  # torch's intra-op CPU threads of the policy
+  torch_threads: 2
   # actions executed per query (1 with temporal ensembling)
   n_action_steps: 1
   # ACT's m: chunks weighted exp(-m i), i = 0 the oldest; null: no ensembling

@@ -170,7 +170,9 @@ evaluate:
   max_steps: 600               # the slowest demo (v = 0.8) takes 520 steps
   post_success_steps: 10       # then on, if need be, until a strict hold or max_steps
   success_hold: 10             # strict success: 4 held 0.2 s in a row; 1: the paper's only
-  n_workers: 2
+  batch_size: 50               # every episode together: one policy forward a control step
+  vector_env: async            # each simulator in a subprocess (reports/throughput)
+  torch_threads: 2
   n_action_steps: 1            # query every step...
   temporal_ensemble_coeff: 0.01  # ...and average the overlapping chunks (ACT's m)
   n_samples: 10                # TO's (h, z) samples per query

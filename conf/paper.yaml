@@ -69,6 +69,5 @@ train_to:
 evaluate:
   max_steps: 1000
   success_hold: 10             # strict success; the paper's (4 reached once) is reported too
-  n_workers: 8
   n_action_steps: 1
   temporal_ensemble_coeff: 0.01

@@ -44,7 +44,8 @@ train_to:
 
 evaluate:
   episodes: 2
-  n_workers: 1
+  batch_size: 2
+  vector_env: sync             # two episodes: subprocesses would only cost their start
   success_hold: 10             # as default.yaml: the eval JSON carries the strict success
 
 report:

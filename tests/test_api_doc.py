@@ -30,7 +30,7 @@ def example_code(doc: Path = REPO / "docs" / "API.md") -> str:
 def repo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """A working directory like the repository's after `make repro`, with tiny models."""
     save_trained(tmp_path / RUN, make("hact_vq"), make("to"))
-    raw = tiny_params({"evaluate.max_steps": HORIZON, "evaluate.n_workers": 1}).model_dump(
+    raw = tiny_params({"evaluate.max_steps": HORIZON, "evaluate.vector_env": "sync"}).model_dump(
         mode="json")  # fmt: skip
     dump_params(raw, tmp_path / "params.yaml")
     monkeypatch.chdir(tmp_path)

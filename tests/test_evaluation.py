@@ -235,7 +235,7 @@ def _deterministic(r: EpisodeResult) -> dict:
     return r.to_dict()  # timings and paths are not in it
 
 
-def test_expert_rollout_matches_the_expert_and_the_worker_count(tmp_path) -> None:
+def test_expert_rollout_matches_the_expert_and_the_batch(tmp_path) -> None:
     from hactvq.envs.experts import run_expert_episode
 
     seeds = [3, 1]
@@ -246,8 +246,8 @@ def test_expert_rollout_matches_the_expert_and_the_worker_count(tmp_path) -> Non
                   image_hw=(48, 64), render={}, n_videos=1, video_camera="top",
                   settle_steps=DEFAULT_SETTLE_STEPS, post_success_steps=3,
                   success_hold=4)  # fmt: skip
-    one = evaluate_policy(factory, n_workers=1, **kwargs)
-    two = evaluate_policy(factory, n_workers=2, video_dir=tmp_path, **kwargs)
+    one = evaluate_policy(factory, batch_size=1, **kwargs)  # one at a time, in this process
+    two = evaluate_policy(factory, batch_size=2, vector_env="async", video_dir=tmp_path, **kwargs)
 
     assert [r.seed for r in one] == [1, 3]  # sorted by seed
     for r in one:
@@ -607,3 +607,53 @@ def test_study_compare_puts_runs_side_by_side(tmp_path) -> None:
     assert rows[1].endswith(f"| 140 | {(5 * 140 + 5 * HORIZON) / 10:.0f} |")
     with pytest.raises(ValueError, match="no such folder"):
         compare([tmp_path / "nope"])
+
+
+class _Recorded:
+    """A policy that keeps every action it returns, by episode seed (through reset(seeds) and
+    keep_rows, as the batched rollout calls them)."""
+
+    def __init__(self, policy) -> None:
+        self.policy, self.actions, self.seeds = policy, {}, []
+
+    @property
+    def last_codes(self):
+        return self.policy.last_codes
+
+    def reset(self, seeds) -> None:
+        self.policy.reset(seeds=seeds)
+        self.seeds = list(seeds)
+
+    def keep_rows(self, rows) -> None:
+        self.policy.keep_rows(rows)
+        self.seeds = [self.seeds[int(i)] for i in rows]
+
+    def select_action(self, obs):
+        a = self.policy.select_action(obs)
+        for s, row in zip(self.seeds, a, strict=True):
+            self.actions.setdefault(s, []).append(row.numpy().copy())
+        return a
+
+
+def test_batched_rollouts_match_one_at_a_time() -> None:
+    """A HACT-Vq policy (TO sampling at every step, temporal ensembling) rolled out four
+    episodes at a time in subprocesses, against one at a time in this process: the same
+    records (outcome, steps, stages, codes of every step), actions equal to float32 rounding
+    of the batched forward. The expert's rollouts above check outcomes and time costs of
+    successes; this one checks what a network policy draws."""
+    from tests.test_models import make_policy
+
+    torch.manual_seed(0)
+    policy = make_policy("hact_vq", temporal_ensemble_coeff=0.01)
+    kwargs = dict(task=TASK, seeds=[4, 5, 6, 7], max_steps=40, obs_type="state", cameras=[],
+                  image_hw=None, render={}, settle_steps=DEFAULT_SETTLE_STEPS)  # fmt: skip
+    one, many = _Recorded(policy), _Recorded(policy)
+    alone = evaluate_policy(lambda: one, batch_size=1, **kwargs)
+    together = evaluate_policy(lambda: many, batch_size=4, vector_env="async", **kwargs)
+    assert [r.to_dict() for r in alone] == [r.to_dict() for r in together]
+    assert [r.codes for r in alone] == [r.codes for r in together]
+    assert len({tuple(r.codes["h"]) for r in alone}) > 1  # the episodes drew different codes
+    for s in kwargs["seeds"]:
+        a, b = np.stack(one.actions[s]), np.stack(many.actions[s])
+        assert a.shape == b.shape == (40, 14)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)

@@ -122,7 +122,7 @@ def test_same_inputs_give_identical_model_code_store_and_eval_json(repo: Path) -
     assert _tree_bytes(codes) == first_codes
     ok(stage(repo, "evaluate"))
     first_eval = (repo / EVAL.eval_json).read_bytes()
-    ok(stage(repo, "evaluate", "evaluate.n_workers=2"))  # and whatever the worker count
+    ok(stage(repo, "evaluate", "evaluate.batch_size=1"))  # one at a time, as batched
     assert (repo / EVAL.eval_json).read_bytes() == first_eval
     assert (repo / EVAL.runtime("evaluate")).is_file()
 

@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from hactvq.envs import GYM_IDS
-from hactvq.evaluation.rollout import EpisodeRunner, _rollout_spec, evaluate_policy
+from hactvq.evaluation.rollout import _rollout_spec, evaluate_policy, make_vector_env
 from hactvq.task_registry import TASK_REGISTRY
 
 from .conftest import REPO
@@ -72,12 +72,13 @@ class _Hold:
 
 
 def test_rollouts_step_the_registered_env_to_the_evaluation_horizon() -> None:
-    spec = _rollout_spec("transfer_cube", 430, "state", [], None, {}, 1, 0, None, 10, 10, 20,
-                         None, 50.0)  # fmt: skip
-    runner = EpisodeRunner(spec, _Hold)
-    assert runner.env.spec.id == GYM_IDS["transfer_cube"]
-    assert runner.env.spec.max_episode_steps == 430
-    runner.close()
+    spec = _rollout_spec("transfer_cube", 430, "state", [], None, {}, 0, None, 10, 10, 20,
+                         None, 50.0, 2, "sync")  # fmt: skip
+    envs = make_vector_env(spec, [False, False])
+    for env in envs.envs:
+        assert env.env.spec.id == GYM_IDS["transfer_cube"]  # the made env, inside the episode
+        assert env.env.spec.max_episode_steps == 430
+    envs.close()
     (r,) = evaluate_policy(_Hold, "transfer_cube", [0], max_steps=430, obs_type="state",
                            cameras=[], image_hw=None, render=None, settle_steps=20)  # fmt: skip
     assert not r.success and r.steps == 430  # not cut at the task's 400 expert steps

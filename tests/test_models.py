@@ -413,11 +413,13 @@ def _hand_built_to(mode_bias: torch.Tensor | None = None) -> TOTransformer:
 def test_to_picks_least_expected_time() -> None:
     to = _hand_built_to()
     obs = obs_of(make_batch(b=3))
-    out = to.select_codes(obs, "to", n_samples=200, generator=torch.Generator().manual_seed(0))
+    out = to.select_codes(obs, "to", n_samples=200,
+                           generators=[torch.Generator().manual_seed(r) for r in range(3)])
     assert out["h_index"].tolist() == [2, 2, 2] and out["z_index"].tolist() == [1, 1, 1]
     torch.testing.assert_close(out["expected_time"], torch.full((3,), 0.5 * BIN))
     # With one sample there is no choice: the time is almost always the slow one.
-    slow = to.select_codes(obs, "to", n_samples=1, generator=torch.Generator().manual_seed(1))
+    slow = to.select_codes(obs, "to", n_samples=1,
+                            generators=[torch.Generator().manual_seed(9 + r) for r in range(3)])
     assert float(slow["expected_time"].max()) == pytest.approx((N_BINS - 0.5) * BIN)
 
 
@@ -503,8 +505,9 @@ class _CountingHigh:
     def __init__(self, to: TOTransformer, cycle: list[int] | None = None) -> None:
         self.to, self.cycle, self.calls = to, cycle, 0
 
-    def __call__(self, obs, mode, n_samples, min_pair_prob):  # type: ignore[no-untyped-def]
-        out = self.to.__class__.select_codes(self.to, obs, mode, n_samples, min_pair_prob)
+    def __call__(self, obs, mode, n_samples, min_pair_prob, generators=None):  # type: ignore[no-untyped-def]
+        out = self.to.__class__.select_codes(self.to, obs, mode, n_samples, min_pair_prob,
+                                             generators=generators)  # fmt: skip
         if self.cycle is not None:
             out["h_index"] = torch.tensor([self.cycle[self.calls % len(self.cycle)]])
         self.calls += 1
@@ -535,7 +538,7 @@ def test_ensembling_only_chunks_of_the_current_codes() -> None:
         sizes = []
         for _ in range(4):
             policy.select_action(obs)
-            sizes.append(len(policy.ensembler._chunks))
+            sizes.append(int(sum(v[0] for v in policy.ensembler._valid)))  # chunks averaged
         assert sizes == kept, (same_code, sizes)  # codes 0, 1, 1, 2: reset at each change
 
 
@@ -548,10 +551,11 @@ def test_pair_probability_floor() -> None:
     assert _least_time(t, prob, 0.1).tolist() == [2, 2]  # row 1: none qualifies, most probable
     to = _hand_built_to()
     obs = obs_of(make_batch(b=2))
-    out = to.select_codes(obs, "to", 50, generator=torch.Generator().manual_seed(0))
+    gens = [torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)]
+    out = to.select_codes(obs, "to", 50, generators=gens)
     torch.testing.assert_close(out["pair_prob"], torch.full((2,), 1 / (N_H * N_Z)))
     # the fast pair (2, 1) is 1/24 probable: a floor above it takes the first sample instead
-    floor = to.select_codes(obs, "to", 50, 0.05, generator=torch.Generator().manual_seed(0))
+    floor = to.select_codes(obs, "to", 50, 0.05, generators=gens)
     assert floor["expected_time"].tolist() == [pytest.approx((N_BINS - 0.5) * BIN)] * 2
 
 
@@ -660,3 +664,35 @@ def test_normalizer_errors_and_floor() -> None:
     restored.load_state_dict(norm.state_dict())
     torch.testing.assert_close(restored.normalize("qpos", x), norm.normalize("qpos", x))
     assert restored.stats()["qpos"]["std"] == pytest.approx([0.01, 2.0])
+
+
+def test_a_batch_row_acts_as_the_episode_alone() -> None:
+    """Each row draws the TO's samples from its own seed's generator and keeps its own
+    ensembling history: row r of a batch acts as episode r alone (to float32 rounding of the
+    batched forward), and a row that leaves the batch (keep_rows) changes nobody's actions."""
+    torch.manual_seed(0)
+    policy = make_policy("hact_vq", temporal_ensemble_coeff=0.01, ensemble_same_code=True)
+    obs = obs_of(make_batch(b=3))
+    seeds = [7, 8, 9]
+
+    def alone(r: int, steps: int) -> list[torch.Tensor]:
+        policy.reset(seeds=[seeds[r]])
+        one = {k: v[r : r + 1] for k, v in obs.items()}
+        return [policy.select_action(one)[0] for _ in range(steps)]
+
+    want = {r: alone(r, 4) for r in range(3)}
+    codes = {}
+    policy.reset(seeds=seeds)
+    got: dict[int, list[torch.Tensor]] = {r: [] for r in range(3)}
+    for t in range(4):
+        rows = [0, 1, 2] if t < 2 else [0, 2]  # episode 1 ends after two steps
+        if t == 2:
+            policy.keep_rows(torch.tensor([0, 2]))
+        a = policy.select_action({k: v[rows] for k, v in obs.items()})
+        for i, r in enumerate(rows):
+            got[r].append(a[i])
+        codes[t] = policy.last_codes["h_index"].tolist()
+    for r in range(3):
+        for w, g in zip(want[r], got[r], strict=False):
+            torch.testing.assert_close(g, w, rtol=0, atol=1e-5)
+    assert len(codes[3]) == 2

@@ -38,7 +38,7 @@ OVERRIDES: dict[str, Any] = {
                                                 "cube_drop"), 2),
     "generate_demos.n_workers": 2,
     "evaluate.episodes": 1,
-    "evaluate.n_workers": 1,
+    "evaluate.vector_env": "sync",
     "evaluate.n_action_steps": 100,
     "evaluate.temporal_ensemble_coeff": None,
     "report.tsne_points": 100,

@@ -688,7 +688,15 @@ class EvaluateConfig(Section):
         description="strict success: reward 4 held this many consecutive control steps (a "
         "rollout runs on until it is seen or max_steps); 1: the paper's success, 4 reached once"
     )
-    n_workers: Workers = Field(description="rollout processes")
+    batch_size: Episodes = Field(
+        description="episodes rolled out together, with one batched policy forward per control "
+        "step for all that still run; 1: one episode at a time"
+    )
+    vector_env: Literal["async", "sync"] = Field(
+        description="where a batch's simulators run: async, each in a subprocess (gymnasium's "
+        "AsyncVectorEnv); sync, one after another in the evaluating process (SyncVectorEnv)"
+    )
+    torch_threads: Workers = Field(description="torch's intra-op CPU threads of the policy")
     n_action_steps: ControlSteps = Field(
         description="actions executed per query (1 with temporal ensembling)"
     )

@@ -43,8 +43,8 @@ def rollouts(
     return evaluate_policy(
         factory, task, list(seeds), max_steps=ev.max_steps, obs_type=obs.obs_type,
         cameras=obs.cameras, image_hw=tuple(obs.image_hw) if obs.image_hw else None,
-        render=scene["render"], n_workers=ev.n_workers, n_videos=n_videos,
-        video_camera=ev.video_camera, post_success_steps=ev.post_success_steps,
+        render=scene["render"], n_videos=n_videos, video_camera=ev.video_camera,
+        batch_size=ev.batch_size, vector_env=ev.vector_env, torch_threads=ev.torch_threads, post_success_steps=ev.post_success_steps,
         success_hold=ev.success_hold, settle_steps=int(scene["settle_steps"]),
         video_dir=video_dir, fps=float(scene["fps"]),
     )  # fmt: skip
@@ -78,7 +78,7 @@ def rollout(
     """One seeded episode of a loaded policy on `task`, rolled out as the pipeline does: its
     own inference settings (`policy.config.evaluate`: horizon, strict hold, video camera),
     the scene of `params` (`sim.render`, `sim.settle_steps`). `video`: an mp4 to write."""
-    ev = policy.config.evaluate.model_copy(update={"n_workers": 1})  # this process's policy
+    ev = policy.config.evaluate.model_copy(update={"vector_env": "sync"})  # one episode
     scene, obs = sim_scene(load_params(params)), policy.config.obs
     if video is None:
         [result] = rollouts(lambda: policy, task, [seed], ev, obs, scene)
@@ -169,7 +169,7 @@ def evaluate(
         )
     hierarchical = MODELS[model].high is not None
     spec = check_eval_models(p, paths, hierarchical)["spec"]  # rollouts observe what it saw
-    # the policy a user gets from hactvq.load_policy(models/<run>), built in each worker
+    # the policy a user gets from hactvq.load_policy(models/<run>)
     factory = functools.partial(load_policy, str(paths.model_dir), variant, ev)
     rollout = functools.partial(
         rollouts, factory, store.attrs["task"], ev=ev, obs=ObsSpec.model_validate(spec["obs"]),

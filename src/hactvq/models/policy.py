@@ -19,7 +19,7 @@ Which network a model has at each level, and which variants are evaluated, is
 
 import importlib
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -68,7 +68,10 @@ class TemporalEnsembler:
     """ACT's temporal ensembling: average every stored chunk's prediction for "now".
 
     A chunk queried ``a`` steps ago predicts the current step at index ``a``. Candidates are
-    ordered oldest first and weighted ``exp(-coeff * i)`` (i = 0 the oldest), normalized.
+    ordered oldest first and weighted ``exp(-coeff * i)`` (i = 0 the oldest), normalized per
+    batch row. A row can :meth:`forget` the chunks stored so far (its codes changed) while the
+    others keep theirs: the weights of its older chunks are masked, and as the normalization
+    divides out the common factor ``exp(-coeff * i0)``, its average is that of a fresh start.
     """
 
     def __init__(self, coeff: float, chunk_size: int) -> None:
@@ -78,20 +81,33 @@ class TemporalEnsembler:
 
     def reset(self) -> None:
         self._chunks: list[Tensor] = []  # oldest first, each (B, k, A)
+        self._valid: list[Tensor] = []  # per chunk, (B,) bool: the row still averages it
         self._ages: list[int] = []
 
     def update(self, chunk: Tensor) -> Tensor:
         self._chunks.append(chunk)
+        self._valid.append(torch.ones(chunk.shape[0], dtype=torch.bool, device=chunk.device))
         self._ages.append(0)
         preds = torch.stack([c[:, a] for c, a in zip(self._chunks, self._ages, strict=True)])
         n = preds.shape[0]  # (n, B, A), oldest first
         w = torch.exp(-self.coeff * torch.arange(n, dtype=preds.dtype, device=preds.device))
-        action = (w[:, None, None] * preds).sum(0) / w.sum()  # (B, A)
+        w = w[:, None] * torch.stack(self._valid).to(preds.dtype)  # (n, B)
+        action = (w[..., None] * preds).sum(0) / w.sum(0)[:, None]  # (B, A)
         self._ages = [a + 1 for a in self._ages]
         keep = [i for i, a in enumerate(self._ages) if a < self.chunk_size]
         self._chunks = [self._chunks[i] for i in keep]
+        self._valid = [self._valid[i] for i in keep]
         self._ages = [self._ages[i] for i in keep]
         return action
+
+    def forget(self, rows: Tensor) -> None:
+        """Rows ``rows`` ((B,) bool) average only chunks stored from now on."""
+        self._valid = [v & ~rows for v in self._valid]
+
+    def keep_rows(self, rows: Tensor) -> None:
+        """Keep the batch rows ``rows`` ((B',) indices), in that order; drop the others."""
+        self._chunks = [c[rows] for c in self._chunks]
+        self._valid = [v[rows] for v in self._valid]
 
 
 @dataclass(frozen=True)
@@ -134,6 +150,7 @@ class ChunkPolicy(nn.Module):
             else TemporalEnsembler(temporal_ensemble_coeff, chunk_size)
         )
         self._queue: deque[Tensor] = deque()
+        self.generators: list[torch.Generator] | None = None  # per batch row (reset(seeds))
 
     def predict_action_chunk(self, obs: Mapping[str, Tensor]) -> Tensor:
         raise NotImplementedError
@@ -171,11 +188,29 @@ class ChunkPolicy(nn.Module):
 
         return save_pretrained(self, path)
 
-    def reset(self) -> None:
-        """Forget queued actions and ensembling history (call at every episode start)."""
+    def reset(self, seeds: Sequence[int] | None = None) -> None:
+        """Forget queued actions and ensembling history (call at every episode start).
+
+        ``seeds``: one per batch row, the episodes' seeds; each row then draws its random
+        choices (the TO-Transformer's samples) from a generator of its own seed, so that an
+        episode is the same alone or in a batch. ``None``: torch's global generator.
+        """
         self._queue.clear()
         if self.ensembler is not None:
             self.ensembler.reset()
+        self.generators = (
+            None if seeds is None else [torch.Generator().manual_seed(int(s)) for s in seeds]
+        )
+
+    def keep_rows(self, rows: Tensor) -> None:
+        """Go on with the batch rows ``rows`` ((B',) int64 indices) only, in that order: the
+        episodes still running. Every per-row state (queued actions, ensembled chunks,
+        generators, codes) is narrowed; the next ``select_action`` takes B' observations."""
+        self._queue = deque(a[rows] for a in self._queue)
+        if self.ensembler is not None:
+            self.ensembler.keep_rows(rows)
+        if self.generators is not None:
+            self.generators = [self.generators[int(i)] for i in rows]
 
     @torch.no_grad()
     def select_action(self, obs: Mapping[str, Tensor]) -> Tensor:
@@ -247,10 +282,14 @@ class HierarchicalPolicy(ChunkPolicy):
     def networks(self) -> dict[Level, HACTModule]:
         return {"low": self.low, "high": self.high}
 
-    def reset(self) -> None:
-        super().reset()
+    def reset(self, seeds: Sequence[int] | None = None) -> None:
+        super().reset(seeds)
         self.last_codes = {}
         self._age = 0
+
+    def keep_rows(self, rows: Tensor) -> None:
+        super().keep_rows(rows)
+        self.last_codes = {k: v[rows] for k, v in self.last_codes.items()}
 
     def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         raise TypeError("HierarchicalPolicy is inference only: train .low and .high separately")
@@ -260,10 +299,9 @@ class HierarchicalPolicy(ChunkPolicy):
         features = self.low.image_features(obs) if self.share_features else None
         if not self.last_codes or self._age >= self.ev.code_period:
             codes = self._choose(obs if features is None else {**obs, "image_features": features})
-            if self.ev.ensemble_same_code and self.ensembler is not None and _changed(
-                self.last_codes, codes
-            ):
-                self.ensembler.reset()  # average only chunks predicted under these codes
+            if self.ev.ensemble_same_code and self.ensembler is not None and self.last_codes:
+                # the rows whose codes changed average only chunks predicted under the new ones
+                self.ensembler.forget(_changed(self.last_codes, codes))
             self.last_codes, self._age = codes, 0
         self._age += self.query_steps
         if isinstance(self.high, TOTransformer):
@@ -275,15 +313,21 @@ class HierarchicalPolicy(ChunkPolicy):
     def _choose(self, obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
         if isinstance(self.high, TOTransformer):
             return self.high.select_codes(
-                obs, self.mode, self.ev.n_samples, self.ev.min_pair_prob  # type: ignore[arg-type]
+                obs, self.mode, self.ev.n_samples, self.ev.min_pair_prob,  # type: ignore[arg-type]
+                generators=self.generators,
             )
         return self.high.select_codes(obs)
 
 
-def _changed(old: Mapping[str, Tensor], new: Mapping[str, Tensor]) -> bool:
-    """Whether the discrete codes (or the embeddings, for hact) differ."""
+def _changed(old: Mapping[str, Tensor], new: Mapping[str, Tensor]) -> Tensor:
+    """Per batch row ((B,) bool), whether the discrete codes (or, for hact, the embeddings)
+    differ."""
     keys = ("h_index", "z_index") if "h_index" in new else ("h_embed", "z_embed")
-    return not old or any(not torch.equal(old[k], new[k]) for k in keys)
+    rows = torch.zeros(new[keys[0]].shape[0], dtype=torch.bool, device=new[keys[0]].device)
+    for k in keys:
+        a, b = old[k], new[k]
+        rows |= (a != b) if a.dim() == 1 else (a != b).any(dim=1)
+    return rows
 
 
 def _check_levels(low: HACTModule, high: HACTModule, argmax: bool) -> None:

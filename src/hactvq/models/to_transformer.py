@@ -29,7 +29,7 @@ own on the images (the paper). Both high levels (TO and the regressor) take ``po
 the backbone and augmentation of ``own``, the feature width and grid of ``shared``.
 """
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import ClassVar, Literal
 
 import torch
@@ -179,13 +179,16 @@ class TOTransformer(_HighLevel):
         mode: SelectMode,
         n_samples: int,
         min_pair_prob: float = 0.0,
-        generator: torch.Generator | None = None,
+        generators: Sequence[torch.Generator] | None = None,
     ) -> dict[str, Tensor]:
         """Choose (h, z) per batch row -> ``h_index (B,)``, ``z_index (B,)``,
         ``expected_time (B,)`` in steps and ``pair_prob (B,)`` = p(h|s) p(z|s,h).
 
         ``n_samples``: N, the pairs drawn per row ("to"); ``min_pair_prob``: only pairs at
         least this probable compete on time (none is: the most probable of the N).
+        ``generators``: one per batch row (CPU), so that row r's draws depend on its own
+        generator alone, not on the rows beside it: a batched rollout draws what each episode
+        would draw alone (evaluation/rollout.py). ``None``: torch's global generator.
         """
         memory, pos = self.encode_obs(obs)  # (B, L, D), (1, L, D)
         b = memory.shape[0]
@@ -200,12 +203,13 @@ class TOTransformer(_HighLevel):
         if mode != "to":
             raise ValueError(f"TO-Transformer mode must be 'to' or 'argmax', got {mode!r}")
         n = n_samples
-        h = torch.multinomial(p_h, n, replacement=True, generator=generator)  # (B, N)
+        u = _uniforms(b, 2 * n, generators, memory.device)  # (B, 2N): N for h, N for z
+        h = _inverse_cdf(p_h, u[:, :n])  # (B, N)
         prob_h = p_h.gather(1, h)  # (B, N)
         h = h.reshape(b * n)  # (B*N,), row-major: sample s of row r at r*N + s
         mem_n = memory.repeat_interleave(n, dim=0)  # (B*N, L, D)
         z_probs = self.z_logits(mem_n, pos, h).softmax(1)  # (B*N, n_z)
-        z = torch.multinomial(z_probs, 1, generator=generator).squeeze(1)  # (B*N,)
+        z = _inverse_cdf(z_probs, u[:, n:].reshape(b * n, 1)).squeeze(1)  # (B*N,)
         prob = prob_h * z_probs.gather(1, z[:, None]).reshape(b, n)  # (B, N)
         t = self.expected_time(self.time_logits(mem_n, pos, h, z)).reshape(b, n)  # (B, N)
         best = _least_time(t, prob, min_pair_prob)  # (B,)
@@ -216,6 +220,28 @@ class TOTransformer(_HighLevel):
             "expected_time": t[rows, best],
             "pair_prob": prob[rows, best],
         }
+
+
+def _uniforms(
+    b: int, n: int, generators: Sequence[torch.Generator] | None, device: torch.device
+) -> Tensor:
+    """(B, n) uniforms in [0, 1): row r from ``generators[r]`` (or all from the global one)."""
+    if generators is None:
+        return torch.rand(b, n).to(device)
+    if len(generators) != b:
+        raise ValueError(f"select_codes: {len(generators)} generators for {b} batch rows")
+    return torch.stack([torch.rand(n, generator=g) for g in generators]).to(device)  # (B, n)
+
+
+def _inverse_cdf(p: Tensor, u: Tensor) -> Tensor:
+    """Per row of ``p (R, K)``, the categories that the uniforms ``u (R, n)`` fall in -> (R, n).
+
+    Inverse-CDF sampling, not ``torch.multinomial``: each draw is a function of its row's
+    probabilities and uniform alone, whatever the batch around it.
+    """
+    cdf = p.cumsum(1)  # (R, K)
+    idx = torch.searchsorted(cdf, u.to(cdf.dtype) * cdf[:, -1:], right=True)  # (R, n)
+    return idx.clamp_max(p.shape[1] - 1)
 
 
 def _least_time(t: Tensor, prob: Tensor, min_prob: float) -> Tensor:
