@@ -44,9 +44,9 @@ def rollouts(
         factory, task, list(seeds), max_steps=ev.max_steps, obs_type=obs.obs_type,
         cameras=obs.cameras, image_hw=tuple(obs.image_hw) if obs.image_hw else None,
         render=scene["render"], n_videos=n_videos, video_camera=ev.video_camera,
-        batch_size=ev.batch_size, vector_env=ev.vector_env, torch_threads=ev.torch_threads, post_success_steps=ev.post_success_steps,
-        success_hold=ev.success_hold, settle_steps=int(scene["settle_steps"]),
-        video_dir=video_dir, fps=float(scene["fps"]),
+        batch_size=ev.batch_size, vector_env=ev.vector_env, torch_threads=ev.torch_threads,
+        post_success_steps=ev.post_success_steps, success_hold=ev.success_hold,
+        settle_steps=int(scene["settle_steps"]), video_dir=video_dir, fps=float(scene["fps"]),
     )  # fmt: skip
 
 
