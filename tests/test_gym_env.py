@@ -13,6 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from hactvq.envs import GYM_IDS
+from hactvq.envs.bench import env_step_ms, format_benchmark, preset_camera
 from hactvq.evaluation.rollout import EpisodeRunner, _rollout_spec, evaluate_policy
 from hactvq.task_registry import TASK_REGISTRY
 
@@ -97,3 +98,21 @@ def test_the_env_and_the_runner_see_the_same_scene() -> None:
                     image_hw=None, render=None, settle_steps=20)  # fmt: skip
     np.testing.assert_array_equal(seen[0], obs["env_state"].astype(np.float32))
     env.close()
+
+
+def test_sim_bench_steps_the_image_presets_camera_beside_a_cameraless_env(monkeypatch) -> None:
+    """`hactvq sim-bench --preset image` times the preset's camera as the rollouts render it."""
+    monkeypatch.chdir(REPO)
+    cam = preset_camera("image")
+    render = {"shadows": False, "multisamples": 0, "fovy": {"top": 50.0}}
+    assert cam == {"camera": "top", "image_hw": (60, 80), "render": render}
+    res = env_step_ms("transfer_cube", cam["camera"], cam["image_hw"], cam["render"], steps=3)
+    assert res["steps"] == 3 and res["no_camera_ms"] > 0 and res["one_camera_ms"] > 0
+    assert res["frame_ms"] == pytest.approx(res["one_camera_ms"] - res["no_camera_ms"])
+    rate = {"expert_steps_per_s": 1.0, "raw_steps_per_s": 2.0, "ratio": 0.5}
+    text = format_benchmark({"task": "transfer_cube", "speed": 1.0, "episodes": 1, "camera": "top",
+                             "image_hw": [60, 80], "render": cam["render"], "mujoco_gl": "egl",
+                             "no_camera": rate, "one_camera": rate, "env_step": res})  # fmt: skip
+    assert f"frame {res['frame_ms']:.2f} ms" in text.splitlines()[-1]
+    with pytest.raises(ValueError, match="steps must be"):
+        env_step_ms("transfer_cube", "top", (60, 80), steps=0)

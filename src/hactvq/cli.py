@@ -21,7 +21,9 @@
   hactvq bench [--json] [--params F | --preset NAME]
                                         training and inference speed of every model (image
                                         HACT-Vq beside issue 12's targets)
-  hactvq sim-bench [--json]             demo generation speed against the raw MuJoCo loop
+  hactvq sim-bench [--json] [--preset NAME]
+                                        demo generation speed against the raw MuJoCo loop, ms
+                                        per gym-env step with and without the camera
 """
 
 from __future__ import annotations

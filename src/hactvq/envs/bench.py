@@ -4,6 +4,17 @@
 and (with a camera) one persistent-camera render per control step; ``expert`` is
 :func:`run_expert_episode` (IK expert, observations, reward, recording). Both use the same task,
 seeds, physics and render settings on this machine.
+
+``env_step`` is what a rollout pays: milliseconds per control step of the gymnasium environment
+without a camera and with one, the two environments stepped alternately with the same actions so
+that both see the same load of a shared machine; their difference is the camera's frame.
+``--preset image`` times the image preset's camera, size and render settings (conf/image.yaml).
+
+Where a frame's time goes (headless EGL on Mesa's llvmpipe, issue 25): nearly all of it is
+``mjr_render`` transforming and lighting the arms' ~60k mesh triangles, about 0.1 ms per 1000
+triangles on a quiet core, whatever the image size (60x80 and 120x160 cost alike); the scene
+update, the context switch to dm_control's render thread, the pixel read-back and the flip
+together are under 0.2 ms.
 """
 
 from __future__ import annotations
@@ -18,8 +29,12 @@ import mujoco
 import numpy as np
 
 from hactvq.envs.experts import DEFAULT_HOLD_STEPS, get_sim, run_expert_episode
+from hactvq.envs.gym_env import AlohaGymEnv
 from hactvq.envs.render import RenderSettings, render_backend_info
 from hactvq.envs.sim import N_SUBSTEPS
+
+DEFAULT_ENV_STEPS = 200
+"""Control steps of the gym-environment figure: half a speed-1 transfer_cube episode."""
 
 
 def _raw_loop(sim, actions: np.ndarray, seed: int, render: bool) -> float:
@@ -35,6 +50,52 @@ def _raw_loop(sim, actions: np.ndarray, seed: int, render: bool) -> float:
     return time.perf_counter() - t0
 
 
+def env_step_ms(
+    task: str,
+    camera: str,
+    image_hw: tuple[int, int],
+    render: RenderSettings | dict | None = None,
+    steps: int = DEFAULT_ENV_STEPS,
+    speed: float = 1.0,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Milliseconds per ``AlohaGymEnv.step`` without a camera and with ``camera`` at ``image_hw``.
+
+    Both environments replay the first ``steps`` actions of the scripted expert's episode
+    ``seed`` (fewer if the episode is shorter), one step of each in turn: a load that comes and
+    goes on a shared machine falls on both, so their difference, ``frame_ms``, is the camera's.
+    """
+    if int(steps) != steps or steps < 1:
+        raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+    settings = RenderSettings.from_dict(render)
+    actions = run_expert_episode(task, seed, speed, [], None, render=settings)["action"]
+    actions = actions[: int(steps)].astype(np.float64)
+    envs = {
+        "no_camera": AlohaGymEnv(task),
+        "one_camera": AlohaGymEnv(task, cameras=[camera], image_hw=image_hw,
+                                  render_settings=settings),
+    }  # fmt: skip
+    spent = dict.fromkeys(envs, 0.0)
+    try:
+        for env in envs.values():
+            env.reset(seed=seed)
+        for a in actions:
+            for name, env in envs.items():
+                t0 = time.perf_counter()
+                env.step(a)
+                spent[name] += time.perf_counter() - t0
+    finally:
+        for env in envs.values():
+            env.close()
+    ms = {name: 1e3 * t / len(actions) for name, t in spent.items()}
+    return {
+        "steps": len(actions),
+        "no_camera_ms": ms["no_camera"],
+        "one_camera_ms": ms["one_camera"],
+        "frame_ms": ms["one_camera"] - ms["no_camera"],
+    }
+
+
 def run_benchmark(
     task: str = "transfer_cube",
     episodes: int = 3,
@@ -43,8 +104,10 @@ def run_benchmark(
     image_hw: tuple[int, int] = (120, 160),
     hold_steps: int = DEFAULT_HOLD_STEPS,
     render: RenderSettings | dict | None = None,
+    env_steps: int = DEFAULT_ENV_STEPS,
 ) -> dict[str, Any]:
-    """Steps/s of expert generation and of the raw loop, without and with one camera."""
+    """Steps/s of expert generation and of the raw loop, without and with one camera, and ms per
+    gym-environment step without and with the camera (:func:`env_step_ms`)."""
     settings = RenderSettings.from_dict(render)
     out: dict[str, Any] = {
         "task": task,
@@ -71,6 +134,7 @@ def run_benchmark(
             "raw_steps_per_s": steps / t_raw,
             "ratio": t_raw / t_exp,
         }
+    out["env_step"] = env_step_ms(task, camera, image_hw, settings, env_steps, speed)
     return out
 
 
@@ -89,19 +153,47 @@ def format_benchmark(res: dict[str, Any]) -> str:
             f"  {name:<24} expert {r['expert_steps_per_s']:8.1f} steps/s   raw loop "
             f"{r['raw_steps_per_s']:8.1f} steps/s   ratio {r['ratio']:.2f}"
         )
+    e = res["env_step"]
+    lines.append(
+        f"  gym env step ({e['steps']} steps, alternating)  no camera {e['no_camera_ms']:.2f} ms   "
+        f"1 camera {e['one_camera_ms']:.2f} ms   frame {e['frame_ms']:.2f} ms"
+    )
     return "\n".join(lines)
 
 
+def preset_camera(preset: str, conf_dir: str = "conf") -> dict[str, Any]:
+    """The first camera, image size and render settings of a conf/ preset's ``sim`` section."""
+    from hactvq.config import compose_profile, validate
+
+    # a ConfigError (a ValueError) is the tool's one-line error (cli._guarded)
+    sim = validate(compose_profile(preset, conf_dir), source=f"conf/{preset}.yaml").sim
+    if not sim.cameras:
+        raise ValueError(f"conf/{preset}.yaml: sim.cameras is empty")
+    return {"camera": sim.cameras[0], "image_hw": (sim.image_height, sim.image_width),
+            "render": sim.render.model_dump()}  # fmt: skip
+
+
 def main_bench(argv: Sequence[str] | None = None) -> int:
-    """``hactvq sim-bench [--task T] [--episodes N] [--speed V] [--camera C] [--json]``."""
+    """``hactvq sim-bench [--task T] [--episodes N] [--speed V] [--camera C] [--preset NAME]
+    [--env-steps N] [--json]``; ``--preset image``: the image preset's camera, size and render
+    settings (default: top at 120x160, the default render settings)."""
     p = argparse.ArgumentParser(prog="hactvq sim-bench", description=main_bench.__doc__)
     p.add_argument("--task", default="transfer_cube")
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--camera", default="top")
+    p.add_argument("--camera", help="default: the preset's first camera, else top")
+    p.add_argument("--preset", help="a conf/ preset (run from the repository), e.g. image")
+    p.add_argument("--env-steps", type=int, default=DEFAULT_ENV_STEPS)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(list(argv) if argv is not None else None)
-    res = run_benchmark(args.task, args.episodes, args.speed, args.camera)
+    cam: dict[str, Any] = {"camera": "top", "image_hw": (120, 160), "render": None}
+    if args.preset:
+        cam = preset_camera(args.preset)
+    camera = args.camera or cam["camera"]
+    res = run_benchmark(args.task, args.episodes, args.speed, camera, cam["image_hw"],
+                        render=cam["render"], env_steps=args.env_steps)  # fmt: skip
+    if args.preset:
+        res["preset"] = args.preset
     print(json.dumps(res, indent=2) if args.json else format_benchmark(res))
     return 0
 

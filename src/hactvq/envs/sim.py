@@ -144,6 +144,10 @@ class AlohaSim:
             raise ValueError(f"image_hw must be positive, got {image_hw!r}")
         self._cameras: dict[str, dm_mujoco.Camera] = {}
         if self.camera_names:
+            # At least the scene's 640x480, not the image's size: a frame costs per triangle,
+            # not per pixel (envs/bench.py), so a buffer of exactly 60x80 measured only 1-3%
+            # faster (frames byte-identical); and MuJoCo sizes the buffer once, with the GL
+            # context, so a larger camera made later on this physics would render wrongly.
             m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), w)
             m.vis.global_.offheight = max(int(m.vis.global_.offheight), h)
             for c in self.camera_names:
