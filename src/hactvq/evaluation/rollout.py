@@ -279,8 +279,9 @@ def make_vector_env(spec: RolloutSpec, record: Sequence[bool]) -> Any:
         return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
     # forkserver: a child forks from a server that imported the simulator once (milliseconds
     # a child, not the seconds of a spawned interpreter), and never from this process, whose
-    # torch thread pool and GL contexts are not safe to fork.
-    mp.set_forkserver_preload(["hactvq.evaluation.rollout_env", "hactvq.envs.gym_env"])
+    # torch thread pool and GL contexts are not safe to fork. "__main__" stays preloaded (the
+    # default): without it every child would import the calling script's modules again.
+    mp.set_forkserver_preload(["__main__", "hactvq.evaluation.rollout_env", "hactvq.envs.gym_env"])
     return AsyncVectorEnv(fns, context="forkserver", autoreset_mode=AutoresetMode.DISABLED)
 
 
