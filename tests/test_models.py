@@ -696,3 +696,35 @@ def test_a_batch_row_acts_as_the_episode_alone() -> None:
         for w, g in zip(want[r], got[r], strict=False):
             torch.testing.assert_close(g, w, rtol=0, atol=1e-5)
     assert len(codes[3]) == 2
+
+
+def test_to_decodes_each_distinct_draw_once() -> None:
+    """select_codes decodes a repeated (row, h) or (row, h, z) once: its choice is the one of
+    decoding every draw, as the chain reads (eqs. 8-10), and fewer rows reach the decoder."""
+    from hactvq.models.to_transformer import _inverse_cdf, _least_time, _uniforms
+
+    torch.manual_seed(0)
+    to = make("to").eval()
+    obs, n = obs_of(make_batch(b=3)), 40  # 40 draws of 6 h codes: many repeat
+    calls: list[int] = []
+    z_logits = to.z_logits
+    to.z_logits = lambda m, p, h: calls.append(len(h)) or z_logits(m, p, h)  # type: ignore
+    with torch.no_grad():
+        gens = [torch.Generator().manual_seed(s) for s in range(3)]
+        got = to.select_codes(obs, "to", n, 0.01, gens)
+        memory, pos = to.encode_obs(obs)
+        p_h = to.h_logits(memory, pos).softmax(1)
+        gens = [torch.Generator().manual_seed(s) for s in range(3)]  # the same draws again
+        u = _uniforms(3, 2 * n, gens, memory.device)
+        h = _inverse_cdf(p_h, u[:, :n]).reshape(-1)
+        mem_n = memory.repeat_interleave(n, 0)
+        p_z = z_logits(mem_n, pos, h).softmax(1)
+        z = _inverse_cdf(p_z, u[:, n:].reshape(-1, 1)).squeeze(1)
+        prob = p_h.gather(1, h.view(3, n)) * p_z.gather(1, z[:, None]).view(3, n)
+        t = to.expected_time(to.time_logits(mem_n, pos, h, z)).view(3, n)
+        best = _least_time(t, prob, 0.01)
+    rows = torch.arange(3)
+    assert got["h_index"].tolist() == h.view(3, n)[rows, best].tolist()
+    assert got["z_index"].tolist() == z.view(3, n)[rows, best].tolist()
+    torch.testing.assert_close(got["expected_time"], t[rows, best])
+    assert calls[0] <= 3 * N_H < 3 * n  # at most one decode per (row, h)

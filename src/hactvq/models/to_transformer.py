@@ -154,6 +154,12 @@ class TOTransformer(_HighLevel):
         """Expected remaining steps ``sum_b p_b (b + 0.5) bin_size``: ``(...,)``."""
         return time_logits.softmax(dim=-1) @ self.bin_centres
 
+    @staticmethod
+    def _per_distinct(row: Tensor, codes: tuple[Tensor, ...], decode) -> Tensor:  # type: ignore[no-untyped-def]
+        """``decode(rows, *codes)`` once per distinct (row, codes...) -> (M, ...), in order."""
+        first, inverse = _distinct(row, *codes)  # (U,), (M,)
+        return decode(row[first], *(c[first] for c in codes))[inverse]
+
     # ---------------------------------------------------------------- training
     def forward(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         """Teacher-forced CE_h + c3 CE_z + c4 CE_time on ``h_index``, ``z_index``, ``time_bin``."""
@@ -207,11 +213,15 @@ class TOTransformer(_HighLevel):
         h = _inverse_cdf(p_h, u[:, :n])  # (B, N)
         prob_h = p_h.gather(1, h)  # (B, N)
         h = h.reshape(b * n)  # (B*N,), row-major: sample s of row r at r*N + s
-        mem_n = memory.repeat_interleave(n, dim=0)  # (B*N, L, D)
-        z_probs = self.z_logits(mem_n, pos, h).softmax(1)  # (B*N, n_z)
+        row = torch.arange(b, device=memory.device).repeat_interleave(n)  # (B*N,)
+        # Each distinct (row, h) and (row, h, z) is decoded once: draws repeat (p(h|s) is
+        # peaked), and a repeated prefix decodes to the same logits.
+        z_probs = self._per_distinct(row, (h,), lambda r, h_: self.z_logits(
+            memory[r], pos, h_)).softmax(1)  # (B*N, n_z)
         z = _inverse_cdf(z_probs, u[:, n:].reshape(b * n, 1)).squeeze(1)  # (B*N,)
         prob = prob_h * z_probs.gather(1, z[:, None]).reshape(b, n)  # (B, N)
-        t = self.expected_time(self.time_logits(mem_n, pos, h, z)).reshape(b, n)  # (B, N)
+        t = self.expected_time(self._per_distinct(row, (h, z), lambda r, h_, z_: self.time_logits(
+            memory[r], pos, h_, z_))).reshape(b, n)  # (B, N)
         best = _least_time(t, prob, min_pair_prob)  # (B,)
         rows = torch.arange(b, device=memory.device)
         return {
@@ -220,6 +230,17 @@ class TOTransformer(_HighLevel):
             "expected_time": t[rows, best],
             "pair_prob": prob[rows, best],
         }
+
+
+def _distinct(*keys: Tensor) -> tuple[Tensor, Tensor]:
+    """The first index of each distinct tuple of the (M,) ``keys`` -> ``(first (U,), inverse
+    (M,))``, with ``inverse`` mapping every position to its tuple's place in ``first``."""
+    key = torch.stack(keys, dim=1)  # (M, k)
+    _, inverse = torch.unique(key, dim=0, return_inverse=True)  # (M,)
+    first = torch.full((int(inverse.max()) + 1,), key.shape[0], dtype=torch.long,
+                       device=key.device).scatter_reduce_(
+        0, inverse, torch.arange(key.shape[0], device=key.device), "amin")  # (U,)
+    return first, inverse
 
 
 def _uniforms(
