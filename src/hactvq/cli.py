@@ -21,6 +21,8 @@
   hactvq bench [--json] [--params F | --preset NAME]
                                         training and inference speed of every model (image
                                         HACT-Vq beside issue 12's targets)
+  hactvq bench --rollouts [--max-steps N] [--params F | --preset NAME]
+                                        an evaluation's rollouts one at a time and batched
   hactvq sim-bench [--json] [--preset NAME]
                                         demo generation speed against the raw MuJoCo loop, ms
                                         per gym-env step with and without the camera
@@ -225,10 +227,16 @@ def _study(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from hactvq.bench import run_bench
+    from hactvq.bench import bench_params, run_bench
+    from hactvq.rollout_bench import print_rollout_bench, run_rollout_bench
 
     try:
-        rows = run_bench(args.params, quick=args.quick, preset=args.preset)
+        if args.rollouts:
+            p, source = bench_params(args.params, args.preset)
+            rows = run_rollout_bench(p, ["act", "hact_vq"], max_steps=args.max_steps)
+            print_rollout_bench(rows, source)
+        else:
+            rows = run_bench(args.params, quick=args.quick, preset=args.preset)
     except ConfigError as e:  # a bad params file or preset: one line, nothing timed
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -313,6 +321,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the settings to time, e.g. a study's .studies/NAME/params.yaml")
     b.add_argument("--preset", help="time a conf/ preset instead, e.g. image (conf/image.yaml)")
     b.add_argument("--quick", action="store_true", help="fewer timed steps (for tests)")
+    b.add_argument("--rollouts", action="store_true",
+                   help="time an evaluation's rollouts instead: one at a time, then batched")
+    b.add_argument("--max-steps", type=int, default=290,
+                   help="with --rollouts: steps of every episode (a trained one's mean)")
     b.set_defaults(func=_bench)
     return p
 
