@@ -48,9 +48,9 @@ class EpisodeResult:
     max_reward: int  # highest reward stage reached
     steps: int  # executed: success + post_success_steps (more until a strict hold), or max_steps
     stage_steps: dict[str, int | None]  # {"1": steps until reward >= 1, ...}; None: never
-    latency_ms_mean: float  # select_action only (obs -> action on the CPU)
+    latency_ms_mean: float  # select_action only: the batched call, shared by its episodes
     latency_ms_max: float
-    wall_s: float  # the whole episode, rendering included
+    wall_s: float  # from its batch's reset to its end, rendering included
     codes: dict[str, list[int]] | None = None  # per step, from policy.last_codes
     pair_prob_mean: float | None = None  # mean p(h|s) p(z|s,h) of the codes in use (TO)
     video: str | None = None  # mp4 path, when written by evaluate_policy(video_dir=...)
