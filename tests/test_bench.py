@@ -78,3 +78,13 @@ def test_screen_image_times_the_high_level(image_encoder: str) -> None:
     raw["experiment"]["torch_threads"] = 1
     raw["high"]["image_encoder"] = image_encoder
     assert _screen_image().high_rate(validate(raw).model_dump(mode="json"), steps=1) > 0
+
+
+def test_rollout_bench_times_one_at_a_time_and_batched() -> None:
+    from hactvq.rollout_bench import run_rollout_bench
+
+    p = validate(compose_profile("smoke", REPO / "conf"))  # 2 episodes, a batch of 2
+    rows = run_rollout_bench(p, ["hact_vq"], max_steps=3)
+    assert [(r["batch_size"], r["vector_env"]) for r in rows] == [(1, "sync"), (2, "sync")]
+    assert all(r["episodes"] == 2 and r["episode_steps"] == 6 and r["wall_s"] > 0 for r in rows)
+    assert "speedup" not in rows[0] and rows[1]["speedup"] > 0
