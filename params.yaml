@@ -62,6 +62,9 @@ sim:
     # vertical field of view in degrees per camera, replacing the scene's (gym-aloha's top camera:
     # 78); {}: the scene's. A narrower one zooms onto the table
     fovy: {}
+    # fraction of their triangles the drawn meshes keep (1: the scene's meshes); below 1 the cameras
+    # draw decimated copies (a frame costs about its triangles), the physics unchanged
+    mesh_detail: 1.0
   # steps the expert holds still after its plan ends
   hold_steps: 20
   # control steps (20 ms each) the drawn objects fall and come to rest, arms held at the start pose,

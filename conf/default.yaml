@@ -32,6 +32,7 @@ sim:
     shadows: false
     multisamples: 0
     fovy: {}                   # the scene's fields of view (gym-aloha's: top 78 degrees)
+    mesh_detail: 1.0           # the scene's meshes; below 1 the cameras draw decimated copies
   hold_steps: 20
   settle_steps: 20             # 0.4 s: ACT's objects fall 3-4 cm, < 1e-4 m/s after 14 steps
 

@@ -184,6 +184,10 @@ BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of 
                  "greater than or equal to 1 (got 0)", id="hold-zero"),
     pytest.param({"evaluate.success_hold": True}, "evaluate.success_hold",
                  "valid integer (got True)", id="hold-bool"),
+    pytest.param({"sim.render.mesh_detail": 0}, "sim.render.mesh_detail",
+                 "greater than 0 (got 0)", id="mesh-detail-zero"),
+    pytest.param({"sim.render.mesh_detail": 1.5}, "sim.render.mesh_detail",
+                 "less than or equal to 1 (got 1.5)", id="mesh-detail-above-one"),
 ]
 
 

@@ -11,12 +11,17 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+# after MUJOCO_GL is set: mujoco and dm_control pick the GL backend on import
+import mujoco
+from dm_control import mujoco as dm_mujoco
+
 from hactvq import config
 from hactvq.envs import (
     GYM_IDS,
     RenderSettings,
     get_task_class,
     make_task,
+    meshes,
     sample_speeds,
     task_names,
 )
@@ -142,8 +147,10 @@ def test_unknown_task_and_camera():
 
 def test_render_settings_round_trip():
     rs = RenderSettings()
-    assert rs.as_dict() == {"shadows": False, "multisamples": 0, "fovy": {}}
+    assert rs.as_dict() == {"shadows": False, "multisamples": 0, "fovy": {}, "mesh_detail": 1.0}
     assert RenderSettings.from_dict(rs.as_dict()) == rs
+    # a store written before mesh_detail existed renders as it did: the scene's meshes
+    assert RenderSettings.from_dict({"shadows": False, "multisamples": 0, "fovy": {}}) == rs
     assert RenderSettings.from_dict({"shadows": True, "multisamples": 4}).shadows is True
     with pytest.raises(ValueError, match="shadow"):
         RenderSettings.from_dict({"shadow": True})
@@ -173,6 +180,88 @@ def test_a_narrower_field_of_view_shows_the_cube_larger():
         AlohaSim("transfer_cube", cameras=["top"], image_hw=(60, 80), render={"fovy": {"nope": 40}})
     with pytest.raises(ValueError, match=r"fovy.top must be in \(0, 180\)"):
         RenderSettings.from_dict({"fovy": {"top": 180}})
+
+
+# ----- decimated visual meshes (render.mesh_detail, envs/meshes.py) -----------------------------
+IMAGE_RENDER = {"fovy": {"top": 50}}  # the image preset's camera (conf/image.yaml)
+COLLIDER_FIELDS = ("type", "contype", "conaffinity", "size", "pos", "quat", "friction", "solref",
+                   "solimp", "margin", "condim", "bodyid")  # fmt: skip
+
+
+def _drawn_triangles(model) -> int:
+    """Triangles of the mesh geoms the cameras draw (groups 0-2)."""
+    return sum(
+        int(model.mesh_facenum[model.geom_dataid[g]])
+        for g in range(model.ngeom)
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and model.geom_group[g] < 3
+    )
+
+
+def test_mesh_detail_one_renders_the_plain_scene():
+    task = make_task("transfer_cube")
+    xml, assets = task.scene(1.0)
+    assert xml == task.scene_xml_string() and assets == task.scene_assets()
+    sim = AlohaSim("transfer_cube", ["top"], (60, 80), {**IMAGE_RENDER, "mesh_detail": 1.0})
+    sim.reset(seed=0)
+    plain = dm_mujoco.Physics.from_xml_string(task.scene_xml_string(), task.scene_assets())
+    RenderSettings.from_dict(IMAGE_RENDER).apply(plain)
+    plain.data.qpos[:] = sim.physics.data.qpos
+    plain.forward()
+    frame = plain.render(60, 80, camera_id="top")
+    np.testing.assert_array_equal(sim.render_images()["top"], frame)
+    sim.close()
+
+
+def test_decimated_meshes_draw_fewer_triangles_and_collide_as_before():
+    full = load_physics(make_task("transfer_cube")).model
+    low = load_physics(make_task("transfer_cube"), 0.25).model
+    assert _drawn_triangles(low) < 0.5 * _drawn_triangles(full)
+    names = [full.geom(g).name for g in range(full.ngeom)]
+    for g, name in enumerate(names):  # each colliding geom: the same collider, the same mesh
+        h = low.geom(name).id
+        if not (full.geom_contype[g] or full.geom_conaffinity[g]):  # drawn only (1_base)
+            assert low.geom_contype[h] == low.geom_conaffinity[h] == 0, name
+            continue
+        for field in COLLIDER_FIELDS:
+            a, b = getattr(full, f"geom_{field}")[g], getattr(low, f"geom_{field}")[h]
+            assert np.array_equal(a, b), (name, field)
+        if full.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            m, n = full.geom_dataid[g], low.geom_dataid[h]
+            assert full.mesh(m).name == low.mesh(n).name
+            vert = [
+                x.mesh_vert[x.mesh_vertadr[k] : x.mesh_vertadr[k] + x.mesh_vertnum[k]]
+                for x, k in ((full, m), (low, n))
+            ]
+            assert np.array_equal(*vert), name
+    twins = [low.geom(g) for g in range(low.ngeom) if low.geom(g).name.endswith("__visual")]
+    assert twins and all(t.contype == 0 and t.conaffinity == 0 for t in twins)
+    for field in ("body_mass", "body_inertia", "body_ipos", "body_iquat", "dof_armature"):
+        assert np.array_equal(getattr(full, field), getattr(low, field)), field
+    # deterministic: decimated again from scratch, the same scene
+    task = make_task("transfer_cube")
+    first = task.scene(0.25)
+    meshes._rewrite.cache_clear()
+    meshes.decimated_stl.cache_clear()
+    assert task.scene(0.25) == first
+
+
+def test_decimated_meshes_keep_the_physics_and_change_frames_a_little():
+    kw = {"cameras": ["top"], "image_hw": (60, 80), "hold_steps": 0}
+    ref = run_expert_episode("transfer_cube", 0, 2.0, **kw, render=IMAGE_RENDER)
+    low = run_expert_episode("transfer_cube", 0, 2.0, **kw,
+                             render={**IMAGE_RENDER, "mesh_detail": 0.25})  # fmt: skip
+    for k in ("qpos", "qvel", "action", "env_state", "reward"):
+        assert ref[k].tobytes() == low[k].tobytes(), k
+    assert low["render"]["mesh_detail"] == 0.25  # recorded with the episode (the store's attrs)
+    diff = np.abs(ref["images"]["top"].astype(int) - low["images"]["top"].astype(int))
+    changed = (diff.max(axis=-1) > 0).mean()
+    assert 0 < diff.mean() / 255 < 0.02 and 0 < changed < 0.25, (diff.mean(), changed)
+
+
+@pytest.mark.parametrize("bad", [0, 1.5, -0.1, True])
+def test_mesh_detail_must_be_a_fraction(bad):
+    with pytest.raises(ValueError, match=r"render.mesh_detail must be in \(0, 1\]"):
+        RenderSettings.from_dict({"mesh_detail": bad})
 
 
 # ----- settled start (envs/sim.py) --------------------------------------------------------------
@@ -323,7 +412,7 @@ def test_expert_episode_deterministic():
             np.testing.assert_array_equal(a[k], other[k])
         np.testing.assert_array_equal(a["images"]["top"], other["images"]["top"])
     assert a["qpos"].dtype == np.float32 and a["images"]["top"].shape == (len(a["reward"]), *HW, 3)
-    assert a["render"] == {"shadows": False, "multisamples": 0, "fovy": {}}
+    assert a["render"] == {"shadows": False, "multisamples": 0, "fovy": {}, "mesh_detail": 1.0}
     d = run_expert_episode("insertion", 12, 2.0, **kw)
     assert not np.array_equal(a["env_state"][0], d["env_state"][0])
     fresh.close()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from hactvq.envs import GYM_IDS
+from hactvq.envs import GYM_IDS, bench
 from hactvq.envs.bench import env_step_ms, format_benchmark, preset_camera
 from hactvq.evaluation.rollout import _rollout_spec, evaluate_policy, make_vector_env
 from hactvq.task_registry import TASK_REGISTRY
@@ -105,7 +105,7 @@ def test_sim_bench_steps_the_image_presets_camera_beside_a_cameraless_env(monkey
     """`hactvq sim-bench --preset image` times the preset's camera as the rollouts render it."""
     monkeypatch.chdir(REPO)
     cam = preset_camera("image")
-    render = {"shadows": False, "multisamples": 0, "fovy": {"top": 50.0}}
+    render = {"shadows": False, "multisamples": 0, "fovy": {"top": 50.0}, "mesh_detail": 1.0}
     assert cam == {"camera": "top", "image_hw": (60, 80), "render": render}
     res = env_step_ms("transfer_cube", cam["camera"], cam["image_hw"], cam["render"], steps=3)
     assert res["steps"] == 3 and res["no_camera_ms"] > 0 and res["one_camera_ms"] > 0
@@ -117,3 +117,18 @@ def test_sim_bench_steps_the_image_presets_camera_beside_a_cameraless_env(monkey
     assert f"frame {res['frame_ms']:.2f} ms" in text.splitlines()[-1]
     with pytest.raises(ValueError, match="steps must be"):
         env_step_ms("transfer_cube", "top", (60, 80), steps=0)
+
+
+def test_sim_bench_mesh_detail_reaches_the_render_settings(monkeypatch, capsys) -> None:
+    """`--mesh-detail F` times the preset's camera with its meshes decimated to F."""
+    monkeypatch.chdir(REPO)
+    seen = {}
+    monkeypatch.setattr(
+        bench,
+        "run_benchmark",
+        lambda *a, render=None, **kw: seen.setdefault("render", render) and {},
+    )
+    assert bench.main_bench(["--preset", "image", "--mesh-detail", "0.25", "--json"]) == 0
+    assert seen["render"] == {"shadows": False, "multisamples": 0, "fovy": {"top": 50.0},
+                              "mesh_detail": 0.25}  # fmt: skip
+    capsys.readouterr()

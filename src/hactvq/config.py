@@ -239,6 +239,11 @@ class RenderConfig(Section):
         description="vertical field of view in degrees per camera, replacing the scene's "
         "(gym-aloha's top camera: 78); {}: the scene's. A narrower one zooms onto the table"
     )
+    mesh_detail: Annotated[float, Field(gt=0, le=1)] = Field(
+        description="fraction of their triangles the drawn meshes keep (1: the scene's meshes); "
+        "below 1 the cameras draw decimated copies (a frame costs about its triangles), the "
+        "physics unchanged"
+    )
 
 
 class SimConfig(Section):

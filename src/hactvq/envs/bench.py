@@ -14,7 +14,12 @@ Where a frame's time goes (headless EGL on Mesa's llvmpipe, issue 25): nearly al
 ``mjr_render`` transforming and lighting the arms' ~60k mesh triangles, about 0.1 ms per 1000
 triangles on a quiet core, whatever the image size (60x80 and 120x160 cost alike); the scene
 update, the context switch to dm_control's render thread, the pixel read-back and the flip
-together are under 0.2 ms.
+together are under 0.2 ms. ``--mesh-detail F`` draws decimated copies of the meshes instead
+(``RenderSettings.mesh_detail``, envs/meshes.py): at the image preset, the five settings' cameras
+rendered in turn over a transfer_cube expert episode (840 frames, a loaded 2-core machine, two
+runs), a frame cost 0.64-0.65 of the full meshes' at 0.5 (32k triangles drawn of 61k), 0.47-0.48
+at 0.25 (23k), 0.41-0.43 at 0.1 (19k); below 0.25 little more goes, as the simplifier stops at
+5400 of a gripper's 9000 triangles (a third of them slivers it will not collapse further).
 """
 
 from __future__ import annotations
@@ -175,14 +180,20 @@ def preset_camera(preset: str, conf_dir: str = "conf") -> dict[str, Any]:
 
 def main_bench(argv: Sequence[str] | None = None) -> int:
     """``hactvq sim-bench [--task T] [--episodes N] [--speed V] [--camera C] [--preset NAME]
-    [--env-steps N] [--json]``; ``--preset image``: the image preset's camera, size and render
-    settings (default: top at 120x160, the default render settings)."""
+    [--mesh-detail F] [--env-steps N] [--json]``; ``--preset image``: the image preset's camera,
+    size and render settings (default: top at 120x160, the default render settings);
+    ``--mesh-detail``: those settings with ``mesh_detail`` F (decimated meshes drawn)."""
     p = argparse.ArgumentParser(prog="hactvq sim-bench", description=main_bench.__doc__)
     p.add_argument("--task", default="transfer_cube")
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--speed", type=float, default=1.0)
     p.add_argument("--camera", help="default: the preset's first camera, else top")
     p.add_argument("--preset", help="a conf/ preset (run from the repository), e.g. image")
+    p.add_argument(
+        "--mesh-detail",
+        type=float,
+        help="fraction of their triangles the drawn meshes keep, in (0, 1]",
+    )
     p.add_argument("--env-steps", type=int, default=DEFAULT_ENV_STEPS)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(list(argv) if argv is not None else None)
@@ -190,6 +201,9 @@ def main_bench(argv: Sequence[str] | None = None) -> int:
     if args.preset:
         cam = preset_camera(args.preset)
     camera = args.camera or cam["camera"]
+    if args.mesh_detail is not None:
+        # RenderSettings checks the range: a bad value is the tool's one-line error
+        cam["render"] = {**(cam["render"] or {}), "mesh_detail": args.mesh_detail}
     res = run_benchmark(args.task, args.episodes, args.speed, camera, cam["image_hw"],
                         render=cam["render"], env_steps=args.env_steps)  # fmt: skip
     if args.preset:

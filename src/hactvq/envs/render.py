@@ -20,11 +20,16 @@ class RenderSettings:
     fovy: vertical field of view in degrees per camera name, replacing the scene's (gym-aloha's
         top camera: 78); a narrower one zooms onto the table, so a small image still shows the
         cube over several pixels.
+    mesh_detail: fraction in (0, 1] of their triangles the drawn meshes keep (1: the scene's
+        meshes, frames as they always were). Below 1 the cameras draw quadric-decimated copies
+        and the colliding geoms keep the original meshes, so the physics is byte-identical
+        (envs/meshes.py); a frame costs about its triangles on a CPU rasteriser (envs/bench.py).
     """
 
     shadows: bool = False
     multisamples: int = 0
     fovy: Mapping[str, float] | tuple[tuple[str, float], ...] = ()  # kept as sorted pairs
+    mesh_detail: float = 1.0
 
     def __post_init__(self):
         if not isinstance(self.shadows, bool):
@@ -37,11 +42,14 @@ class RenderSettings:
         for cam, deg in self.fovy:
             if not 0 < deg < 180:
                 raise ValueError(f"render.fovy.{cam} must be in (0, 180) degrees, got {deg!r}")
+        if isinstance(self.mesh_detail, bool) or not 0 < float(self.mesh_detail) <= 1:
+            raise ValueError(f"render.mesh_detail must be in (0, 1], got {self.mesh_detail!r}")
+        object.__setattr__(self, "mesh_detail", float(self.mesh_detail))
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict of the settings (round-trips through :meth:`from_dict`)."""
         return {"shadows": self.shadows, "multisamples": int(self.multisamples),
-                "fovy": dict(self.fovy)}  # fmt: skip
+                "fovy": dict(self.fovy), "mesh_detail": self.mesh_detail}  # fmt: skip
 
     @staticmethod
     def from_dict(d: Mapping[str, Any] | RenderSettings | None) -> RenderSettings:
@@ -56,7 +64,8 @@ class RenderSettings:
         return RenderSettings(**dict(d))
 
     def apply(self, physics) -> None:
-        """Apply to a freshly loaded model, before its first render (GL context creation)."""
+        """Apply to a freshly loaded model, before its first render (GL context creation).
+        ``mesh_detail`` is not applied here: it changes the scene loaded (envs/sim.py)."""
         model = physics.model
         if not self.shadows:
             model.light_castshadow[:] = 0

@@ -55,8 +55,10 @@ START_QPOS14 = np.array(
 """The 14-dim qpos of the start pose."""
 
 
-def load_physics(task: Task) -> dm_mujoco.Physics:
-    physics = dm_mujoco.Physics.from_xml_string(task.scene_xml_string(), assets=task.scene_assets())
+def load_physics(task: Task, mesh_detail: float = 1.0) -> dm_mujoco.Physics:
+    """The task's scene, its drawn meshes at ``mesh_detail`` (:meth:`Task.scene`)."""
+    xml, assets = task.scene(mesh_detail)
+    physics = dm_mujoco.Physics.from_xml_string(xml, assets=assets)
     if abs(physics.model.opt.timestep - PHYSICS_DT) > 1e-12:
         raise ValueError(
             f"scene of {task.name!r} has timestep {physics.model.opt.timestep} != 2 ms"
@@ -94,7 +96,7 @@ class AlohaSim:
             raise ValueError(f"settle_steps must be an int >= 0, got {settle_steps!r}")
         self.settle_steps = int(settle_steps)
         self.render_settings = RenderSettings.from_dict(render)
-        self.physics = load_physics(self.task)
+        self.physics = load_physics(self.task, self.render_settings.mesh_detail)
         self.render_settings.apply(self.physics)
         m = self.physics.model
         self._mjm, self._mjd = m.ptr, self.physics.data.ptr

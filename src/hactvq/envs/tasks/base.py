@@ -200,6 +200,17 @@ class Task(abc.ABC):
     def scene_assets(self) -> dict[str, bytes]:
         return scene_assets(Path(self.scene_dir))
 
+    def scene(self, mesh_detail: float = 1.0) -> tuple[str, dict[str, bytes]]:
+        """The MJCF text and virtual file system to load: :meth:`scene_xml_string` and
+        :meth:`scene_assets`, the drawn meshes decimated to ``mesh_detail`` of their triangles
+        (``RenderSettings.mesh_detail``, envs/meshes.py; 1: as they are), the physics as it was."""
+        xml, assets = self.scene_xml_string(), self.scene_assets()
+        if mesh_detail == 1:
+            return xml, assets
+        from hactvq.envs.meshes import decimate_visual_meshes
+
+        return decimate_visual_meshes(xml, assets, mesh_detail)
+
     def object_qpos_slices(self, physics) -> list[slice]:
         model = physics.model
         out = []
