@@ -367,7 +367,7 @@ evaluate:
   # one after another in the evaluating process (SyncVectorEnv)
   vector_env: async
   # torch's intra-op CPU threads of the policy
-  torch_threads: 2
+  torch_threads: 1
   # actions executed per query (1 with temporal ensembling)
   n_action_steps: 1
   # ACT's m: chunks weighted exp(-m i), i = 0 the oldest; null: no ensembling

@@ -173,7 +173,8 @@ evaluate:
   success_hold: 10             # strict success: 4 held 0.2 s in a row; 1: the paper's only
   batch_size: 50               # every episode together: one policy forward a control step
   vector_env: async            # each simulator in a subprocess (reports/throughput)
-  torch_threads: 2
+  torch_threads: 1             # 2 measured up to 20x slower beside other work (OpenMP
+                               # threads wait for a busy core at every small op)
   n_action_steps: 1            # query every step...
   temporal_ensemble_coeff: 0.01  # ...and average the overlapping chunks (ACT's m)
   n_samples: 10                # TO's (h, z) samples per query
