@@ -300,6 +300,9 @@ train_gcact:
   keep: last
   # wrap the model in torch.compile
   compile: false
+  # training steps' matmuls and convolutions: fp32; bf16 (autocast; losses, VQ distances, norms and
+  # weights stay fp32); auto: bf16 for a CNN on a CPU with native bf16
+  precision: fp32
 
 # the frozen low-level encoders' codes of every training frame
 encode_codes:
@@ -343,6 +346,9 @@ train_to:
   keep: last
   # wrap the model in torch.compile
   compile: false
+  # training steps' matmuls and convolutions: fp32; bf16 (autocast; losses, VQ distances, norms and
+  # weights stay fp32); auto: bf16 for a CNN on a CPU with native bf16
+  precision: fp32
 
 # seeded closed-loop rollouts of every variant
 evaluate:

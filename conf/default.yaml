@@ -141,6 +141,7 @@ train_gcact:                   # the fastest to ACT's and HACT-Vq's old val loss
   ckpt_every: 600
   keep: last                   # last: the last step's weights; best_val: the least val loss
   compile: false
+  precision: fp32              # bf16/auto: at most 1.1x on 2 cores, not taken (reports/throughput)
 
 encode_codes:
   batch_size: 256
@@ -162,6 +163,7 @@ train_to:
   ckpt_every: 500
   keep: last                   # last: the last step's weights; best_val: the least val loss
   compile: false
+  precision: fp32              # bf16/auto: at most 1.1x on 2 cores, not taken (reports/throughput)
 
 # ---------------------------------------------------------------- evaluation
 evaluate:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from hactvq.bench import _cell, _with_target, bench_params, image_variant
+from hactvq.bench import LEVERS, _cell, _lever_cell, _with_target, bench_params, image_variant
 from hactvq.config import ConfigError, compose_profile, validate
 
 from .conftest import REPO
@@ -78,3 +78,12 @@ def test_screen_image_times_the_high_level(image_encoder: str) -> None:
     raw["experiment"]["torch_threads"] = 1
     raw["high"]["image_encoder"] = image_encoder
     assert _screen_image().high_rate(validate(raw).model_dump(mode="json"), steps=1) > 0
+
+
+def test_lever_table_times_each_lever_against_the_fp32_baseline() -> None:
+    p = validate(compose_profile("image_smoke", REPO / "conf"))
+    levers = (LEVERS[0], LEVERS[1], LEVERS[2])  # fp32, bf16, channels_last
+    rows = _lever_cell(p, "hact_vq", rounds=1, levers=levers)
+    assert [r["lever"] for r in rows] == [lever.name for lever in levers]
+    assert rows[0]["speedup"] == 1.0 and all(r["train_samples_per_s"] > 0 for r in rows)
+    assert {r["obs"] for r in rows} == {"image 32x40 x1"}

@@ -184,6 +184,9 @@ BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of 
                  "greater than or equal to 1 (got 0)", id="hold-zero"),
     pytest.param({"evaluate.success_hold": True}, "evaluate.success_hold",
                  "valid integer (got True)", id="hold-bool"),
+    *(pytest.param({f"{section}.precision": "fp16"}, f"{section}.precision",
+                   "'fp32', 'bf16' or 'auto'", id=f"{section}-precision-fp16")
+      for section in ("train_gcact", "train_to")),
 ]
 
 

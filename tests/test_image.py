@@ -290,6 +290,48 @@ def test_image_presets_and_their_checks() -> None:
         validate(raw)
 
 
+# ---------------------------------------------------------------- bf16 autocast
+
+
+def test_groupnorm32_is_groupnorm_in_fp32_and_normalizes_bf16_in_fp32() -> None:
+    from hactvq.models.backbones import GroupNorm32
+
+    torch.manual_seed(0)
+    gn = GroupNorm32(4, 16)
+    ref = nn.GroupNorm(4, 16)
+    ref.load_state_dict(gn.state_dict())  # the same state_dict as torch's
+    x = torch.randn(2, 16, 5, 6)  # (N, C, H, W)
+    assert torch.equal(gn(x), ref(x))  # fp32: torch's GroupNorm, bit for bit
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y = gn(x.bfloat16())
+    assert y.dtype == torch.bfloat16
+    assert torch.equal(y, ref(x.bfloat16().float()).bfloat16())
+
+
+def test_bf16_image_gcact_steps_repeat_and_keep_losses_and_codes_fp32() -> None:
+    """Two seeded bf16 training steps of the image GC-ACT give the same losses; the VQ picks
+    its codes in fp32 and the loss comes out fp32."""
+    from hactvq.training.device import autocast
+
+    losses = []
+    for _ in range(2):
+        torch.manual_seed(0)
+        net = make("hact_vq", "image").train()
+        opt = build_optimizer(net, lr=1e-3, weight_decay=0.0)
+        seen = []
+        for step in range(2):
+            with autocast(torch.device("cpu"), "bf16"):
+                loss, metrics = net(make_batch("image", seed=step))
+            assert loss.dtype == torch.float32
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            seen.append((loss.item(), metrics["subgoal/perplexity"]))
+        losses.append(seen)
+        assert net.subgoal_vq is not None and net.subgoal_vq.codebook.dtype == torch.float32
+    assert losses[0] == losses[1]
+
+
 # ---------------------------------------------------------------- the stages in-process
 
 

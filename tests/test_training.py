@@ -116,7 +116,7 @@ TRAIN = {
     "backbone_weights": None,
     "weight_decay": 1e-4,
     "grad_clip": 1.0, "val_fraction": 0.34, "sampling": "frame", "log_every": 1, "val_every": 5,
-    "val_batches": 2, "ckpt_every": 10, "keep": "last", "compile": False,
+    "val_batches": 2, "ckpt_every": 10, "keep": "last", "compile": False, "precision": "fp32",
 }  # fmt: skip
 
 
@@ -383,6 +383,36 @@ def test_two_trainings_write_identical_model_files(tmp_path):
     run(toy_policy(), tr, va, tmp_path / "a.pt")
     run(toy_policy(), tr, va, tmp_path / "b.pt")
     assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "b.pt").read_bytes()
+
+
+def test_bf16_training_repeats_itself_and_fp32_is_what_auto_gives_a_state_model(tmp_path):
+    """bf16 autocast: the same seed gives the same losses and weights run to run; it does round
+    (its losses differ from fp32's). A network without convolutions resolves auto to fp32, the
+    very same run as fp32: no autocast context at all."""
+    tr, va, *_ = toy_data()
+    kw = {"steps": 6, "val_every": 3}
+    runs = {name: run(toy_policy(), tr, va, tmp_path / f"{name}.pt", precision=prec, **kw)
+            for name, prec in (("bf16", "bf16"), ("bf16_again", "bf16"), ("fp32", "fp32"),
+                               ("auto", "auto"))}  # fmt: skip
+    assert runs["bf16"].history == runs["bf16_again"].history
+    assert (tmp_path / "bf16.pt").read_bytes() == (tmp_path / "bf16_again.pt").read_bytes()
+    assert runs["bf16"].history != runs["fp32"].history
+    assert (tmp_path / "auto.pt").read_bytes() == (tmp_path / "fp32.pt").read_bytes()
+    assert load_checkpoint(tmp_path / "bf16.pt", kind="model")["train"]["precision"] == "bf16"
+    assert load_checkpoint(tmp_path / "auto.pt", kind="model")["train"]["precision"] == "fp32"
+
+
+def test_auto_precision_is_bf16_for_a_cnn_on_a_bf16_cpu_only(monkeypatch):
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(device_mod, "native_bf16", lambda device: True)
+    assert device_mod.resolve_precision("auto", cpu, has_cnn=True) == "bf16"
+    assert device_mod.resolve_precision("auto", cpu, has_cnn=False) == "fp32"
+    assert device_mod.resolve_precision("fp32", cpu, has_cnn=True) == "fp32"
+    monkeypatch.setattr(device_mod, "native_bf16", lambda device: False)
+    assert device_mod.resolve_precision("auto", cpu, has_cnn=True) == "fp32"
+    assert device_mod.resolve_precision("bf16", cpu, has_cnn=False) == "bf16"
+    with pytest.raises(ValueError, match="precision must be"):
+        device_mod.resolve_precision("fp16", cpu, has_cnn=True)  # type: ignore[arg-type]
 
 
 def test_resume_after_interrupt_equals_uninterrupted_run(tmp_path):

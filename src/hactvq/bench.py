@@ -15,6 +15,15 @@ With image observations the HACT-Vq row carries issue 12's targets on 2 cores: a
 per control step (50 Hz real time, ACT's own budget) and at least 100 GC-ACT training samples
 per second; the table shows each beside its figure, met or not. They are figures to read, not
 assertions: timings depend on the machine and its load.
+
+`hactvq bench --levers` (issue 25) times the levers on a training step instead, each alone
+and together, interleaved in one process (one model per lever from the same seed, rounds of a
+few steps each in turn), so that a machine whose load drifts moves every lever alike: read the
+speed-ups within one table, not figures across runs. The levers: `train_*.precision: bf16`,
+channels_last CNN weights, one intra-op thread instead of `experiment.torch_threads`, no
+augmentation (a bound on what a cheaper one could gain) and, with `--compile`,
+`torch.compile` (its compile time shown apart). The baseline is fp32, as the params' other
+settings say.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import resource
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -80,6 +90,134 @@ def train_rate(net: Any, train_ds: Any, batch_size: int, lr: float, steps: int) 
     return batch_size / float(np.median(times[2:]))
 
 
+@dataclass(frozen=True)
+class Lever:
+    """One way to run a training step: a setting each, the baseline's where left out."""
+
+    name: str
+    precision: str = "fp32"  # "fp32" | "bf16": the autocast of the forward
+    channels_last: bool = False  # the CNN's weights (and so its activations) NHWC
+    compile: bool = False  # torch.compile of the whole model
+    threads: int | None = None  # intra-op threads; None: experiment.torch_threads
+    augment: bool = True  # False: policy.augment.kind none (a bound, not a setting to take)
+
+
+LEVERS = (
+    Lever("fp32 (baseline)"),
+    Lever("bf16", precision="bf16"),
+    Lever("channels_last", channels_last=True),
+    Lever("1 thread", threads=1),
+    Lever("no augment", augment=False),
+    Lever("bf16 + channels_last", precision="bf16", channels_last=True),
+)
+# --compile: minutes of compiling per model on 2 cores, so asked for apart
+COMPILE_LEVERS = (
+    Lever("compile", compile=True),
+    Lever("bf16 + compile", precision="bf16", compile=True),
+)
+
+
+def _lever_net(p: Params, model: str, obs: Any, lever: Lever) -> Any:
+    """The low level as `lever` runs it, its weights the baseline's (seed 0)."""
+    import torch
+
+    from hactvq.models.policy import build_model
+
+    if not lever.augment:
+        raw = p.model_dump(mode="json")
+        raw["policy"]["augment"]["kind"] = "none"
+        p = Params.model_validate(raw)
+    torch.manual_seed(0)
+    net = build_model(p, model, "low", obs)
+    net.set_normalizer_stats({k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
+                              for k, d in net.normalizer.dims.items()})  # fmt: skip
+    if lever.channels_last:
+        # 4-D weights NHWC: a convolution with a channels_last weight returns channels_last
+        net.to(memory_format=torch.channels_last)
+    return net
+
+
+def _step(model: Any, opt: Any, params: list[Any], batch: dict[str, Any], precision: str,
+          grad_clip: float | None) -> None:  # fmt: skip
+    """One training step as training/loop.py's `_Trainer.update` takes it."""
+    import math
+
+    import torch
+
+    from hactvq.training.device import autocast
+
+    with autocast(torch.device("cpu"), precision):
+        loss, _ = model(batch)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(params, grad_clip or math.inf)
+    opt.step()
+
+
+def _lever_cell(p: Params, model: str, rounds: int, levers: tuple[Lever, ...]) -> list[dict]:
+    """Samples/s of every lever on `model`, interleaved: `rounds` rounds of 2 steps per lever
+    (the first round a warm-up, where torch.compile compiles)."""
+    import torch
+
+    from hactvq.experiment.common import obs_spec
+    from hactvq.experiment.train import datasets
+    from hactvq.training.loop import build_optimizer
+
+    threads = p.experiment.torch_threads
+    torch.set_num_threads(threads)
+    store = _synthetic_store(p, n_episodes=4, length=max(2 * p.policy.chunk_size, 120))
+    obs = obs_spec(p, store)
+    train_ds, _, _ = datasets(p, store, p.train_gcact, seed=0)
+    cfg = p.train_gcact
+    runs = []
+    for lever in levers:
+        net = _lever_net(p, model, obs, lever).train()
+        opt = build_optimizer(net, lr=cfg.lr, weight_decay=cfg.weight_decay,
+                              backbone_lr=cfg.backbone_lr)  # fmt: skip
+        params = [q for g in opt.param_groups for q in g["params"]]
+        runs.append((lever, torch.compile(net) if lever.compile else net, opt, params))
+    times: dict[str, list[float]] = {lever.name: [] for lever in levers}
+    warmup: dict[str, float] = {}
+    per_round = 2
+    for r in range(rounds + 1):
+        for lever, net, opt, params in runs:
+            torch.set_num_threads(lever.threads or threads)
+            for i in range(per_round):
+                step = r * per_round + i  # every lever sees the same batches
+                batch = train_ds.sample_batch(train_ds.random_indices(cfg.batch_size, 0, step))
+                t0 = time.perf_counter()
+                _step(net, opt, params, batch, lever.precision, cfg.grad_clip)
+                dt = time.perf_counter() - t0
+                if r == 0:
+                    warmup[lever.name] = warmup.get(lever.name, 0.0) + dt
+                else:
+                    times[lever.name].append(dt)
+    torch.set_num_threads(threads)
+    base = cfg.batch_size / float(np.median(times[levers[0].name]))
+    rows = []
+    for lever in levers:
+        sps = cfg.batch_size / float(np.median(times[lever.name]))
+        row = {"model": model, "obs": _obs_name(p), "lever": lever.name,
+               "train_samples_per_s": round(sps, 1), "speedup": round(sps / base, 3)}
+        if lever.compile:  # the warm-up round less two steps at the compiled rate
+            row["compile_s"] = round(warmup[lever.name] - per_round / sps * cfg.batch_size, 1)
+        rows.append(row)
+    return rows
+
+
+def run_lever_cell(args: tuple[dict[str, Any], str, int, bool]) -> list[dict[str, Any]]:
+    """One (params dict, model, rounds, with compile) lever table, for a fresh process."""
+    raw, model, rounds, with_compile = args
+    levers = LEVERS + (COMPILE_LEVERS if with_compile else ())
+    return _lever_cell(Params.model_validate(raw), model, rounds, levers)
+
+
+def _obs_name(p: Params) -> str:
+    if p.sim.obs_type == "state":
+        return "state"
+    return f"image {p.sim.image_height}x{p.sim.image_width} x{len(p.sim.cameras)}"
+
+
 def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     import torch
 
@@ -123,8 +261,7 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     row = {
         "model": model,
-        "obs": p.sim.obs_type if p.sim.obs_type == "state" else
-        f"image {p.sim.image_height}x{p.sim.image_width} x{len(p.sim.cameras)}",
+        "obs": _obs_name(p),
         "train_samples_per_s": round(train_sps, 1),
         # the low level's whole training at this rate: train_gcact.steps x batch_size samples
         "train_s_per_model": round(p.train_gcact.steps * bs / train_sps, 1),
@@ -200,5 +337,34 @@ def run_bench(
         infer = _with_target(r, "infer_ms_per_step", f"{r['infer_ms_per_step']:.2f}")
         table.add_row(r["model"], r["obs"], train, f"{r['train_s_per_model']:.1f}",
                       f"{r['peak_mem_mb']:.0f}", infer)  # fmt: skip
+    Console(stderr=True).print(table)
+    return rows
+
+
+def run_levers(
+    params_path: str = "params.yaml", quick: bool = False, models: list[str] | None = None,
+    preset: str | None = None, with_compile: bool = False,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """`hactvq bench --levers [--compile]`: every lever's training samples/s on the params as
+    they are."""
+    from rich.console import Console
+    from rich.table import Table
+
+    p, source = bench_params(params_path, preset)
+    rounds = 1 if quick else 12
+    rows: list[dict[str, Any]] = []
+    ctx = mp.get_context("spawn")
+    for model in models or ["act", "hact_vq"]:
+        with ctx.Pool(1) as pool:  # a fresh process per model: no compiled graph carried over
+            rows += pool.apply(run_lever_cell,
+                               ((p.model_dump(mode="json"), model, rounds, with_compile),))
+    table = Table(title=f"hactvq bench --levers ({source}; batch {p.train_gcact.batch_size}, "
+                  f"{p.experiment.torch_threads} threads; interleaved in one process per model)")
+    for col in ("model", "obs", "lever", "train samples/s", "x baseline", "compile s"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        compile_s = f"{r['compile_s']:.1f}" if "compile_s" in r else ""
+        table.add_row(r["model"], r["obs"], r["lever"], f"{r['train_samples_per_s']:.1f}",
+                      f"{r['speedup']:.2f}", compile_s)  # fmt: skip
     Console(stderr=True).print(table)
     return rows

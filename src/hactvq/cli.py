@@ -18,7 +18,7 @@
   hactvq study status NAME              evaluations done / total of a study
   hactvq study compare DIR... [--dists D ...]
                                         seed means of folders of eval JSON, side by side
-  hactvq bench [--json] [--params F | --preset NAME]
+  hactvq bench [--json] [--levers [--compile]] [--params F | --preset NAME]
                                         training and inference speed of every model (image
                                         HACT-Vq beside issue 12's targets)
   hactvq sim-bench [--json]             demo generation speed against the raw MuJoCo loop
@@ -223,10 +223,14 @@ def _study(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from hactvq.bench import run_bench
+    from hactvq.bench import run_bench, run_levers
 
     try:
-        rows = run_bench(args.params, quick=args.quick, preset=args.preset)
+        if args.levers:
+            rows = run_levers(args.params, quick=args.quick, preset=args.preset,
+                              with_compile=args.compile)  # fmt: skip
+        else:
+            rows = run_bench(args.params, quick=args.quick, preset=args.preset)
     except ConfigError as e:  # a bad params file or preset: one line, nothing timed
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -311,6 +315,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the settings to time, e.g. a study's .studies/NAME/params.yaml")
     b.add_argument("--preset", help="time a conf/ preset instead, e.g. image (conf/image.yaml)")
     b.add_argument("--quick", action="store_true", help="fewer timed steps (for tests)")
+    b.add_argument("--levers", action="store_true",
+                   help="issue 25's speed levers on a training step (bf16, channels_last, "
+                   "threads, augment), each alone and together")
+    b.add_argument("--compile", action="store_true",
+                   help="with --levers: torch.compile too (minutes of compiling per model)")
     b.set_defaults(func=_bench)
     return p
 

@@ -656,6 +656,10 @@ class TrainConfig(Section):
         "pass with the least loss"
     )
     compile: bool = Field(description="wrap the model in torch.compile")
+    precision: Literal["fp32", "bf16", "auto"] = Field(
+        description="training steps' matmuls and convolutions: fp32; bf16 (autocast; losses, VQ "
+        "distances, norms and weights stay fp32); auto: bf16 for a CNN on a CPU with native bf16"
+    )
 
     @model_validator(mode="after")
     def _best_needs_validation(self) -> TrainConfig:

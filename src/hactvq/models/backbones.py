@@ -45,8 +45,23 @@ def _norm(kind: NormKind, channels: int) -> nn.Module:
         return nn.BatchNorm2d(channels)
     if kind == "group":
         # GroupNorm does not depend on the batch, so train and eval behave alike at batch 1.
-        return nn.GroupNorm(math.gcd(32, channels), channels)
+        return GroupNorm32(math.gcd(32, channels), channels)
     raise ValueError(f"backbone_norm must be 'batch' or 'group', got {kind!r}")
+
+
+class GroupNorm32(nn.GroupNorm):
+    """GroupNorm that normalizes in fp32 when a bf16 autocast hands it bf16 activations
+    (train_*.precision), then hands bf16 on. Statistics over a group want fp32, and torch
+    2.13's CPU GroupNorm on bf16 conv outputs took 3-4x the fp32 kernel's time inside the
+    CNN, which ate most of bf16's gain. On fp32 input it is nn.GroupNorm, bit for bit; the
+    state_dict is nn.GroupNorm's."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.dtype == torch.float32:
+            return super().forward(x)
+        with torch.autocast(x.device.type, enabled=False):
+            y = F.group_norm(x.float(), self.num_groups, self.weight, self.bias, self.eps)
+        return y.to(x.dtype)  # (N, C, H, W) in the autocast dtype
 
 
 class FrozenBatchNorm2d(nn.BatchNorm2d):

@@ -18,8 +18,9 @@ LOGVAR_CLAMP = 10.0  # keeps exp(logvar) finite early in training
 
 
 def gaussian_stats(out: Tensor) -> tuple[Tensor, Tensor]:
-    """(B, 2 Dz) encoder output -> mean and clamped log-variance, (B, Dz) each."""
-    mu, logvar = out.chunk(2, dim=1)
+    """(B, 2 Dz) encoder output -> mean and clamped log-variance, (B, Dz) each, in fp32 (the
+    KL's exp and squares lose too much in bf16 under autocast; a no-op on fp32 outputs)."""
+    mu, logvar = out.float().chunk(2, dim=1)
     return mu, logvar.clamp(-LOGVAR_CLAMP, LOGVAR_CLAMP)
 
 
@@ -41,6 +42,8 @@ def vq_latent(
 
 
 def masked_l1(pred: Tensor, target: Tensor, is_pad: Tensor) -> Tensor:
-    """Mean |pred - target| over the valid steps of (B, k, A) chunks; is_pad (B, k)."""
+    """Mean |pred - target| over the valid steps of (B, k, A) chunks; is_pad (B, k). In fp32:
+    a bf16 autocast's prediction is cast up before the loss (a no-op on fp32)."""
+    pred = pred.float()  # (B, k, A)
     valid = (~is_pad).unsqueeze(-1).to(pred.dtype)  # (B, k, 1)
     return ((pred - target).abs() * valid).sum() / (valid.sum() * pred.shape[-1]).clamp_min(1)

@@ -91,7 +91,12 @@ class VectorQuantizer(nn.Module):
         return F.embedding(indices, self.codebook)
 
     def nearest(self, x: Tensor) -> Tensor:
-        """Eq. 2: index of the closest code for each row of ``x (B, D)``."""
+        """Eq. 2: index of the closest code for each row of ``x (B, D)``, in fp32 whatever the
+        autocast (see ``forward``)."""
+        with torch.autocast(x.device.type, enabled=False):
+            return self._nearest(x.float())
+
+    def _nearest(self, x: Tensor) -> Tensor:
         dist = (
             x.pow(2).sum(1, keepdim=True)
             - 2 * x @ self.codebook.t()
@@ -102,9 +107,16 @@ class VectorQuantizer(nn.Module):
     def forward(self, x: Tensor) -> VQOutput:
         if x.dim() != 2 or x.shape[1] != self.code_dim:
             raise ValueError(f"expected (B, {self.code_dim}), got {tuple(x.shape)}")
+        # fp32 under a bf16 autocast (train_*.precision): bf16's 8-bit mantissa would round
+        # ||x||^2 - 2 x.c + ||c||^2 enough to flip the nearest code of close pairs, and the
+        # codebook, its revival ring and the eq. 3 losses are fp32 state. x.float() is x in fp32.
+        with torch.autocast(x.device.type, enabled=False):
+            return self._quantize(x.float())
+
+    def _quantize(self, x: Tensor) -> VQOutput:
         if self.training:
             self._before_step(x.detach())
-        indices = self.nearest(x.detach())  # (B,)
+        indices = self._nearest(x.detach())  # (B,)
         x_q = F.embedding(indices, self.codebook)  # (B, D), gradient to the codebook
         codebook_loss = F.mse_loss(x_q, x.detach())
         commitment_loss = F.mse_loss(x, x_q.detach())

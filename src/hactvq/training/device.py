@@ -1,10 +1,11 @@
-"""Device choice, CPU threads and seeding."""
+"""Device choice, CPU threads, training precision and seeding."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch
@@ -37,6 +38,38 @@ def set_threads(n_threads: int | None) -> None:
         if n_threads < 1:
             raise ValueError(f"threads must be >= 1, got {n_threads}")
         torch.set_num_threads(n_threads)
+
+
+Precision = Literal["fp32", "bf16", "auto"]
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether `device` computes bf16 natively: a CPU with AVX512-BF16 or AMX (torch.cpu's
+    probes of the CPUID flags, private in torch 2.13, hence the getattr). CUDA answers False:
+    `auto` was measured on CPUs only, and `bf16` can still be asked for there."""
+    if device.type != "cpu":
+        return False
+    probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
+
+
+def resolve_precision(precision: Precision, device: torch.device, has_cnn: bool) -> str:
+    """"fp32" or "bf16" for a training run. auto: bf16 for a network with a CNN on a device
+    with native bf16 (on 2 CPU cores the image models' steps gained there, the state models'
+    too little to pay for the rounding: `hactvq bench --levers`), else fp32."""
+    if precision == "auto":
+        return "bf16" if has_cnn and native_bf16(device) else "fp32"
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be 'fp32', 'bf16' or 'auto', got {precision!r}")
+    return precision
+
+
+def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager[Any]:
+    """The context of a training forward: bf16 autocast, or nothing (fp32: the very same ops
+    as without it, so fp32 runs stay bit for bit what they were)."""
+    if precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
 
 
 def seed_everything(seed: int) -> None:

@@ -4,6 +4,7 @@
 for step in [start_step, steps):
     batch  = data.sample_batch(data.random_indices(B / world, seed, step, rank))
     loss, metrics = policy(batch)                      # the policy contract
+    (forward under bf16 autocast where train_*.precision resolves to bf16)
     AdamW step on clip_grad_norm_(grads, grad_clip)
     every log_every:  log_fn({"train/loss", "train/grad_norm", "train/<metric>", ...}, step)
     every val_every:  log_fn({"val/loss", "val/<metric>"}, step)   # fixed validation samples
@@ -44,7 +45,14 @@ from hactvq.training.checkpoint import (
     save_checkpoint,
     spec_mismatch,
 )
-from hactvq.training.device import resolve_device, rng_state, seed_everything, set_rng_state
+from hactvq.training.device import (
+    autocast,
+    resolve_device,
+    resolve_precision,
+    rng_state,
+    seed_everything,
+    set_rng_state,
+)
 from hactvq.training.device import set_threads as _set_threads
 from hactvq.training.distributed import (
     DistInfo,
@@ -253,6 +261,7 @@ class _Trainer:
         self.run, self.cfg, self.info, self.device, self.log_fn = run, cfg, info, device, log_fn
         self.local_batch = cfg.batch_size // info.world_size
         policy.to(device)
+        self.precision = resolve_precision(cfg.precision, device, has_cnn(policy))
         self.spec = to_plain(policy.spec())  # type: ignore[operator]
         self.optimizer = build_optimizer(policy, lr=cfg.lr, weight_decay=cfg.weight_decay,
                                          backbone_lr=cfg.backbone_lr)  # fmt: skip
@@ -283,7 +292,11 @@ class _Trainer:
         idx = self.train_data.random_indices(self.local_batch, self.run.seed, step, self.info.rank)
         batch = to_device(self.train_data.sample_batch(idx), self.device)
         self.model.train()
-        loss, metrics = self.model(batch)
+        # Only the forward runs under autocast (its backward follows the forward's dtypes);
+        # weights, gradients and AdamW's state stay fp32, and validation passes run in fp32, as
+        # the model is used after training.
+        with autocast(self.device, self.precision):
+            loss, metrics = self.model(batch)
         loss_value = float(loss.detach().item())
         if not math.isfinite(loss_value):
             raise FloatingPointError(
@@ -369,7 +382,7 @@ class _Trainer:
             "lr_schedule": cfg.lr_schedule,
             "backbone_lr": cfg.backbone_lr, "weight_decay": cfg.weight_decay,
             "grad_clip": cfg.grad_clip, "keep": cfg.keep, "seed": self.run.seed,
-            "world_size": self.info.world_size,
+            "world_size": self.info.world_size, "precision": self.precision,
         }  # fmt: skip
 
     def checkpoint(self, step: int) -> None:
@@ -440,6 +453,11 @@ class _Trainer:
         if self.info.is_main:
             print(_summary(result), flush=True)
         return result
+
+
+def has_cnn(policy: nn.Module) -> bool:
+    """Whether `policy` convolves images (what `precision: auto` turns bf16 on for)."""
+    return any(isinstance(m, nn.Conv2d) for m in policy.modules())
 
 
 def _resume(
