@@ -51,10 +51,10 @@ def _norm(kind: NormKind, channels: int) -> nn.Module:
 
 class GroupNorm32(nn.GroupNorm):
     """GroupNorm that normalizes in fp32 when a bf16 autocast hands it bf16 activations
-    (train_*.precision), then hands bf16 on. Statistics over a group want fp32, and torch
-    2.13's CPU GroupNorm on bf16 conv outputs took 3-4x the fp32 kernel's time inside the
-    CNN, which ate most of bf16's gain. On fp32 input it is nn.GroupNorm, bit for bit; the
-    state_dict is nn.GroupNorm's."""
+    (train_*.precision), then hands bf16 on. Statistics over a group want fp32, and with
+    torch 2.13's CPU GroupNorm on bf16 conv outputs an image HACT-Vq step ran at 0.78x fp32's
+    rate, against 1.08x with this one (reports/throughput/README.md). On fp32 input it is
+    nn.GroupNorm, bit for bit; the state_dict is nn.GroupNorm's."""
 
     def forward(self, x: Tensor) -> Tensor:
         if x.dtype == torch.float32:
