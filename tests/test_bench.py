@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from hactvq.bench import _cell, _with_target, bench_params, image_variant
+from hactvq.bench import LEVERS, _cell, _lever_cell, _with_target, bench_params, image_variant
 from hactvq.config import ConfigError, compose_profile, validate
 
 from .conftest import REPO
@@ -88,3 +88,12 @@ def test_rollout_bench_times_one_at_a_time_and_batched() -> None:
     assert [(r["batch_size"], r["vector_env"]) for r in rows] == [(1, "sync"), (2, "sync")]
     assert all(r["episodes"] == 2 and r["episode_steps"] == 6 and r["wall_s"] > 0 for r in rows)
     assert "speedup" not in rows[0] and rows[1]["speedup"] > 0
+
+
+def test_lever_table_times_each_lever_against_the_fp32_baseline() -> None:
+    p = validate(compose_profile("image_smoke", REPO / "conf"))
+    levers = (LEVERS[0], LEVERS[1], LEVERS[2])  # fp32, bf16, channels_last
+    rows = _lever_cell(p, "hact_vq", rounds=1, levers=levers)
+    assert [r["lever"] for r in rows] == [lever.name for lever in levers]
+    assert rows[0]["speedup"] == 1.0 and all(r["train_samples_per_s"] > 0 for r in rows)
+    assert {r["obs"] for r in rows} == {"image 32x40 x1"}

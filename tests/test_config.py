@@ -188,6 +188,9 @@ BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of 
                  "greater than 0 (got 0)", id="mesh-detail-zero"),
     pytest.param({"sim.render.mesh_detail": 1.5}, "sim.render.mesh_detail",
                  "less than or equal to 1 (got 1.5)", id="mesh-detail-above-one"),
+    *(pytest.param({f"{section}.precision": "fp16"}, f"{section}.precision",
+                   "'fp32', 'bf16' or 'auto'", id=f"{section}-precision-fp16")
+      for section in ("train_gcact", "train_to")),
 ]
 
 

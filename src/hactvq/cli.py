@@ -18,7 +18,7 @@
   hactvq study status NAME              evaluations done / total of a study
   hactvq study compare DIR... [--dists D ...]
                                         seed means of folders of eval JSON, side by side
-  hactvq bench [--json] [--params F | --preset NAME]
+  hactvq bench [--json] [--levers [--compile]] [--params F | --preset NAME]
                                         training and inference speed of every model (image
                                         HACT-Vq beside issue 12's targets)
   hactvq bench --rollouts [--max-steps N] [--params F | --preset NAME]
@@ -227,7 +227,7 @@ def _study(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from hactvq.bench import bench_params, run_bench
+    from hactvq.bench import bench_params, run_bench, run_levers
     from hactvq.rollout_bench import print_rollout_bench, run_rollout_bench
 
     try:
@@ -235,6 +235,9 @@ def _bench(args: argparse.Namespace) -> int:
             p, source = bench_params(args.params, args.preset)
             rows = run_rollout_bench(p, ["act", "hact_vq"], max_steps=args.max_steps)
             print_rollout_bench(rows, source)
+        elif args.levers:
+            rows = run_levers(args.params, quick=args.quick, preset=args.preset,
+                              with_compile=args.compile)  # fmt: skip
         else:
             rows = run_bench(args.params, quick=args.quick, preset=args.preset)
     except ConfigError as e:  # a bad params file or preset: one line, nothing timed
@@ -325,6 +328,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time an evaluation's rollouts instead: one at a time, then batched")
     b.add_argument("--max-steps", type=int, default=290,
                    help="with --rollouts: steps of every episode (a trained one's mean)")
+    b.add_argument("--levers", action="store_true",
+                   help="issue 25's speed levers on a training step (bf16, channels_last, "
+                   "threads, augment), each alone and together")
+    b.add_argument("--compile", action="store_true",
+                   help="with --levers: torch.compile too (minutes of compiling per model)")
     b.set_defaults(func=_bench)
     return p
 
