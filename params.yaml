@@ -371,7 +371,7 @@ evaluate:
   batch_size: 50
   # where a batch's simulators run: async, each in a subprocess (gymnasium's AsyncVectorEnv); sync,
   # one after another in the evaluating process (SyncVectorEnv)
-  vector_env: async
+  vector_env: sync
   # torch's intra-op CPU threads of the policy
   torch_threads: 1
   # actions executed per query (1 with temporal ensembling)

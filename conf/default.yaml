@@ -174,7 +174,8 @@ evaluate:
   post_success_steps: 10       # then on, if need be, until a strict hold or max_steps
   success_hold: 10             # strict success: 4 held 0.2 s in a row; 1: the paper's only
   batch_size: 50               # every episode together: one policy forward a control step
-  vector_env: async            # each simulator in a subprocess (reports/throughput)
+  vector_env: sync             # state: 50 envs step in 38 ms in this process, 55 ms in
+                               # subprocesses (their messages cost more than the physics)
   torch_threads: 1             # 2 measured up to 20x slower beside other work (OpenMP
                                # threads wait for a busy core at every small op)
   n_action_steps: 1            # query every step...

@@ -56,3 +56,7 @@ train_gcact:
                                # narrow ResNet trains them in the time 32-256 took for 1800
   backbone_lr: 0.001           # from scratch: the CNN at the transformer's lr (diffusion_policy);
                                # ACT's lower backbone lr is for a pretrained ResNet
+
+evaluate:
+  vector_env: async            # a frame costs ~10 ms of CPU: 50 envs step in 256 ms in
+                               # subprocesses on 2 cores, 541 ms in one process
