@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import inspect
 import multiprocessing as mp
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -195,16 +196,17 @@ def _rollout_spec(
 
 
 @contextlib.contextmanager
-def _progress(task: str, total: int) -> Iterator[Callable[[EpisodeResult], None]]:
-    """A rich bar over rollouts with the running success count (plain when not a terminal)."""
+def _progress(task: str, total: int) -> Iterator[Callable[[int, int], None]]:
+    """A rich bar over rollouts (plain when not a terminal): ``advance(ended, succeeded)``
+    after episodes end; their successes are known when their batch is over."""
     with progress_bar(f"rollouts {task}", ["success {task.fields[ok]}"]) as bar:
         tid = bar.add_task("rollouts", total=total, ok=0)
         ok = 0
 
-        def advance(result: EpisodeResult) -> None:
+        def advance(ended: int, succeeded: int = 0) -> None:
             nonlocal ok
-            ok += int(result.success)
-            bar.update(tid, advance=1, ok=ok)
+            ok += succeeded
+            bar.update(tid, advance=ended, ok=ok)
 
         yield advance
 
@@ -227,7 +229,7 @@ def run_batch(
     policy: Policy,
     seeds: Sequence[int],
     record: Sequence[bool],
-    advance: Callable[[EpisodeResult], None] = lambda r: None,
+    advance: Callable[[int, int], None] = lambda ended, succeeded: None,
 ) -> list[EpisodeResult]:
     """Episodes of ``seeds`` together, one environment each; ``record[i]``: keep the frames of
     episode i. A finished episode's row leaves the policy's batch (``policy.keep_rows``)."""
@@ -254,6 +256,7 @@ def run_batch(
             over = (terminated | truncated)[live]
             for i in live[over]:
                 logs[i].wall_s = time.perf_counter() - started
+            advance(int(over.sum()), 0)
             if over.any() and narrows and not over.all():
                 policy.keep_rows(torch.as_tensor(np.flatnonzero(~over)))  # type: ignore[attr-defined]
             live = live[~over]
@@ -264,8 +267,7 @@ def run_batch(
         envs.close()
     results = [_result(spec, s, o, log, f)
                for s, o, log, f in zip(seeds, outcomes, logs, frames, strict=True)]  # fmt: skip
-    for r in results:
-        advance(r)
+    advance(0, sum(r.success for r in results))
     return results
 
 
@@ -286,9 +288,9 @@ def make_vector_env(spec: RolloutSpec, record: Sequence[bool]) -> Any:
 
 
 def _reset(policy: Policy, seeds: Sequence[int]) -> None:
-    try:
+    if "seeds" in inspect.signature(policy.reset).parameters:
         policy.reset(seeds=list(seeds))  # type: ignore[call-arg]  # per-episode generators
-    except TypeError:
+    else:
         policy.reset()  # a policy of the plain interface (no per-row state)
 
 
