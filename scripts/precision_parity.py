@@ -6,7 +6,7 @@ fp32 against bf16 autocast (`train_gcact.precision`), same seed, same batches; f
 second seed gives the seed-to-seed spread to read the difference against. One JSON line per
 run on stdout. Each run takes about a minute on 2 cores.
 
-    python reports/throughput/precision_parity.py [--steps 300] [--models act hact_vq] [--threads 2]
+    python scripts/precision_parity.py [--steps 300] [--models act hact_vq] [--threads 2]
 """
 
 from __future__ import annotations
