@@ -20,9 +20,11 @@ for the demos' ``settle_steps`` (the store's attrs, envs/sim.py) before the firs
 and the policy's random choices (the TO-Transformer's samples) come from a generator of the
 episode's own seed (``policy.reset(seeds)``), not from one shared by the batch. The networks'
 forward pass is batched, so an episode's actions can differ from its one-at-a-time actions in
-the last bits of float32 (a batched matrix product sums in another order); tests/
-test_evaluation.py checks that outcomes and time costs are the same. torch runs on
-``torch_threads`` threads and results are returned sorted by seed.
+the last bits of float32 (a batched matrix product sums in another order), and a closed loop
+can grow that: tests/test_evaluation.py finds the same records for a small network; a trained
+image ACT gave the same successes and a few time costs a few steps apart (docs/DESIGN.md).
+Results are a function of the seeds and ``batch_size``; torch runs on ``torch_threads``
+threads and results are returned sorted by seed.
 
 Success is the paper's: the reward reaches the task's maximum (4) once; its step is the time
 cost. A strict success holds it for ``success_hold`` consecutive steps
