@@ -69,5 +69,6 @@ train_to:
 evaluate:
   max_steps: 1000
   success_hold: 10             # strict success; the paper's (4 reached once) is reported too
+  vector_env: async            # images: the frames are the cost, one subprocess each
   n_action_steps: 1
   temporal_ensemble_coeff: 0.01
