@@ -45,6 +45,13 @@ IMAGE_TARGETS = {
 }
 
 
+def identity_stats(net: Any) -> dict[str, dict[str, list[float]]]:
+    """Zero mean, unit std for every normalized input of `net` (an untrained network's
+    stand-in for a store's statistics)."""
+    return {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
+            for k, d in net.normalizer.dims.items()}  # fmt: skip
+
+
 def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
     from hactvq.data.labels import label_store
     from hactvq.data.store import EpisodeStore
@@ -129,8 +136,7 @@ def _lever_net(p: Params, model: str, obs: Any, lever: Lever) -> Any:
         p = Params.model_validate(raw)
     torch.manual_seed(0)
     net = build_model(p, model, "low", obs)
-    net.set_normalizer_stats({k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
-                              for k, d in net.normalizer.dims.items()})  # fmt: skip
+    net.set_normalizer_stats(identity_stats(net))
     if lever.channels_last:
         # 4-D weights NHWC: a convolution with a channels_last weight returns channels_last
         net.to(memory_format=torch.channels_last)
@@ -231,16 +237,14 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     obs = obs_spec(p, store)
     low = build_model(p, model, "low", obs)
     train_ds, _, _ = datasets(p, store, p.train_gcact, seed=0)
-    stats = {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
-             for k, d in low.normalizer.dims.items()}
-    low.set_normalizer_stats(stats)
+    low.set_normalizer_stats(identity_stats(low))
     bs = p.train_gcact.batch_size
     train_sps = train_rate(low, train_ds, bs, p.train_gcact.lr, steps)
 
     high = None
     if MODELS[model].high is not None:
         high = build_model(p, model, "high", obs)
-        high.set_normalizer_stats({k: stats[k] for k in high.normalizer.dims})
+        high.set_normalizer_stats(identity_stats(high))
         high.eval()
     # Query at every control step: the per-step cost without open-loop chunk execution.
     # Each trained model's own variant (HACT-Vq: with TO, its N samples included).
@@ -249,7 +253,7 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     )
     policy = build_policy(model, low.eval(), high, every_step).eval()
     policy.reset()
-    torch.set_num_threads(1)  # as in rollouts: one thread per environment process
+    torch.set_num_threads(1)  # as in rollouts (evaluate.torch_threads: 1)
     obs_batch = train_ds.sample_batch(np.array([0]))
     obs = {k: obs_batch[k] for k in ("qpos", "env_state", "images") if k in obs_batch}
     lat = []

@@ -15,8 +15,6 @@ import functools
 import time
 from typing import Any
 
-import numpy as np
-
 from hactvq.config import Params
 
 
@@ -24,7 +22,7 @@ def untrained_policy(p: Params, model: str, env_state_dim: int) -> Any:
     """`model`'s evaluation policy at the params' sizes, untrained (a picklable factory)."""
     import torch
 
-    from hactvq.bench import _synthetic_store
+    from hactvq.bench import _synthetic_store, identity_stats
     from hactvq.experiment.common import obs_spec
     from hactvq.models.policy import build_model, build_policy
     from hactvq.registry import MODELS
@@ -33,13 +31,11 @@ def untrained_policy(p: Params, model: str, env_state_dim: int) -> Any:
     store = _synthetic_store(p, n_episodes=2, length=max(2 * p.policy.chunk_size, 120))
     obs = obs_spec(p, store).model_copy(update={"env_state_dim": env_state_dim})
     low = build_model(p, model, "low", obs)
-    stats = {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
-             for k, d in low.normalizer.dims.items()}  # fmt: skip
-    low.set_normalizer_stats(stats)
+    low.set_normalizer_stats(identity_stats(low))
     high = None
     if MODELS[model].high is not None:
         high = build_model(p, model, "high", obs)
-        high.set_normalizer_stats({k: stats[k] for k in high.normalizer.dims})
+        high.set_normalizer_stats(identity_stats(high))
     return build_policy(model, low.eval(), high and high.eval(), p.evaluate).eval()
 
 
