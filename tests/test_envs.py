@@ -212,7 +212,10 @@ def test_mesh_detail_one_renders_the_plain_scene():
     sim.close()
 
 
-def test_decimated_meshes_draw_fewer_triangles_and_collide_as_before():
+def test_decimated_meshes_draw_fewer_triangles_and_collide_as_before(tmp_path, monkeypatch):
+    monkeypatch.setenv("HACTVQ_MESH_CACHE", str(tmp_path))  # decimated here, not read back
+    meshes._rewrite.cache_clear()
+    meshes.decimated_stl.cache_clear()
     full = load_physics(make_task("transfer_cube")).model
     low = load_physics(make_task("transfer_cube"), 0.25).model
     assert _drawn_triangles(low) < 0.5 * _drawn_triangles(full)
@@ -237,12 +240,36 @@ def test_decimated_meshes_draw_fewer_triangles_and_collide_as_before():
     assert twins and all(t.contype == 0 and t.conaffinity == 0 for t in twins)
     for field in ("body_mass", "body_inertia", "body_ipos", "body_iquat", "dof_armature"):
         assert np.array_equal(getattr(full, field), getattr(low, field)), field
-    # deterministic: decimated again from scratch, the same scene
+    # deterministic: decimated again from scratch (another empty disk cache), the same scene
     task = make_task("transfer_cube")
     first = task.scene(0.25)
+    monkeypatch.setenv("HACTVQ_MESH_CACHE", str(tmp_path / "again"))
     meshes._rewrite.cache_clear()
     meshes.decimated_stl.cache_clear()
     assert task.scene(0.25) == first
+    assert len(list(tmp_path.glob("*.stl"))) == len(list((tmp_path / "again").glob("*.stl"))) > 0
+
+
+def test_decimated_meshes_are_read_back_from_disk_and_a_bad_file_is_made_again(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setenv("HACTVQ_MESH_CACHE", str(tmp_path))
+    meshes.decimated_stl.cache_clear()
+    stl = min((b for k, b in make_task("transfer_cube").scene_assets().items()
+               if k.endswith(".stl") and len(b) > 100 * meshes._STL_RECORD.itemsize), key=len)
+    made = meshes.decimated_stl(stl, 0.5)
+    [file] = tmp_path.glob("*.stl")
+    assert file.read_bytes() == made and not list(tmp_path.glob("*.tmp"))
+    # another process (an empty in-process cache) reads the file: the simplifier is not called
+    meshes.decimated_stl.cache_clear()
+    monkeypatch.setattr(meshes, "_decimate", lambda *a: pytest.fail("decimated again"))
+    assert meshes.decimated_stl(stl, 0.5) == made
+    meshes.decimated_stl.cache_clear()
+    monkeypatch.undo()
+    monkeypatch.setenv("HACTVQ_MESH_CACHE", str(tmp_path))
+    file.write_bytes(made[:-7])  # truncated (a killed writer of an older version)
+    assert meshes.decimated_stl(stl, 0.5) == made and file.read_bytes() == made
+    meshes.decimated_stl.cache_clear()
 
 
 def test_decimated_meshes_keep_the_physics_and_change_frames_a_little():

@@ -29,17 +29,24 @@ that qpos and env_state stay byte-identical over an expert episode (tests/test_e
 Meshes under :data:`MIN_FACES` triangles (the 12-triangle table top) are drawn as they are:
 they cost nothing and a box decimated to a tenth is no longer a box. Geoms are matched to the
 XML by name, so an unnamed geom is drawn as it is. Everything is deterministic (sorted, no
-randomness in the simplifier) and cached per process: making many environments re-decimates
-nothing.
+randomness in the simplifier) and cached per process. The decimated STL files are also cached on
+disk (:func:`mesh_cache_dir`), keyed by the original file's bytes, the fraction and the
+simplifier's version: an evaluation's 50 environment processes and a stage's demo workers would
+each spend ~0.8 s decimating the same meshes (22-33 s to make 50 image envs at 0.25 against 7-18 s
+at 1), and read the files back in milliseconds instead.
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import hashlib
+import importlib.metadata
+import os
+import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
-from pathlib import PurePosixPath
+from pathlib import Path, PurePosixPath
 
 import mujoco
 import numpy as np
@@ -86,15 +93,55 @@ def write_binary_stl(vertices: np.ndarray, faces: np.ndarray) -> bytes:
     return header + np.uint32(len(tri)).tobytes() + rec.tobytes()
 
 
+def mesh_cache_dir() -> Path:
+    """Where decimated meshes are kept between processes: ``$HACTVQ_MESH_CACHE``, else
+    ``$XDG_CACHE_HOME/hactvq/meshes`` (``~/.cache/hactvq/meshes``), like torch hub's cache. It
+    holds only what decimating again would give (a cache miss costs time, not results)."""
+    if os.environ.get("HACTVQ_MESH_CACHE"):
+        return Path(os.environ["HACTVQ_MESH_CACHE"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hactvq" / "meshes"
+
+
 @functools.lru_cache(maxsize=128)
 def decimated_stl(data: bytes, fraction: float) -> bytes:
-    """The binary STL ``data`` quadric-decimated to about ``fraction`` of its triangles."""
+    """The binary STL ``data`` quadric-decimated to about ``fraction`` of its triangles (from
+    the disk cache when an earlier process made it)."""
+    version = importlib.metadata.version("fast-simplification")
+    key = hashlib.sha256(data + f"|{fraction!r}|{version}".encode()).hexdigest()
+    path = mesh_cache_dir() / f"{key}.stl"
+    try:
+        cached = path.read_bytes()
+        read_binary_stl(cached)  # a truncated or foreign file is made again
+        return cached
+    except (OSError, ValueError):
+        pass
+    out = _decimate(data, fraction)
+    _store(path, out)
+    return out
+
+
+def _decimate(data: bytes, fraction: float) -> bytes:
     import fast_simplification  # only a render setting below 1 needs it
 
     verts, faces = read_binary_stl(data)
     target = max(4, round(fraction * len(faces)))
     points, tris = fast_simplification.simplify(verts, faces, target_count=target)
     return write_binary_stl(points, tris)
+
+
+def _store(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` whole or not at all (a temporary file renamed: processes that
+    decimate at once each rename a whole file); an unwritable cache only costs time."""
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except OSError:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
 
 
 def _mesh_name(el: ET.Element) -> str:
