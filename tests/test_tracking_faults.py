@@ -187,6 +187,8 @@ def test_database_opened_read_only_fails_in_one_line(
     db: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     target = f"file:{db}?mode=ro&uri=true"
+    # MLflow makes a folder of the URI's path relative to the working directory: keep it in tmp
+    monkeypatch.chdir(db.parent)
     msg, seconds = start_fault(monkeypatch, f"sqlite:///{target}")
     assert msg == f"cannot open the MLflow run in tracking database {target}: {READ_ONLY}; {HINT}"
     assert seconds < START_BOUND_S
