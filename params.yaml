@@ -357,8 +357,12 @@ train_to:
 evaluate:
   # rollouts per (task, dist, variant)
   episodes: 50
-  # first rollout seed; must not overlap the demonstrations' seeds
-  seed: 100000
+  # report seeds: the pipeline rolls out seeds [seed, seed + episodes), on which no setting may be
+  # chosen; disjoint from the tuning and the demonstrations' seeds
+  seed: 1000000
+  # tuning seeds: [tuning_seed, tuning_seed + episodes), where settings are chosen (`hactvq eval`'s
+  # default); disjoint from the report and the demonstrations' seeds
+  tuning_seed: 100000
   # horizon in control steps: at least the slowest demonstration
   max_steps: 600
   # steps still run after the first success (more until a strict hold)

@@ -169,7 +169,9 @@ train_to:
 # ---------------------------------------------------------------- evaluation
 evaluate:
   episodes: 50
-  seed: 100000                 # demonstrations use seeds from generate_demos.seed up
+  seed: 1000000                # report seeds: no setting was chosen on them
+  tuning_seed: 100000          # tuning seeds, `hactvq eval`'s: where min_pair_prob, revive_until
+                               # and sampling were chosen (reports/stability)
   max_steps: 600               # the slowest demo (v = 0.8) takes 520 steps
   post_success_steps: 10       # then on, if need be, until a strict hold or max_steps
   success_hold: 10             # strict success: 4 held 0.2 s in a row; 1: the paper's only

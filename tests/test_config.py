@@ -191,6 +191,15 @@ BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of 
     *(pytest.param({f"{section}.precision": "fp16"}, f"{section}.precision",
                    "'fp32', 'bf16' or 'auto'", id=f"{section}-precision-fp16")
       for section in ("train_gcact", "train_to")),
+    # the named seed ranges: demonstrations [0, 450), tuning and report seeds 50 wide
+    pytest.param({"evaluate.tuning_seed": 1_000_049}, "evaluate.tuning_seed",
+                 "=1000049: the tuning seeds [1000049, 1000099) overlap the report seeds "
+                 "[1000000, 1000050) (evaluate.seed)", id="tuning-on-report-seeds"),
+    pytest.param({"evaluate.tuning_seed": 449}, "evaluate.tuning_seed",
+                 "overlap the demonstration seeds [0, 450)", id="tuning-on-demo-seeds"),
+    pytest.param({"evaluate.seed": 400}, "evaluate.seed",
+                 "=400: the report seeds [400, 450) overlap the demonstration seeds [0, 450)",
+                 id="report-on-demo-seeds"),
 ]
 
 
@@ -365,7 +374,7 @@ def test_cli_config_check_ok_and_error(tmp_path, params_raw: dict) -> None:
          "generate_demos.n_episodes.transfer_cube"),
         ("  batch_size: 32", "  batch_size: 1e9", "train_gcact.batch_size"),
         ("  lr: 0.001", "  lr: .inf", "train_gcact.lr"),
-        ("  seed: 100000", "  seed: -5", "evaluate.seed"),
+        ("  seed: 1000000", "  seed: -5", "evaluate.seed"),
     ],
     ids=["bool-as-int", "float-as-int", "inf", "negative-seed"],
 )

@@ -25,6 +25,7 @@ from hactvq.evaluation.metrics import (
 )
 from hactvq.evaluation.paired import Bootstrap
 from hactvq.evaluation.rollout import EpisodeResult, evaluate_policy, expert_policy
+from hactvq.registry import VARIANTS
 
 TASK = "transfer_cube"
 SPEED = 2.0  # the expert finishes in ~150 steps: short episodes
@@ -411,6 +412,41 @@ def test_evaluate_stage_rolls_out_from_the_demos_settle_steps(tmp_path, monkeypa
     factory = seen["factory"]
     assert factory.func is hactvq.load_policy
     assert factory.args == (str(paths.model_dir), "act", p.evaluate)
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_evaluate_stage_rolls_out_the_report_seeds(tmp_path, monkeypatch, variant) -> None:
+    """Every variant of the pipeline rolls out range(evaluate.seed, + episodes), the report
+    seeds; `hactvq eval` defaults to the tuning seeds and names the range it is on."""
+    import argparse
+
+    import hactvq.experiment.evaluate as stage
+    from hactvq.cli import _first_seed, _seed_range
+    from hactvq.config import load_params
+    from hactvq.paths import Paths
+    from tests.conftest import REPO
+
+    p = load_params(REPO / "params.yaml", ["evaluate.episodes=7", "tracking.enabled=false"])
+    paths = Paths(TASK, "uniform", VARIANTS[variant].model, variant, 0, root=tmp_path)
+    _demo_store(paths.demos, settle_steps=7)
+    seen: list[list[int]] = []
+
+    def fake_rollouts(factory, task, seeds, **kw):
+        seen.append(list(seeds))
+        return [_result(s, s % 2 == 0, 50 if s % 2 == 0 else None) for s in seeds]
+
+    obs = {"obs_type": "state", "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
+           "cameras": [], "image_hw": None}  # fmt: skip
+    monkeypatch.setattr(stage, "check_eval_models", lambda *a: {"spec": {"obs": obs}})
+    monkeypatch.setattr(stage, "evaluate_policy", fake_rollouts)
+    summary, _, _ = stage.evaluate(p, paths, tmp_path / "videos")
+    assert seen == [list(range(1_000_000, 1_000_007))] == [list(p.seed_ranges()["report"])]
+    assert summary["seeds"] == seen[0]
+    tool = argparse.Namespace(seed=None)
+    assert _first_seed(tool, p) == p.evaluate.tuning_seed == 100_000
+    assert _seed_range(p, _first_seed(tool, p)) == {"seed_range": "tuning"}
+    assert _seed_range(p, 999_995) == {"seed_range": "report"}  # 999995-1000001
+    assert _seed_range(p, 200_000) == {"seed_range": "unnamed"}
 
 
 # ---------------------------------------------------------------------------- report

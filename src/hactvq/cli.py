@@ -40,6 +40,7 @@ from pathlib import Path
 
 from hactvq.config import (
     ConfigError,
+    Params,
     compose_profile,
     dump_params,
     dumps_params,
@@ -127,16 +128,16 @@ def _run_eval(args: argparse.Namespace) -> tuple[dict, dict, str]:
     """(eval JSON figures, runtime figures, what was evaluated) of either kind of `hactvq eval`."""
     from hactvq.experiment.evaluate import evaluate, evaluate_pretrained
 
-    chosen = [f"evaluate.{k}={v}" for k, v in (("episodes", args.episodes), ("seed", args.seed))
-              if v is not None]  # fmt: skip
+    chosen = [f"evaluate.episodes={args.episodes}"] if args.episodes is not None else []
     video = Path(args.video) if args.video else None
     if args.policy is not None:
         if args.episodes is None:
             raise ValueError("--policy needs --episodes N")
         p = load_params(args.params, [*args.overrides, *chosen])
+        first = _first_seed(args, p)
         summary, runtime = evaluate_pretrained(Path(args.policy), args.task, p, args.variant,
-                                               video)  # fmt: skip
-        return summary, runtime, f"{args.policy} on {args.task}"
+                                               video, first)  # fmt: skip
+        return summary | _seed_range(p, first), runtime, f"{args.policy} on {args.task}"
     missing = [f"--{k}" for k in ("dist", "model", "train-seed")
                if getattr(args, k.replace("-", "_")) is None]  # fmt: skip
     if missing:
@@ -145,13 +146,27 @@ def _run_eval(args: argparse.Namespace) -> tuple[dict, dict, str]:
     p = load_params(args.params, [*args.overrides, *chosen, f"tracking.n_videos={int(bool(video))}",
                                   "tracking.n_failure_videos=0"])  # fmt: skip
     paths = Paths(args.task, args.dist, args.model, args.variant or args.model, args.train_seed)
+    first = _first_seed(args, p)
     with tempfile.TemporaryDirectory() as videos:
-        summary, runtime, written = evaluate(p, paths, Path(videos))
+        summary, runtime, written = evaluate(p, paths, Path(videos), first)
         if video is not None:  # the temporary folder may be on another disk: a copy
             video.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(written[0], video)
-    summary |= {"evaluate": p.evaluate.model_dump(mode="json")}
+    summary |= {"evaluate": p.evaluate.model_dump(mode="json"), **_seed_range(p, first)}
     return summary, runtime, paths.eval_cell
+
+
+def _first_seed(args: argparse.Namespace, p: Params) -> int:
+    """--seed, else the tuning seeds: a tool run is where settings are tried and chosen."""
+    return p.evaluate.tuning_seed if args.seed is None else int(args.seed)
+
+
+def _seed_range(p: Params, first: int) -> dict[str, str]:
+    """Which named seed range the rollouts are on (config.Params.seed_ranges)."""
+    seeds = range(first, first + p.evaluate.episodes)
+    hit = [name for name, r in p.seed_ranges().items() if r.start < seeds.stop and
+           seeds.start < r.stop]  # fmt: skip
+    return {"seed_range": "+".join(hit) if hit else "unnamed"}
 
 
 def summary_lines(name: str, s: dict) -> list[str]:
@@ -167,8 +182,9 @@ def summary_lines(name: str, s: dict) -> list[str]:
         f"{cost:.1f} steps ({cost / fps:.2f} s) mean, {s['time_cost_median']:.0f} median over "
         "successes")  # fmt: skip
     horizon = s["time_cost_horizon_mean"]
+    where = f" ({s['seed_range']} seeds)" if "seed_range" in s else ""  # `hactvq eval`'s
     return [
-        f"{name}: {n} rollouts from seed {s['seeds'][0]}, horizon {s['horizon']} steps",
+        f"{name}: {n} rollouts from seed {s['seeds'][0]}{where}, horizon {s['horizon']} steps",
         f"success {rate('success')} (95% Wilson); strict success {rate('strict_success')}",
         f"time cost {over}; {horizon:.1f} steps with failures at the horizon",
     ]
@@ -281,12 +297,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--train-seed", type=int, help="of a pipeline model (instead of --policy)")
     ev.add_argument("--variant", help="default: the model; hact_vq_argmax for argmax codes")
     ev.add_argument("--episodes", type=int, help="rollouts (default: evaluate.episodes)")
-    ev.add_argument("--seed", type=int, help="first rollout seed (default: evaluate.seed)")
+    ev.add_argument("--seed", type=int,
+                    help="first rollout seed (default: evaluate.tuning_seed, the tuning seeds)")
     ev.add_argument("--video", help="write the first rollout's video to this mp4")
     ev.add_argument("--params", default="params.yaml",
                     help="evaluate.* and sim.* settings (default params.yaml)")
     ev.add_argument("-o", "--output", help="write the eval JSON here")
-    ev.add_argument("overrides", nargs="*", help="evaluate.* overrides, e.g. evaluate.seed=200000")
+    ev.add_argument("overrides", nargs="*", help="evaluate.* overrides, e.g. evaluate.n_samples=20")
     ev.set_defaults(func=_eval)
 
     xp = sub.add_parser("export", help="an episode store as a LeRobot dataset or a "

@@ -685,7 +685,12 @@ class EncodeConfig(Section):
 class EvaluateConfig(Section):
     episodes: Episodes = Field(description="rollouts per (task, dist, variant)")
     seed: Seed = Field(
-        description="first rollout seed; must not overlap the demonstrations' seeds"
+        description="report seeds: the pipeline rolls out seeds [seed, seed + episodes), on "
+        "which no setting may be chosen; disjoint from the tuning and the demonstrations' seeds"
+    )
+    tuning_seed: Seed = Field(
+        description="tuning seeds: [tuning_seed, tuning_seed + episodes), where settings are "
+        "chosen (`hactvq eval`'s default); disjoint from the report and the demonstrations' seeds"
     )
     max_steps: ControlSteps = Field(
         description="horizon in control steps: at least the slowest demonstration"
@@ -807,14 +812,7 @@ class Params(Section):
         missing = [t for t in self.experiment.tasks if t not in gen.n_episodes]
         if missing:
             raise ValueError(f"generate_demos.n_episodes has no count for the tasks {missing}")
-        most = max(gen.n_episodes.values())
-        last_demo_seed = gen.seed + math.ceil(gen.max_attempts_factor * most)
-        first, last = self.evaluate.seed, self.evaluate.seed + self.evaluate.episodes
-        if first < last_demo_seed and gen.seed < last:
-            raise ValueError(
-                f"evaluate.seed={first} reuses demonstration seeds "
-                f"[{gen.seed}, {last_demo_seed}): rollouts must be on unseen object poses"
-            )
+        self._check_seed_ranges()
         unknown = [d for d in self.experiment.dists if d not in self.speed_dists]
         if unknown:
             raise ValueError(
@@ -826,6 +824,31 @@ class Params(Section):
         self._check_crop()
         self._check_backbone_weights()
         return self
+
+    def seed_ranges(self) -> dict[str, range]:
+        """The three named seed ranges: the demonstrations' (every attempt the experts may
+        make), the tuning seeds and the report seeds (evaluate.*)."""
+        gen, ev = self.generate_demos, self.evaluate
+        most = max(gen.n_episodes.values())
+        return {
+            "demonstration": range(gen.seed, gen.seed + math.ceil(gen.max_attempts_factor * most)),
+            "tuning": range(ev.tuning_seed, ev.tuning_seed + ev.episodes),
+            "report": range(ev.seed, ev.seed + ev.episodes),
+        }
+
+    def _check_seed_ranges(self) -> None:
+        """Rollouts are on unseen object poses, and no setting is chosen on the seeds that
+        report it: the three ranges are pairwise disjoint."""
+        r = self.seed_ranges()
+        field = {"tuning": "evaluate.tuning_seed", "report": "evaluate.seed"}
+        for a, b in (("tuning", "demonstration"), ("report", "demonstration"),
+                     ("tuning", "report")):  # fmt: skip
+            if r[a].start < r[b].stop and r[b].start < r[a].stop:
+                other = f" ({field[b]})" if b in field else ""
+                raise ValueError(
+                    f"{field[a]}={r[a].start}: the {a} seeds [{r[a].start}, {r[a].stop}) "
+                    f"overlap the {b} seeds [{r[b].start}, {r[b].stop}){other}"
+                )
 
     def _check_backbone_weights(self) -> None:
         shared = self.sim.obs_type == "image" and self.high.image_encoder == "shared"

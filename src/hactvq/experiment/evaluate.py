@@ -93,12 +93,14 @@ def rollout(
 
 
 def evaluate_pretrained(
-    directory: Path, task: str, p: Params, variant: str | None = None, video: Path | None = None
+    directory: Path, task: str, p: Params, variant: str | None = None, video: Path | None = None,
+    first_seed: int | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """`hactvq eval --policy`: the pipeline's seeded rollouts (`evaluate.*` of `p`: seeds,
-    episodes, horizon, inference settings) of a policy directory on any task, in the scene of
-    `p`'s `sim`; the eval JSON's figures (no demos: `demo_*` are None) and the runtime ones.
-    `video`: the first seed's episode as an mp4 there. Bad input is one ValueError line."""
+    """`hactvq eval --policy`: the pipeline's seeded rollouts (`evaluate.*` of `p`: episodes,
+    horizon, inference settings) of a policy directory on any task, in the scene of `p`'s
+    `sim`; the eval JSON's figures (no demos: `demo_*` are None) and the runtime ones.
+    `video`: the first seed's episode as an mp4 there. `first_seed`: of the rollouts (None:
+    `evaluate.seed`, the report seeds). Bad input is one ValueError line."""
     from hactvq.envs.tasks import make_task, task_names
 
     if task not in task_names():
@@ -110,7 +112,7 @@ def evaluate_pretrained(
         raise ValueError(f"{directory}: observes {cfg.obs.env_state_dim} object coordinates, "
                          f"task {task!r} has {need}: a policy of another task's objects")
     factory = functools.partial(load_policy, str(directory), cfg.variant, ev)
-    seeds, scene = range(ev.seed, ev.seed + ev.episodes), sim_scene(p)
+    seeds, scene = rollout_seeds(ev, first_seed), sim_scene(p)
     with tempfile.TemporaryDirectory(dir=_made(video.parent) if video else None) as tmp:
         results = rollouts(factory, task, seeds, ev, cfg.obs, scene, int(video is not None),
                            Path(tmp))  # fmt: skip
@@ -142,10 +144,17 @@ def check_eval_models(p: Params, paths: Paths, hierarchical: bool) -> dict[str, 
     return low
 
 
+def rollout_seeds(ev: EvaluateConfig, first_seed: int | None = None) -> range:
+    """The rollout seeds of an evaluation: `evaluate.episodes` of them from `first_seed`, by
+    default `evaluate.seed` (the report seeds, which the pipeline's stages roll out)."""
+    first = ev.seed if first_seed is None else first_seed
+    return range(first, first + ev.episodes)
+
+
 def evaluate(
-    p: Params, paths: Paths, video_dir: Path
+    p: Params, paths: Paths, video_dir: Path, first_seed: int | None = None
 ) -> tuple[dict[str, Any], dict[str, Any], list[Path]]:
-    """evaluate: seeded rollouts of one variant.
+    """evaluate: seeded rollouts of one variant, on `rollout_seeds(p.evaluate, first_seed)`.
 
     Returns the eval metrics (a function of the models, params and seeds alone), the runtime
     figures (latency, wall time) and the videos written to `video_dir`.
@@ -175,7 +184,7 @@ def evaluate(
         rollouts, factory, store.attrs["task"], ev=ev, obs=ObsSpec.model_validate(spec["obs"]),
         scene=store.attrs, video_dir=video_dir,
     )  # fmt: skip
-    results = rollout(list(range(ev.seed, ev.seed + ev.episodes)), n_videos=p.tracking.n_videos)
+    results = rollout(list(rollout_seeds(ev, first_seed)), n_videos=p.tracking.n_videos)
     videos = [Path(r.video) for r in results if r.video]
     # Replays only make videos, and videos only go to MLflow: none without tracking.
     n_replays = p.tracking.n_failure_videos if p.tracking.enabled else 0
