@@ -8,7 +8,9 @@ import pytest
 
 from hactvq.evaluation.paired import (
     Bootstrap,
+    McNemar,
     compare_variants,
+    nested_bootstrap_ci,
     paired_difference,
     seed_outcomes,
 )
@@ -132,3 +134,66 @@ def test_small_and_bad_inputs() -> None:
     dup["per_episode"].append(dict(dup["per_episode"][0]))
     with pytest.raises(ValueError, match="rollout seed 0 twice"):
         seed_outcomes([dup])
+
+
+# ---------------------------------------------------------------- training-seed-aware
+
+
+def test_matched_time_compares_only_rollouts_both_succeed_in() -> None:
+    """A succeeds everywhere in 190 steps; B in 200 steps on the even seeds and fails on the
+    odd ones: with failures at the horizon A looks 110 steps faster, on the matched rollouts
+    it is 10 steps faster, on the 10 of 20 that both succeed in."""
+    a = _eval({s: 190 for s in range(20)})
+    b = _eval({s: (200 if s % 2 == 0 else None) for s in range(20)})
+    c = compare_variants([a], [b], BOOT)
+    assert c.outcomes["time_cost_horizon"].mean == pytest.approx(-110.0)
+    m = c.clustered["time_cost_matched"]
+    assert (m.n_pairs, m.n_train_seeds, m.mean, m.ci95) == (10, 1, -10.0, (-10.0, -10.0))
+    never = compare_variants([a], [_eval({s: None for s in range(20)})], BOOT)
+    assert "time_cost_matched" not in never.clustered  # no rollout both succeeded in
+
+
+def test_the_clustered_interval_holds_the_training_noise() -> None:
+    """Three trainings of A: one far ahead of B, one far behind, one level. Over rollout
+    seeds alone (each seed's outcome averaged over trainings: +-1/3) the interval is narrow;
+    the two-stage bootstrap spreads over the trainings' disagreement."""
+    n = 40
+    a = [_eval({s: 100 for s in range(n)}, 0), _eval({s: None for s in range(n)}, 1),
+         _eval({s: (100 if s % 2 else None) for s in range(n)}, 2)]  # fmt: skip
+    b = [_eval({s: (100 if s % 2 else None) for s in range(n)}, k) for k in range(3)]
+    c = compare_variants(a, b, BOOT)
+    d = c.clustered["success"]
+    assert (d.n_train_seeds, d.n_pairs) == (3, 3 * n) and d.mean == pytest.approx(0.0)
+    low, high = d.ci95
+    assert low < -0.25 and high > 0.25 and not d.resolved  # trainings at +0.5, -0.5, 0
+    r_low, r_high = c.outcomes["success"].ci95  # rollout seeds only
+    assert high - low > 2.5 * (r_high - r_low)
+    # every training agrees: the interval resolves it, and only several trainings can
+    same = compare_variants([_eval({s: 100 for s in range(n)}, k) for k in range(3)],
+                            [_eval({s: (100 if s < 30 else None) for s in range(n)}, k)
+                             for k in range(3)], BOOT).clustered["success"]  # fmt: skip
+    assert same.mean == pytest.approx(0.25) and same.ci95[0] > 0 and same.resolved
+    one = compare_variants([_eval({s: 100 for s in range(n)})],
+                           [_eval({s: (100 if s < 30 else None) for s in range(n)})],
+                           BOOT).clustered["success"]  # fmt: skip
+    assert one.excludes_zero and not one.resolved  # one training: its noise is unmeasured
+
+
+def test_nested_bootstrap_of_one_group_is_the_plain_bootstrap() -> None:
+    values = np.random.default_rng(4).normal(5.0, 1.0, 200)
+    low, high = nested_bootstrap_ci([values], Bootstrap(4000, 0, "percentile"))
+    half = 1.96 * values.std() / np.sqrt(len(values))  # the normal approximation's
+    assert low == pytest.approx(values.mean() - half, abs=0.05)
+    assert high == pytest.approx(values.mean() + half, abs=0.05)
+
+
+def test_mcnemar_counts_the_discordant_rollouts() -> None:
+    """Three rollouts that only A succeeded in, none that only B did: the default profile's
+    "+2.0 points" of issue 26, p = 2 * 0.5^3 = 0.25."""
+    a = [_eval({s: 100 for s in range(50)}, k) for k in range(3)]
+    b = [_eval({s: (None if (k, s) in {(0, 3), (1, 7), (2, 9)} else 100) for s in range(50)},
+               k) for k in range(3)]  # fmt: skip
+    c = compare_variants(a, b, BOOT)
+    assert c.mcnemar["success"] == McNemar(a_only=3, b_only=0, p=pytest.approx(0.25))
+    assert c.clustered["success"].mean == pytest.approx(0.02)
+    assert compare_variants(a, a, BOOT).mcnemar["success"] == McNemar(0, 0, 1.0)
