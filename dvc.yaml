@@ -323,6 +323,7 @@ stages:
       - src/hactvq/evaluation/report.py
       - src/hactvq/evaluation/summary.py
       - src/hactvq/evaluation/paired.py
+      - src/hactvq/evaluation/protocol.py
       - src/hactvq/evaluation/metrics.py
       - src/hactvq/evaluation/episode.py
       - src/hactvq/data/labels.py

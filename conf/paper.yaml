@@ -1,5 +1,7 @@
-# The paper's experiment: all tasks, distributions and models, images, paper-sized networks.
-# For a GPU machine.
+# The paper's experiment: all tasks, distributions and models, images, paper-sized networks,
+# and the paper's rules (evaluation/protocol.py: PAPER_RULES; tests/test_config.py checks each).
+# Where the paper is silent (N, chunk size, training steps, ...) this file takes ACT's or the
+# default's values (docs/DESIGN.md, "Inference and training switches"). For a GPU machine.
 defaults:
   - default
   - _self_
@@ -45,13 +47,17 @@ high:
   n_decoder_layers: 4
   image_encoder: own           # the paper trains the TO-Transformer on its own image input
 
-models:                        # revival stops at half the training, as in default.yaml
-  act_vq:
+models:                        # the paper's VQ-VAE (eq. 2-5): both loss terms weighted 1, no
+  act_vq:                      # dead-code revival (this repository's addition)
     vq:
-      revive_until: 15000
+      commitment_weight: 1.0
+      revive_dead_codes: false
+      revive_until: null
   hact_vq:
     vq:
-      revive_until: 15000
+      commitment_weight: 1.0
+      revive_dead_codes: false
+      revive_until: null
 
 train_gcact:
   steps: 30000
@@ -67,6 +73,7 @@ train_to:
   backbone_lr: 0.00001
 
 evaluate:
+  min_pair_prob: 0.0           # Sec. IV-B: the least expected time among the N samples, no floor
   max_steps: 1000
   success_hold: 10             # strict success; the paper's (4 reached once) is reported too
   vector_env: async            # images: the frames are the cost, one subprocess each

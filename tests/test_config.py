@@ -505,3 +505,24 @@ def test_a_stage_takes_the_more_seeds_of_its_cell_only(params_raw: dict) -> None
         _check_keys(StageContext("train_gcact", p, {**cell, "dist": "uniform", "train_seed": 7}))
     with pytest.raises(ValueError, match=r"--train_seed 9 is not in experiment.train_seeds"):
         _check_keys(StageContext("train_gcact", p, {**cell, "train_seed": 9}))
+
+
+def test_the_paper_preset_keeps_the_papers_rules() -> None:
+    """conf/paper.yaml: TO's least expected time with no probability floor (Sec. IV-B), a
+    plain VQ-VAE (eq. 2-5: both terms weighted 1, no dead-code revival), image observations
+    with the TO's own image encoder (Sec. V-A); no departure from evaluation/protocol.py's
+    rules. The default profile departs from each of them."""
+    from hactvq.evaluation.protocol import departures
+
+    raw = compose_profile("paper", REPO / "conf")
+    p = validate(raw)
+    assert p.evaluate.min_pair_prob == 0
+    for vq in (p.models.act_vq.vq, p.models.hact_vq.vq):
+        assert vq.commitment_weight == 1.0
+        assert vq.revive_dead_codes is False and vq.revive_until is None
+    assert p.sim.obs_type == "image" and p.high.image_encoder == "own"
+    assert departures(raw) == []
+    default = {d.key for d in departures(compose_profile("default", REPO / "conf"))}
+    assert default == {"sim.obs_type", "evaluate.min_pair_prob",
+                       "models.hact_vq.vq.commitment_weight",
+                       "models.hact_vq.vq.revive_dead_codes"}  # act_vq is not in its sweep

@@ -9,6 +9,7 @@ from typing import ClassVar
 import numpy as np
 import pytest
 import torch
+import yaml
 
 import hactvq
 from hactvq.envs.sim import DEFAULT_SETTLE_STEPS, AlohaSim
@@ -511,12 +512,13 @@ def test_report_from_artifacts(tmp_path) -> None:
     assert cells[1] == "not run" and cells[2] == "100%"
     # two training seeds: their mean, the pooled interval and count, each seed's rate
     assert cells[3].startswith("70% [") and cells[3].endswith("(14/20), strict 70%, seeds 80/60")
+    assert "] ⟨" in cells[3]  # two seeds: the interval that holds the training noise too
     assert cells[4] == "80%"
     assert cells[5] == "not run" and cells[6] == "90%"
     assert cells[7].startswith("100% [") and len(cells) == 8  # Bimodal: ours only
     act = next(ln for ln in cube_transfer.splitlines() if ln.startswith("| ACT |"))
     assert "| 70% |" in act and "30% [" in act  # paper Const. ACT 70%, ours Unif. 3/10
-    assert "(3/10), strict 30%, **1 seed** |" in act
+    assert "(3/10), strict 30%, **1 seed** |" in act and "⟨" not in act
     insertion = md.split("### Bimanual Insertion")[1].split("###")[0]
     assert "| HACT | not run | 0% |" in insertion
 
@@ -529,7 +531,9 @@ def test_report_from_artifacts(tmp_path) -> None:
     # Fig. 5 data: with TO, the mean of the seeds' mean times (90 and 110 steps); failures at
     # the 600-step horizon: w/o TO (5 * 130 + 5 * 600) / 10 = 365 steps, with TO the mean of
     # (8 * 90 + 2 * 600) / 10 and (6 * 110 + 4 * 600) / 10, 249 steps
-    assert f"| {TASK}-uniform | 2.60 (5/10) | 2.00 (14/20) | 7.30 | 4.98 | 3.00 | 4.50 |" in md
+    # matched: training seed 0 of both, rollouts 0-4 both succeed in, 90 - 130 steps each
+    assert f"| {TASK}-uniform | 2.60 (5/10) | 2.00 (14/20) | -0.80 ⟨-0.80, -0.80⟩ (5) | 7.30 " \
+        "| 4.98 | 3.00 | 4.50 |" in md  # fmt: skip
     assert md.index("## Table I") < md.index("(figures/success-rate.png)") < \
         md.index("## Paired comparisons") < md.index("## Fig. 3")  # fmt: skip
     assert f"| {TASK}-uniform-hact_vq-s1 | 10 |" in md  # per-seed details
@@ -599,13 +603,20 @@ def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> N
     md, png = build()
     paired = md.split("## Paired comparisons")[1].split("\n## ")[0]
     rows = [ln for ln in paired.splitlines() if ln.startswith(f"| {TASK}-uniform |")]
-    # per rollout seed: hact_vq averages its 2 training seeds (1, 1, 1, 1, 1, 1, .5, .5, 0, 0);
-    # w/o TO succeeds on seeds 0-4, ACT on 0-2: +20 and +40 points; time cost with failures
-    # at 600 steps: -116 and -207 steps on average, -2.32 s and -4.14 s
-    assert rows[0].startswith(f"| {TASK}-uniform | HACT-Vq − HACT-Vq (w/o TO) | 10 | 2 / 1 | "
-                              "+20.0 [")  # fmt: skip
-    assert rows[1].startswith(f"| {TASK}-uniform | HACT-Vq − ACT | 10 | 2 / 1 | +40.0 [")
-    assert "| -2.32 [" in rows[0] and "| -4.14 [" in rows[1]
+    # matched on training seed 0, the one both have: hact_vq succeeds on rollouts 0-7, w/o TO
+    # on 0-4, ACT on 0-2: +30 and +50 points, 3 and 5 discordant rollouts (McNemar p
+    # 2 / 2^3, 2 / 2^5); rollout seeds alone, hact_vq averaged over its 2 training seeds
+    # (1, 1, 1, 1, 1, 1, .5, .5, 0, 0): +20 and +40 points; time cost with failures at 600
+    # steps, training seed 0: 192 - 365 and 192 - 456 steps, -3.46 s and -5.28 s
+    assert rows[0].startswith(f"| {TASK}-uniform | HACT-Vq − HACT-Vq (w/o TO) | 1 × 10 (A 2, "
+                              "B 1) | +30.0 ⟨+0.0, +60.0⟩ | 0.25 (3/0) | +20.0 [")  # fmt: skip
+    assert rows[1].startswith(f"| {TASK}-uniform | HACT-Vq − ACT | 1 × 10 (A 2, B 1) | +50.0 ⟨")
+    assert "| 0.062 (5/0) | +40.0 [" in rows[1]
+    assert "| -3.46 ⟨" in rows[0] and "| -5.28 ⟨" in rows[1]
+    # both succeed: 90 - 130 and 90 - 120 steps on each, -0.80 s and -0.60 s
+    assert "| -0.80 ⟨-0.80, -0.80⟩ (5) |" in rows[0] and "| -0.60 ⟨-0.60, -0.60⟩ (3) |" in rows[1]
+    assert rows[1].endswith("| ahead over rollouts (1 training seed); faster over rollouts "
+                            "(1 training seed) |")  # fmt: skip
     assert "Δ strict success" in paired.split("|---")[0]  # every eval JSON records it
     assert f"{TASK}-bimodal: HACT-Vq (w/o TO) not run" in paired
     assert len(png) > 1000 and png.startswith(b"\x89PNG")
@@ -621,7 +632,7 @@ def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> N
     paired = md.split("## Paired comparisons")[1].split("\n## ")[0]
     assert "Δ strict success [pp]" in paired  # HACT-Vq vs ACT: both record it, 0 difference
     row = next(ln for ln in paired.splitlines() if "HACT-Vq − ACT" in ln)
-    assert "| +0.0 [+0.0, +0.0] |" in row
+    assert "| +0.0 ⟨+0.0, +0.0⟩ |" in row
 
 
 def test_study_compare_puts_runs_side_by_side(tmp_path) -> None:
@@ -693,3 +704,26 @@ def test_batched_rollouts_match_one_at_a_time() -> None:
         a, b = np.stack(one.actions[s]), np.stack(many.actions[s])
         assert a.shape == b.shape == (40, 14)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
+
+
+def test_report_names_its_seeds_the_choices_made_on_them_and_its_departures() -> None:
+    """protocol.py, on a committed study's params (written before evaluate.tuning_seed
+    existed) and on today's default profile."""
+    from hactvq.config import compose_profile
+    from hactvq.evaluation.protocol import protocol_lines
+    from tests.conftest import REPO
+
+    old = yaml.safe_load((REPO / "studies" / "image" / "params.yaml").read_text())
+    md = "\n".join(protocol_lines(old, list(range(100_000, 100_050))))
+    assert "**Rollout seeds** 100000-100049" in md and "before the seed ranges were named" in md
+    assert "`evaluate.min_pair_prob: 0.2`" in md and "`models.hact_vq.vq.revive_until: 1800`" \
+        in md and "`train_gcact.sampling: episode`" in md and "not a test of" in md
+    assert "| `evaluate.min_pair_prob` | 0.2 | 0 |" in md  # departures, image study: no sim.obs
+    assert "| `high.image_encoder` | shared | own |" in md and "sim.obs_type" not in md
+    now = compose_profile("default", REPO / "conf")
+    report = "\n".join(protocol_lines(now, list(range(1_000_000, 1_000_050))))
+    assert "the **report seeds** (`evaluate.seed`)" in report
+    assert "No setting was chosen on these seeds." in report
+    assert "| `sim.obs_type` | state | image |" in report and "image_encoder" not in report
+    tuning = "\n".join(protocol_lines(now, [100_000, 100_001]))
+    assert "the **tuning seeds**" in tuning and "not a test of" in tuning

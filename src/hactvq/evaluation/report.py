@@ -20,6 +20,7 @@ import math
 import os
 import re
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -33,10 +34,12 @@ from hactvq.evaluation.metrics import (
 )
 from hactvq.evaluation.paired import (
     Bootstrap,
+    ClusteredDifference,
     PairedComparison,
-    PairedDifference,
     compare_variants,
+    nested_bootstrap_ci,
 )
+from hactvq.evaluation.protocol import protocol_lines
 from hactvq.evaluation.summary import write_sweep_views
 from hactvq.io import atomic_path
 from hactvq.paths import (
@@ -174,11 +177,16 @@ def _strict_means(rs: list[dict[str, Any]]) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def seed_means(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def seed_means(
+    evals: list[dict[str, Any]], bootstrap: Bootstrap | None = None
+) -> list[dict[str, Any]]:
     """One record per (task, dist, variant) from its training seeds' eval JSON.
 
     ``success_rate``: the mean over seeds (each seed has the same rollout seeds, so it is also
-    the pooled rate); ``success_ci95``: the Wilson interval of the pooled rollouts;
+    the pooled rate); ``success_ci95``: the Wilson interval of the pooled rollouts, which
+    leaves the training noise out; ``success_ci95_seeds``: with two or more training seeds and
+    a `bootstrap`, the two-stage bootstrap interval over training seeds, then their rollouts
+    (paired.nested_bootstrap_ci), else None;
     ``seed_rates``: each seed's rate (their spread is the training noise);
     ``time_cost_mean``: the mean of the seeds' mean time to success (successes only);
     ``time_cost_horizon_mean``: the mean over seeds of the mean over every rollout, a failure
@@ -195,6 +203,7 @@ def seed_means(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "episodes": n,
             "success_rate": float(np.mean([r["success_rate"] for r in rs])),
             "success_ci95": list(wilson_interval(k, n)),
+            "success_ci95_seeds": _seeds_interval(rs, bootstrap),
             "seed_rates": [r["success_rate"] for r in rs],
             "train_seeds": [r.get("train_seed") for r in rs],
             "time_cost_mean": float(np.mean(costs)) if costs else None,
@@ -202,6 +211,16 @@ def seed_means(evals: list[dict[str, Any]]) -> list[dict[str, Any]]:
             **_strict_means(rs),
         })  # fmt: skip
     return out
+
+
+def _seeds_interval(
+    rs: list[dict[str, Any]], bootstrap: Bootstrap | None
+) -> list[float] | None:
+    """The training-seed-aware interval of a group's success (None: one seed, no bootstrap)."""
+    if bootstrap is None or len(rs) < 2:
+        return None
+    groups = [np.asarray([float(bool(e["success"])) for e in r["per_episode"]]) for r in rs]
+    return list(nested_bootstrap_ci(groups, bootstrap))
 
 
 def _read_json(path: Path) -> Any:
@@ -308,7 +327,10 @@ def _cell(r: Mapping[str, Any] | None) -> str:
         return "not run"
     low, high = r["success_ci95"]
     k = r.get("successes", round(r["success_rate"] * r["episodes"]))
-    cell = f"{_pct(r['success_rate'])} [{100 * low:.0f}, {100 * high:.0f}] ({k}/{r['episodes']})"
+    seeds = r.get("success_ci95_seeds")
+    aware = "" if seeds is None else f" ⟨{100 * seeds[0]:.0f}, {100 * seeds[1]:.0f}⟩"
+    cell = (f"{_pct(r['success_rate'])} [{100 * low:.0f}, {100 * high:.0f}]{aware} "
+            f"({k}/{r['episodes']})")  # fmt: skip
     if r.get("strict_successes") is not None:  # the final condition held success_hold steps
         strict = r.get("strict_success_rate", r["strict_successes"] / r["episodes"])
         cell += f", strict {_pct(strict)}"
@@ -357,7 +379,9 @@ def _table_one(evals: list[dict[str, Any]]) -> list[str]:
         "## Table I: success rates",
         "",
         "Ours: success rate (the mean over training seeds), the Wilson 95% interval of all "
-        "their rollouts in brackets, (successes/episodes), and each seed's rate, or "
+        "their rollouts in brackets (rollout noise only), the 95% interval that also holds "
+        "the training noise in angle brackets ⟨⟩ (a bootstrap over training seeds, then their "
+        "rollouts; with two or more seeds), (successes/episodes), and each seed's rate, or "
         '"**1 seed**" where only one training seed was evaluated (its training noise is '
         'unmeasured); "strict": the rate at which the final condition also held for '
         "`evaluate.success_hold` steps, where the eval JSON records it. "
@@ -423,69 +447,119 @@ def _success_figure(means: list[dict[str, Any]], figures_dir: Path, base: Path) 
 PAIRS = (("hact_vq", "hact_vq_argmax"), ("hact_vq", "act"))  # (A, B): A - B is reported
 
 
+@dataclass(frozen=True)
+class Compared:
+    """One pair of variants of one dataset, compared (paired.compare_variants)."""
+
+    task: str
+    dist: str
+    a: str
+    b: str
+    c: PairedComparison
+    fps: float
+
+
+def paired_comparisons(
+    evals: list[dict[str, Any]], bootstrap: Bootstrap
+) -> tuple[list[Compared], list[str]]:
+    """Every `PAIRS` comparison the eval JSON allow, and the pairs missing one variant."""
+    groups = by_variant(evals)
+    out, missing = [], []
+    for task, dist in sorted({(t, d) for t, d, _ in groups}):
+        for a, b in PAIRS:
+            ea, eb = groups.get((task, dist, a)), groups.get((task, dist, b))
+            if ea and eb:
+                out.append(Compared(task, dist, a, b, compare_variants(ea, eb, bootstrap),
+                                    float(ea[0].get("fps", 50.0))))  # fmt: skip
+            elif ea or eb:
+                missing.append(f"{task}-{dist}: {VARIANTS.get(b if ea else a)} not run")
+    return out, missing
+
+
 def _signed(x: float, scale: float, fmt: str) -> str:
     """``x * scale`` with its sign; a value that rounds to zero is "+0.0", never "-0.0"."""
     shown = float(f"{x * scale:{fmt}}")
     return f"{shown if shown != 0 else 0.0:+{fmt}}"
 
 
-def _diff_cell(d: PairedDifference | None, scale: float, fmt: str) -> str:
-    """A paired difference as "+x [low, high]" (``scale``: to the shown unit)."""
+def _interval(ci: tuple[float, float] | None, scale: float, fmt: str, brackets: str) -> str:
+    if ci is None:
+        return ""
+    return f" {brackets[0]}{_signed(ci[0], scale, fmt)}, {_signed(ci[1], scale, fmt)}{brackets[1]}"
+
+
+def _clustered_cell(d: ClusteredDifference | None, scale: float, fmt: str) -> str:
+    """"+x ⟨low, high⟩": the mean over matched rollouts, the training-seed-aware interval."""
     if d is None:
         return "-"
-    ci = "" if d.ci95 is None else \
-        f" [{_signed(d.ci95[0], scale, fmt)}, {_signed(d.ci95[1], scale, fmt)}]"  # fmt: skip
-    return _signed(d.mean, scale, fmt) + ci
+    return _signed(d.mean, scale, fmt) + _interval(d.ci95, scale, fmt, "⟨⟩")
 
 
-def _paired_row(task: str, dist: str, a: str, b: str, c: PairedComparison,
-                fps: float, strict: bool) -> list[str]:  # fmt: skip
-    o = c.outcomes
+def reading(d: ClusteredDifference | None, faster: bool = False) -> str:
+    """A difference in words: resolved only by an interval that holds the training noise."""
+    if d is None or d.ci95 is None:
+        return "-"
+    if not d.excludes_zero:
+        return "not resolved"
+    words = ("faster", "slower") if faster else ("behind", "ahead")  # (mean < 0, mean > 0)
+    word = words[0] if d.mean < 0 else words[1]
+    return word if d.resolved else f"{word} over rollouts (1 training seed)"
+
+
+def _paired_row(x: Compared, strict: bool) -> list[str]:
+    c, cl = x.c, x.c.clustered
+    test = c.mcnemar.get("success")
+    matched = cl.get("time_cost_matched")
+    only = c.outcomes.get("success")
+    na, nb = len(c.train_seeds_a), len(c.train_seeds_b)
     row = [
-        f"{task}-{dist}",
-        f"{VARIANTS.get(a, a)} − {VARIANTS.get(b, b)}",
-        str(len(c.seeds)),
-        f"{len(c.train_seeds_a)} / {len(c.train_seeds_b)}",
-        _diff_cell(o.get("success"), 100, ".1f"),
-    ]
+        f"{x.task}-{x.dist}",
+        f"{VARIANTS.get(x.a, x.a)} − {VARIANTS.get(x.b, x.b)}",
+        f"{cl['success'].n_train_seeds if 'success' in cl else 0} × {len(c.seeds)}"
+        + ("" if na == nb else f" (A {na}, B {nb})"),
+        _clustered_cell(cl.get("success"), 100, ".1f"),
+        "-" if test is None else f"{test.p:.2g} ({test.a_only}/{test.b_only})",
+        "-" if only is None else _signed(only.mean, 100, ".1f") +
+        _interval(only.ci95, 100, ".1f", "[]"),
+    ]  # fmt: skip
     if strict:
-        row.append(_diff_cell(o.get("strict_success"), 100, ".1f"))
-    return [*row, _diff_cell(o.get("time_cost_horizon"), 1 / fps, ".2f")]
+        row.append(_clustered_cell(cl.get("strict_success"), 100, ".1f"))
+    pairs = "" if matched is None else f" ({matched.n_pairs})"
+    return [*row, _clustered_cell(matched, 1 / x.fps, ".2f") + pairs,
+            _clustered_cell(cl.get("time_cost_horizon"), 1 / x.fps, ".2f"),
+            f"{reading(cl.get('success'))}; {reading(matched, faster=True)}"]  # fmt: skip
 
 
-def _paired(evals: list[dict[str, Any]], bootstrap: Bootstrap) -> list[str]:
+def _paired(compared: list[Compared], missing: list[str], bootstrap: Bootstrap) -> list[str]:
     lines = [
         "## Paired comparisons",
         "",
         "Every variant of a dataset is rolled out on the same seeds, so two variants can be "
-        "compared seed by seed: for each rollout seed, the difference of their outcomes "
-        "(each variant's outcome averaged over its training seeds), then the mean over the "
-        'rollout seeds both variants have ("rollout seeds"), with a paired bootstrap 95% '
-        f"interval that resamples rollout seeds ({bootstrap.method}, "
-        f"{bootstrap.n_resamples} resamples, seed {bootstrap.seed}; "
-        "evaluation/paired.py). Success in percentage points; time cost in seconds over "
-        "every rollout, a failure counted at the horizon; a negative time is faster. "
-        "An interval that excludes 0 is a difference the rollouts resolve.",
+        "compared rollout by rollout: A's and B's outcome on the same rollout seed under the "
+        'same training seed ("training × rollout seeds": how many of each both have). Each '
+        "difference A − B is the mean over these matched rollouts with, in angle brackets ⟨⟩, "
+        "a 95% interval that holds the training noise: a bootstrap that draws training seeds, "
+        f"then each drawn seed's rollouts ({bootstrap.n_resamples} resamples, seed "
+        f"{bootstrap.seed}; evaluation/paired.py). A difference is **resolved** only when that "
+        "interval excludes 0 over two or more training seeds; with one training seed the "
+        "interval holds the rollout noise only. Success in percentage points, with the exact "
+        "McNemar p of the rollouts only A / only B succeeded in, and the interval over rollout "
+        "seeds alone (each seed's outcome averaged over training seeds; paired "
+        f"{bootstrap.method} bootstrap) in brackets. **Time cost** in seconds, negative is "
+        "faster: on the matched rollouts that both variants succeed in (their number in "
+        "parentheses), the headline faster/slower; and over every rollout with a failure "
+        "counted at the horizon, which mixes the success gap into the time.",
         "",
     ]
-    groups = by_variant(evals)
-    comparisons, missing = [], []
-    for task, dist in sorted({(t, d) for t, d, _ in groups}):
-        for a, b in PAIRS:
-            ea, eb = groups.get((task, dist, a)), groups.get((task, dist, b))
-            if ea and eb:
-                comparisons.append((task, dist, a, b, compare_variants(ea, eb, bootstrap),
-                                    float(ea[0].get("fps", 50.0))))  # fmt: skip
-            elif ea or eb:
-                missing.append(f"{task}-{dist}: {VARIANTS.get(b if ea else a)} not run")
     note = [f"Not compared: {'; '.join(missing)}.", ""] if missing else []
-    if not comparisons:
+    if not compared:
         return [*lines, "No dataset has both variants of a pair evaluated yet.", "", *note]
-    strict = any("strict_success" in c[4].outcomes for c in comparisons)
-    rows = [_paired_row(t, d, a, b, c, fps, strict) for t, d, a, b, c, fps in comparisons]
-    header = ["dataset", "A − B", "rollout seeds", "training seeds A / B",
-              "Δ success [pp]"] + ["Δ strict success [pp]"] * strict + \
-        ["Δ time cost, fail = horizon [s]"]  # fmt: skip
+    strict = any("strict_success" in x.c.clustered for x in compared)
+    rows = [_paired_row(x, strict) for x in compared]
+    header = ["dataset", "A − B", "training × rollout seeds", "Δ success [pp]",
+              "McNemar p (A only / B only)", "Δ success, rollout seeds only [pp]"] + \
+        ["Δ strict success [pp]"] * strict + \
+        ["Δ time, both succeed [s]", "Δ time, fail = horizon [s]", "reading"]  # fmt: skip
     return [*lines, *_table(header, rows), "", *note]
 
 
@@ -549,17 +623,19 @@ def _kept_tsne(
 
 
 FIG5_SERIES = {  # Fig. 5's bars: name -> (variant, seed_means key); None: the demonstrations
-    "HACT-Vq w/o TO": ("hact_vq_argmax", "time_cost_mean"),
+    "w/o TO, successes only": ("hact_vq_argmax", "time_cost_mean"),
     "w/o TO, failures at horizon": ("hact_vq_argmax", "time_cost_horizon_mean"),
-    "HACT-Vq (TO)": ("hact_vq", "time_cost_mean"),
+    "TO, successes only": ("hact_vq", "time_cost_mean"),
     "TO, failures at horizon": ("hact_vq", "time_cost_horizon_mean"),
     "fastest 10% demos": (None, "demo_duration_fastest10"),
 }
 
 
 def _fig5_values(by_cell: Mapping[tuple[str, str, str], Mapping[str, Any]], task: str,
-                 dist: str) -> tuple[dict[str, float | None], list[str]]:  # fmt: skip
-    """One dataset's Fig. 5 bars (seconds) and its table row."""
+                 dist: str, matched: ClusteredDifference | None,
+                 ) -> tuple[dict[str, float | None], list[str]]:  # fmt: skip
+    """One dataset's Fig. 5 bars (seconds) and its table row; `matched`: TO − w/o TO on
+    the rollouts both succeed in (paired.clustered_difference)."""
     a, b = by_cell.get((task, dist, "hact_vq_argmax")), by_cell.get((task, dist, "hact_vq"))
     ref = b or a
     assert ref is not None
@@ -572,10 +648,12 @@ def _fig5_values(by_cell: Mapping[tuple[str, str, str], Mapping[str, Any]], task
     def succ(r: Mapping[str, Any] | None) -> str:
         return f" ({r['successes']}/{r['episodes']})" if r else " (not run)"
 
+    pairs = "" if matched is None else f" ({matched.n_pairs})"
     row = [
         f"{task}-{dist}",
-        _num(values["HACT-Vq w/o TO"]) + succ(a),
-        _num(values["HACT-Vq (TO)"]) + succ(b),
+        _num(values["w/o TO, successes only"]) + succ(a),
+        _num(values["TO, successes only"]) + succ(b),
+        _clustered_cell(matched, 1 / fps, ".2f") + pairs,
         _num(values["w/o TO, failures at horizon"]),
         _num(values["TO, failures at horizon"]),
         _num(values["fastest 10% demos"]),
@@ -584,7 +662,8 @@ def _fig5_values(by_cell: Mapping[tuple[str, str, str], Mapping[str, Any]], task
     return values, row
 
 
-def _fig5(evals: list[dict[str, Any]], figures_dir: Path, base: Path) -> list[str]:
+def _fig5(evals: list[dict[str, Any]], compared: list[Compared], figures_dir: Path,
+          base: Path) -> list[str]:  # fmt: skip
     from hactvq.evaluation.figures import palette, save_figure, time_cost_figure
 
     lines = [
@@ -592,10 +671,14 @@ def _fig5(evals: list[dict[str, Any]], figures_dir: Path, base: Path) -> list[st
         "",
         "Time cost of HACT-Vq with time optimization (`hact_vq`) and without it "
         "(`hact_vq_argmax`), the mean over training seeds, measured two ways: the mean time "
-        "to success over the successful rollouts only (the paper's measure; it rewards a "
-        "variant that fails its slow rollouts), and the mean over every rollout with a "
-        "failure counted at the horizon (`evaluate.max_steps`; hatched bars), which is "
-        "defined even when nothing succeeded. Beside them, the same measure on the dataset's "
+        "to success over each variant's successful rollouts only (the paper's Fig. 5; it "
+        "rewards a variant that fails its slow rollouts), and the mean over every rollout "
+        "with a failure counted at the horizon (`evaluate.max_steps`; hatched bars), which is "
+        "defined even when nothing succeeded but mixes the success gap in. Neither compares "
+        "like with like: the table's \"TO − w/o TO, both succeed\" does, on the rollouts both "
+        "succeed in (same rollout and training seed; the interval ⟨⟩ holds the training "
+        "noise, as in the paired comparisons), and is the one that says faster or slower. "
+        "Beside them, the same measure on the dataset's "
         "demonstrations: the mean time to success of the fastest 10% of them (the physical "
         "floor of what imitation can retrieve) and of all of them.",
         "",
@@ -607,8 +690,10 @@ def _fig5(evals: list[dict[str, Any]], figures_dir: Path, base: Path) -> list[st
         return [*lines, "No HACT-Vq evaluations yet.", ""]
     series: dict[str, list[float | None]] = {name: [] for name in FIG5_SERIES}
     rows = []
+    matched = {(x.task, x.dist): x.c.clustered.get("time_cost_matched") for x in compared
+               if (x.a, x.b) == ("hact_vq", "hact_vq_argmax")}  # fmt: skip
     for task, dist in datasets:
-        values, row = _fig5_values(by_cell, task, dist)
+        values, row = _fig5_values(by_cell, task, dist, matched.get((task, dist)))
         for name, v in values.items():
             series[name].append(v)
         rows.append(row)
@@ -620,7 +705,8 @@ def _fig5(evals: list[dict[str, Any]], figures_dir: Path, base: Path) -> list[st
                            title="mean time cost", colors=colors,
                            hatched=[n for n in series if "horizon" in n])  # fmt: skip
     save_figure(fig, out)
-    header = ["dataset", "w/o TO [s] (succ.)", "with TO [s] (succ.)",
+    header = ["dataset", "w/o TO, successes only [s] (succ.)",
+              "with TO, successes only [s] (succ.)", "TO − w/o TO, both succeed [s] (pairs)",
               "w/o TO, fail = horizon [s]", "with TO, fail = horizon [s]",
               "fastest 10% demos [s]", "mean demo [s]"]  # fmt: skip
     return [*lines, f"![time cost]({_rel(out, base)})", "", *_table(header, rows), ""]
@@ -713,12 +799,26 @@ def report_of(
     """The report of `p`'s matrix from a results folder laid out as the pipeline's
     (`root`/reports/..., paths.py): the `report` stage's (root ".") and a study's partial one.
     ``codes_dir``: the code stores for the t-SNE figures, where they are not under `root`."""
-    root, rep = Path(root), p.report
+    report_of_raw(root, p.model_dump(mode="json"), codes_dir=codes_dir, generator=generator)
+
+
+def report_of_raw(
+    root: str | Path, raw: Mapping[str, Any], *, codes_dir: str | Path | None = None,
+    generator: str = "the `report` stage",
+) -> None:  # fmt: skip
+    """`report_of` from a params dict: only its `experiment` and `report` sections are
+    validated, so a committed study's params.yaml, written under an older schema, is read as
+    it was run (the protocol section reads the rest raw, evaluation/protocol.py)."""
+    from hactvq.config import ExperimentConfig, ReportConfig
+
+    root = Path(root)
+    exp = ExperimentConfig.model_validate(raw["experiment"])
+    rep = ReportConfig.model_validate(raw["report"])
     build_report(
         eval_dir=root / EVAL_DIR, metrics_dir=root / METRICS_DIR, figures_dir=root / FIGURES_DIR,
         codes_dir=codes_dir or root / CODES_DIR, out_md=root / REPORT_MD,
         out_figures_dir=root / REPORT_FIGURES, tsne_points=rep.tsne_points,
-        runtime_dir=root / RUNTIME_DIR, cells=sweep_cells(p.experiment),
+        runtime_dir=root / RUNTIME_DIR, cells=sweep_cells(exp), settings=raw,
         bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
         generator=generator, curves_dir=root / CURVES_DIR,
         out_summary=root / REPORT_SUMMARY,  # what `dvc metrics show` shows
@@ -742,6 +842,7 @@ def build_report(
     curves_dir: str | Path | None = None,
     out_summary: str | Path | None = None,
     out_plots: str | Path | None = None,
+    settings: Mapping[str, Any] | None = None,
 ) -> None:
     """Write ``out_md`` and its PNGs (success rate, Fig. 4/5, into ``out_figures_dir``) from
     what is on disk.
@@ -752,7 +853,8 @@ def build_report(
     None reads every file. ``bootstrap``: the paired comparisons' (`report.bootstrap_*`).
     ``generator``: what wrote the report, named in its header. ``out_summary`` and
     ``out_plots``, if given: the compact metrics and the overlaid learning curves of the runs
-    in ``curves_dir`` that DVC shows (evaluation/summary.py).
+    in ``curves_dir`` that DVC shows (evaluation/summary.py). ``settings``: the params dict
+    the numbers were made under, for the seeds and departures they stand on (protocol.py).
     """
     eval_dir, metrics_dir = Path(eval_dir), Path(metrics_dir)
     figures_dir, codes_dir, out_md = Path(figures_dir), Path(codes_dir), Path(out_md)
@@ -762,19 +864,22 @@ def build_report(
     evals = load_eval_results(eval_dir, cells) if eval_dir.exists() else []
     metrics = load_stage_metrics(metrics_dir, cells)
     runtime = load_stage_metrics(runtime_dir, cells) if runtime_dir is not None else []
-    means = seed_means(evals)
+    means = seed_means(evals, bootstrap)
+    compared, missing = paired_comparisons(evals, bootstrap)
+    seeds = sorted({int(e["seed"]) for r in evals for e in r["per_episode"]})
     md = [
         "# HACT-Vq reproduction: results",
         "",
         f"Generated by {generator} from the artifacts on disk (eval JSON, stage metrics, "
         "code stores); do not edit by hand. Times are seconds at the 50 Hz control rate.",
         "",
+        *protocol_lines(settings, seeds),
         *_table_one(means),
         *_success_figure(means, out_figures_dir, base),
-        *_paired(evals, bootstrap),
+        *_paired(compared, missing, bootstrap),
         *_fig3(figures_dir, base, cells),
         *_fig4(codes_dir, out_figures_dir, base, tsne_points, cells),
-        *_fig5(means, out_figures_dir, base),
+        *_fig5(means, compared, out_figures_dir, base),
         *_codebooks(evals, metrics),
         *_eval_details(evals, runtime),
         *_wall_times(runtime),
