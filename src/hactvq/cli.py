@@ -218,7 +218,7 @@ def _stability_table(args: argparse.Namespace) -> int:
 
 
 def _study(args: argparse.Namespace) -> int:
-    from hactvq.study import Study, collect, compare, progress, repo_root, run_study
+    from hactvq.study import Study, collect, compare, progress, repo_root, rereport, run_study
 
     try:
         if args.action == "compare":
@@ -226,6 +226,9 @@ def _study(args: argparse.Namespace) -> int:
             return 0
         if args.action == "run":
             return run_study(args.name, keep_going=args.keep_going)
+        if args.action == "report":
+            print(f"wrote {rereport(Study(args.name, repo_root()))}")
+            return 0
         study = Study(args.name, repo_root())
         if not (study.workspace / "params.yaml").is_file():
             raise ValueError(f"study {args.name!r} has no workspace {study.workspace}: "
@@ -323,7 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     sd_sub = sd.add_subparsers(dest="action", required=True)
     for action, text in (("run", "prepare the worktree, dvc repro, collect"),
                          ("collect", "copy the results so far into studies/NAME/"),
-                         ("status", "evaluations done / total")):  # fmt: skip
+                         ("status", "evaluations done / total"),
+                         ("report", "rebuild studies/NAME/'s report from its files")):
         a = sd_sub.add_parser(action, help=text)
         a.add_argument("name", help="the preset conf/NAME.yaml")
         if action == "run":

@@ -43,9 +43,9 @@ import yaml
 
 from hactvq import carryover
 from hactvq.config import ConfigError, Params, compose_profile, dump_params, load_params, validate
-from hactvq.evaluation.report import report_of
+from hactvq.evaluation.report import report_of, report_of_raw
 from hactvq.io import write_json
-from hactvq.paths import CODES_DIR, Paths
+from hactvq.paths import CODES_DIR, REPORT_MD, Paths
 
 WORKSPACES = Path(".studies")  # one git worktree per study (ignored)
 RESULTS = Path("studies")  # what a study commits: studies/<name>/
@@ -386,6 +386,25 @@ def _partial_report(study: Study, dst: Path) -> None:
         generator=f"`hactvq study collect {study.name}` (see study.json: the cells finished so "
         "far, or carried over from the machine that ran them)",
     )  # fmt: skip
+
+
+def rereport(study: Study) -> Path:
+    """`hactvq study report NAME`: the report of `studies/NAME/` rebuilt from its committed
+    files (eval JSON, metrics, runtime records, figures, params.yaml) under today's report
+    code, never by a rollout: the way a change of the statistics reaches a finished study.
+    Its params.yaml is read as it was run (report.report_of_raw); study.json records it."""
+    results = study.results
+    if not (results / "params.yaml").is_file():
+        raise ValueError(f"{results}: no committed params.yaml: nothing to rebuild")
+    raw = yaml.safe_load((results / "params.yaml").read_text())
+    command = f"hactvq study report {study.name}"
+    report_of_raw(results, raw, codes_dir=results / CODES_DIR,
+                  generator=f"`{command}` (no rollout rerun; study.json names the commits "
+                  "that ran them)")  # fmt: skip
+    record = _record(results)
+    if record:
+        write_json(results / "study.json", {**record, "report": command})
+    return results / REPORT_MD
 
 
 def run_study(name: str, keep_going: bool = False, root: Path | None = None) -> int:
