@@ -1,0 +1,61 @@
+"""README.md and studies/README.md type no result: every number there that reads as one
+(a percentage, a signed difference, seconds) is in a generated report (issue 26: one home
+for every result, the report stage's tables)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import REPO
+
+DOCS = ("README.md", "studies/README.md")
+# a rate (97%, 9.3%), a signed difference (+2.0, -0.30, −12) or a time (1.51 s); compared by
+# magnitude, as a report writes a time as a signed difference that prose calls "faster"
+RESULT = re.compile(r"\d+(?:\.\d+)?%|(?<![\w.\-−])[+\-−]\d+(?:\.\d+)?(?![\w.])|\d+\.\d+(?= s\b)")
+
+
+def generated_reports(root: Path) -> list[Path]:
+    """The reports the `report` stage and `hactvq study report` write."""
+    return [root / "reports" / "README.md", *sorted(root.glob("studies/*/reports/README.md"))]
+
+
+def results_in(text: str) -> set[str]:
+    """The result-like numbers of `text`, by magnitude, in one spelling (+6 = -6.0 = 6)."""
+    return {f"{float(m.lstrip('+-−').rstrip('%')):g}" + "%" * m.endswith("%")
+            for m in RESULT.findall(text)}  # fmt: skip
+
+
+def stray_results(root: Path) -> dict[str, list[str]]:
+    """{doc: its result-like numbers that no generated report holds}."""
+    known = set().union(*(results_in(p.read_text()) for p in generated_reports(root)))
+    return {doc: sorted(results_in((root / doc).read_text()) - known) for doc in DOCS
+            if results_in((root / doc).read_text()) - known}  # fmt: skip
+
+
+def test_readmes_hold_no_result_that_the_reports_do_not() -> None:
+    stray = stray_results(REPO)
+    assert not stray, f"hand-typed results (not in any generated report): {stray}"
+
+
+def test_a_planted_number_is_caught(tmp_path: Path) -> None:
+    """The check fails on a number no report has, and passes on one a report has."""
+    for rel in ("reports/README.md", "studies/image/reports/README.md"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text((REPO / rel).read_text())
+    (tmp_path / "studies" / "README.md").write_text("No result here.\n")
+    (tmp_path / "README.md").write_text("HACT-Vq is ahead by +16.0 points, 0.07 s faster.\n")
+    assert stray_results(tmp_path) == {}  # both are in the image study's report
+    (tmp_path / "README.md").write_text("HACT-Vq is ahead by +17.3 points [+6, +28].\n")
+    assert stray_results(tmp_path) == {"README.md": ["17.3"]}
+
+
+@pytest.mark.parametrize(("text", "found"), [
+    ("74% [60, 84], -1.51 s [-2.65, -0.63]", {"74%", "1.51", "2.65", "0.63"}),
+    ("--episodes 50 -o eval.json seed=100000 0.8..2.0 x-1", set()),
+    ("0.07 s faster, −0.25 [−0.250, +0.30], 9.0%", {"0.07", "0.25", "0.3", "9%"}),
+])
+def test_what_reads_as_a_result(text: str, found: set[str]) -> None:
+    assert results_in(text) == found
