@@ -60,11 +60,13 @@ def test_eval_policy_prints_the_pipelines_figures(repo: Path, capsys) -> None:
                "--seed", "7", "--video", "out/first.mp4", "-o", "eval.json"])  # fmt: skip
     out = capsys.readouterr().out
     assert rc == 0
-    assert f"{RUN} on transfer_cube: 2 rollouts from seed 7, horizon {HORIZON} steps" in out
+    assert f"{RUN} on transfer_cube: 2 rollouts from seed 7 (unnamed seeds), horizon {HORIZON} " \
+        "steps" in out  # seeds 7-8: neither the tuning nor the report seeds
     assert "success 0% [0%, 66%] (0/2) (95% Wilson); strict success 0% [0%, 66%] (0/2)" in out
     assert f"time cost none (no success); {HORIZON:.1f} steps with failures at the" in out
     record = json.loads((repo / "eval.json").read_text())
     assert record["seeds"] == [7, 8] and record["success_ci95"][1] == pytest.approx(0.658, 1e-3)
+    assert record["seed_range"] == "unnamed"
     assert record["video"] == "out/first.mp4" and (repo / "out" / "first.mp4").stat().st_size
     assert record["time_cost_mean"] is None and record["demo_duration_mean"] is None
     policy = hactvq.load_policy(RUN)

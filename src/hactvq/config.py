@@ -490,7 +490,7 @@ class VQConfig(Section):
     """What every vector quantizer of a model shares (vq.py, eq. 3)."""
 
     commitment_weight: Annotated[float, Field(ge=0)] = Field(
-        description="beta: commitment weight of the VQ losses (eq. 3)"
+        description="beta: weight of the commitment term ||x - sg[x_q]||^2 (the paper's eq. 3: 1)"
     )
     revive_dead_codes: bool = Field(
         description="re-initialize a dead code from a recent encoder output"

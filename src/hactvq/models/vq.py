@@ -4,7 +4,10 @@
 
     x (B, D) --nearest code by L2 (eq. 2)--> index (B,) --codebook--> x_q (B, D)
     output = x + sg[x_q - x]      straight-through: d output / d x = identity
-    loss   = ||sg[x] - x_q||^2 + beta * ||x - sg[x_q]||^2     (eq. 3, mean over elements)
+    loss   = ||sg[x] - x_q||^2 + beta * ||x - sg[x_q]||^2     (mean over elements)
+
+The paper's eq. 3 weights both terms 1 (beta = 1, `conf/paper.yaml`); beta < 1 is VQ-VAE's
+commitment weight (van den Oord et al. 2017 use 0.25, the default profile's).
 
 Codebook size ``n_codes`` and ``code_dim`` are independent (the authors' code forced them
 equal through mis-sized projections: https://github.com/SamsungLabs/hierarchical-act at
