@@ -728,3 +728,99 @@ def test_to_decodes_each_distinct_draw_once() -> None:
     assert got["z_index"].tolist() == z.view(3, n)[rows, best].tolist()
     torch.testing.assert_close(got["expected_time"], t[rows, best])
     assert calls[0] <= 3 * N_H < 3 * n  # at most one decode per (row, h)
+
+
+# ---------------------------------------------------------------- issue 26: loss weights, TO
+
+
+def test_commitment_weight_weights_eq3s_second_term() -> None:
+    """loss = ||sg[x] - x_q||^2 + beta ||x - sg[x_q]||^2: equal values, so (1 + beta) mse;
+    the gradient reaching x is the second term's alone (beta), the codebook's the first's."""
+    from hactvq.config import VQConfig
+
+    x0 = torch.randn(16, 8, generator=torch.Generator().manual_seed(0))
+    for beta in (0.0, 0.25, 1.0):
+        vq = VectorQuantizer(N_H, 8, VQConfig(commitment_weight=beta, revive_dead_codes=False,
+                                              dead_code_window=50, revive_until=None)).eval()
+        x = x0.clone().requires_grad_(True)
+        out = vq(x)
+        x_q = vq.codebook[out.indices].detach()
+        mse = ((x0 - x_q) ** 2).mean()
+        torch.testing.assert_close(out.loss, (1 + beta) * mse)
+        out.loss.backward()
+        torch.testing.assert_close(x.grad, beta * 2 * (x0 - x_q) / x0.numel())
+        codebook_grad = torch.zeros_like(vq.codebook).index_add_(
+            0, out.indices, 2 * (x_q - x0) / x0.numel())  # fmt: skip
+        torch.testing.assert_close(vq.codebook.grad, codebook_grad)
+
+
+def test_c1_c2_weight_the_vq_losses_of_eq7() -> None:
+    """L_GC-ACT = L_bc + c1 L_h + c2 L_z (eq. 7), on one batch with the same weights."""
+    net = make("hact_vq").eval()  # no dropout, no revival: the same forward every time
+    batch = make_batch()
+    losses = {}
+    for c1, c2 in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (2.0, 3.0)):
+        net.vq_cfg = net.vq_cfg.model_copy(update={"subgoal_weight": c1, "style_weight": c2})
+        loss, m = net(batch)
+        losses[c1, c2] = loss.item()
+        assert float(loss) == pytest.approx(m["l1"] + c1 * m["subgoal/vq_loss"]
+                                            + c2 * m["style/vq_loss"], rel=1e-5)  # fmt: skip
+    l_h, l_z = losses[1, 0] - losses[0, 0], losses[0, 1] - losses[0, 0]
+    assert l_h > 0 and l_z > 0
+    assert losses[2, 3] == pytest.approx(losses[0, 0] + 2 * l_h + 3 * l_z, rel=1e-5)
+
+
+def test_c3_c4_weight_the_to_losses_of_eq8_and_eq10() -> None:
+    """L_TO = CE_h + c3 CE_z + c4 CE_time (eqs. 8-10)."""
+    to = make("to").eval()
+    batch = make_batch()
+    for c3, c4 in ((0.0, 0.0), (1.0, 1.0), (0.5, 3.0)):
+        to.style_ce_weight, to.time_weight = c3, c4
+        loss, m = to(batch)
+        assert float(loss) == pytest.approx(m["ce_h"] + c3 * m["ce_z"] + c4 * m["ce_time"],
+                                            rel=1e-5)  # fmt: skip
+        assert c3 + c4 > 0 or float(loss) == pytest.approx(m["ce_h"], rel=1e-6)
+
+
+FAST = {0: (2, 1), 1: (4, 0)}  # scene kind -> its one fast (h, z)
+
+
+def _to_batch(b: int, g: torch.Generator) -> dict[str, torch.Tensor]:
+    """Scenes of two kinds (the sign of qpos[0]); (h, z) drawn uniformly; the remaining time
+    is short (bin 0) only under the kind's fast pair, long (the last bin) otherwise."""
+    kind = torch.randint(0, 2, (b,), generator=g)
+    qpos = torch.randn(b, 14, generator=g)
+    qpos[:, 0] = torch.where(kind == 0, -1.0, 1.0) * (1 + qpos[:, 0].abs())
+    h, z = torch.randint(0, N_H, (b,), generator=g), torch.randint(0, N_Z, (b,), generator=g)
+    fast_h, fast_z = (torch.tensor([FAST[k][i] for k in (0, 1)])[kind] for i in (0, 1))
+    fast = (h == fast_h) & (z == fast_z)
+    return {"qpos": qpos, "env_state": torch.randn(b, S, generator=g), "h_index": h,
+            "z_index": z, "time_bin": torch.where(fast, 0, N_BINS - 1), "kind": kind}  # fmt: skip
+
+
+def test_to_trained_on_a_known_fast_mode_selects_it_row_by_row() -> None:
+    """A tiny TO-Transformer trained on synthetic data whose fast (h, z) depends on the scene:
+    select_codes, through the real network, picks each row's own fast pair (its samples stay
+    with their batch row), while argmax codes pick by frequency, not time."""
+    torch.manual_seed(0)
+    to = make("to")
+    g = torch.Generator().manual_seed(1)
+    opt = torch.optim.Adam(to.parameters(), lr=3e-3)
+    for _ in range(600):
+        batch = _to_batch(96, g)
+        loss, _ = to(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    to.eval()
+    test = _to_batch(12, torch.Generator().manual_seed(2))
+    obs = {k: test[k] for k in ("qpos", "env_state")}
+    gens = [torch.Generator().manual_seed(r) for r in range(12)]
+    out = to.select_codes(obs, "to", n_samples=60, generators=gens)
+    want = [FAST[int(k)] for k in test["kind"]]
+    assert list(zip(out["h_index"].tolist(), out["z_index"].tolist(), strict=True)) == want
+    assert float(out["expected_time"].max()) < 0.3 * N_BINS * BIN  # a short remaining time
+    # one row alone draws what it drew in the batch: its samples are its own
+    alone = to.select_codes({k: v[5:6] for k, v in obs.items()}, "to", n_samples=60,
+                            generators=[torch.Generator().manual_seed(5)])  # fmt: skip
+    assert (int(alone["h_index"]), int(alone["z_index"])) == want[5]
