@@ -200,7 +200,7 @@ models:
     style_weight: 1.0
     # the style quantizer's settings
     vq:
-      # beta: commitment weight of the VQ losses (eq. 3)
+      # beta: weight of the commitment term ||x - sg[x_q]||^2 (the paper's eq. 3: 1)
       commitment_weight: 0.25
       # re-initialize a dead code from a recent encoder output
       revive_dead_codes: true
@@ -233,7 +233,7 @@ models:
     style_weight: 1.0
     # settings of both quantizers, subgoal and style
     vq:
-      # beta: commitment weight of the VQ losses (eq. 3)
+      # beta: weight of the commitment term ||x - sg[x_q]||^2 (the paper's eq. 3: 1)
       commitment_weight: 0.25
       # re-initialize a dead code from a recent encoder output
       revive_dead_codes: true
