@@ -191,6 +191,15 @@ BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of 
     *(pytest.param({f"{section}.precision": "fp16"}, f"{section}.precision",
                    "'fp32', 'bf16' or 'auto'", id=f"{section}-precision-fp16")
       for section in ("train_gcact", "train_to")),
+    # the named seed ranges: demonstrations [0, 450), tuning and report seeds 50 wide
+    pytest.param({"evaluate.tuning_seed": 1_000_049}, "evaluate.tuning_seed",
+                 "=1000049: the tuning seeds [1000049, 1000099) overlap the report seeds "
+                 "[1000000, 1000050) (evaluate.seed)", id="tuning-on-report-seeds"),
+    pytest.param({"evaluate.tuning_seed": 449}, "evaluate.tuning_seed",
+                 "overlap the demonstration seeds [0, 450)", id="tuning-on-demo-seeds"),
+    pytest.param({"evaluate.seed": 400}, "evaluate.seed",
+                 "=400: the report seeds [400, 450) overlap the demonstration seeds [0, 450)",
+                 id="report-on-demo-seeds"),
 ]
 
 
@@ -365,7 +374,7 @@ def test_cli_config_check_ok_and_error(tmp_path, params_raw: dict) -> None:
          "generate_demos.n_episodes.transfer_cube"),
         ("  batch_size: 32", "  batch_size: 1e9", "train_gcact.batch_size"),
         ("  lr: 0.001", "  lr: .inf", "train_gcact.lr"),
-        ("  seed: 100000", "  seed: -5", "evaluate.seed"),
+        ("  seed: 1000000", "  seed: -5", "evaluate.seed"),
     ],
     ids=["bool-as-int", "float-as-int", "inf", "negative-seed"],
 )
@@ -496,3 +505,24 @@ def test_a_stage_takes_the_more_seeds_of_its_cell_only(params_raw: dict) -> None
         _check_keys(StageContext("train_gcact", p, {**cell, "dist": "uniform", "train_seed": 7}))
     with pytest.raises(ValueError, match=r"--train_seed 9 is not in experiment.train_seeds"):
         _check_keys(StageContext("train_gcact", p, {**cell, "train_seed": 9}))
+
+
+def test_the_paper_preset_keeps_the_papers_rules() -> None:
+    """conf/paper.yaml: TO's least expected time with no probability floor (Sec. IV-B), a
+    plain VQ-VAE (eq. 2-5: both terms weighted 1, no dead-code revival), image observations
+    with the TO's own image encoder (Sec. V-A); no departure from evaluation/protocol.py's
+    rules. The default profile departs from each of them."""
+    from hactvq.evaluation.protocol import departures
+
+    raw = compose_profile("paper", REPO / "conf")
+    p = validate(raw)
+    assert p.evaluate.min_pair_prob == 0
+    for vq in (p.models.act_vq.vq, p.models.hact_vq.vq):
+        assert vq.commitment_weight == 1.0
+        assert vq.revive_dead_codes is False and vq.revive_until is None
+    assert p.sim.obs_type == "image" and p.high.image_encoder == "own"
+    assert departures(raw) == []
+    default = {d.key for d in departures(compose_profile("default", REPO / "conf"))}
+    assert default == {"sim.obs_type", "evaluate.min_pair_prob",
+                       "models.hact_vq.vq.commitment_weight",
+                       "models.hact_vq.vq.revive_dead_codes"}  # act_vq is not in its sweep
