@@ -29,6 +29,9 @@ sim:
                                # 2-4 pixels, the CNN's features did not change with it and
                                # image ACT reached it in 14% of rollouts (6% success); at 50 it
                                # is 12 pixels and ACT succeeds in 63% (reports/throughput)
+    mesh_detail: 0.25          # decimated arm meshes drawn, physics byte-identical: a frame
+                               # costs about half; models trained on full meshes score the
+                               # same on these frames (reports/throughput, issue 25)
 
 policy:
   backbone:

@@ -706,6 +706,24 @@ def test_batched_rollouts_match_one_at_a_time() -> None:
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
 
 
+def test_environment_processes_do_not_import_the_callers_main() -> None:
+    """A forkserver that imported the caller's script (torch with it) starts children ~20x
+    slower: while the environments start, multiprocessing sees no main script to import."""
+    import multiprocessing.spawn
+    import sys
+
+    from hactvq.evaluation.rollout import _main_not_imported_by_children
+
+    main = sys.modules["__main__"]
+    before = (main.__dict__.get("__file__"), main.__dict__.get("__spec__"))
+    with _main_not_imported_by_children():
+        data = multiprocessing.spawn.get_preparation_data("env")
+        assert not {"init_main_from_path", "init_main_from_name"} & set(data)
+    assert (main.__dict__.get("__file__"), main.__dict__.get("__spec__")) == before
+    assert {"init_main_from_path", "init_main_from_name"} & set(
+        multiprocessing.spawn.get_preparation_data("env"))
+
+
 def test_report_names_its_seeds_the_choices_made_on_them_and_its_departures() -> None:
     """protocol.py, on a committed study's params (written before evaluate.tuning_seed
     existed) and on today's default profile."""

@@ -53,6 +53,7 @@ import contextlib
 import functools
 import inspect
 import multiprocessing as mp
+import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -283,10 +284,31 @@ def make_vector_env(spec: RolloutSpec, record: Sequence[bool]) -> Any:
         return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
     # forkserver: a child forks from a server that imported the simulator once (milliseconds
     # a child, not the seconds of a spawned interpreter), and never from this process, whose
-    # torch thread pool and GL contexts are not safe to fork. "__main__" stays preloaded (the
-    # default): without it every child would import the calling script's modules again.
-    mp.set_forkserver_preload(["__main__", "hactvq.evaluation.rollout_env", "hactvq.envs.gym_env"])
-    return AsyncVectorEnv(fns, context="forkserver", autoreset_mode=AutoresetMode.DISABLED)
+    # torch thread pool and GL contexts are not safe to fork.
+    mp.set_forkserver_preload(["hactvq.evaluation.rollout_env", "hactvq.envs.gym_env"])
+    with _main_not_imported_by_children():
+        return AsyncVectorEnv(fns, context="forkserver", autoreset_mode=AutoresetMode.DISABLED)
+
+
+@contextlib.contextmanager
+def _main_not_imported_by_children() -> Iterator[None]:
+    """Processes started inside do not import the caller's ``__main__``.
+
+    multiprocessing makes the forkserver (``"__main__"`` preloaded) or else every child import
+    the calling script by path; a stage script's imports bring torch, and a forkserver with
+    torch loaded forks a child in ~0.9 s instead of ~0.04 s (20 processes: 17.7 s against 0.8 s;
+    50 image environments: 49 s to start). The environments need only the simulator's modules,
+    which the forkserver preloads, so the script's path and module name are hidden from
+    ``multiprocessing.spawn.get_preparation_data`` while the processes start."""
+    main = sys.modules["__main__"]
+    saved = {k: main.__dict__[k] for k in ("__file__", "__spec__") if k in main.__dict__}
+    main.__dict__.pop("__file__", None)
+    main.__spec__ = None  # read unconditionally there
+    try:
+        yield
+    finally:
+        main.__dict__.pop("__spec__", None)
+        main.__dict__.update(saved)
 
 
 def _reset(policy: Policy, seeds: Sequence[int]) -> None:
