@@ -1,0 +1,81 @@
+"""Time one evaluation's rollouts of an untrained policy under any commit of hactvq.
+
+Run it from a checkout of the commit to time (``PYTHONPATH=<checkout>/src``), so that the same
+file times the old code (``n_workers=2``) and the new (``batch_size=50 vector_env='"sync"'``)
+back to back on one machine (reports/throughput, issue 25)::
+
+    python scripts/rollout_ab.py PARAMS MODEL MAX_STEPS [KEY=JSON ...] [override='{"a.b": 1}']
+
+KEY=JSON pairs go to ``evaluate_policy`` as keyword arguments; ``override`` holds params
+overrides. Prints one JSON line: the wall time of ``evaluate.episodes`` episodes of
+``MAX_STEPS`` steps from ``evaluate.seed``. Networks are untrained (identity normalizers): a
+rollout's cost is the simulator, the frames and the forward passes, not what the weights say.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+
+def _identity(net: Any) -> dict[str, dict[str, list[float]]]:
+    return {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
+            for k, d in net.normalizer.dims.items()}  # fmt: skip
+
+
+def factory(params: str, overrides: list[str], model: str) -> Any:
+    """The untrained policy (a module-level function: worker processes rebuild it)."""
+    from hactvq.bench import _synthetic_store
+    from hactvq.config import load_params
+    from hactvq.envs import make_task
+    from hactvq.experiment.common import obs_spec
+    from hactvq.models.policy import build_model, build_policy
+    from hactvq.registry import MODELS
+
+    p = load_params(params, overrides)
+    torch.manual_seed(0)
+    store = _synthetic_store(p, n_episodes=2, length=max(2 * p.policy.chunk_size, 120))
+    state_dim = make_task("transfer_cube").env_state_dim
+    obs = obs_spec(p, store).model_copy(update={"env_state_dim": state_dim})
+    low = build_model(p, model, "low", obs)
+    low.set_normalizer_stats(_identity(low))
+    high = None
+    if MODELS[model].high is not None:
+        high = build_model(p, model, "high", obs)
+        high.set_normalizer_stats(_identity(high))
+        high.eval()
+    return build_policy(model, low.eval(), high, p.evaluate).eval()
+
+
+def main() -> None:
+    from hactvq.config import load_params
+    from hactvq.evaluation.rollout import evaluate_policy
+
+    params, model, max_steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    extra = {k: json.loads(v) for k, v in (a.split("=", 1) for a in sys.argv[4:])}
+    overrides = [f"{k}={v}" for k, v in extra.pop("override", {}).items()]
+    p = load_params(params, overrides)
+    image = p.sim.obs_type == "image"
+    render = p.sim.render
+    kwargs = dict(max_steps=max_steps, obs_type=p.sim.obs_type, cameras=p.sim.cameras,
+                  image_hw=(p.sim.image_height, p.sim.image_width) if image else None,
+                  render=render.model_dump() if hasattr(render, "model_dump") else render,
+                  settle_steps=p.sim.settle_steps) | extra  # fmt: skip
+    seeds = list(range(p.evaluate.seed, p.evaluate.seed + p.evaluate.episodes))
+    t0 = time.perf_counter()
+    results = evaluate_policy(functools.partial(factory, params, overrides, model),
+                              "transfer_cube", seeds, **kwargs)  # fmt: skip
+    wall = time.perf_counter() - t0
+    print(json.dumps({"model": model, "obs": p.sim.obs_type, "kwargs": extra,
+                      "overrides": overrides, "episodes": len(results),
+                      "steps": sum(r.steps for r in results), "wall_s": round(wall, 1)}))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
