@@ -72,9 +72,10 @@ def main() -> None:
     results = evaluate_policy(functools.partial(factory, params, overrides, model),
                               "transfer_cube", seeds, **kwargs)  # fmt: skip
     wall = time.perf_counter() - t0
+    steps = sum(r.steps for r in results)
     print(json.dumps({"model": model, "obs": p.sim.obs_type, "kwargs": extra,
-                      "overrides": overrides, "episodes": len(results),
-                      "steps": sum(r.steps for r in results), "wall_s": round(wall, 1)}))  # fmt: skip
+                      "overrides": overrides, "episodes": len(results), "steps": steps,
+                      "wall_s": round(wall, 1)}))  # fmt: skip
 
 
 if __name__ == "__main__":
