@@ -138,7 +138,8 @@ generate_demos:
 label_time:
   # control steps per time-cost bin of T_i
   bin_size: 10
-  # time-cost bins, one TO logit each; T_i past n_bins * bin_size is in the last
+  # time-cost bins, one TO logit each; T_i past n_bins * bin_size is in the last; at least 2 (one
+  # bin tells no fast plan from a slow one)
   n_bins: 60
 
 # what every low-level model shares (ACT, ACT-Vq, HACT, HACT-Vq's GC-ACT)
@@ -272,7 +273,7 @@ train_gcact:
   steps: 1800
   # samples per step, global: each rank draws its share
   batch_size: 32
-  # AdamW learning rate
+  # AdamW learning rate (at most 1)
   lr: 0.001
   # constant: lr at every step (ACT, the paper); cosine: lr decayed to 0 over the steps by a half
   # cosine
@@ -318,7 +319,7 @@ train_to:
   steps: 1000
   # samples per step, global: each rank draws its share
   batch_size: 64
-  # AdamW learning rate
+  # AdamW learning rate (at most 1)
   lr: 0.0003
   # constant: lr at every step (ACT, the paper); cosine: lr decayed to 0 over the steps by a half
   # cosine

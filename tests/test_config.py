@@ -496,3 +496,67 @@ def test_a_stage_takes_the_more_seeds_of_its_cell_only(params_raw: dict) -> None
         _check_keys(StageContext("train_gcact", p, {**cell, "dist": "uniform", "train_seed": 7}))
     with pytest.raises(ValueError, match=r"--train_seed 9 is not in experiment.train_seeds"):
         _check_keys(StageContext("train_gcact", p, {**cell, "train_seed": 9}))
+
+
+def _with(raw: dict, dotted: str, value) -> dict:
+    node = raw
+    *parents, leaf = dotted.split(".")
+    for part in parents:
+        node = node[part]
+    node[leaf] = value
+    return raw
+
+
+@pytest.mark.parametrize(
+    ("dotted", "value", "needle"),
+    [
+        ("train_gcact.lr", 1e6, "train_gcact.lr: Input should be less than or equal to 1"),
+        ("train_to.backbone_lr", 5.0, "train_to.backbone_lr"),
+        ("label_time.n_bins", 1, "label_time.n_bins: Input should be greater than or equal to 2"),
+        ("generate_demos.n_episodes.transfer_cube", 1,
+         "train_gcact.val_fraction=0.1 leaves no training episode of the 1"),
+        ("evaluate.max_steps", 450, "evaluate.max_steps=450 is shorter than the slowest "
+                                    "demonstration (520 steps: transfer_cube at speed 0.8"),
+        ("train_gcact.backbone_weights", "resnet18.pth",
+         "train_gcact.backbone_weights: sim.obs_type=state has no image backbone"),
+        ("train_gcact.batch_size", 60000, "train_gcact.batch_size=60000 exceeds the training "
+                                          "frames of transfer_cube (90 episodes of at most 520"),
+        ("experiment.device", "cuda", "experiment.device: cuda, but torch"),
+    ],
+    ids=["lr", "backbone-lr", "one-bin", "val-split", "horizon", "weights-without-images",
+         "batch-over-dataset", "cuda-without-gpu"],
+)  # fmt: skip
+def test_config_check_catches_what_would_fail_after_work(
+    tmp_path, params_raw: dict, monkeypatch, capsys, dotted: str, value, needle: str
+) -> None:
+    """Faults that used to surface stages in (a NaN loss at step 1, a horizon refused after
+    every training, 300 s towards 17 GB) or never (one time bin): one line from `config
+    check`, before anything runs. Every stage runs the same checks at its start."""
+    import torch
+
+    from hactvq.cli import main
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # this CPU machine, or not
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(_with(params_raw, dotted, value)))
+    assert main(["config", "check", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+
+
+def test_compose_refuses_to_replace_the_tracked_params_file(tmp_path, capsys) -> None:
+    from hactvq.cli import main
+
+    subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True)
+    (tmp_path / "params.yaml").write_text("committed: true\n")
+    subprocess.run(["git", "add", "params.yaml"], cwd=tmp_path, check=True)
+    argv = ["config", "compose", "smoke", "--conf-dir", str(REPO / "conf"), "-o",
+            str(tmp_path / "params.yaml")]  # fmt: skip
+    assert main(argv) == 2
+    assert "tracked by git" in capsys.readouterr().err
+    assert (tmp_path / "params.yaml").read_text() == "committed: true\n"
+    (tmp_path / "afile").write_text("")
+    assert main([*argv[:-1], str(tmp_path / "afile" / "p.yaml")]) == 2  # not a folder
+    assert "Not a directory" in capsys.readouterr().err
+    assert main([*argv, "--force"]) == 0
+    assert load_params(tmp_path / "params.yaml").generate_demos.n_episodes["transfer_cube"] == 4

@@ -44,6 +44,10 @@ MAX_WIDTH = 16_384  # model widths: d_model, feed-forward, latent, code and back
 MAX_LAYERS = 128  # transformer layers or attention heads
 MAX_CODES = 65_536  # codebook entries (n, m)
 MAX_SAMPLES = 10_000  # forward passes per query or per validation (n_samples, val_batches)
+# AdamW moves every weight by about lr per step: at 1 a step already jumps across the scale of
+# the weights (0.01-0.1) and the loss is NaN within steps (1e6: at step 1); ACT trains at 1e-5,
+# this project at 1e-3.
+MAX_LR = 1.0
 
 # numpy refuses negative seeds; 32 bits is the range of its legacy np.random.seed
 Seed = Annotated[int, Field(ge=0, lt=2**32)]
@@ -57,6 +61,7 @@ Width = Annotated[int, Field(gt=0, le=MAX_WIDTH)]
 Layers = Annotated[int, Field(gt=0, le=MAX_LAYERS)]
 Codes = Annotated[int, Field(gt=0, le=MAX_CODES)]
 Samples = Annotated[int, Field(gt=0, le=MAX_SAMPLES)]
+LearningRate = Annotated[float, Field(gt=0, le=MAX_LR)]
 
 
 class ConfigError(ValueError):
@@ -284,6 +289,11 @@ class ConstSpeed(Section):
         """The highest speed drawn: it gives the shortest episode."""
         return self.speed
 
+    @property
+    def slowest(self) -> float:
+        """The lowest speed drawn: it gives the longest episode."""
+        return self.speed
+
 
 class UniformSpeed(Section):
     """Uniform on [low, high]."""
@@ -295,6 +305,10 @@ class UniformSpeed(Section):
     @property
     def fastest(self) -> float:
         return self.high
+
+    @property
+    def slowest(self) -> float:
+        return self.low
 
     @model_validator(mode="after")
     def _range(self) -> UniformSpeed:
@@ -316,6 +330,10 @@ class NormalSpeed(Section):
     @property
     def fastest(self) -> float:
         return self.high
+
+    @property
+    def slowest(self) -> float:
+        return self.low
 
     @model_validator(mode="after")
     def _range(self) -> NormalSpeed:
@@ -349,6 +367,10 @@ class BimodalSpeed(Section):
     @property
     def fastest(self) -> float:
         return self.high
+
+    @property
+    def slowest(self) -> float:
+        return self.low
 
     @model_validator(mode="after")
     def _range(self) -> BimodalSpeed:
@@ -398,8 +420,9 @@ class LabelTimeConfig(Section):
     """Time labels (Sec. IV-C): T_i, the steps from frame i to its episode's end, binned."""
 
     bin_size: ControlSteps = Field(description="control steps per time-cost bin of T_i")
-    n_bins: Annotated[int, Field(gt=0, le=MAX_CONTROL_STEPS)] = Field(
-        description="time-cost bins, one TO logit each; T_i past n_bins * bin_size is in the last"
+    n_bins: Annotated[int, Field(ge=2, le=MAX_CONTROL_STEPS)] = Field(
+        description="time-cost bins, one TO logit each; T_i past n_bins * bin_size is in the "
+        "last; at least 2 (one bin tells no fast plan from a slow one)"
     )
 
 
@@ -628,12 +651,12 @@ class TrainConfig(Section):
 
     steps: TrainSteps = Field(description="optimizer steps")
     batch_size: BatchSize = Field(description="samples per step, global: each rank draws its share")
-    lr: PositiveFloat = Field(description="AdamW learning rate")
+    lr: LearningRate = Field(description=f"AdamW learning rate (at most {MAX_LR:g})")
     lr_schedule: Literal["constant", "cosine"] = Field(
         description="constant: lr at every step (ACT, the paper); cosine: lr decayed to 0 over "
         "the steps by a half cosine"
     )
-    backbone_lr: PositiveFloat = Field(
+    backbone_lr: LearningRate = Field(
         description="AdamW learning rate of the ResNet backbone (image mode)"
     )
     backbone_weights: str | None = Field(
@@ -825,9 +848,14 @@ class Params(Section):
         self._check_episode_fits()
         self._check_crop()
         self._check_backbone_weights()
+        self._check_datasets()
         return self
 
     def _check_backbone_weights(self) -> None:
+        for name in ("train_gcact", "train_to"):
+            if self.sim.obs_type == "state" and getattr(self, name).backbone_weights is not None:
+                raise ValueError(f"{name}.backbone_weights: sim.obs_type=state has no image "
+                                 "backbone to load (null, or sim.obs_type=image)")  # fmt: skip
         shared = self.sim.obs_type == "image" and self.high.image_encoder == "shared"
         if shared and self.train_to.backbone_weights is not None:
             raise ValueError(
@@ -881,6 +909,42 @@ class Params(Section):
         """Control steps of an expert episode of `task` at the fastest speed of `dist`."""
         base = TASK_REGISTRY[task].base_episode_len
         return episode_length(base, self.speed_dists[dist].fastest, self.sim.hold_steps)
+
+    def longest_episode(self, task: str, dist: str) -> int:
+        """Control steps of an expert episode of `task` at the slowest speed of `dist`: the
+        longest demonstration there can be (the expert's length is a function of its speed)."""
+        base = TASK_REGISTRY[task].base_episode_len
+        return episode_length(base, self.speed_dists[dist].slowest, self.sim.hold_steps)
+
+    def _check_datasets(self) -> None:
+        """What each dataset's size decides, known before any demo exists: every training
+        keeps an episode out of validation, and a batch is not larger than the frames it
+        samples from (1e5 for 1e3 would run for minutes towards tens of GB before step 1)."""
+        for task in self.experiment.tasks:
+            n = self.generate_demos.n_episodes[task]
+            for dist in self.experiment.dists:
+                for name in ("train_gcact", "train_to"):
+                    self._check_split(name, task, n, self.longest_episode(task, dist))
+
+    def _check_split(self, name: str, task: str, n_episodes: int, longest: int) -> None:
+        cfg: TrainConfig = getattr(self, name)
+        n_train = n_episodes - n_val_episodes(n_episodes, cfg.val_fraction)
+        if n_train < 1:
+            raise ValueError(
+                f"{name}.val_fraction={cfg.val_fraction} leaves no training episode of the "
+                f"{n_episodes} of generate_demos.n_episodes.{task}"
+            )
+        if cfg.batch_size > n_train * longest:
+            raise ValueError(
+                f"{name}.batch_size={cfg.batch_size} exceeds the training frames of {task} "
+                f"({n_train} episodes of at most {longest} steps: {n_train * longest})"
+            )
+
+
+def n_val_episodes(n_episodes: int, val_fraction: float) -> int:
+    """Validation episodes of a dataset of `n_episodes`: none at 0, else at least one
+    (`hactvq.data.dataset.split_episodes`)."""
+    return max(1, round(n_episodes * val_fraction)) if val_fraction > 0 else 0
 
 
 def section_at(p: Params, dotted: str) -> BaseModel:
@@ -956,6 +1020,30 @@ def _compose(config_dir: Path, name: str, overrides: list[str], source: str) -> 
     assert isinstance(raw, dict)
     raw.pop("hydra", None)
     return raw
+
+
+def preflight(p: Params, source: str = "params.yaml") -> None:
+    """What the pipeline needs beyond a valid params file, checked before any stage works
+    (`hactvq config check`, every stage's start): a horizon that covers the slowest
+    demonstration there can be, so that `evaluate` does not refuse it after every training
+    (a rule of the pipeline's comparison with the demos, not of the schema: `hactvq eval
+    --policy` may roll out shorter), and a GPU for `experiment.device: cuda` (torch is
+    imported only then)."""
+    for task in p.experiment.tasks:
+        for dist in p.experiment.dists:
+            longest = p.longest_episode(task, dist)
+            if p.evaluate.max_steps < longest:
+                raise ConfigError(
+                    f"{source}: evaluate.max_steps={p.evaluate.max_steps} is shorter than the "
+                    f"slowest demonstration ({longest} steps: {task} at speed "
+                    f"{p.speed_dists[dist].slowest} of speed_dists.{dist})"
+                )
+    if p.experiment.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(f"{source}: experiment.device: cuda, but torch {torch.__version__} "
+                              "sees no GPU on this machine (auto: the GPU if there is one)")
 
 
 def validate(raw: dict[str, Any], source: str = "params.yaml") -> Params:

@@ -23,6 +23,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from hactvq.config import n_val_episodes
+
 # image_features: a high level's view with high.image_encoder=shared: qpos and the GC-ACT's
 # frozen image features of every frame (the code store's data/image_features), no images.
 ObsType = Literal["state", "image", "image_features"]
@@ -60,14 +62,12 @@ def split_episodes(
         raise ValueError(f"split_episodes needs at least 1 episode, got n_episodes={n_episodes}")
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
-    n_val = 0
-    if val_fraction > 0:
-        n_val = max(1, round(n_episodes * val_fraction))
-        if n_val >= n_episodes:
-            raise ValueError(
-                f"val_fraction={val_fraction} leaves no training episode out of "
-                f"n_episodes={n_episodes}"
-            )
+    n_val = n_val_episodes(n_episodes, val_fraction)
+    if n_val >= n_episodes:
+        raise ValueError(
+            f"val_fraction={val_fraction} leaves no training episode out of "
+            f"n_episodes={n_episodes}"
+        )
     perm = np.random.default_rng(seed).permutation(n_episodes)
     return np.sort(perm[n_val:]).astype(np.int64), np.sort(perm[:n_val]).astype(np.int64)
 
