@@ -2,27 +2,18 @@
 
 from __future__ import annotations
 
-from hactvq.experiment.common import export_model
 from hactvq.experiment.train import train_high_level
+from hactvq.models.pretrained import read_config
 from hactvq.paths import Paths
-from hactvq.stage import StageContext, is_main_process, main
+from hactvq.stage import StageContext, main
 
 
 def train_to(ctx: StageContext) -> dict[str, float]:
     paths = Paths(**ctx.keys)
     summary = train_high_level(ctx.params, paths, ctx.tracker.log_metrics)
-    ctx.runtime |= summary.pop("runtime")
-    curves = summary.pop("curves")  # DVC plots: reports/curves/train_to/{train,val}/
-    ctx.write_output(paths.train_curve("train_to"), curves["train"])
-    ctx.write_output(paths.val_curve("train_to"), curves["val"])
-    ctx.tracker.log_dict(summary.pop("codebook_usage"), "codebook_usage.json")
-    ctx.write_metrics(paths.train_metrics("train_to"), summary)
-    if is_main_process():  # safetensors + JSON beside the model file: what load_policy reads
-        for path in export_model(paths.high_ckpt):
-            ctx.tracker.log_artifact(path, "model")  # a model to download without retraining
-        if ctx.tracker.enabled:
-            ctx.runtime["model_artifacts"] = f"runs:/{ctx.tracker.run_id}/model"
-    return {k: summary[k] for k in ("steps", "train_loss", "val_loss")} | ctx.runtime
+    summary.pop("scene")  # the low level's run carries the policy's scene
+    link = read_config(paths.high_config, "hactvq-level").get("low_model_sha256")
+    return ctx.finish_training(summary, paths.high_ckpt, low_model_sha256=link)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -75,6 +76,36 @@ def test_a_killed_stage_closes_its_run_as_killed(tmp_db) -> None:
     (run,) = tracking.find_runs("unit-test")
     assert run.info.status == "KILLED"
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is put back
+
+
+def test_a_stage_closes_the_runs_that_a_sigkill_left_running(tmp_db) -> None:
+    """SIGKILL leaves a run RUNNING (no handler runs); the next run of the same stage marks it
+    KILLED when its process is gone, and leaves a live one, or another stage's, alone."""
+    import socket
+    import subprocess
+    import sys
+
+    from mlflow.tracking import MlflowClient
+
+    with tracking.stage_run("train_gcact", "unit-test", {}, enabled=True):
+        pass  # creates the experiment
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    client, exp = MlflowClient(), tracking.find_runs("unit-test")[0].info.experiment_id
+    stage = "train_gcact@transfer_cube-uniform-hact_vq"
+    host = {"hactvq.host": socket.gethostname()}
+
+    def running(**tags: str) -> str:
+        return client.create_run(exp, tags=tags).info.run_id  # RUNNING until terminated
+
+    killed = running(**{"dvc.stage": stage, "hactvq.pid": str(dead.pid), **host})
+    old = running(**{"dvc.stage": stage})  # started before the pid tag existed
+    alive = running(**{"dvc.stage": stage, "hactvq.pid": str(os.getppid()), **host})
+    other = running(**{"dvc.stage": "evaluate@x", "hactvq.pid": str(dead.pid), **host})
+    with tracking.stage_run("train_gcact", "unit-test", {}, enabled=True) as t:
+        status = {r: client.get_run(r).info.status for r in (killed, old, alive, other)}
+        assert client.get_run(t.run_id).data.tags["hactvq.pid"] == str(os.getpid())
+    assert status == {killed: "KILLED", old: "KILLED", alive: "RUNNING", other: "RUNNING"}
 
 
 def test_disabled_tracking_writes_nothing(tmp_db) -> None:
@@ -219,8 +250,7 @@ def test_a_trained_model_is_an_artifact_that_loads_without_retraining(tmp_db, mo
 
     def fake_train(p, paths, log_fn):
         save_trained(paths.model_dir, net)  # the model file; the stage exports it again
-        return {"steps": 1, "train_loss": 1.0, "val_loss": None, "runtime": {},
-                "curves": {"train": [], "val": []}, "codebook_usage": {}}  # fmt: skip
+        return _trained()
 
     monkeypatch.setattr(stage, "train_low_level", fake_train)
     keys = ("task", "dist", "model", "train_seed")
@@ -232,9 +262,84 @@ def test_a_trained_model_is_an_artifact_that_loads_without_retraining(tmp_db, mo
     assert runtime["model_artifacts"] == f"runs:/{run.info.run_id}/model"
     cell = {"task": "transfer_cube", "dist": "uniform", "model": "act", "train_seed": 0}
     got = tracking.download_model("hactvq", cell, tmp_db / "downloaded")
-    assert sorted(p.name for p in got.iterdir()) == ["gcact.json", "gcact.safetensors"]
+    assert sorted(p.name for p in got.iterdir()) == ["gcact.json", "gcact.safetensors",
+                                                     "policy.json"]  # fmt: skip
     policy = hactvq.load_policy(got, evaluate=eval_config())
     for k, v in net.state_dict().items():
         assert torch.equal(policy.networks()["low"].state_dict()[k], v), k
     with pytest.raises(ValueError, match="no finished train_gcact run"):
         tracking.download_model("hactvq", {**cell, "train_seed": 5}, tmp_db / "none")
+
+
+def _trained() -> dict:
+    """What `train_*_level` returns, for a stage whose training is faked."""
+    return {"steps": 1, "train_loss": 1.0, "val_loss": None, "runtime": {},
+            "curves": {"train": [], "val": []}, "codebook_usage": {},
+            "scene": {"render": {}, "settle_steps": 20, "fps": 50.0}}  # fmt: skip
+
+
+def _train_hact_vq(monkeypatch, seed: int) -> dict[str, str]:
+    """train_gcact then train_to of one hact_vq cell, each a tiny network drawn with `seed`
+    (the trainings faked, the stages and their tracking real); {level: md5 of its .pt}."""
+    import torch
+
+    from hactvq.io import file_digest
+    from hactvq.paths import Paths
+    from hactvq.stage import run_stage
+    from tests.model_utils import save_trained
+    from tests.test_models import make
+
+    torch.manual_seed(seed)
+    nets = {"train_gcact": make("hact_vq"), "train_to": make("to")}
+    paths = Paths("transfer_cube", "uniform", "hact_vq", train_seed=0)
+    argv = ["--params", str(REPO_PARAMS), "--task", "transfer_cube", "--dist", "uniform",
+            "--model", "hact_vq", "--train-seed", "0"]  # fmt: skip
+    for name, fn in (("train_gcact", "train_low_level"), ("train_to", "train_high_level")):
+        stage = _stage(name)
+        monkeypatch.setenv("DVC_STAGE", f"{name}@transfer_cube-uniform-hact_vq-0")
+        monkeypatch.setattr(stage, fn, lambda p, paths, log, net=nets[name]: (
+            save_trained(paths.model_dir, net), _trained())[1])  # fmt: skip
+        assert run_stage(name, getattr(stage, name), ("task", "dist", "model", "train_seed"),
+                         argv) == 0  # fmt: skip
+    return {"gcact": file_digest(paths.gcact_ckpt, "md5"),
+            "high": file_digest(paths.high_ckpt, "md5")}
+
+
+REPO_PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
+
+
+def test_download_model_returns_the_model_the_pipeline_holds(tmp_db, monkeypatch) -> None:
+    """Two trainings of one cell: the folder holds the one dvc.lock records (not the newest),
+    both levels of that one training, with a policy.json that runs without params.yaml."""
+    import json
+
+    import yaml
+
+    import hactvq
+
+    monkeypatch.chdir(tmp_db)  # no params.yaml here
+    held = _train_hact_vq(monkeypatch, seed=1)
+    _train_hact_vq(monkeypatch, seed=2)  # newer runs of another training
+    run = "models/transfer_cube-uniform-hact_vq-s0"
+    (tmp_db / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": {
+        "train_gcact@transfer_cube-uniform-hact_vq-0": {
+            "outs": [{"path": f"{run}/gcact.pt", "md5": held["gcact"], "size": 1}]},
+        "train_to@transfer_cube-uniform-hact_vq-0": {
+            "outs": [{"path": f"{run}/high.pt", "md5": held["high"], "size": 1}]}}}))
+    cell = {"task": "transfer_cube", "dist": "uniform", "model": "hact_vq", "train_seed": 0}
+    got = tracking.download_model("hactvq", cell, tmp_db / "held")
+    low, high = (json.loads((got / f).read_text()) for f in ("gcact.json", "high.json"))
+    assert low["source_sha256"] == high["low_model_sha256"]  # one training's two levels
+    runs = {r.info.run_id: r for r in tracking.find_runs("hactvq")}
+    by_md5 = {r.data.tags[tracking.MD5_TAG]: r for r in runs.values()}
+    assert by_md5[held["gcact"]].data.tags[tracking.SHA256_TAG] == low["source_sha256"]
+    policy = hactvq.load_policy(got)  # policy.json: no params.yaml needed
+    assert policy.config.scene == {"render": {}, "settle_steps": 20, "fps": 50.0}
+    newest = tracking.download_model("hactvq", cell, tmp_db / "newest", lock=None)
+    assert json.loads((newest / "gcact.json").read_text())["source_sha256"] != \
+        low["source_sha256"]  # fmt: skip
+    hactvq.load_policy(newest)  # its own pair, never one level of each
+    (tmp_db / "dvc.lock").write_text((tmp_db / "dvc.lock").read_text().replace(
+        held["gcact"], "0" * 32))  # fmt: skip
+    with pytest.raises(ValueError, match=r"no finished train_gcact run .* with hactvq\.model_md5"):
+        tracking.download_model("hactvq", cell, tmp_db / "none")

@@ -25,7 +25,7 @@ from hactvq.training.checkpoint import (
     spec_mismatch,
 )
 from hactvq.training.device import resolve_device
-from hactvq.training.loop import build_optimizer, lr_scale, train
+from hactvq.training.loop import TrainingDiverged, build_optimizer, lr_scale, train
 from hactvq.training.passes import evaluate_loss, full_pass
 
 # --------------------------------------------------------------------------- fixtures
@@ -503,7 +503,8 @@ def test_non_finite_loss_stops_with_the_step(tmp_path):
     policy = toy_policy()
     with torch.no_grad():
         policy.head[1].bias.fill_(float("nan"))
-    with pytest.raises(FloatingPointError, match="at step 0"):
+    # a ValueError (a stage's one line, exit 2) that names no checkpoint when none exists
+    with pytest.raises(TrainingDiverged, match=r"at step 0 .*; no checkpoint yet"):
         run(policy, tr, va, tmp_path / "m.pt")
 
 

@@ -16,6 +16,7 @@ import json
 import os
 import re
 import shutil
+import tempfile
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -52,7 +53,7 @@ def remove_leftovers(path: str | Path) -> list[Path]:
     removed = []
     for p in path.parent.iterdir():
         m = _LEFTOVER.match(p.name)
-        if m and m["name"] == path.name and not _alive(int(m["pid"])):
+        if m and m["name"] == path.name and not pid_alive(int(m["pid"])):
             _remove(p)
             removed.append(p)
     return removed
@@ -62,7 +63,8 @@ def _sibling(path: Path, kind: str) -> Path:
     return path.with_name(f".{path.name}.{kind}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process `pid` of this machine is alive (this process is)."""
     if pid == os.getpid():
         return True
     try:
@@ -100,7 +102,12 @@ def write_json(path: str | Path, obj: Any) -> None:
 
 def file_sha256(path: str | Path) -> str:
     """SHA-256 of a file's bytes, read in 1 MiB blocks."""
-    h = hashlib.sha256()
+    return file_digest(path, "sha256")
+
+
+def file_digest(path: str | Path, algorithm: str = "sha256") -> str:
+    """A hashlib digest of a file's bytes, read in 1 MiB blocks (md5: DVC's hash of a file)."""
+    h = hashlib.new(algorithm)
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
@@ -110,3 +117,28 @@ def file_sha256(path: str | Path) -> str:
 def one_line(e: BaseException | str) -> str:
     """An error message with its whitespace and newlines collapsed: a stage prints one line."""
     return " ".join(str(e).split())
+
+
+def check_writable(path: str | Path, directory: bool = False) -> None:
+    """Raise a one-line ValueError unless `path` can be written: a file, or with `directory` a
+    folder to create. Its nearest existing folder must take a new file (a probe, which a
+    read-only disk or a path under a file refuses, root or not). Asked before the work that
+    makes the output, so that no result is lost to a bad path at the end."""
+    path = Path(path).absolute()
+    if path.is_dir() and not directory:
+        raise ValueError(f"{path}: is a directory, not a file to write")
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.probe-")
+    except OSError as e:
+        raise ValueError(f"{path}: cannot be written ({e.strerror}: {folder})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def os_error_line(e: OSError) -> str:
+    """`<path>: <reason>` of an OSError, one line (what a tool prints instead of a traceback)."""
+    where = f"{e.filename}: " if e.filename else ""
+    return one_line(f"{where}{e.strerror or e}")

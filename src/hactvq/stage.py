@@ -17,17 +17,17 @@ import argparse
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 
-from hactvq.config import Params, load_raw, validate
+from hactvq.config import Params, load_raw, preflight, validate
 from hactvq.io import one_line, write_json
 from hactvq.paths import REPORT_RUNTIME, Paths
-from hactvq.tracking import Tracker, stage_run
+from hactvq.tracking import Tracker, model_tags, stage_run
 
 console = Console(stderr=True)
 
@@ -78,6 +78,37 @@ class StageContext:
             })  # fmt: skip
 
 
+    def finish_training(
+        self, summary: dict[str, Any], model_file: Path, extras: Mapping[str, Any] | None = None,
+        low_model_sha256: str | None = None,
+    ) -> dict[str, Any]:  # fmt: skip
+        """What both training stages write after `train_*_level` (which exported the model):
+        the curves (DVC plots) and metrics, and to MLflow the export as `model/` with `extras`
+        (JSON files beside it: policy.json), tagged by the model file (`tracking.model_tags`:
+        what `download_model` selects by). Returns the stage's summary line."""
+        paths = Paths(**self.keys)
+        self.runtime |= summary.pop("runtime")
+        curves = summary.pop("curves")  # reports/curves/<stage>/{train,val}/
+        self.write_output(paths.train_curve(self.stage), curves["train"])
+        self.write_output(paths.val_curve(self.stage), curves["val"])
+        self.tracker.log_dict(summary.pop("codebook_usage"), "codebook_usage.json")
+        self.write_metrics(paths.train_metrics(self.stage), summary)
+        if is_main_process():
+            for path in export_paths(model_file):
+                self.tracker.log_artifact(path, "model")  # a model to download, no retraining
+            for name, obj in (extras or {}).items():
+                self.tracker.log_dict(obj, f"model/{name}")
+            self.tracker.set_tags(model_tags(model_file, low_model_sha256))
+            if self.tracker.enabled:
+                self.runtime["model_artifacts"] = f"runs:/{self.tracker.run_id}/model"
+        return {k: summary[k] for k in ("steps", "train_loss", "val_loss")} | self.runtime
+
+
+def export_paths(model_file: Path) -> list[Path]:
+    """The export beside a model file (`gcact.pt` -> `gcact.safetensors`, `gcact.json`)."""
+    return [model_file.with_suffix(".safetensors"), model_file.with_suffix(".json")]
+
+
 def is_main_process() -> bool:
     """False on the other ranks of a `torchrun` launch: only rank 0 logs and writes."""
     return int(os.environ.get("RANK", "0")) == 0
@@ -108,6 +139,7 @@ def run_stage(
     try:
         raw = load_raw(args.params, args.overrides)
         params = validate(raw, source=args.params)
+        preflight(params, args.params)
         ctx = StageContext(stage, params, {k: getattr(args, k) for k in keys})
         _check_keys(ctx)
         with stage_run(

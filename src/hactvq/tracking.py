@@ -21,6 +21,9 @@ Tracking faults are handled by when they happen:
   mid-training) the `Tracker` prints one warning line and stops logging for the rest of the
   stage, which goes on and writes its outputs: a finished training is never lost to a
   logging fault. The outputs are what DVC caches; the run is a record of them.
+- After the stage (killed with SIGKILL, which no handler sees) its run stays RUNNING: the next
+  run of the same stage closes it as KILLED when it opens its own (`close_stale_runs`), so a
+  stage's runs show one RUNNING at most, the one alive.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import functools
 import logging
 import os
 import signal
+import socket
 import sqlite3
 import sys
 import threading
@@ -39,7 +43,7 @@ from typing import Any, Concatenate, ParamSpec
 from urllib.parse import urlsplit, urlunsplit
 
 from hactvq.config import flatten
-from hactvq.io import one_line
+from hactvq.io import file_digest, one_line, pid_alive
 from hactvq.provenance import git_commit
 
 # MLflow caps a param value at 6000 characters and a batch at 100 params.
@@ -268,6 +272,7 @@ def _open_run(
         mlflow.set_tracking_uri(uri)
         _ensure_experiment(mlflow, experiment)
         all_tags = _run_tags(stage, tags)
+        close_stale_runs(experiment, all_tags["dvc.stage"])
         run = mlflow.start_run(run_name=run_title(all_tags), tags=all_tags)
         _log_params(mlflow, params)
     except Exception as e:
@@ -291,8 +296,33 @@ def _run_tags(stage: str, tags: Mapping[str, str]) -> dict[str, str]:
         "hactvq.stage": stage,
         # the study whose worktree runs the stage (set by `hactvq study run`), else empty
         "hactvq.study": os.environ.get("HACTVQ_STUDY", ""),
+        # who runs it: what tells a dead stage's RUNNING run from a live one (close_stale_runs)
+        _HOST_TAG: socket.gethostname(),
+        _PID_TAG: str(os.getpid()),
         **tags,
     }
+
+
+_HOST_TAG, _PID_TAG = "hactvq.host", "hactvq.pid"
+
+
+def close_stale_runs(experiment: str, dvc_stage: str) -> list[str]:
+    """Mark KILLED the RUNNING runs of `dvc_stage` whose process is gone (SIGKILL leaves no
+    chance to close them); returns their ids. A run is gone when it was started on this host by
+    a pid no longer alive, or carries no pid (started before the tag existed); a run of another
+    host may be alive there and is left alone."""
+    from mlflow.tracking import MlflowClient
+
+    where = f"tags.`dvc.stage` = '{dvc_stage}' and attributes.status = 'RUNNING'"
+    host, closed = socket.gethostname(), []
+    for r in find_runs(experiment, where):
+        tags = r.data.tags
+        pid = tags.get(_PID_TAG)
+        if pid is not None and (tags.get(_HOST_TAG) != host or pid_alive(int(pid))):
+            continue
+        MlflowClient().set_terminated(r.info.run_id, "KILLED")
+        closed.append(r.info.run_id)
+    return closed
 
 
 def run_title(tags: Mapping[str, str]) -> str:
@@ -429,36 +459,86 @@ def _ensure_experiment(mlflow: Any, name: str) -> None:
         mlflow.set_experiment_tag(_KIND_TAG, _KIND_TRAINING)
 
 
+# What a training run's model is known by (StageContext.log_model sets them): the model file's
+# md5 (dvc.lock's hash of it), its sha256, and a high level's low model (its codes' source).
+MD5_TAG, SHA256_TAG, LOW_TAG = "hactvq.model_md5", "hactvq.model_sha256", "hactvq.low_model_sha256"
+
+
+def model_tags(model_file: str | Path, low_model_sha256: str | None = None) -> dict[str, str]:
+    """The tags that tell which model a training run logged (`download_model` selects by them)."""
+    tags = {MD5_TAG: file_digest(model_file, "md5"), SHA256_TAG: file_digest(model_file)}
+    return tags | ({LOW_TAG: low_model_sha256} if low_model_sha256 else {})
+
+
 def download_model(
-    experiment: str, run: Mapping[str, Any], dst: str | Path, uri: str | None = None
+    experiment: str,
+    run: Mapping[str, Any],
+    dst: str | Path,
+    uri: str | None = None,
+    lock: str | Path | None = "dvc.lock",
 ) -> Path:
-    """A trained policy from MLflow, no retraining: the `model/` artifacts (safetensors +
-    JSON) of the newest finished training runs of one model, both levels, into `dst`, ready
-    for `hactvq.load_policy(dst)`. `run`: {"task", "dist", "model", "train_seed"}.
+    """A trained policy from MLflow, no retraining: the `model/` artifacts (safetensors, JSON,
+    policy.json) of one model's training runs, both levels, into `dst`, ready for
+    `hactvq.load_policy(dst)`. `run`: {"task", "dist", "model", "train_seed"}.
+
+    Which runs: the low level whose model file has the md5 that `lock` (the pipeline's
+    dvc.lock) records for `models/<run>/gcact.pt`, else, with no lock or no entry, the newest
+    finished one; the high level is the newest finished train_to run trained on that low
+    level's codes (and, if `lock` records `high.pt`, with its md5). So the folder holds the
+    model the pipeline holds, its two levels trained on one another.
 
     Raises ValueError (one line) when the store has no such finished training."""
     import mlflow
 
-    dst = Path(dst)
-    tags = " and ".join(f"tags.`hactvq.{k}` = '{run[k]}'"
+    from hactvq.paths import Paths
+    from hactvq.registry import MODELS
+
+    paths = Paths(run["task"], run["dist"], run["model"], train_seed=int(run["train_seed"]))
+    held = _locked_md5(Path(lock), [paths.gcact_ckpt, paths.high_ckpt]) if lock else {}
+    cell = " and ".join(f"tags.`hactvq.{k}` = '{run[k]}'"
                         for k in ("task", "dist", "model", "train_seed"))  # fmt: skip
-    found = find_runs(experiment, f"{tags} and attributes.status = 'FINISHED'", uri)
-    stages = {}
-    for r in found:  # newest first: the first of each stage wins
-        stages.setdefault(r.data.tags.get("dvc.stage", "").split("@", 1)[0]
-                          .removesuffix("_more_seeds"), r)  # fmt: skip
-    if "train_gcact" not in stages:
-        raise ValueError(f"no finished train_gcact run of {dict(run)} in experiment "
-                         f"{experiment!r} of {describe_store(uri or tracking_uri())}")
+    found = find_runs(experiment, f"{cell} and attributes.status = 'FINISHED'", uri)
+    store = describe_store(uri or tracking_uri())
+    where = f"of {dict(run)} in experiment {experiment!r} of {store}"
+    chosen = [_pick(found, "train_gcact", {MD5_TAG: held.get(paths.gcact_ckpt)}, where)]
+    if MODELS[str(run["model"])].high is not None:
+        low_sha = chosen[0].data.tags.get(SHA256_TAG)
+        if low_sha is None:
+            raise ValueError(f"the train_gcact run {chosen[0].info.run_id} {where} records no "
+                             f"model sha256 ({SHA256_TAG}): rerun train_gcact")
+        want = {LOW_TAG: low_sha, MD5_TAG: held.get(paths.high_ckpt)}
+        chosen.append(_pick(found, "train_to", want, where))
+    dst = Path(dst)
     dst.mkdir(parents=True, exist_ok=True)
-    for stage in ("train_gcact", "train_to"):  # each into dst/model/, then moved up
-        if stage in stages:
-            mlflow.artifacts.download_artifacts(run_id=stages[stage].info.run_id,
-                                                artifact_path="model", dst_path=str(dst))
+    for r in chosen:  # each into dst/model/, then moved up
+        mlflow.artifacts.download_artifacts(run_id=r.info.run_id, artifact_path="model",
+                                            dst_path=str(dst))  # fmt: skip
     for f in sorted((dst / "model").iterdir()):
         f.replace(dst / f.name)
     (dst / "model").rmdir()
     return dst
+
+
+def _pick(found: list[Any], stage: str, want: Mapping[str, str | None], where: str) -> Any:
+    """The newest run of `stage` in `found` whose tags hold every value of `want` (None: any)."""
+    for r in found:  # newest first
+        name = r.data.tags.get("dvc.stage", "").split("@", 1)[0].removesuffix("_more_seeds")
+        if name == stage and all(v is None or r.data.tags.get(k) == v for k, v in want.items()):
+            return r
+    wanted = ", ".join(f"{k} {v}" for k, v in want.items() if v is not None)
+    raise ValueError(f"no finished {stage} run {where}" + (f" with {wanted}" if wanted else ""))
+
+
+def _locked_md5(lock: Path, files: list[Path]) -> dict[Path, str]:
+    """{file: md5} of the `files` that the DVC lock file `lock` records as outputs."""
+    if not lock.is_file():
+        return {}
+    import yaml
+
+    stages = (yaml.safe_load(lock.read_text()) or {}).get("stages", {})
+    wanted = {f.as_posix(): f for f in files}
+    return {wanted[o["path"]]: o["md5"] for s in stages.values() for o in s.get("outs", [])
+            if o.get("path") in wanted and "md5" in o}  # fmt: skip
 
 
 def find_runs(

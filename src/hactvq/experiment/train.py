@@ -13,6 +13,7 @@ from hactvq.data.stats import compute_stats
 from hactvq.data.store import EpisodeStore
 from hactvq.experiment.common import (
     LogFn,
+    export_model,
     fingerprint,
     high_reads_image_features,
     obs_spec,
@@ -79,6 +80,7 @@ def _train(
         model_path=paths[1], fingerprint=identity, device=p.experiment.device,
         threads=p.experiment.torch_threads, log_fn=log_fn,
         extra_ckpt={"normalizer": stats, **(extra or {})},
+        on_model=export_model,  # before the checkpoint goes: a kill in between resumes
     )  # fmt: skip
     last = {k: v for _, m in result.history for k, v in m.items()}  # latest of each key
     codebooks = {
@@ -96,9 +98,16 @@ def _train(
         **{k.replace("/", "_"): v for k, v in last.items() if k.startswith(("train/", "val/"))},
         "codebook_usage": codebooks,  # training counts per code, for the report
         "curves": learning_curves(result.history),  # DVC plots
+        "scene": scene_of(store.attrs),  # what a downloaded policy is rolled out in
         "runtime": {"steps_per_s": round(result.steps_per_s, 3),
                     "resumed_from": result.start_step, "train_wall_s": round(result.wall_s, 2)},
     }
+
+
+def scene_of(attrs: dict[str, Any]) -> dict[str, Any]:
+    """The rollout scene of a demo store's attrs (render settings, settle steps, control rate):
+    what `evaluate` rolls out in, and what a policy directory carries in its policy.json."""
+    return {k: attrs[k] for k in ("render", "settle_steps", "fps") if k in attrs}
 
 
 def learning_curves(

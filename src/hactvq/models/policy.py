@@ -118,6 +118,7 @@ class PretrainedConfig:
     model: str  # the trained model (hactvq.registry.MODELS)
     obs: ObsSpec  # what it observes: state or images, dimensions, cameras
     evaluate: EvaluateConfig  # its inference settings (ensembling, TO's samples, code period)
+    scene: dict[str, Any] | None = None  # its demos' render, settle_steps, fps (policy.json)
 
 
 class ChunkPolicy(nn.Module):
@@ -128,6 +129,8 @@ class ChunkPolicy(nn.Module):
     """
 
     ev: EvaluateConfig
+    # the scene its demos were rendered in (a loaded policy.json's), None when unknown
+    scene: dict[str, Any] | None = None
 
     def __init__(
         self, chunk_size: int, n_action_steps: int, temporal_ensemble_coeff: float | None
@@ -165,7 +168,7 @@ class ChunkPolicy(nn.Module):
         argmax = getattr(self, "mode", None) == "argmax"
         variant = next(v for v, spec in VARIANTS.items()
                        if spec.model == low.name and spec.argmax == argmax)  # fmt: skip
-        return PretrainedConfig(variant, low.name, low.obs, self.ev)
+        return PretrainedConfig(variant, low.name, low.obs, self.ev, self.scene)
 
     @property
     def normalizer(self) -> nn.Module:

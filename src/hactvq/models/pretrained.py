@@ -6,7 +6,8 @@ beside them), one pair per level, since the two levels are trained by different 
     models/<run>/
       gcact.safetensors  gcact.json   low level: GC-ACT, or the flat ACT / ACT-Vq (train_gcact)
       high.safetensors   high.json    high level: TO-Transformer or regressor (train_to)
-      policy.json                     optional: variant and inference settings (save_pretrained)
+      policy.json                     optional: variant, inference settings and scene
+                                      (save_pretrained; download_model's from MLflow)
 
 ``<level>.json``::
 
@@ -21,8 +22,11 @@ The normalizer's statistics are buffers of each network, so they travel in the s
 file. Inference settings (``evaluate.*``: ensembling, TO's samples, code period) are not the
 training's, so the training stages do not write them: :func:`load_policy` takes them as an
 argument, else from the directory's ``policy.json``, else from the ``evaluate`` section of the
-repository's params file. Writes are atomic and byte-stable (the same network gives the same
-bytes); reads are checked, and every problem is one ``PretrainedError`` line naming the file.
+repository's params file. ``train_gcact`` logs a ``policy.json`` beside its export in MLflow
+(its params' ``evaluate`` section and its demos' scene: render settings, settle steps), so a
+downloaded directory runs without the repository (LeRobot's ``config.json``). Writes are atomic
+and byte-stable (the same network gives the same bytes); reads are checked, and every problem
+is one ``PretrainedError`` line naming the file.
 """
 
 from __future__ import annotations
@@ -90,15 +94,24 @@ def save_level(
     return [weights, config]
 
 
+def policy_record(
+    variant: str, evaluate: EvaluateConfig, scene: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """The content of a `policy.json`: what is evaluated, its inference settings and, if known,
+    the scene it was trained in (`render`, `settle_steps`, `fps` of its demos)."""
+    record = {"format": "hactvq-policy", "format_version": FORMAT_VERSION, "variant": variant,
+              "evaluate": evaluate.model_dump(mode="json")}  # fmt: skip
+    return record | ({"scene": dict(scene)} if scene else {})
+
+
 def save_pretrained(policy: ChunkPolicy, directory: str | Path) -> list[Path]:
-    """Every level of `policy` and its `policy.json` (variant and inference settings)."""
+    """Every level of `policy` and its `policy.json` (variant, inference settings, scene)."""
     written: list[Path] = []
     for net in policy.networks().values():
         written += save_level(directory, net)
     cfg = policy.config
     path = Path(directory) / POLICY_FILE
-    write_json(path, {"format": "hactvq-policy", "format_version": FORMAT_VERSION,
-                      "variant": cfg.variant, "evaluate": cfg.evaluate.model_dump(mode="json")})
+    write_json(path, policy_record(cfg.variant, cfg.evaluate, cfg.scene))
     return [*written, path]
 
 
@@ -213,7 +226,9 @@ def load_policy(
         _check_pair(directory, low_cfg, high_cfg)
     chosen = variant or saved.get("variant") or low.name
     ev = evaluate or _inference_settings(directory, saved, params)
-    return build_policy(chosen, low, high, ev).to(device).eval()
+    policy = build_policy(chosen, low, high, ev).to(device).eval()
+    policy.scene = saved.get("scene")  # policy.config.scene: where hactvq.rollout runs it
+    return policy
 
 
 def _saved_policy(directory: Path) -> dict[str, Any]:

@@ -9,7 +9,8 @@ for step in [start_step, steps):
     every log_every:  log_fn({"train/loss", "train/grad_norm", "train/<metric>", ...}, step)
     every val_every:  log_fn({"val/loss", "val/<metric>"}, step)   # fixed validation samples
     every ckpt_every:  atomic resumable checkpoint at ckpt_path (see training/checkpoint.py)
-at the end: the finished model at model_path; the checkpoint is removed
+at the end: the finished model at model_path, on_model(model_path) (the export), then the
+            checkpoint is removed: a kill before the export leaves a run to resume
 ```
 
 Batches are a pure function of (seed, rank, step) and the checkpoint carries the model, the
@@ -165,6 +166,11 @@ class _Window:
         return window
 
 
+class TrainingDiverged(ValueError, FloatingPointError):
+    """The loss became NaN or infinite: too high a learning rate, or no gradient clipping. A
+    ValueError, so a stage says it in one line (exit 2) instead of a traceback."""
+
+
 def train(
     policy: nn.Module,
     train_data: BatchSource,
@@ -181,17 +187,19 @@ def train(
     extra_ckpt: dict[str, Any] | None = None,
     progress: bool | None = None,
     ddp_find_unused: bool = False,
+    on_model: Callable[[Path], Any] | None = None,
 ) -> TrainResult:
     """Train `policy` (forward(batch) -> (loss, metrics)) as its train section `cfg` says.
-
     Resumable checkpoints go to `ckpt_path` every `cfg.ckpt_every` steps; at the end the
     finished model is written to `model_path` (training/checkpoint.py) and the checkpoint is
-    removed. A checkpoint is resumed only when its `fingerprint` (hash of the params and data
-    the run reads) and spec match this run's; any other is reported in one line and training
-    starts afresh, so a run never continues a different model. `extra_ckpt` is stored in both
-    files: put the params the run reads under "settings" and the data stats under
-    "normalizer". `progress`: None shows a bar on a terminal and plain lines every
-    `cfg.val_every` steps otherwise; False shows neither. A one-line summary ends the run.
+    removed. A checkpoint is resumed only when its `fingerprint` (hash of the params and
+    data the run reads) and spec match this run's; any other is reported in one line and
+    training starts afresh, so a run never continues a different model. `extra_ckpt` is
+    stored in both files: put the params the run reads under "settings" and the data stats
+    under "normalizer". `on_model(model_path)` runs on the finished model file before the
+    checkpoint is removed (the stages export it there). `progress`: None shows a bar on a
+    terminal and plain lines every `cfg.val_every` steps otherwise; False shows neither. A
+    one-line summary ends the run.
     """
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
@@ -205,7 +213,8 @@ def train(
     _set_threads(threads)
     dev = resolve_device(device)
     info = init_distributed(dev)
-    run = _Run(cfg, seed, Path(ckpt_path), Path(model_path), dict(fingerprint or {}), extra)
+    run = _Run(cfg, seed, Path(ckpt_path), Path(model_path), dict(fingerprint or {}), extra,
+               on_model)
     try:
         trainer = _Trainer(policy, train_data, val_data, run, info, dev, log_fn, ddp_find_unused)
         return trainer.fit(progress)
@@ -223,6 +232,7 @@ class _Run:
     model_path: Path
     fingerprint: dict[str, str]
     extra: dict[str, Any]
+    on_model: Callable[[Path], Any] | None = None  # what is derived from the model file
 
 
 @dataclass
@@ -299,9 +309,10 @@ class _Trainer:
             loss, metrics = self.model(batch)
         loss_value = float(loss.detach().item())
         if not math.isfinite(loss_value):
-            raise FloatingPointError(
-                f"loss is {loss_value} at step {step}; the last checkpoint is {self.run.ckpt_path}"
-            )
+            ckpt = self.run.ckpt_path
+            last = f"the last checkpoint is {ckpt}" if ckpt.exists() else "no checkpoint yet"
+            raise TrainingDiverged(f"loss is {loss_value} at step {step} (lr {self.cfg.lr}, "
+                                   f"grad_clip {self.cfg.grad_clip}); {last}")  # fmt: skip
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         max_norm = self.cfg.grad_clip if self.cfg.grad_clip else math.inf
@@ -397,11 +408,15 @@ class _Trainer:
             })  # fmt: skip
 
     def finish(self) -> None:
-        """The finished model, then no checkpoint: nothing is left to resume."""
+        """The finished model, what is derived from it, then no checkpoint: nothing is left to
+        resume. Killed before `on_model` is done, the checkpoint lets the rerun resume instead
+        of training from step 0 (DVC deletes the model file of a stage it reruns)."""
         if self.info.enabled:
             _check_replicas(self.policy, self.info, self.cfg.steps)
         if self.info.is_main:
             save_checkpoint(self.run.model_path, self.record("model", self.cfg.steps))
+            if self.run.on_model is not None:
+                self.run.on_model(self.run.model_path)
             self.run.ckpt_path.unlink(missing_ok=True)
         barrier(self.info)  # the model exists before any rank returns
 
@@ -562,4 +577,6 @@ def _summary(r: TrainResult) -> str:
     )
 
 
-__all__ = ["TrainResult", "build_optimizer", "evaluate_loss", "lr_scale", "train"]
+__all__ = [
+    "TrainResult", "TrainingDiverged", "build_optimizer", "evaluate_loss", "lr_scale", "train",
+]
