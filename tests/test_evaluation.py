@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -411,6 +412,48 @@ def test_evaluate_stage_rolls_out_from_the_demos_settle_steps(tmp_path, monkeypa
     factory = seen["factory"]
     assert factory.func is hactvq.load_policy
     assert factory.args == (str(paths.model_dir), "act", p.evaluate)
+
+
+def test_failure_replays_never_overwrite_a_first_rollouts_video(tmp_path, monkeypatch,
+                                                               capsys) -> None:  # fmt: skip
+    """The first rollout's video is `seed<s>.mp4`; a failure replayed for its video is
+    `seed<s>_failure.mp4`, and one already recorded is not rendered again. A line says the
+    replays started (a minute or more of rendering with no rollout ending)."""
+    import hactvq.experiment.evaluate as stage
+    from hactvq.config import load_params
+    from hactvq.paths import Paths
+    from tests.conftest import REPO
+
+    p = load_params(REPO / "params.yaml", ["evaluate.episodes=4", "tracking.enabled=true",
+                                           "tracking.n_videos=1", "tracking.n_failure_videos=2"])
+    paths = Paths(TASK, "uniform", "act", "act", 0, root=tmp_path)
+    _demo_store(paths.demos, settle_steps=20)
+    rendered: list[int] = []
+
+    def fake_rollouts(factory, task, seeds, n_videos, video_dir, **kw):
+        out = []
+        for i, s in enumerate(seeds):  # every rollout fails
+            r = _result(s, False)
+            if i < n_videos:
+                r.video = str(Path(video_dir) / f"seed{s}.mp4")
+                Path(r.video).write_bytes(f"seed {s}".encode())
+                rendered.append(s)
+            out.append(r)
+        return out
+
+    obs = {"obs_type": "state", "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
+           "cameras": [], "image_hw": None}  # fmt: skip
+    monkeypatch.setattr(stage, "check_eval_models", lambda *a: {"spec": {"obs": obs}})
+    monkeypatch.setattr(stage, "evaluate_policy", fake_rollouts)
+    (tmp_path / "videos").mkdir()
+    _, _, videos = stage.evaluate(p, paths, tmp_path / "videos")
+    first = p.evaluate.seed
+    assert [v.name for v in videos] == [f"seed{first}.mp4", f"seed{first + 1}_failure.mp4",
+                                        f"seed{first + 2}_failure.mp4"]  # fmt: skip
+    assert rendered == [first, first + 1, first + 2]  # the recorded failure is not replayed
+    assert [v.read_text() for v in videos] == [f"seed {s}" for s in rendered]
+    assert f"replaying 2 failed rollouts for their videos (seeds {first + 1}, {first + 2})" \
+        in capsys.readouterr().err  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- report

@@ -132,3 +132,47 @@ def test_sim_bench_mesh_detail_reaches_the_render_settings(monkeypatch, capsys) 
     assert seen["render"] == {"shadows": False, "multisamples": 0, "fovy": {"top": 50.0},
                               "mesh_detail": 0.25}  # fmt: skip
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_nonfinite_action_ends_the_episode_flagged_not_simulated(bad: float) -> None:
+    """MuJoCo would zero a NaN control (one warning a process) and clamp inf, silently: a
+    policy emitting NaN would look like one standing still."""
+    env = gym.make(f"hactvq.envs:{GYM_IDS['transfer_cube']}", max_episode_steps=20)
+    env.reset(seed=0)
+    action = env.unwrapped.sim.qpos14()
+    env.step(action)
+    before = env.unwrapped.sim.physics.data.qpos.copy()
+    action[3] = bad
+    _, _, terminated, truncated, info = env.step(action)
+    assert terminated and not truncated and info["nonfinite_action"] is True
+    np.testing.assert_array_equal(env.unwrapped.sim.physics.data.qpos, before)
+    assert "nonfinite_action" not in env.step(env.unwrapped.sim.qpos14())[4]
+    env.close()
+
+
+class _NaNAfter(_Hold):
+    """Holds the joints; the second row of the batch turns NaN at step 3."""
+
+    def __init__(self) -> None:
+        self.t = 0
+
+    def select_action(self, obs):
+        a = obs["qpos"].clone()
+        if self.t >= 3:
+            a[1:] = float("nan")
+        self.t += 1
+        return a
+
+
+def test_rollouts_count_the_episodes_a_nonfinite_action_ended() -> None:
+    from hactvq.evaluation.metrics import summarize
+
+    kw = dict(max_steps=8, obs_type="state", cameras=[], image_hw=None, render=None,
+              settle_steps=0, batch_size=2)  # fmt: skip
+    held, nan = evaluate_policy(_NaNAfter, "transfer_cube", [0, 1], **kw)
+    assert (held.nonfinite_action, held.steps) == (False, 8)
+    assert (nan.nonfinite_action, nan.success, nan.steps) == (True, False, 3)
+    s = summarize([held, nan], "transfer_cube", None, "act", None, horizon=8)
+    assert s["n_nonfinite_actions"] == 1 and s["nonfinite_action_seeds"] == [1]
+    assert s["per_episode"][1] == {**s["per_episode"][0], "seed": 1, "steps": 3}  # same record

@@ -27,6 +27,11 @@ class AlohaGymEnv(gym.Env):
     distribution, and a hidden one once cut rollouts short of the slowest demonstration).
     Episodes terminate on success only if ``terminate_on_success``. ``info`` holds
     ``is_success`` (reward == 4 at this step), ``seed`` and ``max_reward`` so far.
+
+    A NaN or infinite action is not simulated: MuJoCo would zero it (warning once per process)
+    or clamp it to the control range, silently, and a policy that emits NaN would look like
+    one that stands still. The step leaves the scene as it was and terminates the episode,
+    with ``info["nonfinite_action"] = True``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
@@ -83,7 +88,12 @@ class AlohaGymEnv(gym.Env):
         return self._obs(), {"seed": self._seed, "is_success": False}
 
     def step(self, action):
-        self.sim.set_action(np.asarray(action, dtype=np.float64))
+        a = np.asarray(action, dtype=np.float64)
+        if not np.isfinite(a).all():
+            info = {"is_success": False, "seed": self._seed, "max_reward": self._max_reward,
+                    "nonfinite_action": True}  # fmt: skip
+            return self._obs(), float(self.sim.reward()), True, False, info
+        self.sim.set_action(a)
         self.sim.step_physics()
         reward = self.sim.reward()
         self._max_reward = max(self._max_reward, reward)

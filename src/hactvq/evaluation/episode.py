@@ -53,6 +53,7 @@ class EpisodeResult:
     wall_s: float  # from its batch's reset to its end, rendering included
     codes: dict[str, list[int]] | None = None  # per step, from policy.last_codes
     pair_prob_mean: float | None = None  # mean p(h|s) p(z|s,h) of the codes in use (TO)
+    nonfinite_action: bool = False  # ended (failed) when the policy returned NaN or inf
     video: str | None = None  # mp4 path, when written by evaluate_policy(video_dir=...)
     frames: np.ndarray | None = field(default=None, repr=False)  # (T+1, H, W, 3) uint8
 

@@ -145,6 +145,9 @@ def summarize(
             str(s): sum(not r.success and r.max_reward == s for r in results)
             for s in range(max_reward)
         },
+        # failures ended by a NaN or infinite action (not simulated: envs/gym_env.py)
+        "n_nonfinite_actions": sum(r.nonfinite_action for r in results),
+        "nonfinite_action_seeds": [int(r.seed) for r in results if r.nonfinite_action],
         "fps": float(fps),
         "time_unit": "steps",
         "seeds": [int(r.seed) for r in results],

@@ -61,6 +61,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
+from gymnasium.vector import SyncVectorEnv
 
 from hactvq.evaluation.episode import EpisodeResult
 from hactvq.evaluation.rollout_env import (
@@ -276,17 +277,30 @@ def run_batch(
 def make_vector_env(spec: RolloutSpec, record: Sequence[bool]) -> Any:
     """A gymnasium vector env of one :class:`RolloutEpisode` per episode (``spec.vector_env``),
     which never resets an env by itself (``AutoresetMode.DISABLED``)."""
-    from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+    from gymnasium.vector import AsyncVectorEnv, AutoresetMode
 
     fns = [functools.partial(make_rollout_env, spec, bool(r)) for r in record]
     if spec.vector_env == "sync":
-        return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
+        return _StandStillSyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
     # forkserver: a child forks from a server that imported the simulator once (milliseconds
     # a child, not the seconds of a spawned interpreter), and never from this process, whose
     # torch thread pool and GL contexts are not safe to fork. "__main__" stays preloaded (the
     # default): without it every child would import the calling script's modules again.
     mp.set_forkserver_preload(["__main__", "hactvq.evaluation.rollout_env", "hactvq.envs.gym_env"])
     return AsyncVectorEnv(fns, context="forkserver", autoreset_mode=AutoresetMode.DISABLED)
+
+
+class _StandStillSyncVectorEnv(SyncVectorEnv):
+    """gymnasium's SyncVectorEnv, which lets a finished episode be stepped again.
+
+    With autoreset off, gymnasium 1.4's SyncVectorEnv asserts that no env it steps has ended
+    (its AsyncVectorEnv does not check): a batch whose episodes end at different steps, as
+    successes do, stopped at the first end. A finished RolloutEpisode stands still when
+    stepped (it returns its last transition), which is what the batch needs."""
+
+    def step(self, actions: Any) -> Any:
+        self._autoreset_envs[:] = False  # the flag that assert reads
+        return super().step(actions)
 
 
 def _reset(policy: Policy, seeds: Sequence[int]) -> None:
@@ -369,17 +383,16 @@ def _policy_device(policy: Any) -> torch.device:
 
 
 def _action_array(action: Any, seeds: Sequence[int], t: int) -> np.ndarray:
-    """The policy's actions as ``(B, 14)`` float64, checked (one line naming seed and step)."""
+    """The policy's actions as ``(B, 14)`` float64, their shape checked (one line naming seed
+    and step). A NaN or infinite row goes to its env, which ends that episode as a failure
+    flagged ``nonfinite_action`` (envs/gym_env.py), counted in the eval JSON: one bad episode
+    does not stop the evaluation of the others."""
     if isinstance(action, torch.Tensor):
         action = action.detach().to("cpu", torch.float64).numpy()
     a = np.asarray(action, dtype=np.float64)
     if a.shape != (len(seeds), 14):
         raise ValueError(f"select_action returned shape {a.shape} (seeds {seeds[0]}.., step {t}); "
                          f"expected ({len(seeds)}, 14)")  # fmt: skip
-    bad = ~np.isfinite(a).all(axis=1)
-    if bad.any():
-        raise ValueError(f"select_action returned a non-finite action (seed "
-                         f"{seeds[int(np.flatnonzero(bad)[0])]}, step {t})")  # fmt: skip
     return a
 
 

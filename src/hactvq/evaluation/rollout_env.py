@@ -70,6 +70,7 @@ class EpisodeTracker:
     held: bool = False  # a strict hold seen
     run: int = 0  # steps at max_reward in a row
     stage_steps: dict[str, int | None] = field(default_factory=dict)
+    nonfinite_action: bool = False  # ended by a NaN or infinite action (a failure)
 
     def __post_init__(self) -> None:
         self.stage_steps = {str(s): None for s in range(1, self.max_reward + 1)}
@@ -95,6 +96,7 @@ class EpisodeTracker:
             "max_reward": min(self.best, self.max_reward),
             "steps": self.steps,
             "stage_steps": dict(self.stage_steps),
+            "nonfinite_action": self.nonfinite_action,
         }
 
 
@@ -132,6 +134,10 @@ class RolloutEpisode(gym.Wrapper):
             return self._last
         assert self.tracker is not None, "step() before reset()"
         obs, reward, terminated, truncated, info = self.env.step(action)
+        if info.get("nonfinite_action"):  # not simulated: the episode ends, failed
+            self.tracker.nonfinite_action = True
+            self._last = (obs, reward, True, bool(truncated), info)
+            return self._last
         over = self.tracker.update(int(reward))
         if self.video_camera:
             self._frames.append(self._frame(obs))

@@ -8,12 +8,23 @@ from __future__ import annotations
 
 import functools
 import os
+import sys
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from hactvq.config import EvaluateConfig, ObsSpec, Params, load_params
+from omegaconf import OmegaConf
+from pydantic import ValidationError
+
+from hactvq.config import (
+    ConfigError,
+    EvaluateConfig,
+    ObsSpec,
+    Params,
+    format_validation_error,
+    load_params,
+)
 from hactvq.data.store import EpisodeStore
 from hactvq.evaluation.episode import EpisodeResult
 from hactvq.evaluation.metrics import runtime_summary, summarize
@@ -21,7 +32,7 @@ from hactvq.evaluation.rollout import Policy, evaluate_policy
 from hactvq.experiment.common import fingerprint, load_low_level, stage_settings
 from hactvq.io import file_sha256
 from hactvq.models.policy import ChunkPolicy
-from hactvq.models.pretrained import load_policy
+from hactvq.models.pretrained import POLICY_FILE, load_policy, read_config
 from hactvq.paths import Paths
 from hactvq.registry import MODELS, VARIANTS
 from hactvq.training.checkpoint import CheckpointError, load_model
@@ -73,13 +84,16 @@ def rollout(
     task: str,
     seed: int,
     video: str | Path | None = None,
-    params: str | Path = "params.yaml",
+    params: str | Path | None = None,
 ) -> EpisodeResult:
     """One seeded episode of a loaded policy on `task`, rolled out as the pipeline does: its
     own inference settings (`policy.config.evaluate`: horizon, strict hold, video camera),
-    the scene of `params` (`sim.render`, `sim.settle_steps`). `video`: an mp4 to write."""
+    the scene of `params` (`sim.render`, `sim.settle_steps`); `params` None: the policy's own
+    scene (its policy.json's), else ./params.yaml's. `video`: an mp4 to write."""
     ev = policy.config.evaluate.model_copy(update={"vector_env": "sync"})  # one episode
-    scene, obs = sim_scene(load_params(params)), policy.config.obs
+    own = policy.config.scene if params is None else None
+    scene = own or sim_scene(load_params(params or "params.yaml"))
+    obs = policy.config.obs
     if video is None:
         [result] = rollouts(lambda: policy, task, [seed], ev, obs, scene)
         return result
@@ -92,25 +106,49 @@ def rollout(
 
 
 
+def pretrained_settings(
+    directory: Path, overrides: Sequence[str]
+) -> tuple[EvaluateConfig, dict[str, Any]]:
+    """The inference settings and scene a policy directory carries (its policy.json), with
+    `evaluate.k=v` overrides: what `hactvq eval --policy` runs without a params file."""
+    saved = read_config(directory / POLICY_FILE, "hactvq-policy") \
+        if (directory / POLICY_FILE).is_file() else {}  # fmt: skip
+    if "evaluate" not in saved or "scene" not in saved:
+        raise ValueError(f"{directory}: no {POLICY_FILE} with inference settings and scene "
+                         "(a download_model folder has one), and no ./params.yaml: give --params")
+    stray = [o for o in overrides if not o.startswith("evaluate.")]
+    if stray:
+        raise ValueError(f"{stray}: without a params file only evaluate.* settings may change")
+    merged = OmegaConf.merge({"evaluate": saved["evaluate"]}, OmegaConf.from_dotlist(overrides))
+    raw = OmegaConf.to_container(merged)["evaluate"]  # type: ignore[index]
+    try:
+        ev = EvaluateConfig.model_validate(raw)
+    except ValidationError as e:
+        raise ConfigError(f"{directory / POLICY_FILE}: evaluate.{format_validation_error(e)}") \
+            from None  # fmt: skip
+    return ev, dict(saved["scene"])
+
+
 def evaluate_pretrained(
-    directory: Path, task: str, p: Params, variant: str | None = None, video: Path | None = None
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """`hactvq eval --policy`: the pipeline's seeded rollouts (`evaluate.*` of `p`: seeds,
-    episodes, horizon, inference settings) of a policy directory on any task, in the scene of
-    `p`'s `sim`; the eval JSON's figures (no demos: `demo_*` are None) and the runtime ones.
-    `video`: the first seed's episode as an mp4 there. Bad input is one ValueError line."""
+    directory: Path, task: str, ev: EvaluateConfig, scene: Mapping[str, Any],
+    variant: str | None = None, video: Path | None = None,
+) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
+    """`hactvq eval --policy`: the pipeline's seeded rollouts (`ev`: seeds, episodes, horizon,
+    inference settings) of a policy directory on any task, in `scene` (`sim_scene` of params,
+    or the directory's own: `pretrained_settings`); the eval JSON's figures (no demos: `demo_*`
+    are None) and the runtime ones. `video`: the first seed's episode as an mp4 there. Bad
+    input is one ValueError line."""
     from hactvq.envs.tasks import make_task, task_names
 
     if task not in task_names():
         raise ValueError(f"unknown task {task!r}; choose one of {', '.join(task_names())}")
-    ev = p.evaluate
     policy = load_policy(directory, variant, ev)  # refuses a bad directory in one line
     cfg, need = policy.config, make_task(task).env_state_dim
     if cfg.obs.env_state_dim != need:
         raise ValueError(f"{directory}: observes {cfg.obs.env_state_dim} object coordinates, "
                          f"task {task!r} has {need}: a policy of another task's objects")
     factory = functools.partial(load_policy, str(directory), cfg.variant, ev)
-    seeds, scene = range(ev.seed, ev.seed + ev.episodes), sim_scene(p)
+    seeds = range(ev.seed, ev.seed + ev.episodes)
     with tempfile.TemporaryDirectory(dir=_made(video.parent) if video else None) as tmp:
         results = rollouts(factory, task, seeds, ev, cfg.obs, scene, int(video is not None),
                            Path(tmp))  # fmt: skip
@@ -124,6 +162,18 @@ def evaluate_pretrained(
 def _made(folder: Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     return folder
+
+
+def replay_failures(
+    rollout: Callable[..., list[EpisodeResult]], seeds: list[int], video_dir: Path
+) -> list[Path]:
+    """Replay failed `seeds` for their videos, `seed<s>_failure.mp4` in `video_dir`: never the
+    name of a first rollout's video (`seed<s>.mp4`), which the replay would overwrite."""
+    print(f"replaying {len(seeds)} failed rollouts for their videos (seeds "
+          f"{', '.join(map(str, seeds))})", file=sys.stderr, flush=True)  # fmt: skip
+    with tempfile.TemporaryDirectory(dir=_made(video_dir)) as tmp:
+        replays = rollout(seeds, n_videos=len(seeds), video_dir=Path(tmp))
+        return [keep_video(r, video_dir / f"seed{r.seed}_failure.mp4") for r in replays]
 
 
 def check_eval_models(p: Params, paths: Paths, hierarchical: bool) -> dict[str, Any]:
@@ -179,10 +229,9 @@ def evaluate(
     videos = [Path(r.video) for r in results if r.video]
     # Replays only make videos, and videos only go to MLflow: none without tracking.
     n_replays = p.tracking.n_failure_videos if p.tracking.enabled else 0
-    failed = [r.seed for r in results if not r.success][:n_replays]
+    failed = [r.seed for r in results if not (r.success or r.video)][:n_replays]
     if failed:  # a rollout is a function of its seed: the replay fails the same way
-        replays = rollout(failed, n_videos=len(failed))
-        videos += [Path(r.video) for r in replays if r.video]
+        videos += replay_failures(rollout, failed, video_dir)
     summary = summarize(
         results, store.attrs["task"], store.attrs["dist"], variant,
         demo_lengths=store.meta["success_step"], horizon=ev.max_steps,
