@@ -31,8 +31,9 @@ test: $(STAMP)           ## run the test suite
 lint: $(STAMP)
 	.venv/bin/ruff check src stages tests scripts
 
-ui: $(STAMP)             ## browse the runs of this repository in MLflow
-	.venv/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
+PORT    ?= 5000
+ui: $(STAMP)             ## browse the runs of this repository in MLflow: make ui [PORT=5001]
+	.venv/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port $(PORT)
 
 bench: $(STAMP)
 	.venv/bin/hactvq bench

@@ -86,3 +86,57 @@ def test_eval_policy_bad_input_is_one_line_exit_2(repo: Path, capsys, args, need
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1
     assert not (repo / "e.json").exists()
+
+
+# ---------------------------------------------------------------------------- outputs of eval
+
+
+@pytest.mark.parametrize("flag", ["-o", "--video"])
+def test_an_unwritable_output_stops_eval_before_the_rollouts(repo: Path, capsys, monkeypatch,
+                                                             flag: str) -> None:  # fmt: skip
+    import hactvq.experiment.evaluate as ev
+
+    (repo / "afile").write_text("a file, not a folder")
+    monkeypatch.setattr(ev, "evaluate_pretrained", lambda *a, **k: pytest.fail("rolled out"))
+    out = "afile/e.json" if flag == "-o" else "afile/x.mp4"
+    argv = ["eval", "--policy", RUN, "--task", "transfer_cube", "--episodes", "1", flag, out]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and out in err[0] and "Not a directory" in err[0], err
+
+
+def test_eval_prints_its_figures_before_a_write_that_fails(repo: Path, capsys, monkeypatch):
+    import hactvq.cli as cli
+
+    def disk_full(path, obj) -> None:
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(cli, "write_json", disk_full)
+    argv = ["eval", "--policy", RUN, "--task", "transfer_cube", "--episodes", "1", "-o", "e.json"]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert "success 0% [0%" in captured.out  # the rollouts' results are not lost
+    assert captured.err.strip() == "error: e.json: No space left on device"
+
+
+def test_a_policy_directory_runs_without_params_yaml(repo: Path, capsys) -> None:
+    """Its policy.json (what download_model brings from MLflow) holds the inference settings
+    and the scene: `hactvq eval --policy` and hactvq.rollout need no checkout."""
+    import hactvq
+    from hactvq.config import load_params
+    from hactvq.experiment.evaluate import sim_scene
+    from hactvq.io import write_json
+    from hactvq.models.pretrained import policy_record
+
+    p = load_params("params.yaml")
+    argv = ["eval", "--policy", RUN, "--task", "transfer_cube", "--episodes", "1"]
+    (repo / "params.yaml").unlink()
+    assert main(argv) == 2 and "no policy.json" in capsys.readouterr().err
+    ev = p.evaluate.model_copy(update={"max_steps": 12})
+    write_json(repo / RUN / "policy.json", policy_record("hact_vq", ev, sim_scene(p)))
+    assert main([*argv, "evaluate.n_samples=3"]) == 0
+    assert "1 rollouts from seed 100000, horizon 12 steps" in capsys.readouterr().out
+    policy = hactvq.load_policy(RUN)
+    assert policy.config.evaluate.max_steps == 12 and policy.config.scene == sim_scene(p)
+    assert hactvq.rollout(policy, "transfer_cube", seed=3).steps == 12
+    assert main([*argv, "sim.settle_steps=3"]) == 2  # a scene setting needs a params file

@@ -108,3 +108,26 @@ def test_eval_summary_lines_read_the_eval_json() -> None:
                         "strict success 33% [6%, 79%] (1/3)")  # fmt: skip
     assert lines[2] == ("time cost 125.0 steps (2.50 s) mean, 125 median over successes; "
                         "283.3 steps with failures at the horizon")  # fmt: skip
+
+
+def test_make_ui_takes_its_port() -> None:
+    """`make ui PORT=5001` where 5000 is taken (the venv's stamp assumed built: nothing runs)."""
+    def ui(*args: str) -> str:
+        res = subprocess.run(["make", "-n", "-o", ".venv/.installed", "ui", *args], cwd=REPO,
+                             capture_output=True, text=True, check=True)  # fmt: skip
+        return res.stdout.strip().splitlines()[-1]
+
+    assert ui("PORT=5001").endswith("--host 127.0.0.1 --port 5001")
+    assert ui().endswith("--port 5000")
+
+
+def test_eval_says_which_rollouts_a_nonfinite_action_ended() -> None:
+    from hactvq.cli import summary_lines
+
+    s = {"episodes": 2, "fps": 50.0, "seeds": [7, 8], "horizon": 30, "success_rate": 0.0,
+         "success_ci95": [0.0, 0.66], "successes": 0, "strict_success_rate": 0.0,
+         "strict_success_ci95": [0.0, 0.66], "strict_successes": 0, "time_cost_mean": None,
+         "time_cost_horizon_mean": 30.0, "nonfinite_action_seeds": [8]}  # fmt: skip
+    assert summary_lines("p", s)[-1] == "1 rollouts ended, failed, on a NaN or infinite action " \
+        "(seeds 8)"  # fmt: skip
+    assert len(summary_lines("p", {**s, "nonfinite_action_seeds": []})) == 3

@@ -124,3 +124,28 @@ def test_plots_page_draws_in_headless_chromium(repo, tmp_path) -> None:
     assert check.main([str(repo), "--out", str(tmp_path), "--js-dir",
                        str(tmp_path / "vega")]) == 0  # fmt: skip
     assert (tmp_path / "plots.png").stat().st_size > 10_000
+
+
+def test_exp_show_puts_the_changed_param_beside_short_metric_names(repo, tmp_path, monkeypatch,
+                                                                   capsys) -> None:  # fmt: skip
+    """`dvc exp show --only-changed` cut its table before the one param an experiment changed
+    (metric names of 30-55 characters come first); `hactvq exp-show` prints it first."""
+    import copy
+    import subprocess
+
+    from hactvq.cli import main
+
+    exp = Path(shutil.copytree(repo, tmp_path / "exp", symlinks=True))
+    subprocess.run(["git", "add", "-A"], cwd=exp, check=True)
+    subprocess.run(["git", "commit", "-qm", "results"], cwd=exp, check=True)
+    params = exp / "params.yaml"
+    params.write_text(params.read_text().replace("  seed: 100000", "  seed: 200000", 1))
+    changed = copy.deepcopy(MEANS)
+    changed[1]["success_rate"], changed[1]["time_cost_mean"] = 0.7, 150.0
+    write_sweep_views(changed, exp / CURVES_DIR, exp / REPORT_SUMMARY, exp / REPORT_PLOTS, None)
+    monkeypatch.chdir(exp)
+    assert main(["exp-show"]) == 0
+    head, _, *rows = capsys.readouterr().out.strip().splitlines()
+    assert head == "| experiment | evaluate.seed | hact_vq success | hact_vq time_cost |"
+    assert rows[0] == "| workspace | 200000 | 0.7 | 150.0 |"
+    assert rows[1].endswith("| 100000 | 0.98 | 144.1 |")

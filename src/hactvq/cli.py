@@ -9,6 +9,9 @@
                                         settings, beside the pipeline (its outputs untouched)
   hactvq eval --policy DIR --task T --episodes N [--seed S] [--video F.mp4] [k=v ...]
                                         seeded rollouts of a policy directory on any task
+  hactvq exp-show [dvc exp show options]
+                                        DVC experiments side by side: the changed params,
+                                        then success and time cost of each variant
   hactvq export --format lerobot|replay-buffer --store S --out DIR [--no-images]
                                         an episode store as a LeRobot dataset (v3.0) or a
                                         diffusion_policy replay buffer (zarr 2)
@@ -33,10 +36,12 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import subprocess
 import sys
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from hactvq.config import (
     ConfigError,
@@ -44,15 +49,16 @@ from hactvq.config import (
     dump_params,
     dumps_params,
     load_params,
+    preflight,
     validate,
 )
-from hactvq.io import write_json
+from hactvq.io import check_writable, one_line, os_error_line, write_json
 from hactvq.paths import Paths
 
 
 def _config_check(args: argparse.Namespace) -> int:
     try:
-        load_params(args.file)
+        preflight(load_params(args.file), args.file)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -62,10 +68,13 @@ def _config_check(args: argparse.Namespace) -> int:
 
 def _config_compose(args: argparse.Namespace) -> int:
     try:
+        if args.output:
+            _refuse_tracked_params(Path(args.output), args.force)
+            check_writable(args.output)
         raw = compose_profile(args.profile, args.conf_dir)
         validate(raw, source=f"profile {args.profile}")
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
+    except ValueError as e:  # ConfigError included
+        print(f"error: {one_line(e)}", file=sys.stderr)
         return 2
     header = (
         f"# Composed from conf/{args.profile}.yaml by `hactvq config compose {args.profile}`.\n"
@@ -79,10 +88,31 @@ def _config_compose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _refuse_tracked_params(out: Path, force: bool) -> None:
+    """A preset composed over the git-tracked params.yaml and run would rewrite the committed
+    results (reports/, dvc.lock) with its own: refused unless `--force`."""
+    if force or not out.is_file():
+        return
+    tracked = subprocess.run(["git", "ls-files", "--error-unmatch", out.name], cwd=out.parent,
+                             capture_output=True).returncode == 0  # fmt: skip
+    if tracked:
+        raise ValueError(
+            f"{out} is tracked by git: the committed results (reports/, dvc.lock) are its "
+            "profile's; try a preset as a study (`hactvq study run NAME`: its own worktree, "
+            "results in studies/NAME/), write elsewhere with -o, or --force to replace it"
+        )
+
+
 def _experts(args: argparse.Namespace) -> int:
     from hactvq.envs.experts import main_experts
 
     return _guarded(main_experts, args.rest)
+
+
+def _exp_show(args: argparse.Namespace) -> int:
+    from hactvq.exp_table import main_exp_show
+
+    return _guarded(main_exp_show, args.rest)
 
 
 def _sim_bench(args: argparse.Namespace) -> int:
@@ -109,17 +139,21 @@ def _eval(args: argparse.Namespace) -> int:
               f"{stray or args.overrides}", file=sys.stderr)  # fmt: skip
         return 2
     try:
+        for out in (args.output, args.video):  # before the rollouts, not after them
+            if out:
+                check_writable(out)
         summary, runtime, name = _run_eval(args)
     except ValueError as e:  # ConfigError, CheckpointError, PretrainedError included
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     record = {**summary, "train_seed": args.train_seed, "overrides": list(args.overrides),
               "video": args.video, "runtime": runtime}  # fmt: skip
-    if args.output:
-        write_json(args.output, record)
-    print("\n".join(summary_lines(name, summary)))
+    print("\n".join(summary_lines(name, summary)), flush=True)  # shown even if a write fails
     if args.video:
         print(f"video: {args.video}")
+    if args.output:
+        write_json(args.output, record)
+        print(f"wrote {args.output}")
     return 0
 
 
@@ -133,17 +167,18 @@ def _run_eval(args: argparse.Namespace) -> tuple[dict, dict, str]:
     if args.policy is not None:
         if args.episodes is None:
             raise ValueError("--policy needs --episodes N")
-        p = load_params(args.params, [*args.overrides, *chosen])
-        summary, runtime = evaluate_pretrained(Path(args.policy), args.task, p, args.variant,
-                                               video)  # fmt: skip
+        ev, scene = _policy_settings(args, chosen)
+        summary, runtime = evaluate_pretrained(Path(args.policy), args.task, ev, scene,
+                                               args.variant, video)  # fmt: skip
         return summary, runtime, f"{args.policy} on {args.task}"
     missing = [f"--{k}" for k in ("dist", "model", "train-seed")
                if getattr(args, k.replace("-", "_")) is None]  # fmt: skip
     if missing:
         raise ValueError(f"give --policy DIR, or {' '.join(missing)} of a pipeline model")
     # its videos would be thrown away: record only the one asked for, replay no failure
-    p = load_params(args.params, [*args.overrides, *chosen, f"tracking.n_videos={int(bool(video))}",
-                                  "tracking.n_failure_videos=0"])  # fmt: skip
+    p = load_params(args.params or "params.yaml", [
+        *args.overrides, *chosen, f"tracking.n_videos={int(bool(video))}",
+        "tracking.n_failure_videos=0"])  # fmt: skip
     paths = Paths(args.task, args.dist, args.model, args.variant or args.model, args.train_seed)
     with tempfile.TemporaryDirectory() as videos:
         summary, runtime, written = evaluate(p, paths, Path(videos))
@@ -152,6 +187,19 @@ def _run_eval(args: argparse.Namespace) -> tuple[dict, dict, str]:
             shutil.copyfile(written[0], video)
     summary |= {"evaluate": p.evaluate.model_dump(mode="json")}
     return summary, runtime, paths.eval_cell
+
+
+def _policy_settings(args: argparse.Namespace, chosen: list[str]) -> tuple[Any, dict]:
+    """(inference settings, scene) of `hactvq eval --policy`: of `--params`, else of
+    ./params.yaml, else the policy directory's own (its policy.json): a downloaded model
+    needs no checkout."""
+    from hactvq.experiment.evaluate import pretrained_settings, sim_scene
+
+    overrides = [*args.overrides, *chosen]
+    if args.params is None and not Path("params.yaml").is_file():
+        return pretrained_settings(Path(args.policy), overrides)
+    p = load_params(args.params or "params.yaml", overrides)
+    return p.evaluate, sim_scene(p)
 
 
 def summary_lines(name: str, s: dict) -> list[str]:
@@ -167,11 +215,13 @@ def summary_lines(name: str, s: dict) -> list[str]:
         f"{cost:.1f} steps ({cost / fps:.2f} s) mean, {s['time_cost_median']:.0f} median over "
         "successes")  # fmt: skip
     horizon = s["time_cost_horizon_mean"]
+    bad = s.get("nonfinite_action_seeds") or []
     return [
         f"{name}: {n} rollouts from seed {s['seeds'][0]}, horizon {s['horizon']} steps",
         f"success {rate('success')} (95% Wilson); strict success {rate('strict_success')}",
         f"time cost {over}; {horizon:.1f} steps with failures at the horizon",
-    ]
+    ] + ([f"{len(bad)} rollouts ended, failed, on a NaN or infinite action (seeds "
+          f"{', '.join(map(str, bad))})"] if bad else [])  # fmt: skip
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -180,6 +230,7 @@ def _export(args: argparse.Namespace) -> int:
     from hactvq.data.store import EpisodeStore
 
     try:
+        check_writable(args.out, directory=True)
         store = EpisodeStore.open(args.store, required=(), required_meta=(),
                                   load_images=not args.no_images)  # fmt: skip
         out = export(store, args.format, args.out, images=not args.no_images)
@@ -262,11 +313,18 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("profile", help="smoke, default or paper")
     comp.add_argument("-o", "--output", help="write here instead of stdout")
     comp.add_argument("--conf-dir", default="conf")
+    comp.add_argument("--force", action="store_true",
+                      help="replace a git-tracked params file (the committed profile's)")
     comp.set_defaults(func=_config_compose)
 
     ex = sub.add_parser("experts", add_help=False,
                         help="success table of the scripted experts (see `experts --help`)")
     ex.set_defaults(func=_experts, passthrough=True)
+
+    xs = sub.add_parser("exp-show", add_help=False,
+                        help="DVC experiments side by side: changed params, then success and "
+                        "time cost per variant (dvc exp show's options pass through)")
+    xs.set_defaults(func=_exp_show, passthrough=True)
 
     sb = sub.add_parser("sim-bench", add_help=False,
                         help="demo generation steps/s against the raw MuJoCo loop")
@@ -283,8 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=int, help="rollouts (default: evaluate.episodes)")
     ev.add_argument("--seed", type=int, help="first rollout seed (default: evaluate.seed)")
     ev.add_argument("--video", help="write the first rollout's video to this mp4")
-    ev.add_argument("--params", default="params.yaml",
-                    help="evaluate.* and sim.* settings (default params.yaml)")
+    ev.add_argument("--params", help="evaluate.* and sim.* settings (default ./params.yaml; "
+                    "with --policy and no ./params.yaml, the directory's policy.json)")
     ev.add_argument("-o", "--output", help="write the eval JSON here")
     ev.add_argument("overrides", nargs="*", help="evaluate.* overrides, e.g. evaluate.seed=200000")
     ev.set_defaults(func=_eval)
@@ -344,7 +402,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.rest = rest  # the tool parses its own flags
     elif rest:
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except OSError as e:  # a disk full or a folder gone mid-write: one line, not a traceback
+        print(f"error: {os_error_line(e)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
