@@ -6,9 +6,9 @@ here too, fast)."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +18,8 @@ import zarr
 from hactvq.cli import main
 from hactvq.data.export import JOINTS
 from hactvq.data.store import EpisodeStore
+
+from .conftest import REPO
 
 LENGTHS = (5, 7, 4)
 
@@ -140,41 +142,50 @@ def test_export_refuses_what_it_would_overwrite_or_cannot_read(tmp_path, capsys)
     assert main([*args[:4], str(tmp_path / "nope.zarr"), "--out", str(tmp_path / "x")]) == 2
     assert "no such episode store" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+    (tmp_path / "afile").write_text("")
+    assert main([*args[:-1], str(tmp_path / "afile" / "rb.zarr")]) == 2  # under a file
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "afile/rb.zarr: cannot be written (Not a directory" in err[0], err
 
 
 # ---------------------------------------------------------------------------- LeRobot
 
 
 def _lerobot_reader(monkeypatch, tmp_path: Path):
-    """LeRobot's `LeRobotDataset`, from the `[export]` extra (lerobot-dataset).
-
-    Its datasets/utils.py and video_utils.py import torchvision at the top, for images and
-    videos. torchvision's wheels on PyPI are CUDA builds, which fail to load beside this
-    project's torch 2.13.0+cpu ("operator torchvision::nms does not exist"), and a state-only
-    dataset never calls it: where it cannot be imported, a module whose every attribute
-    raises stands in, so that the reader touching torchvision fails this test."""
+    """LeRobot's `LeRobotDataset`, from the `[export]` extra (lerobot-dataset), opened through
+    `read_lerobot` (its torchvision stand-in, data/export.py), put back after the test."""
     pytest.importorskip("ledataset", reason="pip install -e '.[export]' (lerobot-dataset)")
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))  # datasets' arrow cache
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")  # a file the reader misses is an error, no download
-    import datasets  # noqa: F401  # first: it records torchvision as absent
+    if "torchvision" not in sys.modules:  # the stand-in goes again after the test
+        monkeypatch.setitem(sys.modules, "torchvision", None)
+    from hactvq.data.export import read_lerobot
 
-    try:
-        import torchvision  # noqa: F401
-    except Exception:
-        monkeypatch.setitem(sys.modules, "torchvision", _Unavailable("torchvision"))
-    from ledataset.datasets.lerobot_dataset import CODEBASE_VERSION, LeRobotDataset
-
-    return LeRobotDataset, CODEBASE_VERSION
+    return read_lerobot
 
 
-class _Unavailable(types.ModuleType):
-    def __getattr__(self, name: str):
-        if name.startswith("__"):
-            raise AttributeError(name)
-        return _Unavailable(f"{self.__name__}.{name}")
+def _readme_block(after: str) -> str:
+    """The first fenced python block of the README after the heading `after`."""
+    text = (REPO / "README.md").read_text()
+    found = re.search(r"```python\n(.*?)```", text[text.index(after):], re.S)
+    assert found, f"README.md has no python block after {after!r}"
+    return found[1]
 
-    def __call__(self, *args, **kwargs):
-        raise AssertionError(f"the reader used {self.__name__}, which is not installed here")
+
+def test_the_readmes_lerobot_read_back_runs_as_written(tmp_path, monkeypatch, capsys) -> None:
+    """README "Exports": `hactvq export --format lerobot ... --out lerobot_ds`, then its python
+    block, in a fresh folder: LeRobot's own reader prints the export's episodes and frames."""
+    store = make_store(tmp_path / "demos.zarr")
+    monkeypatch.chdir(tmp_path)
+    assert main(["export", "--format", "lerobot", "--store", str(store.path), "--out",
+                 "lerobot_ds"]) == 0  # fmt: skip
+    capsys.readouterr()
+    _lerobot_reader(monkeypatch, tmp_path)
+    exec(compile(_readme_block("## Exports"), "README.md", "exec"), {})
+    assert capsys.readouterr().out.split()[:3] == ["3", str(sum(LENGTHS)), "50"]
+    if not hasattr(sys.modules["torchvision"], "__file__"):  # the stand-in says what it is
+        with pytest.raises(RuntimeError, match=r"torchvision\..* is not importable here"):
+            sys.modules["torchvision"].transforms.v2.Resize(8)
 
 
 def test_lerobot_export_loads_in_lerobots_reader(tmp_path, monkeypatch) -> None:
@@ -182,10 +193,12 @@ def test_lerobot_export_loads_in_lerobots_reader(tmp_path, monkeypatch) -> None:
     out = tmp_path / "lerobot"
     assert main(["export", "--format", "lerobot", "--store", str(store.path),
                  "--out", str(out)]) == 0  # fmt: skip
-    LeRobotDataset, version = _lerobot_reader(monkeypatch, tmp_path)
+    read_lerobot = _lerobot_reader(monkeypatch, tmp_path)
+    from ledataset.datasets.lerobot_dataset import CODEBASE_VERSION
+
     info = json.loads((out / "meta" / "info.json").read_text())
-    assert info["codebase_version"] == version
-    ds = LeRobotDataset("hactvq/transfer_cube-uniform", root=out)
+    assert info["codebase_version"] == CODEBASE_VERSION
+    ds = read_lerobot(out, "hactvq/transfer_cube-uniform")
     assert (ds.num_episodes, ds.num_frames, ds.fps) == (3, sum(LENGTHS), 50)
     assert ds.meta.names["observation.state"] == JOINTS
     starts = np.concatenate([[0], np.cumsum(LENGTHS)[:-1]])

@@ -17,11 +17,17 @@ of episodes, the tasks, ``meta/info.json`` and ``meta/stats.json``. ``observatio
 (a store with images needs ``images=False``): LeRobot stores them as videos and its reader
 decodes them with torchvision, which cannot be installed beside this project's CPU torch, so
 an export with images could not be checked against the reader.
+
+Reading an export back with LeRobot's own code: PyPI's ``lerobot-dataset`` (the ``export``
+extra; the full ``lerobot`` package pins an older torch) installs the module ``ledataset``, and
+:func:`read_lerobot` opens a dataset with its ``LeRobotDataset``.
 """
 
 from __future__ import annotations
 
 import json
+import sys
+import types
 from pathlib import Path
 from typing import Any
 
@@ -183,3 +189,45 @@ def _write_parquet(path: Path, table: Any) -> None:
 def _write_json(path: Path, obj: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj, indent=2) + "\n")
+
+
+def read_lerobot(root: str | Path, repo_id: str | None = None) -> Any:
+    """A LeRobot export opened by LeRobot's own reader: ``ledataset``'s ``LeRobotDataset``
+    (PyPI's ``lerobot-dataset``, the ``export`` extra), offline, from the folder ``root``;
+    ``repo_id`` only names it (default: ``hactvq/<folder name>``).
+
+    That reader imports torchvision at the top, for images and videos; torchvision's PyPI
+    wheels fail to load beside the CPU torch (``operator torchvision::nms does not exist``),
+    and a state-only export never calls it. Where torchvision cannot be imported, a stand-in
+    module whose every use raises takes its place in ``sys.modules`` (for this process), so
+    a reader that did touch it would say so instead of reading wrong data."""
+    import os
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a file the reader misses is an error
+    import datasets  # noqa: F401  # first: it records torchvision as absent, and never uses it
+
+    try:
+        import torchvision  # noqa: F401
+    except Exception:  # absent, or a CUDA build that cannot load beside the CPU torch
+        sys.modules["torchvision"] = _Unavailable("torchvision")
+    try:
+        from ledataset.datasets.lerobot_dataset import LeRobotDataset
+    except ModuleNotFoundError as e:
+        raise ValueError(f"LeRobot's reader is not installed ({e}): pip install -e '.[export]' "
+                         "(PyPI's lerobot-dataset, imported as ledataset)") from None
+    root = Path(root)
+    return LeRobotDataset(repo_id or f"hactvq/{root.resolve().name}", root=root)
+
+
+class _Unavailable(types.ModuleType):
+    """A module that cannot be used: every attribute is another such module, every call an
+    error naming it (what stands in for torchvision where it cannot load)."""
+
+    def __getattr__(self, name: str) -> _Unavailable:
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return _Unavailable(f"{self.__name__}.{name}")
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        raise RuntimeError(f"{self.__name__} is not importable here (torchvision beside the CPU "
+                           "torch): a LeRobot export with images cannot be read")
