@@ -166,6 +166,40 @@ def test_rerun_with_other_params_starts_afresh_and_downstream_refuses(repo: Path
     ok(stage(repo, "encode_codes", "train_gcact.steps=40"))
 
 
+def test_kill_between_the_model_and_its_export_resumes_and_closes_the_killed_run(
+    repo: Path,
+) -> None:
+    """SIGKILL after the final model write, before its export: the checkpoint is still there,
+    so the rerun (DVC deletes the stage's outputs first) resumes instead of training from step
+    0; the killed stage's MLflow run, left RUNNING, is closed by the rerun's."""
+    _tracking_on(repo)
+    model, resume = repo / PATHS.gcact_ckpt, repo / PATHS.gcact_resume
+    finished = model.read_bytes()
+    for f in (model, model.with_suffix(".safetensors"), model.with_suffix(".json")):
+        f.unlink()
+    script = (
+        "import os, runpy, signal, sys; import hactvq.experiment.train as t\n"
+        "t.export_model = lambda path: os.kill(os.getpid(), signal.SIGKILL)\n"
+        f"sys.argv = {_cmd('train_gcact')[1:]!r}\n"
+        "runpy.run_path(sys.argv[0], run_name='__main__')\n"
+    )
+    killed = subprocess.run([sys.executable, "-c", script], cwd=repo, env=env(),
+                            capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    assert model.is_file() and not model.with_suffix(".json").exists() and resume.is_file()
+    assert _run_states(repo) == ["RUNNING"]
+    model.unlink()  # as DVC does before it reruns the stage
+    res = ok(stage(repo, "train_gcact"))
+    assert "resuming" in res.stdout and not resume.exists()
+    assert model.read_bytes() == finished and model.with_suffix(".json").is_file()
+    assert _run_states(repo) == ["FINISHED", "KILLED"]  # newest first: none left RUNNING
+
+
+def _run_states(repo: Path) -> list[str]:
+    with sqlite3.connect(repo / "mlflow.db") as db:
+        return [s for (s,) in db.execute("SELECT status FROM runs ORDER BY start_time DESC")]
+
+
 def test_kill_during_a_checkpoint_write_leaves_an_ignored_leftover_removed_next_run(
     repo: Path,
 ) -> None:
@@ -341,6 +375,15 @@ def test_locked_tracking_database_is_one_line(repo: Path) -> None:
         ("experiment.train_seeds=[-1]", "experiment.train_seeds.0"),
         ("policy.chunk_size=600", "policy.chunk_size"),
         ("evaluate.video_camera=nocam", "evaluate.video_camera"),
+        # issue 27: caught late (after other stages, or a traceback), or never
+        ("train_gcact.lr=1e6", "train_gcact.lr"),
+        ("label_time.n_bins=1", "label_time.n_bins"),
+        ("generate_demos.n_episodes.transfer_cube=1", "train_gcact.val_fraction"),
+        ("evaluate.max_steps=450", "evaluate.max_steps=450 is shorter than the slowest"),
+        ("train_gcact.backbone_weights=resnet18.pth", "train_gcact.backbone_weights"),
+        ("train_gcact.batch_size=60000", "train_gcact.batch_size=60000 exceeds"),
+        pytest.param("experiment.device=cuda", "experiment.device: cuda",
+                     marks=pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU here")),
     ],
 )
 def test_bad_param_stops_the_stage_before_writing(base: Path, override: str, key: str) -> None:
@@ -348,3 +391,38 @@ def test_bad_param_stops_the_stage_before_writing(base: Path, override: str, key
     before = out.read_bytes()
     one_line_error(stage(base, "label_time", override), key)
     assert out.read_bytes() == before
+
+
+# ---------------------------------------------------------------------------- the CLI's outputs
+
+
+def _cli(repo: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hactvq.cli", *args], cwd=repo, env=env(),
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+
+
+EVAL_CELL = ("eval", "--task", "transfer_cube", "--dist", "uniform", "--model", "hact_vq",
+             "--train-seed", "0", "--episodes", "1")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        ((*EVAL_CELL, "-o", "afile/e.json"), "afile/e.json: cannot be written"),
+        ((*EVAL_CELL, "--video", "afile/x.mp4"), "afile/x.mp4: cannot be written"),
+        (("export", "--format", "lerobot", "--store", str(PATHS.demos), "--out", "afile/ds"),
+         "afile/ds: cannot be written"),
+        (("config", "compose", "smoke", "-o", "afile/p.yaml"), "afile/p.yaml: cannot be written"),
+        (("config", "compose", "default", "-o", "params.yaml"), "params.yaml is tracked by git"),
+    ],
+    ids=["eval-json", "eval-video", "export", "compose", "compose-over-tracked"],
+)  # fmt: skip
+def test_an_output_the_cli_cannot_write_is_one_line_before_any_work(
+    base: Path, args: tuple[str, ...], needle: str
+) -> None:
+    (base / "afile").write_text("a file where a folder is expected")
+    params = (base / "params.yaml").read_bytes()
+    started = time.monotonic()
+    one_line_error(_cli(base, *args), needle)
+    assert time.monotonic() - started < 30  # before the rollouts or the export, not after
+    assert (base / "params.yaml").read_bytes() == params
