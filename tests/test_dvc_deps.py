@@ -129,3 +129,17 @@ def test_every_declared_output_is_a_paths_property(name: str) -> None:
         path = out.replace("${item.task}", "T").replace("${item.dist}", "D")
         path = path.replace("${item.model}", "M").replace("${item.seed}", str(SEED))
         assert path in known, f"{name}: {out} is not a hactvq.paths.Paths path"
+
+
+def test_the_committed_lock_holds_only_stages_the_pipeline_defines() -> None:
+    """dvc.lock keeps an entry of every stage that ever ran until it is pruned; one of another
+    profile's matrix (or an older stage name) is a stale record beside the committed results
+    (issue 27)."""
+    import subprocess
+    import sys
+
+    dvc = Path(sys.executable).with_name("dvc")
+    names = subprocess.run([str(dvc), "stage", "list", "--name-only"], cwd=REPO, check=True,
+                           capture_output=True, text=True).stdout.split()  # fmt: skip
+    locked = yaml.safe_load((REPO / "dvc.lock").read_text())["stages"]
+    assert names and sorted(set(locked) - set(names)) == []
