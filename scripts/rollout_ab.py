@@ -30,7 +30,9 @@ def _identity(net: Any) -> dict[str, dict[str, list[float]]]:
 
 
 def factory(params: str, overrides: list[str], model: str) -> Any:
-    """The untrained policy (a module-level function: worker processes rebuild it)."""
+    """The untrained policy (a module-level function: worker processes rebuild it). The
+    same as ``hactvq.rollout_bench.untrained_policy``, written out because this script must
+    also run on commits from before that module (072c8c9)."""
     from hactvq.bench import _synthetic_store
     from hactvq.config import load_params
     from hactvq.envs import make_task
