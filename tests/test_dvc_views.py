@@ -139,7 +139,7 @@ def test_exp_show_puts_the_changed_param_beside_short_metric_names(repo, tmp_pat
     subprocess.run(["git", "add", "-A"], cwd=exp, check=True)
     subprocess.run(["git", "commit", "-qm", "results"], cwd=exp, check=True)
     params = exp / "params.yaml"
-    params.write_text(params.read_text().replace("  seed: 100000", "  seed: 200000", 1))
+    params.write_text(params.read_text().replace("  seed: 1000000", "  seed: 2000000", 1))
     changed = copy.deepcopy(MEANS)
     changed[1]["success_rate"], changed[1]["time_cost_mean"] = 0.7, 150.0
     write_sweep_views(changed, exp / CURVES_DIR, exp / REPORT_SUMMARY, exp / REPORT_PLOTS, None)
@@ -147,5 +147,5 @@ def test_exp_show_puts_the_changed_param_beside_short_metric_names(repo, tmp_pat
     assert main(["exp-show"]) == 0
     head, _, *rows = capsys.readouterr().out.strip().splitlines()
     assert head == "| experiment | evaluate.seed | hact_vq success | hact_vq time_cost |"
-    assert rows[0] == "| workspace | 200000 | 0.7 | 150.0 |"
-    assert rows[1].endswith("| 100000 | 0.98 | 144.1 |")
+    assert rows[0] == "| workspace | 2000000 | 0.7 | 150.0 |"
+    assert rows[1].endswith("| 1000000 | 0.98 | 144.1 |")

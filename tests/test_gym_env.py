@@ -105,7 +105,7 @@ def test_sim_bench_steps_the_image_presets_camera_beside_a_cameraless_env(monkey
     """`hactvq sim-bench --preset image` times the preset's camera as the rollouts render it."""
     monkeypatch.chdir(REPO)
     cam = preset_camera("image")
-    render = {"shadows": False, "multisamples": 0, "fovy": {"top": 50.0}, "mesh_detail": 1.0}
+    render = {"shadows": False, "multisamples": 0, "fovy": {"top": 50.0}, "mesh_detail": 0.25}
     assert cam == {"camera": "top", "image_hw": (60, 80), "render": render}
     res = env_step_ms("transfer_cube", cam["camera"], cam["image_hw"], cam["render"], steps=3)
     assert res["steps"] == 3 and res["no_camera_ms"] > 0 and res["one_camera_ms"] > 0
