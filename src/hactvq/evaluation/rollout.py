@@ -62,7 +62,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
-from gymnasium.vector import SyncVectorEnv
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from hactvq.evaluation.episode import EpisodeResult
 from hactvq.evaluation.rollout_env import (
@@ -278,8 +278,6 @@ def run_batch(
 def make_vector_env(spec: RolloutSpec, record: Sequence[bool]) -> Any:
     """A gymnasium vector env of one :class:`RolloutEpisode` per episode (``spec.vector_env``),
     which never resets an env by itself (``AutoresetMode.DISABLED``)."""
-    from gymnasium.vector import AsyncVectorEnv, AutoresetMode
-
     fns = [functools.partial(make_rollout_env, spec, bool(r)) for r in record]
     if spec.vector_env == "sync":
         return _StandStillSyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
