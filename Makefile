@@ -26,7 +26,7 @@ study: $(STAMP)          ## run a study: make study NAME=table (conf/NAME.yaml -
 	.venv/bin/hactvq study run $(NAME)
 
 test: $(STAMP)           ## run the test suite
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 lint: $(STAMP)
 	.venv/bin/ruff check src stages tests scripts

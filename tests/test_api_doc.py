@@ -45,9 +45,17 @@ def test_the_api_example_runs_as_written(repo: Path, capsys: pytest.CaptureFixtu
     exec(compile(code, "docs/API.md", "exec"), {})
     out = capsys.readouterr().out
     assert "hact_vq state 10" in out  # variant, observations, TO's samples from params.yaml
-    assert "success False, time cost None steps, video episode.mp4" in out
+    # What an untrained policy does in 30 steps is not the page's promise (it failed on this
+    # machine and succeeded once in CI's fresh venv): the printed line and the video are.
+    line = re.search(r"success (True|False), time cost (None|\d+) steps, video episode.mp4", out)
+    assert line, out
+    assert (line[1] == "True") == (line[2] != "None")  # a time cost exactly when it succeeded
     frames = read_video(repo / "episode.mp4")  # the first observation and one per step
-    assert frames.shape[0] == HORIZON + 1 and frames.shape[-1] == 3
+    assert frames.shape[-1] == 3
+    if line[2] == "None":  # a failure runs to the horizon
+        assert frames.shape[0] == HORIZON + 1
+    else:  # a success may run on past its time cost (evaluate.post_success_steps)
+        assert int(line[2]) + 1 <= frames.shape[0] <= HORIZON + 1
     assert sorted(p.name for p in repo.iterdir()) == ["episode.mp4", "models", "params.yaml"]
 
 

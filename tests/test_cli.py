@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -117,9 +118,14 @@ def test_eval_summary_lines_read_the_eval_json() -> None:
 
 def test_make_ui_takes_its_port() -> None:
     """`make ui PORT=5001` where 5000 is taken (the venv's stamp assumed built: nothing runs)."""
+    # Under `make test` the suite inherits MAKELEVEL and MAKEFLAGS: a make started from it is a
+    # sub-make, which prints "Entering/Leaving directory" lines around its commands.
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKELEVEL", "MAKEFLAGS", "MFLAGS")}
+
     def ui(*args: str) -> str:
-        res = subprocess.run(["make", "-n", "-o", ".venv/.installed", "ui", *args], cwd=REPO,
-                             capture_output=True, text=True, check=True)  # fmt: skip
+        res = subprocess.run(["make", "-n", "--no-print-directory", "-o", ".venv/.installed", "ui",
+                              *args], cwd=REPO, env=env, capture_output=True, text=True,
+                             check=True)  # fmt: skip
         return res.stdout.strip().splitlines()[-1]
 
     assert ui("PORT=5001").endswith("--host 127.0.0.1 --port 5001")
