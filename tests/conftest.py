@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -8,6 +9,16 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def doc_block(doc: str, after: str) -> str:
+    """The first fenced python block of the repository's `doc` after the heading `after`: a
+    documented example that a test runs as written."""
+    text = (REPO / doc).read_text()
+    assert after in text, f"{doc} has no heading {after!r}"
+    found = re.search(r"```python\n(.*?)```", text[text.index(after):], re.S)
+    assert found, f"{doc} has no python block after {after!r}"
+    return found[1]
 
 
 @pytest.fixture

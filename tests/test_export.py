@@ -6,7 +6,6 @@ here too, fast)."""
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ from hactvq.cli import main
 from hactvq.data.export import JOINTS
 from hactvq.data.store import EpisodeStore
 
-from .conftest import REPO
+from .conftest import doc_block
 
 LENGTHS = (5, 7, 4)
 
@@ -164,24 +163,20 @@ def _lerobot_reader(monkeypatch, tmp_path: Path):
     return read_lerobot
 
 
-def _readme_block(after: str) -> str:
-    """The first fenced python block of the README after the heading `after`."""
-    text = (REPO / "README.md").read_text()
-    found = re.search(r"```python\n(.*?)```", text[text.index(after):], re.S)
-    assert found, f"README.md has no python block after {after!r}"
-    return found[1]
+USAGE = "docs/usage.md"  # the exports' documentation (README.md links it)
 
 
-def test_the_readmes_lerobot_read_back_runs_as_written(tmp_path, monkeypatch, capsys) -> None:
-    """README "Exports": `hactvq export --format lerobot ... --out lerobot_ds`, then its python
-    block, in a fresh folder: LeRobot's own reader prints the export's episodes and frames."""
+def test_the_docs_lerobot_read_back_runs_as_written(tmp_path, monkeypatch, capsys) -> None:
+    """docs/usage.md "Exports": `hactvq export --format lerobot ... --out lerobot_ds`, then its
+    python block, in a fresh folder: LeRobot's own reader prints the export's episodes and
+    frames."""
     store = make_store(tmp_path / "demos.zarr")
     monkeypatch.chdir(tmp_path)
     assert main(["export", "--format", "lerobot", "--store", str(store.path), "--out",
                  "lerobot_ds"]) == 0  # fmt: skip
     capsys.readouterr()
     _lerobot_reader(monkeypatch, tmp_path)
-    exec(compile(_readme_block("## Exports"), "README.md", "exec"), {})
+    exec(compile(doc_block(USAGE, "## Exports"), USAGE, "exec"), {})
     assert capsys.readouterr().out.split()[:3] == ["3", str(sum(LENGTHS)), "50"]
     if not hasattr(sys.modules["torchvision"], "__file__"):  # the stand-in says what it is
         with pytest.raises(RuntimeError, match=r"torchvision\..* is not importable here"):

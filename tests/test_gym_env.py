@@ -17,7 +17,7 @@ from hactvq.envs.bench import env_step_ms, format_benchmark, preset_camera
 from hactvq.evaluation.rollout import _rollout_spec, evaluate_policy, make_vector_env
 from hactvq.task_registry import TASK_REGISTRY
 
-from .conftest import REPO
+from .conftest import REPO, doc_block
 
 # check_env's advice on space bounds: the observations are physical (joint velocities, object
 # poses: unbounded) and so are the actions (joint targets in rad, gym-aloha's layout).
@@ -60,6 +60,18 @@ def test_a_fresh_interpreter_makes_an_id_by_its_module_prefix() -> None:
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
                          check=True)  # fmt: skip
     assert out.stdout.split() == ["450", "1"]
+
+
+def test_the_docs_gym_example_runs_as_written() -> None:
+    """docs/usage.md "Gymnasium environments": its python block makes the id with the horizon
+    it names and resets to a settled scene."""
+    scope: dict = {}
+    exec(compile(doc_block("docs/usage.md", "## Gymnasium environments"), "docs/usage.md",
+                 "exec"), scope)  # fmt: skip
+    env, obs = scope["env"], scope["obs"]
+    assert env.spec.id == "hactvq/TransferCube-v0" and env.spec.max_episode_steps == 600
+    assert env.observation_space.contains(obs)
+    env.close()
 
 
 class _Hold:

@@ -1,4 +1,4 @@
-"""`mlflow ui` shows the runs as the README says: checked in headless Chromium (slow)."""
+"""`mlflow ui` shows the runs as docs/results.md says: checked in headless Chromium (slow)."""
 
 from __future__ import annotations
 

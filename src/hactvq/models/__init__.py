@@ -1,9 +1,7 @@
 """HACT-Vq models (torch only): GC-ACT, TO-Transformer, ACT baselines and the policies.
 
-Paper symbol -> code: a_{t:t+k} -> ``action`` / ``chunk_size``; phi_h, phi_z ->
-``SubgoalEncoder``, ``StyleEncoder``; h^q (n codes), z^q (m codes) -> ``subgoal_vq``
-(``n_subgoal_codes``), ``style_vq`` (``n_style_codes``); c1, c2 -> ``subgoal_weight``,
-``style_weight``; c3, c4 -> ``style_ce_weight``, ``time_weight``; TO samples -> ``n_samples``.
+The paper's symbols and their names here (``SubgoalEncoder``, ``subgoal_vq``,
+``n_subgoal_codes``, ...) are in one table, docs/glossary.md.
 """
 
 from hactvq.models.act import ACT
