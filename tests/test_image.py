@@ -401,7 +401,7 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
 
     # evaluate: the two model files roll out in the simulator, one CNN pass per control step
     from hactvq.evaluation.rollout import evaluate_policy
-    from hactvq.models.pretrained import load_policy
+    from hactvq.models.policy import load_policy
 
     counted: dict[str, list[int]] = {}
 

@@ -11,12 +11,11 @@ import torch
 
 import hactvq
 from hactvq.config import dump_params
-from hactvq.models.policy import ACTPolicy, ChunkPolicy, HierarchicalPolicy
+from hactvq.models.policy import ACTPolicy, ChunkPolicy, HierarchicalPolicy, load_policy
 from hactvq.models.pretrained import (
     PretrainedError,
     config_path,
     load_level,
-    load_policy,
     save_level,
     weights_path,
 )

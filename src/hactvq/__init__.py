@@ -18,7 +18,7 @@ __version__ = "0.1.0"
 
 # Loaded on first use: `import hactvq` (every stage's first import) stays free of torch.
 _LAZY = {
-    "load_policy": "hactvq.models.pretrained",
+    "load_policy": "hactvq.models.policy",
     "Policy": "hactvq.models.policy",
     "rollout": "hactvq.experiment.evaluate",
 }

@@ -12,7 +12,7 @@ from typing import Any
 from hactvq.config import ObsSpec, Params
 from hactvq.data.store import EpisodeStore
 from hactvq.io import file_sha256
-from hactvq.models.policy import build_model_from_spec
+from hactvq.models.networks import build_model_from_spec
 from hactvq.models.pretrained import save_level
 from hactvq.paths import Paths
 from hactvq.registry import MODELS

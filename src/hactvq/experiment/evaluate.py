@@ -31,8 +31,8 @@ from hactvq.evaluation.metrics import runtime_summary, summarize
 from hactvq.evaluation.rollout import Policy, evaluate_policy
 from hactvq.experiment.common import fingerprint, load_low_level, stage_settings
 from hactvq.io import file_sha256
-from hactvq.models.policy import ChunkPolicy
-from hactvq.models.pretrained import POLICY_FILE, load_policy, read_config
+from hactvq.models.policy import ChunkPolicy, load_policy
+from hactvq.models.pretrained import POLICY_FILE, read_config
 from hactvq.paths import Paths
 from hactvq.registry import MODELS, VARIANTS
 from hactvq.training.checkpoint import CheckpointError, load_model

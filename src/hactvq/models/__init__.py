@@ -8,6 +8,7 @@ Paper symbol -> code: a_{t:t+k} -> ``action`` / ``chunk_size``; phi_h, phi_z ->
 
 from hactvq.models.act import ACT
 from hactvq.models.gc_act import GCACT
+from hactvq.models.networks import build_model, build_model_from_spec, network_class
 from hactvq.models.normalizer import Normalizer
 from hactvq.models.policy import (
     ACTPolicy,
@@ -16,12 +17,10 @@ from hactvq.models.policy import (
     Policy,
     PretrainedConfig,
     TemporalEnsembler,
-    build_model,
-    build_model_from_spec,
     build_policy,
-    network_class,
+    load_policy,
 )
-from hactvq.models.pretrained import PretrainedError, load_level, load_policy, save_level
+from hactvq.models.pretrained import PretrainedError, load_level, save_level
 from hactvq.models.to_transformer import HighLevelRegressor, TOTransformer
 from hactvq.models.vq import VectorQuantizer
 

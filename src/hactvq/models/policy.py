@@ -1,4 +1,4 @@
-"""One policy interface for every model, and the networks built from params or a model file.
+"""One policy interface for every model, and the one loader of a policy directory.
 
 Training uses the networks directly: every one has ``forward(batch) -> (loss, metrics)``.
 Evaluation wraps them in a policy (LeRobot style)::
@@ -13,11 +13,12 @@ oldest (ACT). The hierarchical policy re-chooses its codes at every query; when 
 level reads the GC-ACT's image features (``high.image_encoder: shared``), it computes them
 once per query and gives them to both levels: one CNN pass per control step.
 
-Which network a model has at each level, and which variants are evaluated, is
-``hactvq.registry``; each network's ``SECTIONS`` says which params sections build it.
+Which variants are evaluated is ``hactvq.registry``. The networks are built by networks.py
+(``build_model``, ``build_model_from_spec`` and ``network_class``, importable from here too);
+their files are read and written by pretrained.py, below this module: :func:`load_policy`
+(``hactvq.load_policy``, ``Policy.from_pretrained``) puts a policy together from them.
 """
 
-import importlib
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -27,41 +28,16 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from hactvq.config import EvaluateConfig, ObsSpec, Params, section_at, section_type
+from hactvq.config import EvaluateConfig, ObsSpec
 from hactvq.models.act import ACT
 from hactvq.models.base import HACTModule, Level
 from hactvq.models.gc_act import GCACT
+from hactvq.models.networks import build_model as build_model
+from hactvq.models.networks import build_model_from_spec as build_model_from_spec
+from hactvq.models.networks import network_class as network_class
+from hactvq.models.pretrained import inference_settings, load_levels, save_policy_dir
 from hactvq.models.to_transformer import HighLevelRegressor, TOTransformer
 from hactvq.registry import MODELS, VARIANTS
-
-
-def network_class(model: str, level: Level) -> type[HACTModule]:
-    """The class of `model`'s network at `level` ("low": train_gcact, "high": train_to)."""
-    if model not in MODELS:
-        raise ValueError(f"unknown model {model!r}; choose one of {list(MODELS)}")
-    where = MODELS[model].low if level == "low" else MODELS[model].high
-    if where is None:
-        raise ValueError(f"model {model!r} has no high level")
-    module, name = where.rsplit(".", 1)
-    return getattr(importlib.import_module(f"hactvq.models.{module}"), name)
-
-
-def build_model(p: Params, model: str, level: Level, obs: ObsSpec) -> HACTModule:
-    """`model`'s network at `level`, built from its params sections for the data `obs`."""
-    cls = network_class(model, level)
-    sections = {arg: section_at(p, path.format(model=model)) for arg, path in cls.SECTIONS.items()}
-    return cls(obs, **sections)
-
-
-def build_model_from_spec(spec: Mapping[str, Any]) -> HACTModule:
-    """An untrained network with the architecture a model file's ``spec`` records (load its
-    state_dict next). The sections are validated again, so a hand-edited spec fails here."""
-    cls = network_class(spec["model"], spec["level"])
-    sections = {
-        arg: section_type(path.format(model=spec["model"])).model_validate(spec["config"][arg])
-        for arg, path in cls.SECTIONS.items()
-    }
-    return cls(ObsSpec.model_validate(spec["obs"]), **sections)
 
 
 class TemporalEnsembler:
@@ -124,8 +100,8 @@ class PretrainedConfig:
 class ChunkPolicy(nn.Module):
     """Base: turns ``predict_action_chunk(obs) -> (B, k, A)`` into ``select_action``.
 
-    ``ChunkPolicy.from_pretrained(dir)`` loads any trained policy (models/pretrained.py);
-    ``policy.save_pretrained(dir)`` writes one.
+    ``ChunkPolicy.from_pretrained(dir)`` loads any trained policy (:func:`load_policy`);
+    ``policy.save_pretrained(dir)`` writes one (the files of models/pretrained.py).
     """
 
     ev: EvaluateConfig
@@ -178,8 +154,6 @@ class ChunkPolicy(nn.Module):
     @classmethod
     def from_pretrained(cls, path: str | Path, **kwargs: Any) -> "ChunkPolicy":
         """``hactvq.load_policy(path, **kwargs)``, checked to be a ``cls``."""
-        from hactvq.models.pretrained import load_policy
-
         policy = load_policy(path, **kwargs)
         if not isinstance(policy, cls):
             raise ValueError(f"{path}: holds a {type(policy).__name__}, not a {cls.__name__}")
@@ -187,9 +161,9 @@ class ChunkPolicy(nn.Module):
 
     def save_pretrained(self, path: str | Path) -> list[Path]:
         """Write every level (safetensors + JSON) and ``policy.json``; returns the paths."""
-        from hactvq.models.pretrained import save_pretrained
-
-        return save_pretrained(self, path)
+        cfg = self.config
+        return save_policy_dir(path, self.networks().values(), cfg.variant, cfg.evaluate,
+                               cfg.scene)  # fmt: skip
 
     def reset(self, seeds: Sequence[int] | None = None) -> None:
         """Forget queued actions and ensembling history (call at every episode start).
@@ -373,3 +347,28 @@ def build_policy(
     _check_levels(low, high, v.argmax)  # before the classes: a wrong pair is one line
     assert isinstance(low, GCACT) and isinstance(high, TOTransformer | HighLevelRegressor)
     return HierarchicalPolicy(low, high, v.argmax, ev)
+
+
+def load_policy(
+    path: str | Path,
+    variant: str | None = None,
+    evaluate: EvaluateConfig | None = None,
+    params: str | Path = "params.yaml",
+    device: str | torch.device = "cpu",
+) -> ChunkPolicy:
+    """A ready policy from a policy directory, e.g. ``models/transfer_cube-uniform-hact_vq-s0``.
+
+    Returns a policy in eval mode (``reset()``, ``select_action(obs)``) holding its networks,
+    their normalizer (``policy.normalizer``) and its config (``policy.config``: variant,
+    model, observations, inference settings). ``variant``: what to evaluate (default:
+    ``policy.json``'s, else the trained model itself; ``hact_vq_argmax`` for argmax codes).
+    ``evaluate``: the inference settings; default ``policy.json``'s, else the ``evaluate``
+    section of ``params``. A hierarchical model needs both levels, trained on one another.
+    Every problem with the files is one ``PretrainedError`` line (models/pretrained.py).
+    """
+    low, high, saved = load_levels(path, device)
+    chosen = variant or saved.get("variant") or low.name
+    ev = evaluate or inference_settings(Path(path), saved, params)
+    policy = build_policy(chosen, low, high, ev).to(device).eval()
+    policy.scene = saved.get("scene")  # policy.config.scene: where hactvq.rollout runs it
+    return policy

@@ -1,4 +1,4 @@
-"""Trained policies as plain files, and the one loader the pipeline and users share.
+"""Trained policies as plain files: each level's network, and a policy directory's checks.
 
 A policy directory follows Hugging Face's convention (weights in safetensors, a JSON config
 beside them), one pair per level, since the two levels are trained by different stages::
@@ -20,20 +20,22 @@ beside them), one pair per level, since the two levels are trained by different 
 
 The normalizer's statistics are buffers of each network, so they travel in the safetensors
 file. Inference settings (``evaluate.*``: ensembling, TO's samples, code period) are not the
-training's, so the training stages do not write them: :func:`load_policy` takes them as an
-argument, else from the directory's ``policy.json``, else from the ``evaluate`` section of the
-repository's params file. ``train_gcact`` logs a ``policy.json`` beside its export in MLflow
-(its params' ``evaluate`` section and its demos' scene: render settings, settle steps), so a
-downloaded directory runs without the repository (LeRobot's ``config.json``). Writes are atomic
-and byte-stable (the same network gives the same bytes); reads are checked, and every problem
-is one ``PretrainedError`` line naming the file.
+training's, so the training stages do not write them: ``hactvq.load_policy`` (policy.py, which
+puts a policy together from :func:`load_levels`) takes them as an argument, else from the
+directory's ``policy.json``, else from the ``evaluate`` section of the repository's params
+file (:func:`inference_settings`). ``train_gcact`` logs a ``policy.json`` beside its export in
+MLflow (its params' ``evaluate`` section and its demos' scene: render settings, settle steps),
+so a downloaded directory runs without the repository (LeRobot's ``config.json``). Writes are
+atomic and byte-stable (the same network gives the same bytes); reads are checked, and every
+problem is one ``PretrainedError`` line naming the file. This module knows networks
+(networks.py), not policies: policy.py's ``save_pretrained`` and ``load_policy`` call it.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +45,7 @@ from torch import Tensor
 from hactvq.config import ConfigError, EvaluateConfig, load_params
 from hactvq.io import atomic_path, file_sha256, one_line, write_json
 from hactvq.models.base import HACTModule, Level
-from hactvq.models.policy import ChunkPolicy, build_model_from_spec, build_policy
+from hactvq.models.networks import build_model_from_spec
 from hactvq.registry import MODELS
 
 FORMAT_VERSION = 1
@@ -104,14 +106,17 @@ def policy_record(
     return record | ({"scene": dict(scene)} if scene else {})
 
 
-def save_pretrained(policy: ChunkPolicy, directory: str | Path) -> list[Path]:
-    """Every level of `policy` and its `policy.json` (variant, inference settings, scene)."""
+def save_policy_dir(
+    directory: str | Path, networks: Iterable[HACTModule], variant: str,
+    evaluate: EvaluateConfig, scene: Mapping[str, Any] | None = None,
+) -> list[Path]:  # fmt: skip
+    """Every level of a policy and its `policy.json` (variant, inference settings, scene):
+    what ``policy.save_pretrained(directory)`` writes."""
     written: list[Path] = []
-    for net in policy.networks().values():
+    for net in networks:
         written += save_level(directory, net)
-    cfg = policy.config
     path = Path(directory) / POLICY_FILE
-    write_json(path, policy_record(cfg.variant, cfg.evaluate, cfg.scene))
+    write_json(path, policy_record(variant, evaluate, scene))
     return [*written, path]
 
 
@@ -193,22 +198,11 @@ def _key_diff(expected: Mapping[str, Any], found: Mapping[str, Any]) -> tuple[li
     return sorted(set(expected) - set(found)), sorted(set(found) - set(expected))
 
 
-def load_policy(
-    path: str | Path,
-    variant: str | None = None,
-    evaluate: EvaluateConfig | None = None,
-    params: str | Path = "params.yaml",
-    device: str | torch.device = "cpu",
-) -> ChunkPolicy:
-    """A ready policy from a policy directory, e.g. ``models/transfer_cube-uniform-hact_vq-s0``.
-
-    Returns a policy in eval mode (``reset()``, ``select_action(obs)``) holding its networks,
-    their normalizer (``policy.normalizer``) and its config (``policy.config``: variant,
-    model, observations, inference settings). ``variant``: what to evaluate (default:
-    ``policy.json``'s, else the trained model itself; ``hact_vq_argmax`` for argmax codes).
-    ``evaluate``: the inference settings; default ``policy.json``'s, else the ``evaluate``
-    section of ``params``. A hierarchical model needs both levels, trained on one another.
-    """
+def load_levels(
+    path: str | Path, device: str | torch.device = "cpu"
+) -> tuple[HACTModule, HACTModule | None, dict[str, Any]]:
+    """The networks of a policy directory (the high level None for a flat model), checked to
+    be a pair, and its `policy.json` record ({} without one)."""
     directory = Path(path)
     if not directory.is_dir():
         raise PretrainedError(f"{directory}: no such policy directory")
@@ -224,11 +218,7 @@ def load_policy(
                                   f"({config_path(directory, 'high').name}): run train_to")
         high, high_cfg = load_level(directory, "high", device)
         _check_pair(directory, low_cfg, high_cfg)
-    chosen = variant or saved.get("variant") or low.name
-    ev = evaluate or _inference_settings(directory, saved, params)
-    policy = build_policy(chosen, low, high, ev).to(device).eval()
-    policy.scene = saved.get("scene")  # policy.config.scene: where hactvq.rollout runs it
-    return policy
+    return low, high, saved
 
 
 def _saved_policy(directory: Path) -> dict[str, Any]:
@@ -244,9 +234,11 @@ def _check_pair(directory: Path, low: Mapping[str, Any], high: Mapping[str, Any]
                               "low level: rerun encode_codes and train_to")  # fmt: skip
 
 
-def _inference_settings(
+def inference_settings(
     directory: Path, saved: Mapping[str, Any], params: str | Path
 ) -> EvaluateConfig:
+    """The `evaluate` settings of a policy directory: its `policy.json` record's (`saved`),
+    else those of the params file `params`."""
     if "evaluate" in saved:
         try:
             return EvaluateConfig.model_validate(saved["evaluate"])
