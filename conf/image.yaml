@@ -3,7 +3,7 @@
 # image only) on 2 cores, transfer_cube with mixed speeds, ACT against HACT-Vq (with and
 # without TO), 100 demonstrations and 50 rollouts per cell, as the default profile.
 #
-# The image settings below were chosen by reports/throughput/screen_image.py on a quiet 2-core
+# The image settings below were chosen by `hactvq bench screen-image` on a quiet 2-core
 # machine (rows in reports/throughput/image.jsonl, read in reports/throughput/README.md):
 # `hactvq bench --preset image` shows this preset's figures beside the issue's targets
 # (HACT-Vq <= 20 ms per control step, GC-ACT training >= 100 samples/s).

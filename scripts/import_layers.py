@@ -12,7 +12,7 @@ networks and tasks, the packages' lazy attributes).
 Layer 0 is a module that imports nothing of the graph; a module's layer is 1 + the highest
 layer among its imports. The modules of one cycle share a layer, one above what the cycle
 imports; the cycles are listed first. ``--also DIR`` adds the Python files under DIR (named
-by their path, ``reports.throughput.screen_image``) on top of the package, to see where they
+by their path, ``scripts.probe_image``) on top of the package, to see where they
 sit. ``--check`` exits 1 when there is a cycle.
 """
 

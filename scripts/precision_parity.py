@@ -16,7 +16,7 @@ import json
 import tempfile
 from pathlib import Path
 
-from hactvq.bench import _synthetic_store
+from hactvq.bench import synthetic_store
 from hactvq.config import Params, compose_profile, validate
 from hactvq.data.stats import compute_stats
 from hactvq.experiment.common import obs_spec
@@ -59,7 +59,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="intra-op threads (params: 2)")
     args = ap.parse_args()
     # 10 episodes: the 0.1 validation fraction holds one out
-    store = _synthetic_store(preset(args.steps, "fp32"), n_episodes=10, length=120)
+    store = synthetic_store(preset(args.steps, "fp32"), n_episodes=10, length=120)
     for model in args.models:
         rows = [run(model, args.steps, prec, seed, store, args.threads)
                 for prec, seed in (("fp32", 0), ("bf16", 0), ("fp32", 1))]  # fmt: skip

@@ -33,7 +33,10 @@ def factory(params: str, overrides: list[str], model: str) -> Any:
     """The untrained policy (a module-level function: worker processes rebuild it). The
     same as ``hactvq.rollout_bench.untrained_policy``, written out because this script must
     also run on commits from before that module (072c8c9)."""
-    from hactvq.bench import _synthetic_store
+    try:
+        from hactvq.bench import synthetic_store
+    except ImportError:  # its name before issue 28
+        from hactvq.bench import _synthetic_store as synthetic_store
     from hactvq.config import load_params
     from hactvq.envs import make_task
     from hactvq.experiment.common import obs_spec
@@ -42,7 +45,7 @@ def factory(params: str, overrides: list[str], model: str) -> Any:
 
     p = load_params(params, overrides)
     torch.manual_seed(0)
-    store = _synthetic_store(p, n_episodes=2, length=max(2 * p.policy.chunk_size, 120))
+    store = synthetic_store(p, n_episodes=2, length=max(2 * p.policy.chunk_size, 120))
     state_dim = make_task("transfer_cube").env_state_dim
     obs = obs_spec(p, store).model_copy(update={"env_state_dim": state_dim})
     low = build_model(p, model, "low", obs)

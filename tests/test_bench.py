@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from hactvq import screening
 from hactvq.bench import LEVERS, _cell, _lever_cell, _with_target, bench_params, image_variant
 from hactvq.config import ConfigError, compose_profile, validate
 
@@ -48,28 +49,42 @@ def test_bench_times_an_image_preset_as_it_is(monkeypatch) -> None:
         bench_params("params.yaml", "no_such_preset")
 
 
-def _screen_image():  # reports/throughput/screen_image.py, a script outside the package
-    import importlib.util
-
-    path = REPO / "reports" / "throughput" / "screen_image.py"
-    spec = importlib.util.spec_from_file_location("screen_image", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_screen_image_candidates_are_the_preset_with_one_change(monkeypatch) -> None:
     monkeypatch.chdir(REPO)
-    screen = _screen_image()
     preset = validate(compose_profile("image", REPO / "conf")).model_dump(mode="json")
-    for c in screen.DEFAULT_CANDIDATES:
-        got = screen.candidate_params(c).model_dump(mode="json")
+    for c in screening.DEFAULT_CANDIDATES:
+        got = screening.candidate_params(c).model_dump(mode="json")
         changed = {s for s in preset if got[s] != preset[s]}
         assert changed <= {"sim", "policy", "high", "train_gcact"}, c
         assert bool(changed) == bool(c), c
-    p = screen.candidate_params({"hw": [96, 128], "augment": "crop", "image_encoder": "own"})
+    p = screening.candidate_params({"hw": [96, 128], "augment": "crop", "image_encoder": "own"})
     assert (p.sim.image_height, p.policy.augment.kind, p.high.image_encoder) == (96, "crop", "own")
+
+
+def test_screen_recipe_changes_the_low_level_training_only(params_raw: dict) -> None:
+    p0 = validate(params_raw)
+    r = {"model": "hact_vq", "bs": 64, "lr": 6e-4, "sched": "cosine", "steps": 1200,
+         "dropout": 0.0}  # fmt: skip
+    p = screening.recipe_params(p0, r)
+    t = p.train_gcact
+    assert (t.batch_size, t.lr, t.lr_schedule, t.steps, t.val_every) == (64, 6e-4, "cosine",
+                                                                         1200, 150)
+    assert p.policy.dropout == 0.0 and p.models.hact_vq.vq.revive_until == 600
+    assert p.train_to == p0.train_to and p.sim == p0.sim
+
+
+def test_screens_are_bench_subcommands(tmp_path, capsys) -> None:
+    from hactvq.cli import build_parser, main
+
+    args = build_parser().parse_args(["bench", "screen-image", "o.jsonl", "[{}]", "--steps", "5"])
+    assert (args.screen, args.out, args.candidates, args.steps) == ("screen-image", "o.jsonl",
+                                                                    "[{}]", 5)
+    args = build_parser().parse_args(["bench", "screen-recipes", "[]", "o.jsonl"])
+    assert (args.params, args.store) == ("params.yaml", "data/labeled/transfer_cube-uniform.zarr")
+    assert build_parser().parse_args(["bench", "--levers"]).screen is None  # the bench itself
+    out = tmp_path / "rows.jsonl"
+    assert main(["bench", "screen-recipes", '{"model": "act"}', str(out)]) == 2
+    assert "not a JSON list of objects" in capsys.readouterr().err and not out.exists()
 
 
 @pytest.mark.parametrize("image_encoder", ["shared", "own"])
@@ -77,7 +92,7 @@ def test_screen_image_times_the_high_level(image_encoder: str) -> None:
     raw = compose_profile("image_smoke", REPO / "conf")
     raw["experiment"]["torch_threads"] = 1
     raw["high"]["image_encoder"] = image_encoder
-    assert _screen_image().high_rate(validate(raw).model_dump(mode="json"), steps=1) > 0
+    assert screening.high_rate(validate(raw).model_dump(mode="json"), steps=1) > 0
 
 
 def test_rollout_bench_times_one_at_a_time_and_batched() -> None:

@@ -52,7 +52,10 @@ def identity_stats(net: Any) -> dict[str, dict[str, list[float]]]:
             for k, d in net.normalizer.dims.items()}  # fmt: skip
 
 
-def _synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
+def synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
+    """A labeled EpisodeStore of `n_episodes` random episodes of `length` steps, with the
+    observations the params ask for (their cameras at their size, in image mode): data for
+    timing and smoke-training a network, not for learning anything."""
     from hactvq.data.labels import label_store
     from hactvq.data.store import EpisodeStore
 
@@ -171,7 +174,7 @@ def _lever_cell(p: Params, model: str, rounds: int, levers: tuple[Lever, ...]) -
 
     threads = p.experiment.torch_threads
     torch.set_num_threads(threads)
-    store = _synthetic_store(p, n_episodes=4, length=max(2 * p.policy.chunk_size, 120))
+    store = synthetic_store(p, n_episodes=4, length=max(2 * p.policy.chunk_size, 120))
     obs = obs_spec(p, store)
     train_ds, _, _ = datasets(p, store, p.train_gcact, seed=0)
     cfg = p.train_gcact
@@ -233,7 +236,7 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
 
     torch.manual_seed(0)
     torch.set_num_threads(p.experiment.torch_threads)
-    store = _synthetic_store(p, n_episodes=4, length=max(2 * p.policy.chunk_size, 120))
+    store = synthetic_store(p, n_episodes=4, length=max(2 * p.policy.chunk_size, 120))
     obs = obs_spec(p, store)
     low = build_model(p, model, "low", obs)
     train_ds, _, _ = datasets(p, store, p.train_gcact, seed=0)

@@ -26,6 +26,10 @@
                                         HACT-Vq beside issue 12's targets)
   hactvq bench --rollouts [--max-steps N] [--params F | --preset NAME]
                                         an evaluation's rollouts one at a time and batched
+  hactvq bench screen-recipes RECIPES_JSON OUT [--params F] [--store S]
+                                        training recipes: wall time and validation loss
+  hactvq bench screen-image OUT [CANDIDATES_JSON] [--store S --steps N]
+                                        image preset candidates through the bench's cells
   hactvq sim-bench [--json] [--preset NAME]
                                         demo generation speed against the raw MuJoCo loop, ms
                                         per gym-env step with and without the camera
@@ -326,6 +330,29 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _screen(args: argparse.Namespace) -> int:
+    from hactvq.screening import screen_image, screen_recipes
+
+    given = args.recipes if args.screen == "screen-recipes" else args.candidates
+    try:
+        rows = json.loads(given) if given else None
+        if rows is not None and not (isinstance(rows, list) and all(isinstance(r, dict)
+                                                                     for r in rows)):
+            raise ValueError("a list of objects")
+    except ValueError as e:  # json.JSONDecodeError included
+        print(f"error: {given!r} is not a JSON list of objects ({e})", file=sys.stderr)
+        return 2
+    try:
+        if args.screen == "screen-recipes":
+            screen_recipes(rows or [], args.out, args.params, args.store)
+        else:
+            screen_image(args.out, rows, args.store, args.steps)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hactvq", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -421,6 +448,25 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--compile", action="store_true",
                    help="with --levers: torch.compile too (minutes of compiling per model)")
     b.set_defaults(func=_bench)
+    screens = b.add_subparsers(dest="screen", metavar="{screen-recipes,screen-image}",
+                               help="the screens of reports/throughput/ (hactvq.screening)")
+    sr = screens.add_parser("screen-recipes", help="training recipes on a labeled store: "
+                            "wall time and whole-validation-split loss, a JSON line each")
+    sr.add_argument("recipes", help='a JSON list, e.g. \'[{"model": "act", "bs": 32, '
+                    '"lr": 1e-3, "sched": "cosine", "steps": 1800}]\'')
+    sr.add_argument("out", help="JSONL file the rows are appended to")
+    sr.add_argument("--params", default=argparse.SUPPRESS,
+                    help="the other settings (default params.yaml)")
+    sr.add_argument("--store", default="data/labeled/transfer_cube-uniform.zarr")
+    sr.set_defaults(func=_screen)
+    si = screens.add_parser("screen-image", help="conf/image.yaml with changes, each timed in "
+                            "`hactvq bench`'s cells, a JSON line each")
+    si.add_argument("out", help="JSONL file the rows are appended to")
+    si.add_argument("candidates", nargs="?",
+                    help="a JSON list of candidates (default: the preset, then one change each)")
+    si.add_argument("--store", help="a labeled image store: a short training per candidate")
+    si.add_argument("--steps", type=int, default=600, help="its training steps")
+    si.set_defaults(func=_screen)
     return p
 
 

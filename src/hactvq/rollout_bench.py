@@ -22,13 +22,13 @@ def untrained_policy(p: Params, model: str, env_state_dim: int) -> Any:
     """`model`'s evaluation policy at the params' sizes, untrained (a picklable factory)."""
     import torch
 
-    from hactvq.bench import _synthetic_store, identity_stats
+    from hactvq.bench import identity_stats, synthetic_store
     from hactvq.experiment.common import obs_spec
     from hactvq.models.policy import build_model, build_policy
     from hactvq.registry import MODELS
 
     torch.manual_seed(0)
-    store = _synthetic_store(p, n_episodes=2, length=max(2 * p.policy.chunk_size, 120))
+    store = synthetic_store(p, n_episodes=2, length=max(2 * p.policy.chunk_size, 120))
     obs = obs_spec(p, store).model_copy(update={"env_state_dim": env_state_dim})
     low = build_model(p, model, "low", obs)
     low.set_normalizer_stats(identity_stats(low))

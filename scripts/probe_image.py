@@ -1,14 +1,16 @@
 """Does a trained image ACT read its camera? (reports/throughput/README.md, "Images")
 
-    python reports/throughput/probe_image.py WORKDIR [FRAME]
+    python scripts/probe_image.py WORKDIR [FRAME]
 
-WORKDIR is a closed_loop_image.sh folder. On 15 episodes (10 held out), at FRAME steps after
-each start (default 40): the first predicted action from the episode's own image, and from the
-next episode's image with the same joint positions. If swapping the image barely moves the
-action while the demonstrations' actions differ, the policy ignores the image.
+WORKDIR is a scripts/closed_loop_image.sh folder. On 15 episodes (10 held out), at FRAME
+steps after each start (default 40): the first predicted action from the episode's own image,
+and from the next episode's image with the same joint positions. If swapping the image barely
+moves the action while the demonstrations' actions differ, the policy ignores the image.
 """
 
-import sys
+from __future__ import annotations
+
+import argparse
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +20,17 @@ import zarr
 import hactvq
 
 
-def main() -> None:
-    work = Path(sys.argv[1])
-    t = int(sys.argv[2]) if len(sys.argv) > 2 else 40
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("workdir", type=Path, help="a scripts/closed_loop_image.sh folder")
+    ap.add_argument("frame", type=int, nargs="?", default=40,
+                    help="steps after each episode's start (default 40)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    work, t = args.workdir, args.frame
     torch.set_num_threads(1)
     policy = hactvq.load_policy(work / "models/transfer_cube-uniform-act-s0",
                                 params=work / "params.yaml")  # fmt: skip

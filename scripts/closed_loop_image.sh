@@ -2,7 +2,7 @@
 # One closed-loop cell of an image preset candidate, outside DVC: conf/image.yaml with
 # overrides, transfer_cube with uniform speeds, its demos, ACT trained once, N rollouts.
 #
-#   reports/throughput/closed_loop_image.sh WORKDIR 'PYTHON_DICT_OF_OVERRIDES'
+#   scripts/closed_loop_image.sh WORKDIR 'PYTHON_DICT_OF_OVERRIDES'
 #
 # The rows of reports/throughput/README.md ("Images: the closed loop") other than the study's
 # came from (each also with "models.hact_vq.vq.revive_until": 900; 30 rollouts by default):
@@ -10,10 +10,14 @@
 #                                           "policy.backbone.dilation": True}'
 #   closed_loop_image.sh /tmp/diag/fovy50 '{"train_gcact.steps": 1800}'
 # Then
-#   python reports/throughput/probe_image.py WORKDIR    (does the policy read the image?)
+#   python scripts/probe_image.py WORKDIR    (does the policy read the image?)
 set -euo pipefail
+if [ $# -ne 2 ]; then
+  echo "usage: $0 WORKDIR 'PYTHON_DICT_OF_OVERRIDES'" >&2
+  exit 2
+fi
 work=$1; over=$2
-repo=$(cd "$(dirname "$0")/../.." && pwd)
+repo=$(cd "$(dirname "$0")/.." && pwd)
 python=${PYTHON:-$repo/.venv/bin/python}
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$work" && cd "$work"
