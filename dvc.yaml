@@ -53,7 +53,7 @@ stages:
       - data/demos/${item.task}-${item.dist}.zarr
       - src/hactvq/data/labels.py
       - src/hactvq/data/store.py
-      - src/hactvq/evaluation/figures.py
+      - src/hactvq/reporting/figures.py
       - src/hactvq/config.py
       - src/hactvq/task_registry.py
       - src/hactvq/registry.py
@@ -142,8 +142,8 @@ stages:
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.json
       - src/hactvq/experiment/common.py
       - src/hactvq/experiment/encode.py
-      - src/hactvq/evaluation/episode.py
-      - src/hactvq/evaluation/metrics.py
+      - src/hactvq/reporting/episode.py
+      - src/hactvq/reporting/metrics.py
       - src/hactvq/data/labels.py
       - src/hactvq/models
       - src/hactvq/training
@@ -253,12 +253,12 @@ stages:
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}
       - src/hactvq/experiment/common.py
       - src/hactvq/experiment/evaluate.py
-      - src/hactvq/evaluation/episode.py
+      - src/hactvq/reporting/episode.py
       - src/hactvq/data/labels.py
       - src/hactvq/training/device.py
       - src/hactvq/evaluation/rollout.py
       - src/hactvq/evaluation/rollout_env.py
-      - src/hactvq/evaluation/metrics.py
+      - src/hactvq/reporting/metrics.py
       - src/hactvq/evaluation/video.py
       - src/hactvq/envs
       - src/hactvq/models
@@ -320,18 +320,24 @@ stages:
       - reports/figures
       - reports/curves
       - data/codes
-      - src/hactvq/evaluation/report.py
-      - src/hactvq/evaluation/summary.py
-      - src/hactvq/evaluation/paired.py
-      - src/hactvq/evaluation/protocol.py
-      - src/hactvq/evaluation/metrics.py
-      - src/hactvq/evaluation/episode.py
+      - src/hactvq/reporting/report.py
+      - src/hactvq/reporting/loading.py
+      - src/hactvq/reporting/markdown.py
+      - src/hactvq/reporting/tables.py
+      - src/hactvq/reporting/comparisons.py
+      - src/hactvq/reporting/report_figures.py
+      - src/hactvq/reporting/summary.py
+      - src/hactvq/reporting/paired.py
+      - src/hactvq/reporting/protocol.py
+      - src/hactvq/reporting/metrics.py
+      - src/hactvq/reporting/episode.py
       - src/hactvq/data/labels.py
       - src/hactvq/config.py
       - src/hactvq/task_registry.py
+      - src/hactvq/task_labels.py
       - src/hactvq/registry.py
       - src/hactvq/paths.py
-      - src/hactvq/evaluation/figures.py
+      - src/hactvq/reporting/figures.py
       - src/hactvq/data/store.py
       - src/hactvq/stage.py
       - src/hactvq/io.py

@@ -1,5 +1,5 @@
 # The paper's experiment: all tasks, distributions and models, images, paper-sized networks,
-# and the paper's rules (evaluation/protocol.py: PAPER_RULES; tests/test_config.py checks each).
+# and the paper's rules (reporting/protocol.py: PAPER_RULES; tests/test_config.py checks each).
 # Where the paper is silent (N, chunk size, training steps, ...) this file takes ACT's or the
 # default's values (docs/DESIGN.md, "Inference and training switches"). For a GPU machine.
 defaults:

@@ -6,7 +6,8 @@ back to back on one machine (reports/throughput, issue 25)::
 
     python scripts/rollout_ab.py PARAMS MODEL MAX_STEPS [KEY=JSON ...] [override='{"a.b": 1}']
 
-KEY=JSON pairs go to ``evaluate_policy`` as keyword arguments; ``override`` holds params
+KEY=JSON pairs are rollout settings: ``RolloutSpec``'s fields (``evaluate_policy``'s keyword
+arguments on commits before issue 28) and ``n_videos``; ``override`` holds params
 overrides. Prints one JSON line: the wall time of ``evaluate.episodes`` episodes of
 ``MAX_STEPS`` steps from ``evaluate.seed``. Networks are untrained (identity normalizers): a
 rollout's cost is the simulator, the frames and the forward passes, not what the weights say.
@@ -56,8 +57,10 @@ def factory(params: str, overrides: list[str], model: str) -> Any:
 
 
 def main() -> None:
+    import inspect
+
     from hactvq.config import load_params
-    from hactvq.evaluation.rollout import evaluate_policy
+    from hactvq.evaluation import rollout
 
     params, model, max_steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
     extra = {k: json.loads(v) for k, v in (a.split("=", 1) for a in sys.argv[4:])}
@@ -71,8 +74,13 @@ def main() -> None:
                   settle_steps=p.sim.settle_steps) | extra  # fmt: skip
     seeds = list(range(p.evaluate.seed, p.evaluate.seed + p.evaluate.episodes))
     t0 = time.perf_counter()
-    results = evaluate_policy(functools.partial(factory, params, overrides, model),
-                              "transfer_cube", seeds, **kwargs)  # fmt: skip
+    policy = functools.partial(factory, params, overrides, model)
+    if "spec" in inspect.signature(rollout.evaluate_policy).parameters:  # a RolloutSpec
+        n_videos = kwargs.pop("n_videos", 0)
+        spec = rollout.RolloutSpec("transfer_cube", **kwargs)
+        results = rollout.evaluate_policy(policy, spec, seeds, n_videos)
+    else:  # before issue 28: the settings as keyword arguments
+        results = rollout.evaluate_policy(policy, "transfer_cube", seeds, **kwargs)
     wall = time.perf_counter() - t0
     steps = sum(r.steps for r in results)
     print(json.dumps({"model": model, "obs": p.sim.obs_type, "kwargs": extra,

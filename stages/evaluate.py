@@ -9,9 +9,9 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from hactvq.evaluation.metrics import tracking_scalars
 from hactvq.experiment.evaluate import evaluate
 from hactvq.paths import Paths
+from hactvq.reporting.metrics import tracking_scalars
 from hactvq.stage import StageContext, main
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from hactvq.data.labels import duration_summary, label_store
 from hactvq.data.store import EpisodeStore
-from hactvq.evaluation.figures import save_figure, speed_histogram
 from hactvq.paths import Paths
+from hactvq.reporting.figures import save_figure, speed_histogram
 from hactvq.stage import StageContext, main
 
 

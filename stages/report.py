@@ -3,8 +3,8 @@ from artifacts only, with the sweep's summary metrics and overlaid learning curv
 
 from __future__ import annotations
 
-from hactvq.evaluation.report import report_of
 from hactvq.paths import REPORT_FIGURES, REPORT_MD, REPORT_SUMMARY
+from hactvq.reporting.report import report_of
 from hactvq.stage import StageContext, main
 
 

@@ -99,8 +99,8 @@ def test_eval_summary_lines_read_the_eval_json() -> None:
     import numpy as np
 
     from hactvq.cli import summary_lines
-    from hactvq.evaluation.episode import EpisodeResult
-    from hactvq.evaluation.metrics import summarize
+    from hactvq.reporting.episode import EpisodeResult
+    from hactvq.reporting.metrics import summarize
 
     def result(seed: int, cost: int | None) -> EpisodeResult:
         return EpisodeResult(seed, cost is not None, cost == 100, cost, 4 if cost else 2,

@@ -510,9 +510,9 @@ def test_a_stage_takes_the_more_seeds_of_its_cell_only(params_raw: dict) -> None
 def test_the_paper_preset_keeps_the_papers_rules() -> None:
     """conf/paper.yaml: TO's least expected time with no probability floor (Sec. IV-B), a
     plain VQ-VAE (eq. 2-5: both terms weighted 1, no dead-code revival), image observations
-    with the TO's own image encoder (Sec. V-A); no departure from evaluation/protocol.py's
+    with the TO's own image encoder (Sec. V-A); no departure from reporting/protocol.py's
     rules. The default profile departs from each of them."""
-    from hactvq.evaluation.protocol import departures
+    from hactvq.reporting.protocol import departures
 
     raw = compose_profile("paper", REPO / "conf")
     p = validate(raw)

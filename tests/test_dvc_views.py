@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from hactvq.evaluation.summary import summary_metrics, sweep_curves, write_sweep_views
 from hactvq.paths import CURVES_DIR, REPORT_PLOTS, REPORT_SUMMARY, Paths
+from hactvq.reporting.summary import summary_metrics, sweep_curves, write_sweep_views
 
 from .conftest import REPO
 from .pipeline_utils import copy_repo, dvc

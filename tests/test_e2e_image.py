@@ -15,7 +15,7 @@ import yaml
 
 from hactvq.config import compose_profile, validate
 from hactvq.data.store import EpisodeStore
-from hactvq.evaluation.metrics import validate_eval_metrics
+from hactvq.reporting.metrics import validate_eval_metrics
 
 from .conftest import REPO
 from .pipeline_utils import copy_repo, dvc, ran_stages, write_profile

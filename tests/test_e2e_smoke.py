@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hactvq.evaluation.metrics import validate_eval_metrics
+from hactvq.reporting.metrics import validate_eval_metrics
 from hactvq.tracking import find_runs
 
 from .pipeline_utils import copy_repo, dvc, ran_stages, run, write_profile

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 from pathlib import Path
@@ -14,8 +15,10 @@ import yaml
 
 import hactvq
 from hactvq.envs.sim import DEFAULT_SETTLE_STEPS, AlohaSim
-from hactvq.evaluation.episode import strict_success
-from hactvq.evaluation.metrics import (
+from hactvq.evaluation.rollout import EpisodeResult, RolloutSpec, evaluate_policy, expert_policy
+from hactvq.registry import VARIANTS
+from hactvq.reporting.episode import strict_success
+from hactvq.reporting.metrics import (
     code_perplexity,
     fastest_fraction_mean,
     horizon_time_cost,
@@ -25,9 +28,7 @@ from hactvq.evaluation.metrics import (
     validate_eval_metrics,
     wilson_interval,
 )
-from hactvq.evaluation.paired import Bootstrap
-from hactvq.evaluation.rollout import EpisodeResult, evaluate_policy, expert_policy
-from hactvq.registry import VARIANTS
+from hactvq.reporting.paired import Bootstrap
 
 TASK = "transfer_cube"
 SPEED = 2.0  # the expert finishes in ~150 steps: short episodes
@@ -215,9 +216,9 @@ def test_rollout_tells_a_fleeting_success_from_a_strict_one(monkeypatch) -> None
 
     monkeypatch.setattr(AlohaSim, "reset", reset)
     monkeypatch.setattr(AlohaSim, "reward", lambda self: next(self._fake_rewards, 0))
-    results = evaluate_policy(_HoldPolicy, TASK, list(REWARDS), max_steps=30, obs_type="state",
-                              cameras=[], image_hw=None, render={}, settle_steps=0,
-                              post_success_steps=2, success_hold=5)  # fmt: skip
+    spec = RolloutSpec(TASK, max_steps=30, obs_type="state", cameras=(), image_hw=None,
+                       render={}, settle_steps=0, post_success_steps=2, success_hold=5)
+    results = evaluate_policy(_HoldPolicy, spec, list(REWARDS))
     got = [(r.success, r.strict_success, r.time_cost, r.steps) for r in results]
     assert got == [
         (True, False, 3, 30),  # no hold: it ran to max_steps looking for one
@@ -245,12 +246,13 @@ def test_expert_rollout_matches_the_expert_and_the_batch(tmp_path) -> None:
     expert_cost = {s: run_expert_episode(TASK, s, SPEED)["first_success_step"] + 1 for s in seeds}
     assert all(c > 0 for c in expert_cost.values())
     factory = functools.partial(expert_policy, TASK, SPEED)
-    kwargs = dict(task=TASK, seeds=seeds, max_steps=300, obs_type="state", cameras=["top"],
-                  image_hw=(48, 64), render={}, n_videos=1, video_camera="top",
-                  settle_steps=DEFAULT_SETTLE_STEPS, post_success_steps=3,
-                  success_hold=4)  # fmt: skip
-    one = evaluate_policy(factory, batch_size=1, **kwargs)  # one at a time, in this process
-    two = evaluate_policy(factory, batch_size=2, vector_env="async", video_dir=tmp_path, **kwargs)
+    spec = RolloutSpec(TASK, max_steps=300, obs_type="state", cameras=("top",),
+                       image_hw=(48, 64), render={}, video_camera="top",
+                       settle_steps=DEFAULT_SETTLE_STEPS, post_success_steps=3,
+                       success_hold=4)  # fmt: skip
+    one = evaluate_policy(factory, spec, seeds, n_videos=1)  # one at a time, in this process
+    batched = dataclasses.replace(spec, batch_size=2, vector_env="async", video_dir=tmp_path)
+    two = evaluate_policy(factory, batched, seeds, n_videos=1)
 
     assert [r.seed for r in one] == [1, 3]  # sorted by seed
     for r in one:
@@ -306,8 +308,9 @@ class _ImagePolicy(_HoldPolicy):
 
 
 def test_failed_rollout_records_codes_and_stages() -> None:
-    (r,) = evaluate_policy(_HoldPolicy, TASK, [0], max_steps=12, obs_type="state", cameras=[],
-                           image_hw=None, render={}, settle_steps=0)  # fmt: skip
+    spec = RolloutSpec(TASK, max_steps=12, obs_type="state", cameras=(), image_hw=None,
+                       render={}, settle_steps=0)  # fmt: skip
+    (r,) = evaluate_policy(_HoldPolicy, spec, [0])
     assert not r.success and not r.strict_success and r.time_cost is None
     assert r.steps == 12 and r.max_reward == 0
     assert r.stage_steps == {"1": None, "2": None, "3": None, "4": None}
@@ -317,25 +320,28 @@ def test_failed_rollout_records_codes_and_stages() -> None:
 
 
 def test_image_observations_follow_the_contract() -> None:
-    (r,) = evaluate_policy(_ImagePolicy, TASK, [0], max_steps=3, obs_type="image",
-                           cameras=["top"], image_hw=(24, 32), render={},
-                           settle_steps=0)  # fmt: skip
+    spec = RolloutSpec(TASK, max_steps=3, obs_type="image", cameras=("top",),
+                       image_hw=(24, 32), render={}, settle_steps=0)  # fmt: skip
+    (r,) = evaluate_policy(_ImagePolicy, spec, [0])
     assert r.steps == 3
 
 
 def test_evaluate_policy_rejects_bad_arguments() -> None:
-    common = dict(task=TASK, max_steps=5, obs_type="state", cameras=[], image_hw=None, render={},
+    common = dict(task=TASK, max_steps=5, obs_type="state", cameras=(), image_hw=None, render={},
                   settle_steps=0)  # fmt: skip
+    spec = RolloutSpec(**common)
     with pytest.raises(ValueError, match="duplicate seeds"):
-        evaluate_policy(_HoldPolicy, seeds=[1, 1], **common)
+        evaluate_policy(_HoldPolicy, spec, [1, 1])
     with pytest.raises(ValueError, match="video_camera"):
-        evaluate_policy(_HoldPolicy, seeds=[1], n_videos=1, **common)
+        evaluate_policy(_HoldPolicy, spec, [1], n_videos=1)
     with pytest.raises(ValueError, match="unknown video camera 'nope'"):
-        evaluate_policy(_HoldPolicy, seeds=[1], n_videos=1, video_camera="nope", **common)
+        evaluate_policy(_HoldPolicy, RolloutSpec(**common, video_camera="nope"), [1], n_videos=1)
     with pytest.raises(ValueError, match="settle_steps >= 0, got -1"):
-        evaluate_policy(_HoldPolicy, seeds=[1], **{**common, "settle_steps": -1})
+        RolloutSpec(**{**common, "settle_steps": -1})
     with pytest.raises(ValueError, match="success_hold >= 1, got 0"):
-        evaluate_policy(_HoldPolicy, seeds=[1], success_hold=0, **common)
+        RolloutSpec(**common, success_hold=0)
+    with pytest.raises(ValueError, match="torch_threads >= 1, got 0"):
+        RolloutSpec(**common, torch_threads=0)
 
 
 class _FirstObsPolicy(_HoldPolicy):
@@ -353,11 +359,10 @@ class _FirstObsPolicy(_HoldPolicy):
 def test_rollouts_start_from_the_demos_settled_scene() -> None:
     """settle_steps reaches the rollout's simulator: the first observation is the scene at
     rest (as AlohaSim.reset gives it to the demos), or, with 0, the objects as drawn."""
-    common = dict(task=TASK, seeds=[5], max_steps=2, obs_type="state", cameras=[],
-                  image_hw=None, render={})  # fmt: skip
+    common = dict(task=TASK, max_steps=2, obs_type="state", cameras=(), image_hw=None, render={})
     _FirstObsPolicy.seen = []
     for k in (DEFAULT_SETTLE_STEPS, 0):
-        evaluate_policy(_FirstObsPolicy, settle_steps=k, **common)
+        evaluate_policy(_FirstObsPolicy, RolloutSpec(**common, settle_steps=k), [5])
     settled, drawn = _FirstObsPolicy.seen
     want = AlohaSim(TASK, settle_steps=DEFAULT_SETTLE_STEPS).reset(seed=5)["env_state"]
     np.testing.assert_array_equal(settled, want.astype(np.float32))
@@ -367,9 +372,9 @@ def test_rollouts_start_from_the_demos_settled_scene() -> None:
 @pytest.mark.parametrize("task", ["transfer_cube", "insertion", "cube_stack", "cube_drop"])
 def test_expert_rollouts_are_strict_successes(task) -> None:
     """The scripted expert's successes last (the default hold, from the settled start)."""
-    (r,) = evaluate_policy(functools.partial(expert_policy, task, SPEED), task, [0],
-                           max_steps=300, obs_type="state", cameras=[], image_hw=None, render={},
-                           settle_steps=DEFAULT_SETTLE_STEPS)  # fmt: skip
+    spec = RolloutSpec(task, max_steps=300, obs_type="state", cameras=(), image_hw=None,
+                       render={}, settle_steps=DEFAULT_SETTLE_STEPS)  # fmt: skip
+    (r,) = evaluate_policy(functools.partial(expert_policy, task, SPEED), spec, [0])
     assert r.success and r.strict_success, (task, r.max_reward, r.time_cost, r.steps)
 
 
@@ -399,8 +404,8 @@ def test_evaluate_stage_rolls_out_from_the_demos_settle_steps(tmp_path, monkeypa
     _demo_store(paths.demos, settle_steps=7)
     seen: dict = {}
 
-    def fake_rollouts(factory, task, seeds, **kw):
-        seen.update(kw, factory=factory)
+    def fake_rollouts(factory, spec, seeds, n_videos=0):
+        seen.update(vars(spec), factory=factory)
         return [_result(s, True, 50) for s in seeds]
 
     obs = {"obs_type": "state", "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
@@ -433,7 +438,7 @@ def test_evaluate_stage_rolls_out_the_report_seeds(tmp_path, monkeypatch, varian
     _demo_store(paths.demos, settle_steps=7)
     seen: list[list[int]] = []
 
-    def fake_rollouts(factory, task, seeds, **kw):
+    def fake_rollouts(factory, spec, seeds, n_videos=0):
         seen.append(list(seeds))
         return [_result(s, s % 2 == 0, 50 if s % 2 == 0 else None) for s in seeds]
 
@@ -468,12 +473,12 @@ def test_failure_replays_never_overwrite_a_first_rollouts_video(tmp_path, monkey
     _demo_store(paths.demos, settle_steps=20)
     rendered: list[int] = []
 
-    def fake_rollouts(factory, task, seeds, n_videos, video_dir, **kw):
+    def fake_rollouts(factory, spec, seeds, n_videos=0):
         out = []
         for i, s in enumerate(seeds):  # every rollout fails
             r = _result(s, False)
             if i < n_videos:
-                r.video = str(Path(video_dir) / f"seed{s}.mp4")
+                r.video = str(Path(spec.video_dir) / f"seed{s}.mp4")
                 Path(r.video).write_bytes(f"seed {s}".encode())
                 rendered.append(s)
             out.append(r)
@@ -517,7 +522,7 @@ def _write_code_store(path, d: int, speeds: list[float], shift: float) -> None:
 
 
 def test_report_from_artifacts(tmp_path) -> None:
-    from hactvq.evaluation.report import build_report
+    from hactvq.reporting.report import ReportSpec, build_report
 
     reports = tmp_path / "reports"
     eval_dir, metrics_dir, figs = reports / "eval", reports / "metrics", reports / "figures"
@@ -544,7 +549,8 @@ def test_report_from_artifacts(tmp_path) -> None:
     _write_code_store(codes / f"{TASK}-uniform-hact_vq-s0.zarr", 8, [0.8, 1.2, 1.6, 2.0], 3.0)
 
     out = reports / "README.md"
-    build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200, runtime, bootstrap=BOOT)
+    build_report(ReportSpec(eval_dir, metrics_dir, figs, codes, out, figs, 200, runtime,
+                            bootstrap=BOOT))  # fmt: skip
     md = out.read_text()
 
     assert "not run" in md and "HACT-Vq (w/o TO)" in md
@@ -584,14 +590,15 @@ def test_report_from_artifacts(tmp_path) -> None:
 
     (eval_dir / "bad.json").write_text(json.dumps({"task": TASK}))
     with pytest.raises(ValueError, match=r"bad\.json: key 'dist'"):
-        build_report(eval_dir, metrics_dir, figs, codes, out, figs, 200, bootstrap=BOOT)
+        build_report(ReportSpec(eval_dir, metrics_dir, figs, codes, out, figs, 200, bootstrap=BOOT))
 
 
 def test_report_reads_only_its_sweep(tmp_path, params_raw) -> None:
     """A file of another sweep (a stale seed, another dist) never enters the tables."""
     raw = params_raw
     from hactvq.config import validate
-    from hactvq.evaluation.report import build_report, sweep_cells
+    from hactvq.reporting.loading import sweep_cells
+    from hactvq.reporting.report import ReportSpec, build_report
 
     eval_dir, figs = tmp_path / "eval", tmp_path / "figures"
     for p in (eval_dir, figs):
@@ -607,12 +614,13 @@ def test_report_reads_only_its_sweep(tmp_path, params_raw) -> None:
     cells = sweep_cells(validate(raw).experiment)
     assert cells == {f"{TASK}-uniform", f"{TASK}-uniform-act-s0"}
     out = tmp_path / "README.md"
-    build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, cells=cells,
-                 bootstrap=BOOT)  # fmt: skip
+    build_report(ReportSpec(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200,
+                            cells=cells, bootstrap=BOOT))  # fmt: skip
     md = out.read_text()
     assert "(5/10), strict 50%, **1 seed**" in md and "s9" not in md and "normal" not in md
     # all files
-    build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, bootstrap=BOOT)
+    build_report(ReportSpec(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200,
+                            bootstrap=BOOT))  # fmt: skip
     assert "(5/20), strict 25%, seeds 50/0" in out.read_text()
 
 
@@ -627,7 +635,7 @@ def _add_strict(path, held: int) -> None:
 
 
 def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> None:
-    from hactvq.evaluation.report import build_report
+    from hactvq.reporting.report import ReportSpec, build_report
 
     eval_dir, figs = tmp_path / "eval", tmp_path / "figures"
     for p in (eval_dir, figs):
@@ -640,8 +648,8 @@ def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> N
     out = tmp_path / "README.md"
 
     def build() -> tuple[str, bytes]:
-        build_report(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200,
-                     bootstrap=BOOT)  # fmt: skip
+        build_report(ReportSpec(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200,
+                                bootstrap=BOOT))  # fmt: skip
         return out.read_text(), (figs / "success-rate.png").read_bytes()
 
     md, png = build()
@@ -736,15 +744,17 @@ def test_batched_rollouts_match_one_at_a_time() -> None:
 
     torch.manual_seed(0)
     policy = make_policy("hact_vq", temporal_ensemble_coeff=0.01)
-    kwargs = dict(task=TASK, seeds=[4, 5, 6, 7], max_steps=40, obs_type="state", cameras=[],
-                  image_hw=None, render={}, settle_steps=DEFAULT_SETTLE_STEPS)  # fmt: skip
+    seeds = [4, 5, 6, 7]
+    spec = RolloutSpec(TASK, max_steps=40, obs_type="state", cameras=(), image_hw=None,
+                       render={}, settle_steps=DEFAULT_SETTLE_STEPS)  # fmt: skip
     one, many = _Recorded(policy), _Recorded(policy)
-    alone = evaluate_policy(lambda: one, batch_size=1, **kwargs)
-    together = evaluate_policy(lambda: many, batch_size=4, vector_env="async", **kwargs)
+    alone = evaluate_policy(lambda: one, spec, seeds)
+    batched = dataclasses.replace(spec, batch_size=4, vector_env="async")
+    together = evaluate_policy(lambda: many, batched, seeds)
     assert [r.to_dict() for r in alone] == [r.to_dict() for r in together]
     assert [r.codes for r in alone] == [r.codes for r in together]
     assert len({tuple(r.codes["h"]) for r in alone}) > 1  # the episodes drew different codes
-    for s in kwargs["seeds"]:
+    for s in seeds:
         a, b = np.stack(one.actions[s]), np.stack(many.actions[s])
         assert a.shape == b.shape == (40, 14)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
@@ -772,7 +782,7 @@ def test_report_names_its_seeds_the_choices_made_on_them_and_its_departures() ->
     """protocol.py, on a committed study's params (written before evaluate.tuning_seed
     existed) and on today's default profile."""
     from hactvq.config import compose_profile
-    from hactvq.evaluation.protocol import protocol_lines
+    from hactvq.reporting.protocol import protocol_lines
     from tests.conftest import REPO
 
     old = yaml.safe_load((REPO / "studies" / "image" / "params.yaml").read_text())

@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 
 from hactvq.envs import GYM_IDS, bench
 from hactvq.envs.bench import env_step_ms, format_benchmark, preset_camera
-from hactvq.evaluation.rollout import _rollout_spec, evaluate_policy, make_vector_env
+from hactvq.evaluation.rollout import RolloutSpec, evaluate_policy, make_vector_env
 from hactvq.task_registry import TASK_REGISTRY
 
 from .conftest import REPO
@@ -73,15 +73,16 @@ class _Hold:
 
 
 def test_rollouts_step_the_registered_env_to_the_evaluation_horizon() -> None:
-    spec = _rollout_spec("transfer_cube", 430, "state", [], None, {}, 0, None, 10, 10, 20,
-                         None, 50.0, 2, "sync")  # fmt: skip
+    spec = RolloutSpec("transfer_cube", 430, "state", (), None, {}, settle_steps=20,
+                       batch_size=2)  # fmt: skip
     envs = make_vector_env(spec, [False, False])
     for env in envs.envs:
         assert env.env.spec.id == GYM_IDS["transfer_cube"]  # the made env, inside the episode
         assert env.env.spec.max_episode_steps == 430
     envs.close()
-    (r,) = evaluate_policy(_Hold, "transfer_cube", [0], max_steps=430, obs_type="state",
-                           cameras=[], image_hw=None, render=None, settle_steps=20)  # fmt: skip
+    spec = RolloutSpec("transfer_cube", max_steps=430, obs_type="state", cameras=(),
+                       image_hw=None, render={}, settle_steps=20)  # fmt: skip
+    (r,) = evaluate_policy(_Hold, spec, [0])
     assert not r.success and r.steps == 430  # not cut at the task's 400 expert steps
 
 
@@ -95,8 +96,9 @@ def test_the_env_and_the_runner_see_the_same_scene() -> None:
             seen.append(o["env_state"].numpy()[0])
             return o["qpos"]
 
-    evaluate_policy(Record, "insertion", [11], max_steps=1, obs_type="state", cameras=[],
-                    image_hw=None, render=None, settle_steps=20)  # fmt: skip
+    spec = RolloutSpec("insertion", max_steps=1, obs_type="state", cameras=(), image_hw=None,
+                       render={}, settle_steps=20)  # fmt: skip
+    evaluate_policy(Record, spec, [11])
     np.testing.assert_array_equal(seen[0], obs["env_state"].astype(np.float32))
     env.close()
 
@@ -166,11 +168,11 @@ class _NaNAfter(_Hold):
 
 
 def test_rollouts_count_the_episodes_a_nonfinite_action_ended() -> None:
-    from hactvq.evaluation.metrics import summarize
+    from hactvq.reporting.metrics import summarize
 
-    kw = dict(max_steps=8, obs_type="state", cameras=[], image_hw=None, render=None,
-              settle_steps=0, batch_size=2)  # fmt: skip
-    held, nan = evaluate_policy(_NaNAfter, "transfer_cube", [0, 1], **kw)
+    spec = RolloutSpec("transfer_cube", max_steps=8, obs_type="state", cameras=(), image_hw=None,
+                       render={}, settle_steps=0, batch_size=2)  # fmt: skip
+    held, nan = evaluate_policy(_NaNAfter, spec, [0, 1])
     assert (held.nonfinite_action, held.steps) == (False, 8)
     assert (nan.nonfinite_action, nan.success, nan.steps) == (True, False, 3)
     s = summarize([held, nan], "transfer_cube", None, "act", None, horizon=8)

@@ -400,7 +400,7 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
     monkeypatch.undo()
 
     # evaluate: the two model files roll out in the simulator, one CNN pass per control step
-    from hactvq.evaluation.rollout import evaluate_policy
+    from hactvq.evaluation.rollout import RolloutSpec, evaluate_policy
     from hactvq.models.pretrained import load_policy
 
     counted: dict[str, list[int]] = {}
@@ -410,11 +410,12 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
         counted["calls"] = _count_cnn_passes(policy)
         return policy
 
-    (result,) = evaluate_policy(
-        factory, "transfer_cube", [p.evaluate.seed], max_steps=5, obs_type="image",
-        cameras=p.sim.cameras, image_hw=(p.sim.image_height, p.sim.image_width),
-        render=p.sim.render.model_dump(), settle_steps=0,
+    spec = RolloutSpec(
+        "transfer_cube", max_steps=5, obs_type="image", cameras=tuple(p.sim.cameras),
+        image_hw=(p.sim.image_height, p.sim.image_width), render=p.sim.render.model_dump(),
+        settle_steps=0,
     )  # fmt: skip
+    (result,) = evaluate_policy(factory, spec, [p.evaluate.seed])
     assert result.steps == 5 and counted["calls"] == [5] and result.codes is not None
 
     # own: nothing stored beside the codes (the GC-ACT does not depend on high.*)

@@ -1,4 +1,4 @@
-"""Paired per-rollout-seed comparisons (evaluation/paired.py) on synthetic eval JSON whose
+"""Paired per-rollout-seed comparisons (reporting/paired.py) on synthetic eval JSON whose
 answer is known."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hactvq.evaluation.paired import (
+from hactvq.reporting.paired import (
     Bootstrap,
     McNemar,
     compare_variants,

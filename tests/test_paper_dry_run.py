@@ -21,8 +21,8 @@ import pytest
 import yaml
 
 from hactvq.config import compose_profile, validate
-from hactvq.evaluation.metrics import validate_eval_metrics
 from hactvq.registry import MODELS
+from hactvq.reporting.metrics import validate_eval_metrics
 
 from .conftest import REPO
 from .pipeline_utils import copy_repo, dvc, ran_stages, write_profile

@@ -138,7 +138,7 @@ def test_run_names_lead_with_what_differs(tags: dict, title: str) -> None:
 
 
 def _results(n_success: int, n: int) -> list:
-    from hactvq.evaluation.episode import EpisodeResult
+    from hactvq.reporting.episode import EpisodeResult
 
     return [EpisodeResult(seed=100000 + i, success=i < n_success, strict_success=i < n_success,
                           time_cost=120 if i < n_success else None, max_reward=4 if i < n_success
@@ -151,7 +151,7 @@ def _results(n_success: int, n: int) -> list:
 def _summary(n_success: int, n: int) -> dict:
     import numpy as np
 
-    from hactvq.evaluation.metrics import summarize
+    from hactvq.reporting.metrics import summarize
 
     return summarize(_results(n_success, n), "transfer_cube", "uniform", "act",
                      np.array([150, 200]), horizon=600)  # fmt: skip
@@ -160,7 +160,7 @@ def _summary(n_success: int, n: int) -> dict:
 def test_interval_and_time_cost_are_always_logged() -> None:
     import math
 
-    from hactvq.evaluation.metrics import tracking_scalars
+    from hactvq.reporting.metrics import tracking_scalars
 
     none = tracking_scalars(_summary(0, 4))
     assert math.isnan(none["time_cost_mean"]) and none["time_cost_defined"] == 0.0

@@ -226,7 +226,7 @@ def _policy_settings(
 
 
 def summary_lines(name: str, s: dict) -> list[str]:
-    """The eval JSON's headline figures (evaluation/metrics.py summarize), as three lines."""
+    """The eval JSON's headline figures (reporting/metrics.py summarize), as three lines."""
     n, fps = s["episodes"], s["fps"]
 
     def rate(key: str) -> str:
@@ -266,7 +266,7 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _stability_table(args: argparse.Namespace) -> int:
-    from hactvq.evaluation.stability import stability_table
+    from hactvq.reporting.stability import stability_table
 
     try:
         print(stability_table(Path(args.root)))

@@ -15,7 +15,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 
-# summary_metrics' keys (evaluation/summary.py) shown here; the interval and the seed count
+# summary_metrics' keys (reporting/summary.py) shown here; the interval and the seed count
 # stay in `dvc exp show`.
 SHOWN = ("success", "time_cost")
 SUMMARY_KEYS = {"success", "success_ci95_low", "success_ci95_high", "time_cost", "seeds"}

@@ -44,19 +44,20 @@ def time_rollouts(
 ) -> dict[str, Any]:
     """One evaluation's rollouts (`evaluate.episodes` seeds) of an untrained `model`."""
     from hactvq.envs import make_task
-    from hactvq.evaluation.rollout import evaluate_policy
+    from hactvq.evaluation.rollout import RolloutSpec, evaluate_policy
 
     image = p.sim.obs_type == "image"
     factory = functools.partial(untrained_policy, p, model, make_task(task).env_state_dim)
-    t0 = time.perf_counter()
-    results = evaluate_policy(
-        factory, task, range(p.evaluate.seed, p.evaluate.seed + p.evaluate.episodes),
-        max_steps=max_steps, obs_type=p.sim.obs_type, cameras=p.sim.cameras,
+    spec = RolloutSpec(
+        task, max_steps=max_steps, obs_type=p.sim.obs_type, cameras=tuple(p.sim.cameras),
         image_hw=(p.sim.image_height, p.sim.image_width) if image else None,
         render=p.sim.render.model_dump(), settle_steps=p.sim.settle_steps,
         batch_size=batch_size, vector_env=vector_env,  # type: ignore[arg-type]
         torch_threads=p.evaluate.torch_threads,
     )  # fmt: skip
+    seeds = range(p.evaluate.seed, p.evaluate.seed + p.evaluate.episodes)
+    t0 = time.perf_counter()
+    results = evaluate_policy(factory, spec, seeds)
     wall = time.perf_counter() - t0
     steps = sum(r.steps for r in results)
     return {"model": model, "obs": p.sim.obs_type, "batch_size": batch_size,

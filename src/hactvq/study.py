@@ -43,9 +43,9 @@ import yaml
 
 from hactvq import carryover
 from hactvq.config import ConfigError, Params, compose_profile, dump_params, load_params, validate
-from hactvq.evaluation.report import report_of, report_of_raw
 from hactvq.io import write_json
 from hactvq.paths import CODES_DIR, REPORT_MD, Paths
+from hactvq.reporting.report import report_of, report_of_raw
 
 WORKSPACES = Path(".studies")  # one git worktree per study (ignored)
 RESULTS = Path("studies")  # what a study commits: studies/<name>/
@@ -436,7 +436,7 @@ def compare(eval_dirs: list[Path], dists: list[str] | None = None) -> str:
     success with its pooled Wilson interval and each seed's rate, the strict success, and the
     time cost over successes and with failures at the horizon (steps). `eval_dirs`: folders of
     eval JSON (`reports/eval`, `studies/NAME/reports/eval`)."""
-    from hactvq.evaluation.report import load_eval_results, seed_means
+    from hactvq.reporting.loading import load_eval_results, seed_means
 
     lines = ["| run | task | dist | variant | success | seeds | strict | time (succ.) | "
              "time (fail = horizon) |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip

@@ -28,7 +28,7 @@ threads and results are returned sorted by seed.
 
 Success is the paper's: the reward reaches the task's maximum (4) once; its step is the time
 cost. A strict success holds it for ``success_hold`` consecutive steps
-(:func:`~hactvq.evaluation.episode.strict_success`). The rollout runs ``post_success_steps``
+(:func:`~hactvq.reporting.episode.strict_success`). The rollout runs ``post_success_steps``
 after the first success and, if no hold has been seen by then, on until one is or until
 ``max_steps``: the strict measure is decided on every episode. With ``post_success_steps >=
 success_hold - 1`` (the defaults) a success that holds from its first step stops where it
@@ -58,22 +58,20 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-from hactvq.evaluation.episode import EpisodeResult
 from hactvq.evaluation.rollout_env import (
     DEFAULT_POST_SUCCESS_STEPS,
-    DEFAULT_SUCCESS_HOLD,
     RolloutSpec,
-    VectorMode,
     make_env,
     make_rollout_env,
 )
 from hactvq.progress import progress_bar
+from hactvq.reporting.episode import EpisodeResult
 from hactvq.training.device import seed_everything
 
 CODE_KEYS = {"h_index": "h", "z_index": "z", "h": "h", "z": "z"}
@@ -88,115 +86,39 @@ class Policy(Protocol):
 
 def evaluate_policy(
     policy_factory: Callable[[], Policy],
-    task: str,
+    spec: RolloutSpec,
     seeds: Sequence[int],
-    max_steps: int,
-    obs_type: Literal["state", "image"],
-    cameras: Sequence[str],
-    image_hw: tuple[int, int] | None,
-    render: Mapping[str, Any] | None,
     n_videos: int = 0,
-    video_camera: str | None = None,
-    *,
-    settle_steps: int,
-    batch_size: int = 1,
-    vector_env: VectorMode = "sync",
-    torch_threads: int = 1,
-    post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS,
-    success_hold: int = DEFAULT_SUCCESS_HOLD,
-    video_dir: str | Path | None = None,
-    fps: float = 50.0,
 ) -> list[EpisodeResult]:
-    """Roll ``policy_factory()`` out once per seed, ``batch_size`` episodes at a time;
-    results sorted by seed.
+    """Roll ``policy_factory()`` out once per seed as ``spec`` says, ``spec.batch_size``
+    episodes at a time; results sorted by seed.
 
     Args:
         policy_factory: builds the policy, once, in this process.
+        spec: how every episode runs (:class:`~hactvq.evaluation.rollout_env.RolloutSpec`:
+            task, horizon, observations, scene, success rule, batching, videos).
         seeds: episode seeds (distinct); the scene of seed s is ``AlohaSim.reset(seed=s)``.
-        max_steps: control steps before an episode counts as failed.
-        obs_type, cameras, image_hw, render: the demos' settings (their store's attrs).
-            ``cameras`` are rendered into the observation in image mode only.
-        n_videos: record frames of the first ``n_videos`` seeds (in sorted order).
-        video_camera: camera of the videos, rendered at ``image_hw`` in either mode
-            (default: the first of ``cameras``).
-        settle_steps: control steps each scene settles before the first observation: the
-            demos' (their store's attrs), so that rollouts start as the demos did.
-        batch_size: episodes stepped together, with one policy forward per control step.
-        vector_env: ``async``: every environment in a subprocess of its own (gymnasium's
-            ``AsyncVectorEnv``); ``sync``: all in this process (``SyncVectorEnv``).
-        torch_threads: torch's intra-op threads for the policy's forward passes.
-        post_success_steps: steps still run after the first success (more until a hold).
-        success_hold: consecutive steps at the task's max reward of a strict success
-            (``strict_success``); the rollout runs on until it is seen or ``max_steps``.
-        video_dir: if given, each recorded episode is written to ``<video_dir>/seed<s>.mp4``
-            (``EpisodeResult.video``) instead of being returned in ``EpisodeResult.frames``.
+        n_videos: record frames of the first ``n_videos`` seeds (in sorted order), from
+            ``spec.video_camera``.
     """
     seeds = sorted(int(s) for s in seeds)
     if not seeds:
         raise ValueError("evaluate_policy: no seeds given")
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"evaluate_policy: duplicate seeds in {seeds}")
-    spec = _rollout_spec(
-        task, max_steps, obs_type, cameras, image_hw, render, n_videos, video_camera,
-        post_success_steps, success_hold, settle_steps, video_dir, fps, batch_size, vector_env,
-    )  # fmt: skip
-    if torch_threads < 1:
-        raise ValueError(f"evaluate_policy: need torch_threads >= 1, got {torch_threads}")
+    if n_videos < 0:
+        raise ValueError(f"evaluate_policy: need n_videos >= 0, got {n_videos}")
+    if n_videos and spec.video_camera is None:
+        raise ValueError("evaluate_policy: n_videos > 0 needs video_camera (or cameras)")
     record = set(seeds[:n_videos])
+    batch_size = spec.batch_size
     batches = [seeds[i : i + batch_size] for i in range(0, len(seeds), batch_size)]
     results: list[EpisodeResult] = []
-    with _progress(task, len(seeds)) as advance, _torch_threads(torch_threads):
+    with _progress(spec.task, len(seeds)) as advance, _torch_threads(spec.torch_threads):
         policy = policy_factory()
         for batch in batches:
             results += run_batch(spec, policy, batch, [s in record for s in batch], advance)
     return sorted(results, key=lambda r: r.seed)
-
-
-def _rollout_spec(
-    task: str, max_steps: int, obs_type: Literal["state", "image"], cameras: Sequence[str],
-    image_hw: tuple[int, int] | None, render: Mapping[str, Any] | None, n_videos: int,
-    video_camera: str | None, post_success_steps: int, success_hold: int, settle_steps: int,
-    video_dir: str | Path | None, fps: float, batch_size: int, vector_env: VectorMode,
-) -> RolloutSpec:  # fmt: skip
-    """Check `evaluate_policy`'s settings (one line naming the bad one) and bundle them."""
-    if max_steps <= 0:
-        raise ValueError(f"evaluate_policy: max_steps must be > 0, got {max_steps}")
-    if obs_type not in ("state", "image"):
-        raise ValueError(f"evaluate_policy: obs_type must be 'state' or 'image', got {obs_type!r}")
-    if obs_type == "image" and not cameras:
-        raise ValueError("evaluate_policy: obs_type='image' needs at least one camera")
-    if batch_size < 1 or n_videos < 0 or post_success_steps < 0:
-        raise ValueError(
-            f"evaluate_policy: need batch_size >= 1, n_videos >= 0, post_success_steps >= 0; "
-            f"got {batch_size}, {n_videos}, {post_success_steps}"
-        )
-    if vector_env not in ("async", "sync"):
-        raise ValueError(f"evaluate_policy: vector_env must be 'async' or 'sync', got "
-                         f"{vector_env!r}")  # fmt: skip
-    if settle_steps < 0:
-        raise ValueError(f"evaluate_policy: need settle_steps >= 0, got {settle_steps}")
-    if success_hold < 1:
-        raise ValueError(f"evaluate_policy: need success_hold >= 1, got {success_hold}")
-    if n_videos and video_camera is None:
-        if not cameras:
-            raise ValueError("evaluate_policy: n_videos > 0 needs video_camera (or cameras)")
-        video_camera = cameras[0]
-    return RolloutSpec(
-        task=task,
-        max_steps=int(max_steps),
-        obs_type=obs_type,
-        cameras=tuple(cameras),
-        image_hw=(int(image_hw[0]), int(image_hw[1])) if image_hw is not None else None,
-        render=dict(render or {}),
-        video_camera=video_camera if n_videos else None,
-        post_success_steps=int(post_success_steps),
-        success_hold=int(success_hold),
-        settle_steps=int(settle_steps),
-        video_dir=str(video_dir) if video_dir is not None else None,
-        fps=float(fps),
-        batch_size=int(batch_size),
-        vector_env=vector_env,
-    )
 
 
 @contextlib.contextmanager

@@ -18,13 +18,18 @@ starts without them (the simulator is imported when the first env is made).
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium as gym
 import numpy as np
 
-from hactvq.evaluation.episode import success_run
+from hactvq.reporting.episode import success_run
+
+if TYPE_CHECKING:
+    from hactvq.config import EvaluateConfig, ObsSpec
 
 DEFAULT_POST_SUCCESS_STEPS = 10  # 0.2 s at 50 Hz: the video shows the success settle
 DEFAULT_SUCCESS_HOLD = 10  # 0.2 s at 50 Hz; every scripted expert's episode holds longer
@@ -33,7 +38,29 @@ VectorMode = Literal["async", "sync"]
 
 @dataclass(frozen=True)
 class RolloutSpec:
-    """Everything an environment process needs (picklable)."""
+    """How an evaluation's episodes are rolled out: everything but the seeds and which of them
+    are recorded (picklable: every environment process gets it). Checked when made, one line
+    naming the bad setting; ``video_camera`` defaults to the first of ``cameras``.
+
+    Fields:
+        task: the registered task.
+        max_steps: control steps before an episode counts as failed.
+        obs_type, cameras, image_hw, render: the demos' settings (their store's attrs).
+            ``cameras`` are rendered into the observation in image mode only.
+        settle_steps: control steps each scene settles before the first observation: the
+            demos' (their store's attrs), so that rollouts start as the demos did.
+        video_camera: camera of the videos, rendered at ``image_hw`` in either mode.
+        post_success_steps: steps still run after the first success (more until a hold).
+        success_hold: consecutive steps at the task's max reward of a strict success
+            (``strict_success``); the rollout runs on until it is seen or ``max_steps``.
+        video_dir: if given, each recorded episode is written to ``<video_dir>/seed<s>.mp4``
+            (``EpisodeResult.video``) instead of being returned in ``EpisodeResult.frames``.
+        fps: of the videos.
+        batch_size: episodes stepped together, with one policy forward per control step.
+        vector_env: ``async``: every environment in a subprocess of its own (gymnasium's
+            ``AsyncVectorEnv``); ``sync``: all in this process (``SyncVectorEnv``).
+        torch_threads: torch's intra-op threads for the policy's forward passes.
+    """
 
     task: str
     max_steps: int
@@ -41,14 +68,75 @@ class RolloutSpec:
     cameras: tuple[str, ...]
     image_hw: tuple[int, int] | None
     render: dict[str, Any]
-    video_camera: str | None
     settle_steps: int
+    video_camera: str | None = None
     post_success_steps: int = DEFAULT_POST_SUCCESS_STEPS
     success_hold: int = DEFAULT_SUCCESS_HOLD
     video_dir: str | None = None
     fps: float = 50.0
     batch_size: int = 1
     vector_env: VectorMode = "sync"
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        _check(self)
+        hw = self.image_hw
+        fixed = {
+            "max_steps": int(self.max_steps),
+            "cameras": tuple(self.cameras),
+            "image_hw": (int(hw[0]), int(hw[1])) if hw is not None else None,
+            "render": dict(self.render or {}),
+            "video_camera": self.video_camera or (self.cameras[0] if self.cameras else None),
+            "post_success_steps": int(self.post_success_steps),
+            "success_hold": int(self.success_hold),
+            "settle_steps": int(self.settle_steps),
+            "video_dir": str(self.video_dir) if self.video_dir is not None else None,
+            "fps": float(self.fps),
+            "batch_size": int(self.batch_size),
+            "torch_threads": int(self.torch_threads),
+        }
+        for name, value in fixed.items():
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def from_params(
+        cls, task: str, ev: EvaluateConfig, obs: ObsSpec, scene: Mapping[str, Any],
+        video_dir: str | Path | None = None,
+    ) -> RolloutSpec:  # fmt: skip
+        """The rollouts of `task` under the `evaluate.*` settings `ev`, observing what `obs`
+        says, in `scene`: `render`, `settle_steps`, `fps` (a demo store's attrs, or params'
+        `sim` section for a task without demos)."""
+        return cls(
+            task=task, max_steps=ev.max_steps, obs_type=obs.obs_type, cameras=tuple(obs.cameras),
+            image_hw=tuple(obs.image_hw) if obs.image_hw else None,  # type: ignore[arg-type]
+            render=scene["render"], settle_steps=int(scene["settle_steps"]),
+            video_camera=ev.video_camera, post_success_steps=ev.post_success_steps,
+            success_hold=ev.success_hold, video_dir=video_dir, fps=float(scene["fps"]),
+            batch_size=ev.batch_size, vector_env=ev.vector_env, torch_threads=ev.torch_threads,
+        )  # fmt: skip
+
+
+def _check(s: RolloutSpec) -> None:
+    """One ValueError line naming a bad setting of `s` (as `evaluate_policy` names them)."""
+    if s.max_steps <= 0:
+        raise ValueError(f"evaluate_policy: max_steps must be > 0, got {s.max_steps}")
+    if s.obs_type not in ("state", "image"):
+        raise ValueError(f"evaluate_policy: obs_type must be 'state' or 'image', got "
+                         f"{s.obs_type!r}")  # fmt: skip
+    if s.obs_type == "image" and not s.cameras:
+        raise ValueError("evaluate_policy: obs_type='image' needs at least one camera")
+    if s.batch_size < 1 or s.post_success_steps < 0:
+        raise ValueError(f"evaluate_policy: need batch_size >= 1, post_success_steps >= 0; got "
+                         f"{s.batch_size}, {s.post_success_steps}")  # fmt: skip
+    if s.vector_env not in ("async", "sync"):
+        raise ValueError(f"evaluate_policy: vector_env must be 'async' or 'sync', got "
+                         f"{s.vector_env!r}")  # fmt: skip
+    if s.settle_steps < 0:
+        raise ValueError(f"evaluate_policy: need settle_steps >= 0, got {s.settle_steps}")
+    if s.success_hold < 1:
+        raise ValueError(f"evaluate_policy: need success_hold >= 1, got {s.success_hold}")
+    if s.torch_threads < 1:
+        raise ValueError(f"evaluate_policy: need torch_threads >= 1, got {s.torch_threads}")
 
 
 @dataclass

@@ -13,11 +13,11 @@ from torch import Tensor
 from hactvq.config import Params
 from hactvq.data.dataset import ChunkDataset
 from hactvq.data.store import EpisodeStore
-from hactvq.evaluation.metrics import code_perplexity
 from hactvq.experiment.common import high_reads_image_features, load_low_level
 from hactvq.io import file_sha256
 from hactvq.models.pretrained import load_level
 from hactvq.paths import Paths
+from hactvq.reporting.metrics import code_perplexity
 from hactvq.training.passes import full_pass
 
 

@@ -26,15 +26,15 @@ from hactvq.config import (
     load_params,
 )
 from hactvq.data.store import EpisodeStore
-from hactvq.evaluation.episode import EpisodeResult
-from hactvq.evaluation.metrics import runtime_summary, summarize
-from hactvq.evaluation.rollout import Policy, evaluate_policy
+from hactvq.evaluation.rollout import Policy, RolloutSpec, evaluate_policy
 from hactvq.experiment.common import fingerprint, load_low_level, stage_settings
 from hactvq.io import file_sha256
 from hactvq.models.policy import ChunkPolicy
 from hactvq.models.pretrained import POLICY_FILE, load_policy, read_config
 from hactvq.paths import Paths
 from hactvq.registry import MODELS, VARIANTS
+from hactvq.reporting.episode import EpisodeResult
+from hactvq.reporting.metrics import runtime_summary, summarize
 from hactvq.training.checkpoint import CheckpointError, load_model
 
 
@@ -51,14 +51,8 @@ def rollouts(
     """Seeded rollouts of `factory()`'s policy on `task` under the `evaluate.*` settings `ev`,
     observing what `obs` says. `scene`: `render`, `settle_steps`, `fps` (a demo store's attrs,
     or params' `sim` section for a task without demos)."""
-    return evaluate_policy(
-        factory, task, list(seeds), max_steps=ev.max_steps, obs_type=obs.obs_type,
-        cameras=obs.cameras, image_hw=tuple(obs.image_hw) if obs.image_hw else None,
-        render=scene["render"], n_videos=n_videos, video_camera=ev.video_camera,
-        batch_size=ev.batch_size, vector_env=ev.vector_env, torch_threads=ev.torch_threads,
-        post_success_steps=ev.post_success_steps, success_hold=ev.success_hold,
-        settle_steps=int(scene["settle_steps"]), video_dir=video_dir, fps=float(scene["fps"]),
-    )  # fmt: skip
+    spec = RolloutSpec.from_params(task, ev, obs, scene, video_dir)
+    return evaluate_policy(factory, spec, list(seeds), n_videos)
 
 
 def sim_scene(p: Params) -> dict[str, Any]:

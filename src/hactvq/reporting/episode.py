@@ -1,4 +1,4 @@
-"""`EpisodeResult`: what one rollout did. Its own module, so that the metrics and the report read
+"""`EpisodeResult`: what one rollout did. Here in reporting, so that the metrics and the report read
 rollouts without importing the simulator."""
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class EpisodeResult:
     codes: dict[str, list[int]] | None = None  # per step, from policy.last_codes
     pair_prob_mean: float | None = None  # mean p(h|s) p(z|s,h) of the codes in use (TO)
     nonfinite_action: bool = False  # ended (failed) when the policy returned NaN or inf
-    video: str | None = None  # mp4 path, when written by evaluate_policy(video_dir=...)
+    video: str | None = None  # mp4 path, when written by evaluate_policy (RolloutSpec.video_dir)
     frames: np.ndarray | None = field(default=None, repr=False)  # (T+1, H, W, 3) uint8
 
     def to_dict(self) -> dict[str, Any]:

@@ -19,7 +19,7 @@ faster at the same task on the same scene, not "fails less often", which the mea
 failure counted at the horizon mixes in. Success differences also get the exact McNemar
 test (a two-sided binomial test of the discordant pairs, `mcnemar`).
 
-This is the report's "Paired comparisons" section (evaluation/report.py): HACT-Vq with TO
+This is the report's "Paired comparisons" section (reporting/comparisons.py): HACT-Vq with TO
 against HACT-Vq w/o TO (the paper's ablation of time optimization, its Table I rows and
 Fig. 5) and against ACT (its baseline).
 Pure: eval JSON dicts in, numbers out; no file is read here.
@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from hactvq.evaluation.metrics import horizon_time_cost
+from hactvq.reporting.metrics import horizon_time_cost
 
 # outcome name -> its value for one per_episode record, given the eval JSON's horizon (steps)
 Outcome = Callable[[Mapping[str, Any], int | None], float]

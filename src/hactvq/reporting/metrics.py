@@ -1,7 +1,7 @@
 """Evaluation metrics: success rate with a Wilson interval, time cost, stages, latency, codes.
 
 Two success rates: the paper's (the reward reaches 4 once) and the strict one (that first
-success holds ``evaluate.success_hold`` steps, `hactvq.evaluation.episode.strict_success`),
+success holds ``evaluate.success_hold`` steps, `hactvq.reporting.episode.strict_success`),
 each with its Wilson interval; a gap between them is successes that did not last.
 
 ``summarize`` turns rollouts into the eval JSON of ``evaluate@{task}-{dist}-{variant}``
@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hactvq.data.labels import fastest_fraction_mean
-from hactvq.evaluation.episode import EpisodeResult
+from hactvq.reporting.episode import EpisodeResult
 
 Z95 = 1.959963984540054  # two-sided 95% standard-normal quantile
 MAX_REWARD = 4

@@ -29,7 +29,7 @@ LEVELS = ("train_gcact", "train_to")
 
 
 def summary_metrics(means: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """`report.seed_means` records as ``{task: {dist: {variant: {...}}}}`` (rounded)."""
+    """`loading.seed_means` records as ``{task: {dist: {variant: {...}}}}`` (rounded)."""
     out: dict[str, Any] = {}
     for m in sorted(means, key=lambda r: (r["task"], r["dist"], r["model"])):
         low, high = m["success_ci95"]

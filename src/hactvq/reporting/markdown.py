@@ -1,0 +1,98 @@
+"""The report's words: what it calls tasks, datasets and variants, and how it writes a number,
+a cell and a table in markdown."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from hactvq.registry import MODELS as REGISTRY_MODELS
+from hactvq.registry import VARIANTS as REGISTRY_VARIANTS
+from hactvq.task_labels import TASK_LABELS
+
+if TYPE_CHECKING:
+    from hactvq.reporting.paired import ClusteredDifference
+
+TASKS = TASK_LABELS  # Table I's sections, in order
+DISTS = {"const": "Const.", "uniform": "Unif.", "normal": "Norm.", "bimodal": "Bimodal"}
+VARIANTS = {name: v.label for name, v in REGISTRY_VARIANTS.items()}  # Table I's rows, in order
+MODELS = tuple(REGISTRY_MODELS)  # trained models (code store suffixes)
+MODEL_LABELS = {name: e.style_label for name, e in REGISTRY_MODELS.items()}
+
+
+def ordered(present: set[str], known: Iterable[str]) -> list[str]:
+    """``present`` in ``known``'s order, then the unknown ones sorted."""
+    return [x for x in known if x in present] + sorted(present - set(known))
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.0f}%"
+
+
+def success_cell(r: Mapping[str, Any] | None) -> str:
+    """A success rate with its intervals, (successes/episodes), strict rate and seed rates."""
+    if r is None:
+        return "not run"
+    low, high = r["success_ci95"]
+    k = r.get("successes", round(r["success_rate"] * r["episodes"]))
+    seeds = r.get("success_ci95_seeds")
+    aware = "" if seeds is None else f" ⟨{100 * seeds[0]:.0f}, {100 * seeds[1]:.0f}⟩"
+    cell = (f"{pct(r['success_rate'])} [{100 * low:.0f}, {100 * high:.0f}]{aware} "
+            f"({k}/{r['episodes']})")  # fmt: skip
+    if r.get("strict_successes") is not None:  # the final condition held success_hold steps
+        strict = r.get("strict_success_rate", r["strict_successes"] / r["episodes"])
+        cell += f", strict {pct(strict)}"
+    rates = r.get("seed_rates")
+    if rates is None:
+        return cell
+    if len(rates) == 1:
+        return f"{cell}, **1 seed**"
+    return f"{cell}, seeds {'/'.join(f'{100 * x:.0f}' for x in rates)}"
+
+
+def num(x: Any, fmt: str = "{:.2f}") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return fmt.format(x)
+
+
+def table(header: list[str], rows: Iterable[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def eval_name(r: Mapping[str, Any]) -> str:
+    seed = r.get("train_seed")
+    return f"{r['task']}-{r['dist']}-{r['model']}" + ("" if seed is None else f"-s{seed}")
+
+
+def rel(path: Path, base: Path) -> str:
+    """`path` relative to the markdown file's folder `base`, as a link target."""
+    return Path(os.path.relpath(path.resolve(), base.resolve())).as_posix()
+
+
+def seconds(steps: Any, fps: float) -> float | None:
+    return None if steps is None else float(steps) / fps
+
+
+def signed(x: float, scale: float, fmt: str) -> str:
+    """``x * scale`` with its sign; a value that rounds to zero is "+0.0", never "-0.0"."""
+    shown = float(f"{x * scale:{fmt}}")
+    return f"{shown if shown != 0 else 0.0:+{fmt}}"
+
+
+def interval(ci: tuple[float, float] | None, scale: float, fmt: str, brackets: str) -> str:
+    if ci is None:
+        return ""
+    return f" {brackets[0]}{signed(ci[0], scale, fmt)}, {signed(ci[1], scale, fmt)}{brackets[1]}"
+
+
+def clustered_cell(d: ClusteredDifference | None, scale: float, fmt: str) -> str:
+    """"+x ⟨low, high⟩": the mean over matched rollouts, the training-seed-aware interval."""
+    if d is None:
+        return "-"
+    return signed(d.mean, scale, fmt) + interval(d.ci95, scale, fmt, "⟨⟩")
