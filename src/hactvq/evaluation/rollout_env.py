@@ -117,26 +117,26 @@ class RolloutSpec:
 
 
 def _check(s: RolloutSpec) -> None:
-    """One ValueError line naming a bad setting of `s` (as `evaluate_policy` names them)."""
+    """One ValueError line naming a bad setting of `s`."""
     if s.max_steps <= 0:
-        raise ValueError(f"evaluate_policy: max_steps must be > 0, got {s.max_steps}")
+        raise ValueError(f"RolloutSpec: max_steps must be > 0, got {s.max_steps}")
     if s.obs_type not in ("state", "image"):
-        raise ValueError(f"evaluate_policy: obs_type must be 'state' or 'image', got "
+        raise ValueError(f"RolloutSpec: obs_type must be 'state' or 'image', got "
                          f"{s.obs_type!r}")  # fmt: skip
     if s.obs_type == "image" and not s.cameras:
-        raise ValueError("evaluate_policy: obs_type='image' needs at least one camera")
+        raise ValueError("RolloutSpec: obs_type='image' needs at least one camera")
     if s.batch_size < 1 or s.post_success_steps < 0:
-        raise ValueError(f"evaluate_policy: need batch_size >= 1, post_success_steps >= 0; got "
+        raise ValueError(f"RolloutSpec: need batch_size >= 1, post_success_steps >= 0; got "
                          f"{s.batch_size}, {s.post_success_steps}")  # fmt: skip
     if s.vector_env not in ("async", "sync"):
-        raise ValueError(f"evaluate_policy: vector_env must be 'async' or 'sync', got "
+        raise ValueError(f"RolloutSpec: vector_env must be 'async' or 'sync', got "
                          f"{s.vector_env!r}")  # fmt: skip
     if s.settle_steps < 0:
-        raise ValueError(f"evaluate_policy: need settle_steps >= 0, got {s.settle_steps}")
+        raise ValueError(f"RolloutSpec: need settle_steps >= 0, got {s.settle_steps}")
     if s.success_hold < 1:
-        raise ValueError(f"evaluate_policy: need success_hold >= 1, got {s.success_hold}")
+        raise ValueError(f"RolloutSpec: need success_hold >= 1, got {s.success_hold}")
     if s.torch_threads < 1:
-        raise ValueError(f"evaluate_policy: need torch_threads >= 1, got {s.torch_threads}")
+        raise ValueError(f"RolloutSpec: need torch_threads >= 1, got {s.torch_threads}")
 
 
 @dataclass
