@@ -39,7 +39,7 @@ from devtools import Tab, shows
 
 BIN = Path(sys.executable).parent
 ROWS_SHOWN = 10  # rows of the runs table a 1100-pixel window shows without scrolling
-SUCCESS_FIGURE = "success-rate.png"  # the report's Table I as bars (evaluation.report)
+SUCCESS_FIGURE = "success-rate.png"  # the report's Table I as bars (reporting.report_figures)
 
 
 def serve(db: Path, port: int) -> subprocess.Popen:

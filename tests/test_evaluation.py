@@ -272,6 +272,15 @@ def test_expert_rollout_matches_the_expert_and_the_batch(tmp_path) -> None:
     assert video.shape == one[0].frames.shape
     assert np.abs(video.astype(float) - one[0].frames).mean() < 12  # lossy H.264
 
+    # the progress bar's last count of a batch carries its successes (its last plain line)
+    from hactvq.evaluation.rollout import run_batch
+
+    calls: list[tuple[int, int]] = []
+    quiet = dataclasses.replace(spec, cameras=(), image_hw=None, video_camera=None,
+                                batch_size=2, vector_env="sync")  # fmt: skip
+    run_batch(quiet, factory(), seeds, [False, False], lambda *c: calls.append(c))
+    assert sum(e for e, _ in calls) == 2 and calls[-1] == (calls[-1][0], 2) and calls[-1][0] > 0
+
 
 class _HoldPolicy:
     """Holds the start pose and reports fake codes: never succeeds."""

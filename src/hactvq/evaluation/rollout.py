@@ -169,6 +169,7 @@ def run_batch(
         live = np.arange(len(seeds))  # env index of each row of the policy's batch
         actions = np.zeros((len(seeds), 14))  # a finished env's row is sent and ignored
         device, narrows = _policy_device(policy), hasattr(policy, "keep_rows")
+        reported = 0  # episodes counted as ended on the progress bar
         for t in range(spec.max_steps):
             rows = live if narrows else np.arange(len(seeds))
             x = _obs_tensors(obs, rows, spec, device)
@@ -182,18 +183,20 @@ def run_batch(
             over = (terminated | truncated)[live]
             for i in live[over]:
                 logs[i].wall_s = time.perf_counter() - started
-            advance(int(over.sum()), 0)
-            if over.any() and narrows and not over.all():
-                policy.keep_rows(torch.as_tensor(np.flatnonzero(~over)))  # type: ignore[attr-defined]
             live = live[~over]
-            if not live.size:
+            if not live.size:  # the last ones are counted with the batch's successes, below
                 break
+            advance(int(over.sum()), 0)
+            reported += int(over.sum())
+            if over.any() and narrows:
+                policy.keep_rows(torch.as_tensor(np.flatnonzero(~over)))  # type: ignore[attr-defined]
         outcomes, frames = envs.call("record"), envs.call("frames")
     finally:
         envs.close()
     results = [_result(spec, s, o, log, f)
                for s, o, log, f in zip(seeds, outcomes, logs, frames, strict=True)]  # fmt: skip
-    advance(0, sum(r.success for r in results))
+    # The bar's last line then holds the successes (they are known once the batch is over).
+    advance(len(seeds) - reported, sum(r.success for r in results))
     return results
 
 
