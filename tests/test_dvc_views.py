@@ -65,6 +65,12 @@ def test_summary_is_one_small_record_per_cell() -> None:
         "success": 0.98, "success_ci95_low": 0.93, "success_ci95_high": 1.0, "time_cost": 144.1,
         "seeds": 3}  # fmt: skip
     assert s["transfer_cube"]["uniform"]["hact_vq_argmax"]["time_cost"] is None
+    # with the training-seed-aware interval (two or more seeds), its two columns as well
+    aware = summary_metrics([{**MEANS[1], "success_ci95_seeds": (0.9012345, 1.0)}])
+    assert aware["transfer_cube"]["uniform"]["hact_vq"] == {
+        "success": 0.98, "success_ci95_low": 0.93, "success_ci95_high": 1.0,
+        "success_seeds_ci95_low": 0.9012, "success_seeds_ci95_high": 1.0, "time_cost": 144.1,
+        "seeds": 3}  # fmt: skip
 
 
 def test_sweep_curves_keep_only_the_sweeps_runs(tmp_path) -> None:

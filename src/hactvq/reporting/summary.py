@@ -5,11 +5,14 @@ file per (level, metric) with every run side by side.
   that `dvc metrics show` and `dvc exp show` have a few columns per cell::
 
       {task: {dist: {variant: {"success", "success_ci95_low", "success_ci95_high",
+                               ["success_seeds_ci95_low", "success_seeds_ci95_high",]
                                "time_cost", "seeds"}}}}
 
   ``success``: the mean success rate over training seeds, with the Wilson interval of all
-  their rollouts; ``time_cost``: the mean over seeds of the mean steps to success (successful
-  rollouts only; null when none succeeded). The detail stays in the eval JSON.
+  their rollouts (rollout noise only) and, with two or more training seeds, the report's ⟨⟩
+  interval that also holds the training noise (``success_seeds_ci95_*``); ``time_cost``: the
+  mean over seeds of the mean steps to success (successful rollouts only; null when none
+  succeeded). The detail stays in the eval JSON.
 * ``reports/plots/<stage>-<metric>.json`` (`sweep_curves`): the rows of every run's curve file
   (``reports/curves/<stage>/{train,val}/<run>.json``) with a ``run`` field, so that one plot per
   metric overlays the runs (DVC overlays several files only when dvc.yaml lists each).
@@ -38,10 +41,19 @@ def summary_metrics(means: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
             "success": round(float(m["success_rate"]), 4),
             "success_ci95_low": round(float(low), 4),
             "success_ci95_high": round(float(high), 4),
+            **_seeds_interval(m.get("success_ci95_seeds")),
             "time_cost": None if cost is None else round(float(cost), 2),
             "seeds": len(m["seed_rates"]),
         }
     return out
+
+
+def _seeds_interval(ci: Any) -> dict[str, float]:
+    """The training-seed-aware interval's two columns, or none (one training seed)."""
+    if ci is None:
+        return {}
+    return {"success_seeds_ci95_low": round(float(ci[0]), 4),
+            "success_seeds_ci95_high": round(float(ci[1]), 4)}  # fmt: skip
 
 
 def sweep_curves(curves_dir: Path, cells: set[str] | None) -> dict[str, list[dict[str, Any]]]:
