@@ -30,6 +30,7 @@ test: $(STAMP)           ## run the test suite
 
 lint: $(STAMP)
 	.venv/bin/ruff check src stages tests scripts
+	.venv/bin/mypy
 
 PORT    ?= 5000
 ui: $(STAMP)             ## browse the runs of this repository in MLflow: make ui [PORT=5001]
