@@ -4,6 +4,7 @@ defaults:
   - _self_
 
 experiment:
+  torch_threads: 1             # tiny networks; and `make test` runs a stage per core
   train_seeds: [0]             # one: the suite stays short; tests cover the seed axis
   dists: [uniform]
   models: [act, hact_vq]

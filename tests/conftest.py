@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -9,6 +10,10 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # `make test` runs one worker per core (pytest -n auto): one OpenMP thread each, in-process
+    # and in the stages the worker starts, or the workers' spinning threads starve each other.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def doc_block(doc: str, after: str) -> str:
@@ -39,3 +44,21 @@ def one_torch_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory) -> tuple[Path, dict, str]:
+    """A copy of the repository after one `dvc repro` of the smoke profile, shared by the
+    end-to-end tests that only read it: (repo, params, repro output)."""
+    from .pipeline_utils import copy_repo, dvc, write_profile
+
+    repo = copy_repo(tmp_path_factory.mktemp("smoke") / "repo")
+    params = write_profile(repo, "smoke")
+    return repo, params, dvc(["repro"], repo).stdout
+
+
+@pytest.fixture
+def smoke_copy(smoke_run, tmp_path) -> Path:
+    """A private copy of `smoke_run`'s repository (its git history, DVC cache and MLflow store
+    too) for a test that changes it: a forced rerun, a sweep point, a study."""
+    return Path(shutil.copytree(smoke_run[0], tmp_path / "repo", symlinks=True))

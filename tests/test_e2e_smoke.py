@@ -1,6 +1,8 @@
 """End to end: the `smoke` profile through `dvc repro` in a throw-away copy of the repository.
 
-Every declared output must exist and every metrics file must validate.
+The repro runs once per session (`smoke_run`, tests/conftest.py) and every test here reads it;
+a test that changes the repository (a forced rerun, a sweep point, a study) works on a copy of
+it (`smoke_copy`). Every declared output must exist and every metrics file must validate.
 """
 
 from __future__ import annotations
@@ -16,7 +18,10 @@ import yaml
 from hactvq.reporting.metrics import validate_eval_metrics
 from hactvq.tracking import find_runs
 
-from .pipeline_utils import copy_repo, dvc, ran_stages, run, write_profile
+from .pipeline_utils import dvc, ran_stages, run
+
+# One worker of `pytest -n` runs them all, so that they share the session's repro.
+pytestmark = pytest.mark.xdist_group("smoke")
 
 # Run-to-run figures (wall time, latency, MLflow ids) and the report that shows them.
 UNSTABLE = ("reports/runtime/", "reports/report_runtime.json", "reports/README.md")
@@ -27,22 +32,14 @@ def _stable_outs(repo) -> dict[str, str]:
     lock = yaml.safe_load((repo / "dvc.lock").read_text())
     outs = {out["path"]: out["md5"] for stage in lock["stages"].values()
             for out in stage.get("outs", []) if not out["path"].startswith(UNSTABLE)}  # fmt: skip
-    assert any(p.endswith("gcact.pt") for p in outs) and any(".zarr" in p for p in outs)
+    assert any(p.endswith("gcact.safetensors") for p in outs) and any(".zarr" in p for p in outs)
     evals = {p.name: p.read_text() for p in (repo / "reports" / "eval").glob("*.json")}
     return outs | evals
 
 
-@pytest.fixture(scope="module")
-def smoke(tmp_path_factory) -> tuple[Path, dict, str]:
-    """A copy of the repository after `dvc repro` of the smoke profile: (repo, params, output)."""
-    repo = copy_repo(tmp_path_factory.mktemp("e2e") / "repo")
-    params = write_profile(repo, "smoke")
-    return repo, params, dvc(["repro"], repo).stdout
-
-
 @pytest.mark.slow
-def test_smoke_profile_runs_the_whole_dag(smoke) -> None:
-    repo, params, output = smoke
+def test_smoke_profile_runs_the_whole_dag(smoke_run) -> None:
+    repo, params, output = smoke_run
     stages = ran_stages(output)
     for group in ("generate_demos", "label_time", "train_gcact", "encode_codes", "train_to",
                   "evaluate", "evaluate_argmax", "report"):
@@ -72,24 +69,43 @@ def test_smoke_profile_runs_the_whole_dag(smoke) -> None:
     # A second repro has nothing to do.
     assert ran_stages(dvc(["repro"], repo).stdout) == []
 
-    # Forced, everything reruns and every output but the runtime records comes back
-    # byte-identical: models, code stores, eval JSON, metrics, curves, figures.
-    before = _stable_outs(repo)
-    dvc(["repro", "--force"], repo)
-    after = _stable_outs(repo)
+
+# The stages a forced rerun repeats: a training and a rollout evaluation, where the run-to-run
+# noise of a pipeline would show (threads, RNG streams, batch order); the data stages'
+# byte-identity is tests/test_demos.py's, and every stage's in tests/test_faults.py.
+FORCED = ("train_gcact@transfer_cube-uniform-hact_vq-0", "evaluate@transfer_cube-uniform-hact_vq-0")
+
+
+@pytest.mark.slow
+def test_a_forced_rerun_gives_every_output_back_byte_for_byte(smoke_copy) -> None:
+    """Forced, the stages rerun, and every output but the runtime records comes back
+    byte-identical: the model, its codes' inputs, the eval JSON, metrics and curves."""
+    before = _stable_outs(smoke_copy)
+    forced = dvc(["repro", "--force", "--single-item", *FORCED], smoke_copy)
+    assert ran_stages(forced.stdout) == sorted(FORCED)
+    after = _stable_outs(smoke_copy)
     assert after == before, sorted(k for k in before if before[k] != after.get(k))
 
-    # A sweep point: another speed distribution is a second experiment, in DVC and MLflow.
+
+@pytest.mark.slow
+def test_a_sweep_point_is_a_second_experiment_in_dvc_and_mlflow(smoke_run, smoke_copy) -> None:
+    """`dvc exp run -S` on an evaluation setting (the TO's selection floor) reruns the
+    evaluations and the report only, and shows as an experiment in DVC and MLflow."""
+    repo = smoke_copy
     run(["git", "add", "-A"], repo)
     run(["git", "commit", "-qm", "smoke"], repo)
-    dvc(["exp", "run", "-n", "normal-speeds", "-S", "experiment.dists=[normal]"], repo)
+    point = dvc(["exp", "run", "-n", "no-floor", "-S", "evaluate.min_pair_prob=0.0"], repo)
+    ran = ran_stages(point.stdout)
+    assert "evaluate@transfer_cube-uniform-hact_vq-0" in ran and "report" in ran, ran
+    assert not [s for s in ran if s.split("@")[0] not in ("evaluate", "evaluate_argmax",
+                                                          "report")], ran
     shown = json.loads(dvc(["exp", "show", "--json"], repo).stdout)
     names = [e.get("name") for rev in shown for e in rev.get("experiments") or []]
-    assert "normal-speeds" in names, shown
-    runs = find_runs(params["experiment"]["name"], "tags.`dvc.exp` = 'normal-speeds'",
+    assert "no-floor" in names, shown
+    runs = find_runs(smoke_run[1]["experiment"]["name"], "tags.`dvc.exp` = 'no-floor'",
                      uri=f"sqlite:///{repo / 'mlflow.db'}")
     stages = {r.data.tags["dvc.stage"] for r in runs}
-    assert "evaluate@transfer_cube-normal-hact_vq-0" in stages, stages
+    assert "evaluate@transfer_cube-uniform-hact_vq-0" in stages, stages
 
 
 STUDY = """defaults:
@@ -102,8 +118,8 @@ experiment:
 
 
 @pytest.mark.slow
-def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke) -> None:
-    repo = smoke[0]
+def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke_copy) -> None:
+    repo = smoke_copy
     (repo / "conf" / "study_smoke.yaml").write_text(STUDY)
     run(["git", "add", "-A"], repo)
     run(["git", "commit", "-qm", "a study preset"], repo)
