@@ -105,8 +105,8 @@ stages:
       - models.${item.model}
       - train_gcact
     outs:
-      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.pt
-      # its export for hactvq.load_policy: weights and config (models/pretrained.py)
+      # the finished model, what hactvq.load_policy reads: weights and config
+      # (models/pretrained.py); its resumable checkpoints are kept apart, not a DVC output
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.safetensors
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.json
       - reports/metrics/train_gcact/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
@@ -137,7 +137,6 @@ stages:
       - stages/encode_codes.py
       - src/hactvq/__init__.py
       - data/labeled/${item.task}-${item.dist}.zarr
-      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.pt
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.safetensors
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/gcact.json
       - src/hactvq/experiment/common.py
@@ -218,7 +217,6 @@ stages:
       - label_time
       - train_to
     outs:
-      - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.pt
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.safetensors
       - models/${item.task}-${item.dist}-${item.model}-s${item.seed}/high.json
       - reports/metrics/train_to/${item.task}-${item.dist}-${item.model}-s${item.seed}.json
@@ -235,8 +233,8 @@ stages:
       seed: ${experiment.more_seeds.train_seeds}
 
   # Each trained model as it is meant to run (HACT-Vq: with TO). The model directory holds
-  # gcact.pt and, for hierarchical models, high.pt, each with its safetensors export, which
-  # the policy is loaded from (hactvq.load_policy).
+  # gcact.safetensors + gcact.json and, for hierarchical models, high.safetensors +
+  # high.json, which the policy is loaded from (hactvq.load_policy).
   evaluate: &evaluate
     matrix:
       task: ${experiment.tasks}

@@ -12,10 +12,11 @@ def train_gcact(ctx: StageContext) -> dict[str, float]:
     paths = Paths(**ctx.keys)
     summary = train_low_level(ctx.params, paths, ctx.tracker.log_metrics)
     # A downloaded model runs without params.yaml: the inference settings of this params file
-    # and the scene of its demos go beside the export in MLflow (not into models/: a change
+    # and the scene of its demos go beside the model in MLflow (not into models/: a change
     # of evaluate.* must not retrain).
     policy = policy_record(str(paths.model), ctx.params.evaluate, summary.pop("scene"))
-    return ctx.finish_training(summary, paths.gcact_ckpt, {POLICY_FILE: policy})
+    files = (paths.gcact_weights, paths.gcact_config)
+    return ctx.finish_training(summary, files, {POLICY_FILE: policy})
 
 
 if __name__ == "__main__":

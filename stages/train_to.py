@@ -13,7 +13,8 @@ def train_to(ctx: StageContext) -> dict[str, float]:
     summary = train_high_level(ctx.params, paths, ctx.tracker.log_metrics)
     summary.pop("scene")  # the low level's run carries the policy's scene
     link = read_config(paths.high_config, "hactvq-level").get("low_model_sha256")
-    return ctx.finish_training(summary, paths.high_ckpt, low_model_sha256=link)
+    files = (paths.high_weights, paths.high_config)
+    return ctx.finish_training(summary, files, low_model_sha256=link)
 
 
 if __name__ == "__main__":

@@ -53,22 +53,21 @@ def obs_spec(obs_type: str = "state", **overrides: Any) -> ObsSpec:
     })  # fmt: skip
 
 
+def trained_record(net: Any, **extra: Any) -> dict[str, Any]:
+    """A finished training's record of `net`, as the loop hands it to its `save_model`
+    (training/loop.py), with `extra` keys (fingerprint, settings, low_model_sha256, ...)."""
+    return {"fingerprint": {"params": "test"}, "settings": {}, "model": net.state_dict(),
+            "spec": net.spec(), "train": {}, "step": 0, "metrics": {}, **extra}  # fmt: skip
+
+
 def save_trained(directory: Path, *nets: Any) -> None:
-    """What the training stages leave in models/<run>/: each network's finished model file
-    (`gcact.pt`, `high.pt`) and its export (safetensors + JSON), written as train_gcact and
-    train_to write them (training/checkpoint.py, experiment/common.py: export_model)."""
-    from hactvq.experiment.common import export_model
-    from hactvq.io import file_sha256
-    from hactvq.training.checkpoint import FORMAT_VERSION, save_checkpoint
+    """What the training stages leave in models/<run>/: each network's finished model
+    (safetensors + JSON), written as train_gcact and train_to write them
+    (experiment/common.py: save_model), the high level linked to the low level's codes."""
+    from hactvq.experiment.common import save_model
+    from hactvq.models.pretrained import model_sha256
 
     for net in nets:
-        path = directory / ("gcact.pt" if net.level == "low" else "high.pt")
-        link = {"low_model_sha256": file_sha256(directory / "gcact.pt")} \
+        link = {"low_model_sha256": model_sha256(directory, "low")} \
             if net.level == "high" else {}  # fmt: skip
-        save_checkpoint(path, {
-            "format_version": FORMAT_VERSION, "kind": "model", "finished": True,
-            "fingerprint": {"params": "test"}, "settings": {}, "model": net.state_dict(),
-            "spec": net.spec(), "normalizer": None, "train": {}, "step": 0, "metrics": {},
-            "history": [], **link,
-        })  # fmt: skip
-        export_model(path)
+        save_model(directory, trained_record(net, **link))

@@ -10,8 +10,8 @@ import json
 
 import numpy as np
 import pytest
-import torch
 import yaml
+from safetensors.torch import load_file
 
 from hactvq.config import compose_profile, validate
 from hactvq.data.store import EpisodeStore
@@ -64,8 +64,8 @@ def test_image_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
                             required=(), required_meta=())  # fmt: skip
     assert "image_features" not in act.data
     # the high level holds no CNN; the low level does
-    high = torch.load(repo / "models" / run / "high.pt", weights_only=True)["model"]
-    low = torch.load(repo / "models" / run / "gcact.pt", weights_only=True)["model"]
+    high = load_file(repo / "models" / run / "high.safetensors")
+    low = load_file(repo / "models" / run / "gcact.safetensors")
     assert not [k for k in high if "backbone" in k] and [k for k in low if "backbone" in k]
 
     assert ran_stages(dvc(["repro"], repo).stdout) == []  # nothing left to do

@@ -27,7 +27,7 @@ def _stable_outs(repo) -> dict[str, str]:
     lock = yaml.safe_load((repo / "dvc.lock").read_text())
     outs = {out["path"]: out["md5"] for stage in lock["stages"].values()
             for out in stage.get("outs", []) if not out["path"].startswith(UNSTABLE)}  # fmt: skip
-    assert any(p.endswith("gcact.pt") for p in outs) and any(".zarr" in p for p in outs)
+    assert any(p.endswith("gcact.safetensors") for p in outs) and any(".zarr" in p for p in outs)
     evals = {p.name: p.read_text() for p in (repo / "reports" / "eval").glob("*.json")}
     return outs | evals
 

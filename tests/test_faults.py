@@ -4,6 +4,7 @@ on a tiny profile (tracking off, except in the tracking tests)."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -17,8 +18,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from hactvq.models.pretrained import LEVEL_FORMAT_VERSION
 from hactvq.paths import Paths
-from hactvq.training.checkpoint import FORMAT_VERSION
 
 from .pipeline_utils import copy_repo, env, write_profile
 
@@ -113,12 +114,21 @@ def repo(base: Path, tmp_path: Path) -> Path:
 # ---------------------------------------------------------------------------- reproducibility
 
 
+def _model_files(repo: Path) -> tuple[Path, Path]:
+    """The low level's finished model: its weights and its JSON config."""
+    return repo / PATHS.gcact_weights, repo / PATHS.gcact_config
+
+
+def _model_bytes(repo: Path) -> list[bytes]:
+    return [f.read_bytes() for f in _model_files(repo)]
+
+
 def test_same_inputs_give_identical_model_code_store_and_eval_json(repo: Path) -> None:
-    model, codes = repo / PATHS.gcact_ckpt, repo / PATHS.codes
-    first_model, first_codes = model.read_bytes(), _tree_bytes(codes)
+    codes = repo / PATHS.codes
+    first_model, first_codes = _model_bytes(repo), _tree_bytes(codes)
     ok(stage(repo, "train_gcact"))
     ok(stage(repo, "encode_codes"))
-    assert model.read_bytes() == first_model
+    assert _model_bytes(repo) == first_model
     assert _tree_bytes(codes) == first_codes
     ok(stage(repo, "evaluate"))
     first_eval = (repo / EVAL.eval_json).read_bytes()
@@ -136,28 +146,32 @@ def _tree_bytes(root: Path) -> dict[str, bytes]:
 
 
 def test_kill_during_training_leaves_no_model_and_the_rerun_resumes(repo: Path) -> None:
-    model, resume = repo / PATHS.gcact_ckpt, repo / PATHS.gcact_resume
-    finished = model.read_bytes()
-    model.unlink()  # as DVC does before it reruns a stage
+    resume = repo / PATHS.gcact_resume
+    finished = _model_bytes(repo)
+    for f in _model_files(repo):
+        f.unlink()  # as DVC does before it reruns a stage
     kill_when(repo, "train_gcact", resume.exists)
-    assert resume.exists() and not model.exists()  # a checkpoint, never a final model
-    assert leftovers(model.parent) == []  # nothing half-written where DVC looks
+    assert resume.exists() and not any(f.exists() for f in _model_files(repo))  # no model
+    assert leftovers(repo / PATHS.model_dir) == []  # nothing half-written where DVC looks
 
-    # Downstream refuses to run without a finished model.
-    one_line_error(stage(repo, "encode_codes"), str(PATHS.gcact_ckpt), "no such file")
-    torch.save(torch.load(resume, weights_only=True), model)  # an unfinished one, by hand
-    one_line_error(stage(repo, "encode_codes"), "unfinished training checkpoint")
-    model.unlink()
+    # Downstream refuses to run without a finished model, and a `.pt` as one (the old format).
+    one_line_error(stage(repo, "encode_codes"), str(PATHS.gcact_config), "no such file")
+    old = repo / PATHS.model_dir / "gcact.pt"
+    shutil.copyfile(resume, old)  # a checkpoint where the old finished model was
+    one_line_error(stage(repo, "encode_codes"), f"{PATHS.model_dir}/gcact.pt: a model in the old "
+                   ".pt format; retrain it (dvc repro) to get gcact.safetensors + gcact.json")
+    old.unlink()
 
     res = ok(stage(repo, "train_gcact"))
     assert "resuming" in res.stdout and not resume.exists()
-    assert model.read_bytes() == finished  # resumed == uninterrupted, byte for byte
+    assert _model_bytes(repo) == finished  # resumed == uninterrupted, byte for byte
     ok(stage(repo, "encode_codes"))
 
 
 def test_rerun_with_other_params_starts_afresh_and_downstream_refuses(repo: Path) -> None:
     resume = repo / PATHS.gcact_resume
-    (repo / PATHS.gcact_ckpt).unlink()
+    for f in _model_files(repo):
+        f.unlink()
     kill_when(repo, "train_gcact", resume.exists)
     res = ok(stage(repo, "train_gcact", "train_gcact.steps=40"))
     assert "written by another run" in res.stdout and "resuming" not in res.stdout
@@ -166,32 +180,33 @@ def test_rerun_with_other_params_starts_afresh_and_downstream_refuses(repo: Path
     ok(stage(repo, "encode_codes", "train_gcact.steps=40"))
 
 
-def test_kill_between_the_model_and_its_export_resumes_and_closes_the_killed_run(
+def test_kill_between_the_weights_and_their_config_resumes_and_closes_the_killed_run(
     repo: Path,
 ) -> None:
-    """SIGKILL after the final model write, before its export: the checkpoint is still there,
-    so the rerun (DVC deletes the stage's outputs first) resumes instead of training from step
-    0; the killed stage's MLflow run, left RUNNING, is closed by the rerun's."""
+    """SIGKILL after the finished model's weights are written, before its config: the
+    checkpoint is still there, so the rerun (DVC deletes the stage's outputs first) resumes
+    instead of training from step 0; the killed stage's MLflow run, left RUNNING, is closed by
+    the rerun's."""
     _tracking_on(repo)
-    model, resume = repo / PATHS.gcact_ckpt, repo / PATHS.gcact_resume
-    finished = model.read_bytes()
-    for f in (model, model.with_suffix(".safetensors"), model.with_suffix(".json")):
+    (weights, config), resume = _model_files(repo), repo / PATHS.gcact_resume
+    finished = _model_bytes(repo)
+    for f in (weights, config):
         f.unlink()
     script = (
-        "import os, runpy, signal, sys; import hactvq.experiment.train as t\n"
-        "t.export_model = lambda path: os.kill(os.getpid(), signal.SIGKILL)\n"
+        "import os, runpy, signal, sys; import hactvq.models.pretrained as m\n"
+        "m.write_json = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)\n"
         f"sys.argv = {_cmd('train_gcact')[1:]!r}\n"
         "runpy.run_path(sys.argv[0], run_name='__main__')\n"
     )
     killed = subprocess.run([sys.executable, "-c", script], cwd=repo, env=env(),
                             capture_output=True, text=True, timeout=300)  # fmt: skip
     assert killed.returncode == -signal.SIGKILL, killed.stderr
-    assert model.is_file() and not model.with_suffix(".json").exists() and resume.is_file()
+    assert weights.is_file() and not config.exists() and resume.is_file()
     assert _run_states(repo) == ["RUNNING"]
-    model.unlink()  # as DVC does before it reruns the stage
+    weights.unlink()  # as DVC does before it reruns the stage
     res = ok(stage(repo, "train_gcact"))
     assert "resuming" in res.stdout and not resume.exists()
-    assert model.read_bytes() == finished and model.with_suffix(".json").is_file()
+    assert _model_bytes(repo) == finished
     assert _run_states(repo) == ["FINISHED", "KILLED"]  # newest first: none left RUNNING
 
 
@@ -203,7 +218,7 @@ def _run_states(repo: Path) -> list[str]:
 def test_kill_during_a_checkpoint_write_leaves_an_ignored_leftover_removed_next_run(
     repo: Path,
 ) -> None:
-    target = repo / PATHS.gcact_ckpt
+    target = repo / PATHS.gcact_weights
     # A writer killed inside atomic_path, after it created its temporary file.
     script = (
         "import sys, time; from hactvq.io import atomic_path\n"
@@ -285,43 +300,54 @@ def test_removed_chunk_is_an_error_not_zeros(repo: Path) -> None:
     ok(stage(repo, "label_time"))
 
 
-class _Foreign:  # not a tensor or plain container: weights_only refuses to unpickle it
-    pass
-
-
 def _older_format(f: Path) -> None:
-    """A model file as the code before the config redesign wrote it (format_version 2)."""
-    ckpt = torch.load(f, weights_only=True)
-    torch.save({**ckpt, "format_version": FORMAT_VERSION - 1}, f)
+    """A config as the code before the one model format wrote it (format_version 1)."""
+    cfg = json.loads(f.read_text())
+    f.write_text(json.dumps({**cfg, "format_version": LEVEL_FORMAT_VERSION - 1}))
+
+
+def _old_pt_only(f: Path) -> None:
+    """A model directory of the old format: `gcact.pt`, no safetensors + JSON."""
+    f.with_suffix(".pt").write_bytes(f.with_suffix(".safetensors").read_bytes())
+    for suffix in (".safetensors", ".json"):
+        f.with_suffix(suffix).unlink()
+
+
+_OLD_LINE = ("gcact.pt: a model in the old .pt format; retrain it (dvc repro) to get "
+             "gcact.safetensors + gcact.json")
 
 
 @pytest.mark.parametrize(
-    ("damage", "needle"),
+    ("file", "damage", "needle"),
     [
-        (lambda f: f.write_bytes(b""), "empty file"),
-        (lambda f: f.write_bytes(f.read_bytes()[: f.stat().st_size // 2]), "truncated or corrupt"),
-        (lambda f: f.write_bytes(os.urandom(4096)), "truncated or corrupt"),
-        (lambda f: torch.save({"weight": torch.zeros(3)}, f), "not a hactvq model"),
-        (lambda f: torch.save([torch.zeros(3)], f), "not a hactvq model"),
-        (lambda f: torch.save({"x": _Foreign()}, f), "objects other than tensors"),
-        (_older_format, f"format_version {FORMAT_VERSION - 1}, this code reads {FORMAT_VERSION}"),
+        ("weights", lambda f: f.write_bytes(b""), "sha256 differs"),
+        ("weights", lambda f: f.write_bytes(f.read_bytes()[: f.stat().st_size // 2]),
+         "sha256 differs"),
+        ("config", lambda f: f.write_bytes(b""), "not valid JSON"),
+        ("config", lambda f: f.write_bytes(os.urandom(4096)), "not valid JSON"),
+        ("config", lambda f: f.write_text('{"weight": [0.0]}'), "not a hactvq-level config"),
+        ("config", _older_format,
+         f"format_version {LEVEL_FORMAT_VERSION - 1}, this code reads {LEVEL_FORMAT_VERSION}"),
+        ("config", _old_pt_only, _OLD_LINE),
     ],
-    ids=["empty", "truncated", "random-bytes", "foreign-dict", "foreign-list", "pickled-object",
-         "older-format"],
-)
-def test_corrupt_model_file_is_one_line(repo: Path, damage, needle) -> None:
-    damage(repo / PATHS.gcact_ckpt)
+    ids=["empty-weights", "truncated-weights", "empty-config", "random-config",
+         "foreign-config", "older-format", "old-pt-model"],
+)  # fmt: skip
+def test_corrupt_model_file_is_one_line(repo: Path, file: str, damage, needle) -> None:
+    path = {"weights": PATHS.gcact_weights, "config": PATHS.gcact_config}[file]
+    damage(repo / path)
+    named = str(PATHS.model_dir / "gcact.pt") if needle == _OLD_LINE else str(path)
     codes = _tree_bytes(repo / PATHS.codes)
-    line = one_line_error(stage(repo, "encode_codes"), str(PATHS.gcact_ckpt), needle)
-    assert "weights_only" not in line and "Traceback" not in line
+    line = one_line_error(stage(repo, "encode_codes"), named, needle)
+    assert "Traceback" not in line
     assert _tree_bytes(repo / PATHS.codes) == codes
-    one_line_error(stage(repo, "evaluate"), str(PATHS.gcact_ckpt), needle)
+    one_line_error(stage(repo, "evaluate"), named, needle)
 
 
 def test_high_level_of_another_low_level_is_refused(repo: Path) -> None:
     ok(stage(repo, "train_gcact", "train_gcact.steps=30"))  # a new low level, same params file
     res = stage(repo, "evaluate", "train_gcact.steps=30")
-    one_line_error(res, str(PATHS.high_ckpt), "codes of another")
+    one_line_error(res, str(PATHS.high_config), "codes of another")
 
 
 # ---------------------------------------------------------------------------- tracking

@@ -364,24 +364,22 @@ def _stage_params(image_encoder: str) -> Any:
 
 
 def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypatch) -> None:
-    from hactvq.experiment.common import export_model
     from hactvq.experiment.encode import encode_codes
     from hactvq.experiment.train import train_high_level, train_low_level
+    from hactvq.models.pretrained import load_level
     from hactvq.paths import Paths
-    from hactvq.training.checkpoint import load_model
 
     p = _stage_params("shared")
     paths = Paths("transfer_cube", "uniform", "hact_vq", train_seed=0, root=tmp_path)
     store = _image_store(p)
     store.write(paths.labeled)
-    train_low_level(p, paths, lambda m, s: None)
-    export_model(paths.gcact_ckpt)  # as the stage does: what encode_codes and evaluate load
+    train_low_level(p, paths, lambda m, s: None)  # safetensors + JSON: what encode_codes reads
     codes = encode_codes(p, paths)
     features = codes.data["image_features"]  # (N, N_img, policy.d_model)
     assert features.shape == (store.n_frames, 2, p.policy.d_model)
     codes.write(paths.codes)
 
-    low = _load(load_model(paths.gcact_ckpt))
+    low, _ = load_level(paths.model_dir, "low")
     frames = np.array([0, 17, store.n_frames - 1])
     images = torch.from_numpy(store.data["images/top"][frames]).permute(0, 3, 1, 2)[:, None]
     with torch.no_grad():  # the stored features are the frozen GC-ACT's, in eval mode
@@ -394,9 +392,8 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
 
     monkeypatch.setattr(ResNet18, "forward", no_cnn)
     train_high_level(p, paths, lambda m, s: None)
-    export_model(paths.high_ckpt)
-    high = load_model(paths.high_ckpt)
-    assert high["finished"] and not [k for k in high["model"] if "backbone" in k]
+    high, _ = load_level(paths.model_dir, "high")
+    assert not [k for k in high.state_dict() if "backbone" in k]
     monkeypatch.undo()
 
     # evaluate: the two model files roll out in the simulator, one CNN pass per control step
@@ -421,10 +418,3 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
     # own: nothing stored beside the codes (the GC-ACT does not depend on high.*)
     assert "image_features" not in encode_codes(_stage_params("own"), paths).data
 
-
-def _load(ckpt: dict[str, Any]) -> Any:
-    from hactvq.models import build_model_from_spec
-
-    net = build_model_from_spec(ckpt["spec"])
-    net.load_state_dict(ckpt["model"])
-    return net.eval()

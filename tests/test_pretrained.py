@@ -4,6 +4,7 @@ pipeline and users, and every bad file refused in one line."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -16,10 +17,12 @@ from hactvq.models.pretrained import (
     PretrainedError,
     config_path,
     load_level,
+    model_sha256,
     save_level,
     weights_path,
 )
 from hactvq.paths import Paths
+from tests.model_utils import save_trained, trained_record
 from tests.test_models import eval_config, make, make_batch, make_policy, obs_of, tiny_params
 
 
@@ -54,13 +57,19 @@ def test_from_pretrained_checks_the_class(tmp_path: Path) -> None:
 
 
 def test_writes_are_byte_stable(tmp_path: Path) -> None:
-    """The same network gives the same bytes (a DVC output must)."""
+    """The same training record gives the same bytes (a DVC output must), the config's keys
+    sorted whatever order the record's came in."""
+    from hactvq.experiment.common import save_model
+
     net = make("hact_vq")
+    record = trained_record(net, step=3, metrics={"val/loss": 0.5, "train/loss": 0.25})
     a, b = tmp_path / "a", tmp_path / "b"
-    for d in (a, b):
-        save_level(d, net, {"source": "gcact.pt"})
+    save_model(a, record)
+    save_model(b, dict(reversed(list(record.items()))))
     for name in ("gcact.safetensors", "gcact.json"):
         assert (a / name).read_bytes() == (b / name).read_bytes()
+    cfg = json.loads((a / "gcact.json").read_text())
+    assert list(cfg) == sorted(cfg) and list(cfg["metrics"]) == ["train/loss", "val/loss"]
 
 
 def test_paths_name_the_files_the_loader_reads() -> None:
@@ -112,7 +121,7 @@ def _damage(d: Path, what: str) -> None:
     ("weights", r"gcact\.safetensors: sha256 differs from .*gcact\.json"),
     ("truncated", r"gcact\.safetensors: sha256 differs"),
     ("json", r"gcact\.json: not valid JSON"),
-    ("version", r"gcact\.json: format_version 99, this code reads 1"),
+    ("version", r"gcact\.json: format_version 99, this code reads 2"),
     ("spec", r"gcact\.json: weights do not fit its spec"),
     ("no_high", r"model 'hact_vq' needs its high level \(high\.json\): run train_to"),
 ])  # fmt: skip
@@ -134,63 +143,92 @@ def test_missing_or_foreign_directories(tmp_path: Path) -> None:
         load_policy(tmp_path, variant="hact_vq")
 
 
-def test_provenance_refuses_a_stale_export_and_a_foreign_pair(tmp_path: Path) -> None:
-    """An export beside a different training file, or a high level trained on the codes of
-    another low level, is refused; a copy without the training file loads."""
-    (tmp_path / "gcact.pt").write_bytes(b"model file")
-    (tmp_path / "high.pt").write_bytes(b"high file")
-    from hactvq.io import file_sha256
-
-    low_sha = file_sha256(tmp_path / "gcact.pt")
-    save_level(tmp_path, make("hact_vq"), {"source": "gcact.pt", "source_sha256": low_sha})
-    save_level(tmp_path, make("to"), {"source": "high.pt",
-                                      "source_sha256": file_sha256(tmp_path / "high.pt"),
-                                      "low_model_sha256": low_sha})  # fmt: skip
+def test_a_high_level_of_another_low_level_is_refused(tmp_path: Path) -> None:
+    """A training's high level names the model_sha256 of its codes' low level: beside another
+    low level it is refused; a pair without the link (save_pretrained's) loads."""
     ev = eval_config()
+    save_trained(tmp_path, make("hact_vq"), make("to"))
+    cfg = json.loads((tmp_path / "high.json").read_text())
+    assert cfg["low_model_sha256"] == model_sha256(tmp_path, "low") and "source" not in cfg
     assert isinstance(load_policy(tmp_path, evaluate=ev), HierarchicalPolicy)
-    (tmp_path / "gcact.pt").write_bytes(b"retrained")
-    with pytest.raises(PretrainedError, match=r"gcact\.json: exported from another .*gcact\.pt"):
+    save_trained(tmp_path, make("hact_vq"))  # retrained: another low level (other weights)
+    with pytest.raises(PretrainedError, match=r"high\.json: trained on the codes of another low "
+                                              r"level than .*gcact\.json"):  # fmt: skip
         load_policy(tmp_path, evaluate=ev)
-    (tmp_path / "gcact.pt").unlink()  # a downloaded copy: no training file, nothing to compare
+    save_level(tmp_path, make("to"))
     assert isinstance(load_policy(tmp_path, evaluate=ev), HierarchicalPolicy)
-    save_level(tmp_path, make("to"), {"low_model_sha256": "0" * 64})
-    with pytest.raises(PretrainedError, match="trained on the codes of another low level"):
-        load_policy(tmp_path, evaluate=ev)
 
 
-def test_export_model_writes_what_the_model_file_holds(tmp_path: Path) -> None:
-    """train_gcact's export (experiment/common.py): the model file's network and provenance."""
-    from hactvq.experiment.common import export_model
-    from hactvq.io import file_sha256
-    from hactvq.training.checkpoint import FORMAT_VERSION, save_checkpoint
+def _old_format(run: str, stem: str = "gcact") -> str:
+    return (f"{run}/{stem}.pt: a model in the old .pt format; retrain it (dvc repro) to get "
+            f"{stem}.safetensors + {stem}.json")
+
+
+def test_a_model_of_the_old_pt_format_is_one_line_saying_to_retrain(tmp_path: Path) -> None:
+    """A model directory of the format before (gcact.pt, high.pt without their safetensors +
+    JSON), or a `.pt` model file given for a directory: one line naming the file."""
+    run = tmp_path / "models" / "x"
+    run.mkdir(parents=True)
+    (run / "gcact.pt").write_bytes(b"a finished model of the old format")
+    for path in (run, run / "gcact.pt"):
+        with pytest.raises(PretrainedError) as err:
+            load_policy(path, evaluate=eval_config())
+        assert str(err.value) == _old_format(str(run))
+    with pytest.raises(PretrainedError, match=re.escape(_old_format(str(run)))):
+        load_level(run, "low")
+    save_trained(run, make("hact_vq"))  # retrained low level; the high level still the old
+    (run / "high.pt").write_bytes(b"old")
+    with pytest.raises(PretrainedError) as err:
+        load_policy(run, evaluate=eval_config())
+    assert str(err.value) == _old_format(str(run), "high")
+    save_trained(run, make("to"))
+    assert isinstance(load_policy(run, evaluate=eval_config()), HierarchicalPolicy)
+
+
+def test_eval_of_an_old_pt_model_is_one_line_exit_2(tmp_path: Path, capsys, monkeypatch) -> None:
+    from hactvq.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    Path("models/x").mkdir(parents=True)
+    Path("models/x/gcact.pt").write_bytes(b"old")
+    for policy in ("models/x", "models/x/gcact.pt"):
+        argv = ["eval", "--policy", policy, "--task", "transfer_cube", "--episodes", "1",
+                "-o", "e.json"]  # fmt: skip
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err == f"error: {_old_format('models/x')}\n"
+        assert not Path("e.json").exists()
+
+
+def test_save_model_writes_what_the_training_record_holds(tmp_path: Path) -> None:
+    """The stages' writer of a finished model (experiment/common.py): the record's network and
+    provenance, no history, no optimizer."""
+    from hactvq.experiment.common import save_model
 
     net = make("hact_vq")
-    model_file = tmp_path / "gcact.pt"
-    save_checkpoint(model_file, {
-        "format_version": FORMAT_VERSION, "kind": "model", "finished": True,
-        "fingerprint": {"params": "p", "data": "d"}, "settings": {"train_seed": 0},
-        "model": net.state_dict(), "spec": net.spec(), "normalizer": None,
-        "train": {"steps": 3}, "step": 3, "metrics": {"train/loss": 0.5}, "history": [],
-    })  # fmt: skip
-    written = export_model(model_file)
+    record = trained_record(net, fingerprint={"params": "p", "data": "d"}, step=3,
+                            train={"steps": 3}, metrics={"train/loss": 0.5}, history=[],
+                            kept={"rule": "last", "step": 3, "val_loss": None})  # fmt: skip
+    written = save_model(tmp_path, record)
     assert [p.name for p in written] == ["gcact.safetensors", "gcact.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gcact.json", "gcact.safetensors"]
     loaded, cfg = load_level(tmp_path, "low")
-    assert cfg["source_sha256"] == file_sha256(model_file) and cfg["step"] == 3
+    assert cfg["step"] == 3 and cfg["kept"]["rule"] == "last"
     assert cfg["fingerprint"] == {"params": "p", "data": "d"} and "history" not in cfg
     for key, value in net.state_dict().items():
         assert torch.equal(loaded.state_dict()[key], value), key
 
 
-def test_encode_codes_encodes_with_the_exported_low_level(tmp_path: Path) -> None:
-    """encode_codes checks the model file, then encodes with its export (the loader users
-    get): the codes are the network's; an export of another model file is refused."""
+def test_encode_codes_encodes_with_the_finished_low_level(tmp_path: Path) -> None:
+    """encode_codes reads the low level through the one loader and checks its fingerprint:
+    the codes are the network's, and record its model_sha256; a model trained with other
+    params is refused in one line."""
     import numpy as np
 
     from hactvq.data.store import EpisodeStore
-    from hactvq.experiment.common import export_model, fingerprint, obs_spec, stage_settings
+    from hactvq.experiment.common import fingerprint, obs_spec, save_model, stage_settings
     from hactvq.experiment.encode import encode_codes
     from hactvq.models.policy import build_model
-    from hactvq.training.checkpoint import FORMAT_VERSION, save_checkpoint
     from tests.test_models import STATS
 
     p = tiny_params()
@@ -207,21 +245,18 @@ def test_encode_codes_encodes_with_the_exported_low_level(tmp_path: Path) -> Non
     net = build_model(p, "act", "low", obs_spec(p, store))
     net.set_normalizer_stats(STATS)
     settings = stage_settings(p, "train_gcact", paths)
-    save_checkpoint(paths.gcact_ckpt, {
-        "format_version": FORMAT_VERSION, "kind": "model", "finished": True,
-        "fingerprint": fingerprint(settings, [store]), "settings": settings,
-        "model": net.state_dict(), "spec": net.spec(), "normalizer": None, "train": {},
-        "step": 0, "metrics": {}, "history": [],
-    })  # fmt: skip
-    export_model(paths.gcact_ckpt)
+    save_model(paths.model_dir, trained_record(net, fingerprint=fingerprint(settings, [store]),
+                                               settings=settings))  # fmt: skip
     codes = encode_codes(p, paths)
     assert codes.n_frames == 40 and codes.data["z_embed"].shape[0] == 40
+    assert codes.attrs["low_model_sha256"] == model_sha256(paths.model_dir, "low")
     first = {k: torch.as_tensor(v[:1]) for k, v in store.data.items() if k != "qvel"}
     chunk = torch.as_tensor(store.data["action"][None, :8])  # frame 0's chunk
     with torch.no_grad():
         ref = net.eval().encode({**first, "action": chunk,
                                  "action_is_pad": torch.zeros(1, 8, dtype=torch.bool)})
     assert np.allclose(codes.data["z_embed"][0], ref["z_embed"][0].numpy(), atol=1e-5)
-    save_level(paths.model_dir, make("act"), {"source": "gcact.pt", "source_sha256": "0" * 64})
-    with pytest.raises(PretrainedError, match="exported from another"):
+    save_model(paths.model_dir, trained_record(net, fingerprint={"params": "0" * 64},
+                                               settings=settings))  # fmt: skip
+    with pytest.raises(ValueError, match=r"gcact\.json: trained with other data and params"):
         encode_codes(p, paths)

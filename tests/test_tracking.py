@@ -233,7 +233,7 @@ def test_evaluate_logs_its_figures_and_keeps_its_videos_in_mlflow(tmp_db, monkey
 
 
 def test_a_trained_model_is_an_artifact_that_loads_without_retraining(tmp_db, monkeypatch):
-    """train_gcact logs its export (safetensors + JSON) as `model/`; download_model brings
+    """train_gcact logs its model (safetensors + JSON) as `model/`; download_model brings
     it back into a folder that hactvq.load_policy reads."""
     import json
 
@@ -249,7 +249,7 @@ def test_a_trained_model_is_an_artifact_that_loads_without_retraining(tmp_db, mo
     stage, net = _stage("train_gcact"), make("act")
 
     def fake_train(p, paths, log_fn):
-        save_trained(paths.model_dir, net)  # the model file; the stage exports it again
+        save_trained(paths.model_dir, net)  # the model files, which the stage logs
         return _trained()
 
     monkeypatch.setattr(stage, "train_low_level", fake_train)
@@ -280,7 +280,7 @@ def _trained() -> dict:
 
 def _train_hact_vq(monkeypatch, seed: int) -> dict[str, str]:
     """train_gcact then train_to of one hact_vq cell, each a tiny network drawn with `seed`
-    (the trainings faked, the stages and their tracking real); {level: md5 of its .pt}."""
+    (the trainings faked, the stages and their tracking real); {level: md5 of its JSON}."""
     import torch
 
     from hactvq.io import file_digest
@@ -301,8 +301,8 @@ def _train_hact_vq(monkeypatch, seed: int) -> dict[str, str]:
             save_trained(paths.model_dir, net), _trained())[1])  # fmt: skip
         assert run_stage(name, getattr(stage, name), ("task", "dist", "model", "train_seed"),
                          argv) == 0  # fmt: skip
-    return {"gcact": file_digest(paths.gcact_ckpt, "md5"),
-            "high": file_digest(paths.high_ckpt, "md5")}
+    return {"gcact": file_digest(paths.gcact_config, "md5"),
+            "high": file_digest(paths.high_config, "md5")}
 
 
 REPO_PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
@@ -316,6 +316,7 @@ def test_download_model_returns_the_model_the_pipeline_holds(tmp_db, monkeypatch
     import yaml
 
     import hactvq
+    from hactvq.models.pretrained import model_sha256
 
     monkeypatch.chdir(tmp_db)  # no params.yaml here
     held = _train_hact_vq(monkeypatch, seed=1)
@@ -323,21 +324,20 @@ def test_download_model_returns_the_model_the_pipeline_holds(tmp_db, monkeypatch
     run = "models/transfer_cube-uniform-hact_vq-s0"
     (tmp_db / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": {
         "train_gcact@transfer_cube-uniform-hact_vq-0": {
-            "outs": [{"path": f"{run}/gcact.pt", "md5": held["gcact"], "size": 1}]},
+            "outs": [{"path": f"{run}/gcact.json", "md5": held["gcact"], "size": 1}]},
         "train_to@transfer_cube-uniform-hact_vq-0": {
-            "outs": [{"path": f"{run}/high.pt", "md5": held["high"], "size": 1}]}}}))
+            "outs": [{"path": f"{run}/high.json", "md5": held["high"], "size": 1}]}}}))
     cell = {"task": "transfer_cube", "dist": "uniform", "model": "hact_vq", "train_seed": 0}
     got = tracking.download_model("hactvq", cell, tmp_db / "held")
-    low, high = (json.loads((got / f).read_text()) for f in ("gcact.json", "high.json"))
-    assert low["source_sha256"] == high["low_model_sha256"]  # one training's two levels
+    low_sha = model_sha256(got, "low")
+    assert json.loads((got / "high.json").read_text())["low_model_sha256"] == low_sha  # one pair
     runs = {r.info.run_id: r for r in tracking.find_runs("hactvq")}
     by_md5 = {r.data.tags[tracking.MD5_TAG]: r for r in runs.values()}
-    assert by_md5[held["gcact"]].data.tags[tracking.SHA256_TAG] == low["source_sha256"]
+    assert by_md5[held["gcact"]].data.tags[tracking.SHA256_TAG] == low_sha
     policy = hactvq.load_policy(got)  # policy.json: no params.yaml needed
     assert policy.config.scene == {"render": {}, "settle_steps": 20, "fps": 50.0}
     newest = tracking.download_model("hactvq", cell, tmp_db / "newest", lock=None)
-    assert json.loads((newest / "gcact.json").read_text())["source_sha256"] != \
-        low["source_sha256"]  # fmt: skip
+    assert model_sha256(newest, "low") != low_sha
     hactvq.load_policy(newest)  # its own pair, never one level of each
     (tmp_db / "dvc.lock").write_text((tmp_db / "dvc.lock").read_text().replace(
         held["gcact"], "0" * 32))  # fmt: skip

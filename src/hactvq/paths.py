@@ -49,15 +49,8 @@ class Paths:
     def model_dir(self) -> Path:
         return self.root / "models" / self.run
 
-    @property
-    def gcact_ckpt(self) -> Path:
-        return self.model_dir / "gcact.pt"
-
-    @property
-    def high_ckpt(self) -> Path:
-        return self.model_dir / "high.pt"
-
-    # Each model file's export, what hactvq.load_policy reads (models/pretrained.py's names).
+    # Each level's finished model, its weights and its JSON config: the one format, what
+    # hactvq.load_policy reads (models/pretrained.py's names).
     @property
     def gcact_weights(self) -> Path:
         return self.model_dir / "gcact.safetensors"

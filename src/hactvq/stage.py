@@ -79,13 +79,14 @@ class StageContext:
 
 
     def finish_training(
-        self, summary: dict[str, Any], model_file: Path, extras: Mapping[str, Any] | None = None,
-        low_model_sha256: str | None = None,
+        self, summary: dict[str, Any], model_files: tuple[Path, Path],
+        extras: Mapping[str, Any] | None = None, low_model_sha256: str | None = None,
     ) -> dict[str, Any]:  # fmt: skip
-        """What both training stages write after `train_*_level` (which exported the model):
-        the curves (DVC plots) and metrics, and to MLflow the export as `model/` with `extras`
-        (JSON files beside it: policy.json), tagged by the model file (`tracking.model_tags`:
-        what `download_model` selects by). Returns the stage's summary line."""
+        """What both training stages write after `train_*_level` (which wrote the model's
+        `model_files`: its weights and its JSON config): the curves (DVC plots) and metrics,
+        and to MLflow the model as `model/` with `extras` (JSON files beside it: policy.json),
+        tagged by its config (`tracking.model_tags`: what `download_model` selects by).
+        Returns the stage's summary line."""
         paths = Paths(**self.keys)
         self.runtime |= summary.pop("runtime")
         curves = summary.pop("curves")  # reports/curves/<stage>/{train,val}/
@@ -94,19 +95,15 @@ class StageContext:
         self.tracker.log_dict(summary.pop("codebook_usage"), "codebook_usage.json")
         self.write_metrics(paths.train_metrics(self.stage), summary)
         if is_main_process():
-            for path in export_paths(model_file):
+            for path in model_files:
                 self.tracker.log_artifact(path, "model")  # a model to download, no retraining
             for name, obj in (extras or {}).items():
                 self.tracker.log_dict(obj, f"model/{name}")
-            self.tracker.set_tags(model_tags(model_file, low_model_sha256))
+            # the config names the weights' sha256: its hashes are the whole model's
+            self.tracker.set_tags(model_tags(model_files[1], low_model_sha256))
             if self.tracker.enabled:
                 self.runtime["model_artifacts"] = f"runs:/{self.tracker.run_id}/model"
         return {k: summary[k] for k in ("steps", "train_loss", "val_loss")} | self.runtime
-
-
-def export_paths(model_file: Path) -> list[Path]:
-    """The export beside a model file (`gcact.pt` -> `gcact.safetensors`, `gcact.json`)."""
-    return [model_file.with_suffix(".safetensors"), model_file.with_suffix(".json")]
 
 
 def is_main_process() -> bool:

@@ -459,14 +459,17 @@ def _ensure_experiment(mlflow: Any, name: str) -> None:
         mlflow.set_experiment_tag(_KIND_TAG, _KIND_TRAINING)
 
 
-# What a training run's model is known by (StageContext.log_model sets them): the model file's
-# md5 (dvc.lock's hash of it), its sha256, and a high level's low model (its codes' source).
+# What a training run's model is known by (StageContext.finish_training sets them): the md5 of
+# its JSON config (dvc.lock's hash of it), its sha256 (the model's identity, which names its
+# weights' sha256: models/pretrained.py's model_sha256), and a high level's low model (its
+# codes' source).
 MD5_TAG, SHA256_TAG, LOW_TAG = "hactvq.model_md5", "hactvq.model_sha256", "hactvq.low_model_sha256"
 
 
-def model_tags(model_file: str | Path, low_model_sha256: str | None = None) -> dict[str, str]:
-    """The tags that tell which model a training run logged (`download_model` selects by them)."""
-    tags = {MD5_TAG: file_digest(model_file, "md5"), SHA256_TAG: file_digest(model_file)}
+def model_tags(config: str | Path, low_model_sha256: str | None = None) -> dict[str, str]:
+    """The tags that tell which model a training run logged, by its JSON `config`
+    (`download_model` selects by them)."""
+    tags = {MD5_TAG: file_digest(config, "md5"), SHA256_TAG: file_digest(config)}
     return tags | ({LOW_TAG: low_model_sha256} if low_model_sha256 else {})
 
 
@@ -481,10 +484,10 @@ def download_model(
     policy.json) of one model's training runs, both levels, into `dst`, ready for
     `hactvq.load_policy(dst)`. `run`: {"task", "dist", "model", "train_seed"}.
 
-    Which runs: the low level whose model file has the md5 that `lock` (the pipeline's
-    dvc.lock) records for `models/<run>/gcact.pt`, else, with no lock or no entry, the newest
+    Which runs: the low level whose config has the md5 that `lock` (the pipeline's dvc.lock)
+    records for `models/<run>/gcact.json`, else, with no lock or no entry, the newest
     finished one; the high level is the newest finished train_to run trained on that low
-    level's codes (and, if `lock` records `high.pt`, with its md5). So the folder holds the
+    level's codes (and, if `lock` records `high.json`, with its md5). So the folder holds the
     model the pipeline holds, its two levels trained on one another.
 
     Raises ValueError (one line) when the store has no such finished training."""
@@ -494,19 +497,19 @@ def download_model(
     from hactvq.registry import MODELS
 
     paths = Paths(run["task"], run["dist"], run["model"], train_seed=int(run["train_seed"]))
-    held = _locked_md5(Path(lock), [paths.gcact_ckpt, paths.high_ckpt]) if lock else {}
+    held = _locked_md5(Path(lock), [paths.gcact_config, paths.high_config]) if lock else {}
     cell = " and ".join(f"tags.`hactvq.{k}` = '{run[k]}'"
                         for k in ("task", "dist", "model", "train_seed"))  # fmt: skip
     found = find_runs(experiment, f"{cell} and attributes.status = 'FINISHED'", uri)
     store = describe_store(uri or tracking_uri())
     where = f"of {dict(run)} in experiment {experiment!r} of {store}"
-    chosen = [_pick(found, "train_gcact", {MD5_TAG: held.get(paths.gcact_ckpt)}, where)]
+    chosen = [_pick(found, "train_gcact", {MD5_TAG: held.get(paths.gcact_config)}, where)]
     if MODELS[str(run["model"])].high is not None:
         low_sha = chosen[0].data.tags.get(SHA256_TAG)
         if low_sha is None:
             raise ValueError(f"the train_gcact run {chosen[0].info.run_id} {where} records no "
                              f"model sha256 ({SHA256_TAG}): rerun train_gcact")
-        want = {LOW_TAG: low_sha, MD5_TAG: held.get(paths.high_ckpt)}
+        want = {LOW_TAG: low_sha, MD5_TAG: held.get(paths.high_config)}
         chosen.append(_pick(found, "train_to", want, where))
     dst = Path(dst)
     dst.mkdir(parents=True, exist_ok=True)

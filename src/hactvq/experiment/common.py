@@ -1,22 +1,23 @@
 """What the model stages share: the params each training reads (and their fingerprint), the
-observation spec of a dataset, the finished low-level model, and its safetensors export."""
+observation spec of a dataset, and the finished models: written as safetensors + JSON, read
+back checked against the params."""
 
 from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from hactvq.config import ObsSpec, Params
 from hactvq.data.store import EpisodeStore
-from hactvq.io import file_sha256
+from hactvq.models.base import HACTModule, Level
 from hactvq.models.networks import build_model_from_spec
-from hactvq.models.pretrained import save_level
+from hactvq.models.pretrained import config_path, load_level, save_level
 from hactvq.paths import Paths
 from hactvq.registry import MODELS
-from hactvq.training.checkpoint import load_model
+from hactvq.training.checkpoint import check_fingerprint
 
 LogFn = Callable[[dict[str, float], int], None]
 
@@ -24,6 +25,7 @@ LogFn = Callable[[dict[str, float], int], None]
 # tests/test_dvc_pipeline.py keeps the two in step). A model file records their values and
 # hash, and its training seed (a matrix axis, so in the stage's command, not its params), so
 # that no stage uses a model trained with other params or another seed.
+TRAINED_BY: dict[Level, str] = {"low": "train_gcact", "high": "train_to"}
 _SHARED_READS = (
     "experiment.device", "experiment.torch_threads", "sim.obs_type",
     "sim.cameras", "sim.image_height", "sim.image_width", "policy", "models.{model}",
@@ -89,27 +91,29 @@ def high_reads_image_features(p: Params, model: str) -> bool:
     return hierarchical and p.sim.obs_type == "image" and p.high.image_encoder == "shared"
 
 
-def load_low_level(p: Params, paths: Paths, store: EpisodeStore | None = None) -> dict[str, Any]:
-    """The finished low-level model file, refused (one line) if trained with other params or,
-    given its training `store`, on other data."""
-
-    settings = stage_settings(p, "train_gcact", paths)
-    return load_model(paths.gcact_ckpt, fingerprint(settings, [store] if store else []),
+def load_trained(
+    p: Params, paths: Paths, level: Level, data: Sequence[EpisodeStore] = ()
+) -> tuple[HACTModule, dict[str, Any]]:
+    """The finished model of `level` in `paths.model_dir` (its network and JSON config, read
+    by models/pretrained.py's one loader), refused in one line if trained with other params
+    or, given its training stores `data`, on other data."""
+    net, cfg = load_level(paths.model_dir, level)
+    settings = stage_settings(p, TRAINED_BY[level], paths)
+    check_fingerprint(cfg, fingerprint(settings, data), config_path(paths.model_dir, level),
                       settings)  # fmt: skip
+    return net, cfg
 
 
-# What the safetensors config carries of the model file: where it came from and how it was
-# trained (no optimizer, no history: the learning curve is reports/curves/).
-_PROVENANCE = ("fingerprint", "settings", "train", "step", "metrics", "low_model_sha256")
+# What a finished model's JSON config carries of the training's record: its provenance and
+# how it was trained (no optimizer, no history: the learning curve is reports/curves/).
+_PROVENANCE = ("fingerprint", "settings", "train", "step", "kept", "metrics", "low_model_sha256")
 
 
-def export_model(model_file: Path) -> list[Path]:
-    """Write a finished model file (`gcact.pt`, `high.pt`) as `<level>.safetensors` and
-    `<level>.json` beside it (models/pretrained.py), what `hactvq.load_policy` reads. Returns
-    the two paths. The same model file gives the same bytes."""
-    ckpt = load_model(model_file)
-    net = build_model_from_spec(ckpt["spec"])
-    net.load_state_dict(ckpt["model"])
-    meta = {"source": model_file.name, "source_sha256": file_sha256(model_file),
-            **{k: ckpt[k] for k in _PROVENANCE if k in ckpt}}  # fmt: skip
-    return save_level(model_file.parent, net, meta)
+def save_model(directory: Path, record: Mapping[str, Any]) -> list[Path]:
+    """Write a training's finished model (the loop's record, training/checkpoint.py) as
+    `<level>.safetensors` and `<level>.json` in `directory` (models/pretrained.py): the one
+    finished-model format, what `hactvq.load_policy` reads. Returns the two paths; the same
+    record gives the same bytes."""
+    net = build_model_from_spec(record["spec"])
+    net.load_state_dict(record["model"])  # strict: the weights are those of the spec's network
+    return save_level(directory, net, {k: record[k] for k in _PROVENANCE if k in record})

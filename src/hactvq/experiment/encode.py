@@ -13,9 +13,8 @@ from torch import Tensor
 from hactvq.config import Params
 from hactvq.data.dataset import ChunkDataset
 from hactvq.data.store import EpisodeStore
-from hactvq.experiment.common import high_reads_image_features, load_low_level
-from hactvq.io import file_sha256
-from hactvq.models.pretrained import load_level
+from hactvq.experiment.common import high_reads_image_features, load_trained
+from hactvq.models.pretrained import model_sha256
 from hactvq.paths import Paths
 from hactvq.reporting.metrics import code_perplexity
 from hactvq.training.passes import full_pass
@@ -27,8 +26,7 @@ def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
 
     model = str(paths.model)
     store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
-    load_low_level(p, paths, store)  # trained with these params, on this store
-    net, _ = load_level(paths.model_dir, "low")  # its export: what load_policy reads
+    net, _ = load_trained(p, paths, "low", [store])  # with these params, on this store
     every = ChunkDataset(
         store.data, store.episode_ends, np.arange(store.n_episodes), p.policy.chunk_size,
         p.policy.subgoal_offset, p.sim.obs_type, p.sim.cameras,
@@ -43,8 +41,8 @@ def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
     return EpisodeStore(
         data, store.episode_ends.copy(), dict(store.meta),
         {**{k: v for k, v in store.attrs.items() if k != "schema_version"}, "model": model,
-         "low_model": paths.gcact_ckpt.as_posix(),
-         "low_model_sha256": file_sha256(paths.gcact_ckpt)},
+         "low_model": paths.gcact_config.as_posix(),
+         "low_model_sha256": model_sha256(paths.model_dir, "low")},
     )  # fmt: skip
 
 

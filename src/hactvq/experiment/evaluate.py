@@ -1,4 +1,4 @@
-"""evaluate: seeded rollouts of a trained variant, after checking both levels' model files.
+"""evaluate: seeded rollouts of a trained variant, after checking both levels' models.
 
 The policy is built by `hactvq.load_policy` from the model directory, as a user builds it, and
 rolled out by `rollouts`, which `hactvq eval --policy` and `hactvq.rollout` share.
@@ -27,15 +27,13 @@ from hactvq.config import (
 )
 from hactvq.data.store import EpisodeStore
 from hactvq.evaluation.rollout import Policy, RolloutSpec, evaluate_policy
-from hactvq.experiment.common import fingerprint, load_low_level, stage_settings
-from hactvq.io import file_sha256
+from hactvq.experiment.common import load_trained
 from hactvq.models.policy import ChunkPolicy, load_policy
-from hactvq.models.pretrained import POLICY_FILE, read_config
+from hactvq.models.pretrained import POLICY_FILE, check_pair, policy_directory, read_config
 from hactvq.paths import Paths
 from hactvq.registry import MODELS, VARIANTS
 from hactvq.reporting.episode import EpisodeResult
 from hactvq.reporting.metrics import runtime_summary, summarize
-from hactvq.training.checkpoint import CheckpointError, load_model
 
 
 def rollouts(
@@ -105,6 +103,7 @@ def pretrained_settings(
 ) -> tuple[EvaluateConfig, dict[str, Any]]:
     """The inference settings and scene a policy directory carries (its policy.json), with
     `evaluate.k=v` overrides: what `hactvq eval --policy` runs without a params file."""
+    directory = policy_directory(directory)  # an old `.pt` model: one line, to retrain
     saved = read_config(directory / POLICY_FILE, "hactvq-policy") \
         if (directory / POLICY_FILE).is_file() else {}  # fmt: skip
     if "evaluate" not in saved or "scene" not in saved:
@@ -172,18 +171,12 @@ def replay_failures(
 
 
 def check_eval_models(p: Params, paths: Paths, hierarchical: bool) -> dict[str, Any]:
-    """The low-level model file, after checking that both levels are finished, trained with
+    """The low level's JSON config, after checking that both levels are finished, trained with
     these params, and that the high level was trained on this low level's codes."""
-
-    low = load_low_level(p, paths)
+    _, low = load_trained(p, paths, "low")
     if hierarchical:
-        settings = stage_settings(p, "train_to", paths)
-        high = load_model(paths.high_ckpt, fingerprint(settings), settings)
-        if high.get("low_model_sha256") != file_sha256(paths.gcact_ckpt):
-            raise CheckpointError(
-                f"{paths.high_ckpt}: trained on the codes of another {paths.gcact_ckpt}: "
-                "rerun encode_codes and train_to"
-            )
+        _, high = load_trained(p, paths, "high")
+        check_pair(paths.model_dir, high)
     return low
 
 

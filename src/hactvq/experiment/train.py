@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -13,10 +14,10 @@ from hactvq.data.stats import compute_stats
 from hactvq.data.store import EpisodeStore
 from hactvq.experiment.common import (
     LogFn,
-    export_model,
     fingerprint,
     high_reads_image_features,
     obs_spec,
+    save_model,
     stage_settings,
 )
 from hactvq.models.base import HACTModule, Level
@@ -69,8 +70,9 @@ def _train(
     extra: dict[str, Any] | None = None,
     obs_type: ObsType | None = None,
 ) -> dict[str, Any]:
-    """Train `model` on `store`; `paths` = (resumable checkpoint, finished model). `extra`
-    goes into both files (the params it read under "settings"); `obs_type` as `datasets`."""
+    """Train `model` on `store`; `paths` = (resumable checkpoint, the finished model's JSON
+    config, written with its weights by `save_model`). `extra` goes into both (the params it
+    read under "settings"); `obs_type` as `datasets`."""
     train_ds, val_ds, train_eps = datasets(p, store, cfg, seed, label_keys, obs_type)
     stats = compute_stats(store.data, store.episode_ends, train_eps,
                           keys=tuple(model.normalizer.dims))
@@ -80,7 +82,7 @@ def _train(
         model_path=paths[1], fingerprint=identity, device=p.experiment.device,
         threads=p.experiment.torch_threads, log_fn=log_fn,
         extra_ckpt={"normalizer": stats, **(extra or {})},
-        on_model=export_model,  # before the checkpoint goes: a kill in between resumes
+        save_model=functools.partial(save_model, paths[1].parent),  # before the checkpoint goes
     )  # fmt: skip
     last = {k: v for _, m in result.history for k, v in m.items()}  # latest of each key
     codebooks = {
@@ -159,7 +161,7 @@ def train_low_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     settings = stage_settings(p, "train_gcact", paths)
     seed = paths.seed
     net = _init_model(p, model, "low", store, p.train_gcact, seed)
-    return _train(p, net, store, p.train_gcact, seed, (paths.gcact_resume, paths.gcact_ckpt),
+    return _train(p, net, store, p.train_gcact, seed, (paths.gcact_resume, paths.gcact_config),
                   fingerprint(settings, [store]), log_fn, extra={"settings": settings})
 
 
@@ -185,7 +187,7 @@ def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     net = _init_model(p, model, "high", store, p.train_to, seed)
     # The low-level model whose codes these are: evaluate refuses to pair it with another.
     link = {"low_model_sha256": code_store.attrs["low_model_sha256"]}
-    return _train(p, net, merged, p.train_to, seed, (paths.high_resume, paths.high_ckpt),
+    return _train(p, net, merged, p.train_to, seed, (paths.high_resume, paths.high_config),
                   fingerprint(settings, [store, code_store]), log_fn, label_keys,
                   extra={"settings": settings, **link},
                   obs_type="image_features" if shared else None)  # fmt: skip

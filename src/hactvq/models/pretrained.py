@@ -11,19 +11,26 @@ beside them), one pair per level, since the two levels are trained by different 
 
 ``<level>.json``::
 
-    {"format": "hactvq-level", "format_version": 1, "level": "low", "model": "hact_vq",
+    {"fingerprint": {...},              # params and data hashes: encode_codes, evaluate check
+     "format": "hactvq-level", "format_version": 2, "kept": {...}, "level": "low",
+     "low_model_sha256": "...",         # high level only: model_sha256 of its codes' low level
+     "metrics": {...}, "model": "hact_vq", "settings": {...},
      "spec": {...},                     # network.spec(): rebuilds the network (policy.py)
-     "weights": "gcact.safetensors", "weights_sha256": "...",
-     "source": "gcact.pt", "source_sha256": "...",   # the training's model file (provenance)
-     "fingerprint": {...}, "settings": {...}, "train": {...}, "step": N, "metrics": {...},
-     "low_model_sha256": "..."}         # high level only: the low-level file of its codes
+     "step": N, "train": {...}, "weights": "gcact.safetensors", "weights_sha256": "..."}
+
+This pair is the one finished-model format: the training stages write it and nothing else
+(the training's resumable checkpoints are `.pt` files apart, in `models/.checkpoints/`). Its
+keys are sorted and it holds no time or path, so a rerun of a training writes the same bytes.
+A model's identity (:func:`model_sha256`) is the sha256 of its JSON, which names its weights'
+sha256. A directory of the earlier format (`gcact.pt`, `high.pt` without their safetensors +
+JSON) is refused in one line that says to retrain (:func:`old_format_error`).
 
 The normalizer's statistics are buffers of each network, so they travel in the safetensors
 file. Inference settings (``evaluate.*``: ensembling, TO's samples, code period) are not the
 training's, so the training stages do not write them: ``hactvq.load_policy`` (policy.py, which
 puts a policy together from :func:`load_levels`) takes them as an argument, else from the
 directory's ``policy.json``, else from the ``evaluate`` section of the repository's params
-file (:func:`inference_settings`). ``train_gcact`` logs a ``policy.json`` beside its export in
+file (:func:`inference_settings`). ``train_gcact`` logs a ``policy.json`` beside its model in
 MLflow (its params' ``evaluate`` section and its demos' scene: render settings, settle steps),
 so a downloaded directory runs without the repository (LeRobot's ``config.json``). Writes are
 atomic and byte-stable (the same network gives the same bytes); reads are checked, and every
@@ -48,11 +55,15 @@ from hactvq.models.base import HACTModule, Level
 from hactvq.models.networks import build_model_from_spec
 from hactvq.registry import MODELS
 
-FORMAT_VERSION = 1
+# 2: the configs name no `.pt` source, and `low_model_sha256` is the low level's model_sha256
+LEVEL_FORMAT_VERSION = 2
+POLICY_FORMAT_VERSION = 1
+_VERSIONS = {"hactvq-level": LEVEL_FORMAT_VERSION, "hactvq-policy": POLICY_FORMAT_VERSION}
 LEVEL_FILES: dict[Level, str] = {"low": "gcact", "high": "high"}
-"""File stem of each level: `gcact.safetensors` / `gcact.json` (the name of train_gcact's
-model file, `gcact.pt`, for the flat baselines too), `high.*`."""
+"""File stem of each level: `gcact.safetensors` / `gcact.json` (train_gcact's, for the flat
+baselines too), `high.*`."""
 POLICY_FILE = "policy.json"
+OLD_SUFFIX = ".pt"  # the finished models before the one format: `gcact.pt`, `high.pt`
 
 
 class PretrainedError(ValueError):
@@ -65,6 +76,38 @@ def weights_path(directory: str | Path, level: Level) -> Path:
 
 def config_path(directory: str | Path, level: Level) -> Path:
     return Path(directory) / f"{LEVEL_FILES[level]}.json"
+
+
+def model_sha256(directory: str | Path, level: Level) -> str:
+    """A finished model's identity: the sha256 of its JSON config, which names the sha256 of
+    its weights (what a high level's `low_model_sha256` and the codes' store record)."""
+    return file_sha256(config_path(directory, level))
+
+
+def old_format_error(old: Path) -> PretrainedError:
+    """The one line for a finished model of the `.pt` format, which nothing reads any more."""
+    stem = old.stem if old.stem in LEVEL_FILES.values() else LEVEL_FILES["low"]
+    return PretrainedError(f"{old}: a model in the old .pt format; retrain it (dvc repro) to get "
+                           f"{stem}.safetensors + {stem}.json")  # fmt: skip
+
+
+def _refuse_old_format(directory: Path, level: Level) -> None:
+    """A level whose config is missing beside its old `.pt` model: say so, and to retrain."""
+    old = directory / f"{LEVEL_FILES[level]}{OLD_SUFFIX}"
+    if not config_path(directory, level).is_file() and old.is_file():
+        raise old_format_error(old)
+
+
+def policy_directory(path: str | Path) -> Path:
+    """`path` as a policy directory, refusing in one line a finished model of the `.pt`
+    format: the file itself (callers passed `models/<run>/gcact.pt`), or a directory that
+    holds one and not its config."""
+    path = Path(path)
+    if path.suffix == OLD_SUFFIX and path.is_file():
+        raise old_format_error(path)
+    if path.is_dir():
+        _refuse_old_format(path, "low")
+    return path
 
 
 # ---------------------------------------------------------------------------- writing
@@ -88,11 +131,11 @@ def save_level(
     with atomic_path(weights) as tmp:
         tmp.write_bytes(blob)
     record = {
-        "format": "hactvq-level", "format_version": FORMAT_VERSION, "level": net.level,
+        "format": "hactvq-level", "format_version": LEVEL_FORMAT_VERSION, "level": net.level,
         "model": net.name, "spec": net.spec(), "weights": weights.name,
         "weights_sha256": hashlib.sha256(blob).hexdigest(), **dict(meta or {}),
     }  # fmt: skip
-    write_json(config, record)
+    write_json(config, record, sort_keys=True)  # a key order that no caller's dict decides
     return [weights, config]
 
 
@@ -101,7 +144,8 @@ def policy_record(
 ) -> dict[str, Any]:
     """The content of a `policy.json`: what is evaluated, its inference settings and, if known,
     the scene it was trained in (`render`, `settle_steps`, `fps` of its demos)."""
-    record = {"format": "hactvq-policy", "format_version": FORMAT_VERSION, "variant": variant,
+    record = {"format": "hactvq-policy", "format_version": POLICY_FORMAT_VERSION,
+              "variant": variant,
               "evaluate": evaluate.model_dump(mode="json")}  # fmt: skip
     return record | ({"scene": dict(scene)} if scene else {})
 
@@ -133,9 +177,9 @@ def read_config(path: Path, kind: str) -> dict[str, Any]:
         raise PretrainedError(f"{path}: not valid JSON ({one_line(e)})") from None
     if not isinstance(record, dict) or record.get("format") != kind:
         raise PretrainedError(f"{path}: not a {kind} config (format {_get(record, 'format')!r})")
-    if record.get("format_version") != FORMAT_VERSION:
+    if record.get("format_version") != _VERSIONS[kind]:
         raise PretrainedError(f"{path}: format_version {record.get('format_version')!r}, this "
-                              f"code reads {FORMAT_VERSION}: rerun its training stage")
+                              f"code reads {_VERSIONS[kind]}: rerun its training stage")
     return record
 
 
@@ -146,12 +190,13 @@ def _get(record: Any, key: str) -> Any:
 def load_level(
     directory: str | Path, level: Level, device: str | torch.device = "cpu"
 ) -> tuple[HACTModule, dict[str, Any]]:
-    """The trained network of `level` in `directory` (in eval mode) and its JSON config."""
+    """The trained network of `level` in `directory` (in eval mode) and its JSON config: the
+    one reader of a finished model (load_levels, and the stages that check its provenance)."""
+    _refuse_old_format(Path(directory), level)
     cfg_path = config_path(directory, level)
     cfg = read_config(cfg_path, "hactvq-level")
     if cfg.get("level") != level:
         raise PretrainedError(f"{cfg_path}: holds level {cfg.get('level')!r}, expected {level!r}")
-    _check_source(cfg_path, cfg)
     state = _read_weights(Path(directory) / str(cfg.get("weights")), cfg_path, cfg)
     try:
         net = build_model_from_spec(cfg["spec"])
@@ -167,14 +212,6 @@ def load_level(
         raise PretrainedError(f"{cfg_path}: weights do not fit its spec ({one_line(e)[:200]})") \
             from None  # fmt: skip
     return net.to(device).eval(), cfg
-
-
-def _check_source(cfg_path: Path, cfg: Mapping[str, Any]) -> None:
-    """A copy without its training file is fine; one beside a different file is stale."""
-    source = cfg_path.parent / str(cfg.get("source", ""))
-    if cfg.get("source") and source.is_file() and file_sha256(source) != cfg.get("source_sha256"):
-        raise PretrainedError(f"{cfg_path}: exported from another {source} (its sha256 "
-                              "differs): rerun its training stage")  # fmt: skip
 
 
 def _read_weights(path: Path, cfg_path: Path, cfg: Mapping[str, Any]) -> dict[str, Tensor]:
@@ -203,21 +240,22 @@ def load_levels(
 ) -> tuple[HACTModule, HACTModule | None, dict[str, Any]]:
     """The networks of a policy directory (the high level None for a flat model), checked to
     be a pair, and its `policy.json` record ({} without one)."""
-    directory = Path(path)
+    directory = policy_directory(path)
     if not directory.is_dir():
         raise PretrainedError(f"{directory}: no such policy directory")
     if not config_path(directory, "low").is_file():
         raise PretrainedError(f"{directory}: not a policy directory (no "
                               f"{config_path(directory, 'low').name})")  # fmt: skip
     saved = _saved_policy(directory)
-    low, low_cfg = load_level(directory, "low", device)
+    low, _ = load_level(directory, "low", device)
     high = None
     if MODELS[low.name].high is not None:
+        _refuse_old_format(directory, "high")
         if not config_path(directory, "high").is_file():
             raise PretrainedError(f"{directory}: model {low.name!r} needs its high level "
                                   f"({config_path(directory, 'high').name}): run train_to")
         high, high_cfg = load_level(directory, "high", device)
-        _check_pair(directory, low_cfg, high_cfg)
+        check_pair(directory, high_cfg)
     return low, high, saved
 
 
@@ -226,12 +264,14 @@ def _saved_policy(directory: Path) -> dict[str, Any]:
     return read_config(path, "hactvq-policy") if path.is_file() else {}
 
 
-def _check_pair(directory: Path, low: Mapping[str, Any], high: Mapping[str, Any]) -> None:
-    """The high level was trained on this low level's codes (when both files say so)."""
-    link, source = high.get("low_model_sha256"), low.get("source_sha256")
-    if link and source and link != source:
-        raise PretrainedError(f"{directory}: the high level was trained on the codes of another "
-                              "low level: rerun encode_codes and train_to")  # fmt: skip
+def check_pair(directory: str | Path, high: Mapping[str, Any]) -> None:
+    """The high level (its config `high`) was trained on the codes of `directory`'s low level,
+    when it says whose (a training's does; `save_pretrained`'s records no link)."""
+    link = high.get("low_model_sha256")
+    if link and link != model_sha256(directory, "low"):
+        raise PretrainedError(f"{config_path(directory, 'high')}: trained on the codes of another "
+                              f"low level than {config_path(directory, 'low')}: rerun "
+                              "encode_codes and train_to")  # fmt: skip
 
 
 def inference_settings(

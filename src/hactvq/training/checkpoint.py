@@ -1,11 +1,14 @@
-"""Trained models and resumable checkpoints: two kinds of file, both plain dicts of tensors.
+"""Resumable checkpoints and the training loop's model record: plain dicts of tensors.
 
 A *checkpoint* is what a training run writes while it runs, under its own path
 (`Paths.gcact_resume`, outside every DVC output), so that a killed run resumes. A *model* is
-the finished result, written once, atomically, at the final path (`Paths.gcact_ckpt`), and is
-the only kind downstream stages accept. Both carry the run's `fingerprint`: a hash of the
-params the training reads and of its input data, so a checkpoint is resumed only by the run it
-belongs to, and a model is used only with the params it was trained with.
+the finished result, the record that the loop hands, once, to its `save_model`: the stages
+write it as safetensors + JSON (experiment/common.py's `save_model`, models/pretrained.py's
+format, the only finished model they write or read); without one the loop writes it here as
+a `.pt` (its own tests, throwaway trainings). Both carry the run's `fingerprint`: a hash of
+the params the training reads and of its input data, so a checkpoint is resumed only by the
+run it belongs to, and a model is used only with the params it was trained with (the JSON
+config keeps it).
 
 ```
 {

@@ -9,13 +9,14 @@ for step in [start_step, steps):
     every log_every:  log_fn({"train/loss", "train/grad_norm", "train/<metric>", ...}, step)
     every val_every:  log_fn({"val/loss", "val/<metric>"}, step)   # fixed validation samples
     every ckpt_every:  atomic resumable checkpoint at ckpt_path (see training/checkpoint.py)
-at the end: the finished model at model_path, on_model(model_path) (the export), then the
-            checkpoint is removed: a kill before the export leaves a run to resume
+at the end: the finished model, written by save_model (the stages: safetensors + JSON; by
+            default a `.pt` record at model_path), then the checkpoint is removed: a kill
+            before the model is written leaves a run to resume
 ```
 
 Batches are a pure function of (seed, rank, step) and the checkpoint carries the model, the
 optimizer, every RNG state, the logged history and the open log window, so a run resumed from
-its checkpoint writes the same model file, byte for byte, as an uninterrupted one.
+its checkpoint writes the same model files, byte for byte, as an uninterrupted one.
 
 Under torchrun (WORLD_SIZE > 1) the policy is wrapped in DDP, each rank
 draws its own batch of `batch_size / world_size` samples (so `batch_size` is the global batch
@@ -187,19 +188,19 @@ def train(
     extra_ckpt: dict[str, Any] | None = None,
     progress: bool | None = None,
     ddp_find_unused: bool = False,
-    on_model: Callable[[Path], Any] | None = None,
+    save_model: Callable[[dict[str, Any]], Any] | None = None,
 ) -> TrainResult:
     """Train `policy` (forward(batch) -> (loss, metrics)) as its train section `cfg` says.
     Resumable checkpoints go to `ckpt_path` every `cfg.ckpt_every` steps; at the end the
-    finished model is written to `model_path` (training/checkpoint.py) and the checkpoint is
-    removed. A checkpoint is resumed only when its `fingerprint` (hash of the params and
-    data the run reads) and spec match this run's; any other is reported in one line and
-    training starts afresh, so a run never continues a different model. `extra_ckpt` is
-    stored in both files: put the params the run reads under "settings" and the data stats
-    under "normalizer". `on_model(model_path)` runs on the finished model file before the
-    checkpoint is removed (the stages export it there). `progress`: None shows a bar on a
-    terminal and plain lines every `cfg.val_every` steps otherwise; False shows neither. A
-    one-line summary ends the run.
+    finished model's record (training/checkpoint.py) goes to `save_model` (None: a `.pt` at
+    `model_path`, which the stages never write: they pass experiment/common.py's safetensors
+    + JSON writer, and its config as `model_path`), then the checkpoint is removed. A
+    checkpoint is resumed only when its `fingerprint` (hash of the params and data the run
+    reads) and spec match this run's; any other is reported in one line and training starts
+    afresh, so a run never continues a different model. `extra_ckpt` is stored in both
+    files: put the params the run reads under "settings" and the data stats under
+    "normalizer". `progress`: None shows a bar on a terminal and plain lines every
+    `cfg.val_every` steps otherwise; False shows neither. A one-line summary ends the run.
     """
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
@@ -214,7 +215,7 @@ def train(
     dev = resolve_device(device)
     info = init_distributed(dev)
     run = _Run(cfg, seed, Path(ckpt_path), Path(model_path), dict(fingerprint or {}), extra,
-               on_model)
+               save_model)
     try:
         trainer = _Trainer(policy, train_data, val_data, run, info, dev, log_fn, ddp_find_unused)
         return trainer.fit(progress)
@@ -232,7 +233,7 @@ class _Run:
     model_path: Path
     fingerprint: dict[str, str]
     extra: dict[str, Any]
-    on_model: Callable[[Path], Any] | None = None  # what is derived from the model file
+    save_model: Callable[[dict[str, Any]], Any] | None = None  # None: a `.pt` at model_path
 
 
 @dataclass
@@ -408,15 +409,17 @@ class _Trainer:
             })  # fmt: skip
 
     def finish(self) -> None:
-        """The finished model, what is derived from it, then no checkpoint: nothing is left to
-        resume. Killed before `on_model` is done, the checkpoint lets the rerun resume instead
-        of training from step 0 (DVC deletes the model file of a stage it reruns)."""
+        """The finished model, then no checkpoint: nothing is left to resume. Killed before the
+        model is written, the checkpoint lets the rerun resume instead of training from step 0
+        (DVC deletes the model files of a stage it reruns)."""
         if self.info.enabled:
             _check_replicas(self.policy, self.info, self.cfg.steps)
         if self.info.is_main:
-            save_checkpoint(self.run.model_path, self.record("model", self.cfg.steps))
-            if self.run.on_model is not None:
-                self.run.on_model(self.run.model_path)
+            record = self.record("model", self.cfg.steps)
+            if self.run.save_model is None:
+                save_checkpoint(self.run.model_path, record)
+            else:
+                self.run.save_model(record)
             self.run.ckpt_path.unlink(missing_ok=True)
         barrier(self.info)  # the model exists before any rank returns
 
