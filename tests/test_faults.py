@@ -29,8 +29,8 @@ EVAL = Paths(**CELL, variant=CELL["model"])
 PROFILE = {
     "generate_demos.n_episodes.transfer_cube": 4,
     "tracking.enabled": False,
-    "train_gcact.steps": 150, "train_gcact.ckpt_every": 10, "train_gcact.log_every": 5,
-    "train_gcact.val_every": 50,
+    "train_gcact.steps": 40, "train_gcact.ckpt_every": 10, "train_gcact.log_every": 5,
+    "train_gcact.val_every": 20,
     "train_to.steps": 20, "train_to.ckpt_every": 10,
     "evaluate.episodes": 2, "evaluate.max_steps": 600,
 }  # fmt: skip
@@ -173,11 +173,11 @@ def test_rerun_with_other_params_starts_afresh_and_downstream_refuses(repo: Path
     for f in _model_files(repo):
         f.unlink()
     kill_when(repo, "train_gcact", resume.exists)
-    res = ok(stage(repo, "train_gcact", "train_gcact.steps=40"))
+    res = ok(stage(repo, "train_gcact", "train_gcact.steps=20"))
     assert "written by another run" in res.stdout and "resuming" not in res.stdout
     msg = one_line_error(stage(repo, "encode_codes"), "trained with other params")
-    assert "train_gcact.steps: 40 -> 150" in msg
-    ok(stage(repo, "encode_codes", "train_gcact.steps=40"))
+    assert "train_gcact.steps: 20 -> 40" in msg
+    ok(stage(repo, "encode_codes", "train_gcact.steps=20"))
 
 
 def test_kill_between_the_weights_and_their_config_resumes_and_closes_the_killed_run(

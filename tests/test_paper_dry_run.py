@@ -8,9 +8,12 @@ What it shrinks is the data and the loop counts, never a network: one task and d
 would triple the run and its paper-sized model files), two demonstrations, two optimizer
 steps per level, one rollout per variant executing a whole chunk per query (temporal
 ensembling queries the paper-sized network at every one of up to 1000 steps, which on a CPU
-is the rollout's whole cost and says nothing about whether the profile runs). About 12
-minutes on 2 CPU cores and about 6 GB of disk (a paper-sized GC-ACT file is 336 MB, in the
-workspace and DVC's cache)."""
+is the rollout's whole cost and says nothing about whether the profile runs).
+
+The least rendering and disk that still run every stage: the demonstrations at the fastest
+tenth of the distribution's speeds (encode_codes passes every frame, and its goal frame,
+through the paper's ResNet: the run's largest cost), a horizon just long enough for them,
+and DVC's cache hard-linked to the workspace (a paper-sized GC-ACT file is 336 MB)."""
 
 from __future__ import annotations
 
@@ -37,6 +40,8 @@ OVERRIDES: dict[str, Any] = {
     "generate_demos.n_episodes": dict.fromkeys(("transfer_cube", "insertion", "cube_stack",
                                                 "cube_drop"), 2),
     "generate_demos.n_workers": 2,
+    "speed_dists.uniform.low": 1.9,  # high: 2.0, the paper's fastest
+    "experiment.torch_threads": 1,  # `make test` runs a worker per core
     "evaluate.episodes": 1,
     "evaluate.vector_env": "sync",
     "evaluate.n_action_steps": 100,
@@ -60,10 +65,17 @@ def dry_run_params() -> dict[str, Any]:
     return raw
 
 
+def horizon() -> dict[str, int]:
+    """The shortest horizon the params allow: the longest demonstration of the dry run's."""
+    return {"evaluate.max_steps": validate(dry_run_params()).longest_episode(TASK, DIST)}
+
+
 def test_the_dry_run_keeps_the_papers_networks() -> None:
     """The cheap part: the shrunk params validate, and no network setting is shrunk."""
     paper, dry = compose_profile("paper", REPO / "conf"), dry_run_params()
+    dry["evaluate"] |= {"max_steps": horizon()["evaluate.max_steps"]}
     validate(dry)
+    assert horizon()["evaluate.max_steps"] < paper["evaluate"]["max_steps"] / 3
     for section in ("sim", "policy", "models", "high", "label_time"):
         assert dry[section] == paper[section], section
     assert dry["experiment"]["models"] == list(MODELS)  # every network of the registry
@@ -73,7 +85,8 @@ def test_the_dry_run_keeps_the_papers_networks() -> None:
 @pytest.mark.slow
 def test_paper_preset_dry_run(tmp_path) -> None:
     repo = copy_repo(tmp_path / "repo")
-    write_profile(repo, "paper", OVERRIDES)
+    dvc(["config", "--local", "cache.type", "hardlink,copy"], repo)
+    write_profile(repo, "paper", OVERRIDES | horizon())
     params = yaml.safe_load((repo / "params.yaml").read_text())
     stages = ran_stages(dvc(["repro"], repo).stdout)
     for group in STAGE_GROUPS:
