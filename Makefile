@@ -25,8 +25,8 @@ study: $(STAMP)          ## run a study: make study NAME=table (conf/NAME.yaml -
 	@test -n "$(NAME)" || (echo "usage: make study NAME=<preset in conf/>" >&2; exit 2)
 	.venv/bin/hactvq study run $(NAME)
 
-test: $(STAMP)           ## run the test suite: a worker per core; the smoke repro's tests share one
-	$(PY) -m pytest -q -n auto --dist loadgroup --durations=15
+test: $(STAMP)           ## run the test suite: a worker per core, whole files (tests/conftest.py)
+	$(PY) -m pytest -q -n auto --dist loadfile --no-loadscope-reorder --durations=15
 
 lint: $(STAMP)
 	.venv/bin/ruff check src stages tests scripts

@@ -16,6 +16,17 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+# The files that take minutes, longest first. `make test` hands whole files to its workers
+# (pytest -n auto --dist loadfile --no-loadscope-reorder: a file's module and session fixtures
+# are built once) in collection order, so these go first and run side by side, not last.
+HEAVY_FIRST = ("test_paper_dry_run.py", "test_e2e_smoke.py", "test_faults.py", "test_e2e_image.py")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable within a file
+
+
 def doc_block(doc: str, after: str) -> str:
     """The first fenced python block of the repository's `doc` after the heading `after`: a
     documented example that a test runs as written."""

@@ -20,9 +20,6 @@ from hactvq.tracking import find_runs
 
 from .pipeline_utils import dvc, ran_stages, run
 
-# One worker of `pytest -n` runs them all, so that they share the session's repro.
-pytestmark = pytest.mark.xdist_group("smoke")
-
 # Run-to-run figures (wall time, latency, MLflow ids) and the report that shows them.
 UNSTABLE = ("reports/runtime/", "reports/report_runtime.json", "reports/README.md")
 
@@ -89,23 +86,21 @@ def test_a_forced_rerun_gives_every_output_back_byte_for_byte(smoke_copy) -> Non
 
 @pytest.mark.slow
 def test_a_sweep_point_is_a_second_experiment_in_dvc_and_mlflow(smoke_run, smoke_copy) -> None:
-    """`dvc exp run -S` on an evaluation setting (the TO's selection floor) reruns the
-    evaluations and the report only, and shows as an experiment in DVC and MLflow."""
+    """`dvc exp run -S` on a setting that only the report reads reruns the report alone, and
+    the point shows as an experiment in DVC and, by its tag, in MLflow (the other stages'
+    runs get theirs the same way: tracking.py tags every stage run)."""
     repo = smoke_copy
     run(["git", "add", "-A"], repo)
     run(["git", "commit", "-qm", "smoke"], repo)
-    point = dvc(["exp", "run", "-n", "no-floor", "-S", "evaluate.min_pair_prob=0.0"], repo)
-    ran = ran_stages(point.stdout)
-    assert "evaluate@transfer_cube-uniform-hact_vq-0" in ran and "report" in ran, ran
-    assert not [s for s in ran if s.split("@")[0] not in ("evaluate", "evaluate_argmax",
-                                                          "report")], ran
+    point = dvc(["exp", "run", "-n", "fewer-resamples", "-S", "report.bootstrap_resamples=500"],
+                repo)
+    assert ran_stages(point.stdout) == ["report"]
     shown = json.loads(dvc(["exp", "show", "--json"], repo).stdout)
     names = [e.get("name") for rev in shown for e in rev.get("experiments") or []]
-    assert "no-floor" in names, shown
-    runs = find_runs(smoke_run[1]["experiment"]["name"], "tags.`dvc.exp` = 'no-floor'",
+    assert "fewer-resamples" in names, shown
+    runs = find_runs(smoke_run[1]["experiment"]["name"], "tags.`dvc.exp` = 'fewer-resamples'",
                      uri=f"sqlite:///{repo / 'mlflow.db'}")
-    stages = {r.data.tags["dvc.stage"] for r in runs}
-    assert "evaluate@transfer_cube-uniform-hact_vq-0" in stages, stages
+    assert [r.data.tags["dvc.stage"] for r in runs] == ["report"]
 
 
 STUDY = """defaults:

@@ -769,15 +769,18 @@ def test_batched_rollouts_match_one_at_a_time() -> None:
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
 
 
-def test_environment_processes_do_not_import_the_callers_main() -> None:
+def test_environment_processes_do_not_import_the_callers_main(monkeypatch) -> None:
     """A forkserver that imported the caller's script (torch with it) starts children ~20x
     slower: while the environments start, multiprocessing sees no main script to import."""
     import multiprocessing.spawn
     import sys
 
     from hactvq.evaluation.rollout import _main_not_imported_by_children
+    from tests.conftest import REPO
 
     main = sys.modules["__main__"]
+    # a caller started as a script, as a stage is (a pytest-xdist worker's main is `-c`)
+    monkeypatch.setattr(main, "__file__", str(REPO / "stages" / "evaluate.py"), raising=False)
     before = (main.__dict__.get("__file__"), main.__dict__.get("__spec__"))
     with _main_not_imported_by_children():
         data = multiprocessing.spawn.get_preparation_data("env")
