@@ -30,6 +30,7 @@ test: $(STAMP)           ## run the test suite: a worker per core, whole files (
 
 lint: $(STAMP)
 	.venv/bin/ruff check src stages tests scripts
+	.venv/bin/ruff format --check src stages tests scripts
 	.venv/bin/mypy
 
 PORT    ?= 5000

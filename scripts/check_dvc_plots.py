@@ -33,13 +33,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from devtools import browser
 
 VEGA = ("vega@5", "vega-lite@5", "vega-embed@6")
-BUNDLES = ("vega/build/vega.min.js", "vega-lite/build/vega-lite.min.js",
-           "vega-embed/build/vega-embed.min.js")  # fmt: skip
-CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                  "--hide-scrollbars", "--virtual-time-budget=20000")  # fmt: skip
+BUNDLES = (
+    "vega/build/vega.min.js",
+    "vega-lite/build/vega-lite.min.js",
+    "vega-embed/build/vega-embed.min.js",
+)
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--hide-scrollbars",
+    "--virtual-time-budget=20000",
+)
 # this interpreter's own dvc (its venv's), else the one on PATH
-DVC = str(Path(sys.executable).parent / "dvc") if (Path(sys.executable).parent / "dvc").is_file() \
+DVC = (
+    str(Path(sys.executable).parent / "dvc")
+    if (Path(sys.executable).parent / "dvc").is_file()
     else "dvc"
+)
 PAGE = """<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>DVC plots</title>
 {scripts_here}
@@ -57,15 +69,27 @@ def vega_scripts(js_dir: Path) -> list[Path]:
     files = [js_dir / "node_modules" / b for b in BUNDLES]
     if not all(f.is_file() for f in files):
         js_dir.mkdir(parents=True, exist_ok=True)
-        subprocess.run(["npm", "install", "--no-audit", "--no-fund", "--silent", "--prefix",
-                        str(js_dir), *VEGA], check=True)  # fmt: skip
+        subprocess.run(
+            [
+                "npm",
+                "install",
+                "--no-audit",
+                "--no-fund",
+                "--silent",
+                "--prefix",
+                str(js_dir),
+                *VEGA,
+            ],
+            check=True,
+        )
     return files
 
 
 def expected_plots(repo: Path) -> list[dict]:
     """What each plot should show: {"id", "title", "x_label", "y_label", "runs"}."""
-    out = subprocess.run([DVC, "plots", "show", "--json"], cwd=repo, capture_output=True,
-                         text=True, check=True)  # fmt: skip
+    out = subprocess.run(
+        [DVC, "plots", "show", "--json"], cwd=repo, capture_output=True, text=True, check=True
+    )
     shown = json.loads(out.stdout)
     if shown.get("errors"):
         raise SystemExit(f"dvc plots show reports errors: {shown['errors']}")
@@ -73,9 +97,15 @@ def expected_plots(repo: Path) -> list[dict]:
     for plot_id, (plot, *_) in shown["data"].items():
         spec = plot["content"]
         enc = spec["encoding"]
-        plots.append({"id": plot_id, "title": spec["title"], "x_label": enc["x"]["title"],
-                      "y_label": enc["y"]["title"],
-                      "runs": sorted({r["run"] for r in spec["data"]["values"] if "run" in r})})
+        plots.append(
+            {
+                "id": plot_id,
+                "title": spec["title"],
+                "x_label": enc["x"]["title"],
+                "y_label": enc["y"]["title"],
+                "runs": sorted({r["run"] for r in spec["data"]["values"] if "run" in r}),
+            }
+        )
     return plots
 
 
@@ -84,17 +114,30 @@ def render(repo: Path, out: Path, js_dir: Path) -> tuple[str, Path]:
     scripts = "\n".join(f'<script src="{f.as_uri()}"></script>' for f in vega_scripts(js_dir))
     template = out / "template.html"
     template.write_text(PAGE.replace("{scripts_here}", scripts))
-    subprocess.run([DVC, "plots", "show", "-o", str(out / "page"), "--html-template",
-                    str(template)], cwd=repo, check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [DVC, "plots", "show", "-o", str(out / "page"), "--html-template", str(template)],
+        cwd=repo,
+        check=True,
+        capture_output=True,
+    )
     page = (out / "page" / "index.html").as_uri()
     chromium = browser()
     with tempfile.TemporaryDirectory() as profile:
         flags = [*CHROMIUM_FLAGS, f"--user-data-dir={profile}"]
-        dom = subprocess.run([chromium, *flags, "--dump-dom", page], capture_output=True,
-                             text=True, check=True, timeout=120).stdout  # fmt: skip
+        dom = subprocess.run(
+            [chromium, *flags, "--dump-dom", page],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=120,
+        ).stdout
         shot = out / "plots.png"
-        subprocess.run([chromium, *flags, "--window-size=1100,1500", f"--screenshot={shot}", page],
-                       capture_output=True, check=True, timeout=120)  # fmt: skip
+        subprocess.run(
+            [chromium, *flags, "--window-size=1100,1500", f"--screenshot={shot}", page],
+            capture_output=True,
+            check=True,
+            timeout=120,
+        )
     return dom, shot
 
 
@@ -109,8 +152,9 @@ def check(plots: list[dict], dom: str, shot: Path) -> list[str]:
         for what in ("title", "x_label", "y_label"):
             if p[what] not in texts:
                 failures.append(f"{p['id']}: its {what} {p[what]!r} is not drawn")
-        failures += [f"{p['id']}: run {r} is not in its legend" for r in p["runs"]
-                     if r not in texts]  # fmt: skip
+        failures += [
+            f"{p['id']}: run {r} is not in its legend" for r in p["runs"] if r not in texts
+        ]
         if not p["runs"]:
             failures.append(f"{p['id']}: no run to plot")
     image = _read_png(shot)

@@ -46,10 +46,21 @@ def serve(db: Path, port: int) -> subprocess.Popen:
     """`mlflow server` on 127.0.0.1:`port`, once it answers /health (within 90 s)."""
     mlflow = str(BIN / "mlflow") if (BIN / "mlflow").is_file() else "mlflow"
     server = subprocess.Popen(
-        [mlflow, "server", "--backend-store-uri", f"sqlite:///{db.resolve()}", "--host",
-         "127.0.0.1", "--port", str(port), "--workers", "1"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+        [
+            mlflow,
+            "server",
+            "--backend-store-uri",
+            f"sqlite:///{db.resolve()}",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline:
         try:
@@ -79,13 +90,15 @@ def expected(uri: str, experiment: str, study: str | None) -> dict:
     if exp is None:
         raise SystemExit(f"{uri}: no experiment {experiment!r}")
     query = study_filter(study)
-    runs = client.search_runs([exp.experiment_id], query, order_by=["attributes.start_time DESC"],
-                              max_results=ROWS_SHOWN)  # fmt: skip
+    runs = client.search_runs(
+        [exp.experiment_id], query, order_by=["attributes.start_time DESC"], max_results=ROWS_SHOWN
+    )
     if not runs:
         raise SystemExit(f"{uri}: experiment {experiment!r} has no run matching {query!r}")
     report_query = " and ".join(filter(None, [query, "tags.`hactvq.stage` = 'report'"]))
-    reports = client.search_runs([exp.experiment_id], report_query,
-                                 order_by=["attributes.start_time DESC"], max_results=1)
+    reports = client.search_runs(
+        [exp.experiment_id], report_query, order_by=["attributes.start_time DESC"], max_results=1
+    )
     return {"id": exp.experiment_id, "runs": runs, "report": reports[0] if reports else None}
 
 
@@ -116,8 +129,9 @@ CHART_DRAWN = """[...document.querySelectorAll('.js-plotly-plot')].some(plot => 
 })"""
 
 
-def visit(tab: Tab, url: str, shot: Path, ready: str,
-          search: str | None = None) -> tuple[str, bool]:  # fmt: skip
+def visit(
+    tab: Tab, url: str, shot: Path, ready: str, search: str | None = None
+) -> tuple[str, bool]:
     """The visible text of `url`, and whether `ready` (a JavaScript expression) came to hold,
     after typing `search` into the chart search box; its screenshot goes to `shot`. The UI
     fills its pages after further requests to the server, so the page is polled rather than
@@ -145,8 +159,11 @@ def check(want: dict, texts: dict[str, str], shots: dict[str, Path], charted: bo
         if name not in texts["runs"]:
             failures.append(f"runs table: run {name!r} is not shown")
         variant = run.data.tags.get("hactvq.variant")
-        if run.data.tags.get("hactvq.stage", "").startswith("evaluate") and variant \
-                and not name.startswith(f"{variant} · "):  # fmt: skip
+        if (
+            run.data.tags.get("hactvq.stage", "").startswith("evaluate")
+            and variant
+            and not name.startswith(f"{variant} · ")
+        ):
             failures.append(f"runs table: {name!r} does not lead with its variant {variant}")
     if evaluated(want) and not charted:
         failures.append("charts: no chart of success_rate drawn (searched for)")
@@ -165,22 +182,24 @@ def browse_pages(port: int, want: dict, study: str | None, out: Path) -> tuple:
     screenshots and whether a success_rate chart was drawn."""
     urls = {v: page(port, want["id"], v, study) for v in ("runs", "charts")}
     if want["report"] is not None:
-        urls["report"] = f"{page(port, want['id'], 'report', None)}/runs/" \
-            f"{want['report'].info.run_id}/artifacts/figures/{SUCCESS_FIGURE}"  # fmt: skip
+        urls["report"] = (
+            f"{page(port, want['id'], 'report', None)}/runs/"
+            f"{want['report'].info.run_id}/artifacts/figures/{SUCCESS_FIGURE}"
+        )
     shots = {v: out / f"{v}.png" for v in urls}
     texts = {"report": ""}
     with Tab(width=1600, height=1100, timeout=120) as tab:
         names = [r.info.run_name for r in want["runs"]]
         texts["runs"], _ = visit(tab, urls["runs"], shots["runs"], shows(*names))
         if evaluated(want):
-            texts["charts"], charted = visit(tab, urls["charts"], shots["charts"], CHART_DRAWN,
-                                             search="success_rate")  # fmt: skip
+            texts["charts"], charted = visit(
+                tab, urls["charts"], shots["charts"], CHART_DRAWN, search="success_rate"
+            )
         else:
             texts["charts"], _ = visit(tab, urls["charts"], shots["charts"], shows("metrics"))
             charted = False
         if "report" in urls:
-            texts["report"], _ = visit(tab, urls["report"], shots["report"],
-                                       shows(SUCCESS_FIGURE))  # fmt: skip
+            texts["report"], _ = visit(tab, urls["report"], shots["report"], shows(SUCCESS_FIGURE))
     return texts, shots, charted
 
 
@@ -208,8 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     for f in failures:
         print(f"FAIL {f}")
     if not failures:
-        print(f"ok: {len(want['runs'])} newest runs shown by name, a chart of success_rate, "
-              f"the report's {SUCCESS_FIGURE} among its artifacts")  # fmt: skip
+        print(
+            f"ok: {len(want['runs'])} newest runs shown by name, a chart of success_rate, "
+            f"the report's {SUCCESS_FIGURE} among its artifacts"
+        )
     return 1 if failures else 0
 
 

@@ -29,8 +29,14 @@ from typing import Any
 
 from websockets.sync.client import connect
 
-FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--hide-scrollbars", "--remote-debugging-port=0")  # fmt: skip
+FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--hide-scrollbars",
+    "--remote-debugging-port=0",
+)
 
 
 def browser() -> str:
@@ -57,13 +63,19 @@ class Tab:
     def __enter__(self) -> Tab:
         with contextlib.ExitStack() as stack:  # closes what was opened if the start fails
             self._profile = stack.enter_context(tempfile.TemporaryDirectory())
-            flags = [*FLAGS, f"--user-data-dir={self._profile}",
-                     f"--window-size={self.width},{self.height}", "about:blank"]  # fmt: skip
-            self._proc = subprocess.Popen([browser(), *flags], stdout=subprocess.DEVNULL,
-                                          stderr=subprocess.DEVNULL)  # fmt: skip
+            flags = [
+                *FLAGS,
+                f"--user-data-dir={self._profile}",
+                f"--window-size={self.width},{self.height}",
+                "about:blank",
+            ]
+            self._proc = subprocess.Popen(
+                [browser(), *flags], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            )
             stack.callback(self._stop)
             self._ws = stack.enter_context(
-                connect(self._page_socket(), max_size=None, open_timeout=self.timeout))
+                connect(self._page_socket(), max_size=None, open_timeout=self.timeout)
+            )
             self.call("Page.enable")
             self._stack = stack.pop_all()
         return self
@@ -111,8 +123,9 @@ class Tab:
 
     def js(self, expression: str) -> Any:
         """The value of a JavaScript expression in the page."""
-        result = self.call("Runtime.evaluate", expression=expression, returnByValue=True,
-                           awaitPromise=True)  # fmt: skip
+        result = self.call(
+            "Runtime.evaluate", expression=expression, returnByValue=True, awaitPromise=True
+        )
         if "exceptionDetails" in result:
             raise RuntimeError(f"{expression[:60]}: {result['exceptionDetails'].get('text')}")
         return result["result"].get("value")

@@ -43,11 +43,13 @@ def module_files(root: Path, prefix: str | None = None) -> dict[str, Path]:
 
 def _is_type_checking(test: ast.expr) -> bool:
     return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")  # fmt: skip
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
 
 
-def imports(tree: ast.AST, module: str, is_package: bool, modules: Collection[str],
-            script: bool = False) -> set[str]:  # fmt: skip
+def imports(
+    tree: ast.AST, module: str, is_package: bool, modules: Collection[str], script: bool = False
+) -> set[str]:
     """The modules of `modules` that `tree` (the code of `module`) imports, itself left out.
     A `script` (a file run by path) also finds its folder's files by their bare names."""
     package = module if is_package else module.rpartition(".")[0]
@@ -96,9 +98,16 @@ def resolve(name: str, modules: Collection[str]) -> str | None:
 
 def import_graph(files: Mapping[str, Path], scripts: Collection[str] = ()) -> dict[str, set[str]]:
     """Module -> the modules of `files` it imports; `scripts`: the modules run by path."""
-    return {module: imports(ast.parse(path.read_text(), filename=str(path)), module,
-                            path.name == "__init__.py", files, module in scripts)
-            for module, path in files.items()}  # fmt: skip
+    return {
+        module: imports(
+            ast.parse(path.read_text(), filename=str(path)),
+            module,
+            path.name == "__init__.py",
+            files,
+            module in scripts,
+        )
+        for module, path in files.items()
+    }
 
 
 def cycles(graph: Mapping[str, set[str]]) -> list[list[str]]:
@@ -171,10 +180,18 @@ def by_layer(layer: Mapping[str, int]) -> list[list[str]]:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--package", default=str(REPO / "src" / "hactvq"),
-                    help="the package's folder (default src/hactvq)")
-    ap.add_argument("--also", nargs="*", default=[], metavar="DIR",
-                    help="more folders of Python files, e.g. reports scripts stages")
+    ap.add_argument(
+        "--package",
+        default=str(REPO / "src" / "hactvq"),
+        help="the package's folder (default src/hactvq)",
+    )
+    ap.add_argument(
+        "--also",
+        nargs="*",
+        default=[],
+        metavar="DIR",
+        help="more folders of Python files, e.g. reports scripts stages",
+    )
     ap.add_argument("--check", action="store_true", help="exit 1 when there is a cycle")
     ap.add_argument("--json", action="store_true", help="the graph, cycles and layers as JSON")
     return ap
@@ -192,11 +209,20 @@ def main(argv: list[str] | None = None) -> int:
     graph = import_graph(files, scripts)
     found, layer = cycles(graph), layers(graph)
     if args.json:
-        print(json.dumps({"graph": {m: sorted(d) for m, d in graph.items()}, "cycles": found,
-                          "layers": by_layer(layer)}, indent=1))  # fmt: skip
+        print(
+            json.dumps(
+                {
+                    "graph": {m: sorted(d) for m, d in graph.items()},
+                    "cycles": found,
+                    "layers": by_layer(layer),
+                },
+                indent=1,
+            )
+        )
     else:
-        print(f"{len(graph)} modules, {sum(map(len, graph.values()))} imports, "
-              f"{len(found)} cycle(s)")
+        print(
+            f"{len(graph)} modules, {sum(map(len, graph.values()))} imports, {len(found)} cycle(s)"
+        )
         for cycle in found:
             print("cycle: " + " <-> ".join(cycle))
         for i, row in enumerate(by_layer(layer)):

@@ -29,27 +29,50 @@ from hactvq.training.loop import train
 def preset(steps: int, precision: str, threads: int = 2) -> Params:
     raw = compose_profile("image")
     raw["experiment"]["torch_threads"] = threads
-    raw["train_gcact"].update(steps=steps, val_every=steps, log_every=steps,
-                              ckpt_every=steps, precision=precision)  # fmt: skip
+    raw["train_gcact"].update(
+        steps=steps, val_every=steps, log_every=steps, ckpt_every=steps, precision=precision
+    )
     return validate(raw)
 
 
-def run(model: str, steps: int, precision: str, seed: int, store: object,
-        threads: int) -> dict[str, object]:  # fmt: skip
+def run(
+    model: str, steps: int, precision: str, seed: int, store: object, threads: int
+) -> dict[str, object]:
     p = preset(steps, precision, threads)
     cfg = p.train_gcact
     train_ds, val_ds, train_eps = datasets(p, store, cfg, seed=seed)  # type: ignore[arg-type]
     seed_everything(seed)
     net = build_model(p, model, "low", obs_spec(p, store))  # type: ignore[arg-type]
-    net.set_normalizer_stats(compute_stats(store.data, store.episode_ends, train_eps,  # type: ignore[attr-defined]
-                                           keys=tuple(net.normalizer.dims)))  # fmt: skip
+    net.set_normalizer_stats(
+        compute_stats(
+            store.data,
+            store.episode_ends,
+            train_eps,  # type: ignore[attr-defined]
+            keys=tuple(net.normalizer.dims),
+        )
+    )
     with tempfile.TemporaryDirectory() as tmp:
-        result = train(net, train_ds, val_ds, cfg, seed=seed, ckpt_path=Path(tmp) / "r.pt",
-                       model_path=Path(tmp) / "m.pt", device="cpu",
-                       threads=p.experiment.torch_threads, progress=False)  # fmt: skip
-    return {"model": model, "precision": precision, "seed": seed, "steps": steps,
-            "train_loss": result.train_loss, "val_loss": result.val_loss,
-            "wall_s": round(result.wall_s, 1)}  # fmt: skip
+        result = train(
+            net,
+            train_ds,
+            val_ds,
+            cfg,
+            seed=seed,
+            ckpt_path=Path(tmp) / "r.pt",
+            model_path=Path(tmp) / "m.pt",
+            device="cpu",
+            threads=p.experiment.torch_threads,
+            progress=False,
+        )
+    return {
+        "model": model,
+        "precision": precision,
+        "seed": seed,
+        "steps": steps,
+        "train_loss": result.train_loss,
+        "val_loss": result.val_loss,
+        "wall_s": round(result.wall_s, 1),
+    }
 
 
 def main() -> None:
@@ -61,8 +84,10 @@ def main() -> None:
     # 10 episodes: the 0.1 validation fraction holds one out
     store = synthetic_store(preset(args.steps, "fp32"), n_episodes=10, length=120)
     for model in args.models:
-        rows = [run(model, args.steps, prec, seed, store, args.threads)
-                for prec, seed in (("fp32", 0), ("bf16", 0), ("fp32", 1))]  # fmt: skip
+        rows = [
+            run(model, args.steps, prec, seed, store, args.threads)
+            for prec, seed in (("fp32", 0), ("bf16", 0), ("fp32", 1))
+        ]
         base = rows[0]["val_loss"]
         for row in rows:
             row["val_vs_fp32_seed0"] = round(row["val_loss"] / base - 1, 4)  # type: ignore[operator]

@@ -23,8 +23,13 @@ import hactvq
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("workdir", type=Path, help="a scripts/closed_loop_image.sh folder")
-    ap.add_argument("frame", type=int, nargs="?", default=40,
-                    help="steps after each episode's start (default 40)")
+    ap.add_argument(
+        "frame",
+        type=int,
+        nargs="?",
+        default=40,
+        help="steps after each episode's start (default 40)",
+    )
     return ap
 
 
@@ -32,8 +37,9 @@ def main(argv: list[str] | None = None) -> None:
     args = build_parser().parse_args(argv)
     work, t = args.workdir, args.frame
     torch.set_num_threads(1)
-    policy = hactvq.load_policy(work / "models/transfer_cube-uniform-act-s0",
-                                params=work / "params.yaml")  # fmt: skip
+    policy = hactvq.load_policy(
+        work / "models/transfer_cube-uniform-act-s0", params=work / "params.yaml"
+    )
     store = zarr.open_group(work / "data/labeled/transfer_cube-uniform.zarr", mode="r")
     ends = store["meta/episode_ends"][:]
     starts = np.r_[0, ends[:-1]]
@@ -48,13 +54,16 @@ def main(argv: list[str] | None = None) -> None:
     eps = [*range(90, 100), *range(5)]
     frames = [int(starts[e]) + t for e in eps]
     own = np.array([act(images[f], qpos[f]) for f in frames])
-    swapped = np.array([act(images[frames[(i + 1) % len(frames)]], qpos[f])
-                        for i, f in enumerate(frames)])  # fmt: skip
+    swapped = np.array(
+        [act(images[frames[(i + 1) % len(frames)]], qpos[f]) for i, f in enumerate(frames)]
+    )
     demo = np.array([action[f] for f in frames])
-    print(f"frame {t}: |own - demo| {np.abs(own - demo).mean():.4f}, "
-          f"|demo - demo mean| {np.abs(demo - demo.mean(0)).mean():.4f}, "
-          f"|own - swapped image| {np.abs(own - swapped).mean():.5f}, "
-          f"|demo - next demo| {np.abs(demo - np.roll(demo, -1, 0)).mean():.4f}")
+    print(
+        f"frame {t}: |own - demo| {np.abs(own - demo).mean():.4f}, "
+        f"|demo - demo mean| {np.abs(demo - demo.mean(0)).mean():.4f}, "
+        f"|own - swapped image| {np.abs(own - swapped).mean():.5f}, "
+        f"|demo - next demo| {np.abs(demo - np.roll(demo, -1, 0)).mean():.4f}"
+    )
 
 
 if __name__ == "__main__":

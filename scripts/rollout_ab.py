@@ -26,8 +26,10 @@ import torch
 
 
 def _identity(net: Any) -> dict[str, dict[str, list[float]]]:
-    return {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
-            for k, d in net.normalizer.dims.items()}  # fmt: skip
+    return {
+        k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
+        for k, d in net.normalizer.dims.items()
+    }
 
 
 def factory(params: str, overrides: list[str], model: str) -> Any:
@@ -71,10 +73,17 @@ def main() -> None:
     p = load_params(params, overrides)
     image = p.sim.obs_type == "image"
     render = p.sim.render
-    kwargs = dict(max_steps=max_steps, obs_type=p.sim.obs_type, cameras=p.sim.cameras,
-                  image_hw=(p.sim.image_height, p.sim.image_width) if image else None,
-                  render=render.model_dump() if hasattr(render, "model_dump") else render,
-                  settle_steps=p.sim.settle_steps) | extra  # fmt: skip
+    kwargs = (
+        dict(
+            max_steps=max_steps,
+            obs_type=p.sim.obs_type,
+            cameras=p.sim.cameras,
+            image_hw=(p.sim.image_height, p.sim.image_width) if image else None,
+            render=render.model_dump() if hasattr(render, "model_dump") else render,
+            settle_steps=p.sim.settle_steps,
+        )
+        | extra
+    )
     seeds = list(range(p.evaluate.seed, p.evaluate.seed + p.evaluate.episodes))
     t0 = time.perf_counter()
     policy = functools.partial(factory, params, overrides, model)
@@ -86,9 +95,19 @@ def main() -> None:
         results = rollout.evaluate_policy(policy, "transfer_cube", seeds, **kwargs)
     wall = time.perf_counter() - t0
     steps = sum(r.steps for r in results)
-    print(json.dumps({"model": model, "obs": p.sim.obs_type, "kwargs": extra,
-                      "overrides": overrides, "episodes": len(results), "steps": steps,
-                      "wall_s": round(wall, 1)}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "model": model,
+                "obs": p.sim.obs_type,
+                "kwargs": extra,
+                "overrides": overrides,
+                "episodes": len(results),
+                "steps": steps,
+                "wall_s": round(wall, 1),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

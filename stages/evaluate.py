@@ -23,14 +23,18 @@ def evaluate_stage(ctx: StageContext) -> dict[str, float]:
             ctx.tracker.log_artifact(video, "videos")
     # Where each video is kept: an artifact of this stage's MLflow run, never the temporary
     # folder (gone now). None is kept without tracking.
-    kept = [f"runs:/{ctx.tracker.run_id}/videos/{v.name}" for v in videos] \
-        if ctx.tracker.enabled else []  # fmt: skip
+    kept = (
+        [f"runs:/{ctx.tracker.run_id}/videos/{v.name}" for v in videos]
+        if ctx.tracker.enabled
+        else []
+    )
     ctx.runtime |= runtime | {"videos": kept}
     ctx.write_metrics(paths.eval_json, summary)
     ctx.tracker.log_metrics(tracking_scalars(summary) | runtime)
     ctx.tracker.log_dict(summary | {"videos": kept}, "eval.json")
-    return {k: summary[k] for k in ("success_rate", "time_cost_mean")
-            if summary.get(k) is not None} | {"latency_ms_mean": runtime["latency_ms_mean"]}
+    return {
+        k: summary[k] for k in ("success_rate", "time_cost_mean") if summary.get(k) is not None
+    } | {"latency_ms_mean": runtime["latency_ms_mean"]}
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ def doc_block(doc: str, after: str) -> str:
     documented example that a test runs as written."""
     text = (REPO / doc).read_text()
     assert after in text, f"{doc} has no heading {after!r}"
-    found = re.search(r"```python\n(.*?)```", text[text.index(after):], re.S)
+    found = re.search(r"```python\n(.*?)```", text[text.index(after) :], re.S)
     assert found, f"{doc} has no python block after {after!r}"
     return found[1]
 

@@ -46,18 +46,32 @@ def tiny_params(
 def obs_spec(obs_type: str = "state", **overrides: Any) -> ObsSpec:
     """14-D qpos and actions; two 32x40 cameras in image mode."""
     image = obs_type == "image"
-    return ObsSpec(**{
-        "obs_type": obs_type, "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
-        "cameras": ["top", "left"] if image else [], "image_hw": [32, 40] if image else None,
-        **overrides,
-    })  # fmt: skip
+    return ObsSpec(
+        **{
+            "obs_type": obs_type,
+            "state_dim": 14,
+            "env_state_dim": 7,
+            "action_dim": 14,
+            "cameras": ["top", "left"] if image else [],
+            "image_hw": [32, 40] if image else None,
+            **overrides,
+        }
+    )
 
 
 def trained_record(net: Any, **extra: Any) -> dict[str, Any]:
     """A finished training's record of `net`, as the loop hands it to its `save_model`
     (training/loop.py), with `extra` keys (fingerprint, settings, low_model_sha256, ...)."""
-    return {"fingerprint": {"params": "test"}, "settings": {}, "model": net.state_dict(),
-            "spec": net.spec(), "train": {}, "step": 0, "metrics": {}, **extra}  # fmt: skip
+    return {
+        "fingerprint": {"params": "test"},
+        "settings": {},
+        "model": net.state_dict(),
+        "spec": net.spec(),
+        "train": {},
+        "step": 0,
+        "metrics": {},
+        **extra,
+    }
 
 
 def save_trained(directory: Path, *nets: Any) -> None:
@@ -68,6 +82,5 @@ def save_trained(directory: Path, *nets: Any) -> None:
     from hactvq.models.pretrained import model_sha256
 
     for net in nets:
-        link = {"low_model_sha256": model_sha256(directory, "low")} \
-            if net.level == "high" else {}  # fmt: skip
+        link = {"low_model_sha256": model_sha256(directory, "low")} if net.level == "high" else {}
         save_model(directory, trained_record(net, **link))

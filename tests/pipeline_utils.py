@@ -19,7 +19,10 @@ def copy_repo(dst: Path) -> Path:
     """Copy the tracked and untracked-but-not-ignored files (what a fresh clone would hold)."""
     files = subprocess.run(
         ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
-        cwd=REPO, capture_output=True, text=True, check=True,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout.split()
     for rel in files:
         src = REPO / rel
@@ -43,8 +46,11 @@ def env() -> dict[str, str]:
     store would leak into the copy's stages, which must use the copy's own mlflow.db)."""
     bindir = str(Path(sys.executable).parent)
     inherited = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    return {**inherited, "PATH": f"{bindir}{os.pathsep}{os.environ['PATH']}",
-            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    return {
+        **inherited,
+        "PATH": f"{bindir}{os.pathsep}{os.environ['PATH']}",
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+    }
 
 
 def run(cmd: list[str], cwd: Path, check: bool = True) -> subprocess.CompletedProcess:

@@ -31,7 +31,8 @@ def repo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """A working directory like the repository's after `make repro`, with tiny models."""
     save_trained(tmp_path / RUN, make("hact_vq"), make("to"))
     raw = tiny_params({"evaluate.max_steps": HORIZON, "evaluate.vector_env": "sync"}).model_dump(
-        mode="json")  # fmt: skip
+        mode="json"
+    )
     dump_params(raw, tmp_path / "params.yaml")
     monkeypatch.chdir(tmp_path)
     return tmp_path
@@ -64,12 +65,29 @@ def test_eval_policy_prints_the_pipelines_figures(repo: Path, capsys) -> None:
     summarize), a kept video, and the episode hactvq.rollout gives for the same seed."""
     import hactvq
 
-    rc = main(["eval", "--policy", RUN, "--task", "transfer_cube", "--episodes", "2",
-               "--seed", "7", "--video", "out/first.mp4", "-o", "eval.json"])  # fmt: skip
+    rc = main(
+        [
+            "eval",
+            "--policy",
+            RUN,
+            "--task",
+            "transfer_cube",
+            "--episodes",
+            "2",
+            "--seed",
+            "7",
+            "--video",
+            "out/first.mp4",
+            "-o",
+            "eval.json",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0
-    assert f"{RUN} on transfer_cube: 2 rollouts from seed 7 (unnamed seeds), horizon {HORIZON} " \
-        "steps" in out  # seeds 7-8: neither the tuning nor the report seeds
+    assert (
+        f"{RUN} on transfer_cube: 2 rollouts from seed 7 (unnamed seeds), horizon {HORIZON} "
+        "steps" in out
+    )  # seeds 7-8: neither the tuning nor the report seeds
     assert "success 0% [0%, 66%] (0/2) (95% Wilson); strict success 0% [0%, 66%] (0/2)" in out
     assert f"time cost none (no success); {HORIZON:.1f} steps with failures at the" in out
     record = json.loads((repo / "eval.json").read_text())
@@ -82,14 +100,19 @@ def test_eval_policy_prints_the_pipelines_figures(repo: Path, capsys) -> None:
     assert one.to_dict() == record["per_episode"][1]  # one rollout path for both
 
 
-@pytest.mark.parametrize(("args", "needle"), [
-    (["--policy", "nowhere"], "nowhere: no such policy directory"),
-    (["--policy", RUN, "--task", "stack_cups"], "unknown task 'stack_cups'"),
-    (["--policy", RUN, "--task", "insertion"], "observes 7 object coordinates, task "
-                                               "'insertion' has 14"),
-    (["--policy", RUN, "--episodes", "0"], "evaluate.episodes"),
-    (["--policy", RUN, "train_to.steps=3"], "only evaluate.* settings"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--policy", "nowhere"], "nowhere: no such policy directory"),
+        (["--policy", RUN, "--task", "stack_cups"], "unknown task 'stack_cups'"),
+        (
+            ["--policy", RUN, "--task", "insertion"],
+            "observes 7 object coordinates, task 'insertion' has 14",
+        ),
+        (["--policy", RUN, "--episodes", "0"], "evaluate.episodes"),
+        (["--policy", RUN, "train_to.steps=3"], "only evaluate.* settings"),
+    ],
+)
 def test_eval_policy_bad_input_is_one_line_exit_2(repo: Path, capsys, args, needle) -> None:
     argv = ["eval", "--task", "transfer_cube", "--episodes", "1", *args, "-o", "e.json"]
     assert main(argv) == 2
@@ -102,8 +125,9 @@ def test_eval_policy_bad_input_is_one_line_exit_2(repo: Path, capsys, args, need
 
 
 @pytest.mark.parametrize("flag", ["-o", "--video"])
-def test_an_unwritable_output_stops_eval_before_the_rollouts(repo: Path, capsys, monkeypatch,
-                                                             flag: str) -> None:  # fmt: skip
+def test_an_unwritable_output_stops_eval_before_the_rollouts(
+    repo: Path, capsys, monkeypatch, flag: str
+) -> None:
     import hactvq.experiment.evaluate as ev
 
     (repo / "afile").write_text("a file, not a folder")

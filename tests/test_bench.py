@@ -11,8 +11,14 @@ from hactvq.config import ConfigError, compose_profile, validate
 
 from .conftest import REPO
 
-FIGURES = {"model", "obs", "train_samples_per_s", "train_s_per_model", "peak_mem_mb",
-           "infer_ms_per_step"}  # fmt: skip
+FIGURES = {
+    "model",
+    "obs",
+    "train_samples_per_s",
+    "train_s_per_model",
+    "peak_mem_mb",
+    "infer_ms_per_step",
+}
 
 
 @pytest.mark.parametrize("model", ["act", "hact_vq"])
@@ -44,7 +50,9 @@ def test_bench_times_an_image_preset_as_it_is(monkeypatch) -> None:
     assert (p.sim.image_height, p.sim.image_width) == (32, 40)
     row = _cell(p, "hact_vq", steps=1, queries=2)
     assert row["obs"] == "image 32x40 x1" and set(row["targets"]) == {
-        "infer_ms_per_step", "train_samples_per_s"}
+        "infer_ms_per_step",
+        "train_samples_per_s",
+    }
     with pytest.raises(ConfigError, match="unknown profile"):
         bench_params("params.yaml", "no_such_preset")
 
@@ -63,12 +71,16 @@ def test_screen_image_candidates_are_the_preset_with_one_change(monkeypatch) -> 
 
 def test_screen_recipe_changes_the_low_level_training_only(params_raw: dict) -> None:
     p0 = validate(params_raw)
-    r = {"model": "hact_vq", "bs": 64, "lr": 6e-4, "sched": "cosine", "steps": 1200,
-         "dropout": 0.0}  # fmt: skip
+    r = {"model": "hact_vq", "bs": 64, "lr": 6e-4, "sched": "cosine", "steps": 1200, "dropout": 0.0}
     p = screening.recipe_params(p0, r)
     t = p.train_gcact
-    assert (t.batch_size, t.lr, t.lr_schedule, t.steps, t.val_every) == (64, 6e-4, "cosine",
-                                                                         1200, 150)
+    assert (t.batch_size, t.lr, t.lr_schedule, t.steps, t.val_every) == (
+        64,
+        6e-4,
+        "cosine",
+        1200,
+        150,
+    )
     assert p.policy.dropout == 0.0 and p.models.hact_vq.vq.revive_until == 600
     assert p.train_to == p0.train_to and p.sim == p0.sim
 
@@ -77,8 +89,12 @@ def test_screens_are_bench_subcommands(tmp_path, capsys) -> None:
     from hactvq.cli import build_parser, main
 
     args = build_parser().parse_args(["bench", "screen-image", "o.jsonl", "[{}]", "--steps", "5"])
-    assert (args.screen, args.out, args.candidates, args.steps) == ("screen-image", "o.jsonl",
-                                                                    "[{}]", 5)
+    assert (args.screen, args.out, args.candidates, args.steps) == (
+        "screen-image",
+        "o.jsonl",
+        "[{}]",
+        5,
+    )
     args = build_parser().parse_args(["bench", "screen-recipes", "[]", "o.jsonl"])
     assert (args.params, args.store) == ("params.yaml", "data/labeled/transfer_cube-uniform.zarr")
     assert build_parser().parse_args(["bench", "--levers"]).screen is None  # the bench itself

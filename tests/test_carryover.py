@@ -67,8 +67,10 @@ def _commit_study(study: Study) -> dict:
             "params": {"params.yaml": {"evaluate": params["evaluate"]}},
             "outs": [{"path": f"reports/eval/{cell}.json", "md5": "0"}],
         }
-    stages[f"generate_demos@{DATASET}"] = {"cmd": "x", "params": {"params.yaml": {
-        "generate_demos.n_episodes.transfer_cube": 4}}}  # fmt: skip
+    stages[f"generate_demos@{DATASET}"] = {
+        "cmd": "x",
+        "params": {"params.yaml": {"generate_demos.n_episodes.transfer_cube": 4}},
+    }
     (res / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": stages}))
     (res / "reports" / "figures").mkdir()
     (res / "reports" / "figures" / f"speeds-{DATASET}.png").write_bytes(b"png")
@@ -143,14 +145,17 @@ def test_a_worktree_lock_without_its_outputs_does_not_stop_the_carry(repo) -> No
     (study.results / "study.json").write_text(json.dumps({"datasets": {DATASET: first}}))
     committed = carryover.read_lock(study.results / "dvc.lock")
     # It had started rerunning here before it was stopped: one stage with new hashes.
-    stale = {**committed, f"generate_demos@{DATASET}": {"cmd": "x", "outs": [
-        {"path": "data/demos/x", "md5": "1"}]}}  # fmt: skip
+    stale = {
+        **committed,
+        f"generate_demos@{DATASET}": {"cmd": "x", "outs": [{"path": "data/demos/x", "md5": "1"}]},
+    }
     lock = {"schema": "2.0", "stages": stale}
     (study.workspace / "dvc.lock").write_text(yaml.safe_dump(lock))
 
     assert carry_over(study) == {DATASET: _head(repo)}  # no outputs here: carried
-    assert carryover.dataset_stages(carryover.read_lock(study.workspace / "dvc.lock"),
-                                    DATASET) == {}  # fmt: skip
+    assert (
+        carryover.dataset_stages(carryover.read_lock(study.workspace / "dvc.lock"), DATASET) == {}
+    )
     record = collect(study)
     assert record["datasets"] == {DATASET: first}  # the cells are still its first run's
     assert carryover.read_lock(study.results / "dvc.lock") == committed
@@ -182,14 +187,18 @@ def test_a_dataset_whose_inputs_changed_is_not_carried(repo, capsys) -> None:
     before, dvc_yaml = _head(repo), repo / "dvc.yaml"
     demos = "      - data/demos/${item.task}-${item.dist}.zarr\n"
     assert demos in dvc_yaml.read_text()
-    dvc_yaml.write_text(dvc_yaml.read_text().replace(
-        demos, demos.replace(".zarr\n", ".zarr:\n          cache: false\n"), 1))
+    dvc_yaml.write_text(
+        dvc_yaml.read_text().replace(
+            demos, demos.replace(".zarr\n", ".zarr:\n          cache: false\n"), 1
+        )
+    )
     run(["git", "commit", "-qam", "demos uncached"], repo)
     assert carryover.stale(repo, head, stages, params) is None
     dvc_yaml.write_text(dvc_yaml.read_text().replace("python stages/", "python -u stages/"))
     run(["git", "commit", "-qam", "another command"], repo)
     assert carryover.stale(repo, head, stages, params) == (
-        f"dvc.yaml's stages changed since {head[:12]}")
+        f"dvc.yaml's stages changed since {head[:12]}"
+    )
     run(["git", "reset", "-q", "--hard", before], repo)
 
 
@@ -197,9 +206,16 @@ def test_which_files_and_stages_are_a_datasets() -> None:
     assert carryover.stage_dataset("train_gcact@transfer_cube-uniform-act-0") == DATASET
     assert carryover.stage_dataset(f"generate_demos@{DATASET}") == DATASET
     assert carryover.stage_dataset("report") is None
-    for name in (f"{DATASET}.json", f"{DATASET}-act-s0.json", f"speeds-{DATASET}.png",
-                 f"tsne-{DATASET}.png"):  # fmt: skip
+    for name in (
+        f"{DATASET}.json",
+        f"{DATASET}-act-s0.json",
+        f"speeds-{DATASET}.png",
+        f"tsne-{DATASET}.png",
+    ):
         assert carryover.owns(name, DATASET), name
-    for name in ("transfer_cube-uniformish-act-s0.json", "transfer_cube-normal-act-s0.json",
-                 "success-rate.png"):  # fmt: skip
+    for name in (
+        "transfer_cube-uniformish-act-s0.json",
+        "transfer_cube-normal-act-s0.json",
+        "success-rate.png",
+    ):
         assert not carryover.owns(name, DATASET), name

@@ -76,8 +76,9 @@ def test_missing_key_is_named(params_raw: dict) -> None:
     assert "label_time.bin_size: missing key" in _error(params_raw)
 
 
-@pytest.mark.parametrize(("section", "key"), [("sim", "settle_steps"),
-                                              ("evaluate", "success_hold")])  # fmt: skip
+@pytest.mark.parametrize(
+    ("section", "key"), [("sim", "settle_steps"), ("evaluate", "success_hold")]
+)
 def test_settle_and_hold_have_no_default(params_raw: dict, section: str, key: str) -> None:
     del params_raw[section][key]
     assert f"{section}.{key}: missing key" in _error(params_raw)
@@ -94,8 +95,10 @@ def test_missing_section_is_named(params_raw: dict) -> None:
         ({"kind": "uniform", "low": 2.0, "high": 1.0}, "speed_dists.bad: low=2.0 must not exceed"),
         ({"kind": "const", "speed": 0.0}, "speed_dists.bad.speed"),
         ({"kind": "uniform", "low": -1.0, "high": 1.0}, "speed_dists.bad.low"),
-        ({"kind": "normal", "mean": 1.0, "std": 0.0, "low": 0.5, "high": 2.0},
-         "speed_dists.bad.std"),
+        (
+            {"kind": "normal", "mean": 1.0, "std": 0.0, "low": 0.5, "high": 2.0},
+            "speed_dists.bad.std",
+        ),
         ({"kind": "gamma", "speed": 1.0}, "speed_dists.bad"),
     ],
 )
@@ -145,61 +148,147 @@ def _set(raw: dict, dotted: str, value: object) -> None:
 
 SHORTEST = "the shortest transfer_cube episode at speed 2.0 of speed_dists.uniform (220 steps)"
 BAD_PARAMS = [  # (settings, the key the message must start with, a fragment of the reason)
-    pytest.param({"generate_demos.n_episodes.transfer_cube": True},
-                 "generate_demos.n_episodes.transfer_cube",
-                 "valid integer (got True)", id="bool-as-int"),
-    pytest.param({"generate_demos.n_episodes.transfer_cube": "4"},
-                 "generate_demos.n_episodes.transfer_cube",
-                 "valid integer (got '4')", id="str-as-int"),
-    pytest.param({"train_gcact.batch_size": 1e9}, "train_gcact.batch_size",
-                 "valid integer (got 1000000000.0)", id="float-as-int"),
-    pytest.param({"train_gcact.batch_size": 10**9}, "train_gcact.batch_size",
-                 "less than or equal to 65536", id="batch-size-bound"),
+    pytest.param(
+        {"generate_demos.n_episodes.transfer_cube": True},
+        "generate_demos.n_episodes.transfer_cube",
+        "valid integer (got True)",
+        id="bool-as-int",
+    ),
+    pytest.param(
+        {"generate_demos.n_episodes.transfer_cube": "4"},
+        "generate_demos.n_episodes.transfer_cube",
+        "valid integer (got '4')",
+        id="str-as-int",
+    ),
+    pytest.param(
+        {"train_gcact.batch_size": 1e9},
+        "train_gcact.batch_size",
+        "valid integer (got 1000000000.0)",
+        id="float-as-int",
+    ),
+    pytest.param(
+        {"train_gcact.batch_size": 10**9},
+        "train_gcact.batch_size",
+        "less than or equal to 65536",
+        id="batch-size-bound",
+    ),
     pytest.param({"train_gcact.lr": math.inf}, "train_gcact.lr", "finite number", id="lr-inf"),
     pytest.param({"train_gcact.lr": math.nan}, "train_gcact.lr", "finite number", id="lr-nan"),
     pytest.param({"train_gcact.lr": True}, "train_gcact.lr", "valid number", id="bool-as-float"),
-    pytest.param({"policy.subgoal_offset": 100000}, "policy.subgoal_offset",
-                 f"must be shorter than {SHORTEST}", id="subgoal-offset-past-episode"),
-    pytest.param({"policy.chunk_size": 600}, "policy.chunk_size",
-                 f"is longer than {SHORTEST}", id="chunk-longer-than-episode"),
-    pytest.param({"sim.obs_type": "state", "sim.cameras": ["top", "nocam"]}, "sim.cameras",
-                 "['nocam'], not cameras of the transfer_cube scene", id="camera-state-mode"),
-    pytest.param({"sim.obs_type": "image", "sim.cameras": ["nocam"]}, "sim.cameras",
-                 "['nocam'], not cameras of the transfer_cube scene", id="camera-image-mode"),
-    pytest.param({"evaluate.video_camera": "nocam"}, "evaluate.video_camera",
-                 "'nocam' is not a camera of the transfer_cube scene", id="video-camera"),
-    *(pytest.param({key: -1}, key, "greater than or equal to 0 (got -1)", id=key)
-      for key in ("generate_demos.seed", "evaluate.seed")),
-    pytest.param({"experiment.train_seeds": [0, -1]}, "experiment.train_seeds.1",
-                 "greater than or equal to 0 (got -1)", id="train-seed"),
-    pytest.param({"experiment.train_seeds": [1, 1]}, "experiment",
-                 "experiment.train_seeds has duplicates", id="train-seed-twice"),
-    pytest.param({"sim.settle_steps": -1}, "sim.settle_steps",
-                 "greater than or equal to 0 (got -1)", id="settle-negative"),
-    pytest.param({"sim.settle_steps": 2.5}, "sim.settle_steps", "valid integer (got 2.5)",
-                 id="settle-float"),
-    pytest.param({"sim.settle_steps": 10**6}, "sim.settle_steps", "less than or equal to 100000",
-                 id="settle-bound"),
-    pytest.param({"evaluate.success_hold": 0}, "evaluate.success_hold",
-                 "greater than or equal to 1 (got 0)", id="hold-zero"),
-    pytest.param({"evaluate.success_hold": True}, "evaluate.success_hold",
-                 "valid integer (got True)", id="hold-bool"),
-    pytest.param({"sim.render.mesh_detail": 0}, "sim.render.mesh_detail",
-                 "greater than 0 (got 0)", id="mesh-detail-zero"),
-    pytest.param({"sim.render.mesh_detail": 1.5}, "sim.render.mesh_detail",
-                 "less than or equal to 1 (got 1.5)", id="mesh-detail-above-one"),
-    *(pytest.param({f"{section}.precision": "fp16"}, f"{section}.precision",
-                   "'fp32', 'bf16' or 'auto'", id=f"{section}-precision-fp16")
-      for section in ("train_gcact", "train_to")),
+    pytest.param(
+        {"policy.subgoal_offset": 100000},
+        "policy.subgoal_offset",
+        f"must be shorter than {SHORTEST}",
+        id="subgoal-offset-past-episode",
+    ),
+    pytest.param(
+        {"policy.chunk_size": 600},
+        "policy.chunk_size",
+        f"is longer than {SHORTEST}",
+        id="chunk-longer-than-episode",
+    ),
+    pytest.param(
+        {"sim.obs_type": "state", "sim.cameras": ["top", "nocam"]},
+        "sim.cameras",
+        "['nocam'], not cameras of the transfer_cube scene",
+        id="camera-state-mode",
+    ),
+    pytest.param(
+        {"sim.obs_type": "image", "sim.cameras": ["nocam"]},
+        "sim.cameras",
+        "['nocam'], not cameras of the transfer_cube scene",
+        id="camera-image-mode",
+    ),
+    pytest.param(
+        {"evaluate.video_camera": "nocam"},
+        "evaluate.video_camera",
+        "'nocam' is not a camera of the transfer_cube scene",
+        id="video-camera",
+    ),
+    *(
+        pytest.param({key: -1}, key, "greater than or equal to 0 (got -1)", id=key)
+        for key in ("generate_demos.seed", "evaluate.seed")
+    ),
+    pytest.param(
+        {"experiment.train_seeds": [0, -1]},
+        "experiment.train_seeds.1",
+        "greater than or equal to 0 (got -1)",
+        id="train-seed",
+    ),
+    pytest.param(
+        {"experiment.train_seeds": [1, 1]},
+        "experiment",
+        "experiment.train_seeds has duplicates",
+        id="train-seed-twice",
+    ),
+    pytest.param(
+        {"sim.settle_steps": -1},
+        "sim.settle_steps",
+        "greater than or equal to 0 (got -1)",
+        id="settle-negative",
+    ),
+    pytest.param(
+        {"sim.settle_steps": 2.5}, "sim.settle_steps", "valid integer (got 2.5)", id="settle-float"
+    ),
+    pytest.param(
+        {"sim.settle_steps": 10**6},
+        "sim.settle_steps",
+        "less than or equal to 100000",
+        id="settle-bound",
+    ),
+    pytest.param(
+        {"evaluate.success_hold": 0},
+        "evaluate.success_hold",
+        "greater than or equal to 1 (got 0)",
+        id="hold-zero",
+    ),
+    pytest.param(
+        {"evaluate.success_hold": True},
+        "evaluate.success_hold",
+        "valid integer (got True)",
+        id="hold-bool",
+    ),
+    pytest.param(
+        {"sim.render.mesh_detail": 0},
+        "sim.render.mesh_detail",
+        "greater than 0 (got 0)",
+        id="mesh-detail-zero",
+    ),
+    pytest.param(
+        {"sim.render.mesh_detail": 1.5},
+        "sim.render.mesh_detail",
+        "less than or equal to 1 (got 1.5)",
+        id="mesh-detail-above-one",
+    ),
+    *(
+        pytest.param(
+            {f"{section}.precision": "fp16"},
+            f"{section}.precision",
+            "'fp32', 'bf16' or 'auto'",
+            id=f"{section}-precision-fp16",
+        )
+        for section in ("train_gcact", "train_to")
+    ),
     # the named seed ranges: demonstrations [0, 450), tuning and report seeds 50 wide
-    pytest.param({"evaluate.tuning_seed": 1_000_049}, "evaluate.tuning_seed",
-                 "=1000049: the tuning seeds [1000049, 1000099) overlap the report seeds "
-                 "[1000000, 1000050) (evaluate.seed)", id="tuning-on-report-seeds"),
-    pytest.param({"evaluate.tuning_seed": 449}, "evaluate.tuning_seed",
-                 "overlap the demonstration seeds [0, 450)", id="tuning-on-demo-seeds"),
-    pytest.param({"evaluate.seed": 400}, "evaluate.seed",
-                 "=400: the report seeds [400, 450) overlap the demonstration seeds [0, 450)",
-                 id="report-on-demo-seeds"),
+    pytest.param(
+        {"evaluate.tuning_seed": 1_000_049},
+        "evaluate.tuning_seed",
+        "=1000049: the tuning seeds [1000049, 1000099) overlap the report seeds "
+        "[1000000, 1000050) (evaluate.seed)",
+        id="tuning-on-report-seeds",
+    ),
+    pytest.param(
+        {"evaluate.tuning_seed": 449},
+        "evaluate.tuning_seed",
+        "overlap the demonstration seeds [0, 450)",
+        id="tuning-on-demo-seeds",
+    ),
+    pytest.param(
+        {"evaluate.seed": 400},
+        "evaluate.seed",
+        "=400: the report seeds [400, 450) overlap the demonstration seeds [0, 450)",
+        id="report-on-demo-seeds",
+    ),
 ]
 
 
@@ -230,8 +319,9 @@ def test_config_imports_no_simulation() -> None:
 
 
 def test_overrides_use_hydra_grammar() -> None:
-    p = load_params(REPO / "params.yaml",
-                    ["generate_demos.n_episodes.transfer_cube=3", "sim.cameras=[top]"])
+    p = load_params(
+        REPO / "params.yaml", ["generate_demos.n_episodes.transfer_cube=3", "sim.cameras=[top]"]
+    )
     assert p.generate_demos.n_episodes["transfer_cube"] == 3
 
 
@@ -351,8 +441,9 @@ def test_params_yaml_comments_are_the_current_descriptions() -> None:
 
 
 def _cli(*args: str, cwd=REPO) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hactvq.cli", *args], cwd=cwd,
-                          capture_output=True, text=True)
+    return subprocess.run(
+        [sys.executable, "-m", "hactvq.cli", *args], cwd=cwd, capture_output=True, text=True
+    )
 
 
 def test_cli_config_check_ok_and_error(tmp_path, params_raw: dict) -> None:
@@ -370,8 +461,11 @@ def test_cli_config_check_ok_and_error(tmp_path, params_raw: dict) -> None:
 @pytest.mark.parametrize(
     ("line", "bad", "key"),
     [
-        ("    transfer_cube: 100", "    transfer_cube: true",
-         "generate_demos.n_episodes.transfer_cube"),
+        (
+            "    transfer_cube: 100",
+            "    transfer_cube: true",
+            "generate_demos.n_episodes.transfer_cube",
+        ),
         ("  batch_size: 32", "  batch_size: 1e9", "train_gcact.batch_size"),
         ("  lr: 0.001", "  lr: .inf", "train_gcact.lr"),
         ("  seed: 1000000", "  seed: -5", "evaluate.seed"),
@@ -393,20 +487,34 @@ def test_cli_compose_writes_a_valid_file(tmp_path) -> None:
     out = tmp_path / "smoke.yaml"
     res = _cli("config", "compose", "smoke", "-o", str(out))
     assert res.returncode == 0, res.stderr
-    assert load_params(out).generate_demos.n_episodes["transfer_cube"] < load_params(
-        REPO / "params.yaml").generate_demos.n_episodes["transfer_cube"]
+    assert (
+        load_params(out).generate_demos.n_episodes["transfer_cube"]
+        < load_params(REPO / "params.yaml").generate_demos.n_episodes["transfer_cube"]
+    )
     assert _cli("config", "compose", "huge").returncode == 2
 
 
 def _more_seeds(raw: dict, **block: list) -> dict:
-    raw["experiment"]["more_seeds"] = {"train_seeds": [], "dists": [], "models": [],
-                                       "high_models": [], "argmax_models": [], **block}
+    raw["experiment"]["more_seeds"] = {
+        "train_seeds": [],
+        "dists": [],
+        "models": [],
+        "high_models": [],
+        "argmax_models": [],
+        **block,
+    }
     return raw
 
 
 def test_more_seeds_add_seeds_to_their_cells_only(params_raw: dict) -> None:
-    raw = _more_seeds(params_raw, train_seeds=[7, 8], dists=["normal"], models=["hact_vq"],
-                      high_models=["hact_vq"], argmax_models=["hact_vq"])
+    raw = _more_seeds(
+        params_raw,
+        train_seeds=[7, 8],
+        dists=["normal"],
+        models=["hact_vq"],
+        high_models=["hact_vq"],
+        argmax_models=["hact_vq"],
+    )
     exp = validate(raw).experiment
     base = raw["experiment"]["train_seeds"]
     assert exp.seeds_of("normal", "hact_vq") == [*base, 7, 8]
@@ -432,7 +540,8 @@ def test_every_task_of_the_sweep_needs_a_demo_count(params_raw: dict) -> None:
     params_raw["experiment"]["tasks"] = ["transfer_cube", "insertion"]
     del params_raw["generate_demos"]["n_episodes"]["insertion"]
     assert "generate_demos.n_episodes has no count for the tasks ['insertion']" in _error(
-        params_raw)
+        params_raw
+    )
 
 
 def test_study_matrix_lists_every_evaluation_once() -> None:
@@ -473,8 +582,11 @@ def _dvc_evaluations(p: dict) -> set[str]:
         for combo in itertools.product(*axes.values()):
             item = dict(zip(axes, combo, strict=True))
             out.add(re.sub(r"\$\{item\.(\w+)\}", lambda m, i=item: str(i[m.group(1)]), path))
-    return {o.removeprefix("reports/eval/").removesuffix(".json") for o in out
-            if o.startswith("reports/eval/")}  # fmt: skip
+    return {
+        o.removeprefix("reports/eval/").removesuffix(".json")
+        for o in out
+        if o.startswith("reports/eval/")
+    }
 
 
 @pytest.mark.parametrize("more_argmax", [["hact_vq"], []], ids=["argmax", "no-argmax"])
@@ -483,10 +595,20 @@ def test_the_study_expects_exactly_what_dvc_yaml_evaluates(params_raw: dict, mor
     # evaluate_argmax_more_seeds does (a study counting its outer list would wait forever)
     from hactvq.study import expected_evals
 
-    params_raw["experiment"].update(dists=["uniform", "normal"], models=["act", "hact_vq"],
-                                    high_models=["hact_vq"], argmax_models=["hact_vq"])
-    raw = _more_seeds(params_raw, train_seeds=[7], dists=["normal"], models=["hact_vq"],
-                      high_models=["hact_vq"], argmax_models=more_argmax)  # fmt: skip
+    params_raw["experiment"].update(
+        dists=["uniform", "normal"],
+        models=["act", "hact_vq"],
+        high_models=["hact_vq"],
+        argmax_models=["hact_vq"],
+    )
+    raw = _more_seeds(
+        params_raw,
+        train_seeds=[7],
+        dists=["normal"],
+        models=["hact_vq"],
+        high_models=["hact_vq"],
+        argmax_models=more_argmax,
+    )
     p = validate(raw)
     evals = expected_evals(p)
     assert len(evals) == len(set(evals))
@@ -497,8 +619,16 @@ def test_the_study_expects_exactly_what_dvc_yaml_evaluates(params_raw: dict, mor
 def test_a_stage_takes_the_more_seeds_of_its_cell_only(params_raw: dict) -> None:
     from hactvq.stage import StageContext, _check_keys
 
-    p = validate(_more_seeds(params_raw, train_seeds=[7], dists=["normal"], models=["act"],
-                             high_models=[], argmax_models=[]))  # fmt: skip
+    p = validate(
+        _more_seeds(
+            params_raw,
+            train_seeds=[7],
+            dists=["normal"],
+            models=["act"],
+            high_models=[],
+            argmax_models=[],
+        )
+    )
     cell = {"task": "transfer_cube", "dist": "normal", "model": "act"}
     _check_keys(StageContext("train_gcact", p, {**cell, "train_seed": 7}))
     with pytest.raises(ValueError, match=r"--train_seed 7 is not a training seed of uniform/act"):
@@ -523,9 +653,12 @@ def test_the_paper_preset_keeps_the_papers_rules() -> None:
     assert p.sim.obs_type == "image" and p.high.image_encoder == "own"
     assert departures(raw) == []
     default = {d.key for d in departures(compose_profile("default", REPO / "conf"))}
-    assert default == {"sim.obs_type", "evaluate.min_pair_prob",
-                       "models.hact_vq.vq.commitment_weight",
-                       "models.hact_vq.vq.revive_dead_codes"}  # act_vq is not in its sweep
+    assert default == {
+        "sim.obs_type",
+        "evaluate.min_pair_prob",
+        "models.hact_vq.vq.commitment_weight",
+        "models.hact_vq.vq.revive_dead_codes",
+    }  # act_vq is not in its sweep
 
 
 def _with(raw: dict, dotted: str, value) -> dict:
@@ -543,19 +676,41 @@ def _with(raw: dict, dotted: str, value) -> dict:
         ("train_gcact.lr", 1e6, "train_gcact.lr: Input should be less than or equal to 1"),
         ("train_to.backbone_lr", 5.0, "train_to.backbone_lr"),
         ("label_time.n_bins", 1, "label_time.n_bins: Input should be greater than or equal to 2"),
-        ("generate_demos.n_episodes.transfer_cube", 1,
-         "train_gcact.val_fraction=0.1 leaves no training episode of the 1"),
-        ("evaluate.max_steps", 450, "evaluate.max_steps=450 is shorter than the slowest "
-                                    "demonstration (520 steps: transfer_cube at speed 0.8"),
-        ("train_gcact.backbone_weights", "resnet18.pth",
-         "train_gcact.backbone_weights: sim.obs_type=state has no image backbone"),
-        ("train_gcact.batch_size", 60000, "train_gcact.batch_size=60000 exceeds the training "
-                                          "frames of transfer_cube (90 episodes of at most 520"),
+        (
+            "generate_demos.n_episodes.transfer_cube",
+            1,
+            "train_gcact.val_fraction=0.1 leaves no training episode of the 1",
+        ),
+        (
+            "evaluate.max_steps",
+            450,
+            "evaluate.max_steps=450 is shorter than the slowest "
+            "demonstration (520 steps: transfer_cube at speed 0.8",
+        ),
+        (
+            "train_gcact.backbone_weights",
+            "resnet18.pth",
+            "train_gcact.backbone_weights: sim.obs_type=state has no image backbone",
+        ),
+        (
+            "train_gcact.batch_size",
+            60000,
+            "train_gcact.batch_size=60000 exceeds the training "
+            "frames of transfer_cube (90 episodes of at most 520",
+        ),
         ("experiment.device", "cuda", "experiment.device: cuda, but torch"),
     ],
-    ids=["lr", "backbone-lr", "one-bin", "val-split", "horizon", "weights-without-images",
-         "batch-over-dataset", "cuda-without-gpu"],
-)  # fmt: skip
+    ids=[
+        "lr",
+        "backbone-lr",
+        "one-bin",
+        "val-split",
+        "horizon",
+        "weights-without-images",
+        "batch-over-dataset",
+        "cuda-without-gpu",
+    ],
+)
 def test_config_check_catches_what_would_fail_after_work(
     tmp_path, params_raw: dict, monkeypatch, capsys, dotted: str, value, needle: str
 ) -> None:
@@ -580,8 +735,15 @@ def test_compose_refuses_to_replace_the_tracked_params_file(tmp_path, capsys) ->
     subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True)
     (tmp_path / "params.yaml").write_text("committed: true\n")
     subprocess.run(["git", "add", "params.yaml"], cwd=tmp_path, check=True)
-    argv = ["config", "compose", "smoke", "--conf-dir", str(REPO / "conf"), "-o",
-            str(tmp_path / "params.yaml")]  # fmt: skip
+    argv = [
+        "config",
+        "compose",
+        "smoke",
+        "--conf-dir",
+        str(REPO / "conf"),
+        "-o",
+        str(tmp_path / "params.yaml"),
+    ]
     assert main(argv) == 2
     assert "tracked by git" in capsys.readouterr().err
     assert (tmp_path / "params.yaml").read_text() == "committed: true\n"

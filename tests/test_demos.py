@@ -12,10 +12,20 @@ RENDER = {"shadows": False, "multisamples": 0, "fovy": {}}
 
 
 def _gen(**kw):
-    args = dict(task="transfer_cube", dist_name="uniform",
-                dist={"kind": "uniform", "low": 0.8, "high": 2.0}, n_episodes=2, seed=3,
-                max_attempts=3, cameras=[], image_hw=None, hold_steps=5, render=RENDER,
-                n_workers=1, settle_steps=20)  # fmt: skip
+    args = dict(
+        task="transfer_cube",
+        dist_name="uniform",
+        dist={"kind": "uniform", "low": 0.8, "high": 2.0},
+        n_episodes=2,
+        seed=3,
+        max_attempts=3,
+        cameras=[],
+        image_hw=None,
+        hold_steps=5,
+        render=RENDER,
+        n_workers=1,
+        settle_steps=20,
+    )
     args.update(kw)
     return generate(**args)
 
@@ -31,8 +41,9 @@ def test_same_seed_gives_bit_identical_stores(tmp_path) -> None:
         assert ra.data[k].tobytes() == rb.data[k].tobytes(), k
     for k in ("speed", "seed", "success_step"):
         np.testing.assert_array_equal(ra.meta[k], rb.meta[k])
-    files = sorted(p.relative_to(tmp_path / "a.zarr") for p in (tmp_path / "a.zarr").rglob("*")
-                   if p.is_file())
+    files = sorted(
+        p.relative_to(tmp_path / "a.zarr") for p in (tmp_path / "a.zarr").rglob("*") if p.is_file()
+    )
     for rel in files:
         assert (tmp_path / "a.zarr" / rel).read_bytes() == (tmp_path / "b.zarr" / rel).read_bytes()
     assert summary["episodes"] == 2 and summary["rejected"] == 0

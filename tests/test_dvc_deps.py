@@ -38,8 +38,11 @@ def imported_modules(path: Path) -> set[str]:
             found |= {a.name for a in node.names if a.name.startswith("hactvq")}
         elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("hactvq"):
             found.add(node.module)
-            found |= {f"{node.module}.{a.name}" for a in node.names
-                      if module_file(f"{node.module}.{a.name}")}  # fmt: skip
+            found |= {
+                f"{node.module}.{a.name}"
+                for a in node.names
+                if module_file(f"{node.module}.{a.name}")
+            }
     return found
 
 
@@ -55,8 +58,11 @@ def reachable(script: Path) -> set[Path]:
         seen.add(path)
         for module in imported_modules(path):
             parts = module.split(".")
-            todo += [f for i in range(1, len(parts) + 1)
-                     if (f := module_file(".".join(parts[:i]))) is not None]  # fmt: skip
+            todo += [
+                f
+                for i in range(1, len(parts) + 1)
+                if (f := module_file(".".join(parts[:i]))) is not None
+            ]
     return seen
 
 
@@ -72,11 +78,12 @@ def test_every_module_a_stage_runs_is_a_declared_dependency(name: str) -> None:
     deps = [str(d).rstrip("/") for d in stage["deps"]]
     assert str(script.relative_to(REPO)) in deps, f"{name}: its script is not a dependency"
     undeclared = sorted(
-        rel for f in reachable(script)
+        rel
+        for f in reachable(script)
         if (rel := str(f.relative_to(REPO))) not in NOT_DECLARED
         and not (f.name == "__init__.py" and is_docstring_only(f))
         and not any(rel == d or rel.startswith(f"{d}/") for d in deps)
-    )  # fmt: skip
+    )
     assert not undeclared, f"{name} runs {undeclared} but dvc.yaml does not declare them"
 
 
@@ -139,7 +146,12 @@ def test_the_committed_lock_holds_only_stages_the_pipeline_defines() -> None:
     import sys
 
     dvc = Path(sys.executable).with_name("dvc")
-    names = subprocess.run([str(dvc), "stage", "list", "--name-only"], cwd=REPO, check=True,
-                           capture_output=True, text=True).stdout.split()  # fmt: skip
+    names = subprocess.run(
+        [str(dvc), "stage", "list", "--name-only"],
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
     locked = yaml.safe_load((REPO / "dvc.lock").read_text())["stages"]
     assert names and sorted(set(locked) - set(names)) == []

@@ -26,10 +26,13 @@ def repo(tmp_path_factory):
 def test_repro_then_noop_then_only_dependents(repo) -> None:
     first = dvc(["repro", *DATA_STAGES], repo)
     assert ran_stages(first.stdout) == [
-        "generate_demos@transfer_cube-uniform", "label_time@transfer_cube-uniform"]
+        "generate_demos@transfer_cube-uniform",
+        "label_time@transfer_cube-uniform",
+    ]
     assert (repo / "data/labeled/transfer_cube-uniform.zarr").is_dir()
-    metrics = json.loads((repo / "reports/metrics/label_time/transfer_cube-uniform.json")
-                         .read_text())
+    metrics = json.loads(
+        (repo / "reports/metrics/label_time/transfer_cube-uniform.json").read_text()
+    )
     assert metrics["episodes"] == 2
 
     again = dvc(["repro", *DATA_STAGES], repo)
@@ -42,8 +45,7 @@ def test_repro_then_noop_then_only_dependents(repo) -> None:
     assert list((repo / "src" / "hactvq" / "envs").glob("__pycache__/*.pyc"))
     assert "up to date" in dvc(["status", *DATA_STAGES], repo).stdout.lower()
 
-    write_profile(repo, "smoke", {DEMOS: 2, "tracking.enabled": False,
-                                  "label_time.bin_size": 5})
+    write_profile(repo, "smoke", {DEMOS: 2, "tracking.enabled": False, "label_time.bin_size": 5})
     third = dvc(["repro", *DATA_STAGES], repo)
     assert ran_stages(third.stdout) == ["label_time@transfer_cube-uniform"]
 
@@ -67,18 +69,25 @@ def test_every_stage_but_the_report_can_be_restored_from_the_run_cache(repo) -> 
     with Repo(str(repo)) as dvc_repo:
         stages = list(dvc_repo.index.stages)
     assert len(stages) > 10
-    never = {s.name for s in stages if any(
-        o.persist or not (o.use_cache or o.is_metric or o.is_plot) for o in s.outs)}
+    never = {
+        s.name
+        for s in stages
+        if any(o.persist or not (o.use_cache or o.is_metric or o.is_plot) for o in s.outs)
+    }
     assert never == {"report"}  # its outputs are git's: README, figures, plots, summary
 
 
 def test_bad_params_stop_the_stage_before_writing(repo) -> None:
     out = repo / "data/labeled/transfer_cube-uniform.zarr"
     before = sorted(p.name for p in out.iterdir()) if out.exists() else None
-    write_profile(repo, "smoke", {DEMOS: 2, "tracking.enabled": False,
-                                  "label_time.bin_size": "ten"})
-    res = run(["python", "stages/label_time.py", "--task", "transfer_cube", "--dist", "uniform"],
-              repo, check=False)
+    write_profile(
+        repo, "smoke", {DEMOS: 2, "tracking.enabled": False, "label_time.bin_size": "ten"}
+    )
+    res = run(
+        ["python", "stages/label_time.py", "--task", "transfer_cube", "--dist", "uniform"],
+        repo,
+        check=False,
+    )
     assert res.returncode == 2
     lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and "label_time.bin_size" in lines[0]

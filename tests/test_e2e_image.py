@@ -20,8 +20,16 @@ from hactvq.reporting.metrics import validate_eval_metrics
 from .conftest import REPO
 from .pipeline_utils import copy_repo, dvc, ran_stages, write_profile
 
-STAGE_GROUPS = ("generate_demos", "label_time", "train_gcact", "encode_codes", "train_to",
-                "evaluate", "evaluate_argmax", "report")  # fmt: skip
+STAGE_GROUPS = (
+    "generate_demos",
+    "label_time",
+    "train_gcact",
+    "encode_codes",
+    "train_to",
+    "evaluate",
+    "evaluate_argmax",
+    "report",
+)
 
 
 def test_image_smoke_profile_is_an_image_run_of_every_stage() -> None:
@@ -55,13 +63,18 @@ def test_image_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
 
     # encode_codes stored the GC-ACT's image features beside HACT-Vq's codes (not ACT's).
     run = "transfer_cube-uniform-hact_vq-s0"
-    codes = EpisodeStore.open(repo / "data" / "codes" / f"{run}.zarr", required=(),
-                              required_meta=())  # fmt: skip
+    codes = EpisodeStore.open(
+        repo / "data" / "codes" / f"{run}.zarr", required=(), required_meta=()
+    )
     tokens = int(np.prod([(n - 1) // 32 + 1 for n in (sim["image_height"], sim["image_width"])]))
     assert codes.data["image_features"].shape == (
-        codes.n_frames, tokens, params["policy"]["d_model"])
-    act = EpisodeStore.open(repo / "data" / "codes" / "transfer_cube-uniform-act-s0.zarr",
-                            required=(), required_meta=())  # fmt: skip
+        codes.n_frames,
+        tokens,
+        params["policy"]["d_model"],
+    )
+    act = EpisodeStore.open(
+        repo / "data" / "codes" / "transfer_cube-uniform-act-s0.zarr", required=(), required_meta=()
+    )
     assert "image_features" not in act.data
     # the high level holds no CNN; the low level does
     high = load_file(repo / "models" / run / "high.safetensors")

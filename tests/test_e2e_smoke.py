@@ -27,8 +27,12 @@ UNSTABLE = ("reports/runtime/", "reports/report_runtime.json", "reports/README.m
 def _stable_outs(repo) -> dict[str, str]:
     """{out path: md5} from dvc.lock, plus the eval JSON bytes, for the stable outputs."""
     lock = yaml.safe_load((repo / "dvc.lock").read_text())
-    outs = {out["path"]: out["md5"] for stage in lock["stages"].values()
-            for out in stage.get("outs", []) if not out["path"].startswith(UNSTABLE)}  # fmt: skip
+    outs = {
+        out["path"]: out["md5"]
+        for stage in lock["stages"].values()
+        for out in stage.get("outs", [])
+        if not out["path"].startswith(UNSTABLE)
+    }
     assert any(p.endswith("gcact.safetensors") for p in outs) and any(".zarr" in p for p in outs)
     evals = {p.name: p.read_text() for p in (repo / "reports" / "eval").glob("*.json")}
     return outs | evals
@@ -38,8 +42,16 @@ def _stable_outs(repo) -> dict[str, str]:
 def test_smoke_profile_runs_the_whole_dag(smoke_run) -> None:
     repo, params, output = smoke_run
     stages = ran_stages(output)
-    for group in ("generate_demos", "label_time", "train_gcact", "encode_codes", "train_to",
-                  "evaluate", "evaluate_argmax", "report"):
+    for group in (
+        "generate_demos",
+        "label_time",
+        "train_gcact",
+        "encode_codes",
+        "train_to",
+        "evaluate",
+        "evaluate_argmax",
+        "report",
+    ):
         assert any(s.split("@")[0] == group for s in stages), (group, stages)
 
     # Every declared output and metrics file exists.
@@ -92,14 +104,18 @@ def test_a_sweep_point_is_a_second_experiment_in_dvc_and_mlflow(smoke_run, smoke
     repo = smoke_copy
     run(["git", "add", "-A"], repo)
     run(["git", "commit", "-qm", "smoke"], repo)
-    point = dvc(["exp", "run", "-n", "fewer-resamples", "-S", "report.bootstrap_resamples=500"],
-                repo)
+    point = dvc(
+        ["exp", "run", "-n", "fewer-resamples", "-S", "report.bootstrap_resamples=500"], repo
+    )
     assert ran_stages(point.stdout) == ["report"]
     shown = json.loads(dvc(["exp", "show", "--json"], repo).stdout)
     names = [e.get("name") for rev in shown for e in rev.get("experiments") or []]
     assert "fewer-resamples" in names, shown
-    runs = find_runs(smoke_run[1]["experiment"]["name"], "tags.`dvc.exp` = 'fewer-resamples'",
-                     uri=f"sqlite:///{repo / 'mlflow.db'}")
+    runs = find_runs(
+        smoke_run[1]["experiment"]["name"],
+        "tags.`dvc.exp` = 'fewer-resamples'",
+        uri=f"sqlite:///{repo / 'mlflow.db'}",
+    )
     assert [r.data.tags["dvc.stage"] for r in runs] == ["report"]
 
 
@@ -125,19 +141,30 @@ def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke_copy) -> 
     # The smoke cells' models and evaluations come back from DVC's run cache; the extra seed's
     # stages and the report run.
     cell, ran = "transfer_cube-uniform-act-1", ran_stages(first.stdout)
-    assert {f"train_gcact_more_seeds@{cell}", f"encode_codes_more_seeds@{cell}",
-            f"evaluate_more_seeds@{cell}", "report"} <= set(ran), ran  # fmt: skip
-    assert not [s for s in ran if s.startswith(("train_gcact@", "train_to@", "evaluate"))
-                and "more_seeds" not in s], ran  # fmt: skip
+    assert {
+        f"train_gcact_more_seeds@{cell}",
+        f"encode_codes_more_seeds@{cell}",
+        f"evaluate_more_seeds@{cell}",
+        "report",
+    } <= set(ran), ran
+    assert not [
+        s
+        for s in ran
+        if s.startswith(("train_gcact@", "train_to@", "evaluate")) and "more_seeds" not in s
+    ], ran
     out = repo / "studies" / "study_smoke"
     record = json.loads((out / "study.json").read_text())
     assert record["complete"] and record["evaluations_total"] == 4
     assert sorted(p.stem for p in (out / "reports" / "eval").glob("*.json")) == [
-        "transfer_cube-uniform-act-s0", "transfer_cube-uniform-act-s1",
-        "transfer_cube-uniform-hact_vq-s0", "transfer_cube-uniform-hact_vq_argmax-s0"]
+        "transfer_cube-uniform-act-s0",
+        "transfer_cube-uniform-act-s1",
+        "transfer_cube-uniform-hact_vq-s0",
+        "transfer_cube-uniform-hact_vq_argmax-s0",
+    ]
     assert "Table I" in (out / "reports" / "README.md").read_text()
     assert yaml.safe_load((out / "params.yaml").read_text())["experiment"]["more_seeds"][
-        "train_seeds"] == [1]
+        "train_seeds"
+    ] == [1]
     assert "train_gcact_more_seeds@transfer_cube-uniform-act-1" in (out / "dvc.lock").read_text()
     # The main workspace is untouched: only the study's folder is new.
     after = run(["git", "status", "--porcelain"], repo).stdout.splitlines()

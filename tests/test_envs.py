@@ -169,7 +169,8 @@ def test_a_narrower_field_of_view_shows_the_cube_larger():
     over 2-4 pixels, too few for a CNN to find (conf/image.yaml); 50 degrees over 12."""
     zoomed = RenderSettings.from_dict({"fovy": {"top": 50}})
     assert RenderSettings.from_dict(zoomed.as_dict()) == zoomed and hash(zoomed) == hash(
-        RenderSettings.from_dict({"fovy": {"top": 50.0}}))  # fmt: skip
+        RenderSettings.from_dict({"fovy": {"top": 50.0}})
+    )
     red = []
     for render in (None, zoomed):
         sim = get_sim("transfer_cube", ["top"], (60, 80), render)
@@ -184,8 +185,20 @@ def test_a_narrower_field_of_view_shows_the_cube_larger():
 
 # ----- decimated visual meshes (render.mesh_detail, envs/meshes.py) -----------------------------
 IMAGE_RENDER = {"fovy": {"top": 50}}  # the image preset's camera (conf/image.yaml)
-COLLIDER_FIELDS = ("type", "contype", "conaffinity", "size", "pos", "quat", "friction", "solref",
-                   "solimp", "margin", "condim", "bodyid")  # fmt: skip
+COLLIDER_FIELDS = (
+    "type",
+    "contype",
+    "conaffinity",
+    "size",
+    "pos",
+    "quat",
+    "friction",
+    "solref",
+    "solimp",
+    "margin",
+    "condim",
+    "bodyid",
+)
 
 
 def _drawn_triangles(model) -> int:
@@ -255,8 +268,14 @@ def test_decimated_meshes_are_read_back_from_disk_and_a_bad_file_is_made_again(
 ):
     monkeypatch.setenv("HACTVQ_MESH_CACHE", str(tmp_path))
     meshes.decimated_stl.cache_clear()
-    stl = min((b for k, b in make_task("transfer_cube").scene_assets().items()
-               if k.endswith(".stl") and len(b) > 100 * meshes._STL_RECORD.itemsize), key=len)
+    stl = min(
+        (
+            b
+            for k, b in make_task("transfer_cube").scene_assets().items()
+            if k.endswith(".stl") and len(b) > 100 * meshes._STL_RECORD.itemsize
+        ),
+        key=len,
+    )
     made = meshes.decimated_stl(stl, 0.5)
     [file] = tmp_path.glob("*.stl")
     assert file.read_bytes() == made and not list(tmp_path.glob("*.tmp"))
@@ -275,8 +294,9 @@ def test_decimated_meshes_are_read_back_from_disk_and_a_bad_file_is_made_again(
 def test_decimated_meshes_keep_the_physics_and_change_frames_a_little():
     kw = {"cameras": ["top"], "image_hw": (60, 80), "hold_steps": 0}
     ref = run_expert_episode("transfer_cube", 0, 2.0, **kw, render=IMAGE_RENDER)
-    low = run_expert_episode("transfer_cube", 0, 2.0, **kw,
-                             render={**IMAGE_RENDER, "mesh_detail": 0.25})  # fmt: skip
+    low = run_expert_episode(
+        "transfer_cube", 0, 2.0, **kw, render={**IMAGE_RENDER, "mesh_detail": 0.25}
+    )
     for k in ("qpos", "qvel", "action", "env_state", "reward"):
         assert ref[k].tobytes() == low[k].tobytes(), k
     assert low["render"]["mesh_detail"] == 0.25  # recorded with the episode (the store's attrs)

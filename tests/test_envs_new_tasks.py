@@ -110,7 +110,8 @@ def test_gym_ids():
         assert obs["env_state"].shape == (14,)
         # drawn resting on the table: settling moves them by contact penetration only
         np.testing.assert_allclose(
-            obs["env_state"], make_task(task).sample_env_state(np.random.default_rng(3)),
+            obs["env_state"],
+            make_task(task).sample_env_state(np.random.default_rng(3)),
             atol=1e-6,
         )
         obs, reward, terminated, truncated, info = env.step(START_QPOS14)

@@ -41,10 +41,17 @@ BOOT = Bootstrap(n_resamples=2000, seed=0, method="BCa")
 
 @pytest.mark.parametrize(
     ("k", "n", "low", "high"),
-    [(0, 10, 0.0, 0.27753), (10, 10, 0.72247, 1.0), (5, 10, 0.23659, 0.76341),
-     (8, 10, 0.49016, 0.94331), (1, 1, 0.20654, 1.0), (46, 50, 0.81162, 0.96845),
-     (0, 50, 0.0, 0.07135), (140, 150, 0.88164, 0.96339)],
-)  # fmt: skip
+    [
+        (0, 10, 0.0, 0.27753),
+        (10, 10, 0.72247, 1.0),
+        (5, 10, 0.23659, 0.76341),
+        (8, 10, 0.49016, 0.94331),
+        (1, 1, 0.20654, 1.0),
+        (46, 50, 0.81162, 0.96845),
+        (0, 50, 0.0, 0.07135),
+        (140, 150, 0.88164, 0.96339),
+    ],
+)
 def test_wilson_interval_known_values(k, n, low, high) -> None:
     lo, hi = wilson_interval(k, n)
     assert lo == pytest.approx(low, abs=1e-5) and hi == pytest.approx(high, abs=1e-5)
@@ -81,14 +88,24 @@ def test_wilson_interval_rejects_bad_counts() -> None:
         wilson_interval(1, 10, z=0.0)
 
 
-def _result(seed, success, time_cost=None, max_reward=4, lat=2.0, codes=None,
-            strict=None) -> EpisodeResult:  # fmt: skip
+def _result(
+    seed, success, time_cost=None, max_reward=4, lat=2.0, codes=None, strict=None
+) -> EpisodeResult:
     stages = {str(s): (10 * s if s <= max_reward else None) for s in range(1, 5)}
     strict = success if strict is None else strict
-    return EpisodeResult(seed=seed, success=success, strict_success=strict, time_cost=time_cost,
-                         max_reward=max_reward,
-                         steps=(time_cost or 300) + 10, stage_steps=stages, latency_ms_mean=lat,
-                         latency_ms_max=2 * lat, wall_s=1.0, codes=codes)  # fmt: skip
+    return EpisodeResult(
+        seed=seed,
+        success=success,
+        strict_success=strict,
+        time_cost=time_cost,
+        max_reward=max_reward,
+        steps=(time_cost or 300) + 10,
+        stage_steps=stages,
+        latency_ms_mean=lat,
+        latency_ms_max=2 * lat,
+        wall_s=1.0,
+        codes=codes,
+    )
 
 
 def _results() -> list[EpisodeResult]:
@@ -216,8 +233,17 @@ def test_rollout_tells_a_fleeting_success_from_a_strict_one(monkeypatch) -> None
 
     monkeypatch.setattr(AlohaSim, "reset", reset)
     monkeypatch.setattr(AlohaSim, "reward", lambda self: next(self._fake_rewards, 0))
-    spec = RolloutSpec(TASK, max_steps=30, obs_type="state", cameras=(), image_hw=None,
-                       render={}, settle_steps=0, post_success_steps=2, success_hold=5)
+    spec = RolloutSpec(
+        TASK,
+        max_steps=30,
+        obs_type="state",
+        cameras=(),
+        image_hw=None,
+        render={},
+        settle_steps=0,
+        post_success_steps=2,
+        success_hold=5,
+    )
     results = evaluate_policy(_HoldPolicy, spec, list(REWARDS))
     got = [(r.success, r.strict_success, r.time_cost, r.steps) for r in results]
     assert got == [
@@ -246,10 +272,18 @@ def test_expert_rollout_matches_the_expert_and_the_batch(tmp_path) -> None:
     expert_cost = {s: run_expert_episode(TASK, s, SPEED)["first_success_step"] + 1 for s in seeds}
     assert all(c > 0 for c in expert_cost.values())
     factory = functools.partial(expert_policy, TASK, SPEED)
-    spec = RolloutSpec(TASK, max_steps=300, obs_type="state", cameras=("top",),
-                       image_hw=(48, 64), render={}, video_camera="top",
-                       settle_steps=DEFAULT_SETTLE_STEPS, post_success_steps=3,
-                       success_hold=4)  # fmt: skip
+    spec = RolloutSpec(
+        TASK,
+        max_steps=300,
+        obs_type="state",
+        cameras=("top",),
+        image_hw=(48, 64),
+        render={},
+        video_camera="top",
+        settle_steps=DEFAULT_SETTLE_STEPS,
+        post_success_steps=3,
+        success_hold=4,
+    )
     one = evaluate_policy(factory, spec, seeds, n_videos=1)  # one at a time, in this process
     batched = dataclasses.replace(spec, batch_size=2, vector_env="async", video_dir=tmp_path)
     two = evaluate_policy(factory, batched, seeds, n_videos=1)
@@ -276,8 +310,9 @@ def test_expert_rollout_matches_the_expert_and_the_batch(tmp_path) -> None:
     from hactvq.evaluation.rollout import run_batch
 
     calls: list[tuple[int, int]] = []
-    quiet = dataclasses.replace(spec, cameras=(), image_hw=None, video_camera=None,
-                                batch_size=2, vector_env="sync")  # fmt: skip
+    quiet = dataclasses.replace(
+        spec, cameras=(), image_hw=None, video_camera=None, batch_size=2, vector_env="sync"
+    )
     run_batch(quiet, factory(), seeds, [False, False], lambda *c: calls.append(c))
     assert sum(e for e, _ in calls) == 2 and calls[-1] == (calls[-1][0], 2) and calls[-1][0] > 0
 
@@ -317,8 +352,9 @@ class _ImagePolicy(_HoldPolicy):
 
 
 def test_failed_rollout_records_codes_and_stages() -> None:
-    spec = RolloutSpec(TASK, max_steps=12, obs_type="state", cameras=(), image_hw=None,
-                       render={}, settle_steps=0)  # fmt: skip
+    spec = RolloutSpec(
+        TASK, max_steps=12, obs_type="state", cameras=(), image_hw=None, render={}, settle_steps=0
+    )
     (r,) = evaluate_policy(_HoldPolicy, spec, [0])
     assert not r.success and not r.strict_success and r.time_cost is None
     assert r.steps == 12 and r.max_reward == 0
@@ -329,15 +365,29 @@ def test_failed_rollout_records_codes_and_stages() -> None:
 
 
 def test_image_observations_follow_the_contract() -> None:
-    spec = RolloutSpec(TASK, max_steps=3, obs_type="image", cameras=("top",),
-                       image_hw=(24, 32), render={}, settle_steps=0)  # fmt: skip
+    spec = RolloutSpec(
+        TASK,
+        max_steps=3,
+        obs_type="image",
+        cameras=("top",),
+        image_hw=(24, 32),
+        render={},
+        settle_steps=0,
+    )
     (r,) = evaluate_policy(_ImagePolicy, spec, [0])
     assert r.steps == 3
 
 
 def test_evaluate_policy_rejects_bad_arguments() -> None:
-    common = dict(task=TASK, max_steps=5, obs_type="state", cameras=(), image_hw=None, render={},
-                  settle_steps=0)  # fmt: skip
+    common = dict(
+        task=TASK,
+        max_steps=5,
+        obs_type="state",
+        cameras=(),
+        image_hw=None,
+        render={},
+        settle_steps=0,
+    )
     spec = RolloutSpec(**common)
     with pytest.raises(ValueError, match="duplicate seeds"):
         evaluate_policy(_HoldPolicy, spec, [1, 1])
@@ -381,8 +431,15 @@ def test_rollouts_start_from_the_demos_settled_scene() -> None:
 @pytest.mark.parametrize("task", ["transfer_cube", "insertion", "cube_stack", "cube_drop"])
 def test_expert_rollouts_are_strict_successes(task) -> None:
     """The scripted expert's successes last (the default hold, from the settled start)."""
-    spec = RolloutSpec(task, max_steps=300, obs_type="state", cameras=(), image_hw=None,
-                       render={}, settle_steps=DEFAULT_SETTLE_STEPS)  # fmt: skip
+    spec = RolloutSpec(
+        task,
+        max_steps=300,
+        obs_type="state",
+        cameras=(),
+        image_hw=None,
+        render={},
+        settle_steps=DEFAULT_SETTLE_STEPS,
+    )
     (r,) = evaluate_policy(functools.partial(expert_policy, task, SPEED), spec, [0])
     assert r.success and r.strict_success, (task, r.max_reward, r.time_cost, r.steps)
 
@@ -417,8 +474,14 @@ def test_evaluate_stage_rolls_out_from_the_demos_settle_steps(tmp_path, monkeypa
         seen.update(vars(spec), factory=factory)
         return [_result(s, True, 50) for s in seeds]
 
-    obs = {"obs_type": "state", "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
-           "cameras": [], "image_hw": None}  # fmt: skip
+    obs = {
+        "obs_type": "state",
+        "state_dim": 14,
+        "env_state_dim": 7,
+        "action_dim": 14,
+        "cameras": [],
+        "image_hw": None,
+    }
     monkeypatch.setattr(stage, "check_eval_models", lambda *a: {"spec": {"obs": obs}})
     monkeypatch.setattr(stage, "evaluate_policy", fake_rollouts)
     summary, _, _ = stage.evaluate(p, paths, tmp_path / "videos")
@@ -451,8 +514,14 @@ def test_evaluate_stage_rolls_out_the_report_seeds(tmp_path, monkeypatch, varian
         seen.append(list(seeds))
         return [_result(s, s % 2 == 0, 50 if s % 2 == 0 else None) for s in seeds]
 
-    obs = {"obs_type": "state", "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
-           "cameras": [], "image_hw": None}  # fmt: skip
+    obs = {
+        "obs_type": "state",
+        "state_dim": 14,
+        "env_state_dim": 7,
+        "action_dim": 14,
+        "cameras": [],
+        "image_hw": None,
+    }
     monkeypatch.setattr(stage, "check_eval_models", lambda *a: {"spec": {"obs": obs}})
     monkeypatch.setattr(stage, "evaluate_policy", fake_rollouts)
     summary, _, _ = stage.evaluate(p, paths, tmp_path / "videos")
@@ -466,8 +535,9 @@ def test_evaluate_stage_rolls_out_the_report_seeds(tmp_path, monkeypatch, varian
     assert _seed_range(ranges, 200_000, n) == {"seed_range": "unnamed"}
 
 
-def test_failure_replays_never_overwrite_a_first_rollouts_video(tmp_path, monkeypatch,
-                                                               capsys) -> None:  # fmt: skip
+def test_failure_replays_never_overwrite_a_first_rollouts_video(
+    tmp_path, monkeypatch, capsys
+) -> None:
     """The first rollout's video is `seed<s>.mp4`; a failure replayed for its video is
     `seed<s>_failure.mp4`, and one already recorded is not rendered again. A line says the
     replays started (a minute or more of rendering with no rollout ending)."""
@@ -476,8 +546,15 @@ def test_failure_replays_never_overwrite_a_first_rollouts_video(tmp_path, monkey
     from hactvq.paths import Paths
     from tests.conftest import REPO
 
-    p = load_params(REPO / "params.yaml", ["evaluate.episodes=4", "tracking.enabled=true",
-                                           "tracking.n_videos=1", "tracking.n_failure_videos=2"])
+    p = load_params(
+        REPO / "params.yaml",
+        [
+            "evaluate.episodes=4",
+            "tracking.enabled=true",
+            "tracking.n_videos=1",
+            "tracking.n_failure_videos=2",
+        ],
+    )
     paths = Paths(TASK, "uniform", "act", "act", 0, root=tmp_path)
     _demo_store(paths.demos, settle_steps=20)
     rendered: list[int] = []
@@ -493,29 +570,46 @@ def test_failure_replays_never_overwrite_a_first_rollouts_video(tmp_path, monkey
             out.append(r)
         return out
 
-    obs = {"obs_type": "state", "state_dim": 14, "env_state_dim": 7, "action_dim": 14,
-           "cameras": [], "image_hw": None}  # fmt: skip
+    obs = {
+        "obs_type": "state",
+        "state_dim": 14,
+        "env_state_dim": 7,
+        "action_dim": 14,
+        "cameras": [],
+        "image_hw": None,
+    }
     monkeypatch.setattr(stage, "check_eval_models", lambda *a: {"spec": {"obs": obs}})
     monkeypatch.setattr(stage, "evaluate_policy", fake_rollouts)
     (tmp_path / "videos").mkdir()
     _, _, videos = stage.evaluate(p, paths, tmp_path / "videos")
     first = p.evaluate.seed
-    assert [v.name for v in videos] == [f"seed{first}.mp4", f"seed{first + 1}_failure.mp4",
-                                        f"seed{first + 2}_failure.mp4"]  # fmt: skip
+    assert [v.name for v in videos] == [
+        f"seed{first}.mp4",
+        f"seed{first + 1}_failure.mp4",
+        f"seed{first + 2}_failure.mp4",
+    ]
     assert rendered == [first, first + 1, first + 2]  # the recorded failure is not replayed
     assert [v.read_text() for v in videos] == [f"seed {s}" for s in rendered]
-    assert f"replaying 2 failed rollouts for their videos (seeds {first + 1}, {first + 2})" \
-        in capsys.readouterr().err  # fmt: skip
+    assert (
+        f"replaying 2 failed rollouts for their videos (seeds {first + 1}, {first + 2})"
+        in capsys.readouterr().err
+    )
 
 
 # ---------------------------------------------------------------------------- report
 
 
-def _write_eval(
-    root, task, dist, variant, n_success, n, time_cost=120, codes=None, seed=0
-) -> None:
-    res = [_result(s, s < n_success, time_cost if s < n_success else None,
-                   4 if s < n_success else 1, codes=codes) for s in range(n)]  # fmt: skip
+def _write_eval(root, task, dist, variant, n_success, n, time_cost=120, codes=None, seed=0) -> None:
+    res = [
+        _result(
+            s,
+            s < n_success,
+            time_cost if s < n_success else None,
+            4 if s < n_success else 1,
+            codes=codes,
+        )
+        for s in range(n)
+    ]
     m = summarize(res, task, dist, variant, np.array([150, 200, 250, 300]), HORIZON)
     m |= {"stage": f"evaluate@{task}-{dist}-{variant}-{seed}", "train_seed": seed}
     (root / f"{task}-{dist}-{variant}-s{seed}.json").write_text(json.dumps(m))
@@ -525,8 +619,13 @@ def _write_code_store(path, d: int, speeds: list[float], shift: float) -> None:
     from hactvq.data.store import EpisodeStore
 
     rng = np.random.default_rng(0)
-    eps = [{"z_embed": (rng.normal(size=(20, d)) + shift * v).astype(np.float32),
-            "z_index": np.zeros(20, np.int64)} for v in speeds]  # fmt: skip
+    eps = [
+        {
+            "z_embed": (rng.normal(size=(20, d)) + shift * v).astype(np.float32),
+            "z_index": np.zeros(20, np.int64),
+        }
+        for v in speeds
+    ]
     EpisodeStore.from_episodes(eps, {"speed": speeds}, {"task": TASK}).write(path)
 
 
@@ -545,21 +644,30 @@ def test_report_from_artifacts(tmp_path) -> None:
     _write_eval(eval_dir, TASK, "bimodal", "hact_vq", 10, 10, 80)
     runtime = reports / "runtime"
     (runtime / "train_gcact").mkdir(parents=True)
-    (runtime / "train_gcact" / f"{TASK}-uniform-hact_vq.json").write_text(json.dumps({
-        "stage": f"train_gcact@{TASK}-uniform-hact_vq", "wall_s": 3600.0}))
-    (metrics_dir / "train_gcact" / f"{TASK}-uniform-hact_vq.json").write_text(json.dumps({
-        "stage": f"train_gcact@{TASK}-uniform-hact_vq",
-        "final": {"subgoal/perplexity": 12.5, "subgoal/dead_frac": 0.25,
-                  "style/perplexity": 5.0},
-    }))  # fmt: skip
+    (runtime / "train_gcact" / f"{TASK}-uniform-hact_vq.json").write_text(
+        json.dumps({"stage": f"train_gcact@{TASK}-uniform-hact_vq", "wall_s": 3600.0})
+    )
+    (metrics_dir / "train_gcact" / f"{TASK}-uniform-hact_vq.json").write_text(
+        json.dumps(
+            {
+                "stage": f"train_gcact@{TASK}-uniform-hact_vq",
+                "final": {
+                    "subgoal/perplexity": 12.5,
+                    "subgoal/dead_frac": 0.25,
+                    "style/perplexity": 5.0,
+                },
+            }
+        )
+    )
     (metrics_dir / "train_gcact" / "broken.json").write_text("{not json")
     (figs / f"speeds-{TASK}-uniform.png").write_bytes(b"\x89PNG")
     _write_code_store(codes / f"{TASK}-uniform-act-s0.zarr", 8, [0.8, 1.2, 1.6, 2.0], 0.0)
     _write_code_store(codes / f"{TASK}-uniform-hact_vq-s0.zarr", 8, [0.8, 1.2, 1.6, 2.0], 3.0)
 
     out = reports / "README.md"
-    build_report(ReportSpec(eval_dir, metrics_dir, figs, codes, out, figs, 200, runtime,
-                            bootstrap=BOOT))  # fmt: skip
+    build_report(
+        ReportSpec(eval_dir, metrics_dir, figs, codes, out, figs, 200, runtime, bootstrap=BOOT)
+    )
     md = out.read_text()
 
     assert "not run" in md and "HACT-Vq (w/o TO)" in md
@@ -591,10 +699,16 @@ def test_report_from_artifacts(tmp_path) -> None:
     # the 600-step horizon: w/o TO (5 * 130 + 5 * 600) / 10 = 365 steps, with TO the mean of
     # (8 * 90 + 2 * 600) / 10 and (6 * 110 + 4 * 600) / 10, 249 steps
     # matched: training seed 0 of both, rollouts 0-4 both succeed in, 90 - 130 steps each
-    assert f"| {TASK}-uniform | 2.60 (5/10) | 2.00 (14/20) | -0.80 ⟨-0.80, -0.80⟩ (5) | 7.30 " \
-        "| 4.98 | 3.00 | 4.50 |" in md  # fmt: skip
-    assert md.index("## Table I") < md.index("(figures/success-rate.png)") < \
-        md.index("## Paired comparisons") < md.index("## Fig. 3")  # fmt: skip
+    assert (
+        f"| {TASK}-uniform | 2.60 (5/10) | 2.00 (14/20) | -0.80 ⟨-0.80, -0.80⟩ (5) | 7.30 "
+        "| 4.98 | 3.00 | 4.50 |" in md
+    )
+    assert (
+        md.index("## Table I")
+        < md.index("(figures/success-rate.png)")
+        < md.index("## Paired comparisons")
+        < md.index("## Fig. 3")
+    )
     assert f"| {TASK}-uniform-hact_vq-s1 | 10 |" in md  # per-seed details
 
     (eval_dir / "bad.json").write_text(json.dumps({"task": TASK}))
@@ -616,20 +730,39 @@ def test_report_reads_only_its_sweep(tmp_path, params_raw) -> None:
     _write_eval(eval_dir, TASK, "uniform", "act", 0, 10, seed=9)  # not a seed of this sweep
     _write_eval(eval_dir, TASK, "normal", "act", 0, 10)  # not a dist of this sweep
     (figs / f"speeds-{TASK}-normal.png").write_bytes(b"\x89PNG")
-    raw["experiment"].update(tasks=[TASK], dists=["uniform"], models=["act"], high_models=[],
-                             argmax_models=[], train_seeds=[0])  # fmt: skip
-    raw["experiment"]["more_seeds"].update(train_seeds=[], dists=[], models=[], high_models=[],
-                                           argmax_models=[])  # fmt: skip
+    raw["experiment"].update(
+        tasks=[TASK],
+        dists=["uniform"],
+        models=["act"],
+        high_models=[],
+        argmax_models=[],
+        train_seeds=[0],
+    )
+    raw["experiment"]["more_seeds"].update(
+        train_seeds=[], dists=[], models=[], high_models=[], argmax_models=[]
+    )
     cells = sweep_cells(validate(raw).experiment)
     assert cells == {f"{TASK}-uniform", f"{TASK}-uniform-act-s0"}
     out = tmp_path / "README.md"
-    build_report(ReportSpec(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200,
-                            cells=cells, bootstrap=BOOT))  # fmt: skip
+    build_report(
+        ReportSpec(
+            eval_dir,
+            tmp_path / "m",
+            figs,
+            tmp_path / "c",
+            out,
+            figs,
+            200,
+            cells=cells,
+            bootstrap=BOOT,
+        )
+    )
     md = out.read_text()
     assert "(5/10), strict 50%, **1 seed**" in md and "s9" not in md and "normal" not in md
     # all files
-    build_report(ReportSpec(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200,
-                            bootstrap=BOOT))  # fmt: skip
+    build_report(
+        ReportSpec(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, bootstrap=BOOT)
+    )
     assert "(5/20), strict 25%, seeds 50/0" in out.read_text()
 
 
@@ -638,8 +771,11 @@ def _add_strict(path, held: int) -> None:
     m = json.loads(path.read_text())
     for i, e in enumerate(m["per_episode"]):
         e["strict_success"] = i < held
-    m |= {"strict_successes": held, "strict_success_rate": held / m["episodes"],
-          "strict_success_ci95": list(wilson_interval(held, m["episodes"]))}  # fmt: skip
+    m |= {
+        "strict_successes": held,
+        "strict_success_rate": held / m["episodes"],
+        "strict_success_ci95": list(wilson_interval(held, m["episodes"])),
+    }
     path.write_text(json.dumps(m))
 
 
@@ -657,8 +793,11 @@ def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> N
     out = tmp_path / "README.md"
 
     def build() -> tuple[str, bytes]:
-        build_report(ReportSpec(eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200,
-                                bootstrap=BOOT))  # fmt: skip
+        build_report(
+            ReportSpec(
+                eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, bootstrap=BOOT
+            )
+        )
         return out.read_text(), (figs / "success-rate.png").read_bytes()
 
     md, png = build()
@@ -669,22 +808,28 @@ def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> N
     # 2 / 2^3, 2 / 2^5); rollout seeds alone, hact_vq averaged over its 2 training seeds
     # (1, 1, 1, 1, 1, 1, .5, .5, 0, 0): +20 and +40 points; time cost with failures at 600
     # steps, training seed 0: 192 - 365 and 192 - 456 steps, -3.46 s and -5.28 s
-    assert rows[0].startswith(f"| {TASK}-uniform | HACT-Vq − HACT-Vq (w/o TO) | 1 × 10 (A 2, "
-                              "B 1) | +30.0 ⟨+0.0, +60.0⟩ | 0.25 (3/0) | +20.0 [")  # fmt: skip
+    assert rows[0].startswith(
+        f"| {TASK}-uniform | HACT-Vq − HACT-Vq (w/o TO) | 1 × 10 (A 2, "
+        "B 1) | +30.0 ⟨+0.0, +60.0⟩ | 0.25 (3/0) | +20.0 ["
+    )
     assert rows[1].startswith(f"| {TASK}-uniform | HACT-Vq − ACT | 1 × 10 (A 2, B 1) | +50.0 ⟨")
     assert "| 0.062 (5/0) | +40.0 [" in rows[1]
     assert "| -3.46 ⟨" in rows[0] and "| -5.28 ⟨" in rows[1]
     # both succeed: 90 - 130 and 90 - 120 steps on each, -0.80 s and -0.60 s
     assert "| -0.80 ⟨-0.80, -0.80⟩ (5) |" in rows[0] and "| -0.60 ⟨-0.60, -0.60⟩ (3) |" in rows[1]
-    assert rows[1].endswith("| ahead over rollouts (1 training seed); faster over rollouts "
-                            "(1 training seed) |")  # fmt: skip
+    assert rows[1].endswith(
+        "| ahead over rollouts (1 training seed); faster over rollouts (1 training seed) |"
+    )
     assert "Δ strict success" in paired.split("|---")[0]  # every eval JSON records it
     assert f"{TASK}-bimodal: HACT-Vq (w/o TO) not run" in paired
     assert len(png) > 1000 and png.startswith(b"\x89PNG")
     assert build() == (md, png)  # byte-stable: fixed bootstrap seed, no PNG timestamp
 
-    for name in (f"{TASK}-uniform-hact_vq-s0", f"{TASK}-uniform-hact_vq-s1",
-                 f"{TASK}-uniform-act-s0"):  # fmt: skip
+    for name in (
+        f"{TASK}-uniform-hact_vq-s0",
+        f"{TASK}-uniform-hact_vq-s1",
+        f"{TASK}-uniform-act-s0",
+    ):
         _add_strict(eval_dir / f"{name}.json", held=2)
     md, _ = build()
     table = md.split("### Cube Transfer")[1].split("###")[0]
@@ -754,8 +899,15 @@ def test_batched_rollouts_match_one_at_a_time() -> None:
     torch.manual_seed(0)
     policy = make_policy("hact_vq", temporal_ensemble_coeff=0.01)
     seeds = [4, 5, 6, 7]
-    spec = RolloutSpec(TASK, max_steps=40, obs_type="state", cameras=(), image_hw=None,
-                       render={}, settle_steps=DEFAULT_SETTLE_STEPS)  # fmt: skip
+    spec = RolloutSpec(
+        TASK,
+        max_steps=40,
+        obs_type="state",
+        cameras=(),
+        image_hw=None,
+        render={},
+        settle_steps=DEFAULT_SETTLE_STEPS,
+    )
     one, many = _Recorded(policy), _Recorded(policy)
     alone = evaluate_policy(lambda: one, spec, seeds)
     batched = dataclasses.replace(spec, batch_size=4, vector_env="async")
@@ -787,7 +939,8 @@ def test_environment_processes_do_not_import_the_callers_main(monkeypatch) -> No
         assert not {"init_main_from_path", "init_main_from_name"} & set(data)
     assert (main.__dict__.get("__file__"), main.__dict__.get("__spec__")) == before
     assert {"init_main_from_path", "init_main_from_name"} & set(
-        multiprocessing.spawn.get_preparation_data("env"))
+        multiprocessing.spawn.get_preparation_data("env")
+    )
 
 
 def test_report_names_its_seeds_the_choices_made_on_them_and_its_departures() -> None:
@@ -800,8 +953,12 @@ def test_report_names_its_seeds_the_choices_made_on_them_and_its_departures() ->
     old = yaml.safe_load((REPO / "studies" / "image" / "params.yaml").read_text())
     md = "\n".join(protocol_lines(old, list(range(100_000, 100_050))))
     assert "**Rollout seeds** 100000-100049" in md and "before the seed ranges were named" in md
-    assert "`evaluate.min_pair_prob: 0.2`" in md and "`models.hact_vq.vq.revive_until: 1800`" \
-        in md and "`train_gcact.sampling: episode`" in md and "not a test of" in md
+    assert (
+        "`evaluate.min_pair_prob: 0.2`" in md
+        and "`models.hact_vq.vq.revive_until: 1800`" in md
+        and "`train_gcact.sampling: episode`" in md
+        and "not a test of" in md
+    )
     assert "| `evaluate.min_pair_prob` | 0.2 | 0 |" in md  # departures, image study: no sim.obs
     assert "| `high.image_encoder` | shared | own |" in md and "sim.obs_type" not in md
     now = compose_profile("default", REPO / "conf")

@@ -27,15 +27,18 @@ def make_store(path: Path, images: bool = False) -> EpisodeStore:
     rng = np.random.default_rng(0)
     episodes = []
     for t in LENGTHS:
-        ep = {k: rng.normal(size=(t, d)).astype(np.float32)
-              for k, d in (("qpos", 14), ("qvel", 14), ("action", 14), ("env_state", 7))}
+        ep = {
+            k: rng.normal(size=(t, d)).astype(np.float32)
+            for k, d in (("qpos", 14), ("qvel", 14), ("action", 14), ("env_state", 7))
+        }
         if images:
             ep["images/top"] = rng.integers(0, 255, (t, 8, 10, 3), dtype=np.uint8)
         episodes.append(ep)
     store = EpisodeStore.from_episodes(
-        episodes, {"speed": [0.8, 1.5, 2.0], "seed": [3, 4, 5], "success_step": [4, 6, 3]},
+        episodes,
+        {"speed": [0.8, 1.5, 2.0], "seed": [3, 4, 5], "success_step": [4, 6, 3]},
         {"fps": 50, "task": "transfer_cube", "dist": "uniform", "render": {}},
-    )  # fmt: skip
+    )
     store.write(path)
     return EpisodeStore.open(path)
 
@@ -48,10 +51,14 @@ def copy_from_path(path: Path) -> dict:
     backend, in diffusion_policy/common/replay_buffer.py (copy_from_path, copy_from_store,
     __init__): open the zarr 2 group read-only, load every array of `meta` and every member of
     `data`, then check `meta/episode_ends` and that each data array has its last end's frames."""
-    src_root = zarr.open_group(zarr.storage.LocalStore(path, read_only=True), mode="r",
-                               zarr_format=2)  # fmt: skip
-    meta = {k: (v[:] if v.shape else np.array(v)) for k, v in src_root["meta"].members()
-            if isinstance(v, zarr.Array)}  # fmt: skip
+    src_root = zarr.open_group(
+        zarr.storage.LocalStore(path, read_only=True), mode="r", zarr_format=2
+    )
+    meta = {
+        k: (v[:] if v.shape else np.array(v))
+        for k, v in src_root["meta"].members()
+        if isinstance(v, zarr.Array)
+    }
     data = {}
     for key, arr in src_root["data"].members():
         assert isinstance(arr, zarr.Array), f"data/{key} is a group: arr[:] would fail"
@@ -65,8 +72,10 @@ def copy_from_path(path: Path) -> dict:
 def test_replay_buffer_export_reads_back_as_diffusion_policy_does(tmp_path) -> None:
     store = make_store(tmp_path / "demos.zarr", images=True)
     out = tmp_path / "rb.zarr"
-    assert main(["export", "--format", "replay-buffer", "--store", str(store.path),
-                 "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(["export", "--format", "replay-buffer", "--store", str(store.path), "--out", str(out)])
+        == 0
+    )
     # zarr 2 on disk, compressed with what numcodecs 0.10 (diffusion_policy's pin) decodes
     assert (out / ".zgroup").is_file() and not list(out.rglob("zarr.json"))
     for meta in out.rglob(".zarray"):
@@ -115,10 +124,15 @@ def test_replay_buffer_export_loads_in_diffusion_policys_own_replay_buffer(tmp_p
     # diffusion_policy's replay_buffer.py itself (tests/third_party/, unmodified), under zarr 2
     store = make_store(tmp_path / "demos.zarr", images=True)
     out = tmp_path / "rb.zarr"
-    assert main(["export", "--format", "replay-buffer", "--store", str(store.path),
-                 "--out", str(out)]) == 0  # fmt: skip
-    res = subprocess.run([str(_zarr2_python()), "-c", READ, str(out), str(THIRD_PARTY)],
-                         capture_output=True, text=True)  # fmt: skip
+    assert (
+        main(["export", "--format", "replay-buffer", "--store", str(store.path), "--out", str(out)])
+        == 0
+    )
+    res = subprocess.run(
+        [str(_zarr2_python()), "-c", READ, str(out), str(THIRD_PARTY)],
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode == 0, res.stderr
     ep1 = slice(LENGTHS[0], LENGTHS[0] + LENGTHS[1])
     for backend, got in json.loads(res.stdout).items():
@@ -172,8 +186,10 @@ def test_the_docs_lerobot_read_back_runs_as_written(tmp_path, monkeypatch, capsy
     frames."""
     store = make_store(tmp_path / "demos.zarr")
     monkeypatch.chdir(tmp_path)
-    assert main(["export", "--format", "lerobot", "--store", str(store.path), "--out",
-                 "lerobot_ds"]) == 0  # fmt: skip
+    assert (
+        main(["export", "--format", "lerobot", "--store", str(store.path), "--out", "lerobot_ds"])
+        == 0
+    )
     capsys.readouterr()
     _lerobot_reader(monkeypatch, tmp_path)
     exec(compile(doc_block(USAGE, "## Exports"), USAGE, "exec"), {})
@@ -186,8 +202,9 @@ def test_the_docs_lerobot_read_back_runs_as_written(tmp_path, monkeypatch, capsy
 def test_lerobot_export_loads_in_lerobots_reader(tmp_path, monkeypatch) -> None:
     store = make_store(tmp_path / "demos.zarr")
     out = tmp_path / "lerobot"
-    assert main(["export", "--format", "lerobot", "--store", str(store.path),
-                 "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(["export", "--format", "lerobot", "--store", str(store.path), "--out", str(out)]) == 0
+    )
     read_lerobot = _lerobot_reader(monkeypatch, tmp_path)
     from ledataset.datasets.lerobot_dataset import CODEBASE_VERSION
 
@@ -203,14 +220,20 @@ def test_lerobot_export_loads_in_lerobots_reader(tmp_path, monkeypatch) -> None:
         assert item["episode_index"].item() == e and item["frame_index"].item() == i - starts[e]
         assert item["timestamp"].item() == pytest.approx((i - starts[e]) / 50)
         assert item["task"] == "transfer_cube"
-        for key, name in (("qpos", "observation.state"), ("qvel", "observation.velocity"),
-                          ("env_state", "observation.environment_state"), ("action", "action")):
+        for key, name in (
+            ("qpos", "observation.state"),
+            ("qvel", "observation.velocity"),
+            ("env_state", "observation.environment_state"),
+            ("action", "action"),
+        ):
             np.testing.assert_array_equal(item[name].numpy(), store.data[key][i])
     eps = ds.meta.episodes
     assert list(eps["length"]) == list(LENGTHS) and list(eps["speed"]) == pytest.approx(
-        [0.8, 1.5, 2.0])
-    np.testing.assert_allclose(ds.meta.stats["action"]["mean"], store.data["action"].mean(0),
-                               rtol=1e-6)  # fmt: skip
+        [0.8, 1.5, 2.0]
+    )
+    np.testing.assert_allclose(
+        ds.meta.stats["action"]["mean"], store.data["action"].mean(0), rtol=1e-6
+    )
 
 
 def test_lerobot_export_of_images_needs_no_images(tmp_path, capsys) -> None:

@@ -29,11 +29,15 @@ EVAL = Paths(**CELL, variant=CELL["model"])
 PROFILE = {
     "generate_demos.n_episodes.transfer_cube": 4,
     "tracking.enabled": False,
-    "train_gcact.steps": 40, "train_gcact.ckpt_every": 10, "train_gcact.log_every": 5,
+    "train_gcact.steps": 40,
+    "train_gcact.ckpt_every": 10,
+    "train_gcact.log_every": 5,
     "train_gcact.val_every": 20,
-    "train_to.steps": 20, "train_to.ckpt_every": 10,
-    "evaluate.episodes": 2, "evaluate.max_steps": 600,
-}  # fmt: skip
+    "train_to.steps": 20,
+    "train_to.ckpt_every": 10,
+    "evaluate.episodes": 2,
+    "evaluate.max_steps": 600,
+}
 
 pytestmark = pytest.mark.slow
 
@@ -51,10 +55,17 @@ def _cmd(name: str, *overrides: str) -> list[str]:
     return [sys.executable, f"stages/{name}.py", *args, *overrides]
 
 
-def stage(repo: Path, name: str, *overrides: str, extra_env: dict | None = None,
-          timeout: float = 300) -> subprocess.CompletedProcess:  # fmt: skip
-    return subprocess.run(_cmd(name, *overrides), cwd=repo, capture_output=True, text=True,
-                          env={**env(), **(extra_env or {})}, timeout=timeout)  # fmt: skip
+def stage(
+    repo: Path, name: str, *overrides: str, extra_env: dict | None = None, timeout: float = 300
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        _cmd(name, *overrides),
+        cwd=repo,
+        capture_output=True,
+        text=True,
+        env={**env(), **(extra_env or {})},
+        timeout=timeout,
+    )
 
 
 def ok(res: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
@@ -72,11 +83,17 @@ def one_line_error(res: subprocess.CompletedProcess, *needles: str) -> str:
     return lines[0]
 
 
-def kill_when(repo: Path, name: str, ready: Callable[[], bool], *overrides: str,
-              timeout: float = 120) -> None:  # fmt: skip
+def kill_when(
+    repo: Path, name: str, ready: Callable[[], bool], *overrides: str, timeout: float = 120
+) -> None:
     """Start a stage and SIGKILL it as soon as `ready()` holds (polled every 20 ms)."""
-    proc = subprocess.Popen(_cmd(name, *overrides), cwd=repo, env=env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    proc = subprocess.Popen(
+        _cmd(name, *overrides),
+        cwd=repo,
+        env=env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + timeout
     try:
         while not ready():
@@ -138,8 +155,11 @@ def test_same_inputs_give_identical_model_code_store_and_eval_json(repo: Path) -
 
 
 def _tree_bytes(root: Path) -> dict[str, bytes]:
-    return {p.relative_to(root).as_posix(): p.read_bytes()
-            for p in sorted(root.rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        p.relative_to(root).as_posix(): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 # ---------------------------------------------------------------------------- kill -9
@@ -158,8 +178,11 @@ def test_kill_during_training_leaves_no_model_and_the_rerun_resumes(repo: Path) 
     one_line_error(stage(repo, "encode_codes"), str(PATHS.gcact_config), "no such file")
     old = repo / PATHS.model_dir / "gcact.pt"
     shutil.copyfile(resume, old)  # a checkpoint where the old finished model was
-    one_line_error(stage(repo, "encode_codes"), f"{PATHS.model_dir}/gcact.pt: a model in the old "
-                   ".pt format; retrain it (dvc repro) to get gcact.safetensors + gcact.json")
+    one_line_error(
+        stage(repo, "encode_codes"),
+        f"{PATHS.model_dir}/gcact.pt: a model in the old "
+        ".pt format; retrain it (dvc repro) to get gcact.safetensors + gcact.json",
+    )
     old.unlink()
 
     res = ok(stage(repo, "train_gcact"))
@@ -198,8 +221,14 @@ def test_kill_between_the_weights_and_their_config_resumes_and_closes_the_killed
         f"sys.argv = {_cmd('train_gcact')[1:]!r}\n"
         "runpy.run_path(sys.argv[0], run_name='__main__')\n"
     )
-    killed = subprocess.run([sys.executable, "-c", script], cwd=repo, env=env(),
-                            capture_output=True, text=True, timeout=300)  # fmt: skip
+    killed = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=repo,
+        env=env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert killed.returncode == -signal.SIGKILL, killed.stderr
     assert weights.is_file() and not config.exists() and resume.is_file()
     assert _run_states(repo) == ["RUNNING"]
@@ -225,15 +254,20 @@ def test_kill_during_a_checkpoint_write_leaves_an_ignored_leftover_removed_next_
         f"with atomic_path({str(target)!r}) as tmp:\n"
         "    tmp.write_bytes(b''); print(tmp, flush=True); time.sleep(60)\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
-                            env=env())  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env()
+    )
     tmp = Path(proc.stdout.readline().strip())
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert tmp.exists() and tmp.stat().st_size == 0 and leftovers(target.parent) == [tmp.name]
-    ignored = subprocess.run([str(Path(sys.executable).parent / "dvc"), "check-ignore",
-                              str(tmp.relative_to(repo))], cwd=repo, env=env(),
-                             capture_output=True, text=True)  # fmt: skip
+    ignored = subprocess.run(
+        [str(Path(sys.executable).parent / "dvc"), "check-ignore", str(tmp.relative_to(repo))],
+        cwd=repo,
+        env=env(),
+        capture_output=True,
+        text=True,
+    )
     assert ignored.returncode == 0, ignored  # DVC never hashes it into dvc.lock
     ok(stage(repo, "train_gcact"))
     assert leftovers(target.parent) == []
@@ -263,8 +297,9 @@ def test_kill_during_a_store_write_leaves_a_leftover_that_the_rerun_removes(repo
         "meta = {'speed': [1.0], 'seed': [0], 'success_step': [5]}\n"
         f"s.EpisodeStore.from_episodes([ep], meta, {{}}).write({str(demos)!r})\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
-                            env=env())  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env()
+    )
     tmp = Path(proc.stdout.readline().strip())
     proc.send_signal(signal.SIGKILL)
     proc.wait()
@@ -290,11 +325,13 @@ def test_kill_during_evaluation_writes_no_eval_json(repo: Path) -> None:
 def test_removed_chunk_is_an_error_not_zeros(repo: Path) -> None:
     labeled = repo / PATHS.labeled
     before = _tree_bytes(labeled)
-    chunk = next(p for p in sorted((repo / PATHS.demos / "data" / "action").rglob("*"))
-                 if p.is_file() and "/c/" in p.as_posix())  # fmt: skip
+    chunk = next(
+        p
+        for p in sorted((repo / PATHS.demos / "data" / "action").rglob("*"))
+        if p.is_file() and "/c/" in p.as_posix()
+    )
     chunk.unlink()
-    one_line_error(stage(repo, "label_time"), str(PATHS.demos), "(array data/action)",
-                   "missing")  # fmt: skip
+    one_line_error(stage(repo, "label_time"), str(PATHS.demos), "(array data/action)", "missing")
     assert _tree_bytes(labeled) == before  # the previous output is untouched
     ok(stage(repo, "generate_demos"))
     ok(stage(repo, "label_time"))
@@ -313,26 +350,41 @@ def _old_pt_only(f: Path) -> None:
         f.with_suffix(suffix).unlink()
 
 
-_OLD_LINE = ("gcact.pt: a model in the old .pt format; retrain it (dvc repro) to get "
-             "gcact.safetensors + gcact.json")
+_OLD_LINE = (
+    "gcact.pt: a model in the old .pt format; retrain it (dvc repro) to get "
+    "gcact.safetensors + gcact.json"
+)
 
 
 @pytest.mark.parametrize(
     ("file", "damage", "needle"),
     [
         ("weights", lambda f: f.write_bytes(b""), "sha256 differs"),
-        ("weights", lambda f: f.write_bytes(f.read_bytes()[: f.stat().st_size // 2]),
-         "sha256 differs"),
+        (
+            "weights",
+            lambda f: f.write_bytes(f.read_bytes()[: f.stat().st_size // 2]),
+            "sha256 differs",
+        ),
         ("config", lambda f: f.write_bytes(b""), "not valid JSON"),
         ("config", lambda f: f.write_bytes(os.urandom(4096)), "not valid JSON"),
         ("config", lambda f: f.write_text('{"weight": [0.0]}'), "not a hactvq-level config"),
-        ("config", _older_format,
-         f"format_version {LEVEL_FORMAT_VERSION - 1}, this code reads {LEVEL_FORMAT_VERSION}"),
+        (
+            "config",
+            _older_format,
+            f"format_version {LEVEL_FORMAT_VERSION - 1}, this code reads {LEVEL_FORMAT_VERSION}",
+        ),
         ("config", _old_pt_only, _OLD_LINE),
     ],
-    ids=["empty-weights", "truncated-weights", "empty-config", "random-config",
-         "foreign-config", "older-format", "old-pt-model"],
-)  # fmt: skip
+    ids=[
+        "empty-weights",
+        "truncated-weights",
+        "empty-config",
+        "random-config",
+        "foreign-config",
+        "older-format",
+        "old-pt-model",
+    ],
+)
 def test_corrupt_model_file_is_one_line(repo: Path, file: str, damage, needle) -> None:
     path = {"weights": PATHS.gcact_weights, "config": PATHS.gcact_config}[file]
     damage(repo / path)
@@ -366,8 +418,13 @@ def test_unreachable_tracking_server_fails_fast_before_writing(repo: Path) -> No
     assert time.monotonic() - started < 20
     one_line_error(res, "127.0.0.1:9", "HACTVQ_TRACKING=0")
     assert out.read_bytes() == before
-    ok(stage(repo, "label_time", extra_env={"MLFLOW_TRACKING_URI": "http://127.0.0.1:9",
-                                            "HACTVQ_TRACKING": "0"}))  # fmt: skip
+    ok(
+        stage(
+            repo,
+            "label_time",
+            extra_env={"MLFLOW_TRACKING_URI": "http://127.0.0.1:9", "HACTVQ_TRACKING": "0"},
+        )
+    )
 
 
 def test_locked_tracking_database_is_one_line(repo: Path) -> None:
@@ -408,8 +465,11 @@ def test_locked_tracking_database_is_one_line(repo: Path) -> None:
         ("evaluate.max_steps=450", "evaluate.max_steps=450 is shorter than the slowest"),
         ("train_gcact.backbone_weights=resnet18.pth", "train_gcact.backbone_weights"),
         ("train_gcact.batch_size=60000", "train_gcact.batch_size=60000 exceeds"),
-        pytest.param("experiment.device=cuda", "experiment.device: cuda",
-                     marks=pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU here")),
+        pytest.param(
+            "experiment.device=cuda",
+            "experiment.device: cuda",
+            marks=pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU here"),
+        ),
     ],
 )
 def test_bad_param_stops_the_stage_before_writing(base: Path, override: str, key: str) -> None:
@@ -423,12 +483,29 @@ def test_bad_param_stops_the_stage_before_writing(base: Path, override: str, key
 
 
 def _cli(repo: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hactvq.cli", *args], cwd=repo, env=env(),
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "hactvq.cli", *args],
+        cwd=repo,
+        env=env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
-EVAL_CELL = ("eval", "--task", "transfer_cube", "--dist", "uniform", "--model", "hact_vq",
-             "--train-seed", "0", "--episodes", "1")  # fmt: skip
+EVAL_CELL = (
+    "eval",
+    "--task",
+    "transfer_cube",
+    "--dist",
+    "uniform",
+    "--model",
+    "hact_vq",
+    "--train-seed",
+    "0",
+    "--episodes",
+    "1",
+)
 
 
 @pytest.mark.parametrize(
@@ -436,13 +513,15 @@ EVAL_CELL = ("eval", "--task", "transfer_cube", "--dist", "uniform", "--model", 
     [
         ((*EVAL_CELL, "-o", "afile/e.json"), "afile/e.json: cannot be written"),
         ((*EVAL_CELL, "--video", "afile/x.mp4"), "afile/x.mp4: cannot be written"),
-        (("export", "--format", "lerobot", "--store", str(PATHS.demos), "--out", "afile/ds"),
-         "afile/ds: cannot be written"),
+        (
+            ("export", "--format", "lerobot", "--store", str(PATHS.demos), "--out", "afile/ds"),
+            "afile/ds: cannot be written",
+        ),
         (("config", "compose", "smoke", "-o", "afile/p.yaml"), "afile/p.yaml: cannot be written"),
         (("config", "compose", "default", "-o", "params.yaml"), "params.yaml is tracked by git"),
     ],
     ids=["eval-json", "eval-video", "export", "compose", "compose-over-tracked"],
-)  # fmt: skip
+)
 def test_an_output_the_cli_cannot_write_is_one_line_before_any_work(
     base: Path, args: tuple[str, ...], needle: str
 ) -> None:

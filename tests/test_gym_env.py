@@ -26,13 +26,17 @@ SPACE_ADVICE = ("we recommend using a symmetric and normalized space", "infinity
 
 @pytest.mark.parametrize("env_id", sorted(GYM_IDS.values()))
 def test_check_env_passes(env_id: str) -> None:
-    env = gym.make(f"hactvq.envs:{env_id}", max_episode_steps=20, render_mode="rgb_array",
-                   image_hw=(48, 64))  # fmt: skip
+    env = gym.make(
+        f"hactvq.envs:{env_id}", max_episode_steps=20, render_mode="rgb_array", image_hw=(48, 64)
+    )
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped)
-    other = [str(w.message) for w in caught
-             if not any(advice in str(w.message) for advice in SPACE_ADVICE)]  # fmt: skip
+    other = [
+        str(w.message)
+        for w in caught
+        if not any(advice in str(w.message) for advice in SPACE_ADVICE)
+    ]
     assert not other, other
     env.reset(seed=0)
     assert env.render().shape == (48, 64, 3)
@@ -57,8 +61,9 @@ def test_a_fresh_interpreter_makes_an_id_by_its_module_prefix() -> None:
         "ends = [env.step(a)[3] for _ in range(450)]\n"
         "print(ends.index(True) + 1, sum(ends))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
-                         check=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True
+    )
     assert out.stdout.split() == ["450", "1"]
 
 
@@ -66,8 +71,10 @@ def test_the_docs_gym_example_runs_as_written() -> None:
     """docs/usage.md "Gymnasium environments": its python block makes the id with the horizon
     it names and resets to a settled scene."""
     scope: dict = {}
-    exec(compile(doc_block("docs/usage.md", "## Gymnasium environments"), "docs/usage.md",
-                 "exec"), scope)  # fmt: skip
+    exec(
+        compile(doc_block("docs/usage.md", "## Gymnasium environments"), "docs/usage.md", "exec"),
+        scope,
+    )
     env, obs = scope["env"], scope["obs"]
     assert env.spec.id == "hactvq/TransferCube-v0" and env.spec.max_episode_steps == 600
     assert env.observation_space.contains(obs)
@@ -85,15 +92,21 @@ class _Hold:
 
 
 def test_rollouts_step_the_registered_env_to_the_evaluation_horizon() -> None:
-    spec = RolloutSpec("transfer_cube", 430, "state", (), None, {}, settle_steps=20,
-                       batch_size=2)  # fmt: skip
+    spec = RolloutSpec("transfer_cube", 430, "state", (), None, {}, settle_steps=20, batch_size=2)
     envs = make_vector_env(spec, [False, False])
     for env in envs.envs:
         assert env.env.spec.id == GYM_IDS["transfer_cube"]  # the made env, inside the episode
         assert env.env.spec.max_episode_steps == 430
     envs.close()
-    spec = RolloutSpec("transfer_cube", max_steps=430, obs_type="state", cameras=(),
-                       image_hw=None, render={}, settle_steps=20)  # fmt: skip
+    spec = RolloutSpec(
+        "transfer_cube",
+        max_steps=430,
+        obs_type="state",
+        cameras=(),
+        image_hw=None,
+        render={},
+        settle_steps=20,
+    )
     (r,) = evaluate_policy(_Hold, spec, [0])
     assert not r.success and r.steps == 430  # not cut at the task's 400 expert steps
 
@@ -108,8 +121,15 @@ def test_the_env_and_the_runner_see_the_same_scene() -> None:
             seen.append(o["env_state"].numpy()[0])
             return o["qpos"]
 
-    spec = RolloutSpec("insertion", max_steps=1, obs_type="state", cameras=(), image_hw=None,
-                       render={}, settle_steps=20)  # fmt: skip
+    spec = RolloutSpec(
+        "insertion",
+        max_steps=1,
+        obs_type="state",
+        cameras=(),
+        image_hw=None,
+        render={},
+        settle_steps=20,
+    )
     evaluate_policy(Record, spec, [11])
     np.testing.assert_array_equal(seen[0], obs["env_state"].astype(np.float32))
     env.close()
@@ -125,9 +145,20 @@ def test_sim_bench_steps_the_image_presets_camera_beside_a_cameraless_env(monkey
     assert res["steps"] == 3 and res["no_camera_ms"] > 0 and res["one_camera_ms"] > 0
     assert res["frame_ms"] == pytest.approx(res["one_camera_ms"] - res["no_camera_ms"])
     rate = {"expert_steps_per_s": 1.0, "raw_steps_per_s": 2.0, "ratio": 0.5}
-    text = format_benchmark({"task": "transfer_cube", "speed": 1.0, "episodes": 1, "camera": "top",
-                             "image_hw": [60, 80], "render": cam["render"], "mujoco_gl": "egl",
-                             "no_camera": rate, "one_camera": rate, "env_step": res})  # fmt: skip
+    text = format_benchmark(
+        {
+            "task": "transfer_cube",
+            "speed": 1.0,
+            "episodes": 1,
+            "camera": "top",
+            "image_hw": [60, 80],
+            "render": cam["render"],
+            "mujoco_gl": "egl",
+            "no_camera": rate,
+            "one_camera": rate,
+            "env_step": res,
+        }
+    )
     assert f"frame {res['frame_ms']:.2f} ms" in text.splitlines()[-1]
     with pytest.raises(ValueError, match="steps must be"):
         env_step_ms("transfer_cube", "top", (60, 80), steps=0)
@@ -143,8 +174,12 @@ def test_sim_bench_mesh_detail_reaches_the_render_settings(monkeypatch, capsys) 
         lambda *a, render=None, **kw: seen.setdefault("render", render) and {},
     )
     assert bench.main_bench(["--preset", "image", "--mesh-detail", "0.25", "--json"]) == 0
-    assert seen["render"] == {"shadows": False, "multisamples": 0, "fovy": {"top": 50.0},
-                              "mesh_detail": 0.25}  # fmt: skip
+    assert seen["render"] == {
+        "shadows": False,
+        "multisamples": 0,
+        "fovy": {"top": 50.0},
+        "mesh_detail": 0.25,
+    }
     capsys.readouterr()
 
 
@@ -182,8 +217,16 @@ class _NaNAfter(_Hold):
 def test_rollouts_count_the_episodes_a_nonfinite_action_ended() -> None:
     from hactvq.reporting.metrics import summarize
 
-    spec = RolloutSpec("transfer_cube", max_steps=8, obs_type="state", cameras=(), image_hw=None,
-                       render={}, settle_steps=0, batch_size=2)  # fmt: skip
+    spec = RolloutSpec(
+        "transfer_cube",
+        max_steps=8,
+        obs_type="state",
+        cameras=(),
+        image_hw=None,
+        render={},
+        settle_steps=0,
+        batch_size=2,
+    )
     held, nan = evaluate_policy(_NaNAfter, spec, [0, 1])
     assert (held.nonfinite_action, held.steps) == (False, 8)
     assert (nan.nonfinite_action, nan.success, nan.steps) == (True, False, 3)

@@ -69,7 +69,8 @@ def test_feature_map_size_is_the_backbones() -> None:
 def test_dc5_doubles_the_feature_map_with_the_same_weights() -> None:
     plain, dc5 = ResNet18([8, 8, 16, 16], "group"), ResNet18([8, 8, 16, 16], "group", True)
     assert {k: v.shape for k, v in plain.state_dict().items()} == {
-        k: v.shape for k, v in dc5.state_dict().items()}  # a torchvision file loads into both
+        k: v.shape for k, v in dc5.state_dict().items()
+    }  # a torchvision file loads into both
     dc5.load_state_dict(plain.state_dict())
     for hw in ((60, 80), (33, 47)):
         with torch.no_grad():
@@ -91,8 +92,12 @@ def test_shared_features_give_the_same_actions_as_the_unshared_path(variant: str
         codes = torch.tensor([1, 3]), torch.tensor([0, 2])
         if variant == "hact":
             codes = torch.randn(2, 8), torch.randn(2, 8)
-        torch.testing.assert_close(low.predict_chunk(obs, *codes, image_features=features),
-                                   low.predict_chunk(obs, *codes), rtol=0, atol=0)  # fmt: skip
+        torch.testing.assert_close(
+            low.predict_chunk(obs, *codes, image_features=features),
+            low.predict_chunk(obs, *codes),
+            rtol=0,
+            atol=0,
+        )
     for seed in (0, 1):  # the policy against its two levels called apart, same draws
         torch.manual_seed(seed)
         chunk = policy.predict_action_chunk(obs)
@@ -180,9 +185,12 @@ def test_augmentation_is_seeded_and_drawn_per_image(kind: str) -> None:
     h, w = first.shape[-2:]
     offsets = []
     for n in range(len(x)):
-        found = [(t, u) for t in range(padded.shape[2] - h + 1)
-                 for u in range(padded.shape[3] - w + 1)
-                 if torch.equal(padded[n, :, t : t + h, u : u + w], first[n])]  # fmt: skip
+        found = [
+            (t, u)
+            for t in range(padded.shape[2] - h + 1)
+            for u in range(padded.shape[3] - w + 1)
+            if torch.equal(padded[n, :, t : t + h, u : u + w], first[n])
+        ]
         assert found, n
         offsets.append(found[0])
     assert len(set(offsets)) > 1
@@ -196,8 +204,12 @@ def test_a_model_augments_in_training_only() -> None:
     plain.load_state_dict(shift.state_dict())  # augmentation has no weights
     obs, codes = obs_of(batch), (torch.arange(B) % 3, torch.arange(B) % 2)
     with torch.no_grad():
-        torch.testing.assert_close(shift.eval().predict_chunk(obs, *codes),
-                                   plain.eval().predict_chunk(obs, *codes), rtol=0, atol=0)
+        torch.testing.assert_close(
+            shift.eval().predict_chunk(obs, *codes),
+            plain.eval().predict_chunk(obs, *codes),
+            rtol=0,
+            atol=0,
+        )
     shift.train()
     plain.train()
     losses = []
@@ -216,8 +228,10 @@ def test_loaded_resnet_weights_freeze_batch_norm(tmp_path: Any) -> None:
     torch.manual_seed(0)
     over = {"policy.backbone.norm": "batch"}
     donor = ResNet18([8, 8, 16, 16], "batch")
-    state = {k: torch.randn_like(v) if v.is_floating_point() else v
-             for k, v in donor.state_dict().items()}  # fmt: skip
+    state = {
+        k: torch.randn_like(v) if v.is_floating_point() else v
+        for k, v in donor.state_dict().items()
+    }
     for k in state:
         if k.endswith("running_var"):
             state[k] = state[k].abs() + 0.5
@@ -234,11 +248,14 @@ def test_loaded_resnet_weights_freeze_batch_norm(tmp_path: Any) -> None:
         assert torch.equal(value, before[key]), key
     x = torch.rand(2, 3, 32, 40)
     torch.testing.assert_close(backbone.train()(x), backbone.eval()(x))
-    groups = {g["name"]: g for g in build_optimizer(model, lr=1e-3, weight_decay=0.0,
-                                                     backbone_lr=1e-5).param_groups}  # fmt: skip
+    groups = {
+        g["name"]: g
+        for g in build_optimizer(model, lr=1e-3, weight_decay=0.0, backbone_lr=1e-5).param_groups
+    }
     frozen = {id(p) for m in norms for p in m.parameters()}
     assert groups["backbone"]["lr"] == 1e-5 and frozen.isdisjoint(
-        id(p) for g in groups.values() for p in g["params"])  # fmt: skip
+        id(p) for g in groups.values() for p in g["params"]
+    )
     # A model file rebuilt from its spec (plain batch norm) acts the same in eval.
     rebuilt = make("act", "image", over)
     rebuilt.load_state_dict(model.state_dict())
@@ -251,8 +268,10 @@ def test_loaded_resnet_weights_freeze_batch_norm(tmp_path: Any) -> None:
 
 def test_backbone_lr_reaches_the_resnet_only() -> None:
     image = make("hact_vq", "image")
-    groups = {g["name"]: g for g in build_optimizer(image, lr=1e-3, weight_decay=0.0,
-                                                     backbone_lr=1e-4).param_groups}  # fmt: skip
+    groups = {
+        g["name"]: g
+        for g in build_optimizer(image, lr=1e-3, weight_decay=0.0, backbone_lr=1e-4).param_groups
+    }
     resnet = {id(p) for p in image.obs_encoder.images.backbone.parameters()}
     assert {id(p) for p in groups["backbone"]["params"]} == resnet
     assert groups["backbone"]["lr"] == 1e-4 and groups["default"]["lr"] == 1e-3
@@ -266,8 +285,11 @@ def test_backbone_lr_reaches_the_resnet_only() -> None:
 def test_image_features_dataset_carries_features_and_no_images() -> None:
     n, ends = 9, np.array([5, 9])
     feats = np.arange(n * 2 * 3, dtype=np.float32).reshape(n, 2, 3)
-    arrays = {"qpos": np.zeros((n, 14), np.float32), "action": np.zeros((n, 14), np.float32),
-              "image_features": feats}  # fmt: skip
+    arrays = {
+        "qpos": np.zeros((n, 14), np.float32),
+        "action": np.zeros((n, 14), np.float32),
+        "image_features": feats,
+    }
     ds = ChunkDataset(arrays, ends, np.array([0, 1]), 2, 1, obs_type="image_features")
     b = ds.sample_batch(np.array([0, 4, 6]))
     assert torch.equal(b["image_features"], torch.from_numpy(feats[[0, 4, 6]]))
@@ -341,14 +363,21 @@ def _image_store(p: Any, n_episodes: int = 4, length: int = 48) -> Any:
 
     rng = np.random.default_rng(0)
     h, w = p.sim.image_height, p.sim.image_width
-    eps = [{"qpos": rng.normal(size=(length, 14)).astype(np.float32),
+    eps = [
+        {
+            "qpos": rng.normal(size=(length, 14)).astype(np.float32),
             "qvel": np.zeros((length, 14), np.float32),
             "action": rng.normal(size=(length, 14)).astype(np.float32),
             "env_state": rng.normal(size=(length, 7)).astype(np.float32),
-            "images/top": rng.integers(0, 255, (length, h, w, 3), dtype=np.uint8)}
-           for _ in range(n_episodes)]  # fmt: skip
-    meta = {"speed": [1.0] * n_episodes, "seed": range(n_episodes),
-            "success_step": [length] * n_episodes}  # fmt: skip
+            "images/top": rng.integers(0, 255, (length, h, w, 3), dtype=np.uint8),
+        }
+        for _ in range(n_episodes)
+    ]
+    meta = {
+        "speed": [1.0] * n_episodes,
+        "seed": range(n_episodes),
+        "success_step": [length] * n_episodes,
+    }
     store = EpisodeStore.from_episodes(eps, meta, {"fps": 50, "task": "transfer_cube"})
     return label_store(store, p.label_time.bin_size, p.label_time.n_bins)
 
@@ -408,13 +437,16 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
         return policy
 
     spec = RolloutSpec(
-        "transfer_cube", max_steps=5, obs_type="image", cameras=tuple(p.sim.cameras),
-        image_hw=(p.sim.image_height, p.sim.image_width), render=p.sim.render.model_dump(),
+        "transfer_cube",
+        max_steps=5,
+        obs_type="image",
+        cameras=tuple(p.sim.cameras),
+        image_hw=(p.sim.image_height, p.sim.image_width),
+        render=p.sim.render.model_dump(),
         settle_steps=0,
-    )  # fmt: skip
+    )
     (result,) = evaluate_policy(factory, spec, [p.evaluate.seed])
     assert result.steps == 5 and counted["calls"] == [5] and result.codes is not None
 
     # own: nothing stored beside the codes (the GC-ACT does not depend on high.*)
     assert "image_features" not in encode_codes(_stage_params("own"), paths).data
-

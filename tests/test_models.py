@@ -39,22 +39,44 @@ NETWORKS = {
     "hact_high": ("hact", "high"),
 }
 TINY = {  # every size small, dropout off; the rest is the smoke preset
-    "policy": {"chunk_size": K, "subgoal_offset": K, "d_model": 32, "n_heads": 2,
-               "dim_feedforward": 64, "n_encoder_layers": 1, "n_decoder_layers": 1,
-               "n_latent_encoder_layers": 1, "dropout": 0.0,
-               "backbone": {"widths": [8, 8, 16, 16], "norm": "group", "dilation": False}},
-    "high": {"d_model": 32, "n_heads": 2, "dim_feedforward": 64, "n_encoder_layers": 1,
-             "n_decoder_layers": 1, "dropout": 0.0, "style_ce_weight": 1.0, "time_weight": 1.0},
+    "policy": {
+        "chunk_size": K,
+        "subgoal_offset": K,
+        "d_model": 32,
+        "n_heads": 2,
+        "dim_feedforward": 64,
+        "n_encoder_layers": 1,
+        "n_decoder_layers": 1,
+        "n_latent_encoder_layers": 1,
+        "dropout": 0.0,
+        "backbone": {"widths": [8, 8, 16, 16], "norm": "group", "dilation": False},
+    },
+    "high": {
+        "d_model": 32,
+        "n_heads": 2,
+        "dim_feedforward": 64,
+        "n_encoder_layers": 1,
+        "n_decoder_layers": 1,
+        "dropout": 0.0,
+        "style_ce_weight": 1.0,
+        "time_weight": 1.0,
+    },
     "label_time": {"n_bins": N_BINS, "bin_size": BIN},
     "models": {
         "act": {"latent_dim": 8, "kl_weight": 10.0},
         "act_vq": {"n_style_codes": N_Z, "style_code_dim": 8, "style_weight": 1.0},
         "hact": {"subgoal_code_dim": 8, "style_code_dim": 8, "kl_weight": 1.0},
-        "hact_vq": {"n_subgoal_codes": N_H, "n_style_codes": N_Z, "subgoal_code_dim": 8,
-                    "style_code_dim": 8, "subgoal_weight": 1.0, "style_weight": 1.0},
+        "hact_vq": {
+            "n_subgoal_codes": N_H,
+            "n_style_codes": N_Z,
+            "subgoal_code_dim": 8,
+            "style_code_dim": 8,
+            "subgoal_weight": 1.0,
+            "style_weight": 1.0,
+        },
     },
     "evaluate": {"n_action_steps": 1, "temporal_ensemble_coeff": None, "n_samples": 10},
-}  # fmt: skip
+}
 VQ = {"commitment_weight": 0.25, "revive_dead_codes": True, "dead_code_window": 50}
 
 
@@ -122,8 +144,9 @@ def obs_of(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 
 def high_obs_of(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """What a high level sees: obs_of, and the image features a shared one reads."""
-    return obs_of(batch) | ({"image_features": batch["image_features"]}
-                            if "image_features" in batch else {})  # fmt: skip
+    return obs_of(batch) | (
+        {"image_features": batch["image_features"]} if "image_features" in batch else {}
+    )
 
 
 def make_policy(variant: str, obs_type: str = "state", **ev: Any) -> ChunkPolicy:
@@ -413,13 +436,15 @@ def _hand_built_to(mode_bias: torch.Tensor | None = None) -> TOTransformer:
 def test_to_picks_least_expected_time() -> None:
     to = _hand_built_to()
     obs = obs_of(make_batch(b=3))
-    out = to.select_codes(obs, "to", n_samples=200,
-                           generators=[torch.Generator().manual_seed(r) for r in range(3)])
+    out = to.select_codes(
+        obs, "to", n_samples=200, generators=[torch.Generator().manual_seed(r) for r in range(3)]
+    )
     assert out["h_index"].tolist() == [2, 2, 2] and out["z_index"].tolist() == [1, 1, 1]
     torch.testing.assert_close(out["expected_time"], torch.full((3,), 0.5 * BIN))
     # With one sample there is no choice: the time is almost always the slow one.
-    slow = to.select_codes(obs, "to", n_samples=1,
-                            generators=[torch.Generator().manual_seed(9 + r) for r in range(3)])
+    slow = to.select_codes(
+        obs, "to", n_samples=1, generators=[torch.Generator().manual_seed(9 + r) for r in range(3)]
+    )
     assert float(slow["expected_time"].max()) == pytest.approx((N_BINS - 0.5) * BIN)
 
 
@@ -506,8 +531,9 @@ class _CountingHigh:
         self.to, self.cycle, self.calls = to, cycle, 0
 
     def __call__(self, obs, mode, n_samples, min_pair_prob, generators=None):  # type: ignore[no-untyped-def]
-        out = self.to.__class__.select_codes(self.to, obs, mode, n_samples, min_pair_prob,
-                                             generators=generators)  # fmt: skip
+        out = self.to.__class__.select_codes(
+            self.to, obs, mode, n_samples, min_pair_prob, generators=generators
+        )
         if self.cycle is not None:
             out["h_index"] = torch.tensor([self.cycle[self.calls % len(self.cycle)]])
         self.calls += 1
@@ -740,8 +766,16 @@ def test_commitment_weight_weights_eq3s_second_term() -> None:
 
     x0 = torch.randn(16, 8, generator=torch.Generator().manual_seed(0))
     for beta in (0.0, 0.25, 1.0):
-        vq = VectorQuantizer(N_H, 8, VQConfig(commitment_weight=beta, revive_dead_codes=False,
-                                              dead_code_window=50, revive_until=None)).eval()
+        vq = VectorQuantizer(
+            N_H,
+            8,
+            VQConfig(
+                commitment_weight=beta,
+                revive_dead_codes=False,
+                dead_code_window=50,
+                revive_until=None,
+            ),
+        ).eval()
         x = x0.clone().requires_grad_(True)
         out = vq(x)
         x_q = vq.codebook[out.indices].detach()
@@ -750,7 +784,8 @@ def test_commitment_weight_weights_eq3s_second_term() -> None:
         out.loss.backward()
         torch.testing.assert_close(x.grad, beta * 2 * (x0 - x_q) / x0.numel())
         codebook_grad = torch.zeros_like(vq.codebook).index_add_(
-            0, out.indices, 2 * (x_q - x0) / x0.numel())  # fmt: skip
+            0, out.indices, 2 * (x_q - x0) / x0.numel()
+        )
         torch.testing.assert_close(vq.codebook.grad, codebook_grad)
 
 
@@ -763,8 +798,9 @@ def test_c1_c2_weight_the_vq_losses_of_eq7() -> None:
         net.vq_cfg = net.vq_cfg.model_copy(update={"subgoal_weight": c1, "style_weight": c2})
         loss, m = net(batch)
         losses[c1, c2] = loss.item()
-        assert float(loss) == pytest.approx(m["l1"] + c1 * m["subgoal/vq_loss"]
-                                            + c2 * m["style/vq_loss"], rel=1e-5)  # fmt: skip
+        assert float(loss) == pytest.approx(
+            m["l1"] + c1 * m["subgoal/vq_loss"] + c2 * m["style/vq_loss"], rel=1e-5
+        )
     l_h, l_z = losses[1, 0] - losses[0, 0], losses[0, 1] - losses[0, 0]
     assert l_h > 0 and l_z > 0
     assert losses[2, 3] == pytest.approx(losses[0, 0] + 2 * l_h + 3 * l_z, rel=1e-5)
@@ -777,8 +813,9 @@ def test_c3_c4_weight_the_to_losses_of_eq8_and_eq10() -> None:
     for c3, c4 in ((0.0, 0.0), (1.0, 1.0), (0.5, 3.0)):
         to.style_ce_weight, to.time_weight = c3, c4
         loss, m = to(batch)
-        assert float(loss) == pytest.approx(m["ce_h"] + c3 * m["ce_z"] + c4 * m["ce_time"],
-                                            rel=1e-5)  # fmt: skip
+        assert float(loss) == pytest.approx(
+            m["ce_h"] + c3 * m["ce_z"] + c4 * m["ce_time"], rel=1e-5
+        )
         assert c3 + c4 > 0 or float(loss) == pytest.approx(m["ce_h"], rel=1e-6)
 
 
@@ -794,8 +831,14 @@ def _to_batch(b: int, g: torch.Generator) -> dict[str, torch.Tensor]:
     h, z = torch.randint(0, N_H, (b,), generator=g), torch.randint(0, N_Z, (b,), generator=g)
     fast_h, fast_z = (torch.tensor([FAST[k][i] for k in (0, 1)])[kind] for i in (0, 1))
     fast = (h == fast_h) & (z == fast_z)
-    return {"qpos": qpos, "env_state": torch.randn(b, S, generator=g), "h_index": h,
-            "z_index": z, "time_bin": torch.where(fast, 0, N_BINS - 1), "kind": kind}  # fmt: skip
+    return {
+        "qpos": qpos,
+        "env_state": torch.randn(b, S, generator=g),
+        "h_index": h,
+        "z_index": z,
+        "time_bin": torch.where(fast, 0, N_BINS - 1),
+        "kind": kind,
+    }
 
 
 def test_to_trained_on_a_known_fast_mode_selects_it_row_by_row() -> None:
@@ -821,6 +864,10 @@ def test_to_trained_on_a_known_fast_mode_selects_it_row_by_row() -> None:
     assert list(zip(out["h_index"].tolist(), out["z_index"].tolist(), strict=True)) == want
     assert float(out["expected_time"].max()) < 0.3 * N_BINS * BIN  # a short remaining time
     # one row alone draws what it drew in the batch: its samples are its own
-    alone = to.select_codes({k: v[5:6] for k, v in obs.items()}, "to", n_samples=60,
-                            generators=[torch.Generator().manual_seed(5)])  # fmt: skip
+    alone = to.select_codes(
+        {k: v[5:6] for k, v in obs.items()},
+        "to",
+        n_samples=60,
+        generators=[torch.Generator().manual_seed(5)],
+    )
     assert (int(alone["h_index"]), int(alone["z_index"])) == want[5]

@@ -19,12 +19,22 @@ BOOT = Bootstrap(n_resamples=2000, seed=0, method="BCa")
 HORIZON = 400  # steps
 
 
-def _eval(outcomes: dict[int, int | None], train_seed: int = 0, horizon: int | None = HORIZON,
-          strict: bool = False) -> dict:  # fmt: skip
+def _eval(
+    outcomes: dict[int, int | None],
+    train_seed: int = 0,
+    horizon: int | None = HORIZON,
+    strict: bool = False,
+) -> dict:
     """An eval JSON: {rollout seed: time cost in steps (success) or None (failure)}."""
-    per_episode = [{"seed": s, "success": t is not None, "time_cost": t,
-                    "steps": 300 if t is None else t + 10}  # a failure ran 300, not 400
-                   for s, t in outcomes.items()]  # fmt: skip
+    per_episode = [
+        {
+            "seed": s,
+            "success": t is not None,
+            "time_cost": t,
+            "steps": 300 if t is None else t + 10,
+        }  # a failure ran 300, not 400
+        for s, t in outcomes.items()
+    ]
     if strict:
         for e in per_episode:
             e["strict_success"] = e["success"] and e["seed"] % 2 == 0
@@ -59,8 +69,7 @@ def test_always_against_never_is_plus_one() -> None:
 
 
 def test_an_eval_json_without_horizon_counts_a_failure_at_its_steps() -> None:
-    c = compare_variants([_eval({0: 150, 1: 150})], [_eval({0: None, 1: None}, horizon=None)],
-                         BOOT)  # fmt: skip
+    c = compare_variants([_eval({0: 150, 1: 150})], [_eval({0: None, 1: None}, horizon=None)], BOOT)
     assert c.outcomes["time_cost_horizon"].mean == -150.0  # 150 - 300
 
 
@@ -158,8 +167,11 @@ def test_the_clustered_interval_holds_the_training_noise() -> None:
     seeds alone (each seed's outcome averaged over trainings: +-1/3) the interval is narrow;
     the two-stage bootstrap spreads over the trainings' disagreement."""
     n = 40
-    a = [_eval({s: 100 for s in range(n)}, 0), _eval({s: None for s in range(n)}, 1),
-         _eval({s: (100 if s % 2 else None) for s in range(n)}, 2)]  # fmt: skip
+    a = [
+        _eval({s: 100 for s in range(n)}, 0),
+        _eval({s: None for s in range(n)}, 1),
+        _eval({s: (100 if s % 2 else None) for s in range(n)}, 2),
+    ]
     b = [_eval({s: (100 if s % 2 else None) for s in range(n)}, k) for k in range(3)]
     c = compare_variants(a, b, BOOT)
     d = c.clustered["success"]
@@ -169,13 +181,17 @@ def test_the_clustered_interval_holds_the_training_noise() -> None:
     r_low, r_high = c.outcomes["success"].ci95  # rollout seeds only
     assert high - low > 2.5 * (r_high - r_low)
     # every training agrees: the interval resolves it, and only several trainings can
-    same = compare_variants([_eval({s: 100 for s in range(n)}, k) for k in range(3)],
-                            [_eval({s: (100 if s < 30 else None) for s in range(n)}, k)
-                             for k in range(3)], BOOT).clustered["success"]  # fmt: skip
+    same = compare_variants(
+        [_eval({s: 100 for s in range(n)}, k) for k in range(3)],
+        [_eval({s: (100 if s < 30 else None) for s in range(n)}, k) for k in range(3)],
+        BOOT,
+    ).clustered["success"]
     assert same.mean == pytest.approx(0.25) and same.ci95[0] > 0 and same.resolved
-    one = compare_variants([_eval({s: 100 for s in range(n)})],
-                           [_eval({s: (100 if s < 30 else None) for s in range(n)})],
-                           BOOT).clustered["success"]  # fmt: skip
+    one = compare_variants(
+        [_eval({s: 100 for s in range(n)})],
+        [_eval({s: (100 if s < 30 else None) for s in range(n)})],
+        BOOT,
+    ).clustered["success"]
     assert one.excludes_zero and not one.resolved  # one training: its noise is unmeasured
 
 
@@ -191,8 +207,10 @@ def test_mcnemar_counts_the_discordant_rollouts() -> None:
     """Three rollouts that only A succeeded in, none that only B did: the default profile's
     "+2.0 points" of issue 26, p = 2 * 0.5^3 = 0.25."""
     a = [_eval({s: 100 for s in range(50)}, k) for k in range(3)]
-    b = [_eval({s: (None if (k, s) in {(0, 3), (1, 7), (2, 9)} else 100) for s in range(50)},
-               k) for k in range(3)]  # fmt: skip
+    b = [
+        _eval({s: (None if (k, s) in {(0, 3), (1, 7), (2, 9)} else 100) for s in range(50)}, k)
+        for k in range(3)
+    ]
     c = compare_variants(a, b, BOOT)
     assert c.mcnemar["success"] == McNemar(a_only=3, b_only=0, p=pytest.approx(0.25))
     assert c.clustered["success"].mean == pytest.approx(0.02)

@@ -37,8 +37,9 @@ OVERRIDES: dict[str, Any] = {
     "experiment.train_seeds": [0],
     "experiment.dists": [DIST],
     "tracking.enabled": False,
-    "generate_demos.n_episodes": dict.fromkeys(("transfer_cube", "insertion", "cube_stack",
-                                                "cube_drop"), 2),
+    "generate_demos.n_episodes": dict.fromkeys(
+        ("transfer_cube", "insertion", "cube_stack", "cube_drop"), 2
+    ),
     "generate_demos.n_workers": 2,
     "speed_dists.uniform.low": 1.9,  # high: 2.0, the paper's fastest
     "experiment.torch_threads": 1,  # `make test` runs a worker per core
@@ -50,8 +51,16 @@ OVERRIDES: dict[str, Any] = {
     "report.bootstrap_resamples": 100,
     **{f"{s}.{k}": v for s in ("train_gcact", "train_to") for k, v in LOOPS.items()},
 }
-STAGE_GROUPS = ("generate_demos", "label_time", "train_gcact", "encode_codes", "train_to",
-                "evaluate", "evaluate_argmax", "report")  # fmt: skip
+STAGE_GROUPS = (
+    "generate_demos",
+    "label_time",
+    "train_gcact",
+    "encode_codes",
+    "train_to",
+    "evaluate",
+    "evaluate_argmax",
+    "report",
+)
 
 
 def dry_run_params() -> dict[str, Any]:

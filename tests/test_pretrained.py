@@ -43,8 +43,9 @@ def test_a_saved_policy_loads_back_in_one_call(tmp_path: Path, variant: str) -> 
     assert type(loaded) is type(policy) and not loaded.training
     assert loaded.config == policy.config and loaded.config.variant == variant
     assert loaded.config.evaluate.temporal_ensemble_coeff == 0.01  # from policy.json
-    assert torch.equal(loaded.normalizer.stats_by_key["qpos"].std,
-                       policy.normalizer.stats_by_key["qpos"].std)  # fmt: skip
+    assert torch.equal(
+        loaded.normalizer.stats_by_key["qpos"].std, policy.normalizer.stats_by_key["qpos"].std
+    )
     assert torch.equal(_actions(loaded), _actions(policy))
     assert hactvq.Policy.from_pretrained(tmp_path).config == policy.config
 
@@ -91,8 +92,9 @@ def test_inference_settings_argument_then_policy_json_then_params(tmp_path: Path
     assert load_policy(d, params=params).config.evaluate.n_samples == 3  # policy.json's
     (d / "policy.json").unlink()
     assert load_policy(d, params=params).config.evaluate.n_samples == 7  # params'
-    assert load_policy(d, variant="hact_vq_argmax", params=params).config.variant == \
-        "hact_vq_argmax"  # fmt: skip
+    assert (
+        load_policy(d, variant="hact_vq_argmax", params=params).config.variant == "hact_vq_argmax"
+    )
     with pytest.raises(PretrainedError, match=r"has no policy\.json.*nowhere\.yaml: no such"):
         load_policy(d, params=tmp_path / "nowhere.yaml")
 
@@ -117,14 +119,17 @@ def _damage(d: Path, what: str) -> None:
         (d / "high.json").unlink()
 
 
-@pytest.mark.parametrize(("what", "needle"), [
-    ("weights", r"gcact\.safetensors: sha256 differs from .*gcact\.json"),
-    ("truncated", r"gcact\.safetensors: sha256 differs"),
-    ("json", r"gcact\.json: not valid JSON"),
-    ("version", r"gcact\.json: format_version 99, this code reads 2"),
-    ("spec", r"gcact\.json: weights do not fit its spec"),
-    ("no_high", r"model 'hact_vq' needs its high level \(high\.json\): run train_to"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("what", "needle"),
+    [
+        ("weights", r"gcact\.safetensors: sha256 differs from .*gcact\.json"),
+        ("truncated", r"gcact\.safetensors: sha256 differs"),
+        ("json", r"gcact\.json: not valid JSON"),
+        ("version", r"gcact\.json: format_version 99, this code reads 2"),
+        ("spec", r"gcact\.json: weights do not fit its spec"),
+        ("no_high", r"model 'hact_vq' needs its high level \(high\.json\): run train_to"),
+    ],
+)
 def test_a_bad_directory_is_one_line_naming_the_file(tmp_path: Path, what: str, needle: str):
     make_policy("hact_vq").save_pretrained(tmp_path)
     _damage(tmp_path, what)
@@ -152,16 +157,21 @@ def test_a_high_level_of_another_low_level_is_refused(tmp_path: Path) -> None:
     assert cfg["low_model_sha256"] == model_sha256(tmp_path, "low") and "source" not in cfg
     assert isinstance(load_policy(tmp_path, evaluate=ev), HierarchicalPolicy)
     save_trained(tmp_path, make("hact_vq"))  # retrained: another low level (other weights)
-    with pytest.raises(PretrainedError, match=r"high\.json: trained on the codes of another low "
-                                              r"level than .*gcact\.json"):  # fmt: skip
+    with pytest.raises(
+        PretrainedError,
+        match=r"high\.json: trained on the codes of another low "
+        r"level than .*gcact\.json",
+    ):
         load_policy(tmp_path, evaluate=ev)
     save_level(tmp_path, make("to"))
     assert isinstance(load_policy(tmp_path, evaluate=ev), HierarchicalPolicy)
 
 
 def _old_format(run: str, stem: str = "gcact") -> str:
-    return (f"{run}/{stem}.pt: a model in the old .pt format; retrain it (dvc repro) to get "
-            f"{stem}.safetensors + {stem}.json")
+    return (
+        f"{run}/{stem}.pt: a model in the old .pt format; retrain it (dvc repro) to get "
+        f"{stem}.safetensors + {stem}.json"
+    )
 
 
 def test_a_model_of_the_old_pt_format_is_one_line_saying_to_retrain(tmp_path: Path) -> None:
@@ -192,8 +202,17 @@ def test_eval_of_an_old_pt_model_is_one_line_exit_2(tmp_path: Path, capsys, monk
     Path("models/x").mkdir(parents=True)
     Path("models/x/gcact.pt").write_bytes(b"old")
     for policy in ("models/x", "models/x/gcact.pt"):
-        argv = ["eval", "--policy", policy, "--task", "transfer_cube", "--episodes", "1",
-                "-o", "e.json"]  # fmt: skip
+        argv = [
+            "eval",
+            "--policy",
+            policy,
+            "--task",
+            "transfer_cube",
+            "--episodes",
+            "1",
+            "-o",
+            "e.json",
+        ]
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert err == f"error: {_old_format('models/x')}\n"
@@ -206,9 +225,15 @@ def test_save_model_writes_what_the_training_record_holds(tmp_path: Path) -> Non
     from hactvq.experiment.common import save_model
 
     net = make("hact_vq")
-    record = trained_record(net, fingerprint={"params": "p", "data": "d"}, step=3,
-                            train={"steps": 3}, metrics={"train/loss": 0.5}, history=[],
-                            kept={"rule": "last", "step": 3, "val_loss": None})  # fmt: skip
+    record = trained_record(
+        net,
+        fingerprint={"params": "p", "data": "d"},
+        step=3,
+        train={"steps": 3},
+        metrics={"train/loss": 0.5},
+        history=[],
+        kept={"rule": "last", "step": 3, "val_loss": None},
+    )
     written = save_model(tmp_path, record)
     assert [p.name for p in written] == ["gcact.safetensors", "gcact.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gcact.json", "gcact.safetensors"]
@@ -234,29 +259,40 @@ def test_encode_codes_encodes_with_the_finished_low_level(tmp_path: Path) -> Non
     p = tiny_params()
     paths = Paths("transfer_cube", "uniform", "act", "act", 0, root=tmp_path)
     rng = np.random.default_rng(0)
-    eps = [{"qpos": rng.normal(size=(20, 14)), "qvel": rng.normal(size=(20, 14)),
-            "action": rng.normal(size=(20, 14)), "env_state": rng.normal(size=(20, 7))}
-           for _ in range(2)]  # fmt: skip
+    eps = [
+        {
+            "qpos": rng.normal(size=(20, 14)),
+            "qvel": rng.normal(size=(20, 14)),
+            "action": rng.normal(size=(20, 14)),
+            "env_state": rng.normal(size=(20, 7)),
+        }
+        for _ in range(2)
+    ]
     eps = [{k: v.astype(np.float32) for k, v in e.items()} for e in eps]
     meta = {"speed": [1.0, 1.5], "seed": [0, 1], "success_step": [15, 12]}
-    EpisodeStore.from_episodes(eps, meta, {"fps": 50, "task": "transfer_cube",
-                                           "dist": "uniform", "render": {}}).write(paths.labeled)
+    EpisodeStore.from_episodes(
+        eps, meta, {"fps": 50, "task": "transfer_cube", "dist": "uniform", "render": {}}
+    ).write(paths.labeled)
     store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
     net = build_model(p, "act", "low", obs_spec(p, store))
     net.set_normalizer_stats(STATS)
     settings = stage_settings(p, "train_gcact", paths)
-    save_model(paths.model_dir, trained_record(net, fingerprint=fingerprint(settings, [store]),
-                                               settings=settings))  # fmt: skip
+    save_model(
+        paths.model_dir,
+        trained_record(net, fingerprint=fingerprint(settings, [store]), settings=settings),
+    )
     codes = encode_codes(p, paths)
     assert codes.n_frames == 40 and codes.data["z_embed"].shape[0] == 40
     assert codes.attrs["low_model_sha256"] == model_sha256(paths.model_dir, "low")
     first = {k: torch.as_tensor(v[:1]) for k, v in store.data.items() if k != "qvel"}
     chunk = torch.as_tensor(store.data["action"][None, :8])  # frame 0's chunk
     with torch.no_grad():
-        ref = net.eval().encode({**first, "action": chunk,
-                                 "action_is_pad": torch.zeros(1, 8, dtype=torch.bool)})
+        ref = net.eval().encode(
+            {**first, "action": chunk, "action_is_pad": torch.zeros(1, 8, dtype=torch.bool)}
+        )
     assert np.allclose(codes.data["z_embed"][0], ref["z_embed"][0].numpy(), atol=1e-5)
-    save_model(paths.model_dir, trained_record(net, fingerprint={"params": "0" * 64},
-                                               settings=settings))  # fmt: skip
+    save_model(
+        paths.model_dir, trained_record(net, fingerprint={"params": "0" * 64}, settings=settings)
+    )
     with pytest.raises(ValueError, match=r"gcact\.json: trained with other data and params"):
         encode_codes(p, paths)

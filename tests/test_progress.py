@@ -25,8 +25,15 @@ def _seconds(clock_text: str) -> int:
 
 def test_plain_lines_carry_the_eta_every_interval(capsys) -> None:
     clock = FakeClock()
-    bar = _Bar("rollouts transfer_cube", ["success {task.fields[ok]}"], True, TextColumn("x"),
-               get_time=clock, disable=True, speed_estimate_period=600)  # fmt: skip
+    bar = _Bar(
+        "rollouts transfer_cube",
+        ["success {task.fields[ok]}"],
+        True,
+        TextColumn("x"),
+        get_time=clock,
+        disable=True,
+        speed_estimate_period=600,
+    )
     with bar:
         task = bar.add_task("rollouts", total=10, ok=0)
         for i in range(10):

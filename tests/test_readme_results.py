@@ -24,15 +24,20 @@ def generated_reports(root: Path) -> list[Path]:
 
 def results_in(text: str) -> set[str]:
     """The result-like numbers of `text`, by magnitude, in one spelling (+6 = -6.0 = 6)."""
-    return {f"{float(m.lstrip('+-−').rstrip('%')):g}" + "%" * m.endswith("%")
-            for m in RESULT.findall(text)}  # fmt: skip
+    return {
+        f"{float(m.lstrip('+-−').rstrip('%')):g}" + "%" * m.endswith("%")
+        for m in RESULT.findall(text)
+    }
 
 
 def stray_results(root: Path) -> dict[str, list[str]]:
     """{doc: its result-like numbers that no generated report holds}."""
     known = set().union(*(results_in(p.read_text()) for p in generated_reports(root)))
-    return {doc: sorted(results_in((root / doc).read_text()) - known) for doc in DOCS
-            if results_in((root / doc).read_text()) - known}  # fmt: skip
+    return {
+        doc: sorted(results_in((root / doc).read_text()) - known)
+        for doc in DOCS
+        if results_in((root / doc).read_text()) - known
+    }
 
 
 def test_readmes_hold_no_result_that_the_reports_do_not() -> None:
@@ -52,10 +57,13 @@ def test_a_planted_number_is_caught(tmp_path: Path) -> None:
     assert stray_results(tmp_path) == {"README.md": ["17.3"]}
 
 
-@pytest.mark.parametrize(("text", "found"), [
-    ("74% [60, 84], -1.51 s [-2.65, -0.63]", {"74%", "1.51", "2.65", "0.63"}),
-    ("--episodes 50 -o eval.json seed=100000 0.8..2.0 x-1", set()),
-    ("0.07 s faster, −0.25 [−0.250, +0.30], 9.0%", {"0.07", "0.25", "0.3", "9%"}),
-])
+@pytest.mark.parametrize(
+    ("text", "found"),
+    [
+        ("74% [60, 84], -1.51 s [-2.65, -0.63]", {"74%", "1.51", "2.65", "0.63"}),
+        ("--episodes 50 -o eval.json seed=100000 0.8..2.0 x-1", set()),
+        ("0.07 s faster, −0.25 [−0.250, +0.30], 9.0%", {"0.07", "0.25", "0.3", "9%"}),
+    ],
+)
 def test_what_reads_as_a_result(text: str, found: set[str]) -> None:
     assert results_in(text) == found

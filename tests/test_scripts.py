@@ -39,16 +39,24 @@ def test_import_layers_finds_cycles_and_layers(tmp_path: Path, capsys) -> None:
     (pkg / "base.py").write_text("import os\n")
     (pkg / "sub" / "__init__.py").write_text("from . import a\n")
     (pkg / "sub" / "a.py").write_text("from ..base import x\ndef f():\n    from pkg.sub import b\n")
-    (pkg / "sub" / "b.py").write_text("from typing import TYPE_CHECKING\nimport pkg.sub.a\n"
-                                      "if TYPE_CHECKING:\n    import pkg.top\n")  # fmt: skip
+    (pkg / "sub" / "b.py").write_text(
+        "from typing import TYPE_CHECKING\nimport pkg.sub.a\n"
+        "if TYPE_CHECKING:\n    import pkg.top\n"
+    )
     (pkg / "top.py").write_text("from pkg.sub.b import g\n")
     graph = import_layers.import_graph(import_layers.module_files(pkg))
     assert graph["pkg.sub.a"] == {"pkg.base", "pkg.sub.b"}  # relative, and inside a function
     assert graph["pkg.sub.b"] == {"pkg.sub.a"}  # not the TYPE_CHECKING import
     assert graph["pkg.sub"] == {"pkg.sub.a"}
     assert import_layers.cycles(graph) == [["pkg.sub.a", "pkg.sub.b"]]
-    assert import_layers.layers(graph) == {"pkg": 0, "pkg.base": 0, "pkg.sub.a": 1,
-                                           "pkg.sub.b": 1, "pkg.sub": 2, "pkg.top": 2}
+    assert import_layers.layers(graph) == {
+        "pkg": 0,
+        "pkg.base": 0,
+        "pkg.sub.a": 1,
+        "pkg.sub.b": 1,
+        "pkg.sub": 2,
+        "pkg.top": 2,
+    }
     assert import_layers.main(["--package", str(pkg), "--check"]) == 1
     out = capsys.readouterr().out
     assert "cycle: pkg.sub.a <-> pkg.sub.b" in out and "layer  2 (2): pkg.sub pkg.top" in out

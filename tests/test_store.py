@@ -26,8 +26,12 @@ def _episodes(lengths=(5, 3), cam=True) -> list[dict[str, np.ndarray]]:
 
 def _store(lengths=(5, 3)) -> EpisodeStore:
     return EpisodeStore.from_episodes(
-        _episodes(lengths), {"speed": [1.0, 2.0][: len(lengths)], "seed": range(len(lengths)),
-         "success_step": [3, 2][: len(lengths)]},
+        _episodes(lengths),
+        {
+            "speed": [1.0, 2.0][: len(lengths)],
+            "seed": range(len(lengths)),
+            "success_step": [3, 2][: len(lengths)],
+        },
         {"fps": 50, "task": "transfer_cube", "render": {"shadows": False}},
     )
 
@@ -48,8 +52,9 @@ def test_round_trip(tmp_path) -> None:
 def test_same_data_gives_identical_files(tmp_path) -> None:
     _store().write(tmp_path / "a.zarr")
     _store().write(tmp_path / "b.zarr")
-    files_a = sorted(p.relative_to(tmp_path / "a.zarr") for p in (tmp_path / "a.zarr").rglob("*")
-                     if p.is_file())
+    files_a = sorted(
+        p.relative_to(tmp_path / "a.zarr") for p in (tmp_path / "a.zarr").rglob("*") if p.is_file()
+    )
     for rel in files_a:
         assert (tmp_path / "a.zarr" / rel).read_bytes() == (tmp_path / "b.zarr" / rel).read_bytes()
 

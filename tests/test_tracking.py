@@ -22,8 +22,9 @@ def tmp_db(tmp_path, monkeypatch):
 
 def test_stage_run_records_params_metrics_tags(tmp_db) -> None:
     params = {"train_gcact": {"steps": 10, "lr": 0.0001}, "sim": {"cameras": ["top"]}}
-    with tracking.stage_run("train_gcact", "unit-test", params, enabled=True,
-                            tags={"hactvq.task": "transfer_cube"}) as t:
+    with tracking.stage_run(
+        "train_gcact", "unit-test", params, enabled=True, tags={"hactvq.task": "transfer_cube"}
+    ) as t:
         t.log_metrics({"loss": 1.5, "note": "not a number"}, step=0)
         t.log_metrics({"loss": 0.5}, step=1)
         run_id = t.run_id
@@ -69,8 +70,10 @@ def test_a_killed_stage_closes_its_run_as_killed(tmp_db) -> None:
     import os
     import signal
 
-    with pytest.raises(SystemExit) as exit_, \
-            tracking.stage_run("train_gcact", "unit-test", {}, enabled=True):  # fmt: skip
+    with (
+        pytest.raises(SystemExit) as exit_,
+        tracking.stage_run("train_gcact", "unit-test", {}, enabled=True),
+    ):
         os.kill(os.getpid(), signal.SIGTERM)  # what DVC and make send their children
     assert exit_.value.code == 128 + signal.SIGTERM
     (run,) = tracking.find_runs("unit-test")
@@ -118,21 +121,52 @@ def test_disabled_tracking_writes_nothing(tmp_db) -> None:
 # ------------------------------------------------------- run names, eval metrics, artifacts
 
 
-@pytest.mark.parametrize(("tags", "title"), [
-    ({"dvc.stage": "evaluate@transfer_cube-uniform-hact_vq-0", "hactvq.task": "transfer_cube",
-      "hactvq.dist": "uniform", "hactvq.model": "hact_vq", "hactvq.train_seed": "0",
-      "hactvq.variant": "hact_vq"}, "hact_vq · transfer_cube · uniform · s0 · evaluate"),
-    ({"dvc.stage": "evaluate_argmax_more_seeds@insertion-normal-hact_vq-2",
-      "hactvq.task": "insertion", "hactvq.dist": "normal", "hactvq.model": "hact_vq",
-      "hactvq.train_seed": "2", "hactvq.variant": "hact_vq_argmax"},
-     "hact_vq_argmax · insertion · normal · s2 · evaluate"),
-    ({"dvc.stage": "train_to@transfer_cube-uniform-hact-1", "hactvq.task": "transfer_cube",
-      "hactvq.dist": "uniform", "hactvq.model": "hact", "hactvq.train_seed": "1"},
-     "hact · transfer_cube · uniform · s1 · train_to"),
-    ({"dvc.stage": "generate_demos@cube_drop-bimodal", "hactvq.task": "cube_drop",
-      "hactvq.dist": "bimodal"}, "cube_drop · bimodal · generate_demos"),
-    ({"dvc.stage": "report"}, "report"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("tags", "title"),
+    [
+        (
+            {
+                "dvc.stage": "evaluate@transfer_cube-uniform-hact_vq-0",
+                "hactvq.task": "transfer_cube",
+                "hactvq.dist": "uniform",
+                "hactvq.model": "hact_vq",
+                "hactvq.train_seed": "0",
+                "hactvq.variant": "hact_vq",
+            },
+            "hact_vq · transfer_cube · uniform · s0 · evaluate",
+        ),
+        (
+            {
+                "dvc.stage": "evaluate_argmax_more_seeds@insertion-normal-hact_vq-2",
+                "hactvq.task": "insertion",
+                "hactvq.dist": "normal",
+                "hactvq.model": "hact_vq",
+                "hactvq.train_seed": "2",
+                "hactvq.variant": "hact_vq_argmax",
+            },
+            "hact_vq_argmax · insertion · normal · s2 · evaluate",
+        ),
+        (
+            {
+                "dvc.stage": "train_to@transfer_cube-uniform-hact-1",
+                "hactvq.task": "transfer_cube",
+                "hactvq.dist": "uniform",
+                "hactvq.model": "hact",
+                "hactvq.train_seed": "1",
+            },
+            "hact · transfer_cube · uniform · s1 · train_to",
+        ),
+        (
+            {
+                "dvc.stage": "generate_demos@cube_drop-bimodal",
+                "hactvq.task": "cube_drop",
+                "hactvq.dist": "bimodal",
+            },
+            "cube_drop · bimodal · generate_demos",
+        ),
+        ({"dvc.stage": "report"}, "report"),
+    ],
+)
 def test_run_names_lead_with_what_differs(tags: dict, title: str) -> None:
     assert tracking.run_title(tags) == title
 
@@ -140,12 +174,21 @@ def test_run_names_lead_with_what_differs(tags: dict, title: str) -> None:
 def _results(n_success: int, n: int) -> list:
     from hactvq.reporting.episode import EpisodeResult
 
-    return [EpisodeResult(seed=100000 + i, success=i < n_success, strict_success=i < n_success,
-                          time_cost=120 if i < n_success else None, max_reward=4 if i < n_success
-                          else 1, steps=130 if i < n_success else 600,
-                          stage_steps={"1": 5, "2": None, "3": None, "4": None},
-                          latency_ms_mean=1.0, latency_ms_max=2.0, wall_s=0.1)
-            for i in range(n)]  # fmt: skip
+    return [
+        EpisodeResult(
+            seed=100000 + i,
+            success=i < n_success,
+            strict_success=i < n_success,
+            time_cost=120 if i < n_success else None,
+            max_reward=4 if i < n_success else 1,
+            steps=130 if i < n_success else 600,
+            stage_steps={"1": 5, "2": None, "3": None, "4": None},
+            latency_ms_mean=1.0,
+            latency_ms_max=2.0,
+            wall_s=0.1,
+        )
+        for i in range(n)
+    ]
 
 
 def _summary(n_success: int, n: int) -> dict:
@@ -153,8 +196,9 @@ def _summary(n_success: int, n: int) -> dict:
 
     from hactvq.reporting.metrics import summarize
 
-    return summarize(_results(n_success, n), "transfer_cube", "uniform", "act",
-                     np.array([150, 200]), horizon=600)  # fmt: skip
+    return summarize(
+        _results(n_success, n), "transfer_cube", "uniform", "act", np.array([150, 200]), horizon=600
+    )
 
 
 def test_interval_and_time_cost_are_always_logged() -> None:
@@ -222,12 +266,15 @@ def test_evaluate_logs_its_figures_and_keeps_its_videos_in_mlflow(tmp_db, monkey
     m = run.data.metrics
     assert math.isnan(m["time_cost_mean"]) and m["time_cost_defined"] == 0.0
     assert m["success_ci95_low"] == 0.0 and m["success_ci95_high"] == pytest.approx(0.658, 1e-3)
-    runtime = json.loads((tmp_db / "reports/runtime/evaluate/transfer_cube-uniform-act-s0.json")
-                         .read_text())  # fmt: skip
+    runtime = json.loads(
+        (tmp_db / "reports/runtime/evaluate/transfer_cube-uniform-act-s0.json").read_text()
+    )
     uri = f"runs:/{run.info.run_id}/videos/seed100000.mp4"
     assert runtime["videos"] == [uri] and not made[0].exists()
-    assert Path(mlflow.artifacts.download_artifacts(uri, dst_path=str(tmp_db / "dl"))) \
-        .read_bytes() == b"an mp4"  # fmt: skip
+    assert (
+        Path(mlflow.artifacts.download_artifacts(uri, dst_path=str(tmp_db / "dl"))).read_bytes()
+        == b"an mp4"
+    )
     eval_json = (tmp_db / "reports/eval/transfer_cube-uniform-act-s0.json").read_text()
     assert str(made[0].parent) not in eval_json and "video" not in eval_json
 
@@ -257,13 +304,17 @@ def test_a_trained_model_is_an_artifact_that_loads_without_retraining(tmp_db, mo
     assert run_stage("train_gcact", stage.train_gcact, keys, _argv()) == 0
     [run] = tracking.find_runs("hactvq")
     assert run.info.run_name == "act · transfer_cube · uniform · s0 · train_gcact"
-    runtime = json.loads((tmp_db / "reports/runtime/train_gcact/transfer_cube-uniform-act-s0"
-                          ".json").read_text())  # fmt: skip
+    runtime = json.loads(
+        (tmp_db / "reports/runtime/train_gcact/transfer_cube-uniform-act-s0.json").read_text()
+    )
     assert runtime["model_artifacts"] == f"runs:/{run.info.run_id}/model"
     cell = {"task": "transfer_cube", "dist": "uniform", "model": "act", "train_seed": 0}
     got = tracking.download_model("hactvq", cell, tmp_db / "downloaded")
-    assert sorted(p.name for p in got.iterdir()) == ["gcact.json", "gcact.safetensors",
-                                                     "policy.json"]  # fmt: skip
+    assert sorted(p.name for p in got.iterdir()) == [
+        "gcact.json",
+        "gcact.safetensors",
+        "policy.json",
+    ]
     policy = hactvq.load_policy(got, evaluate=eval_config())
     for k, v in net.state_dict().items():
         assert torch.equal(policy.networks()["low"].state_dict()[k], v), k
@@ -273,9 +324,15 @@ def test_a_trained_model_is_an_artifact_that_loads_without_retraining(tmp_db, mo
 
 def _trained() -> dict:
     """What `train_*_level` returns, for a stage whose training is faked."""
-    return {"steps": 1, "train_loss": 1.0, "val_loss": None, "runtime": {},
-            "curves": {"train": [], "val": []}, "codebook_usage": {},
-            "scene": {"render": {}, "settle_steps": 20, "fps": 50.0}}  # fmt: skip
+    return {
+        "steps": 1,
+        "train_loss": 1.0,
+        "val_loss": None,
+        "runtime": {},
+        "curves": {"train": [], "val": []},
+        "codebook_usage": {},
+        "scene": {"render": {}, "settle_steps": 20, "fps": 50.0},
+    }
 
 
 def _train_hact_vq(monkeypatch, seed: int) -> dict[str, str]:
@@ -292,17 +349,36 @@ def _train_hact_vq(monkeypatch, seed: int) -> dict[str, str]:
     torch.manual_seed(seed)
     nets = {"train_gcact": make("hact_vq"), "train_to": make("to")}
     paths = Paths("transfer_cube", "uniform", "hact_vq", train_seed=0)
-    argv = ["--params", str(REPO_PARAMS), "--task", "transfer_cube", "--dist", "uniform",
-            "--model", "hact_vq", "--train-seed", "0"]  # fmt: skip
+    argv = [
+        "--params",
+        str(REPO_PARAMS),
+        "--task",
+        "transfer_cube",
+        "--dist",
+        "uniform",
+        "--model",
+        "hact_vq",
+        "--train-seed",
+        "0",
+    ]
     for name, fn in (("train_gcact", "train_low_level"), ("train_to", "train_high_level")):
         stage = _stage(name)
         monkeypatch.setenv("DVC_STAGE", f"{name}@transfer_cube-uniform-hact_vq-0")
-        monkeypatch.setattr(stage, fn, lambda p, paths, log, net=nets[name]: (
-            save_trained(paths.model_dir, net), _trained())[1])  # fmt: skip
-        assert run_stage(name, getattr(stage, name), ("task", "dist", "model", "train_seed"),
-                         argv) == 0  # fmt: skip
-    return {"gcact": file_digest(paths.gcact_config, "md5"),
-            "high": file_digest(paths.high_config, "md5")}
+        monkeypatch.setattr(
+            stage,
+            fn,
+            lambda p, paths, log, net=nets[name]: (save_trained(paths.model_dir, net), _trained())[
+                1
+            ],
+        )
+        assert (
+            run_stage(name, getattr(stage, name), ("task", "dist", "model", "train_seed"), argv)
+            == 0
+        )
+    return {
+        "gcact": file_digest(paths.gcact_config, "md5"),
+        "high": file_digest(paths.high_config, "md5"),
+    }
 
 
 REPO_PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
@@ -322,11 +398,21 @@ def test_download_model_returns_the_model_the_pipeline_holds(tmp_db, monkeypatch
     held = _train_hact_vq(monkeypatch, seed=1)
     _train_hact_vq(monkeypatch, seed=2)  # newer runs of another training
     run = "models/transfer_cube-uniform-hact_vq-s0"
-    (tmp_db / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": {
-        "train_gcact@transfer_cube-uniform-hact_vq-0": {
-            "outs": [{"path": f"{run}/gcact.json", "md5": held["gcact"], "size": 1}]},
-        "train_to@transfer_cube-uniform-hact_vq-0": {
-            "outs": [{"path": f"{run}/high.json", "md5": held["high"], "size": 1}]}}}))
+    (tmp_db / "dvc.lock").write_text(
+        yaml.safe_dump(
+            {
+                "schema": "2.0",
+                "stages": {
+                    "train_gcact@transfer_cube-uniform-hact_vq-0": {
+                        "outs": [{"path": f"{run}/gcact.json", "md5": held["gcact"], "size": 1}]
+                    },
+                    "train_to@transfer_cube-uniform-hact_vq-0": {
+                        "outs": [{"path": f"{run}/high.json", "md5": held["high"], "size": 1}]
+                    },
+                },
+            }
+        )
+    )
     cell = {"task": "transfer_cube", "dist": "uniform", "model": "hact_vq", "train_seed": 0}
     got = tracking.download_model("hactvq", cell, tmp_db / "held")
     low_sha = model_sha256(got, "low")
@@ -339,7 +425,8 @@ def test_download_model_returns_the_model_the_pipeline_holds(tmp_db, monkeypatch
     newest = tracking.download_model("hactvq", cell, tmp_db / "newest", lock=None)
     assert model_sha256(newest, "low") != low_sha
     hactvq.load_policy(newest)  # its own pair, never one level of each
-    (tmp_db / "dvc.lock").write_text((tmp_db / "dvc.lock").read_text().replace(
-        held["gcact"], "0" * 32))  # fmt: skip
+    (tmp_db / "dvc.lock").write_text(
+        (tmp_db / "dvc.lock").read_text().replace(held["gcact"], "0" * 32)
+    )
     with pytest.raises(ValueError, match=r"no finished train_gcact run .* with hactvq\.model_md5"):
         tracking.download_model("hactvq", cell, tmp_db / "none")

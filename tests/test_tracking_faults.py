@@ -43,8 +43,12 @@ def template_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """
     root = tmp_path_factory.mktemp("template")
     code = "from hactvq import tracking\nwith tracking.stage_run('s', 'faults', {}, True): pass"
-    subprocess.run([sys.executable, "-c", code], env=clean_env(DVC_ROOT=str(root)),
-                   check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-c", code],
+        env=clean_env(DVC_ROOT=str(root)),
+        check=True,
+        capture_output=True,
+    )
     return root / "mlflow.db"
 
 
@@ -212,8 +216,10 @@ def fails(calls: list[str], name: str, message: str) -> Callable[..., None]:
 
 
 def warning(action: str, db: Path, reason: str) -> str:
-    return (f"warning: {action} to tracking database {db} failed: {reason}; tracking is off "
-            "for the rest of this stage, which still writes its outputs")
+    return (
+        f"warning: {action} to tracking database {db} failed: {reason}; tracking is off "
+        "for the rest of this stage, which still writes its outputs"
+    )
 
 
 def test_a_failing_logging_call_warns_once_and_turns_tracking_off(
@@ -299,8 +305,14 @@ def stage_dir(tmp_path: Path, params_raw: dict, template_db: Path) -> Path:
 
 def run_probe_stage(cwd: Path, **env: str) -> tuple[subprocess.CompletedProcess, float]:
     t0 = time.perf_counter()
-    res = subprocess.run([sys.executable, "stage.py"], cwd=cwd, capture_output=True, text=True,
-                         env=clean_env(DVC_ROOT=str(cwd), **env), timeout=120)
+    res = subprocess.run(
+        [sys.executable, "stage.py"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env=clean_env(DVC_ROOT=str(cwd), **env),
+        timeout=120,
+    )
     return res, time.perf_counter() - t0
 
 

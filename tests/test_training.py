@@ -112,12 +112,24 @@ def resume_path(model_path: Path) -> Path:
 
 
 TRAIN = {
-    "steps": 20, "batch_size": 8, "lr": 1e-2, "lr_schedule": "constant", "backbone_lr": 1e-2,
+    "steps": 20,
+    "batch_size": 8,
+    "lr": 1e-2,
+    "lr_schedule": "constant",
+    "backbone_lr": 1e-2,
     "backbone_weights": None,
     "weight_decay": 1e-4,
-    "grad_clip": 1.0, "val_fraction": 0.34, "sampling": "frame", "log_every": 1, "val_every": 5,
-    "val_batches": 2, "ckpt_every": 10, "keep": "last", "compile": False, "precision": "fp32",
-}  # fmt: skip
+    "grad_clip": 1.0,
+    "val_fraction": 0.34,
+    "sampling": "frame",
+    "log_every": 1,
+    "val_every": 5,
+    "val_batches": 2,
+    "ckpt_every": 10,
+    "keep": "last",
+    "compile": False,
+    "precision": "fp32",
+}
 
 
 def run(policy, tr, va, model_path, **kw):
@@ -125,9 +137,14 @@ def run(policy, tr, va, model_path, **kw):
     overrides fields of the train section or the loop's own arguments."""
     cfg = TrainConfig(**(TRAIN | {k: v for k, v in kw.items() if k in TRAIN}))
     args = dict(
-        seed=0, model_path=model_path, ckpt_path=resume_path(model_path),
-        fingerprint={"params": "p0", "data": "d0"}, device="cpu", progress=False, threads=1,
-    )  # fmt: skip
+        seed=0,
+        model_path=model_path,
+        ckpt_path=resume_path(model_path),
+        fingerprint={"params": "p0", "data": "d0"},
+        device="cpu",
+        progress=False,
+        threads=1,
+    )
     args.update({k: v for k, v in kw.items() if k not in TRAIN})
     return train(policy, tr, va, cfg, **args)
 
@@ -138,9 +155,13 @@ def run(policy, tr, va, model_path, **kw):
 def test_state_batch_values_padding_and_goal():
     arrays, ends = hand_arrays()
     ds = ChunkDataset(
-        arrays, ends, np.array([0, 1]), chunk_size=3, subgoal_offset=2,
+        arrays,
+        ends,
+        np.array([0, 1]),
+        chunk_size=3,
+        subgoal_offset=2,
         label_keys=("time_remaining", "time_bin"),
-    )  # fmt: skip
+    )
     assert len(ds) == 9 and ds.frame_index.tolist() == list(range(9))
     b = ds.sample_batch(np.array([3, 4, 5, 8]))
     assert b["qpos"].shape == (4, 14) and b["qpos"].dtype == torch.float32
@@ -151,11 +172,17 @@ def test_state_batch_values_padding_and_goal():
     assert "images" not in b and "goal_images" not in b
     # frame 3 of episode [0, 5): a_3 a_4 then the last action a_4 repeated
     assert b["action"][:, :, 0].tolist() == [
-        [103, 104, 104], [104, 104, 104], [105, 106, 107], [108, 108, 108],
-    ]  # fmt: skip
+        [103, 104, 104],
+        [104, 104, 104],
+        [105, 106, 107],
+        [108, 108, 108],
+    ]
     assert b["action_is_pad"].tolist() == [
-        [False, False, True], [False, True, True], [False, False, False], [False, True, True],
-    ]  # fmt: skip
+        [False, False, True],
+        [False, True, True],
+        [False, False, False],
+        [False, True, True],
+    ]
     # j = min(i + 2, end - 1): 3 -> 4, 4 -> 4, 5 -> 7, 8 -> 8
     assert b["goal_qpos"][:, 0].tolist() == [4, 4, 7, 8]
     assert b["goal_env_state"][:, 0].tolist() == [-4, -4, -7, -8]
@@ -273,8 +300,16 @@ def test_rng_state_round_trip():
 def test_toy_policy_learns_and_logs(tmp_path):
     tr, va, *_ = toy_data()
     logged: list[tuple[int, dict]] = []
-    res = run(toy_policy(), tr, va, tmp_path / "m.pt", steps=60, log_every=10, val_every=30,
-              log_fn=lambda m, s: logged.append((s, m)))  # fmt: skip
+    res = run(
+        toy_policy(),
+        tr,
+        va,
+        tmp_path / "m.pt",
+        steps=60,
+        log_every=10,
+        val_every=30,
+        log_fn=lambda m, s: logged.append((s, m)),
+    )
     train_logs = [m for _, m in logged if "train/loss" in m]
     val_logs = [(s, m) for s, m in logged if "val/loss" in m]
     assert len(train_logs) == 6 and [s for s, _ in val_logs] == [30, 60]
@@ -298,15 +333,26 @@ def test_learning_curves_have_the_same_keys_on_every_row_and_no_lag(tmp_path):
     assert curves["val"] == [{"step": 30, "val_loss": vals[30]}, {"step": 60, "val_loss": vals[60]}]
     for rows in curves.values():
         assert len({tuple(r) for r in rows}) == 1
-    history = [(10, {"train/loss": 1.0, "train/subgoal/revived": 2.0,
-                     "train/subgoal/usage_frac": 0.5, "train/subgoal/perplexity": 3.0}),
-               (10, {"val/loss": 0.7}),
-               (20, {"train/loss": 0.9, "train/subgoal/usage_frac": 0.6})]  # fmt: skip
+    history = [
+        (
+            10,
+            {
+                "train/loss": 1.0,
+                "train/subgoal/revived": 2.0,
+                "train/subgoal/usage_frac": 0.5,
+                "train/subgoal/perplexity": 3.0,
+            },
+        ),
+        (10, {"val/loss": 0.7}),
+        (20, {"train/loss": 0.9, "train/subgoal/usage_frac": 0.6}),
+    ]
     assert learning_curves(history) == {
-        "train": [{"step": 10, "train_loss": 1.0, "subgoal_usage_frac": 0.5},
-                  {"step": 20, "train_loss": 0.9, "subgoal_usage_frac": 0.6}],
+        "train": [
+            {"step": 10, "train_loss": 1.0, "subgoal_usage_frac": 0.5},
+            {"step": 20, "train_loss": 0.9, "subgoal_usage_frac": 0.6},
+        ],
         "val": [{"step": 10, "val_loss": 0.7}],
-    }  # fmt: skip
+    }
 
 
 def test_keep_best_val_keeps_the_least_validation_loss(tmp_path):
@@ -331,8 +377,9 @@ def test_keep_best_val_keeps_the_least_validation_loss(tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        run(toy_policy(), tr, va, tmp_path / "resumed.pt", keep="best_val", log_fn=crash_at_25,
-            **kw)  # fmt: skip
+        run(
+            toy_policy(), tr, va, tmp_path / "resumed.pt", keep="best_val", log_fn=crash_at_25, **kw
+        )
     run(toy_policy(), tr, va, tmp_path / "resumed.pt", keep="best_val", **kw)
     assert (tmp_path / "resumed.pt").read_bytes() == (tmp_path / "best.pt").read_bytes()
     last = run(toy_policy(), tr, va, tmp_path / "last.pt", keep="last", **kw)
@@ -391,9 +438,15 @@ def test_bf16_training_repeats_itself_and_fp32_is_what_auto_gives_a_state_model(
     very same run as fp32: no autocast context at all."""
     tr, va, *_ = toy_data()
     kw = {"steps": 6, "val_every": 3}
-    runs = {name: run(toy_policy(), tr, va, tmp_path / f"{name}.pt", precision=prec, **kw)
-            for name, prec in (("bf16", "bf16"), ("bf16_again", "bf16"), ("fp32", "fp32"),
-                               ("auto", "auto"))}  # fmt: skip
+    runs = {
+        name: run(toy_policy(), tr, va, tmp_path / f"{name}.pt", precision=prec, **kw)
+        for name, prec in (
+            ("bf16", "bf16"),
+            ("bf16_again", "bf16"),
+            ("fp32", "fp32"),
+            ("auto", "auto"),
+        )
+    }
     assert runs["bf16"].history == runs["bf16_again"].history
     assert (tmp_path / "bf16.pt").read_bytes() == (tmp_path / "bf16_again.pt").read_bytes()
     assert runs["bf16"].history != runs["fp32"].history
@@ -543,9 +596,12 @@ def _ddp_worker(rank: int, world: int, ports: tuple[int, int], out: str) -> None
     tr, va, *_ = toy_data()
     for attempt, port in enumerate(ports):
         os.environ.update(
-            MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
+            MASTER_ADDR="127.0.0.1",
+            MASTER_PORT=str(port),
+            RANK=str(rank),
+            LOCAL_RANK=str(rank),
             WORLD_SIZE=str(world),
-        )  # fmt: skip
+        )
         policy = toy_policy()
         policy.crash_at = 5 if attempt == 0 else 0
         try:
@@ -579,16 +635,40 @@ def test_ddp_two_processes_on_cpu(tmp_path):
 
 
 _TINY = {  # a few thousand parameters, 3-D env_state, chunk 4
-    "policy": {"chunk_size": 4, "subgoal_offset": 3, "d_model": 32, "n_heads": 2,
-               "dim_feedforward": 64, "n_encoder_layers": 1, "n_decoder_layers": 1,
-               "n_latent_encoder_layers": 1, "dropout": 0.1,
-               "backbone": {"widths": [8, 8, 8, 8], "norm": "group", "dilation": False}},
-    "high": {"d_model": 32, "n_heads": 2, "dim_feedforward": 64, "n_encoder_layers": 1,
-             "n_decoder_layers": 1, "dropout": 0.1, "style_ce_weight": 1.0, "time_weight": 1.0},
+    "policy": {
+        "chunk_size": 4,
+        "subgoal_offset": 3,
+        "d_model": 32,
+        "n_heads": 2,
+        "dim_feedforward": 64,
+        "n_encoder_layers": 1,
+        "n_decoder_layers": 1,
+        "n_latent_encoder_layers": 1,
+        "dropout": 0.1,
+        "backbone": {"widths": [8, 8, 8, 8], "norm": "group", "dilation": False},
+    },
+    "high": {
+        "d_model": 32,
+        "n_heads": 2,
+        "dim_feedforward": 64,
+        "n_encoder_layers": 1,
+        "n_decoder_layers": 1,
+        "dropout": 0.1,
+        "style_ce_weight": 1.0,
+        "time_weight": 1.0,
+    },
     "label_time": {"n_bins": 4, "bin_size": 10},
-    "models": {"hact_vq": {"n_subgoal_codes": 8, "n_style_codes": 8, "subgoal_code_dim": 8,
-                           "style_code_dim": 8, "subgoal_weight": 1.0, "style_weight": 1.0}},
-}  # fmt: skip
+    "models": {
+        "hact_vq": {
+            "n_subgoal_codes": 8,
+            "n_style_codes": 8,
+            "subgoal_code_dim": 8,
+            "style_code_dim": 8,
+            "subgoal_weight": 1.0,
+            "style_weight": 1.0,
+        }
+    },
+}
 _VQ = {"commitment_weight": 0.25, "revive_dead_codes": True, "dead_code_window": 3}
 
 
@@ -646,11 +726,17 @@ def test_real_gcact_then_codes_then_to_transformer(tmp_path):
 
     # train_to on the code store.
     t_rem = time_remaining(ends)
-    code_arrays = {**arrays, **{k: codes[k] for k in ("h_index", "z_index")},
-                   "time_remaining": t_rem, "time_bin": time_bin(t_rem, 10, 4)}  # fmt: skip
+    code_arrays = {
+        **arrays,
+        **{k: codes[k] for k in ("h_index", "z_index")},
+        "time_remaining": t_rem,
+        "time_bin": time_bin(t_rem, 10, 4),
+    }
     labels = ("h_index", "z_index", "time_bin")
-    to_tr, to_va = (ChunkDataset(code_arrays, ends, e, 1, 1, "state", label_keys=labels)
-                    for e in split_episodes(len(ends), 0.34, 0))  # fmt: skip
+    to_tr, to_va = (
+        ChunkDataset(code_arrays, ends, e, 1, 1, "state", label_keys=labels)
+        for e in split_episodes(len(ends), 0.34, 0)
+    )
     to = _tiny("to")
     to.set_normalizer_stats(stats)
     res = run(to, to_tr, to_va, tmp_path / "high.pt", steps=6, lr=1e-3, ckpt_every=6)
@@ -664,9 +750,12 @@ def test_real_gcact_then_codes_then_to_transformer(tmp_path):
 def _ddp_vq_worker(rank: int, world: int, port: int, out: str) -> None:
     """The real hact_vq under DDP: codebook init and dead-code revival happen outside autograd."""
     os.environ.update(
-        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
+        MASTER_ADDR="127.0.0.1",
+        MASTER_PORT=str(port),
+        RANK=str(rank),
+        LOCAL_RANK=str(rank),
         WORLD_SIZE=str(world),
-    )  # fmt: skip
+    )
     tr, va, arrays, ends, tr_eps = toy_data()
     model = _tiny("hact_vq")  # dead_code_window=3: codes are revived within these steps
     model.set_normalizer_stats(compute_stats(arrays, ends, tr_eps))

@@ -48,8 +48,10 @@ IMAGE_TARGETS = {
 def identity_stats(net: Any) -> dict[str, dict[str, list[float]]]:
     """Zero mean, unit std for every normalized input of `net` (an untrained network's
     stand-in for a store's statistics)."""
-    return {k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
-            for k, d in net.normalizer.dims.items()}  # fmt: skip
+    return {
+        k: {"mean": np.zeros(d).tolist(), "std": np.ones(d).tolist()}
+        for k, d in net.normalizer.dims.items()
+    }
 
 
 def synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
@@ -76,9 +78,14 @@ def synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
                 )
         eps.append(ep)
     store = EpisodeStore.from_episodes(
-        eps, {"speed": [1.0] * n_episodes, "seed": range(n_episodes),
-              "success_step": [length] * n_episodes}, {"fps": 50},
-    )  # fmt: skip
+        eps,
+        {
+            "speed": [1.0] * n_episodes,
+            "seed": range(n_episodes),
+            "success_step": [length] * n_episodes,
+        },
+        {"fps": 50},
+    )
     return label_store(store, p.label_time.bin_size, p.label_time.n_bins)
 
 
@@ -146,8 +153,14 @@ def _lever_net(p: Params, model: str, obs: Any, lever: Lever) -> Any:
     return net
 
 
-def _step(model: Any, opt: Any, params: list[Any], batch: dict[str, Any], precision: str,
-          grad_clip: float | None) -> None:  # fmt: skip
+def _step(
+    model: Any,
+    opt: Any,
+    params: list[Any],
+    batch: dict[str, Any],
+    precision: str,
+    grad_clip: float | None,
+) -> None:
     """One training step as training/loop.py's `_Trainer.update` takes it."""
     import math
 
@@ -181,8 +194,9 @@ def _lever_cell(p: Params, model: str, rounds: int, levers: tuple[Lever, ...]) -
     runs = []
     for lever in levers:
         net = _lever_net(p, model, obs, lever).train()
-        opt = build_optimizer(net, lr=cfg.lr, weight_decay=cfg.weight_decay,
-                              backbone_lr=cfg.backbone_lr)  # fmt: skip
+        opt = build_optimizer(
+            net, lr=cfg.lr, weight_decay=cfg.weight_decay, backbone_lr=cfg.backbone_lr
+        )
         params = [q for g in opt.param_groups for q in g["params"]]
         runs.append((lever, torch.compile(net) if lever.compile else net, opt, params))
     times: dict[str, list[float]] = {lever.name: [] for lever in levers}
@@ -206,8 +220,13 @@ def _lever_cell(p: Params, model: str, rounds: int, levers: tuple[Lever, ...]) -
     rows = []
     for lever in levers:
         sps = cfg.batch_size / float(np.median(times[lever.name]))
-        row = {"model": model, "obs": _obs_name(p), "lever": lever.name,
-               "train_samples_per_s": round(sps, 1), "speedup": round(sps / base, 3)}
+        row = {
+            "model": model,
+            "obs": _obs_name(p),
+            "lever": lever.name,
+            "train_samples_per_s": round(sps, 1),
+            "speedup": round(sps / base, 3),
+        }
         if lever.compile:  # the warm-up round less two steps at the compiled rate
             row["compile_s"] = round(warmup[lever.name] - per_round / sps * cfg.batch_size, 1)
         rows.append(row)
@@ -318,9 +337,11 @@ def bench_params(params_path: str, preset: str | None) -> tuple[Params, str]:
 
 
 def run_bench(
-    params_path: str = "params.yaml", quick: bool = False, models: list[str] | None = None,
+    params_path: str = "params.yaml",
+    quick: bool = False,
+    models: list[str] | None = None,
     preset: str | None = None,
-) -> list[dict[str, Any]]:  # fmt: skip
+) -> list[dict[str, Any]]:
     from rich.console import Console
     from rich.table import Table
 
@@ -332,26 +353,37 @@ def run_bench(
     for cfg in (p,) if p.sim.obs_type == "image" else (p, image_variant(p)):
         for model in models:
             with ctx.Pool(1) as pool:  # a fresh process: its peak memory is this cell's alone
-                rows.append(pool.apply(run_cell, ((cfg.model_dump(mode="json"), model,
-                                                    steps, queries),)))
-    table = Table(title=f"hactvq bench ({source}; batch {p.train_gcact.batch_size}, "
-                  f"chunk {p.policy.chunk_size}, {p.experiment.torch_threads} train threads)")
-    for col in ("model", "obs", "train samples/s", "train s/model", "peak MB",
-                "infer ms/step"):  # fmt: skip
+                rows.append(
+                    pool.apply(run_cell, ((cfg.model_dump(mode="json"), model, steps, queries),))
+                )
+    table = Table(
+        title=f"hactvq bench ({source}; batch {p.train_gcact.batch_size}, "
+        f"chunk {p.policy.chunk_size}, {p.experiment.torch_threads} train threads)"
+    )
+    for col in ("model", "obs", "train samples/s", "train s/model", "peak MB", "infer ms/step"):
         table.add_column(col, justify="right")
     for r in rows:
         train = _with_target(r, "train_samples_per_s", f"{r['train_samples_per_s']:.1f}")
         infer = _with_target(r, "infer_ms_per_step", f"{r['infer_ms_per_step']:.2f}")
-        table.add_row(r["model"], r["obs"], train, f"{r['train_s_per_model']:.1f}",
-                      f"{r['peak_mem_mb']:.0f}", infer)  # fmt: skip
+        table.add_row(
+            r["model"],
+            r["obs"],
+            train,
+            f"{r['train_s_per_model']:.1f}",
+            f"{r['peak_mem_mb']:.0f}",
+            infer,
+        )
     Console(stderr=True).print(table)
     return rows
 
 
 def run_levers(
-    params_path: str = "params.yaml", quick: bool = False, models: list[str] | None = None,
-    preset: str | None = None, with_compile: bool = False,
-) -> list[dict[str, Any]]:  # fmt: skip
+    params_path: str = "params.yaml",
+    quick: bool = False,
+    models: list[str] | None = None,
+    preset: str | None = None,
+    with_compile: bool = False,
+) -> list[dict[str, Any]]:
     """`hactvq bench --levers [--compile]`: every lever's training samples/s on the params as
     they are."""
     from rich.console import Console
@@ -363,15 +395,24 @@ def run_levers(
     ctx = mp.get_context("spawn")
     for model in models or ["act", "hact_vq"]:
         with ctx.Pool(1) as pool:  # a fresh process per model: no compiled graph carried over
-            rows += pool.apply(run_lever_cell,
-                               ((p.model_dump(mode="json"), model, rounds, with_compile),))
-    table = Table(title=f"hactvq bench --levers ({source}; batch {p.train_gcact.batch_size}, "
-                  f"{p.experiment.torch_threads} threads; interleaved in one process per model)")
+            rows += pool.apply(
+                run_lever_cell, ((p.model_dump(mode="json"), model, rounds, with_compile),)
+            )
+    table = Table(
+        title=f"hactvq bench --levers ({source}; batch {p.train_gcact.batch_size}, "
+        f"{p.experiment.torch_threads} threads; interleaved in one process per model)"
+    )
     for col in ("model", "obs", "lever", "train samples/s", "x baseline", "compile s"):
         table.add_column(col, justify="right")
     for r in rows:
         compile_s = f"{r['compile_s']:.1f}" if "compile_s" in r else ""
-        table.add_row(r["model"], r["obs"], r["lever"], f"{r['train_samples_per_s']:.1f}",
-                      f"{r['speedup']:.2f}", compile_s)  # fmt: skip
+        table.add_row(
+            r["model"],
+            r["obs"],
+            r["lever"],
+            f"{r['train_samples_per_s']:.1f}",
+            f"{r['speedup']:.2f}",
+            compile_s,
+        )
     Console(stderr=True).print(table)
     return rows

@@ -94,8 +94,11 @@ OUTPUT_KINDS = ("outs", "metrics", "plots")  # what a dvc.yaml stage writes, by 
 def declared_outs(stage: dict[str, Any]) -> list[str]:
     """The paths a dvc.yaml stage definition declares as outputs, of every kind, in order (an
     entry is a path, or {path: flags})."""
-    return [next(iter(entry)) if isinstance(entry, dict) else entry
-            for kind in OUTPUT_KINDS for entry in stage.get(kind, [])]  # fmt: skip
+    return [
+        next(iter(entry)) if isinstance(entry, dict) else entry
+        for kind in OUTPUT_KINDS
+        for entry in stage.get(kind, [])
+    ]
 
 
 def _without_cache_flags(stage: dict[str, Any]) -> dict[str, Any]:
@@ -105,8 +108,9 @@ def _without_cache_flags(stage: dict[str, Any]) -> dict[str, Any]:
     return rest | {"outs": sorted(declared_outs(stage))}
 
 
-def stale(root: Path, commit: str, stages: dict[str, dict[str, Any]],
-          params: dict[str, Any]) -> str | None:  # fmt: skip
+def stale(
+    root: Path, commit: str, stages: dict[str, dict[str, Any]], params: dict[str, Any]
+) -> str | None:
     """Why the lock entries `stages`, recorded at `commit`, would not come out the same from
     the code at HEAD and `params` (a params.yaml as a dict); None when they would."""
     if _git(["cat-file", "-e", f"{commit}^{{commit}}"], root).returncode != 0:
@@ -116,8 +120,14 @@ def stale(root: Path, commit: str, stages: dict[str, dict[str, Any]],
             for key, value in values.items():
                 if _lookup(params, key) != value:
                     return f"{name}: param {key} is no longer {value!r}"
-    code = sorted({dep["path"] for entry in stages.values() for dep in entry.get("deps", [])
-                   if not dep["path"].startswith(OUTPUT_ROOTS)})  # fmt: skip
+    code = sorted(
+        {
+            dep["path"]
+            for entry in stages.values()
+            for dep in entry.get("deps", [])
+            if not dep["path"].startswith(OUTPUT_ROOTS)
+        }
+    )
     changed = _git(["diff", "--name-only", commit, "HEAD", "--", *code], root)
     if changed.returncode != 0 or changed.stdout.strip():
         files = changed.stdout.split() or [changed.stderr.strip()]

@@ -124,10 +124,15 @@ class MoreSeedsConfig(Section):
 
     @model_validator(mode="after")
     def _lists(self) -> MoreSeedsConfig:
-        _check_unique("experiment.more_seeds", train_seeds=self.train_seeds, dists=self.dists,
-                      models=self.models)  # fmt: skip
-        _check_model_lists("experiment.more_seeds", self.models, self.high_models,
-                           self.argmax_models)  # fmt: skip
+        _check_unique(
+            "experiment.more_seeds",
+            train_seeds=self.train_seeds,
+            dists=self.dists,
+            models=self.models,
+        )
+        _check_model_lists(
+            "experiment.more_seeds", self.models, self.high_models, self.argmax_models
+        )
         return self
 
 
@@ -177,20 +182,30 @@ class ExperimentConfig(Section):
 
     @model_validator(mode="after")
     def _model_lists(self) -> ExperimentConfig:
-        _check_unique("experiment", tasks=self.tasks, dists=self.dists, models=self.models,
-                      train_seeds=self.train_seeds)  # fmt: skip
+        _check_unique(
+            "experiment",
+            tasks=self.tasks,
+            dists=self.dists,
+            models=self.models,
+            train_seeds=self.train_seeds,
+        )
         _check_model_lists("experiment", self.models, self.high_models, self.argmax_models)
         more = self.more_seeds
-        for name, outer in (("dists", self.dists), ("models", self.models),
-                            ("argmax_models", self.argmax_models)):  # fmt: skip
+        for name, outer in (
+            ("dists", self.dists),
+            ("models", self.models),
+            ("argmax_models", self.argmax_models),
+        ):
             stray = [v for v in getattr(more, name) if v not in outer]
             if stray:
-                raise ValueError(f"experiment.more_seeds.{name} {stray} are not in "
-                                 f"experiment.{name}")  # fmt: skip
+                raise ValueError(
+                    f"experiment.more_seeds.{name} {stray} are not in experiment.{name}"
+                )
         twice = sorted(set(more.train_seeds) & set(self.train_seeds))
         if twice:
-            raise ValueError(f"experiment.more_seeds.train_seeds {twice} are already in "
-                             f"experiment.train_seeds")  # fmt: skip
+            raise ValueError(
+                f"experiment.more_seeds.train_seeds {twice} are already in experiment.train_seeds"
+            )
         return self
 
     def seeds_of(self, dist: str, model: str) -> list[int]:
@@ -206,8 +221,9 @@ class ExperimentConfig(Section):
         The one enumeration that a study's progress and a report's file filter both read."""
         more = self.more_seeds
         out = []
-        for task, dist, model in ((t, d, m) for t in self.tasks for d in self.dists
-                                  for m in self.models):  # fmt: skip
+        for task, dist, model in (
+            (t, d, m) for t in self.tasks for d in self.dists for m in self.models
+        ):
             runs = [(s, self.argmax_models) for s in self.train_seeds]
             if dist in more.dists and model in more.models:
                 runs += [(s, more.argmax_models) for s in more.train_seeds]
@@ -360,9 +376,9 @@ class BimodalSpeed(Section):
     high: PositiveFloat = Field(description="fastest speed factor v: it sets the shortest episode")
     fast: SpeedMode = Field(description="the fast (expert) operators; mean above slow.mean")
     slow: SpeedMode = Field(description="the slow (novice) operators")
-    weights: Annotated[
-        list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)
-    ] = Field(description="(fast, slow): mixture weights of the populations, summing to 1")
+    weights: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)] = (
+        Field(description="(fast, slow): mixture weights of the populations, summing to 1")
+    )
 
     @property
     def fastest(self) -> float:
@@ -378,9 +394,7 @@ class BimodalSpeed(Section):
         if not math.isclose(sum(self.weights), 1.0, abs_tol=1e-6):
             raise ValueError(f"weights (fast, slow) must sum to 1, got {self.weights}")
         if self.fast.mean <= self.slow.mean:
-            raise ValueError(
-                f"fast.mean={self.fast.mean} must exceed slow.mean={self.slow.mean}"
-            )
+            raise ValueError(f"fast.mean={self.fast.mean} must exceed slow.mean={self.slow.mean}")
         for name, mode in (("fast", self.fast), ("slow", self.slow)):
             if not self.low <= mode.mean <= self.high:
                 raise ValueError(
@@ -569,9 +583,7 @@ class ModelsConfig(Section):
 
     act: ActConfig = Field(description="ACT (Zhao et al. 2023): a Gaussian CVAE style")
     act_vq: VQStyleConfig = Field(description="ACT-Vq: ACT with a vector-quantized style")
-    hact: HactConfig = Field(
-        description="HACT: GC-ACT with a continuous subgoal and style (no VQ)"
-    )
+    hact: HactConfig = Field(description="HACT: GC-ACT with a continuous subgoal and style (no VQ)")
     hact_vq: HactVqConfig = Field(
         description="HACT-Vq's GC-ACT: subgoal and style codebooks (eqs. 2-7)"
     )
@@ -779,8 +791,7 @@ class ReportConfig(Section):
         description="seed of the bootstrap's generator: the same report on every rerun"
     )
     bootstrap_method: Literal["percentile", "basic", "BCa"] = Field(
-        description="scipy.stats.bootstrap's interval method (BCa: bias-corrected and "
-        "accelerated)"
+        description="scipy.stats.bootstrap's interval method (BCa: bias-corrected and accelerated)"
     )
 
 
@@ -865,8 +876,11 @@ class Params(Section):
         report it: the three ranges are pairwise disjoint."""
         r = self.seed_ranges()
         field = {"tuning": "evaluate.tuning_seed", "report": "evaluate.seed"}
-        for a, b in (("tuning", "demonstration"), ("report", "demonstration"),
-                     ("tuning", "report")):  # fmt: skip
+        for a, b in (
+            ("tuning", "demonstration"),
+            ("report", "demonstration"),
+            ("tuning", "report"),
+        ):
             if r[a].start < r[b].stop and r[b].start < r[a].stop:
                 other = f" ({field[b]})" if b in field else ""
                 raise ValueError(
@@ -877,8 +891,10 @@ class Params(Section):
     def _check_backbone_weights(self) -> None:
         for name in ("train_gcact", "train_to"):
             if self.sim.obs_type == "state" and getattr(self, name).backbone_weights is not None:
-                raise ValueError(f"{name}.backbone_weights: sim.obs_type=state has no image "
-                                 "backbone to load (null, or sim.obs_type=image)")  # fmt: skip
+                raise ValueError(
+                    f"{name}.backbone_weights: sim.obs_type=state has no image "
+                    "backbone to load (null, or sim.obs_type=image)"
+                )
         shared = self.sim.obs_type == "image" and self.high.image_encoder == "shared"
         if shared and self.train_to.backbone_weights is not None:
             raise ValueError(
@@ -914,8 +930,11 @@ class Params(Section):
         # A chunk longer than an episode runs past its end from the first frame on, and a
         # subgoal beyond the end would be clamped to the last frame, silently.
         length, task, dist = min(
-            ((self._shortest_episode(t, d), t, d)
-             for t in self.experiment.tasks for d in self.experiment.dists),
+            (
+                (self._shortest_episode(t, d), t, d)
+                for t in self.experiment.tasks
+                for d in self.experiment.dists
+            ),
             key=lambda x: x[0],
         )
         shortest = (
@@ -985,8 +1004,9 @@ def section_type(dotted: str) -> type[BaseModel]:
     node: Any = Params
     for part in dotted.split("."):
         field = node.model_fields.get(part) if isinstance(node, type) else None
-        if field is None or not (isinstance(field.annotation, type)
-                                 and issubclass(field.annotation, BaseModel)):  # fmt: skip
+        if field is None or not (
+            isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)
+        ):
             raise KeyError(f"params has no section {dotted!r}")
         node = field.annotation
     return node
@@ -1065,8 +1085,10 @@ def preflight(p: Params, source: str = "params.yaml") -> None:
         import torch
 
         if not torch.cuda.is_available():
-            raise ConfigError(f"{source}: experiment.device: cuda, but torch {torch.__version__} "
-                              "sees no GPU on this machine (auto: the GPU if there is one)")
+            raise ConfigError(
+                f"{source}: experiment.device: cuda, but torch {torch.__version__} "
+                "sees no GPU on this machine (auto: the GPU if there is one)"
+            )
 
 
 def validate(raw: dict[str, Any], source: str = "params.yaml") -> Params:
@@ -1098,7 +1120,6 @@ def _drop_union_tag(loc: tuple[Any, ...]) -> tuple[Any, ...]:
     if len(loc) > 2 and loc[0] == "speed_dists" and loc[2] in SPEED_KINDS:
         return (*loc[:2], *loc[3:])
     return loc
-
 
 
 def dump_params(raw: dict[str, Any], path: str | Path, header: str = "") -> None:
@@ -1175,8 +1196,9 @@ def _comment(description: str | None, indent: int) -> list[str]:
     if not description:
         return []
     pad = " " * indent
-    lines = textwrap.wrap(description, DUMP_WIDTH - indent - 2, break_long_words=False,
-                          break_on_hyphens=False)
+    lines = textwrap.wrap(
+        description, DUMP_WIDTH - indent - 2, break_long_words=False, break_on_hyphens=False
+    )
     return [f"{pad}# {line}\n" for line in lines]
 
 

@@ -28,15 +28,21 @@ def exp_table(csv_text: str) -> str:
         raise ValueError("dvc exp show printed no experiments")
     columns = list(rows[0])
     metrics = [c for c in columns if _is_summary_metric(c)]
-    params = [c for c in columns if c not in metrics and c not in ("rev", "Experiment",
-                                                                    "Created", "State")]
+    params = [
+        c
+        for c in columns
+        if c not in metrics and c not in ("rev", "Experiment", "Created", "State")
+    ]
     shown = [c for c in metrics if c.split(".")[-1] in SHOWN]
     names = dict(zip(shown, _short_names(shown), strict=True))
     head = ["experiment", *params, *names.values()]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r.get("Experiment") or r.get("rev") or "", *(r[c] for c in params),
-                 *(r[c] for c in shown)]  # fmt: skip
+        cells = [
+            r.get("Experiment") or r.get("rev") or "",
+            *(r[c] for c in params),
+            *(r[c] for c in shown),
+        ]
         lines.append("| " + " | ".join(v or "-" for v in cells) + " |")
     return "\n".join(lines)
 

@@ -53,8 +53,9 @@ def eta(bar: Progress, task: TaskID) -> str:
 class _Bar(Progress):
     """rich's Progress, with plain lines where it does not draw (`plain`)."""
 
-    def __init__(self, label: str, fields: Sequence[str], plain: bool, *columns: Any,
-                 **kwargs: Any) -> None:  # fmt: skip
+    def __init__(
+        self, label: str, fields: Sequence[str], plain: bool, *columns: Any, **kwargs: Any
+    ) -> None:
         super().__init__(*columns, **kwargs)
         self.label, self.fields, self.plain = label, tuple(fields), plain
         self._printed: dict[TaskID, float] = {}  # task -> when its last plain line was printed
@@ -80,8 +81,12 @@ class _Bar(Progress):
             return
         fields = "".join(f" {f.format(task=task)}" for f in self.fields)
         total = "?" if task.total is None else f"{task.total:g}"
-        print(f"{self.label} {task.completed:g}/{total}{fields} elapsed {clock(task.elapsed)} "
-              f"eta {clock(task.time_remaining)}", file=sys.stderr, flush=True)  # fmt: skip
+        print(
+            f"{self.label} {task.completed:g}/{total}{fields} elapsed {clock(task.elapsed)} "
+            f"eta {clock(task.time_remaining)}",
+            file=sys.stderr,
+            flush=True,
+        )
         self._printed[task_id] = now
         if task.finished:
             self._done.add(task_id)

@@ -27,12 +27,18 @@ MODELS: dict[str, ModelEntry] = {
     "act": ModelEntry("act.ACT", None, False, "ACT", "ACT (VAE latent)"),
     "act_vq": ModelEntry("act.ACT", None, False, "ACT-Vq", "ACT-Vq (VQ style)"),
     "hact": ModelEntry(
-        "gc_act.GCACT", "to_transformer.HighLevelRegressor", False, "HACT",
-        "HACT (continuous style)"
+        "gc_act.GCACT",
+        "to_transformer.HighLevelRegressor",
+        False,
+        "HACT",
+        "HACT (continuous style)",
     ),
     "hact_vq": ModelEntry(
-        "gc_act.GCACT", "to_transformer.TOTransformer", True, "HACT-Vq",
-        "HACT-Vq (VQ style, pre-quantization)"
+        "gc_act.GCACT",
+        "to_transformer.TOTransformer",
+        True,
+        "HACT-Vq",
+        "HACT-Vq (VQ style, pre-quantization)",
     ),
 }
 

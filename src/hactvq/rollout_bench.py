@@ -49,21 +49,32 @@ def time_rollouts(
     image = p.sim.obs_type == "image"
     factory = functools.partial(untrained_policy, p, model, make_task(task).env_state_dim)
     spec = RolloutSpec(
-        task, max_steps=max_steps, obs_type=p.sim.obs_type, cameras=tuple(p.sim.cameras),
+        task,
+        max_steps=max_steps,
+        obs_type=p.sim.obs_type,
+        cameras=tuple(p.sim.cameras),
         image_hw=(p.sim.image_height, p.sim.image_width) if image else None,
-        render=p.sim.render.model_dump(), settle_steps=p.sim.settle_steps,
-        batch_size=batch_size, vector_env=vector_env,  # type: ignore[arg-type]
+        render=p.sim.render.model_dump(),
+        settle_steps=p.sim.settle_steps,
+        batch_size=batch_size,
+        vector_env=vector_env,  # type: ignore[arg-type]
         torch_threads=p.evaluate.torch_threads,
-    )  # fmt: skip
+    )
     seeds = range(p.evaluate.seed, p.evaluate.seed + p.evaluate.episodes)
     t0 = time.perf_counter()
     results = evaluate_policy(factory, spec, seeds)
     wall = time.perf_counter() - t0
     steps = sum(r.steps for r in results)
-    return {"model": model, "obs": p.sim.obs_type, "batch_size": batch_size,
-            "vector_env": vector_env, "episodes": len(results), "episode_steps": steps,
-            "wall_s": round(wall, 2),
-            "ms_per_episode_step": round(1e3 * wall / steps, 3)}  # fmt: skip
+    return {
+        "model": model,
+        "obs": p.sim.obs_type,
+        "batch_size": batch_size,
+        "vector_env": vector_env,
+        "episodes": len(results),
+        "episode_steps": steps,
+        "wall_s": round(wall, 2),
+        "ms_per_episode_step": round(1e3 * wall / steps, 3),
+    }
 
 
 def run_rollout_bench(
@@ -74,8 +85,9 @@ def run_rollout_bench(
     rows = []
     for model in models:
         one = time_rollouts(p, model, task, max_steps, 1, "sync")
-        batched = time_rollouts(p, model, task, max_steps, p.evaluate.batch_size,
-                                p.evaluate.vector_env)  # fmt: skip
+        batched = time_rollouts(
+            p, model, task, max_steps, p.evaluate.batch_size, p.evaluate.vector_env
+        )
         batched["speedup"] = round(one["wall_s"] / batched["wall_s"], 2)
         rows += [one, batched]
     return rows
@@ -86,12 +98,26 @@ def print_rollout_bench(rows: list[dict[str, Any]], source: str) -> None:
     from rich.table import Table
 
     table = Table(title=f"hactvq bench --rollouts ({source})")
-    for col in ("model", "obs", "batch", "vector env", "episodes x steps", "wall s",
-                "ms/episode-step", "speedup"):  # fmt: skip
+    for col in (
+        "model",
+        "obs",
+        "batch",
+        "vector env",
+        "episodes x steps",
+        "wall s",
+        "ms/episode-step",
+        "speedup",
+    ):
         table.add_column(col, justify="right")
     for r in rows:
-        table.add_row(r["model"], r["obs"], str(r["batch_size"]), r["vector_env"],
-                      f"{r['episodes']} x {r['episode_steps'] // r['episodes']}",
-                      f"{r['wall_s']:.1f}", f"{r['ms_per_episode_step']:.2f}",
-                      f"{r['speedup']:.2f}x" if "speedup" in r else "")  # fmt: skip
+        table.add_row(
+            r["model"],
+            r["obs"],
+            str(r["batch_size"]),
+            r["vector_env"],
+            f"{r['episodes']} x {r['episode_steps'] // r['episodes']}",
+            f"{r['wall_s']:.1f}",
+            f"{r['ms_per_episode_step']:.2f}",
+            f"{r['speedup']:.2f}x" if "speedup" in r else "",
+        )
     Console(stderr=True).print(table)

@@ -60,9 +60,14 @@ DEFAULT_CANDIDATES: list[dict[str, Any]] = [
     {"cameras": ["top", "left_wrist"]},
     # before issue 12: what `hactvq bench` timed at 16 samples/s and 71 ms per step, a
     # torchvision-width ResNet-18 with batch norm at 120x160 for each level
-    {"hw": [120, 160], "widths": [64, 128, 256, 512], "norm": "batch", "augment": "none",
-     "image_encoder": "own"},
-]  # fmt: skip
+    {
+        "hw": [120, 160],
+        "widths": [64, 128, 256, 512],
+        "norm": "batch",
+        "augment": "none",
+        "image_encoder": "own",
+    },
+]
 
 
 def append_row(out: str | Path, row: dict[str, Any]) -> None:
@@ -72,9 +77,7 @@ def append_row(out: str | Path, row: dict[str, Any]) -> None:
         f.write(json.dumps(row) + "\n")
 
 
-def short_training(
-    p: Params, model: str, store: Any, seed: int, eval_batch: int
-) -> dict[str, Any]:  # fmt: skip
+def short_training(p: Params, model: str, store: Any, seed: int, eval_batch: int) -> dict[str, Any]:
     """`model`'s low level trained on `store` with `p.train_gcact`: the training's wall time
     (validation passes included) and the losses over the whole validation split."""
     import torch
@@ -89,13 +92,23 @@ def short_training(
     torch.manual_seed(seed)
     low = build_model(p, model, "low", obs_spec(p, store))
     tr, va, eps = datasets(p, store, p.train_gcact, seed)
-    low.set_normalizer_stats(compute_stats(store.data, store.episode_ends, eps,
-                                           keys=tuple(low.normalizer.dims)))  # fmt: skip
+    low.set_normalizer_stats(
+        compute_stats(store.data, store.episode_ends, eps, keys=tuple(low.normalizer.dims))
+    )
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        train(low, tr, va, p.train_gcact, seed=seed, ckpt_path=f"{d}/ck.pt",
-              model_path=f"{d}/m.pt", device="cpu", threads=p.experiment.torch_threads,
-              progress=False)  # fmt: skip
+        train(
+            low,
+            tr,
+            va,
+            p.train_gcact,
+            seed=seed,
+            ckpt_path=f"{d}/ck.pt",
+            model_path=f"{d}/m.pt",
+            device="cpu",
+            threads=p.experiment.torch_threads,
+            progress=False,
+        )
         wall = time.perf_counter() - t0
     assert va is not None
     full = evaluate_loss(low, va, batch_size=eval_batch)
@@ -109,9 +122,15 @@ def recipe_params(p0: Params, r: dict[str, Any]) -> Params:
     """`p0` with the recipe `r`'s low-level training."""
     steps = r["steps"]
     raw = p0.model_dump(mode="json")
-    raw["train_gcact"].update(batch_size=r["bs"], lr=r["lr"], lr_schedule=r["sched"],
-                              steps=steps, val_every=max(50, steps // 8), ckpt_every=steps,
-                              log_every=50)  # fmt: skip
+    raw["train_gcact"].update(
+        batch_size=r["bs"],
+        lr=r["lr"],
+        lr_schedule=r["sched"],
+        steps=steps,
+        val_every=max(50, steps // 8),
+        ckpt_every=steps,
+        log_every=50,
+    )
     if "dropout" in r:
         raw["policy"]["dropout"] = r["dropout"]
     if r["model"] in ("hact_vq", "act_vq"):
@@ -120,9 +139,11 @@ def recipe_params(p0: Params, r: dict[str, Any]) -> Params:
 
 
 def screen_recipes(
-    recipes: Iterable[dict[str, Any]], out: str | Path, params: str | Path = "params.yaml",
+    recipes: Iterable[dict[str, Any]],
+    out: str | Path,
+    params: str | Path = "params.yaml",
     store_path: str | Path = "data/labeled/transfer_cube-uniform.zarr",
-) -> list[dict[str, Any]]:  # fmt: skip
+) -> list[dict[str, Any]]:
     """Every recipe's row (the recipe, `wall_s`, `val_*`), each appended to `out` when done."""
     from hactvq.data.store import EpisodeStore
 
@@ -173,16 +194,24 @@ def high_rate(raw: dict[str, Any], steps: int) -> float:
     store = synthetic_store(p, n_episodes=4, length=max(2 * p.policy.chunk_size, 120))
     high = build_model(p, "hact_vq", "high", obs_spec(p, store))
     rng, n = np.random.default_rng(0), store.n_frames
-    labels = {"h_index": rng.integers(0, p.models.hact_vq.n_subgoal_codes, n),
-              "z_index": rng.integers(0, p.models.hact_vq.n_style_codes, n)}  # fmt: skip
+    labels = {
+        "h_index": rng.integers(0, p.models.hact_vq.n_subgoal_codes, n),
+        "z_index": rng.integers(0, p.models.hact_vq.n_style_codes, n),
+    }
     shared = high_reads_image_features(p, "hact_vq")
     if shared:  # what encode_codes would store: the GC-ACT's features of every frame
         n_tokens = high.obs_encoder.images.n_tokens
         labels["image_features"] = rng.normal(size=(n, n_tokens, p.policy.d_model)).astype(
-            np.float32)  # fmt: skip
-    train_ds, _, _ = datasets(p, store.with_data(labels), p.train_to, 0,
-                              ("h_index", "z_index", "time_bin"),
-                              "image_features" if shared else None)  # fmt: skip
+            np.float32
+        )
+    train_ds, _, _ = datasets(
+        p,
+        store.with_data(labels),
+        p.train_to,
+        0,
+        ("h_index", "z_index", "time_bin"),
+        "image_features" if shared else None,
+    )
     return round(train_rate(high, train_ds, p.train_to.batch_size, p.train_to.lr, steps), 1)
 
 
@@ -197,8 +226,9 @@ def image_validation_loss(p: Params, store_path: str | Path, steps: int) -> dict
     if any(c not in store.data or store.data[c].shape[1:3] != hw for c in cams):
         return {"val": f"skipped: {store_path} has no {hw[0]}x{hw[1]} {p.sim.cameras} images"}
     raw = p.model_dump(mode="json")
-    raw["train_gcact"].update(steps=steps, val_every=max(50, steps // 4), ckpt_every=steps,
-                              log_every=50)  # fmt: skip
+    raw["train_gcact"].update(
+        steps=steps, val_every=max(50, steps // 4), ckpt_every=steps, log_every=50
+    )
     raw["models"]["hact_vq"]["vq"]["revive_until"] = steps // 2
     p = Params.model_validate(raw)
     return {"train_steps": steps, **short_training(p, "hact_vq", store, 0, eval_batch=64)}
@@ -225,9 +255,11 @@ def screen_candidate(
 
 
 def screen_image(
-    out: str | Path, candidates: Iterable[dict[str, Any]] | None = None,
-    store: str | Path | None = None, steps: int = 600,
-) -> list[dict[str, Any]]:  # fmt: skip
+    out: str | Path,
+    candidates: Iterable[dict[str, Any]] | None = None,
+    store: str | Path | None = None,
+    steps: int = 600,
+) -> list[dict[str, Any]]:
     """Every candidate's row (default `DEFAULT_CANDIDATES`), each appended to `out` when done."""
     rows = []
     for c in DEFAULT_CANDIDATES if candidates is None else candidates:

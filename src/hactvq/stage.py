@@ -72,16 +72,24 @@ class StageContext:
     def write_runtime(self) -> None:
         """The run-to-run figures: wall time, the MLflow run, and what the body put in runtime."""
         if is_main_process():
-            write_json(self.runtime_path, {
-                "stage": self.run_name, **self.keys, "wall_s": round(self.elapsed(), 2),
-                "mlflow_run_id": self.tracker.run_id, **self.runtime,
-            })  # fmt: skip
-
+            write_json(
+                self.runtime_path,
+                {
+                    "stage": self.run_name,
+                    **self.keys,
+                    "wall_s": round(self.elapsed(), 2),
+                    "mlflow_run_id": self.tracker.run_id,
+                    **self.runtime,
+                },
+            )
 
     def finish_training(
-        self, summary: dict[str, Any], model_files: tuple[Path, Path],
-        extras: Mapping[str, Any] | None = None, low_model_sha256: str | None = None,
-    ) -> dict[str, Any]:  # fmt: skip
+        self,
+        summary: dict[str, Any],
+        model_files: tuple[Path, Path],
+        extras: Mapping[str, Any] | None = None,
+        low_model_sha256: str | None = None,
+    ) -> dict[str, Any]:
         """What both training stages write after `train_*_level` (which wrote the model's
         `model_files`: its weights and its JSON config): the curves (DVC plots) and metrics,
         and to MLflow the model as `model/` with `extras` (JSON files beside it: policy.json),
@@ -111,17 +119,19 @@ def is_main_process() -> bool:
     return int(os.environ.get("RANK", "0")) == 0
 
 
-def parse_args(
-    stage: str, keys: Sequence[str], argv: Sequence[str] | None
-) -> argparse.Namespace:
+def parse_args(stage: str, keys: Sequence[str], argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog=f"stages/{stage}.py",
         description=f"hactvq pipeline stage `{stage}`; trailing a.b=c pairs override params.",
     )
     p.add_argument("--params", default="params.yaml", help="params file (default params.yaml)")
     for k in keys:  # train_seed is --train-seed, an int; the rest are names
-        p.add_argument(f"--{k.replace('_', '-')}", dest=k, required=True,
-                       type=int if k == "train_seed" else str)  # fmt: skip
+        p.add_argument(
+            f"--{k.replace('_', '-')}",
+            dest=k,
+            required=True,
+            type=int if k == "train_seed" else str,
+        )
     p.add_argument("overrides", nargs="*", help="Hydra-style overrides, e.g. train_gcact.steps=10")
     return p.parse_args(argv)
 

@@ -121,8 +121,12 @@ def dataset_evals(p: Params, dataset: str) -> list[str]:
 
 def evaluated(lock: dict[str, dict[str, Any]]) -> set[str]:
     """The eval cells whose JSON a dvc.lock's stages wrote."""
-    return {Path(out["path"]).stem for entry in lock.values() for out in entry.get("outs", [])
-            if out["path"].startswith("reports/eval/")}  # fmt: skip
+    return {
+        Path(out["path"]).stem
+        for entry in lock.values()
+        for out in entry.get("outs", [])
+        if out["path"].startswith("reports/eval/")
+    }
 
 
 def progress(study: Study) -> dict[str, Any]:
@@ -178,12 +182,19 @@ def prepare(study: Study) -> str:
     ws = study.workspace
     dvc = str(Path(sys.executable).parent / "dvc")
     cache = study.root / ".dvc" / "cache"
-    subprocess.run([dvc, "cache", "dir", "--local", str(cache)], cwd=ws, check=True,
-                   env=_env(study.root), capture_output=True)  # fmt: skip
+    subprocess.run(
+        [dvc, "cache", "dir", "--local", str(cache)],
+        cwd=ws,
+        check=True,
+        env=_env(study.root),
+        capture_output=True,
+    )
     raw = compose_profile(study.name, ws / "conf")
     validate(raw, source=str(study.preset))
-    header = (f"# Composed from conf/{study.name}.yaml by `hactvq study run {study.name}` "
-              f"(commit {commit[:12]}).\n")  # fmt: skip
+    header = (
+        f"# Composed from conf/{study.name}.yaml by `hactvq study run {study.name}` "
+        f"(commit {commit[:12]}).\n"
+    )
     dump_params(raw, ws / "params.yaml", header)
     return commit
 
@@ -219,8 +230,11 @@ def carry_over(study: Study) -> dict[str, str]:
             continue
         n = carryover.carry(res / "reports", ws / "reports", dataset)
         _drop_stages(ws / "dvc.lock", {dataset})  # a recovered worktree's entries are stale
-        print(f"study {study.name}: {dataset} carried over from {res} ({n} files, commit "
-              f"{commit[:12]})", file=sys.stderr)  # fmt: skip
+        print(
+            f"study {study.name}: {dataset} carried over from {res} ({n} files, commit "
+            f"{commit[:12]})",
+            file=sys.stderr,
+        )
         out[dataset] = commit
     return out
 
@@ -382,10 +396,12 @@ def _partial_report(study: Study, dst: Path) -> None:
     copies in `dst` (so that its links hold once `dst` is renamed); otherwise the `report`
     stage writes the final one."""
     report_of(
-        dst, load_params(dst / "params.yaml"), codes_dir=study.workspace / CODES_DIR,
+        dst,
+        load_params(dst / "params.yaml"),
+        codes_dir=study.workspace / CODES_DIR,
         generator=f"`hactvq study collect {study.name}` (see study.json: the cells finished so "
         "far, or carried over from the machine that ran them)",
-    )  # fmt: skip
+    )
 
 
 def rereport(study: Study) -> Path:
@@ -398,9 +414,12 @@ def rereport(study: Study) -> Path:
         raise ValueError(f"{results}: no committed params.yaml: nothing to rebuild")
     raw = yaml.safe_load((results / "params.yaml").read_text())
     command = f"hactvq study report {study.name}"
-    report_of_raw(results, raw, codes_dir=results / CODES_DIR,
-                  generator=f"`{command}` (no rollout rerun; study.json names the commits "
-                  "that ran them)")  # fmt: skip
+    report_of_raw(
+        results,
+        raw,
+        codes_dir=results / CODES_DIR,
+        generator=f"`{command}` (no rollout rerun; study.json names the commits that ran them)",
+    )
     record = _record(results)
     if record:
         write_json(results / "study.json", {**record, "report": command})
@@ -426,8 +445,11 @@ def run_study(name: str, keep_going: bool = False, root: Path | None = None) -> 
     # DVC would rerun them all, so `collect` builds the report from the files instead.
     rc = 0 if carried else reproduce(study, keep_going=keep_going)
     record = collect(study)
-    print(f"study {name}: {record['evaluations_done']}/{record['evaluations_total']} "
-          f"evaluations in {study.results}", file=sys.stderr)  # fmt: skip
+    print(
+        f"study {name}: {record['evaluations_done']}/{record['evaluations_total']} "
+        f"evaluations in {study.results}",
+        file=sys.stderr,
+    )
     return rc
 
 
@@ -438,8 +460,11 @@ def compare(eval_dirs: list[Path], dists: list[str] | None = None) -> str:
     eval JSON (`reports/eval`, `studies/NAME/reports/eval`)."""
     from hactvq.reporting.loading import load_eval_results, seed_means
 
-    lines = ["| run | task | dist | variant | success | seeds | strict | time (succ.) | "
-             "time (fail = horizon) |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| run | task | dist | variant | success | seeds | strict | time (succ.) | "
+        "time (fail = horizon) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for d in eval_dirs:
         if not d.is_dir():
             raise ValueError(f"{d}: no such folder of eval JSON")
@@ -455,5 +480,5 @@ def compare(eval_dirs: list[Path], dists: list[str] | None = None) -> str:
                 f"{100 * r['success_rate']:.1f}% [{100 * low:.0f}, {100 * high:.0f}] | {seeds} | "
                 f"{'-' if strict is None else f'{100 * strict:.1f}%'} | "
                 f"{'-' if cost is None else f'{cost:.0f}'} | {r['time_cost_horizon_mean']:.0f} |"
-            )  # fmt: skip
+            )
     return "\n".join(lines)

@@ -12,7 +12,13 @@ import dataclasses
 import math
 
 ALOHA_CAMERAS = (
-    "left_pillar", "right_pillar", "top", "angle", "front_close", "left_wrist", "right_wrist"
+    "left_pillar",
+    "right_pillar",
+    "top",
+    "angle",
+    "front_close",
+    "left_wrist",
+    "right_wrist",
 )
 """The cameras of gym-aloha's `scene.xml` and wrist mounts, which every task's scene includes."""
 
@@ -28,20 +34,32 @@ class TaskEntry:
 
 TASK_REGISTRY: dict[str, TaskEntry] = {
     "transfer_cube": TaskEntry(
-        "hactvq.envs.tasks.transfer_cube", "TransferCubeTask", "hactvq/TransferCube-v0",
-        base_episode_len=400, cameras=ALOHA_CAMERAS,
+        "hactvq.envs.tasks.transfer_cube",
+        "TransferCubeTask",
+        "hactvq/TransferCube-v0",
+        base_episode_len=400,
+        cameras=ALOHA_CAMERAS,
     ),
     "insertion": TaskEntry(
-        "hactvq.envs.tasks.insertion", "InsertionTask", "hactvq/Insertion-v0",
-        base_episode_len=400, cameras=ALOHA_CAMERAS,
+        "hactvq.envs.tasks.insertion",
+        "InsertionTask",
+        "hactvq/Insertion-v0",
+        base_episode_len=400,
+        cameras=ALOHA_CAMERAS,
     ),
     "cube_stack": TaskEntry(
-        "hactvq.envs.tasks.cube_stack", "CubeStackTask", "hactvq/CubeStack-v0",
-        base_episode_len=450, cameras=ALOHA_CAMERAS,
+        "hactvq.envs.tasks.cube_stack",
+        "CubeStackTask",
+        "hactvq/CubeStack-v0",
+        base_episode_len=450,
+        cameras=ALOHA_CAMERAS,
     ),
     "cube_drop": TaskEntry(
-        "hactvq.envs.tasks.cube_drop", "CubeDropTask", "hactvq/CubeDrop-v0",
-        base_episode_len=400, cameras=ALOHA_CAMERAS,
+        "hactvq.envs.tasks.cube_drop",
+        "CubeDropTask",
+        "hactvq/CubeDrop-v0",
+        base_episode_len=400,
+        cameras=ALOHA_CAMERAS,
     ),
 }
 

@@ -337,8 +337,13 @@ def run_title(tags: Mapping[str, str]) -> str:
     kind = kind.removesuffix("_more_seeds").removesuffix("_argmax")
     what = tags.get("hactvq.variant") or tags.get("hactvq.model")
     seed = tags.get("hactvq.train_seed")
-    parts = [what, tags.get("hactvq.task"), tags.get("hactvq.dist"),
-             None if seed is None else f"s{seed}", kind]  # fmt: skip
+    parts = [
+        what,
+        tags.get("hactvq.task"),
+        tags.get("hactvq.dist"),
+        None if seed is None else f"s{seed}",
+        kind,
+    ]
     return " · ".join(p for p in parts if p)
 
 
@@ -448,9 +453,10 @@ def _ensure_experiment(mlflow: Any, name: str) -> None:
     if mlflow.get_experiment_by_name(name) is None:
         try:
             mlflow.create_experiment(
-                name, artifact_location=artifact_location(mlflow.get_tracking_uri()),
+                name,
+                artifact_location=artifact_location(mlflow.get_tracking_uri()),
                 tags={_KIND_TAG: _KIND_TRAINING},
-            )  # fmt: skip
+            )
         except mlflow.exceptions.MlflowException:
             if mlflow.get_experiment_by_name(name) is None:  # not a lost creation race
                 raise
@@ -498,8 +504,9 @@ def download_model(
 
     paths = Paths(run["task"], run["dist"], run["model"], train_seed=int(run["train_seed"]))
     held = _locked_md5(Path(lock), [paths.gcact_config, paths.high_config]) if lock else {}
-    cell = " and ".join(f"tags.`hactvq.{k}` = '{run[k]}'"
-                        for k in ("task", "dist", "model", "train_seed"))  # fmt: skip
+    cell = " and ".join(
+        f"tags.`hactvq.{k}` = '{run[k]}'" for k in ("task", "dist", "model", "train_seed")
+    )
     found = find_runs(experiment, f"{cell} and attributes.status = 'FINISHED'", uri)
     store = describe_store(uri or tracking_uri())
     where = f"of {dict(run)} in experiment {experiment!r} of {store}"
@@ -507,15 +514,18 @@ def download_model(
     if MODELS[str(run["model"])].high is not None:
         low_sha = chosen[0].data.tags.get(SHA256_TAG)
         if low_sha is None:
-            raise ValueError(f"the train_gcact run {chosen[0].info.run_id} {where} records no "
-                             f"model sha256 ({SHA256_TAG}): rerun train_gcact")
+            raise ValueError(
+                f"the train_gcact run {chosen[0].info.run_id} {where} records no "
+                f"model sha256 ({SHA256_TAG}): rerun train_gcact"
+            )
         want = {LOW_TAG: low_sha, MD5_TAG: held.get(paths.high_config)}
         chosen.append(_pick(found, "train_to", want, where))
     dst = Path(dst)
     dst.mkdir(parents=True, exist_ok=True)
     for r in chosen:  # each into dst/model/, then moved up
-        mlflow.artifacts.download_artifacts(run_id=r.info.run_id, artifact_path="model",
-                                            dst_path=str(dst))  # fmt: skip
+        mlflow.artifacts.download_artifacts(
+            run_id=r.info.run_id, artifact_path="model", dst_path=str(dst)
+        )
     for f in sorted((dst / "model").iterdir()):
         f.replace(dst / f.name)
     (dst / "model").rmdir()
@@ -540,13 +550,15 @@ def _locked_md5(lock: Path, files: list[Path]) -> dict[Path, str]:
 
     stages = (yaml.safe_load(lock.read_text()) or {}).get("stages", {})
     wanted = {f.as_posix(): f for f in files}
-    return {wanted[o["path"]]: o["md5"] for s in stages.values() for o in s.get("outs", [])
-            if o.get("path") in wanted and "md5" in o}  # fmt: skip
+    return {
+        wanted[o["path"]]: o["md5"]
+        for s in stages.values()
+        for o in s.get("outs", [])
+        if o.get("path") in wanted and "md5" in o
+    }
 
 
-def find_runs(
-    experiment: str, filter_string: str = "", uri: str | None = None
-) -> list[Any]:
+def find_runs(experiment: str, filter_string: str = "", uri: str | None = None) -> list[Any]:
     """Runs of an experiment, newest first (for reports and tests); `uri` overrides the store."""
     import mlflow
 

@@ -65,8 +65,7 @@ def split_episodes(
     n_val = n_val_episodes(n_episodes, val_fraction)
     if n_val >= n_episodes:
         raise ValueError(
-            f"val_fraction={val_fraction} leaves no training episode out of "
-            f"n_episodes={n_episodes}"
+            f"val_fraction={val_fraction} leaves no training episode out of n_episodes={n_episodes}"
         )
     perm = np.random.default_rng(seed).permutation(n_episodes)
     return np.sort(perm[n_val:]).astype(np.int64), np.sort(perm[:n_val]).astype(np.int64)
@@ -117,8 +116,11 @@ class ChunkDataset:
         else:
             seen = ["env_state" if obs_type == "state" else "image_features"]
         self._obs_keys = ["qpos", *seen]
-        self.arrays = _pick_arrays(arrays, [*self._obs_keys, "action", *self.label_keys],
-                                   f"obs_type={obs_type!r}, label_keys={list(self.label_keys)}")
+        self.arrays = _pick_arrays(
+            arrays,
+            [*self._obs_keys, "action", *self.label_keys],
+            f"obs_type={obs_type!r}, label_keys={list(self.label_keys)}",
+        )
         ends_all = _check_ends(episode_ends, self.arrays)
         starts_all, _ = episode_bounds(ends_all)
         self.episodes = _check_episodes(episodes, len(ends_all))
@@ -207,13 +209,15 @@ class ChunkDataset:
 
 
 def _check_settings(
-    obs_type: str, sampling: str, chunk_size: int, subgoal_offset: int,
-    cameras: Sequence[str], label_keys: tuple[str, ...],
-) -> None:  # fmt: skip
+    obs_type: str,
+    sampling: str,
+    chunk_size: int,
+    subgoal_offset: int,
+    cameras: Sequence[str],
+    label_keys: tuple[str, ...],
+) -> None:
     if obs_type not in ("state", "image", "image_features"):
-        raise ValueError(
-            f"obs_type must be 'state', 'image' or 'image_features', got {obs_type!r}"
-        )
+        raise ValueError(f"obs_type must be 'state', 'image' or 'image_features', got {obs_type!r}")
     if sampling not in ("frame", "episode"):
         raise ValueError(f"sampling must be 'frame' or 'episode', got {sampling!r}")
     if chunk_size < 1:

@@ -85,8 +85,16 @@ def generate(
         raise ValueError(f"generate_demos.n_episodes must be positive, got {n_episodes}")
     speeds = sample_speeds(dist, max_attempts, np.random.default_rng(seed))
     jobs = [
-        EpisodeJob(task, seed + a, float(speeds[a]), tuple(cameras), image_hw, hold_steps, render,
-                   settle_steps)
+        EpisodeJob(
+            task,
+            seed + a,
+            float(speeds[a]),
+            tuple(cameras),
+            image_hw,
+            hold_steps,
+            render,
+            settle_steps,
+        )
         for a in range(max_attempts)
     ]
     kept, kept_jobs, rejects = _collect(jobs, n_episodes, n_workers, f"{task}-{dist_name}")
@@ -149,8 +157,9 @@ def _collect(
                     kept_jobs.append(job)
                     bar.advance(tid)
                 elif not ep["success"]:
-                    rejects.append({"seed": job.seed, "speed": job.speed,
-                                    "max_reward": int(ep["max_reward"])})
+                    rejects.append(
+                        {"seed": job.seed, "speed": job.speed, "max_reward": int(ep["max_reward"])}
+                    )
                     bar.update(tid, rejected=len(rejects))
     return kept, kept_jobs, rejects
 
@@ -159,8 +168,11 @@ def sim_versions() -> dict[str, str]:
     """Recorded in every store: expert success and contacts differ across MuJoCo releases."""
     from importlib.metadata import version
 
-    return {"mujoco_version": version("mujoco"), "dm_control_version": version("dm-control"),
-            "gym_aloha_version": version("gym-aloha")}
+    return {
+        "mujoco_version": version("mujoco"),
+        "dm_control_version": version("dm-control"),
+        "gym_aloha_version": version("gym-aloha"),
+    }
 
 
 def _frames(ep: dict[str, Any], cameras: list[str]) -> dict[str, np.ndarray]:

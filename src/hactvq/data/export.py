@@ -114,24 +114,34 @@ def write_lerobot(store: EpisodeStore, root: Path, images: bool = True) -> None:
     import pandas as pd
 
     pd.DataFrame({"task_index": [0]}, index=[task]).to_parquet(root / "meta" / "tasks.parquet")
-    _write_json(root / "meta" / "info.json", {
-        "codebase_version": LEROBOT_VERSION, "robot_type": "aloha",
-        "total_episodes": store.n_episodes, "total_frames": store.n_frames, "total_tasks": 1,
-        "chunks_size": 1000, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
-        "fps": fps, "splits": {"train": f"0:{store.n_episodes}"},
-        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
-        "video_path": None, "features": features,
-    })  # fmt: skip
-    _write_json(root / "meta" / "stats.json", {
-        LEROBOT_KEYS[k][0]: _stats(store.data[k]) for k in LEROBOT_KEYS
-    })  # fmt: skip
+    _write_json(
+        root / "meta" / "info.json",
+        {
+            "codebase_version": LEROBOT_VERSION,
+            "robot_type": "aloha",
+            "total_episodes": store.n_episodes,
+            "total_frames": store.n_frames,
+            "total_tasks": 1,
+            "chunks_size": 1000,
+            "data_files_size_in_mb": 100,
+            "video_files_size_in_mb": 200,
+            "fps": fps,
+            "splits": {"train": f"0:{store.n_episodes}"},
+            "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+            "video_path": None,
+            "features": features,
+        },
+    )
+    _write_json(
+        root / "meta" / "stats.json",
+        {LEROBOT_KEYS[k][0]: _stats(store.data[k]) for k in LEROBOT_KEYS},
+    )
 
 
 def _lerobot_features(store: EpisodeStore) -> dict[str, Any]:
     feats: dict[str, Any] = {}
     for key, (name, names) in LEROBOT_KEYS.items():
-        feats[name] = {"dtype": "float32", "shape": [int(store.data[key].shape[1])],
-                       "names": names}  # fmt: skip
+        feats[name] = {"dtype": "float32", "shape": [int(store.data[key].shape[1])], "names": names}
     feats["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
     for name in ("frame_index", "episode_index", "index", "task_index"):
         feats[name] = {"dtype": "int64", "shape": [1], "names": None}
@@ -165,18 +175,26 @@ def _episode_table(store: EpisodeStore, task: str) -> Any:
         "episode_index": np.arange(e, dtype=np.int64),
         "tasks": [[task]] * e,
         "length": store.episode_lengths,
-        "data/chunk_index": zeros, "data/file_index": zeros,
-        "dataset_from_index": store.episode_starts, "dataset_to_index": store.episode_ends,
-        "meta/episodes/chunk_index": zeros, "meta/episodes/file_index": zeros,
-    }  # fmt: skip
+        "data/chunk_index": zeros,
+        "data/file_index": zeros,
+        "dataset_from_index": store.episode_starts,
+        "dataset_to_index": store.episode_ends,
+        "meta/episodes/chunk_index": zeros,
+        "meta/episodes/file_index": zeros,
+    }
     cols |= {k: np.asarray(v) for k, v in store.meta.items()}  # speed, seed, success_step
     return pa.table({k: pa.array(v) for k, v in cols.items()})
 
 
 def _stats(v: np.ndarray) -> dict[str, list[float]]:
     x = np.asarray(v, dtype=np.float64)  # (N, D)
-    return {"min": x.min(0).tolist(), "max": x.max(0).tolist(), "mean": x.mean(0).tolist(),
-            "std": x.std(0).tolist(), "count": [len(x)]}  # fmt: skip
+    return {
+        "min": x.min(0).tolist(),
+        "max": x.max(0).tolist(),
+        "mean": x.mean(0).tolist(),
+        "std": x.std(0).tolist(),
+        "count": [len(x)],
+    }
 
 
 def _write_parquet(path: Path, table: Any) -> None:
@@ -213,8 +231,10 @@ def read_lerobot(root: str | Path, repo_id: str | None = None) -> Any:
     try:
         from ledataset.datasets.lerobot_dataset import LeRobotDataset
     except ModuleNotFoundError as e:
-        raise ValueError(f"LeRobot's reader is not installed ({e}): pip install -e '.[export]' "
-                         "(PyPI's lerobot-dataset, imported as ledataset)") from None
+        raise ValueError(
+            f"LeRobot's reader is not installed ({e}): pip install -e '.[export]' "
+            "(PyPI's lerobot-dataset, imported as ledataset)"
+        ) from None
     root = Path(root)
     return LeRobotDataset(repo_id or f"hactvq/{root.resolve().name}", root=root)
 
@@ -229,5 +249,7 @@ class _Unavailable(types.ModuleType):
         return _Unavailable(f"{self.__name__}.{name}")
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        raise RuntimeError(f"{self.__name__} is not importable here (torchvision beside the CPU "
-                           "torch): a LeRobot export with images cannot be read")
+        raise RuntimeError(
+            f"{self.__name__} is not importable here (torchvision beside the CPU "
+            "torch): a LeRobot export with images cannot be read"
+        )

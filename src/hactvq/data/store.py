@@ -140,9 +140,7 @@ class EpisodeStore:
                 )
         for k, v in self.meta.items():
             if len(v) != len(ends):
-                raise StoreError(
-                    f"{where}: meta/{k} has {len(v)} entries for {len(ends)} episodes"
-                )
+                raise StoreError(f"{where}: meta/{k} has {len(v)} entries for {len(ends)} episodes")
 
     # ------------------------------------------------------------------ disk
 
@@ -198,7 +196,10 @@ class EpisodeStore:
         ends = meta.pop("episode_ends")
         store = cls.__new__(cls)
         store.data, store.episode_ends, store.meta, store.attrs = (
-            data, np.asarray(ends, dtype=np.int64), meta, attrs
+            data,
+            np.asarray(ends, dtype=np.int64),
+            meta,
+            attrs,
         )
         store.path, store.digest = path, digest
         store.validate(required, required_meta)
@@ -278,4 +279,3 @@ def _jsonable(d: Mapping[str, Any]) -> dict[str, Any]:
         else:
             out[k] = v
     return out
-

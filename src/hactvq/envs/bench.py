@@ -77,9 +77,10 @@ def env_step_ms(
     actions = actions[: int(steps)].astype(np.float64)
     envs = {
         "no_camera": AlohaGymEnv(task),
-        "one_camera": AlohaGymEnv(task, cameras=[camera], image_hw=image_hw,
-                                  render_settings=settings),
-    }  # fmt: skip
+        "one_camera": AlohaGymEnv(
+            task, cameras=[camera], image_hw=image_hw, render_settings=settings
+        ),
+    }
     spent = dict.fromkeys(envs, 0.0)
     try:
         for env in envs.values():
@@ -174,8 +175,11 @@ def preset_camera(preset: str, conf_dir: str = "conf") -> dict[str, Any]:
     sim = validate(compose_profile(preset, conf_dir), source=f"conf/{preset}.yaml").sim
     if not sim.cameras:
         raise ValueError(f"conf/{preset}.yaml: sim.cameras is empty")
-    return {"camera": sim.cameras[0], "image_hw": (sim.image_height, sim.image_width),
-            "render": sim.render.model_dump()}  # fmt: skip
+    return {
+        "camera": sim.cameras[0],
+        "image_hw": (sim.image_height, sim.image_width),
+        "render": sim.render.model_dump(),
+    }
 
 
 def main_bench(argv: Sequence[str] | None = None) -> int:
@@ -204,8 +208,15 @@ def main_bench(argv: Sequence[str] | None = None) -> int:
     if args.mesh_detail is not None:
         # RenderSettings checks the range: a bad value is the tool's one-line error
         cam["render"] = {**(cam["render"] or {}), "mesh_detail": args.mesh_detail}
-    res = run_benchmark(args.task, args.episodes, args.speed, camera, cam["image_hw"],
-                        render=cam["render"], env_steps=args.env_steps)  # fmt: skip
+    res = run_benchmark(
+        args.task,
+        args.episodes,
+        args.speed,
+        camera,
+        cam["image_hw"],
+        render=cam["render"],
+        env_steps=args.env_steps,
+    )
     if args.preset:
         res["preset"] = args.preset
     print(json.dumps(res, indent=2) if args.json else format_benchmark(res))

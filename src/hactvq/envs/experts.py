@@ -124,8 +124,9 @@ def get_sim(
     key = (task, tuple(cameras), hw, settings, settle_steps)  # settings are hashable
     sim = _SIM_CACHE.get(key)
     if sim is None:
-        sim = AlohaSim(task, cameras=list(cameras), image_hw=hw, render=settings,
-                       settle_steps=settle_steps)  # fmt: skip
+        sim = AlohaSim(
+            task, cameras=list(cameras), image_hw=hw, render=settings, settle_steps=settle_steps
+        )
         if len(_SIM_CACHE) >= _SIM_CACHE_MAX:  # drop the oldest (freed once unreferenced)
             _SIM_CACHE.pop(next(iter(_SIM_CACHE)))
         _SIM_CACHE[key] = sim
@@ -166,7 +167,9 @@ def run_expert_episode(
     if sim is None:
         sim = get_sim(task, cameras, image_hw, render, settle_steps)
     elif (sim.task.name, list(sim.camera_names), sim.settle_steps) != (
-        task, list(cameras), settle_steps
+        task,
+        list(cameras),
+        settle_steps,
     ):
         raise ValueError("the given sim does not match task/cameras/settle_steps")
     t_len = episode_length(sim.task.base_episode_len, speed, int(hold_steps))
@@ -214,8 +217,14 @@ def _record(sim: AlohaSim, expert: ScriptedExpert, t_len: int) -> dict[str, Any]
         sim.set_action(action[t].astype(np.float64))  # execute exactly what is recorded
         sim.step_physics()
         reward[t] = sim.reward()
-    return {"qpos": qpos, "qvel": qvel, "action": action, "env_state": env_state,
-            "images": images, "reward": reward}  # fmt: skip
+    return {
+        "qpos": qpos,
+        "qvel": qvel,
+        "action": action,
+        "env_state": env_state,
+        "images": images,
+        "reward": reward,
+    }
 
 
 def run_experts_table(
@@ -247,8 +256,14 @@ def run_experts_table(
             counts = [0] * (sims[task].task.max_reward + 1)
             failed = []
             for i in range(int(episodes)):
-                ep = run_expert_episode(task, seed0 + i, v, hold_steps=hold_steps,
-                                        settle_steps=settle_steps, sim=sims[task])  # fmt: skip
+                ep = run_expert_episode(
+                    task,
+                    seed0 + i,
+                    v,
+                    hold_steps=hold_steps,
+                    settle_steps=settle_steps,
+                    sim=sims[task],
+                )
                 counts[ep["max_reward"]] += 1
                 if not ep["success"]:
                     failed.append(seed0 + i)
@@ -283,8 +298,12 @@ def main_experts(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed0", type=int, default=0)
     p.add_argument("--hold-steps", type=int, default=DEFAULT_HOLD_STEPS)
-    p.add_argument("--settle-steps", type=int, default=DEFAULT_SETTLE_STEPS,
-                   help="control steps the objects settle before each episode (sim.settle_steps)")
+    p.add_argument(
+        "--settle-steps",
+        type=int,
+        default=DEFAULT_SETTLE_STEPS,
+        help="control steps the objects settle before each episode (sim.settle_steps)",
+    )
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = p.parse_args(list(argv) if argv is not None else None)
 
@@ -300,7 +319,13 @@ def main_experts(argv: Sequence[str] | None = None) -> int:
             )
 
     rows = run_experts_table(
-        args.tasks, args.speeds, args.episodes, args.seed0, args.hold_steps, True, show,
+        args.tasks,
+        args.speeds,
+        args.episodes,
+        args.seed0,
+        args.hold_steps,
+        True,
+        show,
         settle_steps=args.settle_steps,
     )
     if args.json:

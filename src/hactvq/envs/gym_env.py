@@ -46,8 +46,13 @@ class AlohaGymEnv(gym.Env):
         render_mode: str | None = None,
         settle_steps: int = DEFAULT_SETTLE_STEPS,
     ):
-        self.sim = AlohaSim(task, cameras=cameras, image_hw=image_hw, render=render_settings,
-                            settle_steps=settle_steps)  # fmt: skip
+        self.sim = AlohaSim(
+            task,
+            cameras=cameras,
+            image_hw=image_hw,
+            render=render_settings,
+            settle_steps=settle_steps,
+        )
         self.task = self.sim.task
         self.terminate_on_success = bool(terminate_on_success)
         if render_mode not in (None, "rgb_array"):
@@ -90,8 +95,12 @@ class AlohaGymEnv(gym.Env):
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)
         if not np.isfinite(a).all():
-            info = {"is_success": False, "seed": self._seed, "max_reward": self._max_reward,
-                    "nonfinite_action": True}  # fmt: skip
+            info = {
+                "is_success": False,
+                "seed": self._seed,
+                "max_reward": self._max_reward,
+                "nonfinite_action": True,
+            }
             return self._obs(), float(self.sim.reward()), True, False, info
         self.sim.set_action(a)
         self.sim.step_physics()

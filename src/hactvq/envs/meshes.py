@@ -212,8 +212,13 @@ def _rewrite(
                     el.set("mesh", new_mesh)
                 else:
                     twin = copy.deepcopy(el)
-                    twin.attrib.update(name=name + VISUAL_SUFFIX, mesh=new_mesh, contype="0",
-                                       conaffinity="0", mass="0")  # fmt: skip
+                    twin.attrib.update(
+                        name=name + VISUAL_SUFFIX,
+                        mesh=new_mesh,
+                        contype="0",
+                        conaffinity="0",
+                        mass="0",
+                    )
                     el.set("group", str(HIDDEN_GROUP))
                     parent.insert(list(parent).index(el) + 1, twin)
                 changed.add(key)

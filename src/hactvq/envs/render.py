@@ -48,8 +48,12 @@ class RenderSettings:
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict of the settings (round-trips through :meth:`from_dict`)."""
-        return {"shadows": self.shadows, "multisamples": int(self.multisamples),
-                "fovy": dict(self.fovy), "mesh_detail": self.mesh_detail}  # fmt: skip
+        return {
+            "shadows": self.shadows,
+            "multisamples": int(self.multisamples),
+            "fovy": dict(self.fovy),
+            "mesh_detail": self.mesh_detail,
+        }
 
     @staticmethod
     def from_dict(d: Mapping[str, Any] | RenderSettings | None) -> RenderSettings:

@@ -193,8 +193,10 @@ def run_batch(
         outcomes, frames = envs.call("record"), envs.call("frames")
     finally:
         envs.close()
-    results = [_result(spec, s, o, log, f)
-               for s, o, log, f in zip(seeds, outcomes, logs, frames, strict=True)]  # fmt: skip
+    results = [
+        _result(spec, s, o, log, f)
+        for s, o, log, f in zip(seeds, outcomes, logs, frames, strict=True)
+    ]
     # The bar's last line then holds the successes (they are known once the batch is over).
     advance(len(seeds) - reported, sum(r.success for r in results))
     return results
@@ -295,9 +297,12 @@ def _ints(value: Any) -> np.ndarray | None:
 
 
 def _result(
-    spec: RolloutSpec, seed: int, outcome: Mapping[str, Any], log: _StepLog,
+    spec: RolloutSpec,
+    seed: int,
+    outcome: Mapping[str, Any],
+    log: _StepLog,
     frames: np.ndarray | None,
-) -> EpisodeResult:  # fmt: skip
+) -> EpisodeResult:
     lat_ms = np.asarray(log.latencies) * 1e3
     result = EpisodeResult(
         seed=int(seed),
@@ -336,8 +341,10 @@ def _action_array(action: Any, seeds: Sequence[int], t: int) -> np.ndarray:
         action = action.detach().to("cpu", torch.float64).numpy()
     a = np.asarray(action, dtype=np.float64)
     if a.shape != (len(seeds), 14):
-        raise ValueError(f"select_action returned shape {a.shape} (seeds {seeds[0]}.., step {t}); "
-                         f"expected ({len(seeds)}, 14)")  # fmt: skip
+        raise ValueError(
+            f"select_action returned shape {a.shape} (seeds {seeds[0]}.., step {t}); "
+            f"expected ({len(seeds)}, 14)"
+        )
     return a
 
 

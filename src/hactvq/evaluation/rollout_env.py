@@ -100,20 +100,33 @@ class RolloutSpec:
 
     @classmethod
     def from_params(
-        cls, task: str, ev: EvaluateConfig, obs: ObsSpec, scene: Mapping[str, Any],
+        cls,
+        task: str,
+        ev: EvaluateConfig,
+        obs: ObsSpec,
+        scene: Mapping[str, Any],
         video_dir: str | Path | None = None,
-    ) -> RolloutSpec:  # fmt: skip
+    ) -> RolloutSpec:
         """The rollouts of `task` under the `evaluate.*` settings `ev`, observing what `obs`
         says, in `scene`: `render`, `settle_steps`, `fps` (a demo store's attrs, or params'
         `sim` section for a task without demos)."""
         return cls(
-            task=task, max_steps=ev.max_steps, obs_type=obs.obs_type, cameras=tuple(obs.cameras),
+            task=task,
+            max_steps=ev.max_steps,
+            obs_type=obs.obs_type,
+            cameras=tuple(obs.cameras),
             image_hw=tuple(obs.image_hw) if obs.image_hw else None,  # type: ignore[arg-type]
-            render=scene["render"], settle_steps=int(scene["settle_steps"]),
-            video_camera=ev.video_camera, post_success_steps=ev.post_success_steps,
-            success_hold=ev.success_hold, video_dir=video_dir, fps=float(scene["fps"]),
-            batch_size=ev.batch_size, vector_env=ev.vector_env, torch_threads=ev.torch_threads,
-        )  # fmt: skip
+            render=scene["render"],
+            settle_steps=int(scene["settle_steps"]),
+            video_camera=ev.video_camera,
+            post_success_steps=ev.post_success_steps,
+            success_hold=ev.success_hold,
+            video_dir=video_dir,
+            fps=float(scene["fps"]),
+            batch_size=ev.batch_size,
+            vector_env=ev.vector_env,
+            torch_threads=ev.torch_threads,
+        )
 
 
 def _check(s: RolloutSpec) -> None:
@@ -121,16 +134,16 @@ def _check(s: RolloutSpec) -> None:
     if s.max_steps <= 0:
         raise ValueError(f"RolloutSpec: max_steps must be > 0, got {s.max_steps}")
     if s.obs_type not in ("state", "image"):
-        raise ValueError(f"RolloutSpec: obs_type must be 'state' or 'image', got "
-                         f"{s.obs_type!r}")  # fmt: skip
+        raise ValueError(f"RolloutSpec: obs_type must be 'state' or 'image', got {s.obs_type!r}")
     if s.obs_type == "image" and not s.cameras:
         raise ValueError("RolloutSpec: obs_type='image' needs at least one camera")
     if s.batch_size < 1 or s.post_success_steps < 0:
-        raise ValueError(f"RolloutSpec: need batch_size >= 1, post_success_steps >= 0; got "
-                         f"{s.batch_size}, {s.post_success_steps}")  # fmt: skip
+        raise ValueError(
+            f"RolloutSpec: need batch_size >= 1, post_success_steps >= 0; got "
+            f"{s.batch_size}, {s.post_success_steps}"
+        )
     if s.vector_env not in ("async", "sync"):
-        raise ValueError(f"RolloutSpec: vector_env must be 'async' or 'sync', got "
-                         f"{s.vector_env!r}")  # fmt: skip
+        raise ValueError(f"RolloutSpec: vector_env must be 'async' or 'sync', got {s.vector_env!r}")
     if s.settle_steps < 0:
         raise ValueError(f"RolloutSpec: need settle_steps >= 0, got {s.settle_steps}")
     if s.success_hold < 1:
@@ -172,8 +185,11 @@ class EpisodeTracker:
         self.best = max(self.best, reward)
         if self.time_cost is None and reward >= self.max_reward:
             self.time_cost = self.steps
-        return (self.held and self.time_cost is not None
-                and self.steps >= self.time_cost + self.post_success_steps)  # fmt: skip
+        return (
+            self.held
+            and self.time_cost is not None
+            and self.steps >= self.time_cost + self.post_success_steps
+        )
 
     def record(self) -> dict[str, Any]:
         """The episode's outcome, as ``EpisodeResult``'s fields."""
@@ -211,8 +227,9 @@ class RolloutEpisode(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         max_reward = int(self.env.unwrapped.task.max_reward)  # type: ignore[attr-defined]
-        self.tracker = EpisodeTracker(max_reward, self.rollout.success_hold,
-                                      self.rollout.post_success_steps)  # fmt: skip
+        self.tracker = EpisodeTracker(
+            max_reward, self.rollout.success_hold, self.rollout.post_success_steps
+        )
         self._last = None
         self._frames = [self._frame(obs)] if self.video_camera else []
         return obs, info
@@ -275,10 +292,13 @@ def make_env(spec: RolloutSpec) -> gym.Env:
     from hactvq.envs import GYM_IDS  # importing it registers the ids
 
     return gym.make(
-        GYM_IDS[spec.task], max_episode_steps=spec.max_steps,
+        GYM_IDS[spec.task],
+        max_episode_steps=spec.max_steps,
         cameras=list(spec.cameras) if spec.obs_type == "image" else [],
-        image_hw=spec.image_hw, render_settings=spec.render, settle_steps=spec.settle_steps,
-    )  # fmt: skip
+        image_hw=spec.image_hw,
+        render_settings=spec.render,
+        settle_steps=spec.settle_steps,
+    )
 
 
 def make_rollout_env(spec: RolloutSpec, record: bool = False) -> RolloutEpisode:

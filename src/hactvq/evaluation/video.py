@@ -33,10 +33,15 @@ def write_video(path: str | Path, frames: np.ndarray, fps: float) -> Path:
         # The temporary name has no .mp4 suffix, so the container is named explicitly (imageio's
         # own writer refuses such a name; its ffmpeg wrapper does not).
         writer = imageio_ffmpeg.write_frames(
-            str(tmp), (frames.shape[2], frames.shape[1]), fps=float(fps), codec="libx264",
-            pix_fmt_out="yuv420p", macro_block_size=1, ffmpeg_log_level="error",
+            str(tmp),
+            (frames.shape[2], frames.shape[1]),
+            fps=float(fps),
+            codec="libx264",
+            pix_fmt_out="yuv420p",
+            macro_block_size=1,
+            ffmpeg_log_level="error",
             output_params=["-f", "mp4"],
-        )  # fmt: skip
+        )
         writer.send(None)  # start the encoder
         try:
             for frame in frames:

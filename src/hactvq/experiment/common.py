@@ -27,9 +27,15 @@ LogFn = Callable[[dict[str, float], int], None]
 # that no stage uses a model trained with other params or another seed.
 TRAINED_BY: dict[Level, str] = {"low": "train_gcact", "high": "train_to"}
 _SHARED_READS = (
-    "experiment.device", "experiment.torch_threads", "sim.obs_type",
-    "sim.cameras", "sim.image_height", "sim.image_width", "policy", "models.{model}",
-)  # fmt: skip
+    "experiment.device",
+    "experiment.torch_threads",
+    "sim.obs_type",
+    "sim.cameras",
+    "sim.image_height",
+    "sim.image_width",
+    "policy",
+    "models.{model}",
+)
 STAGE_READS = {
     "train_gcact": (*_SHARED_READS, "train_gcact"),
     "train_to": (*_SHARED_READS, "high", "label_time", "train_to"),
@@ -99,8 +105,9 @@ def load_trained(
     or, given its training stores `data`, on other data."""
     net, cfg = load_level(paths.model_dir, level)
     settings = stage_settings(p, TRAINED_BY[level], paths)
-    check_fingerprint(cfg, fingerprint(settings, data), config_path(paths.model_dir, level),
-                      settings)  # fmt: skip
+    check_fingerprint(
+        cfg, fingerprint(settings, data), config_path(paths.model_dir, level), settings
+    )
     return net, cfg
 
 

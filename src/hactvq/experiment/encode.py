@@ -28,9 +28,14 @@ def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
     store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state"))
     net, _ = load_trained(p, paths, "low", [store])  # with these params, on this store
     every = ChunkDataset(
-        store.data, store.episode_ends, np.arange(store.n_episodes), p.policy.chunk_size,
-        p.policy.subgoal_offset, p.sim.obs_type, p.sim.cameras,
-    )  # fmt: skip
+        store.data,
+        store.episode_ends,
+        np.arange(store.n_episodes),
+        p.policy.chunk_size,
+        p.policy.subgoal_offset,
+        p.sim.obs_type,
+        p.sim.cameras,
+    )
     net.eval()  # no dropout, no augmentation (the centre crop)
     encode = cast(Callable[..., dict[str, Tensor]], net.encode)
     if high_reads_image_features(p, model):
@@ -39,11 +44,16 @@ def encode_codes(p: Params, paths: Paths) -> EpisodeStore:
     order = np.argsort(every.frame_index)  # rows come in frame_index order; store by frame
     data = {k: np.ascontiguousarray(v[order]) for k, v in codes.items()}
     return EpisodeStore(
-        data, store.episode_ends.copy(), dict(store.meta),
-        {**{k: v for k, v in store.attrs.items() if k != "schema_version"}, "model": model,
-         "low_model": paths.gcact_config.as_posix(),
-         "low_model_sha256": model_sha256(paths.model_dir, "low")},
-    )  # fmt: skip
+        data,
+        store.episode_ends.copy(),
+        dict(store.meta),
+        {
+            **{k: v for k, v in store.attrs.items() if k != "schema_version"},
+            "model": model,
+            "low_model": paths.gcact_config.as_posix(),
+            "low_model_sha256": model_sha256(paths.model_dir, "low"),
+        },
+    )
 
 
 def code_usage(codes: EpisodeStore) -> dict[str, Any]:

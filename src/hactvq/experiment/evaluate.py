@@ -57,8 +57,11 @@ def sim_scene(p: Params) -> dict[str, Any]:
     """The rollout scene of params (`sim.render`, `sim.settle_steps`) at the simulator's rate."""
     from hactvq.envs.sim import CONTROL_DT
 
-    return {"render": p.sim.render.model_dump(), "settle_steps": p.sim.settle_steps,
-            "fps": round(1.0 / CONTROL_DT, 6)}  # fmt: skip
+    return {
+        "render": p.sim.render.model_dump(),
+        "settle_steps": p.sim.settle_steps,
+        "fps": round(1.0 / CONTROL_DT, 6),
+    }
 
 
 def keep_video(result: EpisodeResult, out: Path) -> Path:
@@ -97,18 +100,22 @@ def rollout(
     return result
 
 
-
 def pretrained_settings(
     directory: Path, overrides: Sequence[str]
 ) -> tuple[EvaluateConfig, dict[str, Any]]:
     """The inference settings and scene a policy directory carries (its policy.json), with
     `evaluate.k=v` overrides: what `hactvq eval --policy` runs without a params file."""
     directory = policy_directory(directory)  # an old `.pt` model: one line, to retrain
-    saved = read_config(directory / POLICY_FILE, "hactvq-policy") \
-        if (directory / POLICY_FILE).is_file() else {}  # fmt: skip
+    saved = (
+        read_config(directory / POLICY_FILE, "hactvq-policy")
+        if (directory / POLICY_FILE).is_file()
+        else {}
+    )
     if "evaluate" not in saved or "scene" not in saved:
-        raise ValueError(f"{directory}: no {POLICY_FILE} with inference settings and scene "
-                         "(a download_model folder has one), and no ./params.yaml: give --params")
+        raise ValueError(
+            f"{directory}: no {POLICY_FILE} with inference settings and scene "
+            "(a download_model folder has one), and no ./params.yaml: give --params"
+        )
     stray = [o for o in overrides if not o.startswith("evaluate.")]
     if stray:
         raise ValueError(f"{stray}: without a params file only evaluate.* settings may change")
@@ -117,15 +124,21 @@ def pretrained_settings(
     try:
         ev = EvaluateConfig.model_validate(raw)
     except ValidationError as e:
-        raise ConfigError(f"{directory / POLICY_FILE}: evaluate.{format_validation_error(e)}") \
-            from None  # fmt: skip
+        raise ConfigError(
+            f"{directory / POLICY_FILE}: evaluate.{format_validation_error(e)}"
+        ) from None
     return ev, dict(saved["scene"])
 
 
 def evaluate_pretrained(
-    directory: Path, task: str, ev: EvaluateConfig, scene: Mapping[str, Any],
-    variant: str | None = None, video: Path | None = None, first_seed: int | None = None,
-) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
+    directory: Path,
+    task: str,
+    ev: EvaluateConfig,
+    scene: Mapping[str, Any],
+    variant: str | None = None,
+    video: Path | None = None,
+    first_seed: int | None = None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """`hactvq eval --policy`: the pipeline's seeded rollouts (`ev`: episodes, horizon,
     inference settings) of a policy directory on any task, in `scene` (`sim_scene` of params,
     or the directory's own: `pretrained_settings`); the eval JSON's figures (no demos: `demo_*`
@@ -139,17 +152,21 @@ def evaluate_pretrained(
     policy = load_policy(directory, variant, ev)  # refuses a bad directory in one line
     cfg, need = policy.config, make_task(task).env_state_dim
     if cfg.obs.env_state_dim != need:
-        raise ValueError(f"{directory}: observes {cfg.obs.env_state_dim} object coordinates, "
-                         f"task {task!r} has {need}: a policy of another task's objects")
+        raise ValueError(
+            f"{directory}: observes {cfg.obs.env_state_dim} object coordinates, "
+            f"task {task!r} has {need}: a policy of another task's objects"
+        )
     factory = functools.partial(load_policy, str(directory), cfg.variant, ev)
     seeds = rollout_seeds(ev, first_seed)
     with tempfile.TemporaryDirectory(dir=_made(video.parent) if video else None) as tmp:
-        results = rollouts(factory, task, seeds, ev, cfg.obs, scene, int(video is not None),
-                           Path(tmp))  # fmt: skip
+        results = rollouts(
+            factory, task, seeds, ev, cfg.obs, scene, int(video is not None), Path(tmp)
+        )
         if video is not None:
             keep_video(results[0], video)
-    summary = summarize(results, task, None, cfg.variant, demo_lengths=None,
-                        horizon=ev.max_steps, fps=scene["fps"])  # fmt: skip
+    summary = summarize(
+        results, task, None, cfg.variant, demo_lengths=None, horizon=ev.max_steps, fps=scene["fps"]
+    )
     return summary, runtime_summary(results)
 
 
@@ -163,8 +180,12 @@ def replay_failures(
 ) -> list[Path]:
     """Replay failed `seeds` for their videos, `seed<s>_failure.mp4` in `video_dir`: never the
     name of a first rollout's video (`seed<s>.mp4`), which the replay would overwrite."""
-    print(f"replaying {len(seeds)} failed rollouts for their videos (seeds "
-          f"{', '.join(map(str, seeds))})", file=sys.stderr, flush=True)  # fmt: skip
+    print(
+        f"replaying {len(seeds)} failed rollouts for their videos (seeds "
+        f"{', '.join(map(str, seeds))})",
+        file=sys.stderr,
+        flush=True,
+    )
     with tempfile.TemporaryDirectory(dir=_made(video_dir)) as tmp:
         replays = rollout(seeds, n_videos=len(seeds), video_dir=Path(tmp))
         return [keep_video(r, video_dir / f"seed{r.seed}_failure.mp4") for r in replays]
@@ -217,9 +238,14 @@ def evaluate(
     # the policy a user gets from hactvq.load_policy(models/<run>)
     factory = functools.partial(load_policy, str(paths.model_dir), variant, ev)
     rollout = functools.partial(
-        rollouts, factory, store.attrs["task"], ev=ev, obs=ObsSpec.model_validate(spec["obs"]),
-        scene=store.attrs, video_dir=video_dir,
-    )  # fmt: skip
+        rollouts,
+        factory,
+        store.attrs["task"],
+        ev=ev,
+        obs=ObsSpec.model_validate(spec["obs"]),
+        scene=store.attrs,
+        video_dir=video_dir,
+    )
     results = rollout(list(rollout_seeds(ev, first_seed)), n_videos=p.tracking.n_videos)
     videos = [Path(r.video) for r in results if r.video]
     # Replays only make videos, and videos only go to MLflow: none without tracking.
@@ -228,8 +254,12 @@ def evaluate(
     if failed:  # a rollout is a function of its seed: the replay fails the same way
         videos += replay_failures(rollout, failed, video_dir)
     summary = summarize(
-        results, store.attrs["task"], store.attrs["dist"], variant,
-        demo_lengths=store.meta["success_step"], horizon=ev.max_steps,
+        results,
+        store.attrs["task"],
+        store.attrs["dist"],
+        variant,
+        demo_lengths=store.meta["success_step"],
+        horizon=ev.max_steps,
         fps=float(store.attrs["fps"]),
-    )  # fmt: skip
+    )
     return summary, runtime_summary(results), videos

@@ -29,7 +29,11 @@ from hactvq.training.loop import train
 
 
 def datasets(
-    p: Params, store: EpisodeStore, cfg: TrainConfig, seed: int, label_keys: tuple[str, ...] = (),
+    p: Params,
+    store: EpisodeStore,
+    cfg: TrainConfig,
+    seed: int,
+    label_keys: tuple[str, ...] = (),
     obs_type: ObsType | None = None,
 ) -> tuple[ChunkDataset, ChunkDataset | None, np.ndarray]:
     """Train/val split by episode, seeded by the train seed. Returns (train, val, train_eps).
@@ -39,9 +43,16 @@ def datasets(
 
     def make(episodes: np.ndarray) -> ChunkDataset:
         return ChunkDataset(
-            store.data, store.episode_ends, episodes, p.policy.chunk_size,
-            p.policy.subgoal_offset, seen, p.sim.cameras, label_keys, cfg.sampling,
-        )  # fmt: skip
+            store.data,
+            store.episode_ends,
+            episodes,
+            p.policy.chunk_size,
+            p.policy.subgoal_offset,
+            seen,
+            p.sim.cameras,
+            label_keys,
+            cfg.sampling,
+        )
 
     val = make(val_eps) if len(val_eps) else None
     return make(train_eps), val, train_eps
@@ -74,16 +85,25 @@ def _train(
     config, written with its weights by `save_model`). `extra` goes into both (the params it
     read under "settings"); `obs_type` as `datasets`."""
     train_ds, val_ds, train_eps = datasets(p, store, cfg, seed, label_keys, obs_type)
-    stats = compute_stats(store.data, store.episode_ends, train_eps,
-                          keys=tuple(model.normalizer.dims))
+    stats = compute_stats(
+        store.data, store.episode_ends, train_eps, keys=tuple(model.normalizer.dims)
+    )
     model.set_normalizer_stats(stats)
     result = train(
-        model, train_ds, val_ds, cfg, seed=seed, ckpt_path=paths[0],
-        model_path=paths[1], fingerprint=identity, device=p.experiment.device,
-        threads=p.experiment.torch_threads, log_fn=log_fn,
+        model,
+        train_ds,
+        val_ds,
+        cfg,
+        seed=seed,
+        ckpt_path=paths[0],
+        model_path=paths[1],
+        fingerprint=identity,
+        device=p.experiment.device,
+        threads=p.experiment.torch_threads,
+        log_fn=log_fn,
         extra_ckpt={"normalizer": stats, **(extra or {})},
         save_model=functools.partial(save_model, paths[1].parent),  # before the checkpoint goes
-    )  # fmt: skip
+    )
     last = {k: v for _, m in result.history for k, v in m.items()}  # latest of each key
     codebooks = {
         name.removesuffix("_vq"): module.usage_histogram().tolist()
@@ -101,8 +121,11 @@ def _train(
         "codebook_usage": codebooks,  # training counts per code, for the report
         "curves": learning_curves(result.history),  # DVC plots
         "scene": scene_of(store.attrs),  # what a downloaded policy is rolled out in
-        "runtime": {"steps_per_s": round(result.steps_per_s, 3),
-                    "resumed_from": result.start_step, "train_wall_s": round(result.wall_s, 2)},
+        "runtime": {
+            "steps_per_s": round(result.steps_per_s, 3),
+            "resumed_from": result.start_step,
+            "train_wall_s": round(result.wall_s, 2),
+        },
     }
 
 
@@ -133,8 +156,11 @@ def learning_curves(
         if "val/loss" in m:
             val.append({"step": step, "val_loss": m["val/loss"]})
         if "train/loss" in m:
-            codebooks = {k.removeprefix("train/").replace("/", "_"): v for k, v in m.items()
-                         if k.startswith("train/") and k.endswith(("/usage_frac", "/revived"))}
+            codebooks = {
+                k.removeprefix("train/").replace("/", "_"): v
+                for k, v in m.items()
+                if k.startswith("train/") and k.endswith(("/usage_frac", "/revived"))
+            }
             train.append({"step": step, "train_loss": m["train/loss"], **codebooks})
     shared = set.intersection(*(set(r) for r in train)) if train else set()
     return {"train": [{k: v for k, v in r.items() if k in shared} for r in train], "val": val}
@@ -161,8 +187,17 @@ def train_low_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     settings = stage_settings(p, "train_gcact", paths)
     seed = paths.seed
     net = _init_model(p, model, "low", store, p.train_gcact, seed)
-    return _train(p, net, store, p.train_gcact, seed, (paths.gcact_resume, paths.gcact_config),
-                  fingerprint(settings, [store]), log_fn, extra={"settings": settings})
+    return _train(
+        p,
+        net,
+        store,
+        p.train_gcact,
+        seed,
+        (paths.gcact_resume, paths.gcact_config),
+        fingerprint(settings, [store]),
+        log_fn,
+        extra={"settings": settings},
+    )
 
 
 def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
@@ -173,8 +208,9 @@ def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
         raise ValueError(f"model {model!r} has no high level (see {HIERARCHICAL_MODELS})")
     # With shared image features the high level never sees an image: none is loaded.
     shared = high_reads_image_features(p, model)
-    store = EpisodeStore.open(paths.labeled, required=("qpos", "action", "env_state", "time_bin"),
-                              load_images=not shared)  # fmt: skip
+    store = EpisodeStore.open(
+        paths.labeled, required=("qpos", "action", "env_state", "time_bin"), load_images=not shared
+    )
     keys = ("h_index", "z_index") if model == "hact_vq" else ("h_embed", "z_embed")
     features = ("image_features",) if shared else ()
     code_store = EpisodeStore.open(paths.codes, required=(*keys, *features), required_meta=())
@@ -187,7 +223,16 @@ def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     net = _init_model(p, model, "high", store, p.train_to, seed)
     # The low-level model whose codes these are: evaluate refuses to pair it with another.
     link = {"low_model_sha256": code_store.attrs["low_model_sha256"]}
-    return _train(p, net, merged, p.train_to, seed, (paths.high_resume, paths.high_config),
-                  fingerprint(settings, [store, code_store]), log_fn, label_keys,
-                  extra={"settings": settings, **link},
-                  obs_type="image_features" if shared else None)  # fmt: skip
+    return _train(
+        p,
+        net,
+        merged,
+        p.train_to,
+        seed,
+        (paths.high_resume, paths.high_config),
+        fingerprint(settings, [store, code_store]),
+        log_fn,
+        label_keys,
+        extra={"settings": settings, **link},
+        obs_type="image_features" if shared else None,
+    )

@@ -37,8 +37,11 @@ class ACT(HACTModule):
         self, obs: ObsSpec, policy: PolicyConfig, model: ActConfig | VQStyleConfig
     ) -> None:
         super().__init__()
-        self._init_base(obs, {"policy": policy, "model": model},
-                        {**obs.state_dims(qpos=True), "action": obs.action_dim})  # fmt: skip
+        self._init_base(
+            obs,
+            {"policy": policy, "model": model},
+            {**obs.state_dims(qpos=True), "action": obs.action_dim},
+        )
         d = policy.d_model
         self.chunk_size = policy.chunk_size
         self.vq_cfg = model if isinstance(model, VQStyleConfig) else None

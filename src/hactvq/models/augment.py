@@ -34,8 +34,10 @@ class ImageAugment(nn.Module):
         self.pad = cfg.shift_pad
         self.image_hw = image_hw
         if cfg.kind == "crop":
-            self.out_hw = (round(cfg.crop_fraction * image_hw[0]),
-                           round(cfg.crop_fraction * image_hw[1]))  # fmt: skip
+            self.out_hw = (
+                round(cfg.crop_fraction * image_hw[0]),
+                round(cfg.crop_fraction * image_hw[1]),
+            )
         else:
             self.out_hw = image_hw
         if min(self.out_hw) < 1:

@@ -78,8 +78,15 @@ class FrozenBatchNorm2d(nn.BatchNorm2d):
         return frozen
 
     def forward(self, x: Tensor) -> Tensor:
-        return F.batch_norm(x, self.running_mean, self.running_var, self.weight, self.bias,
-                            training=False, eps=self.eps)  # fmt: skip
+        return F.batch_norm(
+            x,
+            self.running_mean,
+            self.running_var,
+            self.weight,
+            self.bias,
+            training=False,
+            eps=self.eps,
+        )
 
 
 def freeze_batch_norms(root: nn.Module) -> int:
@@ -112,9 +119,14 @@ class BasicBlock(nn.Module):
     """ResNet basic block; attribute names follow torchvision so its weights can be loaded."""
 
     def __init__(
-        self, in_ch: int, out_ch: int, stride: int, norm: NormKind, dilation: int = 1,
+        self,
+        in_ch: int,
+        out_ch: int,
+        stride: int,
+        norm: NormKind,
+        dilation: int = 1,
         project: bool = False,
-    ) -> None:  # fmt: skip
+    ) -> None:
         super().__init__()
         d = dilation  # dilated 3x3 convs keep their weights' shapes (torchvision-loadable)
         self.conv1 = nn.Conv2d(in_ch, out_ch, 3, stride, d, dilation=d, bias=False)
@@ -286,9 +298,13 @@ class ObservationEncoder(nn.Module):
     from the images or (``image_input="features"``) from the low level's image features."""
 
     def __init__(
-        self, obs: ObsSpec, policy: PolicyConfig, d_model: int, use_qpos: bool,
+        self,
+        obs: ObsSpec,
+        policy: PolicyConfig,
+        d_model: int,
+        use_qpos: bool,
         image_input: ImageInput,
-    ) -> None:  # fmt: skip
+    ) -> None:
         super().__init__()
         self.obs_type = obs.obs_type
         self.use_qpos = use_qpos
@@ -325,8 +341,10 @@ class ObservationEncoder(nn.Module):
         if self.images is None:
             raise ValueError("backbone weights need obs_type 'image': state mode has no backbone")
         if not isinstance(self.images, ImageTokenizer):
-            raise ValueError("backbone weights: this network reads the low level's image "
-                             "features (high.image_encoder=shared): it has no backbone")
+            raise ValueError(
+                "backbone weights: this network reads the low level's image "
+                "features (high.image_encoder=shared): it has no backbone"
+            )
         self.images.backbone.load_weights(path)
 
     def required_keys(self) -> list[str]:

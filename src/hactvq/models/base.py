@@ -74,8 +74,11 @@ class HACTModule(nn.Module):
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
         """{"backbone": the ResNet's parameters}, trained at ``train_*.backbone_lr`` (ACT: 1e-5
         for its pretrained ResNet); the training loop puts every other parameter at ``lr``."""
-        return {"backbone": [p for m in self.modules() if isinstance(m, ResNet18)
-                             for p in m.parameters()]}  # fmt: skip
+        return {
+            "backbone": [
+                p for m in self.modules() if isinstance(m, ResNet18) for p in m.parameters()
+            ]
+        }
 
     def set_normalizer_stats(self, stats: Mapping[str, Mapping[str, Any]]) -> None:
         """Set ``{key: {"mean", "std"}}`` for every key in ``normalizer.dims``."""

@@ -100,16 +100,20 @@ class GCACT(HACTModule):
         self, obs: ObsSpec, policy: PolicyConfig, model: HactVqConfig | HactConfig
     ) -> None:
         super().__init__()
-        self._init_base(obs, {"policy": policy, "model": model},
-                        {**obs.state_dims(qpos=True), "action": obs.action_dim})  # fmt: skip
+        self._init_base(
+            obs,
+            {"policy": policy, "model": model},
+            {**obs.state_dims(qpos=True), "action": obs.action_dim},
+        )
         self.vq_cfg = model if isinstance(model, HactVqConfig) else None
         self.cont_cfg = model if isinstance(model, HactConfig) else None
         self.chunk_size = policy.chunk_size
         self.subgoal_code_dim = dh = model.subgoal_code_dim
         self.style_code_dim = dz = model.style_code_dim
 
-        self.obs_encoder = ObservationEncoder(obs, policy, policy.d_model, use_qpos=True,
-                                              image_input="images")  # fmt: skip
+        self.obs_encoder = ObservationEncoder(
+            obs, policy, policy.d_model, use_qpos=True, image_input="images"
+        )
         self.subgoal_encoder = SubgoalEncoder(policy, dh)
         self.style_encoder = StyleEncoder(
             policy, obs.action_dim, dh, out_dim=dz if self.vq_cfg else 2 * dz
@@ -131,9 +135,7 @@ class GCACT(HACTModule):
         return self.obs_encoder.required_keys()
 
     # ---------------------------------------------------------------- shared pieces
-    def _tokens(
-        self, batch: Mapping[str, Tensor]
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+    def _tokens(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
         """Current and goal observation tokens through one batched encoder call:
         (tokens (B, L, D), goal tokens (B, L, D), pos (1, L, D), image features of s_i)."""
         obs = self.normalize_obs(batch)
@@ -234,9 +236,12 @@ class GCACT(HACTModule):
         return code
 
     def predict_chunk(
-        self, obs: Mapping[str, Tensor], h_code: Tensor, z_code: Tensor,
+        self,
+        obs: Mapping[str, Tensor],
+        h_code: Tensor,
+        z_code: Tensor,
         image_features: Tensor | None = None,
-    ) -> Tensor:  # fmt: skip
+    ) -> Tensor:
         """Raw-unit action chunk ``(B, k, action_dim)`` for given codes.
 
         ``h_code``/``z_code``: code indices ``(B,)`` int64 (``hact_vq``) or embeddings

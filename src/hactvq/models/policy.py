@@ -142,8 +142,9 @@ class ChunkPolicy(nn.Module):
     def config(self) -> PretrainedConfig:
         low = self.networks()["low"]
         argmax = getattr(self, "mode", None) == "argmax"
-        variant = next(v for v, spec in VARIANTS.items()
-                       if spec.model == low.name and spec.argmax == argmax)  # fmt: skip
+        variant = next(
+            v for v, spec in VARIANTS.items() if spec.model == low.name and spec.argmax == argmax
+        )
         return PretrainedConfig(variant, low.name, low.obs, self.ev, self.scene)
 
     @property
@@ -162,8 +163,7 @@ class ChunkPolicy(nn.Module):
     def save_pretrained(self, path: str | Path) -> list[Path]:
         """Write every level (safetensors + JSON) and ``policy.json``; returns the paths."""
         cfg = self.config
-        return save_policy_dir(path, self.networks().values(), cfg.variant, cfg.evaluate,
-                               cfg.scene)  # fmt: skip
+        return save_policy_dir(path, self.networks().values(), cfg.variant, cfg.evaluate, cfg.scene)
 
     def reset(self, seeds: Sequence[int] | None = None) -> None:
         """Forget queued actions and ensembling history (call at every episode start).
@@ -290,7 +290,10 @@ class HierarchicalPolicy(ChunkPolicy):
     def _choose(self, obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
         if isinstance(self.high, TOTransformer):
             return self.high.select_codes(
-                obs, self.mode, self.ev.n_samples, self.ev.min_pair_prob,  # type: ignore[arg-type]
+                obs,
+                self.mode,  # type: ignore[arg-type]
+                self.ev.n_samples,
+                self.ev.min_pair_prob,
                 generators=self.generators,
             )
         return self.high.select_codes(obs)

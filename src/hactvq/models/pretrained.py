@@ -87,8 +87,10 @@ def model_sha256(directory: str | Path, level: Level) -> str:
 def old_format_error(old: Path) -> PretrainedError:
     """The one line for a finished model of the `.pt` format, which nothing reads any more."""
     stem = old.stem if old.stem in LEVEL_FILES.values() else LEVEL_FILES["low"]
-    return PretrainedError(f"{old}: a model in the old .pt format; retrain it (dvc repro) to get "
-                           f"{stem}.safetensors + {stem}.json")  # fmt: skip
+    return PretrainedError(
+        f"{old}: a model in the old .pt format; retrain it (dvc repro) to get "
+        f"{stem}.safetensors + {stem}.json"
+    )
 
 
 def _refuse_old_format(directory: Path, level: Level) -> None:
@@ -131,10 +133,15 @@ def save_level(
     with atomic_path(weights) as tmp:
         tmp.write_bytes(blob)
     record = {
-        "format": "hactvq-level", "format_version": LEVEL_FORMAT_VERSION, "level": net.level,
-        "model": net.name, "spec": net.spec(), "weights": weights.name,
-        "weights_sha256": hashlib.sha256(blob).hexdigest(), **dict(meta or {}),
-    }  # fmt: skip
+        "format": "hactvq-level",
+        "format_version": LEVEL_FORMAT_VERSION,
+        "level": net.level,
+        "model": net.name,
+        "spec": net.spec(),
+        "weights": weights.name,
+        "weights_sha256": hashlib.sha256(blob).hexdigest(),
+        **dict(meta or {}),
+    }
     write_json(config, record, sort_keys=True)  # a key order that no caller's dict decides
     return [weights, config]
 
@@ -144,16 +151,22 @@ def policy_record(
 ) -> dict[str, Any]:
     """The content of a `policy.json`: what is evaluated, its inference settings and, if known,
     the scene it was trained in (`render`, `settle_steps`, `fps` of its demos)."""
-    record = {"format": "hactvq-policy", "format_version": POLICY_FORMAT_VERSION,
-              "variant": variant,
-              "evaluate": evaluate.model_dump(mode="json")}  # fmt: skip
+    record = {
+        "format": "hactvq-policy",
+        "format_version": POLICY_FORMAT_VERSION,
+        "variant": variant,
+        "evaluate": evaluate.model_dump(mode="json"),
+    }
     return record | ({"scene": dict(scene)} if scene else {})
 
 
 def save_policy_dir(
-    directory: str | Path, networks: Iterable[HACTModule], variant: str,
-    evaluate: EvaluateConfig, scene: Mapping[str, Any] | None = None,
-) -> list[Path]:  # fmt: skip
+    directory: str | Path,
+    networks: Iterable[HACTModule],
+    variant: str,
+    evaluate: EvaluateConfig,
+    scene: Mapping[str, Any] | None = None,
+) -> list[Path]:
     """Every level of a policy and its `policy.json` (variant, inference settings, scene):
     what ``policy.save_pretrained(directory)`` writes."""
     written: list[Path] = []
@@ -178,8 +191,10 @@ def read_config(path: Path, kind: str) -> dict[str, Any]:
     if not isinstance(record, dict) or record.get("format") != kind:
         raise PretrainedError(f"{path}: not a {kind} config (format {_get(record, 'format')!r})")
     if record.get("format_version") != _VERSIONS[kind]:
-        raise PretrainedError(f"{path}: format_version {record.get('format_version')!r}, this "
-                              f"code reads {_VERSIONS[kind]}: rerun its training stage")
+        raise PretrainedError(
+            f"{path}: format_version {record.get('format_version')!r}, this "
+            f"code reads {_VERSIONS[kind]}: rerun its training stage"
+        )
     return record
 
 
@@ -204,13 +219,16 @@ def load_level(
         raise PretrainedError(f"{cfg_path}: its spec builds no network ({one_line(e)})") from None
     missing, unexpected = _key_diff(net.state_dict(), state)
     if missing or unexpected:
-        raise PretrainedError(f"{cfg_path}: weights do not fit its spec (missing {missing[:3]}, "
-                              f"unexpected {unexpected[:3]})")  # fmt: skip
+        raise PretrainedError(
+            f"{cfg_path}: weights do not fit its spec (missing {missing[:3]}, "
+            f"unexpected {unexpected[:3]})"
+        )
     try:
         net.load_state_dict(state)
     except RuntimeError as e:  # a shape that differs
-        raise PretrainedError(f"{cfg_path}: weights do not fit its spec ({one_line(e)[:200]})") \
-            from None  # fmt: skip
+        raise PretrainedError(
+            f"{cfg_path}: weights do not fit its spec ({one_line(e)[:200]})"
+        ) from None
     return net.to(device).eval(), cfg
 
 
@@ -222,13 +240,14 @@ def _read_weights(path: Path, cfg_path: Path, cfg: Mapping[str, Any]) -> dict[st
         raise PretrainedError(f"{path}: no such file (named by {cfg_path})")
     blob = path.read_bytes()
     if hashlib.sha256(blob).hexdigest() != cfg.get("weights_sha256"):
-        raise PretrainedError(f"{path}: sha256 differs from {cfg_path} (a partial copy, or the "
-                              "weights of another training)")  # fmt: skip
+        raise PretrainedError(
+            f"{path}: sha256 differs from {cfg_path} (a partial copy, or the "
+            "weights of another training)"
+        )
     try:
         return load(blob)
     except (SafetensorError, ValueError) as e:
-        raise PretrainedError(f"{path}: not a readable safetensors file ({one_line(e)})") \
-            from None  # fmt: skip
+        raise PretrainedError(f"{path}: not a readable safetensors file ({one_line(e)})") from None
 
 
 def _key_diff(expected: Mapping[str, Any], found: Mapping[str, Any]) -> tuple[list, list]:
@@ -244,16 +263,19 @@ def load_levels(
     if not directory.is_dir():
         raise PretrainedError(f"{directory}: no such policy directory")
     if not config_path(directory, "low").is_file():
-        raise PretrainedError(f"{directory}: not a policy directory (no "
-                              f"{config_path(directory, 'low').name})")  # fmt: skip
+        raise PretrainedError(
+            f"{directory}: not a policy directory (no {config_path(directory, 'low').name})"
+        )
     saved = _saved_policy(directory)
     low, _ = load_level(directory, "low", device)
     high = None
     if MODELS[low.name].high is not None:
         _refuse_old_format(directory, "high")
         if not config_path(directory, "high").is_file():
-            raise PretrainedError(f"{directory}: model {low.name!r} needs its high level "
-                                  f"({config_path(directory, 'high').name}): run train_to")
+            raise PretrainedError(
+                f"{directory}: model {low.name!r} needs its high level "
+                f"({config_path(directory, 'high').name}): run train_to"
+            )
         high, high_cfg = load_level(directory, "high", device)
         check_pair(directory, high_cfg)
     return low, high, saved
@@ -269,9 +291,11 @@ def check_pair(directory: str | Path, high: Mapping[str, Any]) -> None:
     when it says whose (a training's does; `save_pretrained`'s records no link)."""
     link = high.get("low_model_sha256")
     if link and link != model_sha256(directory, "low"):
-        raise PretrainedError(f"{config_path(directory, 'high')}: trained on the codes of another "
-                              f"low level than {config_path(directory, 'low')}: rerun "
-                              "encode_codes and train_to")  # fmt: skip
+        raise PretrainedError(
+            f"{config_path(directory, 'high')}: trained on the codes of another "
+            f"low level than {config_path(directory, 'low')}: rerun "
+            "encode_codes and train_to"
+        )
 
 
 def inference_settings(
@@ -287,5 +311,7 @@ def inference_settings(
     try:
         return load_params(params).evaluate
     except ConfigError as e:
-        raise PretrainedError(f"{directory}: has no {POLICY_FILE}, and the inference settings "
-                              f"of params could not be read: {e}") from None  # fmt: skip
+        raise PretrainedError(
+            f"{directory}: has no {POLICY_FILE}, and the inference settings "
+            f"of params could not be read: {e}"
+        ) from None

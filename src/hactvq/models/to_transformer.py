@@ -54,8 +54,9 @@ SelectMode = Literal["to", "argmax"]
 def high_obs_encoder(obs: ObsSpec, policy: PolicyConfig, high: HighConfig) -> ObservationEncoder:
     # Paper Sec. V-A: the high level sees the images only; in state mode it sees the state.
     image_input: ImageInput = "features" if high.image_encoder == "shared" else "images"
-    return ObservationEncoder(obs, policy, high.d_model, use_qpos=obs.obs_type == "state",
-                              image_input=image_input)  # fmt: skip
+    return ObservationEncoder(
+        obs, policy, high.d_model, use_qpos=obs.obs_type == "state", image_input=image_input
+    )
 
 
 class _HighLevel(HACTModule):
@@ -216,12 +217,16 @@ class TOTransformer(_HighLevel):
         row = torch.arange(b, device=memory.device).repeat_interleave(n)  # (B*N,)
         # Each distinct (row, h) and (row, h, z) is decoded once: draws repeat (p(h|s) is
         # peaked), and a repeated prefix decodes to the same logits.
-        z_probs = self._per_distinct(row, (h,), lambda r, h_: self.z_logits(
-            memory[r], pos, h_)).softmax(1)  # (B*N, n_z)
+        z_probs = self._per_distinct(
+            row, (h,), lambda r, h_: self.z_logits(memory[r], pos, h_)
+        ).softmax(1)  # (B*N, n_z)
         z = _inverse_cdf(z_probs, u[:, n:].reshape(b * n, 1)).squeeze(1)  # (B*N,)
         prob = prob_h * z_probs.gather(1, z[:, None]).reshape(b, n)  # (B, N)
-        t = self.expected_time(self._per_distinct(row, (h, z), lambda r, h_, z_: self.time_logits(
-            memory[r], pos, h_, z_))).reshape(b, n)  # (B, N)
+        t = self.expected_time(
+            self._per_distinct(
+                row, (h, z), lambda r, h_, z_: self.time_logits(memory[r], pos, h_, z_)
+            )
+        ).reshape(b, n)  # (B, N)
         best = _least_time(t, prob, min_pair_prob)  # (B,)
         rows = torch.arange(b, device=memory.device)
         return {
@@ -237,9 +242,9 @@ def _distinct(*keys: Tensor) -> tuple[Tensor, Tensor]:
     (M,))``, with ``inverse`` mapping every position to its tuple's place in ``first``."""
     key = torch.stack(keys, dim=1)  # (M, k)
     _, inverse = torch.unique(key, dim=0, return_inverse=True)  # (M,)
-    first = torch.full((int(inverse.max()) + 1,), key.shape[0], dtype=torch.long,
-                       device=key.device).scatter_reduce_(
-        0, inverse, torch.arange(key.shape[0], device=key.device), "amin")  # (U,)
+    first = torch.full(
+        (int(inverse.max()) + 1,), key.shape[0], dtype=torch.long, device=key.device
+    ).scatter_reduce_(0, inverse, torch.arange(key.shape[0], device=key.device), "amin")  # (U,)
     return first, inverse
 
 

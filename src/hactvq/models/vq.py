@@ -40,7 +40,6 @@ from hactvq.config import VQConfig
 _EMA_DECAY = 0.99  # usage EMA: ~100 steps of memory
 
 
-
 def _distributed() -> bool:
     return torch.distributed.is_available() and torch.distributed.is_initialized()
 
@@ -53,6 +52,7 @@ def _sync_from_rank0(t: Tensor) -> None:
     """
     if _distributed():
         torch.distributed.broadcast(t, src=0)
+
 
 class VQOutput(NamedTuple):
     quantized: Tensor  # (B, D) straight-through x_q

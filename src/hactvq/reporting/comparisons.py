@@ -40,12 +40,19 @@ def paired_comparisons(
         for a, b in PAIRS:
             ea, eb = groups.get((task, dist, a)), groups.get((task, dist, b))
             if ea and eb:
-                out.append(Compared(task, dist, a, b, compare_variants(ea, eb, bootstrap),
-                                    float(ea[0].get("fps", 50.0))))  # fmt: skip
+                out.append(
+                    Compared(
+                        task,
+                        dist,
+                        a,
+                        b,
+                        compare_variants(ea, eb, bootstrap),
+                        float(ea[0].get("fps", 50.0)),
+                    )
+                )
             elif ea or eb:
                 missing.append(f"{task}-{dist}: {VARIANTS.get(b if ea else a)} not run")
     return out, missing
-
 
 
 def reading(d: ClusteredDifference | None, faster: bool = False) -> str:
@@ -72,15 +79,19 @@ def _paired_row(x: Compared, strict: bool) -> list[str]:
         + ("" if na == nb else f" (A {na}, B {nb})"),
         clustered_cell(cl.get("success"), 100, ".1f"),
         "-" if test is None else f"{test.p:.2g} ({test.a_only}/{test.b_only})",
-        "-" if only is None else signed(only.mean, 100, ".1f") +
-        interval(only.ci95, 100, ".1f", "[]"),
-    ]  # fmt: skip
+        "-"
+        if only is None
+        else signed(only.mean, 100, ".1f") + interval(only.ci95, 100, ".1f", "[]"),
+    ]
     if strict:
         row.append(clustered_cell(cl.get("strict_success"), 100, ".1f"))
     pairs = "" if matched is None else f" ({matched.n_pairs})"
-    return [*row, clustered_cell(matched, 1 / x.fps, ".2f") + pairs,
-            clustered_cell(cl.get("time_cost_horizon"), 1 / x.fps, ".2f"),
-            f"{reading(cl.get('success'))}; {reading(matched, faster=True)}"]  # fmt: skip
+    return [
+        *row,
+        clustered_cell(matched, 1 / x.fps, ".2f") + pairs,
+        clustered_cell(cl.get("time_cost_horizon"), 1 / x.fps, ".2f"),
+        f"{reading(cl.get('success'))}; {reading(matched, faster=True)}",
+    ]
 
 
 def paired_section(compared: list[Compared], missing: list[str], bootstrap: Bootstrap) -> list[str]:
@@ -109,8 +120,16 @@ def paired_section(compared: list[Compared], missing: list[str], bootstrap: Boot
         return [*lines, "No dataset has both variants of a pair evaluated yet.", "", *note]
     strict = any("strict_success" in x.c.clustered for x in compared)
     rows = [_paired_row(x, strict) for x in compared]
-    header = ["dataset", "A − B", "training × rollout seeds", "Δ success [pp]",
-              "McNemar p (A only / B only)", "Δ success, rollout seeds only [pp]"] + \
-        ["Δ strict success [pp]"] * strict + \
-        ["Δ time, both succeed [s]", "Δ time, fail = horizon [s]", "reading"]  # fmt: skip
+    header = (
+        [
+            "dataset",
+            "A − B",
+            "training × rollout seeds",
+            "Δ success [pp]",
+            "McNemar p (A only / B only)",
+            "Δ success, rollout seeds only [pp]",
+        ]
+        + ["Δ strict success [pp]"] * strict
+        + ["Δ time, both succeed [s]", "Δ time, fail = horizon [s]", "reading"]
+    )
     return [*lines, *table(header, rows), "", *note]

@@ -31,9 +31,7 @@ def save_figure(fig: plt.Figure, path: str | Path) -> None:
     plt.close(fig)
 
 
-def speed_histogram(
-    speeds: np.ndarray, lengths: np.ndarray, title: str, fps: float
-) -> plt.Figure:
+def speed_histogram(speeds: np.ndarray, lengths: np.ndarray, title: str, fps: float) -> plt.Figure:
     """Fig. 3: the speed factor and the episode duration of every demonstration."""
     fig, (ax_v, ax_t) = plt.subplots(1, 2, figsize=(8, 3))
     ax_v.hist(speeds, bins=20, color="tab:blue", alpha=0.8)
@@ -59,8 +57,9 @@ def tsne_projection(x: np.ndarray, seed: int = 0, max_iter: int = 1000) -> np.nd
     if len(x) < 4:
         raise ValueError(f"t-SNE needs at least 4 points, got {len(x)}")
     perplexity = float(min(30.0, (len(x) - 1) / 3))
-    tsne = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed,
-                max_iter=max_iter)  # fmt: skip
+    tsne = TSNE(
+        n_components=2, perplexity=perplexity, init="pca", random_state=seed, max_iter=max_iter
+    )
     with threadpool_limits(1):
         return tsne.fit_transform(x)
 
@@ -91,8 +90,12 @@ def tsne_figure(panels: dict[str, tuple[np.ndarray, np.ndarray]], title: str) ->
 
 
 def time_cost_figure(
-    datasets: list[str], series: dict[str, list[float | None]], ylabel: str, title: str,
-    hatched: Collection[str] = (), colors: Mapping[str, Any] | None = None,
+    datasets: list[str],
+    series: dict[str, list[float | None]],
+    ylabel: str,
+    title: str,
+    hatched: Collection[str] = (),
+    colors: Mapping[str, Any] | None = None,
 ) -> plt.Figure:
     """Fig. 5: grouped bars per dataset, one bar per series (``None``: drawn as "n/a");
     the series named in ``hatched`` are drawn hatched, ``colors`` (by series) fixes colours."""
@@ -105,9 +108,15 @@ def time_cost_figure(
     for i, (name, values) in enumerate(series.items()):
         pos = x - 0.4 + width * (i + 0.5)
         heights = [np.nan if v is None else v for v in values]
-        ax.bar(pos, heights, width, label=name, hatch="//" if name in hatched else None,
-               edgecolor="white" if name in hatched else None,
-               color=(colors or {}).get(name))  # fmt: skip
+        ax.bar(
+            pos,
+            heights,
+            width,
+            label=name,
+            hatch="//" if name in hatched else None,
+            edgecolor="white" if name in hatched else None,
+            color=(colors or {}).get(name),
+        )
         for p, v in zip(pos, values, strict=True):
             if v is None:
                 ax.text(p, y_na, "n/a", ha="center", va="bottom", fontsize=7, rotation=90)
@@ -130,9 +139,12 @@ class SuccessBar(NamedTuple):
 
 
 def _success_panel(
-    ax: plt.Axes, bars: Mapping[tuple[str, str], SuccessBar], dists: list[str],
-    variants: list[str], colors: Mapping[str, str],
-) -> None:  # fmt: skip
+    ax: plt.Axes,
+    bars: Mapping[tuple[str, str], SuccessBar],
+    dists: list[str],
+    variants: list[str],
+    colors: Mapping[str, str],
+) -> None:
     width = 0.8 / max(len(variants), 1)
     for i, v in enumerate(variants):
         for j, d in enumerate(dists):
@@ -141,14 +153,29 @@ def _success_panel(
                 continue
             x = j - 0.4 + width * (i + 0.5)
             err = [[max(b.rate - b.ci95[0], 0.0)], [max(b.ci95[1] - b.rate, 0.0)]]
-            ax.bar(x, b.rate, width, color=colors[v], yerr=err, capsize=2,
-                   error_kw={"elinewidth": 0.8, "ecolor": "0.2"})  # fmt: skip
+            ax.bar(
+                x,
+                b.rate,
+                width,
+                color=colors[v],
+                yerr=err,
+                capsize=2,
+                error_kw={"elinewidth": 0.8, "ecolor": "0.2"},
+            )
             k = len(b.seed_rates)  # dots spread across the bar, in training-seed order
             dx = np.linspace(-0.25, 0.25, k) * width if k > 1 else np.zeros(1)
             ax.scatter(x + dx, b.seed_rates, s=9, color="black", zorder=3, linewidths=0)
             if b.paper is not None:
-                ax.scatter([x], [b.paper], marker="D", s=22, facecolors="white",
-                           edgecolors="black", zorder=4, linewidths=1.0)  # fmt: skip
+                ax.scatter(
+                    [x],
+                    [b.paper],
+                    marker="D",
+                    s=22,
+                    facecolors="white",
+                    edgecolors="black",
+                    zorder=4,
+                    linewidths=1.0,
+                )
     ax.set_xticks(np.arange(len(dists)))
     ax.set_xticklabels(dists)
     ax.set_ylim(0, 1.08)
@@ -157,9 +184,11 @@ def _success_panel(
 
 
 def success_rate_figure(
-    panels: Mapping[str, Mapping[tuple[str, str], SuccessBar]], dists: list[str],
-    variants: list[str], colors: Mapping[str, Any],
-) -> plt.Figure:  # fmt: skip
+    panels: Mapping[str, Mapping[tuple[str, str], SuccessBar]],
+    dists: list[str],
+    variants: list[str],
+    colors: Mapping[str, Any],
+) -> plt.Figure:
     """Table I as bars: per task a panel, speed distributions on the x axis, one bar per
     variant (in ``variants``' order) at its seed mean with the pooled Wilson interval, each
     training seed's rate as a dot and the paper's rate as a white diamond.
@@ -169,8 +198,13 @@ def success_rate_figure(
     """
     if not panels:
         raise ValueError("success_rate_figure: no panels")
-    fig, axes = plt.subplots(1, len(panels), figsize=(1.2 * len(dists) * len(panels) + 3, 3.4),
-                             sharey=True, squeeze=False)  # fmt: skip
+    fig, axes = plt.subplots(
+        1,
+        len(panels),
+        figsize=(1.2 * len(dists) * len(panels) + 3, 3.4),
+        sharey=True,
+        squeeze=False,
+    )
     for ax, (title, bars) in zip(axes[0], panels.items(), strict=True):
         _success_panel(ax, bars, dists, variants, colors)
         ax.set_title(title)
@@ -178,9 +212,10 @@ def success_rate_figure(
     handles = [Patch(color=colors[v], label=v) for v in variants]
     handles += [
         Line2D([], [], ls="", marker="o", ms=3, color="black", label="training seed"),
-        Line2D([], [], ls="", marker="D", ms=4.5, mfc="white", mec="black",
-               label="paper (Table I)"),
-    ]  # fmt: skip
+        Line2D(
+            [], [], ls="", marker="D", ms=4.5, mfc="white", mec="black", label="paper (Table I)"
+        ),
+    ]
     axes[0][-1].legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return fig

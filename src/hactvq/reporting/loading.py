@@ -40,8 +40,11 @@ def sweep_cells(exp: ExperimentConfig) -> set[str]:
     another sweep enters it."""
     out: set[str] = set()
     for task, dist, model, variant, seed in exp.evaluations():
-        out |= {Paths(task, dist).dataset, Paths(task, dist, model, train_seed=seed).run,
-                Paths(task, dist, model, variant, seed).eval_cell}  # fmt: skip
+        out |= {
+            Paths(task, dist).dataset,
+            Paths(task, dist, model, train_seed=seed).run,
+            Paths(task, dist, model, variant, seed).eval_cell,
+        }
     return out
 
 
@@ -84,10 +87,9 @@ def _strict_means(rs: list[dict[str, Any]]) -> dict[str, Any]:
     k, n = sum(r["strict_successes"] for r in rs), sum(r["episodes"] for r in rs)
     return {
         "strict_successes": k,
-        "strict_success_rate": float(np.mean([r["strict_successes"] / r["episodes"]
-                                              for r in rs])),
+        "strict_success_rate": float(np.mean([r["strict_successes"] / r["episodes"] for r in rs])),
         "strict_success_ci95": list(wilson_interval(k, n)),
-    }  # fmt: skip
+    }
 
 
 def seed_means(
@@ -109,26 +111,36 @@ def seed_means(
     for rs in by_variant(evals).values():
         k, n = sum(r["successes"] for r in rs), sum(r["episodes"] for r in rs)
         costs = [r["time_cost_mean"] for r in rs if r["time_cost_mean"] is not None]
-        out.append({
-            **{key: rs[0][key] for key in ("task", "dist", "model", "fps", "demo_duration_mean",
-                                            "demo_duration_fastest10") if key in rs[0]},
-            "successes": k,
-            "episodes": n,
-            "success_rate": float(np.mean([r["success_rate"] for r in rs])),
-            "success_ci95": list(wilson_interval(k, n)),
-            "success_ci95_seeds": _seeds_interval(rs, bootstrap),
-            "seed_rates": [r["success_rate"] for r in rs],
-            "train_seeds": [r.get("train_seed") for r in rs],
-            "time_cost_mean": float(np.mean(costs)) if costs else None,
-            "time_cost_horizon_mean": float(np.mean([horizon_mean(r) for r in rs])),
-            **_strict_means(rs),
-        })  # fmt: skip
+        out.append(
+            {
+                **{
+                    key: rs[0][key]
+                    for key in (
+                        "task",
+                        "dist",
+                        "model",
+                        "fps",
+                        "demo_duration_mean",
+                        "demo_duration_fastest10",
+                    )
+                    if key in rs[0]
+                },
+                "successes": k,
+                "episodes": n,
+                "success_rate": float(np.mean([r["success_rate"] for r in rs])),
+                "success_ci95": list(wilson_interval(k, n)),
+                "success_ci95_seeds": _seeds_interval(rs, bootstrap),
+                "seed_rates": [r["success_rate"] for r in rs],
+                "train_seeds": [r.get("train_seed") for r in rs],
+                "time_cost_mean": float(np.mean(costs)) if costs else None,
+                "time_cost_horizon_mean": float(np.mean([horizon_mean(r) for r in rs])),
+                **_strict_means(rs),
+            }
+        )
     return out
 
 
-def _seeds_interval(
-    rs: list[dict[str, Any]], bootstrap: Bootstrap | None
-) -> list[float] | None:
+def _seeds_interval(rs: list[dict[str, Any]], bootstrap: Bootstrap | None) -> list[float] | None:
     """The training-seed-aware interval of a group's success (None: one seed, no bootstrap)."""
     if bootstrap is None or len(rs) < 2:
         return None
@@ -193,13 +205,15 @@ def code_stores(
     """{(task, dist): {model: path}} from ``<task>-<dist>-<model>-s<seed>.zarr`` names, the
     lowest training seed of each."""
     out: dict[tuple[str, str], dict[str, Path]] = {}
-    found = [p for p in codes_dir.glob("*.zarr") if in_cells(p, cells)] \
-        if codes_dir.exists() else []  # fmt: skip
+    found = (
+        [p for p in codes_dir.glob("*.zarr") if in_cells(p, cells)] if codes_dir.exists() else []
+    )
     paths = sorted(found, key=_by_seed)
     for path in paths:
         stem = re.sub(r"-s\d+$", "", path.name.removesuffix(".zarr"))
-        model = next((m for m in sorted(MODELS, key=len, reverse=True)
-                      if stem.endswith(f"-{m}")), None)  # fmt: skip
+        model = next(
+            (m for m in sorted(MODELS, key=len, reverse=True) if stem.endswith(f"-{m}")), None
+        )
         if model is None:
             continue
         dataset = stem[: -len(model) - 1]
@@ -221,11 +235,11 @@ def style_embedding_sample(
     """A seeded subsample of ``data/z_embed`` (n, D) and each frame's episode speed (n,)."""
     from hactvq.data.store import EpisodeStore
 
-    store = EpisodeStore.open(path, required=("z_embed",), required_meta=("speed",),
-                              load_images=False)  # fmt: skip
+    store = EpisodeStore.open(
+        path, required=("z_embed",), required_meta=("speed",), load_images=False
+    )
     z = np.asarray(store.data["z_embed"], dtype=np.float32)
     speed = np.repeat(np.asarray(store.meta["speed"], dtype=np.float64), store.episode_lengths)
     rng = np.random.default_rng(seed)
     idx = np.sort(rng.choice(len(z), size=min(len(z), max_frames), replace=False))
     return z[idx], speed[idx]
-

@@ -40,8 +40,9 @@ def success_cell(r: Mapping[str, Any] | None) -> str:
     k = r.get("successes", round(r["success_rate"] * r["episodes"]))
     seeds = r.get("success_ci95_seeds")
     aware = "" if seeds is None else f" ⟨{100 * seeds[0]:.0f}, {100 * seeds[1]:.0f}⟩"
-    cell = (f"{pct(r['success_rate'])} [{100 * low:.0f}, {100 * high:.0f}]{aware} "
-            f"({k}/{r['episodes']})")  # fmt: skip
+    cell = (
+        f"{pct(r['success_rate'])} [{100 * low:.0f}, {100 * high:.0f}]{aware} ({k}/{r['episodes']})"
+    )
     if r.get("strict_successes") is not None:  # the final condition held success_hold steps
         strict = r.get("strict_success_rate", r["strict_successes"] / r["episodes"])
         cell += f", strict {pct(strict)}"
@@ -92,7 +93,7 @@ def interval(ci: tuple[float, float] | None, scale: float, fmt: str, brackets: s
 
 
 def clustered_cell(d: ClusteredDifference | None, scale: float, fmt: str) -> str:
-    """"+x ⟨low, high⟩": the mean over matched rollouts, the training-seed-aware interval."""
+    """ "+x ⟨low, high⟩": the mean over matched rollouts, the training-seed-aware interval."""
     if d is None:
         return "-"
     return signed(d.mean, scale, fmt) + interval(d.ci95, scale, fmt, "⟨⟩")

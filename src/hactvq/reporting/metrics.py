@@ -159,16 +159,23 @@ def summarize(
 # baseline: no codes), so that every run has the column and a chart or a sort over runs shows
 # the gap instead of dropping the run.
 _MAYBE_UNDEFINED = (
-    "time_cost_mean", "time_cost_median", "time_cost_std", "code_switch_rate", "pair_prob_mean",
-)  # fmt: skip
+    "time_cost_mean",
+    "time_cost_median",
+    "time_cost_std",
+    "code_switch_rate",
+    "pair_prob_mean",
+)
 
 
 def tracking_scalars(summary: Mapping[str, Any]) -> dict[str, float]:
     """The eval JSON's figures as MLflow metrics: the numbers as they are, each interval as
     `<name>_ci95_low` / `_high`, an undefined value as NaN, and `time_cost_defined` (1: some
     rollout succeeded, so the time cost over successes exists; 0: it is NaN)."""
-    out = {k: float(v) for k, v in summary.items()
-           if isinstance(v, int | float) and not isinstance(v, bool)}  # fmt: skip
+    out = {
+        k: float(v)
+        for k, v in summary.items()
+        if isinstance(v, int | float) and not isinstance(v, bool)
+    }
     out |= {k: math.nan if summary.get(k) is None else float(summary[k]) for k in _MAYBE_UNDEFINED}
     out["time_cost_defined"] = float(summary.get("time_cost_mean") is not None)
     for name in ("success", "strict_success"):
@@ -245,8 +252,11 @@ class EvalMetrics(BaseModel):
                 f"time_cost_mean must be None exactly when nothing succeeded "
                 f"(success_rate {self.success_rate}, time_cost_mean {self.time_cost_mean})"
             )
-        if self.time_cost_horizon_mean is not None and self.time_cost_mean is not None and \
-                self.time_cost_horizon_mean < self.time_cost_mean - 1e-9:  # fmt: skip
+        if (
+            self.time_cost_horizon_mean is not None
+            and self.time_cost_mean is not None
+            and self.time_cost_horizon_mean < self.time_cost_mean - 1e-9
+        ):
             raise ValueError(
                 f"time_cost_horizon_mean {self.time_cost_horizon_mean} must be at least "
                 f"time_cost_mean {self.time_cost_mean} (a failure counts the whole horizon)"

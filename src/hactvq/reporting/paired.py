@@ -137,14 +137,20 @@ def seed_outcomes(evals: Sequence[Mapping[str, Any]]) -> dict[str, dict[int, flo
         raise ValueError("seed_outcomes: no eval JSON")
     tables = [_records_by_seed(ev) for ev in evals]
     common = sorted(set.intersection(*(set(t) for t in tables)))
-    names = [n for n in OUTCOMES if n != "strict_success" or
-             all("strict_success" in e for t in tables for e in t.values())]  # fmt: skip
+    names = [
+        n
+        for n in OUTCOMES
+        if n != "strict_success" or all("strict_success" in e for t in tables for e in t.values())
+    ]
     out: dict[str, dict[int, float]] = {}
     for name in names:
         f = OUTCOMES[name]
-        out[name] = {s: float(np.mean([f(t[s], ev.get("horizon")) for ev, t in
-                                       zip(evals, tables, strict=True)]))
-                     for s in common}  # fmt: skip
+        out[name] = {
+            s: float(
+                np.mean([f(t[s], ev.get("horizon")) for ev, t in zip(evals, tables, strict=True)])
+            )
+            for s in common
+        }
     return out
 
 
@@ -176,10 +182,15 @@ def paired_difference(
     with warnings.catch_warnings():  # a degenerate BCa gives nan: reported as no interval
         warnings.simplefilter("ignore")
         res = scipy_bootstrap(
-            (x, y), _mean_difference, n_resamples=bootstrap.n_resamples, paired=True,
-            vectorized=True, confidence_level=0.95, method=bootstrap.method,
+            (x, y),
+            _mean_difference,
+            n_resamples=bootstrap.n_resamples,
+            paired=True,
+            vectorized=True,
+            confidence_level=0.95,
+            method=bootstrap.method,
             rng=np.random.default_rng(bootstrap.seed),
-        )  # fmt: skip
+        )
     low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
     ci = (low, high) if np.isfinite(low) and np.isfinite(high) else None
     return PairedDifference(len(seeds), mean, ci)
@@ -194,13 +205,25 @@ def compare_variants(
     rollout seeds both have (none: no outcome is compared)."""
     oa, ob = seed_outcomes(evals_a), seed_outcomes(evals_b)
     seeds = tuple(sorted(set(oa["success"]) & set(ob["success"])))
-    outcomes = {name: paired_difference(oa[name], ob[name], bootstrap)
-                for name in OUTCOMES if seeds and name in oa and name in ob}  # fmt: skip
+    outcomes = {
+        name: paired_difference(oa[name], ob[name], bootstrap)
+        for name in OUTCOMES
+        if seeds and name in oa and name in ob
+    }
     matched = matched_rollouts(evals_a, evals_b)
-    clustered = {name: clustered_difference(matched, name, bootstrap)
-                 for name in (*outcomes, "time_cost_matched")} if matched else {}  # fmt: skip
-    tests = {name: mcnemar(matched, name) for name in ("success", "strict_success")
-             if name in outcomes and matched}  # fmt: skip
+    clustered = (
+        {
+            name: clustered_difference(matched, name, bootstrap)
+            for name in (*outcomes, "time_cost_matched")
+        }
+        if matched
+        else {}
+    )
+    tests = {
+        name: mcnemar(matched, name)
+        for name in ("success", "strict_success")
+        if name in outcomes and matched
+    }
     return PairedComparison(
         seeds=seeds,
         train_seeds_a=tuple(ev.get("train_seed") for ev in evals_a),
@@ -229,8 +252,9 @@ def matched_rollouts(
         if eb is None:
             continue
         ra, rb = _records_by_seed(ea), _records_by_seed(eb)
-        out[ea.get("train_seed")] = [(ra[s], ea.get("horizon"), rb[s], eb.get("horizon"))
-                                     for s in sorted(set(ra) & set(rb))]  # fmt: skip
+        out[ea.get("train_seed")] = [
+            (ra[s], ea.get("horizon"), rb[s], eb.get("horizon")) for s in sorted(set(ra) & set(rb))
+        ]
     return {k: v for k, v in out.items() if v}
 
 
@@ -257,9 +281,7 @@ def clustered_difference(
     return ClusteredDifference(len(groups), len(pooled), float(pooled.mean()), ci)
 
 
-def nested_bootstrap_ci(
-    groups: Sequence[np.ndarray], bootstrap: Bootstrap
-) -> tuple[float, float]:
+def nested_bootstrap_ci(groups: Sequence[np.ndarray], bootstrap: Bootstrap) -> tuple[float, float]:
     """Percentile 95% interval of the pooled mean of `groups` (one array per training seed)
     under a two-stage bootstrap: draw as many training seeds as there are, with replacement,
     then for each draw as many of that seed's values, with replacement. With one training

@@ -34,8 +34,11 @@ STABILITY_SEEDS = range(100_000, 100_050)
 CHOICES = (
     Choice(("evaluate.min_pair_prob",), STABILITY_SEEDS, "reports/stability/README.md"),
     Choice(("models.*.vq.revive_until",), STABILITY_SEEDS, "reports/stability/README.md"),
-    Choice(("train_gcact.sampling", "train_to.sampling"), STABILITY_SEEDS,
-           "reports/stability/README.md"),
+    Choice(
+        ("train_gcact.sampling", "train_to.sampling"),
+        STABILITY_SEEDS,
+        "reports/stability/README.md",
+    ),
 )
 
 
@@ -51,8 +54,12 @@ class Rule:
 
 PAPER_RULES = (
     Rule("sim.obs_type", "image", "Sec. V-A: GC-ACT sees images and joint positions, TO images"),
-    Rule("high.image_encoder", "own", "Sec. V-A: TO's input is the images s_t = (I_t)",
-         image_only=True),
+    Rule(
+        "high.image_encoder",
+        "own",
+        "Sec. V-A: TO's input is the images s_t = (I_t)",
+        image_only=True,
+    ),
     Rule("evaluate.min_pair_prob", 0, "Sec. IV-B: the sample of minimum expected time cost"),
     Rule("models.*.vq.commitment_weight", 1, "eq. 3-5: both VQ terms weighted 1"),
     Rule("models.*.vq.revive_dead_codes", False, "eq. 2-3: a plain VQ-VAE, no code revival"),
@@ -132,12 +139,16 @@ def seed_range_name(raw: Mapping[str, Any], seeds: Sequence[int]) -> str:
     n = lookup(raw, "evaluate.episodes")
 
     def within(start: Any) -> bool:
-        return isinstance(start, int) and isinstance(n, int) and \
-            all(start <= s < start + n for s in seeds)  # fmt: skip
+        return (
+            isinstance(start, int)
+            and isinstance(n, int)
+            and all(start <= s < start + n for s in seeds)
+        )
 
     if tuning is MISSING:
-        return ("`evaluate.seed` of a params file written before the seed ranges were named "
-                "(issue 26)")
+        return (
+            "`evaluate.seed` of a params file written before the seed ranges were named (issue 26)"
+        )
     if within(tuning):
         return "the **tuning seeds** (`evaluate.tuning_seed`), where settings are chosen"
     if within(first):
@@ -148,14 +159,20 @@ def seed_range_name(raw: Mapping[str, Any], seeds: Sequence[int]) -> str:
 def chosen_on(raw: Mapping[str, Any], seeds: Sequence[int]) -> list[tuple[str, Any, Choice]]:
     """(key, its value in `raw`, the choice) of every setting chosen on some of `seeds`."""
     used = set(seeds)
-    return [(key, lookup(raw, key), c) for c in CHOICES if used & set(c.seeds)
-            for k in c.keys for key in expand(raw, k)
-            if lookup(raw, key) is not MISSING]  # fmt: skip
+    return [
+        (key, lookup(raw, key), c)
+        for c in CHOICES
+        if used & set(c.seeds)
+        for k in c.keys
+        for key in expand(raw, k)
+        if lookup(raw, key) is not MISSING
+    ]
 
 
 def _shown(value: Any) -> str:
-    return "null" if value is None else str(value).lower() if isinstance(value, bool) \
-        else str(value)  # fmt: skip
+    return (
+        "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
+    )
 
 
 def protocol_lines(raw: Mapping[str, Any] | None, seeds: Sequence[int]) -> list[str]:
@@ -165,23 +182,38 @@ def protocol_lines(raw: Mapping[str, Any] | None, seeds: Sequence[int]) -> list[
         return [*lines, "No eval JSON yet.", ""]
     if raw is None:
         return [*lines, f"Rollout seeds {seed_spans(seeds)}; the params are unknown.", ""]
-    lines.append(f"**Rollout seeds** {seed_spans(seeds)} (every variant and training seed on "
-                 f"the same ones): {seed_range_name(raw, seeds)}.")  # fmt: skip
+    lines.append(
+        f"**Rollout seeds** {seed_spans(seeds)} (every variant and training seed on "
+        f"the same ones): {seed_range_name(raw, seeds)}."
+    )
     chosen = chosen_on(raw, seeds)
     if chosen:
         sources = sorted({c.source for _, _, c in chosen})
         items = ", ".join(f"`{k}: {_shown(v)}`" for k, v, _ in chosen)
-        lines.append(f"Chosen on these seeds ({', '.join(sources)}): {items}. These numbers "
-                     "are not a test of those choices.")  # fmt: skip
+        lines.append(
+            f"Chosen on these seeds ({', '.join(sources)}): {items}. These numbers "
+            "are not a test of those choices."
+        )
     else:
         lines.append("No setting was chosen on these seeds.")
-    lines += ["", "**Departures from the paper** active for every number below (the rules "
-              "the paper states; where it is silent, this repository's choices are not "
-              "departures, docs/DESIGN.md):", ""]  # fmt: skip
+    lines += [
+        "",
+        "**Departures from the paper** active for every number below (the rules "
+        "the paper states; where it is silent, this repository's choices are not "
+        "departures, docs/DESIGN.md):",
+        "",
+    ]
     found = departures(raw)
     if not found:
         return [*lines, "None.", ""]
-    rows = [f"| `{d.key}` | {_shown(d.value)} | {_shown(d.rule.paper)} | {d.rule.where} |"
-            for d in found]  # fmt: skip
-    return [*lines, "| setting | here | paper | where the paper says it |", "|---|---|---|---|",
-            *rows, ""]  # fmt: skip
+    rows = [
+        f"| `{d.key}` | {_shown(d.value)} | {_shown(d.rule.paper)} | {d.rule.where} |"
+        for d in found
+    ]
+    return [
+        *lines,
+        "| setting | here | paper | where the paper says it |",
+        "|---|---|---|---|",
+        *rows,
+        "",
+    ]

@@ -51,8 +51,18 @@ from hactvq.reporting.tables import codebook_usage, eval_details, table_one, wal
 if TYPE_CHECKING:
     from hactvq.config import Params
 
-_PATHS = ("eval_dir", "metrics_dir", "figures_dir", "codes_dir", "out_md", "out_figures_dir",
-          "runtime_dir", "curves_dir", "out_summary", "out_plots")  # fmt: skip
+_PATHS = (
+    "eval_dir",
+    "metrics_dir",
+    "figures_dir",
+    "codes_dir",
+    "out_md",
+    "out_figures_dir",
+    "runtime_dir",
+    "curves_dir",
+    "out_summary",
+    "out_plots",
+)
 
 
 @dataclass(frozen=True)
@@ -95,9 +105,13 @@ class ReportSpec:
 
     @classmethod
     def from_params(
-        cls, root: str | Path, raw: Mapping[str, Any], *, codes_dir: str | Path | None = None,
+        cls,
+        root: str | Path,
+        raw: Mapping[str, Any],
+        *,
+        codes_dir: str | Path | None = None,
         generator: str = "the `report` stage",
-    ) -> ReportSpec:  # fmt: skip
+    ) -> ReportSpec:
         """The report of a params dict's matrix from a results folder laid out as the
         pipeline's (`root`/reports/..., paths.py). Only its `experiment` and `report` sections
         are validated, so a committed study's params.yaml, written under an older schema, is
@@ -109,22 +123,31 @@ class ReportSpec:
         exp = ExperimentConfig.model_validate(raw["experiment"])
         rep = ReportConfig.model_validate(raw["report"])
         return cls(
-            eval_dir=root / EVAL_DIR, metrics_dir=root / METRICS_DIR,
-            figures_dir=root / FIGURES_DIR, codes_dir=Path(codes_dir or root / CODES_DIR),
-            out_md=root / REPORT_MD, out_figures_dir=root / REPORT_FIGURES,
-            tsne_points=rep.tsne_points, runtime_dir=root / RUNTIME_DIR, cells=sweep_cells(exp),
-            settings=raw, generator=generator, curves_dir=root / CURVES_DIR,
-            bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed,
-                                rep.bootstrap_method),
+            eval_dir=root / EVAL_DIR,
+            metrics_dir=root / METRICS_DIR,
+            figures_dir=root / FIGURES_DIR,
+            codes_dir=Path(codes_dir or root / CODES_DIR),
+            out_md=root / REPORT_MD,
+            out_figures_dir=root / REPORT_FIGURES,
+            tsne_points=rep.tsne_points,
+            runtime_dir=root / RUNTIME_DIR,
+            cells=sweep_cells(exp),
+            settings=raw,
+            generator=generator,
+            curves_dir=root / CURVES_DIR,
+            bootstrap=Bootstrap(rep.bootstrap_resamples, rep.bootstrap_seed, rep.bootstrap_method),
             out_summary=root / REPORT_SUMMARY,  # what `dvc metrics show` shows
             out_plots=root / REPORT_PLOTS,  # what `dvc plots show` shows
-        )  # fmt: skip
+        )
 
 
 def report_of(
-    root: str | Path, p: Params, *, codes_dir: str | Path | None = None,
+    root: str | Path,
+    p: Params,
+    *,
+    codes_dir: str | Path | None = None,
     generator: str = "the `report` stage",
-) -> None:  # fmt: skip
+) -> None:
     """The report of `p`'s matrix from a results folder laid out as the pipeline's
     (`root`/reports/..., paths.py): the `report` stage's (root ".") and a study's partial one.
     ``codes_dir``: the code stores for the t-SNE figures, where they are not under `root`."""
@@ -132,9 +155,12 @@ def report_of(
 
 
 def report_of_raw(
-    root: str | Path, raw: Mapping[str, Any], *, codes_dir: str | Path | None = None,
+    root: str | Path,
+    raw: Mapping[str, Any],
+    *,
+    codes_dir: str | Path | None = None,
     generator: str = "the `report` stage",
-) -> None:  # fmt: skip
+) -> None:
     """`report_of` from a params dict, read as it was run (`ReportSpec.from_params`)."""
     build_report(ReportSpec.from_params(root, raw, codes_dir=codes_dir, generator=generator))
 

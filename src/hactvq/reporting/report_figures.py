@@ -40,8 +40,12 @@ def success_figure(means: list[dict[str, Any]], figures_dir: Path, base: Path) -
     panels: dict[str, dict[tuple[str, str], SuccessBar]] = {TASKS.get(t, t): {} for t in tasks}
     for r in means:
         paper = paper_success(r["task"], r["dist"], r["model"])
-        bar = SuccessBar(r["success_rate"], tuple(r["success_ci95"]), r["seed_rates"],
-                         None if paper is None else paper / 100)  # fmt: skip
+        bar = SuccessBar(
+            r["success_rate"],
+            tuple(r["success_ci95"]),
+            r["seed_rates"],
+            None if paper is None else paper / 100,
+        )
         key = (DISTS.get(r["dist"], r["dist"]), VARIANTS.get(r["model"], r["model"]))
         panels[TASKS.get(r["task"], r["task"])][key] = bar
     out = figures_dir / "success-rate.png"
@@ -58,11 +62,13 @@ def success_figure(means: list[dict[str, Any]], figures_dir: Path, base: Path) -
     ]
 
 
-
 def fig3(figures_dir: Path, base: Path, cells: set[str] | None) -> list[str]:
     lines = ["## Fig. 3: demonstration speeds", ""]
-    figs = sorted(f for f in figures_dir.glob("speeds-*.png") if in_cells(f, cells, "speeds-")) \
-        if figures_dir.exists() else []  # fmt: skip
+    figs = (
+        sorted(f for f in figures_dir.glob("speeds-*.png") if in_cells(f, cells, "speeds-"))
+        if figures_dir.exists()
+        else []
+    )
     if not figs:
         return [*lines, "No speed figures yet (the `label_time` stage draws them).", ""]
     for f in figs:
@@ -89,9 +95,13 @@ def fig4(
     if not stores and not kept:
         return [*lines, "No code stores yet (`encode_codes` writes them).", ""]
     for dataset, out in kept:
-        lines += [f"**{dataset}**. Drawn when these cells ran; their code stores are not on "
-                  "this machine (the cells were carried over, `hactvq.carryover`).", "",
-                  f"![t-SNE {dataset}]({rel(out, base)})", ""]  # fmt: skip
+        lines += [
+            f"**{dataset}**. Drawn when these cells ran; their code stores are not on "
+            "this machine (the cells were carried over, `hactvq.carryover`).",
+            "",
+            f"![t-SNE {dataset}]({rel(out, base)})",
+            "",
+        ]
     for (task, dist), models in sorted(stores.items()):
         panels = {}
         for model in MODELS:
@@ -127,9 +137,12 @@ FIG5_SERIES = {  # Fig. 5's bars: name -> (variant, seed_means key); None: the d
 }
 
 
-def _fig5_values(by_cell: Mapping[tuple[str, str, str], Mapping[str, Any]], task: str,
-                 dist: str, matched: ClusteredDifference | None,
-                 ) -> tuple[dict[str, float | None], list[str]]:  # fmt: skip
+def _fig5_values(
+    by_cell: Mapping[tuple[str, str, str], Mapping[str, Any]],
+    task: str,
+    dist: str,
+    matched: ClusteredDifference | None,
+) -> tuple[dict[str, float | None], list[str]]:
     """One dataset's Fig. 5 bars (seconds) and its table row; `matched`: TO − w/o TO on
     the rollouts both succeed in (paired.clustered_difference)."""
     a, b = by_cell.get((task, dist, "hact_vq_argmax")), by_cell.get((task, dist, "hact_vq"))
@@ -158,8 +171,9 @@ def _fig5_values(by_cell: Mapping[tuple[str, str, str], Mapping[str, Any]], task
     return values, row
 
 
-def fig5(evals: list[dict[str, Any]], compared: list[Compared], figures_dir: Path,
-          base: Path) -> list[str]:  # fmt: skip
+def fig5(
+    evals: list[dict[str, Any]], compared: list[Compared], figures_dir: Path, base: Path
+) -> list[str]:
     from hactvq.reporting.figures import palette, save_figure, time_cost_figure
 
     lines = [
@@ -171,7 +185,7 @@ def fig5(evals: list[dict[str, Any]], compared: list[Compared], figures_dir: Pat
         "rewards a variant that fails its slow rollouts), and the mean over every rollout "
         "with a failure counted at the horizon (`evaluate.max_steps`; hatched bars), which is "
         "defined even when nothing succeeded but mixes the success gap in. Neither compares "
-        "like with like: the table's \"TO − w/o TO, both succeed\" does, on the rollouts both "
+        'like with like: the table\'s "TO − w/o TO, both succeed" does, on the rollouts both '
         "succeed in (same rollout and training seed; the interval ⟨⟩ holds the training "
         "noise, as in the paired comparisons), and is the one that says faster or slower. "
         "Beside them, the same measure on the dataset's "
@@ -180,14 +194,18 @@ def fig5(evals: list[dict[str, Any]], compared: list[Compared], figures_dir: Pat
         "",
     ]
     by_cell = {(r["task"], r["dist"], r["model"]): r for r in evals}
-    datasets = sorted({(r["task"], r["dist"]) for r in evals
-                       if r["model"] in ("hact_vq", "hact_vq_argmax")})  # fmt: skip
+    datasets = sorted(
+        {(r["task"], r["dist"]) for r in evals if r["model"] in ("hact_vq", "hact_vq_argmax")}
+    )
     if not datasets:
         return [*lines, "No HACT-Vq evaluations yet.", ""]
     series: dict[str, list[float | None]] = {name: [] for name in FIG5_SERIES}
     rows = []
-    matched = {(x.task, x.dist): x.c.clustered.get("time_cost_matched") for x in compared
-               if (x.a, x.b) == ("hact_vq", "hact_vq_argmax")}  # fmt: skip
+    matched = {
+        (x.task, x.dist): x.c.clustered.get("time_cost_matched")
+        for x in compared
+        if (x.a, x.b) == ("hact_vq", "hact_vq_argmax")
+    }
     for task, dist in datasets:
         values, row = _fig5_values(by_cell, task, dist, matched.get((task, dist)))
         for name, v in values.items():
@@ -195,14 +213,27 @@ def fig5(evals: list[dict[str, Any]], compared: list[Compared], figures_dir: Pat
         rows.append(row)
     out = figures_dir / "time-cost.png"
     by_variant_color = palette(list(VARIANTS))  # the success-rate figure's colours
-    colors = {name: by_variant_color.get(v, "tab:gray") if v else "tab:gray"
-              for name, (v, _) in FIG5_SERIES.items()}  # fmt: skip
-    fig = time_cost_figure([f"{t}-{d}" for t, d in datasets], series, ylabel="time [s]",
-                           title="mean time cost", colors=colors,
-                           hatched=[n for n in series if "horizon" in n])  # fmt: skip
+    colors = {
+        name: by_variant_color.get(v, "tab:gray") if v else "tab:gray"
+        for name, (v, _) in FIG5_SERIES.items()
+    }
+    fig = time_cost_figure(
+        [f"{t}-{d}" for t, d in datasets],
+        series,
+        ylabel="time [s]",
+        title="mean time cost",
+        colors=colors,
+        hatched=[n for n in series if "horizon" in n],
+    )
     save_figure(fig, out)
-    header = ["dataset", "w/o TO, successes only [s] (succ.)",
-              "with TO, successes only [s] (succ.)", "TO − w/o TO, both succeed [s] (pairs)",
-              "w/o TO, fail = horizon [s]", "with TO, fail = horizon [s]",
-              "fastest 10% demos [s]", "mean demo [s]"]  # fmt: skip
+    header = [
+        "dataset",
+        "w/o TO, successes only [s] (succ.)",
+        "with TO, successes only [s] (succ.)",
+        "TO − w/o TO, both succeed [s] (pairs)",
+        "w/o TO, fail = horizon [s]",
+        "with TO, fail = horizon [s]",
+        "fastest 10% demos [s]",
+        "mean demo [s]",
+    ]
     return [*lines, f"![time cost]({rel(out, base)})", "", *table(header, rows), ""]

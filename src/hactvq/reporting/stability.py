@@ -40,12 +40,16 @@ class Cell:
         done = [c for c in costs if c is not None]
         cost = f"{np.mean(done):.0f} ({'/'.join(_num(c) for c in costs)})" if done else "-"
         ratio = f"{np.mean(done) / fast:.2f}" if done else "-"
-        fails = np.sum([[d["failure_max_reward"].get(str(k), 0) for k in range(4)]
-                        for _, d in self.runs], axis=0)  # fmt: skip
-        return (f"| {self.dist} | {self.recipe} | {self.setting} | {np.mean(rates):.1f}% "
-                f"| {'/'.join(f'{r:.0f}' for r in rates)} | {max(rates) - min(rates):.0f} "
-                f"| {cost} | {ratio} | {self._mean('code_switch_rate')} "
-                f"| {self._mean('pair_prob_mean')} | {'/'.join(map(str, fails))} |")  # fmt: skip
+        fails = np.sum(
+            [[d["failure_max_reward"].get(str(k), 0) for k in range(4)] for _, d in self.runs],
+            axis=0,
+        )
+        return (
+            f"| {self.dist} | {self.recipe} | {self.setting} | {np.mean(rates):.1f}% "
+            f"| {'/'.join(f'{r:.0f}' for r in rates)} | {max(rates) - min(rates):.0f} "
+            f"| {cost} | {ratio} | {self._mean('code_switch_rate')} "
+            f"| {self._mean('pair_prob_mean')} | {'/'.join(map(str, fails))} |"
+        )
 
     def _mean(self, key: str) -> str:
         vals = [d.get(key) for _, d in self.runs]

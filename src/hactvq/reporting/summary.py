@@ -52,8 +52,10 @@ def _seeds_interval(ci: Any) -> dict[str, float]:
     """The training-seed-aware interval's two columns, or none (one training seed)."""
     if ci is None:
         return {}
-    return {"success_seeds_ci95_low": round(float(ci[0]), 4),
-            "success_seeds_ci95_high": round(float(ci[1]), 4)}  # fmt: skip
+    return {
+        "success_seeds_ci95_low": round(float(ci[0]), 4),
+        "success_seeds_ci95_high": round(float(ci[1]), 4),
+    }
 
 
 def sweep_curves(curves_dir: Path, cells: set[str] | None) -> dict[str, list[dict[str, Any]]]:
@@ -66,8 +68,9 @@ def sweep_curves(curves_dir: Path, cells: set[str] | None) -> dict[str, list[dic
             for path in sorted((curves_dir / level / kind).glob("*.json")):
                 if cells is not None and path.stem not in cells:
                     continue
-                rows += [{"step": r["step"], metric: r[metric], "run": path.stem}
-                         for r in _rows(path)]  # fmt: skip
+                rows += [
+                    {"step": r["step"], metric: r[metric], "run": path.stem} for r in _rows(path)
+                ]
             out[f"{level}-{metric}"] = rows
     return out
 
@@ -83,9 +86,12 @@ def _rows(path: Path) -> list[dict[str, Any]]:
 
 
 def write_sweep_views(
-    means: Iterable[Mapping[str, Any]], curves_dir: Path, out_summary: Path, out_plots: Path,
+    means: Iterable[Mapping[str, Any]],
+    curves_dir: Path,
+    out_summary: Path,
+    out_plots: Path,
     cells: set[str] | None,
-) -> None:  # fmt: skip
+) -> None:
     """Write the summary metrics and the overlaid curves (each file atomically)."""
     write_json(out_summary, summary_metrics(means))
     for name, rows in sweep_curves(curves_dir, cells).items():

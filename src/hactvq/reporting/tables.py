@@ -61,7 +61,6 @@ def table_one(evals: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-
 def codebook_usage(evals: list[dict[str, Any]], metrics: list[dict[str, Any]]) -> list[str]:
     lines = [
         "## Codebook usage",
@@ -75,13 +74,15 @@ def codebook_usage(evals: list[dict[str, Any]], metrics: list[dict[str, Any]]) -
         stats = codebook_stats(rec)
         if not stats:
             continue
-        rows.append([
-            str(rec.get("stage", Path(rec["_path"]).stem)),
-            num(stats.get("subgoal_perplexity")),
-            num(stats.get("subgoal_dead_fraction"), "{:.1%}"),
-            num(stats.get("style_perplexity")),
-            num(stats.get("style_dead_fraction"), "{:.1%}"),
-        ])  # fmt: skip
+        rows.append(
+            [
+                str(rec.get("stage", Path(rec["_path"]).stem)),
+                num(stats.get("subgoal_perplexity")),
+                num(stats.get("subgoal_dead_fraction"), "{:.1%}"),
+                num(stats.get("style_perplexity")),
+                num(stats.get("style_dead_fraction"), "{:.1%}"),
+            ]
+        )
     header = ["run", "subgoal perplexity", "subgoal dead", "style perplexity", "style dead"]
     lines += table(header, rows) if rows else ["No codebook statistics in the metrics yet."]
     lines += ["", "Codes chosen during the rollouts (per control step):", ""]
@@ -105,33 +106,51 @@ def eval_details(evals: list[dict[str, Any]], runtime: list[dict[str, Any]]) -> 
     lines = ["## Evaluation details", ""]
     if not evals:
         return [*lines, "No eval JSON files yet.", ""]
-    latency = {(r.get("task"), r.get("dist"), r.get("variant"), r.get("train_seed")):
-               r.get("latency_ms_mean") for r in runtime if "latency_ms_mean" in r}  # fmt: skip
+    latency = {
+        (r.get("task"), r.get("dist"), r.get("variant"), r.get("train_seed")): r.get(
+            "latency_ms_mean"
+        )
+        for r in runtime
+        if "latency_ms_mean" in r
+    }
     rows = []
-    for r in sorted(evals, key=lambda r: (r["task"], r["dist"], r["model"],
-                                          r.get("train_seed", 0))):  # fmt: skip
+    for r in sorted(
+        evals, key=lambda r: (r["task"], r["dist"], r["model"], r.get("train_seed", 0))
+    ):
         fps = float(r.get("fps", 50.0))
-        stages = " / ".join(pct(r["stage_reached"][s])
-                            for s in sorted(r["stage_reached"], key=int))  # fmt: skip
-        rows.append([
-            eval_name(r),
-            str(r["episodes"]),
-            success_cell(r),
-            num(seconds(r["time_cost_mean"], fps)),
-            num(seconds(r["time_cost_median"], fps)),
-            num(seconds(horizon_mean(r), fps)),
-            stages,
-            num(latency.get((r["task"], r["dist"], r["model"], r.get("train_seed"))), "{:.1f}"),
-        ])  # fmt: skip
-    header = ["eval", "episodes", "success", "time cost mean [s]", "median [s]",
-              "mean, fail = horizon [s]", "stage 1/2/3/4 reached", "latency [ms]"]  # fmt: skip
+        stages = " / ".join(pct(r["stage_reached"][s]) for s in sorted(r["stage_reached"], key=int))
+        rows.append(
+            [
+                eval_name(r),
+                str(r["episodes"]),
+                success_cell(r),
+                num(seconds(r["time_cost_mean"], fps)),
+                num(seconds(r["time_cost_median"], fps)),
+                num(seconds(horizon_mean(r), fps)),
+                stages,
+                num(latency.get((r["task"], r["dist"], r["model"], r.get("train_seed"))), "{:.1f}"),
+            ]
+        )
+    header = [
+        "eval",
+        "episodes",
+        "success",
+        "time cost mean [s]",
+        "median [s]",
+        "mean, fail = horizon [s]",
+        "stage 1/2/3/4 reached",
+        "latency [ms]",
+    ]
     return [*lines, *table(header, rows), ""]
 
 
 def wall_times(records: list[dict[str, Any]]) -> list[str]:
     lines = ["## Stage wall times", ""]
-    rows = sorted((str(r["stage"]), float(r["wall_s"])) for r in records
-                  if "stage" in r and isinstance(r.get("wall_s"), int | float))  # fmt: skip
+    rows = sorted(
+        (str(r["stage"]), float(r["wall_s"]))
+        for r in records
+        if "stage" in r and isinstance(r.get("wall_s"), int | float)
+    )
     if not rows:
         return [*lines, "No stage runtime records yet.", ""]
     body = [[s, f"{w:.1f}"] for s, w in rows]

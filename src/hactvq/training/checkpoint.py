@@ -176,8 +176,10 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
 
 def spec_mismatch(found: dict, expected: dict) -> str | None:
     """One line naming every differing spec entry, or None when they agree."""
-    diffs = [f"{k}: {a!r} in checkpoint, {b!r} expected"
-             for k, a, b in _differences(found, expected, "<missing>")]  # fmt: skip
+    diffs = [
+        f"{k}: {a!r} in checkpoint, {b!r} expected"
+        for k, a, b in _differences(found, expected, "<missing>")
+    ]
     return "; ".join(diffs) if diffs else None
 
 

@@ -54,7 +54,7 @@ def native_bf16(device: torch.device) -> bool:
 
 
 def resolve_precision(precision: Precision, device: torch.device, has_cnn: bool) -> str:
-    """"fp32" or "bf16" for a training run. auto: bf16 for a network with a CNN on a device
+    """ "fp32" or "bf16" for a training run. auto: bf16 for a network with a CNN on a device
     with native bf16 (on 2 CPU cores the image models' steps gained there, the state models'
     too little to pay for the rounding: `hactvq bench --levers`), else fp32."""
     if precision == "auto":

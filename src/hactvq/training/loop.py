@@ -68,9 +68,23 @@ from hactvq.training.passes import BatchSource, as_float, evaluate_loss, to_devi
 LogFn = Callable[[dict[str, float], int], None]
 # Keys the loop writes itself; extra_ckpt may add others (and sets "settings" / "normalizer").
 RESERVED_CKPT_KEYS = (
-    "format_version", "kind", "finished", "fingerprint", "model", "optimizer", "step", "spec",
-    "train", "metrics", "history", "git_commit", "rng", "window", "best", "kept",
-)  # fmt: skip
+    "format_version",
+    "kind",
+    "finished",
+    "fingerprint",
+    "model",
+    "optimizer",
+    "step",
+    "spec",
+    "train",
+    "metrics",
+    "history",
+    "git_commit",
+    "rng",
+    "window",
+    "best",
+    "kept",
+)
 # Logged to MLflow but kept out of every file: a timing would make outputs differ run to run.
 TIMING_KEYS = ("train/steps_per_s",)
 
@@ -214,8 +228,9 @@ def train(
     _set_threads(threads)
     dev = resolve_device(device)
     info = init_distributed(dev)
-    run = _Run(cfg, seed, Path(ckpt_path), Path(model_path), dict(fingerprint or {}), extra,
-               save_model)
+    run = _Run(
+        cfg, seed, Path(ckpt_path), Path(model_path), dict(fingerprint or {}), extra, save_model
+    )
     try:
         trainer = _Trainer(policy, train_data, val_data, run, info, dev, log_fn, ddp_find_unused)
         return trainer.fit(progress)
@@ -265,8 +280,7 @@ class _Trainer:
         cfg = run.cfg
         if cfg.batch_size % info.world_size:
             raise ValueError(
-                f"batch_size={cfg.batch_size} must be divisible by the world size "
-                f"{info.world_size}"
+                f"batch_size={cfg.batch_size} must be divisible by the world size {info.world_size}"
             )
         self.policy, self.train_data, self.val_data = policy, train_data, val_data
         self.run, self.cfg, self.info, self.device, self.log_fn = run, cfg, info, device, log_fn
@@ -274,8 +288,9 @@ class _Trainer:
         policy.to(device)
         self.precision = resolve_precision(cfg.precision, device, has_cnn(policy))
         self.spec = to_plain(policy.spec())  # type: ignore[operator]
-        self.optimizer = build_optimizer(policy, lr=cfg.lr, weight_decay=cfg.weight_decay,
-                                         backbone_lr=cfg.backbone_lr)  # fmt: skip
+        self.optimizer = build_optimizer(
+            policy, lr=cfg.lr, weight_decay=cfg.weight_decay, backbone_lr=cfg.backbone_lr
+        )
         self.base_lrs = [group["lr"] for group in self.optimizer.param_groups]
         self.state = _resume(run, policy, self.optimizer, self.spec, info)
         self.start_step = self.state.step
@@ -312,8 +327,10 @@ class _Trainer:
         if not math.isfinite(loss_value):
             ckpt = self.run.ckpt_path
             last = f"the last checkpoint is {ckpt}" if ckpt.exists() else "no checkpoint yet"
-            raise TrainingDiverged(f"loss is {loss_value} at step {step} (lr {self.cfg.lr}, "
-                                   f"grad_clip {self.cfg.grad_clip}); {last}")  # fmt: skip
+            raise TrainingDiverged(
+                f"loss is {loss_value} at step {step} (lr {self.cfg.lr}, "
+                f"grad_clip {self.cfg.grad_clip}); {last}"
+            )
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         max_norm = self.cfg.grad_clip if self.cfg.grad_clip else math.inf
@@ -344,8 +361,13 @@ class _Trainer:
 
     def validate(self, done: int) -> None:
         assert self.val_data is not None
-        val = evaluate_loss(self.policy, self.val_data, batch_size=self.cfg.batch_size,
-                            device=self.device, batches=self.val_idx)  # fmt: skip
+        val = evaluate_loss(
+            self.policy,
+            self.val_data,
+            batch_size=self.cfg.batch_size,
+            device=self.device,
+            batches=self.val_idx,
+        )
         self.emit({f"val/{k}": v for k, v in val.items()}, done)
         best = self.state.best
         if self.cfg.keep == "best_val" and (best is None or val["loss"] < best["val_loss"]):
@@ -379,8 +401,11 @@ class _Trainer:
         best = self.state.best
         if self.cfg.keep == "best_val" and best is not None:
             return {"rule": "best_val", "step": best["step"], "val_loss": best["val_loss"]}
-        return {"rule": "last", "step": self.cfg.steps,
-                "val_loss": self.state.metrics.get("val/loss")}  # fmt: skip
+        return {
+            "rule": "last",
+            "step": self.cfg.steps,
+            "val_loss": self.state.metrics.get("val/loss"),
+        }
 
     def kept_weights(self) -> dict[str, Any]:
         best = self.state.best
@@ -390,23 +415,35 @@ class _Trainer:
         """The loop's own settings, as the model file records them."""
         cfg = self.cfg
         return {
-            "steps": cfg.steps, "batch_size": cfg.batch_size, "lr": cfg.lr,
+            "steps": cfg.steps,
+            "batch_size": cfg.batch_size,
+            "lr": cfg.lr,
             "lr_schedule": cfg.lr_schedule,
-            "backbone_lr": cfg.backbone_lr, "weight_decay": cfg.weight_decay,
-            "grad_clip": cfg.grad_clip, "keep": cfg.keep, "seed": self.run.seed,
-            "world_size": self.info.world_size, "precision": self.precision,
-        }  # fmt: skip
+            "backbone_lr": cfg.backbone_lr,
+            "weight_decay": cfg.weight_decay,
+            "grad_clip": cfg.grad_clip,
+            "keep": cfg.keep,
+            "seed": self.run.seed,
+            "world_size": self.info.world_size,
+            "precision": self.precision,
+        }
 
     def checkpoint(self, step: int) -> None:
         rngs = all_gather_objects(rng_state(), self.info)  # collective: every rank calls it
         if self.info.enabled:
             _check_replicas(self.policy, self.info, step)
         if self.info.is_main:
-            save_checkpoint(self.run.ckpt_path, {
-                **self.record("checkpoint", step), "optimizer": self.optimizer.state_dict(),
-                "rng": rngs, "window": self.state.window.state(), "git_commit": self.commit,
-                "best": self.state.best,
-            })  # fmt: skip
+            save_checkpoint(
+                self.run.ckpt_path,
+                {
+                    **self.record("checkpoint", step),
+                    "optimizer": self.optimizer.state_dict(),
+                    "rng": rngs,
+                    "window": self.state.window.state(),
+                    "git_commit": self.commit,
+                    "best": self.state.best,
+                },
+            )
 
     def finish(self) -> None:
         """The finished model, then no checkpoint: nothing is left to resume. Killed before the
@@ -429,26 +466,33 @@ class _Trainer:
         cfg, main = self.cfg, self.info.is_main
         show = main and (progress is True or (progress is None and on_terminal()))
         plain_lines = main and progress is None and not show
-        bar = progress_bar("train", ["{task.fields[rate]} steps/s", "{task.fields[status]}"],
-                           show=show)  # fmt: skip
+        bar = progress_bar(
+            "train", ["{task.fields[rate]} steps/s", "{task.fields[status]}"], show=show
+        )
         t_start = time.perf_counter()
         with bar:
-            task = bar.add_task("train", total=cfg.steps, completed=self.start_step, rate="-",
-                                status="")  # fmt: skip
+            task = bar.add_task(
+                "train", total=cfg.steps, completed=self.start_step, rate="-", status=""
+            )
             for step in range(self.start_step, cfg.steps):
                 self.update(step)
                 done = step + 1
                 last = done == cfg.steps
                 if main and (done % cfg.log_every == 0 or last):
                     bar.update(task, rate=f"{self.log(done):.2f}")
-                if self.val_data is not None and self.val_idx and (
-                    done % cfg.val_every == 0 or last
+                if (
+                    self.val_data is not None
+                    and self.val_idx
+                    and (done % cfg.val_every == 0 or last)
                 ):
                     self.validate(done)
                 bar.update(task, completed=done, status=_status(self.state.metrics))
                 if plain_lines and (done % cfg.val_every == 0 or last):
-                    print(f"step {done}/{cfg.steps} {_status(self.state.metrics)} "
-                          f"eta {eta(bar, task)}", flush=True)  # fmt: skip
+                    print(
+                        f"step {done}/{cfg.steps} {_status(self.state.metrics)} "
+                        f"eta {eta(bar, task)}",
+                        flush=True,
+                    )
                 if done % cfg.ckpt_every == 0 and not last:
                     self.checkpoint(done)
         wall = time.perf_counter() - t_start
@@ -506,8 +550,13 @@ def _resume(
     if not info.is_main:  # only rank 0 logs and writes
         return _State(step)
     history = [(int(s), dict(m)) for s, m in ckpt.get("history") or []]
-    return _State(step, dict(ckpt.get("metrics") or {}), history,
-                  _Window.from_state(ckpt.get("window")), ckpt.get("best"))  # fmt: skip
+    return _State(
+        step,
+        dict(ckpt.get("metrics") or {}),
+        history,
+        _Window.from_state(ckpt.get("window")),
+        ckpt.get("best"),
+    )
 
 
 def _own_checkpoint(run: _Run, spec: dict[str, Any], info: DistInfo) -> dict[str, Any] | None:
@@ -581,5 +630,10 @@ def _summary(r: TrainResult) -> str:
 
 
 __all__ = [
-    "TrainResult", "TrainingDiverged", "build_optimizer", "evaluate_loss", "lr_scale", "train",
+    "TrainResult",
+    "TrainingDiverged",
+    "build_optimizer",
+    "evaluate_loss",
+    "lr_scale",
+    "train",
 ]
