@@ -16,10 +16,11 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-# The files that take minutes, longest first. `make test` hands whole files to its workers
-# (pytest -n auto --dist loadfile --no-loadscope-reorder: a file's module and session fixtures
-# are built once) in collection order, so these go first and run side by side, not last.
-HEAVY_FIRST = ("test_paper_dry_run.py", "test_e2e_smoke.py", "test_faults.py", "test_e2e_image.py")
+# The files that take minutes go first. `make test` hands whole files to its workers in
+# collection order (pytest -n auto --dist loadfile --no-loadscope-reorder: a file's module and
+# session fixtures are built once), two to a worker at the start: on 2 workers the longest
+# (the paper dry run) is paired with the shortest of these, the next two share the other.
+HEAVY_FIRST = ("test_paper_dry_run.py", "test_e2e_smoke.py", "test_e2e_image.py", "test_faults.py")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

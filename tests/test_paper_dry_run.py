@@ -10,10 +10,11 @@ steps per level, one rollout per variant executing a whole chunk per query (temp
 ensembling queries the paper-sized network at every one of up to 1000 steps, which on a CPU
 is the rollout's whole cost and says nothing about whether the profile runs).
 
-The least rendering and disk that still run every stage: the demonstrations at the fastest
-tenth of the distribution's speeds (encode_codes passes every frame, and its goal frame,
-through the paper's ResNet: the run's largest cost), a horizon just long enough for them,
-and DVC's cache hard-linked to the workspace (a paper-sized GC-ACT file is 336 MB)."""
+The least rendering and disk that still run every stage: demonstrations at 3.5-4x the
+expert's speed, the shortest the expert still solves (about 125 frames, against the 100 that
+the paper's chunk and subgoal offset need; encode_codes passes every frame, and its goal
+frame, through the paper's ResNet: the run's largest cost), a horizon just long enough for
+them, and DVC's cache hard-linked to the workspace (a paper-sized GC-ACT file is 336 MB)."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ OVERRIDES: dict[str, Any] = {
         ("transfer_cube", "insertion", "cube_stack", "cube_drop"), 2
     ),
     "generate_demos.n_workers": 2,
-    "speed_dists.uniform.low": 1.9,  # high: 2.0, the paper's fastest
+    "speed_dists.uniform": {"kind": "uniform", "low": 3.5, "high": 4.0},
     "experiment.torch_threads": 1,  # `make test` runs a worker per core
     "evaluate.episodes": 1,
     "evaluate.vector_env": "sync",
