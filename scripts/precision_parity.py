@@ -23,7 +23,7 @@ from hactvq.experiment.common import obs_spec
 from hactvq.experiment.train import datasets
 from hactvq.models.policy import build_model
 from hactvq.training.device import seed_everything
-from hactvq.training.loop import train
+from hactvq.training.loop import TrainRun, train
 
 
 def preset(steps: int, precision: str, threads: int = 2) -> Params:
@@ -52,18 +52,16 @@ def run(
         )
     )
     with tempfile.TemporaryDirectory() as tmp:
-        result = train(
-            net,
-            train_ds,
-            val_ds,
+        train_run = TrainRun(
             cfg,
-            seed=seed,
-            ckpt_path=Path(tmp) / "r.pt",
-            model_path=Path(tmp) / "m.pt",
+            seed,
+            Path(tmp) / "r.pt",
+            Path(tmp) / "m.pt",
             device="cpu",
             threads=p.experiment.torch_threads,
             progress=False,
         )
+        result = train(net, train_ds, val_ds, train_run)
     return {
         "model": model,
         "precision": precision,

@@ -25,7 +25,13 @@ from hactvq.training.checkpoint import (
     spec_mismatch,
 )
 from hactvq.training.device import resolve_device
-from hactvq.training.loop import TrainingDiverged, build_optimizer, lr_scale, train
+from hactvq.training.loop import (
+    TrainingDiverged,
+    TrainRun,
+    build_optimizer,
+    lr_scale,
+    train,
+)
 from hactvq.training.passes import evaluate_loss, full_pass
 
 # --------------------------------------------------------------------------- fixtures
@@ -33,7 +39,7 @@ from hactvq.training.passes import evaluate_loss, full_pass
 
 @pytest.fixture(autouse=True)
 def _restore_torch_threads():
-    """train(threads=1) sets a process-wide torch setting; give other tests theirs back."""
+    """TrainRun(threads=1) sets a process-wide torch setting; give other tests theirs back."""
     n = torch.get_num_threads()
     yield
     torch.set_num_threads(n)
@@ -134,19 +140,18 @@ TRAIN = {
 
 def run(policy, tr, va, model_path, **kw):
     """Train to `model_path`, with the resumable checkpoint beside it (`resume_path`); `kw`
-    overrides fields of the train section or the loop's own arguments."""
+    overrides fields of the train section, of the TrainRun, or sets `log_fn`."""
     cfg = TrainConfig(**(TRAIN | {k: v for k, v in kw.items() if k in TRAIN}))
     args = dict(
         seed=0,
-        model_path=model_path,
-        ckpt_path=resume_path(model_path),
         fingerprint={"params": "p0", "data": "d0"},
         device="cpu",
         progress=False,
         threads=1,
     )
-    args.update({k: v for k, v in kw.items() if k not in TRAIN})
-    return train(policy, tr, va, cfg, **args)
+    args.update({k: v for k, v in kw.items() if k not in TRAIN and k != "log_fn"})
+    spec = TrainRun(cfg, ckpt_path=resume_path(model_path), model_path=model_path, **args)
+    return train(policy, tr, va, spec, log_fn=kw.get("log_fn"))
 
 
 # --------------------------------------------------------------------------- dataset
@@ -396,6 +401,20 @@ def test_plain_progress_lines_off_a_terminal(tmp_path, capsys):
     assert out[-1].startswith("train: 10 steps in ") and f"model {tmp_path / 'm.pt'}" in out[-1]
     with pytest.raises(ValueError, match="extra_ckpt must not set"):
         run(toy_policy(), tr, va, tmp_path / "x.pt", extra_ckpt={"step": 3})
+
+
+def test_a_train_run_is_checked_when_made(tmp_path):
+    """A bad setting is refused before any policy is trained; the run keeps its own copies."""
+    cfg = TrainConfig(**TRAIN)
+    with pytest.raises(ValueError, match="seed must be >= 0"):
+        TrainRun(cfg, -1, tmp_path / "r.pt", tmp_path / "m.pt")
+    with pytest.raises(ValueError, match=r"extra_ckpt must not set .*'model'"):
+        TrainRun(cfg, 0, tmp_path / "r.pt", tmp_path / "m.pt", extra_ckpt={"model": 1})
+    extra = {"settings": {"a": 1}}
+    spec = TrainRun(cfg, 0, str(tmp_path / "r.pt"), str(tmp_path / "m.pt"), extra_ckpt=extra)
+    extra["normalizer"] = {}
+    assert spec.extra_ckpt == {"settings": {"a": 1}}
+    assert spec.ckpt_path == tmp_path / "r.pt" and isinstance(spec.model_path, Path)
 
 
 def test_model_file_round_trip(tmp_path):

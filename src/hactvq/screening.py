@@ -86,7 +86,7 @@ def short_training(p: Params, model: str, store: Any, seed: int, eval_batch: int
     from hactvq.experiment.common import obs_spec
     from hactvq.experiment.train import datasets
     from hactvq.models.networks import build_model
-    from hactvq.training.loop import train
+    from hactvq.training.loop import TrainRun, train
     from hactvq.training.passes import evaluate_loss
 
     torch.manual_seed(seed)
@@ -97,18 +97,16 @@ def short_training(p: Params, model: str, store: Any, seed: int, eval_batch: int
     )
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        train(
-            low,
-            tr,
-            va,
+        run = TrainRun(
             p.train_gcact,
-            seed=seed,
-            ckpt_path=f"{d}/ck.pt",
-            model_path=f"{d}/m.pt",
+            seed,
+            Path(d) / "ck.pt",
+            Path(d) / "m.pt",
             device="cpu",
             threads=p.experiment.torch_threads,
             progress=False,
         )
+        train(low, tr, va, run)
         wall = time.perf_counter() - t0
     assert va is not None
     full = evaluate_loss(low, va, batch_size=eval_batch)

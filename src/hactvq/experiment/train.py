@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,7 +25,7 @@ from hactvq.models.policy import build_model
 from hactvq.paths import Paths
 from hactvq.registry import HIERARCHICAL_MODELS
 from hactvq.training.device import seed_everything
-from hactvq.training.loop import train
+from hactvq.training.loop import TrainRun, train
 
 
 def datasets(
@@ -72,38 +72,30 @@ def _train(
     p: Params,
     model: HACTModule,
     store: EpisodeStore,
-    cfg: TrainConfig,
-    seed: int,
-    paths: tuple[Path, Path],
-    identity: dict[str, str],
+    run: TrainRun,
     log_fn: LogFn,
     label_keys: tuple[str, ...] = (),
-    extra: dict[str, Any] | None = None,
     obs_type: ObsType | None = None,
 ) -> dict[str, Any]:
-    """Train `model` on `store`; `paths` = (resumable checkpoint, the finished model's JSON
-    config, written with its weights by `save_model`). `extra` goes into both (the params it
-    read under "settings"); `obs_type` as `datasets`."""
-    train_ds, val_ds, train_eps = datasets(p, store, cfg, seed, label_keys, obs_type)
+    """Train `model` on `store` as the level's `run` says (its train section, seed, files,
+    fingerprint and the params it read under extra_ckpt's "settings"); `label_keys` and
+    `obs_type` as `datasets`. What every stage shares is filled in here: params' device and
+    threads, the normalizer stats of the train split, and the safetensors + JSON writer
+    (`save_model`) beside `run.model_path`, the finished model's config."""
+    train_ds, val_ds, train_eps = datasets(p, store, run.cfg, run.seed, label_keys, obs_type)
     stats = compute_stats(
         store.data, store.episode_ends, train_eps, keys=tuple(model.normalizer.dims)
     )
     model.set_normalizer_stats(stats)
-    result = train(
-        model,
-        train_ds,
-        val_ds,
-        cfg,
-        seed=seed,
-        ckpt_path=paths[0],
-        model_path=paths[1],
-        fingerprint=identity,
+    stage_run = dataclasses.replace(
+        run,
         device=p.experiment.device,
         threads=p.experiment.torch_threads,
-        log_fn=log_fn,
-        extra_ckpt={"normalizer": stats, **(extra or {})},
-        save_model=functools.partial(save_model, paths[1].parent),  # before the checkpoint goes
+        extra_ckpt={"normalizer": stats, **run.extra_ckpt},
+        # written before the checkpoint goes
+        save_model=functools.partial(save_model, run.model_path.parent),
     )
+    result = train(model, train_ds, val_ds, stage_run, log_fn)
     last = {k: v for _, m in result.history for k, v in m.items()}  # latest of each key
     codebooks = {
         name.removesuffix("_vq"): module.usage_histogram().tolist()
@@ -187,17 +179,15 @@ def train_low_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     settings = stage_settings(p, "train_gcact", paths)
     seed = paths.seed
     net = _init_model(p, model, "low", store, p.train_gcact, seed)
-    return _train(
-        p,
-        net,
-        store,
+    run = TrainRun(
         p.train_gcact,
         seed,
-        (paths.gcact_resume, paths.gcact_config),
-        fingerprint(settings, [store]),
-        log_fn,
-        extra={"settings": settings},
+        paths.gcact_resume,
+        paths.gcact_config,
+        fingerprint=fingerprint(settings, [store]),
+        extra_ckpt={"settings": settings},
     )
+    return _train(p, net, store, run, log_fn)
 
 
 def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
@@ -223,16 +213,13 @@ def train_high_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     net = _init_model(p, model, "high", store, p.train_to, seed)
     # The low-level model whose codes these are: evaluate refuses to pair it with another.
     link = {"low_model_sha256": code_store.attrs["low_model_sha256"]}
-    return _train(
-        p,
-        net,
-        merged,
+    run = TrainRun(
         p.train_to,
         seed,
-        (paths.high_resume, paths.high_config),
-        fingerprint(settings, [store, code_store]),
-        log_fn,
-        label_keys,
-        extra={"settings": settings, **link},
-        obs_type="image_features" if shared else None,
+        paths.high_resume,
+        paths.high_config,
+        fingerprint=fingerprint(settings, [store, code_store]),
+        extra_ckpt={"settings": settings, **link},
     )
+    obs_type: ObsType | None = "image_features" if shared else None
+    return _train(p, net, merged, run, log_fn, label_keys, obs_type)

@@ -8,9 +8,9 @@ for step in [start_step, steps):
     AdamW step on clip_grad_norm_(grads, grad_clip)
     every log_every:  log_fn({"train/loss", "train/grad_norm", "train/<metric>", ...}, step)
     every val_every:  log_fn({"val/loss", "val/<metric>"}, step)   # fixed validation samples
-    every ckpt_every:  atomic resumable checkpoint at ckpt_path (see training/checkpoint.py)
-at the end: the finished model, written by save_model (the stages: safetensors + JSON; by
-            default a `.pt` record at model_path), then the checkpoint is removed: a kill
+    every ckpt_every:  atomic resumable checkpoint at run.ckpt_path (training/checkpoint.py)
+at the end: the finished model, written by run.save_model (the stages: safetensors + JSON; by
+            default a `.pt` record at run.model_path), then the checkpoint is removed: a kill
             before the model is written leaves a run to resume
 ```
 
@@ -186,69 +186,85 @@ class TrainingDiverged(ValueError, FloatingPointError):
     ValueError, so a stage says it in one line (exit 2) instead of a traceback."""
 
 
-def train(
-    policy: nn.Module,
-    train_data: BatchSource,
-    val_data: BatchSource | None,
-    cfg: TrainConfig,
-    *,
-    seed: int,
-    ckpt_path: str | Path,
-    model_path: str | Path,
-    fingerprint: dict[str, str] | None = None,
-    device: str | torch.device = "auto",
-    threads: int | None = None,
-    log_fn: LogFn | None = None,
-    extra_ckpt: dict[str, Any] | None = None,
-    progress: bool | None = None,
-    ddp_find_unused: bool = False,
-    save_model: Callable[[dict[str, Any]], Any] | None = None,
-) -> TrainResult:
-    """Train `policy` (forward(batch) -> (loss, metrics)) as its train section `cfg` says.
-    Resumable checkpoints go to `ckpt_path` every `cfg.ckpt_every` steps; at the end the
-    finished model's record (training/checkpoint.py) goes to `save_model` (None: a `.pt` at
-    `model_path`, which the stages never write: they pass experiment/common.py's safetensors
-    + JSON writer, and its config as `model_path`), then the checkpoint is removed. A
-    checkpoint is resumed only when its `fingerprint` (hash of the params and data the run
-    reads) and spec match this run's; any other is reported in one line and training starts
-    afresh, so a run never continues a different model. `extra_ckpt` is stored in both
-    files: put the params the run reads under "settings" and the data stats under
-    "normalizer". `progress`: None shows a bar on a terminal and plain lines every
-    `cfg.val_every` steps otherwise; False shows neither. A one-line summary ends the run.
+@dataclass(frozen=True)
+class TrainRun:
+    """The settings of one training run and the files it writes: everything `train` needs
+    besides the policy, its data and the metrics callback. One object, so that a caller (a
+    stage, the screening, a test) says what differs from run to run and nothing else, and a
+    bad setting is refused when the run is described, before a model is moved or a file read.
+
+    Fields:
+        cfg: the train section (`train_gcact` / `train_to`): steps, batch, optimizer, cadence.
+        seed: batches, dropout and the validation samples are functions of it (>= 0).
+        ckpt_path: the resumable checkpoint, written every `cfg.ckpt_every` steps and removed
+            once the finished model is written.
+        model_path: the finished model: a `.pt` record when `save_model` is None; otherwise
+            what the result names (the stages pass their JSON config).
+        fingerprint: hash of the params and data the run reads; a checkpoint with another is
+            not resumed (one line says so and training starts afresh).
+        extra_ckpt: stored in both files: the params the run reads under "settings", the data
+            stats under "normalizer"; it must not set the loop's own keys.
+        save_model: writes the finished model's record (experiment/common.py's safetensors +
+            JSON writer in the stages); None: a `.pt` at `model_path`.
+        device: "auto", "cpu", "cuda", ... (training/device.py's resolve_device).
+        threads: torch's intra-op threads (None: torch's default).
+        progress: None shows a bar on a terminal and plain lines every `cfg.val_every` steps
+            otherwise; False shows neither.
+        ddp_find_unused: DDP's find_unused_parameters, for a policy some of whose parameters
+            get no gradient in a step.
     """
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    extra = dict(extra_ckpt or {})
-    clash = sorted(set(extra) & set(RESERVED_CKPT_KEYS))
-    if clash:
-        raise ValueError(f"extra_ckpt must not set the loop's own checkpoint keys {clash}")
-    if not callable(getattr(policy, "spec", None)):
-        raise TypeError(f"{type(policy).__name__} has no spec() method; checkpoints need it")
-
-    _set_threads(threads)
-    dev = resolve_device(device)
-    info = init_distributed(dev)
-    run = _Run(
-        cfg, seed, Path(ckpt_path), Path(model_path), dict(fingerprint or {}), extra, save_model
-    )
-    try:
-        trainer = _Trainer(policy, train_data, val_data, run, info, dev, log_fn, ddp_find_unused)
-        return trainer.fit(progress)
-    finally:
-        shutdown(info)
-
-
-@dataclass
-class _Run:
-    """The settings of one training run, and what it writes."""
 
     cfg: TrainConfig
     seed: int
     ckpt_path: Path
     model_path: Path
-    fingerprint: dict[str, str]
-    extra: dict[str, Any]
-    save_model: Callable[[dict[str, Any]], Any] | None = None  # None: a `.pt` at model_path
+    fingerprint: dict[str, str] = field(default_factory=dict)
+    extra_ckpt: dict[str, Any] = field(default_factory=dict)
+    save_model: Callable[[dict[str, Any]], Any] | None = None
+    device: str | torch.device = "auto"
+    threads: int | None = None
+    progress: bool | None = None
+    ddp_find_unused: bool = False
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        clash = sorted(set(self.extra_ckpt or {}) & set(RESERVED_CKPT_KEYS))
+        if clash:
+            raise ValueError(f"extra_ckpt must not set the loop's own checkpoint keys {clash}")
+        # Copies: a caller's later edit of its dicts cannot change what the files record.
+        fixed = {
+            "ckpt_path": Path(self.ckpt_path),
+            "model_path": Path(self.model_path),
+            "fingerprint": dict(self.fingerprint or {}),
+            "extra_ckpt": dict(self.extra_ckpt or {}),
+        }
+        for name, value in fixed.items():
+            object.__setattr__(self, name, value)
+
+
+def train(
+    policy: nn.Module,
+    train_data: BatchSource,
+    val_data: BatchSource | None,
+    run: TrainRun,
+    log_fn: LogFn | None = None,
+) -> TrainResult:
+    """Train `policy` (forward(batch) -> (loss, metrics)) as `run` says (see TrainRun), with
+    every logged metric also passed to `log_fn(metrics, step)` (MLflow in the stages). A
+    checkpoint is resumed only when its fingerprint and spec match this run's, so a run never
+    continues a different model. A one-line summary ends the run.
+    """
+    if not callable(getattr(policy, "spec", None)):
+        raise TypeError(f"{type(policy).__name__} has no spec() method; checkpoints need it")
+
+    _set_threads(run.threads)
+    dev = resolve_device(run.device)
+    info = init_distributed(dev)
+    try:
+        return _Trainer(policy, train_data, val_data, run, info, dev, log_fn).fit()
+    finally:
+        shutdown(info)
 
 
 @dataclass
@@ -271,11 +287,10 @@ class _Trainer:
         policy: nn.Module,
         train_data: BatchSource,
         val_data: BatchSource | None,
-        run: _Run,
+        run: TrainRun,
         info: DistInfo,
         device: torch.device,
         log_fn: LogFn | None,
-        ddp_find_unused: bool,
     ) -> None:
         cfg = run.cfg
         if cfg.batch_size % info.world_size:
@@ -294,18 +309,18 @@ class _Trainer:
         self.base_lrs = [group["lr"] for group in self.optimizer.param_groups]
         self.state = _resume(run, policy, self.optimizer, self.spec, info)
         self.start_step = self.state.step
-        self.model = self._wrap(ddp_find_unused)
+        self.model = self._wrap()
         self.params = [p for group in self.optimizer.param_groups for p in group["params"]]
         self.val_idx = _validation_batches(val_data, run, info)
         self.commit = git_commit() if info.is_main else None
 
-    def _wrap(self, ddp_find_unused: bool) -> nn.Module:
+    def _wrap(self) -> nn.Module:
         model: nn.Module = self.policy
         if self.info.enabled:
             model = nn.parallel.DistributedDataParallel(
                 self.policy,
                 device_ids=[self.device.index] if self.device.type == "cuda" else None,
-                find_unused_parameters=ddp_find_unused,
+                find_unused_parameters=self.run.ddp_find_unused,
             )
         if self.cfg.compile:
             model = torch.compile(model)  # type: ignore[assignment]
@@ -378,7 +393,7 @@ class _Trainer:
 
     def record(self, kind: str, step: int) -> dict[str, Any]:
         """The dict of a model file (`kind` "model") or of a resumable checkpoint."""
-        extra = self.run.extra
+        extra = self.run.extra_ckpt
         return {
             "format_version": FORMAT_VERSION,
             "kind": kind,
@@ -462,8 +477,8 @@ class _Trainer:
 
     # -------------------------------------------------------------------- the run
 
-    def fit(self, progress: bool | None) -> TrainResult:
-        cfg, main = self.cfg, self.info.is_main
+    def fit(self) -> TrainResult:
+        cfg, main, progress = self.cfg, self.info.is_main, self.run.progress
         show = main and (progress is True or (progress is None and on_terminal()))
         plain_lines = main and progress is None and not show
         bar = progress_bar(
@@ -523,7 +538,7 @@ def has_cnn(policy: nn.Module) -> bool:
 
 
 def _resume(
-    run: _Run,
+    run: TrainRun,
     policy: nn.Module,
     optimizer: torch.optim.Optimizer,
     spec: dict[str, Any],
@@ -559,7 +574,7 @@ def _resume(
     )
 
 
-def _own_checkpoint(run: _Run, spec: dict[str, Any], info: DistInfo) -> dict[str, Any] | None:
+def _own_checkpoint(run: TrainRun, spec: dict[str, Any], info: DistInfo) -> dict[str, Any] | None:
     """This run's checkpoint, or None (none, unreadable, or another run's: said in one line)."""
     if not run.ckpt_path.exists():
         return None
@@ -579,7 +594,7 @@ def _own_checkpoint(run: _Run, spec: dict[str, Any], info: DistInfo) -> dict[str
 
 
 def _validation_batches(
-    val_data: BatchSource | None, run: _Run, info: DistInfo
+    val_data: BatchSource | None, run: TrainRun, info: DistInfo
 ) -> list[np.ndarray]:
     """Fixed validation samples, so successive val losses are comparable (the authors resampled)."""
     if val_data is None or not info.is_main:
@@ -631,6 +646,7 @@ def _summary(r: TrainResult) -> str:
 
 __all__ = [
     "TrainResult",
+    "TrainRun",
     "TrainingDiverged",
     "build_optimizer",
     "evaluate_loss",
