@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hactvq.data.demos import generate
+from hactvq.data.demos import DemoSpec, generate
 from hactvq.data.store import EpisodeStore
 
 RENDER = {"shadows": False, "multisamples": 0, "fovy": {}}
@@ -19,7 +19,7 @@ def _gen(**kw):
         n_episodes=2,
         seed=3,
         max_attempts=3,
-        cameras=[],
+        cameras=(),
         image_hw=None,
         hold_steps=5,
         render=RENDER,
@@ -27,7 +27,7 @@ def _gen(**kw):
         settle_steps=20,
     )
     args.update(kw)
-    return generate(**args)
+    return generate(DemoSpec(**args))
 
 
 def test_same_seed_gives_bit_identical_stores(tmp_path) -> None:

@@ -9,44 +9,108 @@ in the store's attrs so that the evaluation rolls out from the same start.
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hactvq.data.store import EpisodeStore
 from hactvq.progress import progress_bar
 
+if TYPE_CHECKING:
+    from hactvq.config import Params
+
 FPS = 50  # ALOHA's control rate (DT = 0.02 s)
 
 
 @dataclass(frozen=True)
-class EpisodeJob:
+class DemoSpec:
+    """One demonstration dataset: which task, which speeds, how many episodes and what each
+    records. One object, so that the stage reads its params once (`from_params`) and a test
+    or script states only what it changes; `n_episodes` is checked when it is made.
+
+    Fields:
+        task: the registered task.
+        dist_name, dist: the speed distribution's name in params and its settings
+            (envs/speed.py's sample_speeds); both are recorded in the store's attrs.
+        n_episodes: successful episodes to keep (> 0).
+        seed: attempt a has seed `seed + a`; the speeds are drawn up front from `seed`.
+        max_attempts: attempts before giving up on an expert that fails too often.
+        cameras, image_hw: the frames each episode records (none in state mode).
+        hold_steps: steps the expert holds still after its plan ends.
+        render: the renderer settings (envs/render.py).
+        settle_steps: control steps each scene settles before the first frame.
+        n_workers: simulation processes; the data do not depend on it.
+    """
+
     task: str
+    dist_name: str
+    dist: dict[str, Any]
+    n_episodes: int
     seed: int
-    speed: float
+    max_attempts: int
     cameras: tuple[str, ...]
     image_hw: tuple[int, int] | None
     hold_steps: int
     render: dict[str, Any]
     settle_steps: int
+    n_workers: int = 1
+
+    def __post_init__(self) -> None:
+        if self.n_episodes <= 0:
+            raise ValueError(f"generate_demos.n_episodes must be positive, got {self.n_episodes}")
+        object.__setattr__(self, "cameras", tuple(self.cameras))
+
+    @classmethod
+    def from_params(cls, p: Params, task: str, dist: str) -> DemoSpec:
+        """The dataset generate_demos@{task}-{dist} writes: `generate_demos.*` for the counts
+        and seed, `sim.*` for what is recorded. State-mode demos store no frames (about 20x
+        smaller and faster to make)."""
+        cfg = p.generate_demos
+        n_episodes = cfg.n_episodes[task]  # type: ignore[index]  # keyed by the Task literal
+        images = p.sim.obs_type == "image"
+        return cls(
+            task=task,
+            dist_name=dist,
+            dist=p.speed_dists[dist].model_dump(),
+            n_episodes=n_episodes,
+            seed=cfg.seed,
+            max_attempts=math.ceil(cfg.max_attempts_factor * n_episodes),
+            cameras=tuple(p.sim.cameras) if images else (),
+            image_hw=(p.sim.image_height, p.sim.image_width) if images else None,
+            hold_steps=p.sim.hold_steps,
+            render=p.sim.render.model_dump(),
+            settle_steps=p.sim.settle_steps,
+            n_workers=cfg.n_workers,
+        )
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    """One attempt of `spec`: what a worker process runs (picklable)."""
+
+    spec: DemoSpec
+    seed: int
+    speed: float
 
 
 def _run(job: EpisodeJob) -> dict[str, Any]:
     from hactvq.envs.experts import run_expert_episode
 
+    spec = job.spec
     return run_expert_episode(
-        job.task,
+        spec.task,
         seed=job.seed,
         speed=job.speed,
-        cameras=list(job.cameras),
-        image_hw=job.image_hw,
-        hold_steps=job.hold_steps,
-        render=job.render,
-        settle_steps=job.settle_steps,
+        cameras=list(spec.cameras),
+        image_hw=spec.image_hw,
+        hold_steps=spec.hold_steps,
+        render=spec.render,
+        settle_steps=spec.settle_steps,
     )
 
 
@@ -64,48 +128,35 @@ def _results(jobs: list[EpisodeJob], n_workers: int) -> Iterator[dict[str, Any]]
         yield from pool.imap(_run, jobs)
 
 
-def generate(
-    task: str,
-    dist_name: str,
-    dist: dict[str, Any],
-    n_episodes: int,
-    seed: int,
-    max_attempts: int,
-    cameras: list[str],
-    image_hw: tuple[int, int] | None,
-    hold_steps: int,
-    render: dict[str, Any],
-    n_workers: int,
-    settle_steps: int,
-) -> tuple[EpisodeStore, dict[str, Any]]:
-    """Run the expert until `n_episodes` succeed; returns the store and a summary."""
+def generate(spec: DemoSpec) -> tuple[EpisodeStore, dict[str, Any]]:
+    """Run the expert until `spec.n_episodes` succeed; returns the store and a summary."""
     from hactvq.envs.speed import sample_speeds
 
-    if n_episodes <= 0:
-        raise ValueError(f"generate_demos.n_episodes must be positive, got {n_episodes}")
-    speeds = sample_speeds(dist, max_attempts, np.random.default_rng(seed))
-    jobs = [
-        EpisodeJob(
-            task,
-            seed + a,
-            float(speeds[a]),
-            tuple(cameras),
-            image_hw,
-            hold_steps,
-            render,
-            settle_steps,
-        )
-        for a in range(max_attempts)
-    ]
-    kept, kept_jobs, rejects = _collect(jobs, n_episodes, n_workers, f"{task}-{dist_name}")
-    if len(kept) < n_episodes:
+    speeds = sample_speeds(spec.dist, spec.max_attempts, np.random.default_rng(spec.seed))
+    jobs = [EpisodeJob(spec, spec.seed + a, float(speeds[a])) for a in range(spec.max_attempts)]
+    label = f"{spec.task}-{spec.dist_name}"
+    kept, kept_jobs, rejects = _collect(jobs, spec.n_episodes, spec.n_workers, label)
+    if len(kept) < spec.n_episodes:
         raise ValueError(
-            f"{task}: only {len(kept)} of {n_episodes} episodes succeeded in {max_attempts} "
-            f"attempts (generate_demos.max_attempts_factor); the expert fails too often"
+            f"{spec.task}: only {len(kept)} of {spec.n_episodes} episodes succeeded in "
+            f"{spec.max_attempts} attempts (generate_demos.max_attempts_factor); the expert "
+            "fails too often"
         )
-    episodes = [_frames(ep, cameras) for ep in kept]
-    store = EpisodeStore.from_episodes(
-        episodes,
+    store = _store(spec, kept, kept_jobs)
+    summary = {
+        "episodes": len(kept),
+        "attempts": len(kept) + len(rejects),
+        "rejected": len(rejects),
+        "frames": store.n_frames,
+        "rejects": rejects,
+    }
+    return store, summary
+
+
+def _store(spec: DemoSpec, kept: list[dict[str, Any]], kept_jobs: list[EpisodeJob]) -> EpisodeStore:
+    """The kept episodes as a store, with what made them in its meta and attrs."""
+    return EpisodeStore.from_episodes(
+        [_frames(ep, spec.cameras) for ep in kept],
         meta={
             "speed": [j.speed for j in kept_jobs],
             "seed": [j.seed for j in kept_jobs],
@@ -115,25 +166,17 @@ def generate(
         },
         attrs={
             "fps": FPS,
-            "task": task,
-            "dist": dist_name,
-            "speed_dist": dist,
-            "cameras": list(cameras),
-            "image_hw": list(image_hw) if image_hw else None,
-            "hold_steps": hold_steps,
-            "settle_steps": settle_steps,
-            "render": render,
+            "task": spec.task,
+            "dist": spec.dist_name,
+            "speed_dist": spec.dist,
+            "cameras": list(spec.cameras),
+            "image_hw": list(spec.image_hw) if spec.image_hw else None,
+            "hold_steps": spec.hold_steps,
+            "settle_steps": spec.settle_steps,
+            "render": spec.render,
             **sim_versions(),
         },
     )
-    summary = {
-        "episodes": len(kept),
-        "attempts": len(kept) + len(rejects),
-        "rejected": len(rejects),
-        "frames": store.n_frames,
-        "rejects": rejects,
-    }
-    return store, summary
 
 
 def _collect(
@@ -175,7 +218,7 @@ def sim_versions() -> dict[str, str]:
     }
 
 
-def _frames(ep: dict[str, Any], cameras: list[str]) -> dict[str, np.ndarray]:
+def _frames(ep: dict[str, Any], cameras: tuple[str, ...]) -> dict[str, np.ndarray]:
     out = {k: ep[k] for k in ("qpos", "qvel", "action", "env_state")}
     for cam in cameras:
         out[f"images/{cam}"] = ep["images"][cam]
