@@ -76,6 +76,25 @@ def write_profile(dst: Path, profile: str, overrides: dict | None = None) -> dic
     return yaml.safe_load((dst / "params.yaml").read_text())
 
 
+# Every stage group of dvc.yaml: a whole-DAG run must have run each.
+STAGE_GROUPS = (
+    "generate_demos",
+    "label_time",
+    "train_gcact",
+    "encode_codes",
+    "train_to",
+    "evaluate",
+    "evaluate_argmax",
+    "report",
+)
+
+
+def assert_every_group_ran(stages: list[str]) -> None:
+    """`stages` (from `ran_stages`) hold at least one stage of every group of dvc.yaml."""
+    for group in STAGE_GROUPS:
+        assert any(s.split("@")[0] == group for s in stages), (group, stages)
+
+
 def ran_stages(output: str) -> list[str]:
     """Stage names from `dvc repro` output lines "Running stage 'x':"."""
     return sorted(

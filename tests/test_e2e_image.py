@@ -18,18 +18,7 @@ from hactvq.data.store import EpisodeStore
 from hactvq.reporting.metrics import validate_eval_metrics
 
 from .conftest import REPO
-from .pipeline_utils import copy_repo, dvc, ran_stages, write_profile
-
-STAGE_GROUPS = (
-    "generate_demos",
-    "label_time",
-    "train_gcact",
-    "encode_codes",
-    "train_to",
-    "evaluate",
-    "evaluate_argmax",
-    "report",
-)
+from .pipeline_utils import assert_every_group_ran, copy_repo, dvc, ran_stages, write_profile
 
 
 def test_image_smoke_profile_is_an_image_run_of_every_stage() -> None:
@@ -46,8 +35,7 @@ def test_image_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
     params = write_profile(repo, "image_smoke")
     output = dvc(["repro"], repo).stdout
     stages = ran_stages(output)
-    for group in STAGE_GROUPS:
-        assert any(s.split("@")[0] == group for s in stages), (group, stages)
+    assert_every_group_ran(stages)
     lock = yaml.safe_load((repo / "dvc.lock").read_text())
     for name, stage in lock["stages"].items():
         for out in stage.get("outs", []):

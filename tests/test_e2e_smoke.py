@@ -18,7 +18,7 @@ import yaml
 from hactvq.reporting.metrics import validate_eval_metrics
 from hactvq.tracking import find_runs
 
-from .pipeline_utils import dvc, ran_stages, run
+from .pipeline_utils import assert_every_group_ran, dvc, ran_stages, run
 
 # Run-to-run figures (wall time, latency, MLflow ids) and the report that shows them.
 UNSTABLE = ("reports/runtime/", "reports/report_runtime.json", "reports/README.md")
@@ -42,17 +42,7 @@ def _stable_outs(repo) -> dict[str, str]:
 def test_smoke_profile_runs_the_whole_dag(smoke_run) -> None:
     repo, params, output = smoke_run
     stages = ran_stages(output)
-    for group in (
-        "generate_demos",
-        "label_time",
-        "train_gcact",
-        "encode_codes",
-        "train_to",
-        "evaluate",
-        "evaluate_argmax",
-        "report",
-    ):
-        assert any(s.split("@")[0] == group for s in stages), (group, stages)
+    assert_every_group_ran(stages)
 
     # Every declared output and metrics file exists.
     lock = yaml.safe_load((repo / "dvc.lock").read_text())

@@ -29,7 +29,7 @@ from hactvq.registry import MODELS
 from hactvq.reporting.metrics import validate_eval_metrics
 
 from .conftest import REPO
-from .pipeline_utils import copy_repo, dvc, ran_stages, write_profile
+from .pipeline_utils import assert_every_group_ran, copy_repo, dvc, ran_stages, write_profile
 
 TASK, DIST = "transfer_cube", "uniform"
 LOOPS = {"steps": 2, "log_every": 1, "val_every": 2, "ckpt_every": 2, "val_batches": 1}
@@ -52,16 +52,6 @@ OVERRIDES: dict[str, Any] = {
     "report.bootstrap_resamples": 100,
     **{f"{s}.{k}": v for s in ("train_gcact", "train_to") for k, v in LOOPS.items()},
 }
-STAGE_GROUPS = (
-    "generate_demos",
-    "label_time",
-    "train_gcact",
-    "encode_codes",
-    "train_to",
-    "evaluate",
-    "evaluate_argmax",
-    "report",
-)
 
 
 def dry_run_params() -> dict[str, Any]:
@@ -99,8 +89,7 @@ def test_paper_preset_dry_run(tmp_path) -> None:
     write_profile(repo, "paper", OVERRIDES | horizon())
     params = yaml.safe_load((repo / "params.yaml").read_text())
     stages = ran_stages(dvc(["repro"], repo).stdout)
-    for group in STAGE_GROUPS:
-        assert any(s.split("@")[0] == group for s in stages), (group, stages)
+    assert_every_group_ran(stages)
     exp = params["experiment"]
     variants = exp["models"] + [f"{m}_argmax" for m in exp["argmax_models"]]
     for variant in variants:
