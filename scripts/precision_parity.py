@@ -45,9 +45,9 @@ def run(
     net = build_model(p, model, "low", obs_spec(p, store))  # type: ignore[arg-type]
     net.set_normalizer_stats(
         compute_stats(
-            store.data,
-            store.episode_ends,
-            train_eps,  # type: ignore[attr-defined]
+            store.data,  # type: ignore[attr-defined]
+            store.episode_ends,  # type: ignore[attr-defined]
+            train_eps,
             keys=tuple(net.normalizer.dims),
         )
     )
