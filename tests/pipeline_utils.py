@@ -76,6 +76,15 @@ def write_profile(dst: Path, profile: str, overrides: dict | None = None) -> dic
     return yaml.safe_load((dst / "params.yaml").read_text())
 
 
+# The sweep cell the stage-level tests run: one HACT-Vq training of the smoke profile.
+CELL = {"task": "transfer_cube", "dist": "uniform", "model": "hact_vq", "train_seed": 0}
+
+
+def cell_argv(keys: tuple[str, ...] = tuple(CELL)) -> list[str]:
+    """`CELL`'s `keys` as the stages and `hactvq eval` take them: `--task transfer_cube ...`."""
+    return [a for k in keys for a in (f"--{k.replace('_', '-')}", str(CELL[k]))]
+
+
 # Every stage group of dvc.yaml: a whole-DAG run must have run each.
 STAGE_GROUPS = (
     "generate_demos",

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 from .conftest import REPO
+from .pipeline_utils import cell_argv
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
@@ -42,16 +43,7 @@ def test_unknown_flag_of_a_plain_command_is_refused() -> None:
 
 
 def test_eval_refuses_other_than_evaluate_settings_and_missing_models(tmp_path) -> None:
-    cell = [
-        "--task",
-        "transfer_cube",
-        "--dist",
-        "uniform",
-        "--model",
-        "hact_vq",
-        "--train-seed",
-        "0",
-    ]
+    cell = cell_argv()
     res = _cli("eval", *cell, "train_gcact.steps=5")
     assert res.returncode == 2 and "only evaluate.* settings" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1

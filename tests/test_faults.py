@@ -21,9 +21,8 @@ import torch
 from hactvq.models.pretrained import LEVEL_FORMAT_VERSION
 from hactvq.paths import Paths
 
-from .pipeline_utils import copy_repo, env, write_profile
+from .pipeline_utils import CELL, cell_argv, copy_repo, env, write_profile
 
-CELL = {"task": "transfer_cube", "dist": "uniform", "model": "hact_vq", "train_seed": 0}
 PATHS = Paths(**CELL)
 EVAL = Paths(**CELL, variant=CELL["model"])
 PROFILE = {
@@ -49,7 +48,7 @@ def _cmd(name: str, *overrides: str) -> list[str]:
     keys = {"generate_demos": ("task", "dist"), "label_time": ("task", "dist")}.get(
         name, ("task", "dist", "model", "train_seed")
     )
-    args = [a for k in keys for a in (f"--{k.replace('_', '-')}", str(CELL[k]))]
+    args = cell_argv(keys)
     if name == "evaluate":
         args += ["--variant", CELL["model"]]
     return [sys.executable, f"stages/{name}.py", *args, *overrides]
@@ -493,19 +492,7 @@ def _cli(repo: Path, *args: str) -> subprocess.CompletedProcess:
     )
 
 
-EVAL_CELL = (
-    "eval",
-    "--task",
-    "transfer_cube",
-    "--dist",
-    "uniform",
-    "--model",
-    "hact_vq",
-    "--train-seed",
-    "0",
-    "--episodes",
-    "1",
-)
+EVAL_CELL = ("eval", *cell_argv(), "--episodes", "1")
 
 
 @pytest.mark.parametrize(

@@ -9,6 +9,8 @@ import pytest
 
 from hactvq import tracking
 
+from .pipeline_utils import cell_argv
+
 
 @pytest.fixture
 def tmp_db(tmp_path, monkeypatch):
@@ -349,18 +351,7 @@ def _train_hact_vq(monkeypatch, seed: int) -> dict[str, str]:
     torch.manual_seed(seed)
     nets = {"train_gcact": make("hact_vq"), "train_to": make("to")}
     paths = Paths("transfer_cube", "uniform", "hact_vq", train_seed=0)
-    argv = [
-        "--params",
-        str(REPO_PARAMS),
-        "--task",
-        "transfer_cube",
-        "--dist",
-        "uniform",
-        "--model",
-        "hact_vq",
-        "--train-seed",
-        "0",
-    ]
+    argv = ["--params", str(REPO_PARAMS), *cell_argv()]
     for name, fn in (("train_gcact", "train_low_level"), ("train_to", "train_high_level")):
         stage = _stage(name)
         monkeypatch.setenv("DVC_STAGE", f"{name}@transfer_cube-uniform-hact_vq-0")
