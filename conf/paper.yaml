@@ -73,7 +73,8 @@ train_to:
   backbone_lr: 0.00001
 
 evaluate:
-  min_pair_prob: 0.0           # Sec. IV-B: the least expected time among the N samples, no floor
+  selection: floor             # Sec. IV-B: the least expected time among the N samples,
+  min_pair_prob: 0.0           # no floor
   max_steps: 1000
   success_hold: 10             # strict success; the paper's (4 reached once) is reported too
   vector_env: async            # images: the frames are the cost, one subprocess each

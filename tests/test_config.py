@@ -646,7 +646,7 @@ def test_the_paper_preset_keeps_the_papers_rules() -> None:
 
     raw = compose_profile("paper", REPO / "conf")
     p = validate(raw)
-    assert p.evaluate.min_pair_prob == 0
+    assert p.evaluate.selection == "floor" and p.evaluate.min_pair_prob == 0
     for vq in (p.models.act_vq.vq, p.models.hact_vq.vq):
         assert vq.commitment_weight == 1.0
         assert vq.revive_dead_codes is False and vq.revive_until is None
@@ -659,6 +659,10 @@ def test_the_paper_preset_keeps_the_papers_rules() -> None:
         "models.hact_vq.vq.commitment_weight",
         "models.hact_vq.vq.revive_dead_codes",
     }  # act_vq is not in its sweep
+    # another selection rule departs by its kind; the floor it leaves unused is no departure
+    relative = _with(compose_profile("default", REPO / "conf"), "evaluate.selection", "relative")
+    found = {d.key: d.value for d in departures(relative)}
+    assert found.get("evaluate.selection") == "relative" and "evaluate.min_pair_prob" not in found
 
 
 def _with(raw: dict, dotted: str, value) -> dict:

@@ -9,6 +9,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
 
@@ -25,6 +26,7 @@ from hactvq.models import (
     network_class,
 )
 from hactvq.models.layers import causal_mask, sine_position_2d, sinusoidal_table
+from hactvq.models.selection import PAPER_RULE, SelectionRule, choose
 from hactvq.registry import MODELS, VARIANTS
 from tests import model_utils
 
@@ -530,10 +532,8 @@ class _CountingHigh:
     def __init__(self, to: TOTransformer, cycle: list[int] | None = None) -> None:
         self.to, self.cycle, self.calls = to, cycle, 0
 
-    def __call__(self, obs, mode, n_samples, min_pair_prob, generators=None):  # type: ignore[no-untyped-def]
-        out = self.to.__class__.select_codes(
-            self.to, obs, mode, n_samples, min_pair_prob, generators=generators
-        )
+    def __call__(self, obs, mode, n_samples, rule, generators=None):  # type: ignore[no-untyped-def]
+        out = self.to.__class__.select_codes(self.to, obs, mode, n_samples, rule, generators)
         if self.cycle is not None:
             out["h_index"] = torch.tensor([self.cycle[self.calls % len(self.cycle)]])
         self.calls += 1
@@ -568,21 +568,95 @@ def test_ensembling_only_chunks_of_the_current_codes() -> None:
         assert sizes == kept, (same_code, sizes)  # codes 0, 1, 1, 2: reset at each change
 
 
-def test_pair_probability_floor() -> None:
-    from hactvq.models.to_transformer import _least_time
+def _rule(kind: str, value: float) -> SelectionRule:
+    """A selection rule of `kind` with its one setting at `value`."""
+    return SelectionRule(
+        kind,  # type: ignore[arg-type]
+        value if kind == "floor" else 0.0,
+        value if kind == "relative" else 0.0,
+        value if kind == "risk" else 0.0,
+    )
 
-    t = torch.tensor([[5.0, 1.0, 3.0], [2.0, 1.0, 0.5]])
-    prob = torch.tensor([[0.5, 0.01, 0.2], [0.01, 0.02, 0.03]])
-    assert _least_time(t, prob, 0.0).tolist() == [1, 2]  # the paper: least time wins
-    assert _least_time(t, prob, 0.1).tolist() == [2, 2]  # row 1: none qualifies, most probable
+
+def test_selection_rules_on_hand_built_samples() -> None:
+    """Each rule's choice where it is known by hand (models/selection.py). Row 0: a likely slow
+    pair, a rare fast one and a likely middling one; row 1: a flat distribution (many modes)
+    that a fixed floor of 0.2 shuts out entirely; row 2: a tie in time goes to the first."""
+    t = torch.tensor([[100.0, 40.0, 60.0], [90.0, 30.0, 50.0], [50.0, 50.0, 80.0]])  # (B, N)
+    prob = torch.tensor([[0.6, 0.05, 0.3], [0.12, 0.08, 0.1], [0.2, 0.4, 0.2]])
+    cases = {
+        ("floor", 0.0): [1, 1, 0],  # the paper: least time, whatever its probability
+        ("floor", 0.2): [2, 0, 0],  # row 1: none qualifies, the most probable
+        ("floor", 0.1): [2, 2, 0],  # row 1: 0.12 and 0.1 qualify, 0.1 is faster
+        ("relative", 0.5): [2, 1, 0],  # row 1: every pair is within half of the best
+        ("relative", 0.05): [1, 1, 0],  # low enough: the paper's rule again
+        ("relative", 0.9): [0, 0, 1],  # only the most probable competes
+        # 10 steps per nat: row 0, 40 + 10 ln 12 = 64.8 < 60 + 10 ln 2 = 66.9 < 100
+        ("risk", 10.0): [1, 1, 1],  # row 2: 50 + 10 ln 2 against 50 at the most probable
+        ("risk", 30.0): [2, 1, 1],  # 40 + 74.5 > 60 + 20.8; row 1: 30 + 12.2 still wins
+        ("risk", 100.0): [0, 2, 1],  # 60 + 69.3 > 100; row 1: 50 + 18.2 < 30 + 40.5 < 90
+        ("risk", 0.0): [1, 1, 0],  # the paper's rule
+    }
+    for (kind, value), want in cases.items():
+        assert choose(t, prob, _rule(kind, value)).tolist() == want, (kind, value)
+    assert choose(t, prob, PAPER_RULE).tolist() == [1, 1, 0]
+    zero = torch.tensor([[0.9, 0.0, 0.1]])  # a draw of probability 0 (a rounding tail)
+    assert choose(torch.tensor([[9.0, 0.0, 5.0]]), zero, _rule("risk", 1.0)).tolist() == [2]
+    with pytest.raises(ValueError, match="selection rule 'best'"):
+        choose(t, prob, SelectionRule("best", 0, 0, 0))  # type: ignore[arg-type]
+
+
+def test_selection_rules_through_the_to_network() -> None:
+    """select_codes with each rule. The fast pair (2, 1) is one of 24 equally probable ones:
+    a fixed floor above 1/24 loses it (the first sample is kept), while the relative floor
+    and the risk penalty, measured against the most probable sample, keep finding it."""
     to = _hand_built_to()
     obs = obs_of(make_batch(b=2))
     gens = [torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)]
     out = to.select_codes(obs, "to", 50, generators=gens)
     torch.testing.assert_close(out["pair_prob"], torch.full((2,), 1 / (N_H * N_Z)))
-    # the fast pair (2, 1) is 1/24 probable: a floor above it takes the first sample instead
-    floor = to.select_codes(obs, "to", 50, 0.05, generators=gens)
-    assert floor["expected_time"].tolist() == [pytest.approx((N_BINS - 0.5) * BIN)] * 2
+    slow, fast = pytest.approx((N_BINS - 0.5) * BIN), pytest.approx(0.5 * BIN)
+    for rule, want in (
+        (_rule("floor", 0.05), slow),
+        (_rule("floor", 0.01), fast),
+        (_rule("relative", 0.9), fast),
+        (_rule("risk", 100.0), fast),
+    ):
+        gens = [torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)]
+        got = to.select_codes(obs, "to", 200, rule, gens)  # 200 draws: the fast pair is among them
+        assert got["expected_time"].tolist() == [want, want], rule
+        if want == fast:
+            assert got["h_index"].tolist() == [2, 2] and got["z_index"].tolist() == [1, 1]
+    # a likelier slow mode (h = 4, 20x as probable): the risk rule pays for the rare fast pair
+    # only while it costs fewer steps than it saves
+    bias = torch.zeros(N_H)
+    bias[4] = float(np.log(20.0))
+    biased = _hand_built_to(bias)
+    saved = (N_BINS - 1) * BIN  # steps the fast pair saves
+    for weight, want in ((0.9 * saved / np.log(20.0), fast), (1.1 * saved / np.log(20.0), slow)):
+        gens = [torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)]
+        got = biased.select_codes(obs, "to", 1000, _rule("risk", float(weight)), gens)
+        assert got["expected_time"].tolist() == [want, want], weight
+
+
+def test_policy_chooses_by_the_params_selection_rule() -> None:
+    """evaluate.selection and its setting reach the TO's choice (policy -> select_codes)."""
+    seen: list[SelectionRule] = []
+    for ev, want in (
+        ({}, SelectionRule("floor", 0.2, 0.5, 10.0)),  # the smoke profile's: the default's
+        ({"selection": "relative", "relative_floor": 0.3}, SelectionRule("relative", 0.2, 0.3, 10)),
+        ({"selection": "risk", "risk_weight": 12.0}, SelectionRule("risk", 0.2, 0.5, 12.0)),
+    ):
+        policy = make_policy("hact_vq", **ev)
+        high = policy.high
+
+        def spy(obs, mode, n, rule, generators=None, high=high):  # type: ignore[no-untyped-def]
+            seen.append(rule)
+            return type(high).select_codes(high, obs, mode, n, rule, generators)
+
+        high.select_codes = spy  # type: ignore[method-assign]
+        policy.select_action(obs_of(make_batch(b=1)))
+        assert seen[-1] == want, ev
 
 
 def test_level_mismatch_is_rejected() -> None:
@@ -727,7 +801,7 @@ def test_a_batch_row_acts_as_the_episode_alone() -> None:
 def test_to_decodes_each_distinct_draw_once() -> None:
     """select_codes decodes a repeated (row, h) or (row, h, z) once: its choice is the one of
     decoding every draw, as the chain reads (eqs. 8-10), and fewer rows reach the decoder."""
-    from hactvq.models.to_transformer import _inverse_cdf, _least_time, _uniforms
+    from hactvq.models.to_transformer import _inverse_cdf, _uniforms
 
     torch.manual_seed(0)
     to = make("to").eval()
@@ -737,7 +811,7 @@ def test_to_decodes_each_distinct_draw_once() -> None:
     to.z_logits = lambda m, p, h: calls.append(len(h)) or z_logits(m, p, h)  # type: ignore
     with torch.no_grad():
         gens = [torch.Generator().manual_seed(s) for s in range(3)]
-        got = to.select_codes(obs, "to", n, 0.01, gens)
+        got = to.select_codes(obs, "to", n, _rule("floor", 0.01), gens)
         memory, pos = to.encode_obs(obs)
         p_h = to.h_logits(memory, pos).softmax(1)
         gens = [torch.Generator().manual_seed(s) for s in range(3)]  # the same draws again
@@ -748,7 +822,7 @@ def test_to_decodes_each_distinct_draw_once() -> None:
         z = _inverse_cdf(p_z, u[:, n:].reshape(-1, 1)).squeeze(1)
         prob = p_h.gather(1, h.view(3, n)) * p_z.gather(1, z[:, None]).view(3, n)
         t = to.expected_time(to.time_logits(mem_n, pos, h, z)).view(3, n)
-        best = _least_time(t, prob, 0.01)
+        best = choose(t, prob, _rule("floor", 0.01))
     rows = torch.arange(3)
     assert got["h_index"].tolist() == h.view(3, n)[rows, best].tolist()
     assert got["z_index"].tolist() == z.view(3, n)[rows, best].tolist()
@@ -863,6 +937,12 @@ def test_to_trained_on_a_known_fast_mode_selects_it_row_by_row() -> None:
     want = [FAST[int(k)] for k in test["kind"]]
     assert list(zip(out["h_index"].tolist(), out["z_index"].tolist(), strict=True)) == want
     assert float(out["expected_time"].max()) < 0.3 * N_BINS * BIN  # a short remaining time
+    # (h, z) were drawn uniformly: the rules that measure a pair against the most probable
+    # sample find the fast pair as the paper's rule does
+    for rule in (_rule("relative", 0.5), _rule("risk", 10.0)):
+        gens = [torch.Generator().manual_seed(r) for r in range(12)]
+        got = to.select_codes(obs, "to", 60, rule, gens)
+        assert list(zip(got["h_index"].tolist(), got["z_index"].tolist(), strict=True)) == want
     # one row alone draws what it drew in the batch: its samples are its own
     alone = to.select_codes(
         {k: v[5:6] for k, v in obs.items()},

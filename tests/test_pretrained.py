@@ -99,6 +99,23 @@ def test_inference_settings_argument_then_policy_json_then_params(tmp_path: Path
         load_policy(d, params=tmp_path / "nowhere.yaml")
 
 
+def test_a_policy_json_from_before_the_selection_rules_reads_as_the_floor(tmp_path: Path) -> None:
+    """policy.json written before evaluate.selection chose by min_pair_prob alone."""
+    d = tmp_path / "policy"
+    make_policy("hact_vq", min_pair_prob=0.3).save_pretrained(d)
+    record = json.loads((d / "policy.json").read_text())
+    for key in ("selection", "relative_floor", "risk_weight"):
+        del record["evaluate"][key]
+    (d / "policy.json").write_text(json.dumps(record))
+    ev = load_policy(d).config.evaluate
+    assert (ev.selection, ev.min_pair_prob, ev.relative_floor, ev.risk_weight) == (
+        "floor",
+        0.3,
+        0.0,
+        0.0,
+    )
+
+
 def _damage(d: Path, what: str) -> None:
     if what == "weights":
         blob = bytearray((d / "gcact.safetensors").read_bytes())

@@ -409,7 +409,15 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hactvq", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = p.add_subparsers(dest="command", required=True)
-    for add in (_add_config, _add_tools, _add_eval, _add_export, _add_study, _add_bench):
+    for add in (
+        _add_config,
+        _add_tools,
+        _add_eval,
+        _add_export,
+        _add_study,
+        _add_selection,
+        _add_bench,
+    ):
         add(sub)
     return p
 
@@ -499,6 +507,46 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     )
     st.add_argument("root")
     st.set_defaults(func=_stability_table)
+
+
+def _add_selection(sub: argparse._SubParsersAction) -> None:
+    sl = sub.add_parser(
+        "selection",
+        help="the selection rules of TO on the same models, on the tuning seeds (issue 29)",
+    )
+    sl_sub = sl.add_subparsers(dest="action", required=True)
+    run = sl_sub.add_parser("run", help="train conf/selection.yaml's models, evaluate each rule")
+    run.add_argument("--settings", nargs="+", help="of hactvq.selection_sweep.SETTINGS (all)")
+    run.add_argument("--dists", nargs="+", help="of the preset's experiment.dists (all)")
+    run.add_argument("--jobs", type=int, default=1, help="evaluations at once (1)")
+    run.add_argument(
+        "--no-train", action="store_true", help="evaluate the worktree's models as they are"
+    )
+    run.set_defaults(func=_selection_run)
+    tab = sl_sub.add_parser("table", help="write studies/selection/README.md from its files")
+    tab.set_defaults(func=_selection_table)
+
+
+def _selection_run(args: argparse.Namespace) -> int:
+    from hactvq.selection_sweep import run_sweep
+
+    try:
+        failed = run_sweep(args.settings, args.dists, args.jobs, train_first=not args.no_train)
+    except ValueError as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    return 1 if failed else 0
+
+
+def _selection_table(args: argparse.Namespace) -> int:
+    from hactvq.selection_sweep import sweep_table
+
+    try:
+        print(f"wrote {sweep_table()}")
+    except ValueError as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def _add_study(sub: argparse._SubParsersAction) -> None:

@@ -753,9 +753,23 @@ class EvaluateConfig(Section):
         description="ACT's m: chunks weighted exp(-m i), i = 0 the oldest; null: no ensembling"
     )
     n_samples: Samples = Field(description="N: the TO-Transformer's (h, z) samples per query")
+    selection: Literal["floor", "relative", "risk"] = Field(
+        description="which sampled (h, z) TO keeps (models/selection.py): floor, the least "
+        "expected time among pairs at least min_pair_prob probable; relative, among pairs at "
+        "least relative_floor x the most probable sample's probability; risk, the least "
+        "expected time + risk_weight x ln(most probable / its probability)"
+    )
     min_pair_prob: Fraction = Field(
-        description="TO keeps the least expected time among the sampled (h, z) whose "
+        description="floor: TO keeps the least expected time among the sampled (h, z) whose "
         "probability p(h|s) p(z|s,h) is at least this (else the most probable); 0: the paper"
+    )
+    relative_floor: Fraction = Field(
+        description="relative: only sampled pairs at least this fraction of the most probable "
+        "sample's probability compete on time; 0: the paper"
+    )
+    risk_weight: Annotated[float, Field(ge=0, le=MAX_CONTROL_STEPS)] = Field(
+        description="risk: control steps a pair's expected time is charged per nat of "
+        "improbability against the most probable sample; 0: the paper"
     )
     code_period: ControlSteps = Field(
         description="control steps a chosen (h, z) is held before the high level chooses "

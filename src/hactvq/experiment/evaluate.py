@@ -29,7 +29,13 @@ from hactvq.data.store import EpisodeStore
 from hactvq.evaluation.rollout import Policy, RolloutSpec, evaluate_policy
 from hactvq.experiment.common import load_trained
 from hactvq.models.policy import ChunkPolicy, load_policy
-from hactvq.models.pretrained import POLICY_FILE, check_pair, policy_directory, read_config
+from hactvq.models.pretrained import (
+    POLICY_FILE,
+    check_pair,
+    policy_directory,
+    read_config,
+    saved_evaluate,
+)
 from hactvq.paths import Paths
 from hactvq.registry import MODELS, VARIANTS
 from hactvq.reporting.episode import EpisodeResult
@@ -119,7 +125,7 @@ def pretrained_settings(
     stray = [o for o in overrides if not o.startswith("evaluate.")]
     if stray:
         raise ValueError(f"{stray}: without a params file only evaluate.* settings may change")
-    merged = OmegaConf.merge({"evaluate": saved["evaluate"]}, OmegaConf.from_dotlist(overrides))
+    merged = OmegaConf.merge({"evaluate": saved_evaluate(saved)}, OmegaConf.from_dotlist(overrides))
     raw = OmegaConf.to_container(merged)["evaluate"]  # type: ignore[index]
     try:
         ev = EvaluateConfig.model_validate(raw)

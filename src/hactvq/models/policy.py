@@ -36,6 +36,7 @@ from hactvq.models.networks import build_model as build_model
 from hactvq.models.networks import build_model_from_spec as build_model_from_spec
 from hactvq.models.networks import network_class as network_class
 from hactvq.models.pretrained import inference_settings, load_levels, save_policy_dir
+from hactvq.models.selection import SelectionRule
 from hactvq.models.to_transformer import HighLevelRegressor, TOTransformer
 from hactvq.registry import MODELS, VARIANTS
 
@@ -227,8 +228,8 @@ class ACTPolicy(ChunkPolicy):
 class HierarchicalPolicy(ChunkPolicy):
     """GC-ACT low level + a high level choosing its codes.
 
-    ``high`` is a ``TOTransformer`` for ``hact_vq`` (least expected time of ``ev.n_samples``
-    draws at least ``ev.min_pair_prob`` probable, or ``argmax`` codes), or a
+    ``high`` is a ``TOTransformer`` for ``hact_vq`` (of ``ev.n_samples`` draws, the one that
+    ``ev.selection``'s rule keeps, models/selection.py; or ``argmax`` codes), or a
     ``HighLevelRegressor`` for ``hact``. The codes are chosen afresh once ``ev.code_period``
     control steps have passed since the last choice (1: at every query, the paper); with
     ``ev.ensemble_same_code`` a change of codes drops the ensembled chunks of the old ones.
@@ -293,7 +294,7 @@ class HierarchicalPolicy(ChunkPolicy):
                 obs,
                 self.mode,  # type: ignore[arg-type]
                 self.ev.n_samples,
-                self.ev.min_pair_prob,
+                SelectionRule.from_config(self.ev),
                 generators=self.generators,
             )
         return self.high.select_codes(obs)

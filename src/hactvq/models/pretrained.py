@@ -298,6 +298,17 @@ def check_pair(directory: str | Path, high: Mapping[str, Any]) -> None:
         )
 
 
+# A policy.json written before `evaluate.selection` (format 1 without it) chose its pair by
+# `min_pair_prob` alone: the floor rule, the other rules' settings unused.
+_BEFORE_SELECTION = {"selection": "floor", "relative_floor": 0.0, "risk_weight": 0.0}
+
+
+def saved_evaluate(saved: Mapping[str, Any]) -> dict[str, Any]:
+    """The `evaluate` settings of a policy.json record, read in today's fields."""
+    ev = dict(saved["evaluate"])
+    return ev if "selection" in ev else {**ev, **_BEFORE_SELECTION}
+
+
 def inference_settings(
     directory: Path, saved: Mapping[str, Any], params: str | Path
 ) -> EvaluateConfig:
@@ -305,7 +316,7 @@ def inference_settings(
     else those of the params file `params`."""
     if "evaluate" in saved:
         try:
-            return EvaluateConfig.model_validate(saved["evaluate"])
+            return EvaluateConfig.model_validate(saved_evaluate(saved))
         except ValueError as e:
             raise PretrainedError(f"{directory / POLICY_FILE}: evaluate: {one_line(e)}") from None
     try:

@@ -19,7 +19,8 @@ Inference (``select_codes``):
 
 * ``mode="to"``: draw ``n_samples`` pairs in one batched pass (h ~ p(h|s), then z ~ p(z|s,h)
   with the observation memory repeated per sample), score each by its expected remaining time
-  ``sum_b p_b * (b + 0.5) * bin_size`` (steps), keep the pair with the least, per batch row;
+  ``sum_b p_b * (b + 0.5) * bin_size`` (steps), keep the pair with the least, per batch row
+  (the paper), or the one another rule of models/selection.py keeps (``evaluate.selection``);
 * ``mode="argmax"``: h = argmax p(h|s), z = argmax p(z|s,h) (the ``hact_vq_argmax`` variant).
 
 Image tokens (``high.image_encoder``): ``shared`` reads the GC-ACT's frozen image features
@@ -47,6 +48,7 @@ from hactvq.config import (
 from hactvq.models.backbones import ImageInput, ObservationEncoder
 from hactvq.models.base import HACTModule, Level
 from hactvq.models.layers import TransformerDecoder, TransformerEncoder, causal_mask
+from hactvq.models.selection import PAPER_RULE, SelectionRule, choose
 
 SelectMode = Literal["to", "argmax"]
 
@@ -185,14 +187,14 @@ class TOTransformer(_HighLevel):
         obs: Mapping[str, Tensor],
         mode: SelectMode,
         n_samples: int,
-        min_pair_prob: float = 0.0,
+        rule: SelectionRule = PAPER_RULE,
         generators: Sequence[torch.Generator] | None = None,
     ) -> dict[str, Tensor]:
         """Choose (h, z) per batch row -> ``h_index (B,)``, ``z_index (B,)``,
         ``expected_time (B,)`` in steps and ``pair_prob (B,)`` = p(h|s) p(z|s,h).
 
-        ``n_samples``: N, the pairs drawn per row ("to"); ``min_pair_prob``: only pairs at
-        least this probable compete on time (none is: the most probable of the N).
+        ``n_samples``: N, the pairs drawn per row ("to"); ``rule``: which of them time
+        optimisation keeps (models/selection.py; default the paper's least expected time).
         ``generators``: one per batch row (CPU), so that row r's draws depend on its own
         generator alone, not on the rows beside it: a batched rollout draws what each episode
         would draw alone (evaluation/rollout.py). ``None``: torch's global generator.
@@ -227,7 +229,7 @@ class TOTransformer(_HighLevel):
                 row, (h, z), lambda r, h_, z_: self.time_logits(memory[r], pos, h_, z_)
             )
         ).reshape(b, n)  # (B, N)
-        best = _least_time(t, prob, min_pair_prob)  # (B,)
+        best = choose(t, prob, rule)  # (B,)
         rows = torch.arange(b, device=memory.device)
         return {
             "h_index": h.reshape(b, n)[rows, best],
@@ -268,16 +270,6 @@ def _inverse_cdf(p: Tensor, u: Tensor) -> Tensor:
     cdf = p.cumsum(1)  # (R, K)
     idx = torch.searchsorted(cdf, u.to(cdf.dtype) * cdf[:, -1:], right=True)  # (R, n)
     return idx.clamp_max(p.shape[1] - 1)
-
-
-def _least_time(t: Tensor, prob: Tensor, min_prob: float) -> Tensor:
-    """Per row of (B, N): the sample of least expected time among those with prob >=
-    min_prob; a row with none keeps its most probable sample. -> (B,) sample indices."""
-    if min_prob <= 0:
-        return t.argmin(dim=1)
-    allowed = prob >= min_prob  # (B, N)
-    best = t.masked_fill(~allowed, torch.inf).argmin(dim=1)  # (B,)
-    return torch.where(allowed.any(dim=1), best, prob.argmax(dim=1))
 
 
 class HighLevelRegressor(_HighLevel):

@@ -50,6 +50,8 @@ class Rule:
     paper: Any
     where: str
     image_only: bool = False  # a rule of the image input: void with state observations
+    # (dotted key, value): the rule holds only where that key has that value (or is absent)
+    only_if: tuple[str, Any] | None = None
 
 
 PAPER_RULES = (
@@ -60,7 +62,13 @@ PAPER_RULES = (
         "Sec. V-A: TO's input is the images s_t = (I_t)",
         image_only=True,
     ),
-    Rule("evaluate.min_pair_prob", 0, "Sec. IV-B: the sample of minimum expected time cost"),
+    Rule("evaluate.selection", "floor", "Sec. IV-B: the sample of minimum expected time cost"),
+    Rule(
+        "evaluate.min_pair_prob",
+        0,
+        "Sec. IV-B: the sample of minimum expected time cost",
+        only_if=("evaluate.selection", "floor"),
+    ),
     Rule("models.*.vq.commitment_weight", 1, "eq. 3-5: both VQ terms weighted 1"),
     Rule("models.*.vq.revive_dead_codes", False, "eq. 2-3: a plain VQ-VAE, no code revival"),
     Rule("generate_demos.n_episodes.transfer_cube", 100, "Sec. V-B: 100 demonstrations"),
@@ -109,6 +117,11 @@ def departures(raw: Mapping[str, Any]) -> list[Departure]:
     out = []
     for rule in PAPER_RULES:
         if rule.image_only and not image:
+            continue
+        if rule.only_if is not None and lookup(raw, rule.only_if[0]) not in (
+            MISSING,
+            rule.only_if[1],
+        ):
             continue
         for key in expand(raw, rule.key):
             task, value = _task_of(key), lookup(raw, key)

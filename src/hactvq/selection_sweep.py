@@ -1,0 +1,310 @@
+"""`hactvq selection run|table`: the selection rules of time optimisation on the same trained
+models, over the fast operators' share (issue 29; the rules are models/selection.py).
+
+The `selection` study's preset (conf/selection.yaml) trains ACT and HACT-Vq per speed
+distribution and training seed, in the study's worktree (.studies/selection, `hactvq study`'s
+machinery). `run` rolls every `SETTINGS` entry out on the **tuning seeds**
+(`evaluate.tuning_seed`, `hactvq eval`'s default: rules are chosen here, never on the report
+seeds) from those models, one `hactvq eval -o` process per (setting, dist, training seed), and
+writes `studies/selection/tuning/<setting>-<dist>-s<seed>.json`; a file that exists is not
+rerun, so the command resumes. The evaluations read `studies/selection/params.yaml`: the preset
+composed at the commit that runs them (its `evaluate` section is the rules'; the training
+params are the worktree's, which `sweep.json` names with its commit).
+
+`table` writes `studies/selection/README.md` from those files alone: per (dist, setting)
+the success over training seeds, strict success, time over the fastest 10% of demonstrations,
+and matched comparisons against ACT and against HACT-Vq's argmax codes (reporting/paired.py:
+rollouts matched by training and rollout seed, intervals that hold the training noise; time on
+the rollouts both solve).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hactvq.config import compose_profile, dump_params, load_params, validate
+from hactvq.io import write_json
+from hactvq.reporting.markdown import clustered_cell, table
+from hactvq.reporting.paired import Bootstrap, compare_variants
+from hactvq.reporting.stability import NAME
+from hactvq.study import Study, machine, prepare, repo_root, reproduce
+
+STUDY = "selection"
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One evaluated policy: a variant of the trained models and its `evaluate.*` overrides."""
+
+    variant: str
+    overrides: tuple[str, ...] = ()
+    model: str = "hact_vq"
+
+    def describe(self) -> str:
+        return self.variant + "".join(f" `{o}`" for o in self.overrides)
+
+
+def _rule(kind: str, **values: float) -> tuple[str, ...]:
+    return (f"evaluate.selection={kind}", *(f"evaluate.{k}={v}" for k, v in values.items()))
+
+
+# The grid, in the table's order; `act` and `argmax` are the references of the comparisons.
+SETTINGS: dict[str, Setting] = {
+    "act": Setting("act", model="act"),
+    "argmax": Setting("hact_vq_argmax"),
+    "paper": Setting("hact_vq", _rule("floor", min_pair_prob=0.0)),
+    "floor20": Setting("hact_vq", _rule("floor", min_pair_prob=0.2)),
+    "floor10": Setting("hact_vq", _rule("floor", min_pair_prob=0.1)),
+    "rel50": Setting("hact_vq", _rule("relative", relative_floor=0.5)),
+    "rel25": Setting("hact_vq", _rule("relative", relative_floor=0.25)),
+    "risk10": Setting("hact_vq", _rule("risk", risk_weight=10.0)),
+    "risk30": Setting("hact_vq", _rule("risk", risk_weight=30.0)),
+}
+
+
+@dataclass(frozen=True)
+class Job:
+    setting: str
+    dist: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.setting}-{self.dist}-s{self.seed}"
+
+
+def out_dir(root: Path) -> Path:
+    return Study(STUDY, root).results
+
+
+def _eval_params(root: Path) -> Path:
+    """studies/selection/params.yaml: the preset at this commit, what the evaluations read."""
+    raw = compose_profile(STUDY, root / "conf")
+    validate(raw, source=f"conf/{STUDY}.yaml")
+    path = out_dir(root) / "params.yaml"
+    dump_params(raw, path, f"# Composed from conf/{STUDY}.yaml by `hactvq selection run`.\n")
+    return path
+
+
+def _check_settings(settings: Sequence[str]) -> None:
+    unknown = [s for s in settings if s not in SETTINGS]
+    if unknown:
+        raise ValueError(f"--settings {unknown}: choose among {list(SETTINGS)}")
+
+
+def jobs(root: Path, settings: Sequence[str], dists: Sequence[str] | None) -> list[Job]:
+    """Every (setting, dist, training seed) of the preset whose eval JSON is not written yet,
+    dataset by dataset (the order the study trains them)."""
+    p = load_params(out_dir(root) / "params.yaml")
+    _check_settings(settings)
+    wanted = [d for d in (dists or p.experiment.dists)]
+    stray = [d for d in wanted if d not in p.experiment.dists]
+    if stray:
+        raise ValueError(f"--dists {stray}: not in conf/{STUDY}.yaml's {p.experiment.dists}")
+    tuning = out_dir(root) / "tuning"
+    return [
+        Job(s, d, seed)
+        for d in wanted
+        for seed in p.experiment.train_seeds
+        for s in settings
+        if not (tuning / f"{s}-{d}-s{seed}.json").is_file()
+    ]
+
+
+def _trained(ws: Path, task: str, job: Job) -> bool:
+    model = SETTINGS[job.setting].model
+    run = ws / "models" / f"{task}-{job.dist}-{model}-s{job.seed}"
+    return (run / "gcact.safetensors").is_file() and (
+        model == "act" or (run / "high.safetensors").is_file()
+    )
+
+
+def _command(job: Job, task: str, params: Path, out: Path) -> list[str]:
+    s = SETTINGS[job.setting]
+    return [
+        *(sys.executable, "-m", "hactvq.cli", "eval"),
+        *("--params", str(params), "--task", task, "--dist", job.dist),
+        *("--model", s.model, "--train-seed", str(job.seed), "--variant", s.variant),
+        *("-o", str(out), *s.overrides),
+    ]
+
+
+def train(dataset: str, root: Path) -> int:
+    """`dvc repro` of one dataset's trainings (GC-ACT of every model, then TO) in the study's
+    worktree at the current commit; the report seeds' evaluations are not run. dvc's status."""
+    return reproduce(Study(STUDY, root), [f"train_gcact@{dataset}-*", f"train_to@{dataset}-*"])
+
+
+def run_sweep(
+    settings: Sequence[str] | None = None,
+    dists: Sequence[str] | None = None,
+    n_jobs: int = 1,
+    root: Path | None = None,
+    train_first: bool = True,
+) -> int:
+    """Train (unless `train_first` is False: evaluate the worktree's models as they are) and
+    evaluate what is missing, dataset by dataset; returns the number of failed evaluations."""
+    root = root or repo_root()
+    _check_settings(settings or [])
+    study = Study(STUDY, root)
+    if train_first:
+        print(f"selection: commit {prepare(study)[:12]} in {study.workspace}", flush=True)
+    if not (study.workspace / "params.yaml").is_file():
+        raise ValueError(f"{study.workspace}: no study worktree; run without --no-train first")
+    params = _eval_params(root)
+    task = load_params(params).experiment.tasks[0]
+    failed = 0
+    for dist in dists or load_params(params).experiment.dists:
+        if train_first and train(f"{task}-{dist}", root) != 0:
+            raise RuntimeError(f"selection: training {task}-{dist} failed")
+        failed += _evaluate(root, params, list(settings or SETTINGS), [dist], n_jobs)
+    return failed
+
+
+def _evaluate(root: Path, params: Path, settings: list[str], dists: list[str], n_jobs: int) -> int:
+    ws = Study(STUDY, root).workspace
+    task = load_params(params).experiment.tasks[0]
+    todo = jobs(root, settings, dists)
+    ready = [j for j in todo if _trained(ws, task, j)]
+    print(f"selection: {len(ready)} of {len(todo)} missing evaluations have models", flush=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    tuning = out_dir(root) / "tuning"
+    tuning.mkdir(parents=True, exist_ok=True)
+
+    def one(job: Job) -> int:
+        cmd = _command(job, task, params, tuning / f"{job.name}.json")
+        done = subprocess.run(cmd, cwd=ws, env=env, capture_output=True, text=True)
+        tail = (done.stdout + done.stderr).strip().splitlines()[-1:] or [""]
+        print(f"{job.name}: rc {done.returncode} {tail[0]}", flush=True)
+        return done.returncode
+
+    with ThreadPoolExecutor(max_workers=n_jobs) as pool:
+        failed = sum(rc != 0 for rc in pool.map(one, ready))
+    _record(root, ws)
+    return failed
+
+
+def _record(root: Path, ws: Path) -> None:
+    """sweep.json: the models' commit (the worktree's), the evaluations' machine, the count."""
+    commit = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=ws, capture_output=True, text=True
+    ).stdout.strip()
+    n = len(list((out_dir(root) / "tuning").glob("*.json")))
+    write_json(
+        out_dir(root) / "sweep.json",
+        {"models_commit": commit, "machine": machine(), "evaluations": n},
+    )
+
+
+# ---------------------------------------------------------------- the table
+
+
+def load(tuning: Path) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """{(setting, dist): eval JSON by training seed} of a sweep's folder."""
+    out: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for f in sorted(tuning.glob("*.json")):
+        m = NAME.match(f.name)
+        if m is None:
+            raise ValueError(f"{f}: not named <setting>-<dist>-s<train seed>.json")
+        ev = json.loads(f.read_text())
+        if ev.get("seed_range") not in (None, "tuning"):
+            raise ValueError(
+                f"{f}: rolled out on the {ev['seed_range']} seeds, not the tuning seeds"
+            )
+        out.setdefault((m["setting"], m["dist"]), []).append(ev)
+    for evs in out.values():
+        evs.sort(key=lambda ev: ev["train_seed"])
+    return out
+
+
+HEADER = [
+    "dist",
+    "setting",
+    "success (per seed)",
+    "strict",
+    "time / fastest 10%",
+    "matched time vs ACT, steps (n)",
+    "matched time vs argmax, steps (n)",
+    "success vs argmax, points",
+    "pair prob",
+    "failures stop at 0/1/2/3",
+]
+
+
+def _row(
+    dist: str,
+    name: str,
+    evs: list[dict[str, Any]],
+    refs: dict[str, list[dict[str, Any]]],
+    bs: Bootstrap,
+) -> list[str]:
+    rates = [100 * ev["success_rate"] for ev in evs]
+    strict = np.mean([100 * ev["strict_success_rate"] for ev in evs])
+    costs = [ev["time_cost_mean"] for ev in evs if ev["time_cost_mean"] is not None]
+    ratio = f"{np.mean(costs) / evs[0]['demo_duration_fastest10']:.2f}" if costs else "-"
+
+    def matched(ref: str, outcome: str, scale: float) -> str:
+        other = refs.get(ref)
+        if not other or name == ref:
+            return "-"
+        d = compare_variants(evs, other, bs).clustered.get(outcome)
+        n = f" ({d.n_pairs})" if d is not None and outcome == "time_cost_matched" else ""
+        return clustered_cell(d, scale, ".1f" if scale == 1 else ".0f") + n
+
+    probs = [p for ev in evs if (p := ev.get("pair_prob_mean")) is not None]
+    fails = np.sum(
+        [[ev["failure_max_reward"].get(str(k), 0) for k in range(4)] for ev in evs], axis=0
+    )
+    return [
+        dist,
+        name,
+        f"{np.mean(rates):.1f}% ({'/'.join(f'{r:.0f}' for r in rates)})",
+        f"{strict:.1f}%",
+        ratio,
+        matched("act", "time_cost_matched", 1),
+        matched("argmax", "time_cost_matched", 1),
+        matched("argmax", "success", 100),
+        f"{np.mean(probs):.2f}" if len(probs) == len(evs) else "-",
+        "/".join(map(str, fails)),
+    ]
+
+
+def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) -> Path:
+    """Write studies/selection/README.md from its tuning/ folder; returns its path."""
+    root = root or repo_root()
+    d = out_dir(root)
+    p = load_params(d / "params.yaml")
+    bs = bootstrap or Bootstrap(p.report.bootstrap_resamples, p.report.bootstrap_seed, "percentile")
+    cells = load(d / "tuning")
+    rows = []
+    for dist in p.experiment.dists:
+        refs = {s: cells[(s, dist)] for s in ("act", "argmax") if (s, dist) in cells}
+        rows += [_row(dist, s, cells[(s, dist)], refs, bs) for s in SETTINGS if (s, dist) in cells]
+    lines = [
+        "# The selection study (issue 29): which sampled (h, z) time optimisation keeps",
+        "",
+        "Generated by `hactvq selection table` from `tuning/` (eval JSON of `hactvq selection run`,"
+        " on the tuning seeds); how it was produced: src/hactvq/selection_sweep.py, and"
+        " `sweep.json` for the models' commit and the machine.",
+        "",
+        "Settings: " + "; ".join(f"`{k}`: {v.describe()}" for k, v in SETTINGS.items()) + ".",
+        "",
+        *table(HEADER, rows),
+        "",
+    ]
+    out = d / "README.md"
+    out.write_text("\n".join(lines))
+    return out
+
+
+__all__ = ["SETTINGS", "Setting", "jobs", "load", "run_sweep", "sweep_table"]
