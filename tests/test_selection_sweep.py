@@ -51,6 +51,8 @@ def test_a_job_is_a_hactvq_eval_of_its_variant_and_rule(root: Path) -> None:
     assert cmd[-2:] == ["evaluate.selection=relative", "evaluate.relative_floor=0.25"]
     argmax = sweep._command(sweep.Job("argmax", "bimodal", 0), "transfer_cube", params, out)
     assert argmax[argmax.index("--variant") + 1] == "hact_vq_argmax"
+    report = sweep._command(sweep.Job("paper", "bimodal", 0), "transfer_cube", params, out, 10**6)
+    assert report[report.index("--seed") + 1] == "1000000"  # the report seeds, when asked
     act = sweep._command(sweep.Job("act", "bimodal", 0), "transfer_cube", params, out)
     assert act[act.index("--model") + 1] == "act" and act[-1] == str(out)
     for s in sweep.SETTINGS.values():  # every override is a valid evaluate setting
@@ -115,13 +117,27 @@ def test_table_refuses_evaluations_on_the_report_seeds(root: Path) -> None:
     (tuning / "paper-bimodal10-s0.json").write_text(json.dumps(ev))
     with pytest.raises(ValueError, match="report seeds, not the tuning seeds"):
         sweep.load(tuning)
+    (tuning / "paper-bimodal10-s0.json").rename(tuning.parent / "report.json")
+    (tuning.parent / "report").mkdir()
+    (tuning.parent / "report.json").rename(tuning.parent / "report/paper-bimodal10-s0.json")
+    assert list(sweep.load(tuning.parent / "report")) == [("paper", "bimodal10")]
+    text = sweep.sweep_table(root).read_text()
+    assert "## Tuning seeds (100000..)" in text and "## Report seeds (1000000..)" in text
 
 
-def test_cli_bad_setting_is_one_line_exit_2() -> None:
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--settings", "x"], "--settings ['x']"),
+        (["--seeds", "report"], "--seeds report: name the chosen rule"),
+    ],
+)
+def test_cli_bad_run_is_one_line_exit_2(args: list[str], needle: str) -> None:
     res = subprocess.run(
-        [sys.executable, "-m", "hactvq.cli", "selection", "run", "--no-train", "--settings", "x"],
+        [sys.executable, "-m", "hactvq.cli", "selection", "run", "--no-train", *args],
         cwd=REPO,
         capture_output=True,
         text=True,
     )
     assert res.returncode == 2 and res.stderr.count("\n") == 1, res.stderr
+    assert needle in res.stderr

@@ -522,6 +522,12 @@ def _add_selection(sub: argparse._SubParsersAction) -> None:
     run.add_argument(
         "--no-train", action="store_true", help="evaluate the worktree's models as they are"
     )
+    run.add_argument(
+        "--seeds",
+        choices=("tuning", "report"),
+        default="tuning",
+        help="tuning (choose a rule there) or report (the chosen rule; name it in --settings)",
+    )
     run.set_defaults(func=_selection_run)
     tab = sl_sub.add_parser("table", help="write studies/selection/README.md from its files")
     tab.set_defaults(func=_selection_table)
@@ -531,7 +537,9 @@ def _selection_run(args: argparse.Namespace) -> int:
     from hactvq.selection_sweep import run_sweep
 
     try:
-        failed = run_sweep(args.settings, args.dists, args.jobs, train_first=not args.no_train)
+        failed = run_sweep(
+            args.settings, args.dists, args.jobs, train_first=not args.no_train, seeds=args.seeds
+        )
     except ValueError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2

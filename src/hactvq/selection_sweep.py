@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -40,6 +40,7 @@ from hactvq.reporting.stability import NAME
 from hactvq.study import Study, machine, prepare, repo_root, reproduce
 
 STUDY = "selection"
+SeedRange = Literal["tuning", "report"]  # where a rule is chosen; where the chosen one is shown
 
 
 @dataclass(frozen=True)
@@ -102,22 +103,24 @@ def _check_settings(settings: Sequence[str]) -> None:
         raise ValueError(f"--settings {unknown}: choose among {list(SETTINGS)}")
 
 
-def jobs(root: Path, settings: Sequence[str], dists: Sequence[str] | None) -> list[Job]:
-    """Every (setting, dist, training seed) of the preset whose eval JSON is not written yet,
-    dataset by dataset (the order the study trains them)."""
+def jobs(
+    root: Path, settings: Sequence[str], dists: Sequence[str] | None, seeds: SeedRange = "tuning"
+) -> list[Job]:
+    """Every (setting, dist, training seed) of the preset whose eval JSON on `seeds` is not
+    written yet, dataset by dataset (the order the study trains them)."""
     p = load_params(out_dir(root) / "params.yaml")
     _check_settings(settings)
     wanted = [d for d in (dists or p.experiment.dists)]
     stray = [d for d in wanted if d not in p.experiment.dists]
     if stray:
         raise ValueError(f"--dists {stray}: not in conf/{STUDY}.yaml's {p.experiment.dists}")
-    tuning = out_dir(root) / "tuning"
+    folder = out_dir(root) / seeds
     return [
         Job(s, d, seed)
         for d in wanted
         for seed in p.experiment.train_seeds
         for s in settings
-        if not (tuning / f"{s}-{d}-s{seed}.json").is_file()
+        if not (folder / f"{s}-{d}-s{seed}.json").is_file()
     ]
 
 
@@ -129,12 +132,14 @@ def _trained(ws: Path, task: str, job: Job) -> bool:
     )
 
 
-def _command(job: Job, task: str, params: Path, out: Path) -> list[str]:
+def _command(job: Job, task: str, params: Path, out: Path, first: int | None = None) -> list[str]:
+    """`hactvq eval` of one job, from rollout seed `first` (None: the tuning seeds)."""
     s = SETTINGS[job.setting]
     return [
         *(sys.executable, "-m", "hactvq.cli", "eval"),
         *("--params", str(params), "--task", task, "--dist", job.dist),
         *("--model", s.model, "--train-seed", str(job.seed), "--variant", s.variant),
+        *(() if first is None else ("--seed", str(first))),
         *("-o", str(out), *s.overrides),
     ]
 
@@ -151,11 +156,16 @@ def run_sweep(
     n_jobs: int = 1,
     root: Path | None = None,
     train_first: bool = True,
+    seeds: SeedRange = "tuning",
 ) -> int:
     """Train (unless `train_first` is False: evaluate the worktree's models as they are) and
-    evaluate what is missing, dataset by dataset; returns the number of failed evaluations."""
+    evaluate what is missing on `seeds`, dataset by dataset; returns the number of failed
+    evaluations. The report seeds are for the rule chosen on the tuning seeds (and its
+    references), named in `settings`."""
     root = root or repo_root()
     _check_settings(settings or [])
+    if seeds == "report" and not settings:
+        raise ValueError("--seeds report: name the chosen rule and its references in --settings")
     study = Study(STUDY, root)
     if train_first:
         print(f"selection: commit {prepare(study)[:12]} in {study.workspace}", flush=True)
@@ -167,22 +177,26 @@ def run_sweep(
     for dist in dists or load_params(params).experiment.dists:
         if train_first and train(f"{task}-{dist}", root) != 0:
             raise RuntimeError(f"selection: training {task}-{dist} failed")
-        failed += _evaluate(root, params, list(settings or SETTINGS), [dist], n_jobs)
+        failed += _evaluate(root, params, list(settings or SETTINGS), [dist], n_jobs, seeds)
     return failed
 
 
-def _evaluate(root: Path, params: Path, settings: list[str], dists: list[str], n_jobs: int) -> int:
+def _evaluate(
+    root: Path, params: Path, settings: list[str], dists: list[str], n_jobs: int, seeds: SeedRange
+) -> int:
     ws = Study(STUDY, root).workspace
-    task = load_params(params).experiment.tasks[0]
-    todo = jobs(root, settings, dists)
+    p = load_params(params)
+    task = p.experiment.tasks[0]
+    first = p.evaluate.seed if seeds == "report" else None
+    todo = jobs(root, settings, dists, seeds)
     ready = [j for j in todo if _trained(ws, task, j)]
     print(f"selection: {len(ready)} of {len(todo)} missing evaluations have models", flush=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    tuning = out_dir(root) / "tuning"
-    tuning.mkdir(parents=True, exist_ok=True)
+    folder = out_dir(root) / seeds
+    folder.mkdir(parents=True, exist_ok=True)
 
     def one(job: Job) -> int:
-        cmd = _command(job, task, params, tuning / f"{job.name}.json")
+        cmd = _command(job, task, params, folder / f"{job.name}.json", first)
         done = subprocess.run(cmd, cwd=ws, env=env, capture_output=True, text=True)
         tail = (done.stdout + done.stderr).strip().splitlines()[-1:] or [""]
         print(f"{job.name}: rc {done.returncode} {tail[0]}", flush=True)
@@ -199,7 +213,7 @@ def _record(root: Path, ws: Path) -> None:
     commit = subprocess.run(
         ["git", "rev-parse", "HEAD"], cwd=ws, capture_output=True, text=True
     ).stdout.strip()
-    n = len(list((out_dir(root) / "tuning").glob("*.json")))
+    n = {s: len(list((out_dir(root) / s).glob("*.json"))) for s in ("tuning", "report")}
     write_json(
         out_dir(root) / "sweep.json",
         {"models_commit": commit, "machine": machine(), "evaluations": n},
@@ -209,17 +223,18 @@ def _record(root: Path, ws: Path) -> None:
 # ---------------------------------------------------------------- the table
 
 
-def load(tuning: Path) -> dict[tuple[str, str], list[dict[str, Any]]]:
-    """{(setting, dist): eval JSON by training seed} of a sweep's folder."""
+def load(folder: Path) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """{(setting, dist): eval JSON by training seed} of a sweep's folder (tuning/ or report/),
+    each checked to be on the folder's seeds."""
     out: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for f in sorted(tuning.glob("*.json")):
+    for f in sorted(folder.glob("*.json")):
         m = NAME.match(f.name)
         if m is None:
             raise ValueError(f"{f}: not named <setting>-<dist>-s<train seed>.json")
         ev = json.loads(f.read_text())
-        if ev.get("seed_range") not in (None, "tuning"):
+        if ev.get("seed_range") != folder.name:
             raise ValueError(
-                f"{f}: rolled out on the {ev['seed_range']} seeds, not the tuning seeds"
+                f"{f}: rolled out on the {ev.get('seed_range')} seeds, not the {folder.name} seeds"
             )
         out.setdefault((m["setting"], m["dist"]), []).append(ev)
     for evs in out.values():
@@ -279,29 +294,42 @@ def _row(
     ]
 
 
-def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) -> Path:
-    """Write studies/selection/README.md from its tuning/ folder; returns its path."""
-    root = root or repo_root()
-    d = out_dir(root)
-    p = load_params(d / "params.yaml")
-    bs = bootstrap or Bootstrap(p.report.bootstrap_resamples, p.report.bootstrap_seed, "percentile")
-    cells = load(d / "tuning")
+def _section(folder: Path, p: Any, bs: Bootstrap) -> list[str]:
+    cells = load(folder)
     rows = []
     for dist in p.experiment.dists:
         refs = {s: cells[(s, dist)] for s in ("act", "argmax") if (s, dist) in cells}
         rows += [_row(dist, s, cells[(s, dist)], refs, bs) for s in SETTINGS if (s, dist) in cells]
+    return [*table(HEADER, rows), ""]
+
+
+def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) -> Path:
+    """Write studies/selection/README.md from its tuning/ and report/ folders; its path."""
+    root = root or repo_root()
+    d = out_dir(root)
+    p = load_params(d / "params.yaml")
+    bs = bootstrap or Bootstrap(p.report.bootstrap_resamples, p.report.bootstrap_seed, "percentile")
     lines = [
         "# The selection study (issue 29): which sampled (h, z) time optimisation keeps",
         "",
-        "Generated by `hactvq selection table` from `tuning/` (eval JSON of `hactvq selection run`,"
-        " on the tuning seeds); how it was produced: src/hactvq/selection_sweep.py, and"
-        " `sweep.json` for the models' commit and the machine.",
+        "Generated by `hactvq selection table` from the eval JSON of `hactvq selection run` in",
+        "`tuning/` (the tuning seeds, where a rule is chosen) and `report/` (the report seeds,",
+        "where the chosen rule is shown); how they were produced: src/hactvq/selection_sweep.py,",
+        "and `sweep.json` for the models' commit and the machine. Time is in control steps;",
+        "⟨low, high⟩ is the 95% interval that holds the training seeds' noise",
+        "(reporting/paired.py); a matched time is over the rollouts both policies solve.",
         "",
         "Settings: " + "; ".join(f"`{k}`: {v.describe()}" for k, v in SETTINGS.items()) + ".",
         "",
-        *table(HEADER, rows),
-        "",
     ]
+    first = {"tuning": p.evaluate.tuning_seed, "report": p.evaluate.seed}
+    for seeds, title in (("tuning", "Tuning seeds"), ("report", "Report seeds")):
+        if (d / seeds).is_dir():
+            lines += [
+                f"## {title} ({first[seeds]}..)",
+                "",
+            ]
+            lines += _section(d / seeds, p, bs)
     out = d / "README.md"
     out.write_text("\n".join(lines))
     return out
