@@ -20,12 +20,12 @@ REPO = Path(__file__).resolve().parents[1]
 def root(tmp_path: Path) -> Path:
     """A repository root with this repository's presets and the sweep's params file."""
     shutil.copytree(REPO / "conf", tmp_path / "conf")
-    sweep._eval_params(tmp_path)
+    sweep._eval_params(sweep.Sweep(tmp_path))
     return tmp_path
 
 
 def test_jobs_are_the_missing_evaluations_dataset_by_dataset(root: Path) -> None:
-    todo = sweep.jobs(root, ["act", "paper"], ["bimodal10", "uniform"])
+    todo = sweep.jobs(sweep.Sweep(root), ["act", "paper"], ["bimodal10", "uniform"])
     assert [j.name for j in todo[:3]] == [
         "act-bimodal10-s0",
         "paper-bimodal10-s0",
@@ -34,11 +34,13 @@ def test_jobs_are_the_missing_evaluations_dataset_by_dataset(root: Path) -> None
     assert len(todo) == 2 * 2 * 3  # settings x dists x the preset's three training seeds
     (root / "studies/selection/tuning").mkdir(parents=True)
     (root / "studies/selection/tuning/paper-bimodal10-s0.json").write_text("{}")
-    assert "paper-bimodal10-s0" not in [j.name for j in sweep.jobs(root, ["paper"], None)]
+    assert "paper-bimodal10-s0" not in [
+        j.name for j in sweep.jobs(sweep.Sweep(root), ["paper"], None)
+    ]
     with pytest.raises(ValueError, match=r"--settings \['best'\]"):
-        sweep.jobs(root, ["best"], None)
+        sweep.jobs(sweep.Sweep(root), ["best"], None)
     with pytest.raises(ValueError, match=r"--dists \['const'\]"):
-        sweep.jobs(root, ["act"], ["const"])
+        sweep.jobs(sweep.Sweep(root), ["act"], ["const"])
 
 
 def test_a_job_is_a_hactvq_eval_of_its_variant_and_rule(root: Path) -> None:
@@ -121,8 +123,13 @@ def test_table_refuses_evaluations_on_the_report_seeds(root: Path) -> None:
     (tuning.parent / "report").mkdir()
     (tuning.parent / "report.json").rename(tuning.parent / "report/paper-bimodal10-s0.json")
     assert list(sweep.load(tuning.parent / "report")) == [("paper", "bimodal10")]
+    image = sweep.Sweep(root, "image")  # another study's models: a section of their own
+    sweep._eval_params(image)
+    (image.out / "report").mkdir()
+    shutil.copy(tuning.parent / "report/paper-bimodal10-s0.json", image.out / "report")
     text = sweep.sweep_table(root).read_text()
-    assert "## Tuning seeds (100000..)" in text and "## Report seeds (1000000..)" in text
+    assert "## Tuning seeds (100000..)\n" in text and "## Report seeds (1000000..)\n" in text
+    assert "## Report seeds (1000000..), the `image` study's models (conf/image.yaml)" in text
 
 
 @pytest.mark.parametrize(

@@ -523,6 +523,12 @@ def _add_selection(sub: argparse._SubParsersAction) -> None:
         "--no-train", action="store_true", help="evaluate the worktree's models as they are"
     )
     run.add_argument(
+        "--preset",
+        default="selection",
+        help="whose study's models: selection (trains its own), or another study's worktree "
+        "(.studies/NAME), evaluation only, e.g. image",
+    )
+    run.add_argument(
         "--seeds",
         choices=("tuning", "report"),
         default="tuning",
@@ -538,7 +544,12 @@ def _selection_run(args: argparse.Namespace) -> int:
 
     try:
         failed = run_sweep(
-            args.settings, args.dists, args.jobs, train_first=not args.no_train, seeds=args.seeds
+            args.settings,
+            args.dists,
+            args.jobs,
+            train_first=not args.no_train,
+            seeds=args.seeds,
+            preset=args.preset,
         )
     except ValueError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)

@@ -84,17 +84,40 @@ class Job:
         return f"{self.setting}-{self.dist}-s{self.seed}"
 
 
+@dataclass(frozen=True)
+class Sweep:
+    """The rules on the models of one study's worktree: `selection`'s own (its preset trains
+    them), or another study's, evaluation only (e.g. `image`: the image study's cells)."""
+
+    root: Path
+    preset: str = STUDY
+
+    @property
+    def study(self) -> Study:
+        return Study(self.preset, self.root)
+
+    @property
+    def out(self) -> Path:
+        """studies/selection/, or studies/selection/<preset>/ for another study's models."""
+        base = Study(STUDY, self.root).results
+        return base if self.preset == STUDY else base / self.preset
+
+    @property
+    def params(self) -> Path:
+        return self.out / "params.yaml"
+
+
 def out_dir(root: Path) -> Path:
-    return Study(STUDY, root).results
+    return Sweep(root).out
 
 
-def _eval_params(root: Path) -> Path:
-    """studies/selection/params.yaml: the preset at this commit, what the evaluations read."""
-    raw = compose_profile(STUDY, root / "conf")
-    validate(raw, source=f"conf/{STUDY}.yaml")
-    path = out_dir(root) / "params.yaml"
-    dump_params(raw, path, f"# Composed from conf/{STUDY}.yaml by `hactvq selection run`.\n")
-    return path
+def _eval_params(sweep: Sweep) -> Path:
+    """<out>/params.yaml: the preset at this commit, what the evaluations read."""
+    raw = compose_profile(sweep.preset, sweep.root / "conf")
+    validate(raw, source=f"conf/{sweep.preset}.yaml")
+    header = f"# Composed from conf/{sweep.preset}.yaml by `hactvq selection run`.\n"
+    dump_params(raw, sweep.params, header)
+    return sweep.params
 
 
 def _check_settings(settings: Sequence[str]) -> None:
@@ -104,17 +127,17 @@ def _check_settings(settings: Sequence[str]) -> None:
 
 
 def jobs(
-    root: Path, settings: Sequence[str], dists: Sequence[str] | None, seeds: SeedRange = "tuning"
+    sweep: Sweep, settings: Sequence[str], dists: Sequence[str] | None, seeds: SeedRange = "tuning"
 ) -> list[Job]:
     """Every (setting, dist, training seed) of the preset whose eval JSON on `seeds` is not
     written yet, dataset by dataset (the order the study trains them)."""
-    p = load_params(out_dir(root) / "params.yaml")
+    p = load_params(sweep.params)
     _check_settings(settings)
     wanted = [d for d in (dists or p.experiment.dists)]
     stray = [d for d in wanted if d not in p.experiment.dists]
     if stray:
-        raise ValueError(f"--dists {stray}: not in conf/{STUDY}.yaml's {p.experiment.dists}")
-    folder = out_dir(root) / seeds
+        raise ValueError(f"--dists {stray}: not in conf/{sweep.preset}.yaml's {p.experiment.dists}")
+    folder = sweep.out / seeds
     return [
         Job(s, d, seed)
         for d in wanted
@@ -144,10 +167,10 @@ def _command(job: Job, task: str, params: Path, out: Path, first: int | None = N
     ]
 
 
-def train(dataset: str, root: Path) -> int:
+def train(sweep: Sweep, dataset: str) -> int:
     """`dvc repro` of one dataset's trainings (GC-ACT of every model, then TO) in the study's
     worktree at the current commit; the report seeds' evaluations are not run. dvc's status."""
-    return reproduce(Study(STUDY, root), [f"train_gcact@{dataset}-*", f"train_to@{dataset}-*"])
+    return reproduce(sweep.study, [f"train_gcact@{dataset}-*", f"train_to@{dataset}-*"])
 
 
 def run_sweep(
@@ -157,42 +180,43 @@ def run_sweep(
     root: Path | None = None,
     train_first: bool = True,
     seeds: SeedRange = "tuning",
+    preset: str = STUDY,
 ) -> int:
     """Train (unless `train_first` is False: evaluate the worktree's models as they are) and
     evaluate what is missing on `seeds`, dataset by dataset; returns the number of failed
     evaluations. The report seeds are for the rule chosen on the tuning seeds (and its
-    references), named in `settings`."""
-    root = root or repo_root()
+    references), named in `settings`. `preset`: whose study's models (default this study's)."""
+    sweep = Sweep(root or repo_root(), preset)
     _check_settings(settings or [])
     if seeds == "report" and not settings:
         raise ValueError("--seeds report: name the chosen rule and its references in --settings")
-    study = Study(STUDY, root)
+    ws = sweep.study.workspace
     if train_first:
-        print(f"selection: commit {prepare(study)[:12]} in {study.workspace}", flush=True)
-    if not (study.workspace / "params.yaml").is_file():
-        raise ValueError(f"{study.workspace}: no study worktree; run without --no-train first")
-    params = _eval_params(root)
+        print(f"selection: commit {prepare(sweep.study)[:12]} in {ws}", flush=True)
+    if not (ws / "params.yaml").is_file():
+        raise ValueError(f"{ws}: no study worktree; run without --no-train first")
+    params = _eval_params(sweep)
     task = load_params(params).experiment.tasks[0]
     failed = 0
     for dist in dists or load_params(params).experiment.dists:
-        if train_first and train(f"{task}-{dist}", root) != 0:
+        if train_first and train(sweep, f"{task}-{dist}") != 0:
             raise RuntimeError(f"selection: training {task}-{dist} failed")
-        failed += _evaluate(root, params, list(settings or SETTINGS), [dist], n_jobs, seeds)
+        failed += _evaluate(sweep, list(settings or SETTINGS), [dist], n_jobs, seeds)
     return failed
 
 
 def _evaluate(
-    root: Path, params: Path, settings: list[str], dists: list[str], n_jobs: int, seeds: SeedRange
+    sweep: Sweep, settings: list[str], dists: list[str], n_jobs: int, seeds: SeedRange
 ) -> int:
-    ws = Study(STUDY, root).workspace
+    ws, params = sweep.study.workspace, sweep.params
     p = load_params(params)
     task = p.experiment.tasks[0]
     first = p.evaluate.seed if seeds == "report" else None
-    todo = jobs(root, settings, dists, seeds)
+    todo = jobs(sweep, settings, dists, seeds)
     ready = [j for j in todo if _trained(ws, task, j)]
     print(f"selection: {len(ready)} of {len(todo)} missing evaluations have models", flush=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    folder = out_dir(root) / seeds
+    folder = sweep.out / seeds
     folder.mkdir(parents=True, exist_ok=True)
 
     def one(job: Job) -> int:
@@ -204,18 +228,18 @@ def _evaluate(
 
     with ThreadPoolExecutor(max_workers=n_jobs) as pool:
         failed = sum(rc != 0 for rc in pool.map(one, ready))
-    _record(root, ws)
+    _record(sweep)
     return failed
 
 
-def _record(root: Path, ws: Path) -> None:
+def _record(sweep: Sweep) -> None:
     """sweep.json: the models' commit (the worktree's), the evaluations' machine, the count."""
     commit = subprocess.run(
-        ["git", "rev-parse", "HEAD"], cwd=ws, capture_output=True, text=True
+        ["git", "rev-parse", "HEAD"], cwd=sweep.study.workspace, capture_output=True, text=True
     ).stdout.strip()
-    n = {s: len(list((out_dir(root) / s).glob("*.json"))) for s in ("tuning", "report")}
+    n = {s: len(list((sweep.out / s).glob("*.json"))) for s in ("tuning", "report")}
     write_json(
-        out_dir(root) / "sweep.json",
+        sweep.out / "sweep.json",
         {"models_commit": commit, "machine": machine(), "evaluations": n},
     )
 
@@ -322,17 +346,24 @@ def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) ->
         "Settings: " + "; ".join(f"`{k}`: {v.describe()}" for k, v in SETTINGS.items()) + ".",
         "",
     ]
-    first = {"tuning": p.evaluate.tuning_seed, "report": p.evaluate.seed}
-    for seeds, title in (("tuning", "Tuning seeds"), ("report", "Report seeds")):
-        if (d / seeds).is_dir():
-            lines += [
-                f"## {title} ({first[seeds]}..)",
-                "",
-            ]
-            lines += _section(d / seeds, p, bs)
+    for sub in [d, *sorted(x for x in d.iterdir() if (x / "params.yaml").is_file())]:
+        lines += _sweep_sections(sub, bs, d)
     out = d / "README.md"
     out.write_text("\n".join(lines))
     return out
 
 
-__all__ = ["SETTINGS", "Setting", "jobs", "load", "run_sweep", "sweep_table"]
+def _sweep_sections(d: Path, bs: Bootstrap, base: Path) -> list[str]:
+    """The tables of one sweep folder (studies/selection/ or a study's subfolder)."""
+    p = load_params(d / "params.yaml")
+    what = "" if d == base else f", the `{d.name}` study's models (conf/{d.name}.yaml)"
+    lines = []
+    first = {"tuning": p.evaluate.tuning_seed, "report": p.evaluate.seed}
+    for seeds, title in (("tuning", "Tuning seeds"), ("report", "Report seeds")):
+        if (d / seeds).is_dir():
+            lines += [f"## {title} ({first[seeds]}..){what}", ""]
+            lines += _section(d / seeds, p, bs)
+    return lines
+
+
+__all__ = ["SETTINGS", "Setting", "Sweep", "jobs", "load", "run_sweep", "sweep_table"]
