@@ -107,7 +107,10 @@ def test_table_compares_each_rule_with_act_and_argmax_on_matched_rollouts(root: 
     assert paper[2:5] == ["50.0% (50/50)", "50.0%", "0.87"]  # 130 / 150
     assert paper[5] == "-40.0 ⟨-40.0, -40.0⟩ (20)"  # both seeds' 10 rollouts both solve
     assert paper[6] == "-30.0 ⟨-30.0, -30.0⟩ (20)"
-    assert paper[7].startswith("-50 ⟨") and paper[9] == "0/0/20/0 |"
+    assert paper[7].startswith("-50 ⟨") and paper[9] == "0/0/20/0"
+    # goals: success below argmax's / 0.87x the fastest demos / faster than ACT, resolved
+    assert paper[10] == "✗ ✓ ✓ |" and rows["argmax"][10] == "✓ ✗ ✓ |"  # 160 / 150 = 1.07
+    assert "| paper | 50.0% | 0 / 1 / 1 / 0 of 1 | 0.87 |" in text  # the summary over dists
     assert rows["argmax"][5] == "-10.0 ⟨-10.0, -10.0⟩ (40)" and rows["argmax"][6] == "-"
     assert rows["act"][5] == "-"
 

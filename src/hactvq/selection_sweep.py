@@ -35,7 +35,7 @@ import numpy as np
 from hactvq.config import compose_profile, dump_params, load_params, validate
 from hactvq.io import write_json
 from hactvq.reporting.markdown import clustered_cell, table
-from hactvq.reporting.paired import Bootstrap, compare_variants
+from hactvq.reporting.paired import Bootstrap, ClusteredDifference, compare_variants
 from hactvq.reporting.stability import NAME
 from hactvq.study import Study, machine, prepare, repo_root, reproduce
 
@@ -277,54 +277,143 @@ HEADER = [
     "success vs argmax, points",
     "pair prob",
     "failures stop at 0/1/2/3",
+    "goal",
+]
+RATIO_GOAL = 1.05  # issue 29: time at most 1.05x the fastest 10% of the demonstrations
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One setting on one dataset, over its training seeds, against the references."""
+
+    dist: str
+    setting: str
+    evals: tuple[dict[str, Any], ...]  # by training seed
+    vs_act_time: ClusteredDifference | None
+    vs_argmax_time: ClusteredDifference | None
+    vs_argmax_success: ClusteredDifference | None
+
+    @property
+    def success(self) -> float:
+        return float(np.mean([ev["success_rate"] for ev in self.evals]))
+
+    @property
+    def ratio(self) -> float | None:
+        """Mean time over the successes / the fastest 10% of the demonstrations."""
+        costs = [ev["time_cost_mean"] for ev in self.evals if ev["time_cost_mean"] is not None]
+        fastest = self.evals[0]["demo_duration_fastest10"]
+        return float(np.mean(costs)) / fastest if costs else None
+
+    def goals(self) -> tuple[bool, bool, bool]:
+        """(success not below argmax codes' within the training-seed-aware interval, time at
+        most 1.05x the fastest demonstrations, faster than ACT on matched rollouts, resolved)."""
+        d = self.vs_argmax_success
+        kept = self.setting == "argmax" or (d is not None and d.ci95 is not None and d.ci95[1] >= 0)
+        fast = self.ratio is not None and self.ratio <= RATIO_GOAL
+        t = self.vs_act_time
+        return kept, fast, t is not None and t.resolved and t.mean < 0
+
+    def row(self) -> list[str]:
+        rates = [100 * ev["success_rate"] for ev in self.evals]
+        strict = np.mean([100 * ev["strict_success_rate"] for ev in self.evals])
+        probs = [p for ev in self.evals if (p := ev.get("pair_prob_mean")) is not None]
+        fails = np.sum(
+            [[ev["failure_max_reward"].get(str(k), 0) for k in range(4)] for ev in self.evals],
+            axis=0,
+        )
+        return [
+            self.dist,
+            self.setting,
+            f"{np.mean(rates):.1f}% ({'/'.join(f'{r:.0f}' for r in rates)})",
+            f"{strict:.1f}%",
+            "-" if self.ratio is None else f"{self.ratio:.2f}",
+            _time_cell(self.vs_act_time),
+            _time_cell(self.vs_argmax_time),
+            clustered_cell(self.vs_argmax_success, 100, ".0f"),
+            f"{np.mean(probs):.2f}" if len(probs) == len(self.evals) else "-",
+            "/".join(map(str, fails)),
+            "" if self.setting == "act" else " ".join("✓" if g else "✗" for g in self.goals()),
+        ]
+
+
+def _time_cell(d: ClusteredDifference | None) -> str:
+    return "-" if d is None else f"{clustered_cell(d, 1, '.1f')} ({d.n_pairs})"
+
+
+def cells(folder: Path, dists: Sequence[str], bs: Bootstrap) -> list[Cell]:
+    """Every (dist, setting) of a sweep folder, compared with ACT and argmax codes."""
+    found = load(folder)
+    out = []
+    for dist in dists:
+        refs = {s: found.get((s, dist)) for s in ("act", "argmax")}
+        out += [_cell(dist, s, found[(s, dist)], refs, bs) for s in SETTINGS if (s, dist) in found]
+    return out
+
+
+def _cell(
+    dist: str,
+    setting: str,
+    evs: list[dict[str, Any]],
+    refs: dict[str, list[dict[str, Any]] | None],
+    bs: Bootstrap,
+) -> Cell:
+    vs = {
+        ref: compare_variants(evs, other, bs).clustered
+        for ref, other in refs.items()
+        if other and ref != setting
+    }
+    act, argmax = vs.get("act", {}), vs.get("argmax", {})
+    return Cell(
+        dist,
+        setting,
+        tuple(evs),
+        act.get("time_cost_matched"),
+        argmax.get("time_cost_matched"),
+        argmax.get("success"),
+    )
+
+
+SUMMARY_HEADER = [
+    "setting",
+    "success, mean over dists",
+    "dists: success kept / <= 1.05x / faster than ACT / all three",
+    "time / fastest 10%, mean",
 ]
 
 
-def _row(
-    dist: str,
-    name: str,
-    evs: list[dict[str, Any]],
-    refs: dict[str, list[dict[str, Any]]],
-    bs: Bootstrap,
-) -> list[str]:
-    rates = [100 * ev["success_rate"] for ev in evs]
-    strict = np.mean([100 * ev["strict_success_rate"] for ev in evs])
-    costs = [ev["time_cost_mean"] for ev in evs if ev["time_cost_mean"] is not None]
-    ratio = f"{np.mean(costs) / evs[0]['demo_duration_fastest10']:.2f}" if costs else "-"
-
-    def matched(ref: str, outcome: str, scale: float) -> str:
-        other = refs.get(ref)
-        if not other or name == ref:
-            return "-"
-        d = compare_variants(evs, other, bs).clustered.get(outcome)
-        n = f" ({d.n_pairs})" if d is not None and outcome == "time_cost_matched" else ""
-        return clustered_cell(d, scale, ".1f" if scale == 1 else ".0f") + n
-
-    probs = [p for ev in evs if (p := ev.get("pair_prob_mean")) is not None]
-    fails = np.sum(
-        [[ev["failure_max_reward"].get(str(k), 0) for k in range(4)] for ev in evs], axis=0
-    )
-    return [
-        dist,
-        name,
-        f"{np.mean(rates):.1f}% ({'/'.join(f'{r:.0f}' for r in rates)})",
-        f"{strict:.1f}%",
-        ratio,
-        matched("act", "time_cost_matched", 1),
-        matched("argmax", "time_cost_matched", 1),
-        matched("argmax", "success", 100),
-        f"{np.mean(probs):.2f}" if len(probs) == len(evs) else "-",
-        "/".join(map(str, fails)),
-    ]
+def _summary(found: list[Cell]) -> list[str]:
+    """Each rule over the datasets: how often it meets each of the issue's goals."""
+    rows = []
+    for setting in SETTINGS:
+        mine = [c for c in found if c.setting == setting]
+        if not mine or setting == "act":
+            continue
+        goals = np.array([c.goals() for c in mine])  # (dists, 3)
+        ratios = [r for c in mine if (r := c.ratio) is not None]
+        counts = [*goals.sum(axis=0).tolist(), int(goals.all(axis=1).sum())]
+        rows.append(
+            [
+                setting,
+                f"{100 * np.mean([c.success for c in mine]):.1f}%",
+                " / ".join(str(n) for n in counts) + f" of {len(mine)}",
+                f"{np.mean(ratios):.2f}" if ratios else "-",
+            ]
+        )
+    return table(SUMMARY_HEADER, rows)
 
 
 def _section(folder: Path, p: Any, bs: Bootstrap) -> list[str]:
-    cells = load(folder)
-    rows = []
-    for dist in p.experiment.dists:
-        refs = {s: cells[(s, dist)] for s in ("act", "argmax") if (s, dist) in cells}
-        rows += [_row(dist, s, cells[(s, dist)], refs, bs) for s in SETTINGS if (s, dist) in cells]
-    return [*table(HEADER, rows), ""]
+    found = cells(folder, p.experiment.dists, bs)
+    return [
+        *table(HEADER, [c.row() for c in found]),
+        "",
+        "Goal (issue 29), per row: success not below argmax codes' (the interval of the "
+        "difference reaches 0 or above) / time at most 1.05x the fastest 10% of demonstrations "
+        "/ faster than ACT on matched rollouts, resolved. Over the datasets:",
+        "",
+        *_summary(found),
+        "",
+    ]
 
 
 def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) -> Path:
