@@ -18,8 +18,13 @@ RESULT = re.compile(r"\d+(?:\.\d+)?%|(?<![\w.\-−])[+\-−]\d+(?:\.\d+)?(?![\w.
 
 
 def generated_reports(root: Path) -> list[Path]:
-    """The reports the `report` stage and `hactvq study report` write."""
-    return [root / "reports" / "README.md", *sorted(root.glob("studies/*/reports/README.md"))]
+    """The reports the `report` stage, `hactvq study report` and `hactvq selection table`
+    write."""
+    return [
+        root / "reports" / "README.md",
+        *sorted(root.glob("studies/*/reports/README.md")),
+        *sorted(root.glob("studies/selection/README.md")),
+    ]
 
 
 def results_in(text: str) -> set[str]:
