@@ -43,6 +43,51 @@ tracking:
   # failed rollouts per evaluation replayed (same seeds) and saved as mp4
   n_failure_videos: 2
 
+# where `hactvq study run` runs each dataset, and each job's resources (a change reruns no stage)
+executor:
+  # local: dataset after dataset in .studies/NAME; submitit: a job per dataset (`hactvq study run
+  # --executor` overrides it)
+  kind: local
+  # submitit's cluster: slurm, local (a process per job on this machine), debug (in this process);
+  # null: slurm where sbatch is found, else local
+  cluster: null
+  # submitit's folder of job logs and pickles, one subfolder per job id, on a filesystem the jobs
+  # share with this machine (relative: to the repository)
+  folder: .studies/_submitit
+  # where a job clones the study, a folder per dataset; $VARS are expanded on the job's machine
+  # ($TMPDIR/hactvq: node-local; a shared path lets a retry reuse it)
+  workdir: .studies/_jobs
+  # the git URL or path the jobs clone the study's commit from (push it first); null: this
+  # repository's folder, on a filesystem the jobs share
+  repo: null
+  # the DVC remote every job pulls from and pushes to: a shared folder, s3://bucket/path, ...
+  # (relative: to the repository); required by submitit
+  dvc_remote: null
+  # MLflow tracking URI of the study's stages, every job's included: an `mlflow server`
+  # (http://host:5000), which submitit needs; null: MLFLOW_TRACKING_URI, else the repository's
+  # mlflow.db
+  tracking_uri: null
+  # CPUs per job (Slurm's --cpus-per-task)
+  cpus: 2
+  # GPUs per job (--gpus-per-node)
+  gpus: 0
+  # memory per job, GB
+  mem_gb: 8.0
+  # time limit per job in minutes; at the limit, or preempted, the job pushes what finished and is
+  # requeued
+  timeout_min: 240
+  # Slurm partition; null: the cluster's default
+  partition: null
+  # more sbatch options, without dashes ({account: x, qos: y, constraint: z})
+  slurm_extra: {}
+  # jobs running at once on Slurm (the array's parallelism); submitit's local executor runs every
+  # job at once
+  parallel: 8
+  # resubmissions of a job that failed, each resuming from the DVC remote
+  max_retries: 2
+  # requeues of a job at its time limit or preempted (submitit's max_num_timeout)
+  max_requeues: 3
+
 # the simulator: observations, cameras, rendering
 sim:
   # state: qpos + env_state; image: cameras + qpos

@@ -23,6 +23,26 @@ tracking:
   n_videos: 2
   n_failure_videos: 2          # failed rollouts replayed as videos (MLflow only)
 
+# Where `hactvq study run` runs a study's datasets (README, "Studies on a cluster"): local, or
+# a submitit job per dataset through a shared DVC remote and MLflow server.
+executor:
+  kind: local                  # `hactvq study run NAME --executor submitit` overrides it
+  cluster: null                # slurm where sbatch is found, else submitit's local executor
+  folder: .studies/_submitit   # job logs and pickles
+  workdir: .studies/_jobs      # each job's clone; node-local: $TMPDIR/hactvq
+  repo: null                   # this repository's folder (a shared filesystem)
+  dvc_remote: null             # e.g. /shared/hactvq-dvc or s3://bucket/hactvq
+  tracking_uri: null           # e.g. http://mlflow-host:5000
+  cpus: 2
+  gpus: 0
+  mem_gb: 8.0
+  timeout_min: 240
+  partition: null
+  slurm_extra: {}
+  parallel: 8
+  max_retries: 2
+  max_requeues: 3
+
 sim:
   obs_type: state              # state: qpos + env_state; image: cameras + qpos
   cameras: [top]

@@ -15,8 +15,10 @@ hactvq exp-show [dvc exp show options]
 hactvq export --format lerobot|replay-buffer --store S --out DIR [--no-images]
                                       an episode store as a LeRobot dataset (v3.0) or a
                                       diffusion_policy replay buffer (zarr 2)
-hactvq study run NAME [--keep-going]  run the preset conf/NAME.yaml as a study in its own
-                                      worktree (.studies/NAME), results in studies/NAME/
+hactvq study run NAME [--keep-going] [--executor local|submitit]
+                                      run the preset conf/NAME.yaml as a study in its own
+                                      worktree (.studies/NAME), results in studies/NAME/;
+                                      submitit: a job per dataset (Slurm), see the README
 hactvq study collect NAME             copy a study's results so far into studies/NAME/
 hactvq study status NAME              evaluations done / total of a study
 hactvq study compare DIR... [--dists D ...]
@@ -335,7 +337,11 @@ def _study(args: argparse.Namespace) -> int:
             print(compare([Path(d) for d in args.eval_dirs], args.dists))
             return 0
         if args.action == "run":
-            return run_study(args.name, keep_going=args.keep_going)
+            if args.executor is not None:
+                from hactvq.executors import check_kind
+
+                check_kind(args.executor)
+            return run_study(args.name, keep_going=args.keep_going, executor=args.executor)
         if args.action == "report":
             print(f"wrote {rereport(Study(args.name, repo_root()))}")
             return 0
@@ -584,6 +590,13 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
                 "--keep-going",
                 action="store_true",
                 help="dvc repro --keep-going: run what does not depend on a failure",
+            )
+            a.add_argument(
+                "--executor",
+                metavar="local|submitit",
+                help="where each dataset runs: here (local), or a submitit job each (Slurm, or "
+                "its local executor), through executor.dvc_remote and executor.tracking_uri; "
+                "default: the params' executor.kind",
             )
         a.set_defaults(func=_study)
     cmp_ = sd_sub.add_parser("compare", help="seed means of several folders of eval JSON")

@@ -246,6 +246,64 @@ class TrackingConfig(Section):
     )
 
 
+class ExecutorConfig(Section):
+    """Where `hactvq study run` runs a study's datasets (issue 31, `hactvq.executors`): here,
+    dataset after dataset (local), or one submitit job per dataset (Slurm, or submitit's local
+    executor), each in its own clone, through a shared DVC remote and MLflow server. No stage
+    declares it, so a change reruns nothing."""
+
+    kind: Literal["local", "submitit"] = Field(
+        description="local: dataset after dataset in .studies/NAME; submitit: a job per dataset "
+        "(`hactvq study run --executor` overrides it)"
+    )
+    cluster: Literal["slurm", "local", "debug"] | None = Field(
+        description="submitit's cluster: slurm, local (a process per job on this machine), debug "
+        "(in this process); null: slurm where sbatch is found, else local"
+    )
+    folder: str = Field(
+        description="submitit's folder of job logs and pickles, one subfolder per job id, on a "
+        "filesystem the jobs share with this machine (relative: to the repository)"
+    )
+    workdir: str = Field(
+        description="where a job clones the study, a folder per dataset; $VARS are expanded on "
+        "the job's machine ($TMPDIR/hactvq: node-local; a shared path lets a retry reuse it)"
+    )
+    repo: str | None = Field(
+        description="the git URL or path the jobs clone the study's commit from (push it first); "
+        "null: this repository's folder, on a filesystem the jobs share"
+    )
+    dvc_remote: str | None = Field(
+        description="the DVC remote every job pulls from and pushes to: a shared folder, "
+        "s3://bucket/path, ... (relative: to the repository); required by submitit"
+    )
+    tracking_uri: str | None = Field(
+        description="MLflow tracking URI of the study's stages, every job's included: an `mlflow "
+        "server` (http://host:5000), which submitit needs; null: MLFLOW_TRACKING_URI, else "
+        "the repository's mlflow.db"
+    )
+    cpus: Workers = Field(description="CPUs per job (Slurm's --cpus-per-task)")
+    gpus: Annotated[int, Field(ge=0, le=64)] = Field(description="GPUs per job (--gpus-per-node)")
+    mem_gb: Annotated[float, Field(gt=0, le=65_536)] = Field(description="memory per job, GB")
+    timeout_min: Annotated[int, Field(gt=0, le=60 * 24 * 60)] = Field(
+        description="time limit per job in minutes; at the limit, or preempted, the job pushes "
+        "what finished and is requeued"
+    )
+    partition: str | None = Field(description="Slurm partition; null: the cluster's default")
+    slurm_extra: dict[str, str] = Field(
+        description="more sbatch options, without dashes ({account: x, qos: y, constraint: z})"
+    )
+    parallel: Workers = Field(
+        description="jobs running at once on Slurm (the array's parallelism); submitit's local "
+        "executor runs every job at once"
+    )
+    max_retries: Annotated[int, Field(ge=0, le=100)] = Field(
+        description="resubmissions of a job that failed, each resuming from the DVC remote"
+    )
+    max_requeues: Annotated[int, Field(ge=0, le=100)] = Field(
+        description="requeues of a job at its time limit or preempted (submitit's max_num_timeout)"
+    )
+
+
 # --------------------------------------------------------------------------- simulation
 
 
@@ -817,6 +875,10 @@ class Params(Section):
         description="the sweep (DVC matrix: tasks x dists x models x train_seeds) and device"
     )
     tracking: TrackingConfig = Field(description="MLflow logging (a change reruns no stage)")
+    executor: ExecutorConfig = Field(
+        description="where `hactvq study run` runs each dataset, and each job's resources "
+        "(a change reruns no stage)"
+    )
     sim: SimConfig = Field(description="the simulator: observations, cameras, rendering")
     speed_dists: dict[str, SpeedDist] = Field(
         min_length=1,

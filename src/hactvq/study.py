@@ -21,6 +21,11 @@ under `reports/`) into `studies/NAME/`, and writes a partial report when the pip
 `report` stage has not run yet. Models and datasets stay in the DVC cache; `dvc checkout` in
 the study's worktree (with its dvc.lock) brings them back.
 
+A study can also run one job per dataset on submitit (Slurm, or its local executor), each in
+a clone of its own that resumes from a shared DVC remote (`--executor submitit`,
+`hactvq.executors`); the finished datasets are gathered into the worktree, so `collect` is the
+same for both, and each dataset's record (`.studies/NAME/.jobs/`) names the machine it ran on.
+
 Why not `dvc exp run --queue`: queued experiments run in temporary copies that are deleted
 when they end or are killed (a 2-core study runs for hours and outlives a shell session), and
 their results live in hidden git refs, not in plain files a reader can browse on GitHub.
@@ -42,7 +47,15 @@ from typing import Any
 import yaml
 
 from hactvq import carryover
-from hactvq.config import ConfigError, Params, compose_profile, dump_params, load_params, validate
+from hactvq.config import (
+    ConfigError,
+    ExecutorConfig,
+    Params,
+    compose_profile,
+    dump_params,
+    load_params,
+    validate,
+)
 from hactvq.io import write_json
 from hactvq.paths import CODES_DIR, REPORT_MD, Paths
 from hactvq.reporting.report import report_of, report_of_raw
@@ -51,6 +64,7 @@ WORKSPACES = Path(".studies")  # one git worktree per study (ignored)
 RESULTS = Path("studies")  # what a study commits: studies/<name>/
 # The small files of a study's workspace that its folder keeps (models and data stay in DVC).
 KEPT = ("params.yaml", "dvc.lock", "reports")
+JOB_RECORDS = ".jobs"  # in the worktree: a record per dataset that an executor's job ran
 
 
 @dataclass(frozen=True)
@@ -141,8 +155,10 @@ def progress(study: Study) -> dict[str, Any]:
 # ---------------------------------------------------------------------------- steps
 
 
-def _checkout(ws: Path, commit: str, root: Path) -> None:
-    """The worktree at `commit`, holding only the study's own outputs under KEPT.
+def _checkout(ws: Path, commit: str, root: Path, clone_from: str | None = None) -> None:
+    """The worktree at `commit`, holding only the study's own outputs under KEPT: a git
+    worktree of `root`, or with `clone_from` (a URL or path) a clone of it, an executor's job
+    on another machine (`hactvq.executors`).
 
     git tracks the main profile's reports/ and dvc.lock: in the worktree they would pass for
     the study's (a cell not rerun yet would show the main profile's numbers). So git's copies
@@ -154,6 +170,15 @@ def _checkout(ws: Path, commit: str, root: Path) -> None:
             if (ws / name).exists():
                 shutil.rmtree(tmp, ignore_errors=True)
                 (ws / name).rename(tmp)
+        if (
+            clone_from
+            and subprocess.run(["git", "cat-file", "-e", f"{commit}^{{commit}}"], cwd=ws).returncode
+        ):
+            _git(["fetch", "--quiet", "origin"], ws)  # a newer commit than the clone's
+        _git(["checkout", "--quiet", "--force", "--detach", commit], ws)
+    elif clone_from:
+        ws.parent.mkdir(parents=True, exist_ok=True)
+        _git(["clone", "--quiet", "--no-checkout", clone_from, str(ws)], ws.parent)
         _git(["checkout", "--quiet", "--force", "--detach", commit], ws)
     else:
         ws.parent.mkdir(parents=True, exist_ok=True)
@@ -267,13 +292,23 @@ def _record(results: Path) -> dict[str, Any]:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def reproduce(study: Study, targets: list[str] | None = None, keep_going: bool = False) -> int:
-    """`dvc repro` (of `targets`, glob patterns) in the study's worktree; its exit status."""
+def reproduce(
+    study: Study,
+    targets: list[str] | None = None,
+    keep_going: bool = False,
+    single_item: bool = False,
+    tracking_uri: str | None = None,
+) -> int:
+    """`dvc repro` (of `targets`, glob patterns; with `single_item`, not their upstream
+    stages) in the study's worktree; its exit status."""
     dvc = str(Path(sys.executable).parent / "dvc")
     cmd = [dvc, "repro", *(["--keep-going"] if keep_going else [])]
+    cmd += ["--single-item"] if single_item else []
     if targets:
         cmd += ["--glob", *targets]
     env = _env(study.root, study.workspace)
+    if tracking_uri:
+        env["MLFLOW_TRACKING_URI"] = tracking_uri
     return subprocess.run(cmd, cwd=study.workspace, env=env).returncode
 
 
@@ -346,8 +381,24 @@ def _produced_by(
         elif same and dataset in before.get("datasets", {}):  # unchanged since recorded
             produced[dataset] = _origin(before, dataset)
         else:
-            produced[dataset] = {"commit": head, "machine": machine()}
+            produced[dataset] = {"commit": head, "machine": _ran_on(study, dataset, head, lock)}
     return produced, carried
+
+
+def _ran_on(study: Study, dataset: str, head: str, lock: dict[str, dict[str, Any]]) -> str:
+    """The machine of the job that ran `dataset` (its record, if the worktree's lock entries
+    are that job's), else this one."""
+    record = job_record(study.workspace, dataset)
+    mine = carryover.dataset_stages(lock, dataset)
+    if record and record.get("commit") == head and record.get("stages") == mine:
+        return str(record["machine"])
+    return machine()
+
+
+def job_record(ws: Path, dataset: str) -> dict[str, Any] | None:
+    """The record an executor's job left of `dataset` in the worktree `ws`, if any."""
+    path = ws / JOB_RECORDS / f"{dataset}.json"
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def _origin(record: dict[str, Any], dataset: str) -> dict[str, str]:
@@ -426,16 +477,26 @@ def rereport(study: Study) -> Path:
     return results / REPORT_MD
 
 
-def run_study(name: str, keep_going: bool = False, root: Path | None = None) -> int:
-    """`hactvq study run NAME`: prepare, `dvc repro`, collect. Returns dvc's exit status."""
+def run_study(
+    name: str, keep_going: bool = False, root: Path | None = None, executor: str | None = None
+) -> int:
+    """`hactvq study run NAME [--executor KIND]`: prepare, `dvc repro` (here, or a job per
+    dataset on `executor`, else the params' `executor.kind`), collect. Returns dvc's exit
+    status (1 if a job failed every try)."""
     study = Study(name, root or repo_root())
     commit = prepare(study)
     print(f"study {name}: commit {commit[:12]} in {study.workspace}", file=sys.stderr)
+    raw = yaml.safe_load((study.workspace / "params.yaml").read_text())
+    from hactvq.executors import settings
+
+    cfg = settings(raw, executor, str(study.preset))
     carried = carry_over(study)
+    if cfg.kind != "local":
+        return _run_jobs(study, commit, cfg, carried, keep_going)
     for dataset in datasets(load_params(study.workspace / "params.yaml")):
         if dataset in carried:
             continue
-        rc = reproduce(study, dataset_targets(dataset), keep_going)
+        rc = reproduce(study, dataset_targets(dataset), keep_going, tracking_uri=cfg.tracking_uri)
         if rc != 0 and not keep_going:
             collect(study)
             return rc
@@ -443,14 +504,75 @@ def run_study(name: str, keep_going: bool = False, root: Path | None = None) -> 
             collect(study)  # commit-able as it lands
     # The report stage reads the whole matrix from disk: with carried cells (no models here)
     # DVC would rerun them all, so `collect` builds the report from the files instead.
-    rc = 0 if carried else reproduce(study, keep_going=keep_going)
+    rc = 0 if carried else reproduce(study, keep_going=keep_going, tracking_uri=cfg.tracking_uri)
+    return _collected(study, rc)
+
+
+def _collected(study: Study, rc: int) -> int:
     record = collect(study)
     print(
-        f"study {name}: {record['evaluations_done']}/{record['evaluations_total']} "
+        f"study {study.name}: {record['evaluations_done']}/{record['evaluations_total']} "
         f"evaluations in {study.results}",
         file=sys.stderr,
     )
     return rc
+
+
+def _run_jobs(
+    study: Study, commit: str, cfg: ExecutorConfig, carried: dict[str, str], keep_going: bool
+) -> int:
+    """The datasets not carried over nor finished as jobs of `cfg`'s engine, each gathered
+    into the worktree (and collected) as it lands; then the report, here, from the files."""
+    from hactvq import executors
+
+    ws = study.workspace
+    env = executors.job_env(ws, study.name, cfg.tracking_uri)
+    assert cfg.dvc_remote is not None  # `executors.settings` refuses submitit without one
+    executors.set_remote(ws, executors.absolute(cfg.dvc_remote, study.root), env)
+    p = load_params(ws / "params.yaml")
+    todo = [d for d in datasets(p) if d not in carried and not _finished(study, d, commit)]
+    for dataset in sorted(set(datasets(p)) - set(todo) - set(carried)):
+        print(f"study {study.name}: {dataset} finished at this commit, skipped", file=sys.stderr)
+
+    def landed(record: dict[str, Any]) -> None:
+        executors.gather(ws, record, env)
+        print(f"study {study.name}: {record['dataset']} ran on {record['host']}", file=sys.stderr)
+        if _uncollected(study, record["dataset"]):
+            collect(study)
+
+    specs = [
+        executors.spec_for(study, d, commit, cfg, dataset_targets(d), keep_going) for d in todo
+    ]
+    failed = executors.SubmititEngine(cfg, study.root).run(specs, landed) if specs else {}
+    for dataset, why in failed.items():
+        print(f"study {study.name}: {dataset} failed every try: {why}", file=sys.stderr)
+    if failed:
+        return _collected(study, 1)
+    # Every stage upstream of the report is the jobs' (gathered): the report alone runs here.
+    rc = (
+        0
+        if carried
+        else reproduce(study, ["report"], single_item=True, tracking_uri=cfg.tracking_uri)
+    )
+    return _collected(study, rc)
+
+
+def _finished(study: Study, dataset: str, commit: str) -> bool:
+    """Whether a job at `commit` with the study's params ran `dataset` and the worktree
+    holds what it made: a rerun of `hactvq study run` skips it."""
+    from hactvq.executors import params_digest
+
+    ws = study.workspace
+    record = job_record(ws, dataset)
+    lock = carryover.read_lock(ws / "dvc.lock")
+    p = load_params(ws / "params.yaml")
+    return bool(
+        record
+        and record.get("commit") == commit
+        and record.get("params_md5") == params_digest((ws / "params.yaml").read_text())
+        and record.get("stages") == carryover.dataset_stages(lock, dataset)
+        and _ran_here(ws, lock, dataset, set(dataset_evals(p, dataset)))
+    )
 
 
 def compare(eval_dirs: list[Path], dists: list[str] | None = None) -> str:
