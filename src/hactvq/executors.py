@@ -218,6 +218,7 @@ class DatasetJob(submitit.helpers.Checkpointable):
             "machine": machine(),
             "host": socket.gethostname(),
             "job_id": env.job_id if env else None,
+            "started": round(time.time() - wall_s, 1),  # epoch seconds: overlaps show
             "wall_s": round(wall_s, 1),
             "stages": carryover.dataset_stages(carryover.read_lock(ws / "dvc.lock"), spec.dataset),
         }
