@@ -96,13 +96,15 @@ def test_table_compares_each_rule_with_act_and_argmax_on_matched_rollouts(root: 
             (tuning / f"{name}-bimodal10-s{k}.json").write_text(json.dumps(ev))
         paper = _eval(k, {s: 130 if s % 2 == 0 else None for s in seeds})
         (tuning / f"paper-bimodal10-s{k}.json").write_text(json.dumps(paper))
+        floor = _eval(k, {s: 150 for s in seeds})  # argmax's success, faster: every goal
+        (tuning / f"floor20-bimodal10-s{k}.json").write_text(json.dumps(floor))
     text = sweep.sweep_table(root).read_text()
     rows = {
         line.split(" | ")[1]: line.split(" | ")
         for line in text.splitlines()
         if "| bimodal10 |" in line
     }
-    assert list(rows) == ["act", "argmax", "paper"]  # SETTINGS' order
+    assert list(rows) == ["act", "argmax", "paper", "floor20"]  # SETTINGS' order
     paper = rows["paper"]
     assert paper[2:5] == ["50.0% (50/50)", "50.0%", "0.87"]  # 130 / 150
     assert paper[5] == "-40.0 ⟨-40.0, -40.0⟩ (20)"  # both seeds' 10 rollouts both solve
@@ -111,6 +113,9 @@ def test_table_compares_each_rule_with_act_and_argmax_on_matched_rollouts(root: 
     # goals: success below argmax's / 0.87x the fastest demos / faster than ACT, resolved
     assert paper[10] == "✗ ✓ ✓ |" and rows["argmax"][10] == "✓ ✗ ✓ |"  # 160 / 150 = 1.07
     assert "| paper | 50.0% | 0 / 1 / 1 / 0 of 1 | 0.87 |" in text  # the summary over dists
+    assert rows["floor20"][10] == "✓ ✓ ✓ |"
+    assert "**Chosen on these seeds: `floor20`**" in text  # all three goals beat paper's two
+    assert sweep.chosen(root) == "floor20"
     assert rows["argmax"][5] == "-10.0 ⟨-10.0, -10.0⟩ (40)" and rows["argmax"][6] == "-"
     assert rows["act"][5] == "-"
 

@@ -543,6 +543,8 @@ def _add_selection(sub: argparse._SubParsersAction) -> None:
     run.set_defaults(func=_selection_run)
     tab = sl_sub.add_parser("table", help="write studies/selection/README.md from its files")
     tab.set_defaults(func=_selection_table)
+    ch = sl_sub.add_parser("chosen", help="print the rule chosen on the tuning seeds")
+    ch.set_defaults(func=_selection_chosen)
 
 
 def _selection_run(args: argparse.Namespace) -> int:
@@ -561,6 +563,21 @@ def _selection_run(args: argparse.Namespace) -> int:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     return 1 if failed else 0
+
+
+def _selection_chosen(args: argparse.Namespace) -> int:
+    from hactvq.selection_sweep import chosen
+
+    try:
+        rule = chosen()
+    except ValueError as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    if rule is None:
+        print("error: no rule was evaluated on every dataset of the tuning seeds", file=sys.stderr)
+        return 2
+    print(rule)
+    return 0
 
 
 def _selection_table(args: argparse.Namespace) -> int:

@@ -381,6 +381,31 @@ SUMMARY_HEADER = [
 ]
 
 
+def rule_score(mine: Sequence[Cell]) -> tuple[int, int, int, float, float]:
+    """The criterion that chooses a rule on the tuning seeds, fixed before the sweep ran:
+    the most datasets meeting all three goals, then the most keeping argmax codes' success,
+    then the most resolved faster than ACT, then the higher mean success, then the lower
+    mean time over the fastest demonstrations."""
+    goals = np.array([c.goals() for c in mine])  # (dists, 3)
+    ratios = [r for c in mine if (r := c.ratio) is not None]
+    return (
+        int(goals.all(axis=1).sum()),
+        int(goals[:, 0].sum()),
+        int(goals[:, 2].sum()),
+        float(np.mean([c.success for c in mine])),
+        -float(np.mean(ratios)) if ratios else -np.inf,
+    )
+
+
+def chosen_rule(found: Sequence[Cell]) -> str | None:
+    """The TO setting `rule_score` ranks first among those run on every dataset (not the
+    references act and argmax); None without any."""
+    dists = {c.dist for c in found}
+    by = {s: [c for c in found if c.setting == s] for s in SETTINGS if s not in ("act", "argmax")}
+    whole = {s: mine for s, mine in by.items() if {c.dist for c in mine} == dists and mine}
+    return max(whole, key=lambda s: rule_score(whole[s])) if whole else None
+
+
 def _summary(found: list[Cell]) -> list[str]:
     """Each rule over the datasets: how often it meets each of the issue's goals."""
     rows = []
@@ -413,7 +438,29 @@ def _section(folder: Path, p: Any, bs: Bootstrap) -> list[str]:
         "",
         *_summary(found),
         "",
+        *_choice(found, folder.name),
     ]
+
+
+def _choice(found: list[Cell], seeds: str) -> list[str]:
+    rule = chosen_rule(found)
+    if seeds != "tuning" or rule is None:
+        return []
+    return [
+        f"**Chosen on these seeds: `{rule}`** ({SETTINGS[rule].describe()}), by the criterion "
+        "fixed before the sweep (`selection_sweep.rule_score`): the most datasets meeting all "
+        "three goals, then the most keeping argmax codes' success, then the most faster than "
+        "ACT, then mean success, then mean time.",
+        "",
+    ]
+
+
+def chosen(root: Path | None = None) -> str | None:
+    """The rule chosen on studies/selection/tuning/ (`chosen_rule`)."""
+    d = out_dir(root or repo_root())
+    p = load_params(d / "params.yaml")
+    bs = Bootstrap(p.report.bootstrap_resamples, p.report.bootstrap_seed, "percentile")
+    return chosen_rule(cells(d / "tuning", p.experiment.dists, bs))
 
 
 def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) -> Path:
@@ -455,4 +502,14 @@ def _sweep_sections(d: Path, bs: Bootstrap, base: Path) -> list[str]:
     return lines
 
 
-__all__ = ["SETTINGS", "Setting", "Sweep", "jobs", "load", "run_sweep", "sweep_table"]
+__all__ = [
+    "SETTINGS",
+    "Setting",
+    "Sweep",
+    "chosen",
+    "chosen_rule",
+    "jobs",
+    "load",
+    "run_sweep",
+    "sweep_table",
+]
