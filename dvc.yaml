@@ -307,6 +307,33 @@ stages:
       model: ${experiment.more_seeds.argmax_models}
       seed: ${experiment.more_seeds.train_seeds}
 
+  # HACT-Vq (paper's rule): the same trained model, its TO keeping the least expected time
+  # among all N samples (the paper's Sec. IV-B) in place of evaluate.selection's rule; every
+  # other evaluate setting as params say (models/policy.py: paper_rule_settings).
+  evaluate_paper_rule: &evaluate_paper_rule
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.dists}
+      model: ${experiment.paper_rule_models}
+      seed: ${experiment.train_seeds}
+    cmd: >-
+      python stages/evaluate.py --task ${item.task} --dist ${item.dist} --model ${item.model}
+      --train-seed ${item.seed} --variant ${item.model}_paper
+    deps: *evaluate_deps
+    params:
+      - evaluate
+    outs:
+      - reports/eval/${item.task}-${item.dist}-${item.model}_paper-s${item.seed}.json
+      - reports/runtime/evaluate/${item.task}-${item.dist}-${item.model}_paper-s${item.seed}.json
+
+  evaluate_paper_rule_more_seeds:
+    <<: *evaluate_paper_rule
+    matrix:
+      task: ${experiment.tasks}
+      dist: ${experiment.more_seeds.dists}
+      model: ${experiment.more_seeds.paper_rule_models}
+      seed: ${experiment.more_seeds.train_seeds}
+
   report:
     cmd: python stages/report.py
     deps:
@@ -344,6 +371,7 @@ stages:
       - experiment.dists
       - experiment.models
       - experiment.argmax_models
+      - experiment.paper_rule_models
       - experiment.train_seeds
       - experiment.more_seeds
       - report

@@ -21,6 +21,9 @@ experiment:
   high_models: [hact_vq]
   # also evaluated with argmax codes instead of TO: HACT-Vq (w/o TO)
   argmax_models: [hact_vq]
+  # also evaluated with the paper's selection rule (floor 0: least expected time among all samples)
+  # in place of evaluate.selection's: HACT-Vq (paper's rule)
+  paper_rule_models: []
   # more training seeds for a sub-matrix (tasks x its dists x its models)
   more_seeds:
     # extra training seeds, none of them in experiment.train_seeds
@@ -33,6 +36,8 @@ experiment:
     high_models: []
     # the ones of models also evaluated with argmax codes
     argmax_models: []
+    # the ones of models also evaluated with the paper's selection rule
+    paper_rule_models: []
 
 # MLflow logging (a change reruns no stage)
 tracking:

@@ -11,12 +11,14 @@ experiment:
   models: [act, hact_vq]        # trained: act, act_vq, hact, hact_vq
   high_models: [hact_vq]        # the hierarchical ones among them (train_to)
   argmax_models: [hact_vq]      # also evaluated without TO: HACT-Vq (w/o TO)
+  paper_rule_models: []         # also evaluated with the paper's selection rule: none here
   more_seeds:                   # more training seeds for a sub-matrix (a study's): none here
     train_seeds: []
     dists: []
     models: []
     high_models: []
     argmax_models: []
+    paper_rule_models: []
 
 tracking:
   enabled: true

@@ -12,6 +12,8 @@ experiment:
   models: [act, act_vq, hact, hact_vq]
   high_models: [hact, hact_vq]
   argmax_models: [hact_vq]
+  paper_rule_models: []        # none: evaluate's rule below already is the paper's (floor 0), so
+                               # hact_vq_paper would roll out exactly what hact_vq does
 
 sim:
   obs_type: image

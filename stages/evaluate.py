@@ -1,7 +1,9 @@
 """evaluate@{task}-{dist}-{model}-{seed}: seeded rollouts of one trained policy.
 
-`--variant` names what is evaluated: the model itself, or `hact_vq_argmax` (HACT-Vq w/o TO,
-the same trained model with argmax codes instead of the time-optimal sample).
+`--variant` names what is evaluated: the model itself, `hact_vq_argmax` (HACT-Vq w/o TO,
+the same trained model with argmax codes instead of the time-optimal sample), or
+`hact_vq_paper` (the same trained model under the paper's selection rule, the least expected
+time among all samples, in place of `evaluate.selection`'s).
 """
 
 from __future__ import annotations

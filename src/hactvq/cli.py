@@ -224,10 +224,9 @@ def _run_eval(args: argparse.Namespace) -> tuple[dict, dict, str]:
         if video is not None:  # the temporary folder may be on another disk: a copy
             video.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(written[0], video)
-    summary |= {
-        "evaluate": p.evaluate.model_dump(mode="json"),
-        **_seed_range(p.seed_ranges(), first, p.evaluate.episodes),
-    }
+    # `evaluate`: the settings the variant ran under (evaluate() records them: a paper-rule
+    # variant's selection rule is the paper's, not p.evaluate's)
+    summary |= _seed_range(p.seed_ranges(), first, p.evaluate.episodes)
     return summary, runtime, paths.eval_cell
 
 
@@ -480,7 +479,11 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     for key in ("dist", "model"):
         ev.add_argument(f"--{key}", help="of a pipeline model (instead of --policy)")
     ev.add_argument("--train-seed", type=int, help="of a pipeline model (instead of --policy)")
-    ev.add_argument("--variant", help="default: the model; hact_vq_argmax for argmax codes")
+    ev.add_argument(
+        "--variant",
+        help="default: the model; hact_vq_argmax for argmax codes, hact_vq_paper for the "
+        "paper's selection rule",
+    )
     ev.add_argument("--episodes", type=int, help="rollouts (default: evaluate.episodes)")
     ev.add_argument(
         "--seed",

@@ -24,7 +24,14 @@ from omegaconf import OmegaConf
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hactvq.io import atomic_path, one_line
-from hactvq.registry import ARGMAX_MODELS, ARGMAX_SUFFIX, HIERARCHICAL_MODELS, MODELS
+from hactvq.registry import (
+    ARGMAX_MODELS,
+    ARGMAX_SUFFIX,
+    HIERARCHICAL_MODELS,
+    MODELS,
+    PAPER_RULE_MODELS,
+    PAPER_RULE_SUFFIX,
+)
 from hactvq.task_registry import TASK_REGISTRY, episode_length
 
 Task = Literal["transfer_cube", "insertion", "cube_stack", "cube_drop"]
@@ -77,10 +84,14 @@ class Section(BaseModel):
 
 
 def _check_model_lists(
-    where: str, models: list[str], high_models: list[str], argmax_models: list[str]
+    where: str,
+    models: list[str],
+    high_models: list[str],
+    argmax_models: list[str],
+    paper_rule_models: list[str],
 ) -> None:
-    """`high_models` and `argmax_models` are spelled out because DVC cannot filter a list:
-    check them against `models`."""
+    """`high_models`, `argmax_models` and `paper_rule_models` are spelled out because DVC
+    cannot filter a list: check them against `models` and the registry."""
     hier = [m for m in models if m in HIERARCHICAL_MODELS]
     if high_models != hier:
         raise ValueError(
@@ -95,6 +106,15 @@ def _check_model_lists(
         raise ValueError(
             f"{where}.argmax_models {no_argmax} have no argmax variant "
             f"(those that do: {list(ARGMAX_MODELS)})"
+        )
+    stray = [m for m in paper_rule_models if m not in models]
+    if stray:
+        raise ValueError(f"{where}.paper_rule_models {stray} are not in {where}.models")
+    no_to = [m for m in paper_rule_models if m not in PAPER_RULE_MODELS]
+    if no_to:
+        raise ValueError(
+            f"{where}.paper_rule_models {no_to} have no TO-Transformer high level to choose "
+            f"by the paper's rule (those that do: {list(PAPER_RULE_MODELS)})"
         )
 
 
@@ -121,6 +141,9 @@ class MoreSeedsConfig(Section):
     argmax_models: list[ModelName] = Field(
         description="the ones of models also evaluated with argmax codes"
     )
+    paper_rule_models: list[ModelName] = Field(
+        description="the ones of models also evaluated with the paper's selection rule"
+    )
 
     @model_validator(mode="after")
     def _lists(self) -> MoreSeedsConfig:
@@ -131,13 +154,18 @@ class MoreSeedsConfig(Section):
             models=self.models,
         )
         _check_model_lists(
-            "experiment.more_seeds", self.models, self.high_models, self.argmax_models
+            "experiment.more_seeds",
+            self.models,
+            self.high_models,
+            self.argmax_models,
+            self.paper_rule_models,
         )
         return self
 
 
 class Evaluation(NamedTuple):
-    """One evaluation of a sweep: `variant` is the model or its argmax twin (HACT-Vq w/o TO)."""
+    """One evaluation of a sweep: `variant` is the model, its argmax twin (HACT-Vq w/o TO) or
+    its paper-rule twin (HACT-Vq with the paper's selection rule)."""
 
     task: str
     dist: str
@@ -149,8 +177,10 @@ class Evaluation(NamedTuple):
 class ExperimentConfig(Section):
     """The sweep: DVC `matrix` stages expand these lists (and `more_seeds`' lists).
 
-    `high_models` (train_to) and `argmax_models` (evaluate_argmax: HACT-Vq w/o TO) are spelled
-    out because DVC cannot filter a list; they are checked against `models`.
+    `high_models` (train_to), `argmax_models` (evaluate_argmax: HACT-Vq w/o TO) and
+    `paper_rule_models` (evaluate_paper_rule: HACT-Vq under the paper's selection rule, the
+    same trained models) are spelled out because DVC cannot filter a list; they are checked
+    against `models`.
     """
 
     name: str = Field(min_length=1, description="MLflow experiment that every stage logs to")
@@ -176,6 +206,10 @@ class ExperimentConfig(Section):
     argmax_models: list[ModelName] = Field(
         description="also evaluated with argmax codes instead of TO: HACT-Vq (w/o TO)"
     )
+    paper_rule_models: list[ModelName] = Field(
+        description="also evaluated with the paper's selection rule (floor 0: least expected "
+        "time among all samples) in place of evaluate.selection's: HACT-Vq (paper's rule)"
+    )
     more_seeds: MoreSeedsConfig = Field(
         description="more training seeds for a sub-matrix (tasks x its dists x its models)"
     )
@@ -189,12 +223,19 @@ class ExperimentConfig(Section):
             models=self.models,
             train_seeds=self.train_seeds,
         )
-        _check_model_lists("experiment", self.models, self.high_models, self.argmax_models)
+        _check_model_lists(
+            "experiment",
+            self.models,
+            self.high_models,
+            self.argmax_models,
+            self.paper_rule_models,
+        )
         more = self.more_seeds
         for name, outer in (
             ("dists", self.dists),
             ("models", self.models),
             ("argmax_models", self.argmax_models),
+            ("paper_rule_models", self.paper_rule_models),
         ):
             stray = [v for v in getattr(more, name) if v not in outer]
             if stray:
@@ -215,23 +256,37 @@ class ExperimentConfig(Section):
         return [*self.train_seeds, *extra]
 
     def evaluations(self) -> list[Evaluation]:
-        """Every evaluation the DAG runs, dataset by dataset: dvc.yaml's `evaluate` and
-        `evaluate_argmax` stages over this matrix, and their `_more_seeds` twins over
-        `more_seeds`' sub-matrix, whose own `argmax_models` say which get an argmax variant.
-        The one enumeration that a study's progress and a report's file filter both read."""
+        """Every evaluation the DAG runs, dataset by dataset: dvc.yaml's `evaluate`,
+        `evaluate_argmax` and `evaluate_paper_rule` stages over this matrix, and their
+        `_more_seeds` twins over `more_seeds`' sub-matrix, whose own `argmax_models` and
+        `paper_rule_models` say which get those variants. The one enumeration that a study's
+        progress and a report's file filter both read."""
         more = self.more_seeds
         out = []
         for task, dist, model in (
             (t, d, m) for t in self.tasks for d in self.dists for m in self.models
         ):
-            runs = [(s, self.argmax_models) for s in self.train_seeds]
+            runs = [(s, self.argmax_models, self.paper_rule_models) for s in self.train_seeds]
             if dist in more.dists and model in more.models:
-                runs += [(s, more.argmax_models) for s in more.train_seeds]
-            for seed, argmax_models in runs:
+                runs += [(s, more.argmax_models, more.paper_rule_models) for s in more.train_seeds]
+            for seed, argmax_models, paper_rule_models in runs:
                 out.append(Evaluation(task, dist, model, model, seed))
                 if model in argmax_models:
                     out.append(Evaluation(task, dist, model, model + ARGMAX_SUFFIX, seed))
+                if model in paper_rule_models:
+                    out.append(Evaluation(task, dist, model, model + PAPER_RULE_SUFFIX, seed))
         return out
+
+
+def experiment_as_run(raw: dict[str, Any]) -> ExperimentConfig:
+    """A params dict's `experiment` section, read as it was run: one written before
+    `paper_rule_models` existed (a committed study's params.yaml) evaluated no paper-rule
+    variant, so its absent lists read as []. A params file itself has no such default."""
+    more = raw.get("more_seeds")
+    section = {"paper_rule_models": [], **raw}
+    if isinstance(more, dict):
+        section["more_seeds"] = {"paper_rule_models": [], **more}
+    return ExperimentConfig.model_validate(section)
 
 
 class TrackingConfig(Section):

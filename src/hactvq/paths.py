@@ -11,7 +11,7 @@ class Paths:
     task: str
     dist: str
     model: str | None = None  # trained model: act, act_vq, hact, hact_vq
-    variant: str | None = None  # evaluated variant: also hact_vq_argmax
+    variant: str | None = None  # evaluated variant: also hact_vq_argmax, hact_vq_paper
     train_seed: int | None = None  # one of experiment.train_seeds
     root: Path = Path(".")
 

@@ -52,9 +52,14 @@ PAPER_TABLE_I: dict[str, dict[str, tuple[int, int, int]]] = {
 """The paper's Table I: success rates in % per task and variant, in `PAPER_DISTS`' order."""
 
 
+PAPER_ROW_OF = {"hact_vq_paper": "hact_vq"}
+"""Variants whose paper number is another variant's row: the paper's HACT-Vq ran the paper's
+own selection rule, which is what `hact_vq_paper` runs."""
+
+
 def paper_success(task: str, dist: str, variant: str) -> int | None:
     """The paper's Table I success rate in %, or None where the paper has no such cell."""
-    row = PAPER_TABLE_I.get(task, {}).get(variant)
+    row = PAPER_TABLE_I.get(task, {}).get(PAPER_ROW_OF.get(variant, variant))
     if row is None or dist not in PAPER_DISTS:
         return None
     return row[PAPER_DISTS.index(dist)]

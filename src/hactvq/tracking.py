@@ -331,10 +331,10 @@ def run_title(tags: Mapping[str, str]) -> str:
 
     The DVC stage name (`evaluate@transfer_cube-uniform-hact_vq-0`, tag `dvc.stage`) leads
     with the stage, so the UI's run column, cut after ~25 characters, showed only that. The
-    stage is the DVC one without its `_more_seeds` / `_argmax` group suffix (the variant
-    says argmax; the seed says which)."""
+    stage is the DVC one without its `_more_seeds` / `_argmax` / `_paper_rule` group suffix
+    (the variant says which codes; the seed says which)."""
     kind = tags.get("dvc.stage", "").split("@", 1)[0] or tags.get("hactvq.stage", "")
-    kind = kind.removesuffix("_more_seeds").removesuffix("_argmax")
+    kind = kind.removesuffix("_more_seeds").removesuffix("_argmax").removesuffix("_paper_rule")
     what = tags.get("hactvq.variant") or tags.get("hactvq.model")
     seed = tags.get("hactvq.train_seed")
     parts = [

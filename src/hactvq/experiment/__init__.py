@@ -10,6 +10,6 @@ plain arguments and never reads params itself.
 common.py    the params each training reads, fingerprints, model arguments, the low-level model
 train.py     train_gcact and train_to
 encode.py    encode_codes
-evaluate.py  evaluate (and evaluate_argmax)
+evaluate.py  evaluate (and evaluate_argmax, evaluate_paper_rule)
 ```
 """

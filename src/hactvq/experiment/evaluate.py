@@ -28,7 +28,7 @@ from hactvq.config import (
 from hactvq.data.store import EpisodeStore
 from hactvq.evaluation.rollout import Policy, RolloutSpec, evaluate_policy
 from hactvq.experiment.common import load_trained
-from hactvq.models.policy import ChunkPolicy, load_policy
+from hactvq.models.policy import ChunkPolicy, load_policy, variant_settings
 from hactvq.models.pretrained import (
     POLICY_FILE,
     check_pair,
@@ -173,7 +173,7 @@ def evaluate_pretrained(
     summary = summarize(
         results, task, None, cfg.variant, demo_lengths=None, horizon=ev.max_steps, fps=scene["fps"]
     )
-    return summary, runtime_summary(results)
+    return summary | {"evaluate": cfg.evaluate.model_dump(mode="json")}, runtime_summary(results)
 
 
 def _made(folder: Path) -> Path:
@@ -219,8 +219,10 @@ def evaluate(
 ) -> tuple[dict[str, Any], dict[str, Any], list[Path]]:
     """evaluate: seeded rollouts of one variant, on `rollout_seeds(p.evaluate, first_seed)`.
 
-    Returns the eval metrics (a function of the models, params and seeds alone), the runtime
-    figures (latency, wall time) and the videos written to `video_dir`.
+    Returns the eval metrics (a function of the models, params and seeds alone; `evaluate`:
+    the inference settings the variant ran under, `p.evaluate` or, for a paper-rule variant,
+    with the paper's selection rule), the runtime figures (latency, wall time) and the videos
+    written to `video_dir`.
     """
 
     model, variant = str(paths.model), str(paths.variant)
@@ -268,4 +270,5 @@ def evaluate(
         horizon=ev.max_steps,
         fps=float(store.attrs["fps"]),
     )
-    return summary, runtime_summary(results), videos
+    used = variant_settings(variant, ev).model_dump(mode="json")
+    return summary | {"evaluate": used}, runtime_summary(results), videos

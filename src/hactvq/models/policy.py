@@ -36,7 +36,7 @@ from hactvq.models.networks import build_model as build_model
 from hactvq.models.networks import build_model_from_spec as build_model_from_spec
 from hactvq.models.networks import network_class as network_class
 from hactvq.models.pretrained import inference_settings, load_levels, save_policy_dir
-from hactvq.models.selection import SelectionRule
+from hactvq.models.selection import PAPER_RULE, SelectionRule
 from hactvq.models.to_transformer import HighLevelRegressor, TOTransformer
 from hactvq.registry import MODELS, VARIANTS
 
@@ -91,7 +91,7 @@ class TemporalEnsembler:
 class PretrainedConfig:
     """What a policy is, beside its weights: ``policy.config``."""
 
-    variant: str  # what is evaluated (hactvq.registry.VARIANTS): the model, or its argmax
+    variant: str  # what is evaluated (hactvq.registry.VARIANTS): the model or a twin of it
     model: str  # the trained model (hactvq.registry.MODELS)
     obs: ObsSpec  # what it observes: state or images, dimensions, cameras
     evaluate: EvaluateConfig  # its inference settings (ensembling, TO's samples, code period)
@@ -143,8 +143,11 @@ class ChunkPolicy(nn.Module):
     def config(self) -> PretrainedConfig:
         low = self.networks()["low"]
         argmax = getattr(self, "mode", None) == "argmax"
+        paper = getattr(self, "paper_rule", False)
         variant = next(
-            v for v, spec in VARIANTS.items() if spec.model == low.name and spec.argmax == argmax
+            v
+            for v, spec in VARIANTS.items()
+            if spec.model == low.name and spec.argmax == argmax and spec.paper_rule == paper
         )
         return PretrainedConfig(variant, low.name, low.obs, self.ev, self.scene)
 
@@ -229,7 +232,8 @@ class HierarchicalPolicy(ChunkPolicy):
     """GC-ACT low level + a high level choosing its codes.
 
     ``high`` is a ``TOTransformer`` for ``hact_vq`` (of ``ev.n_samples`` draws, the one that
-    ``ev.selection``'s rule keeps, models/selection.py; or ``argmax`` codes), or a
+    ``ev.selection``'s rule keeps, models/selection.py; with ``paper_rule`` the paper's rule,
+    ``PAPER_RULE``, and ``ev`` records it: `paper_rule_settings`; or ``argmax`` codes), or a
     ``HighLevelRegressor`` for ``hact``. The codes are chosen afresh once ``ev.code_period``
     control steps have passed since the last choice (1: at every query, the paper); with
     ``ev.ensemble_same_code`` a change of codes drops the ensembled chunks of the old ones.
@@ -244,13 +248,17 @@ class HierarchicalPolicy(ChunkPolicy):
         high: TOTransformer | HighLevelRegressor,
         argmax: bool,
         ev: EvaluateConfig,
+        paper_rule: bool = False,
     ) -> None:
         super().__init__(low.chunk_size, ev.n_action_steps, ev.temporal_ensemble_coeff)
-        _check_levels(low, high, argmax)
+        _check_levels(low, high, argmax, paper_rule)
         self.low = low
         self.high = high
         self.mode = "argmax" if argmax else "to"
-        self.ev = ev
+        self.paper_rule = paper_rule
+        self.ev = paper_rule_settings(ev) if paper_rule else ev  # what it runs under
+        # which sampled pair the TO keeps: the paper's, or evaluate.selection's
+        self.rule = PAPER_RULE if paper_rule else SelectionRule.from_config(ev)
         # control steps between two queries: one with ensembling, else the executed actions
         self.query_steps = 1 if self.ensembler is not None else ev.n_action_steps
         self.last_codes: dict[str, Tensor] = {}  # the codes in use (also for logging)
@@ -294,7 +302,7 @@ class HierarchicalPolicy(ChunkPolicy):
                 obs,
                 self.mode,  # type: ignore[arg-type]
                 self.ev.n_samples,
-                SelectionRule.from_config(self.ev),
+                self.rule,
                 generators=self.generators,
             )
         return self.high.select_codes(obs)
@@ -311,7 +319,9 @@ def _changed(old: Mapping[str, Tensor], new: Mapping[str, Tensor]) -> Tensor:
     return rows
 
 
-def _check_levels(low: HACTModule, high: HACTModule, argmax: bool) -> None:
+def _check_levels(
+    low: HACTModule, high: HACTModule, argmax: bool, paper_rule: bool = False
+) -> None:
     """Both levels of one model, built for one obs layout and one model section."""
     lo, hi = low.spec(), high.spec()
     if lo["level"] != "low" or hi["level"] != "high" or lo["model"] != hi["model"]:
@@ -330,6 +340,27 @@ def _check_levels(low: HACTModule, high: HACTModule, argmax: bool) -> None:
             )
     if argmax and not MODELS[lo["model"]].argmax:
         raise ValueError(f"model {lo['model']!r} has no argmax variant")
+    if paper_rule and not MODELS[lo["model"]].paper_rule:
+        raise ValueError(f"model {lo['model']!r} has no paper-rule variant")
+    if paper_rule and argmax:
+        raise ValueError("argmax codes choose among no samples: no selection rule to replace")
+
+
+PAPER_SELECTION = {"selection": "floor", "min_pair_prob": 0.0}
+"""`selection.PAPER_RULE` as `evaluate.*` settings: the least expected time among all samples."""
+
+
+def paper_rule_settings(ev: EvaluateConfig) -> EvaluateConfig:
+    """`ev` with the paper's selection rule (`PAPER_SELECTION`), every other setting kept:
+    what a paper-rule variant runs under, and what its eval JSON and policy.json record.
+    (The floor rule reads no `relative_floor` or `risk_weight`: they stay as `ev` has them.)"""
+    return ev.model_copy(update=PAPER_SELECTION)
+
+
+def variant_settings(variant: str, ev: EvaluateConfig) -> EvaluateConfig:
+    """The inference settings `variant` (hactvq.registry.VARIANTS) runs under, given the
+    params' `ev`: `ev` itself, or for a paper-rule variant `paper_rule_settings(ev)`."""
+    return paper_rule_settings(ev) if VARIANTS[variant].paper_rule else ev
 
 
 def build_policy(
@@ -348,9 +379,9 @@ def build_policy(
         return ACTPolicy(low, ev)
     if high is None:
         raise ValueError(f"variant {variant!r} needs a {v.model!r} high level")
-    _check_levels(low, high, v.argmax)  # before the classes: a wrong pair is one line
+    _check_levels(low, high, v.argmax, v.paper_rule)  # before the classes: one line
     assert isinstance(low, GCACT) and isinstance(high, TOTransformer | HighLevelRegressor)
-    return HierarchicalPolicy(low, high, v.argmax, ev)
+    return HierarchicalPolicy(low, high, v.argmax, ev, v.paper_rule)
 
 
 def load_policy(
@@ -365,7 +396,8 @@ def load_policy(
     Returns a policy in eval mode (``reset()``, ``select_action(obs)``) holding its networks,
     their normalizer (``policy.normalizer``) and its config (``policy.config``: variant,
     model, observations, inference settings). ``variant``: what to evaluate (default:
-    ``policy.json``'s, else the trained model itself; ``hact_vq_argmax`` for argmax codes).
+    ``policy.json``'s, else the trained model itself; ``hact_vq_argmax`` for argmax codes,
+    ``hact_vq_paper`` for the paper's selection rule).
     ``evaluate``: the inference settings; default ``policy.json``'s, else the ``evaluate``
     section of ``params``. A hierarchical model needs both levels, trained on one another.
     Every problem with the files is one ``PretrainedError`` line (models/pretrained.py).

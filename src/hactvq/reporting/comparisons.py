@@ -7,7 +7,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from hactvq.reporting.loading import by_variant
-from hactvq.reporting.markdown import VARIANTS, clustered_cell, interval, signed, table
+from hactvq.reporting.markdown import (
+    ON_REQUEST,
+    VARIANTS,
+    clustered_cell,
+    interval,
+    signed,
+    table,
+)
 from hactvq.reporting.paired import (
     Bootstrap,
     ClusteredDifference,
@@ -15,7 +22,9 @@ from hactvq.reporting.paired import (
     compare_variants,
 )
 
-PAIRS = (("hact_vq", "hact_vq_argmax"), ("hact_vq", "act"))  # (A, B): A - B is reported
+# (A, B): A - B is reported. HACT-Vq (default rule) against HACT-Vq (paper's rule): the same
+# trained models, two selection rules.
+PAIRS = (("hact_vq", "hact_vq_argmax"), ("hact_vq", "act"), ("hact_vq", "hact_vq_paper"))
 
 
 @dataclass(frozen=True)
@@ -33,11 +42,14 @@ class Compared:
 def paired_comparisons(
     evals: list[dict[str, Any]], bootstrap: Bootstrap
 ) -> tuple[list[Compared], list[str]]:
-    """Every `PAIRS` comparison the eval JSON allow, and the pairs missing one variant."""
+    """Every `PAIRS` comparison the eval JSON allow, and the pairs missing one variant (not
+    one that is evaluated only on request, `ON_REQUEST`, and that no dataset here has)."""
     groups = by_variant(evals)
+    present = {v for _, _, v in groups}
+    pairs = [(a, b) for a, b in PAIRS if not {a, b} & (ON_REQUEST - present)]
     out, missing = [], []
     for task, dist in sorted({(t, d) for t, d, _ in groups}):
-        for a, b in PAIRS:
+        for a, b in pairs:
             ea, eb = groups.get((task, dist, a)), groups.get((task, dist, b))
             if ea and eb:
                 out.append(

@@ -19,6 +19,9 @@ if TYPE_CHECKING:
 TASKS = TASK_LABELS  # Table I's sections, in order
 DISTS = {"const": "Const.", "uniform": "Unif.", "normal": "Norm.", "bimodal": "Bimodal"}
 VARIANTS = {name: v.label for name, v in REGISTRY_VARIANTS.items()}  # Table I's rows, in order
+# Evaluated only where a sweep asks (experiment.paper_rule_models): a row or a comparison of
+# one appears only where its eval JSON exist, never as "not run" in a sweep that has none.
+ON_REQUEST = frozenset(name for name, v in REGISTRY_VARIANTS.items() if v.paper_rule)
 MODELS = tuple(REGISTRY_MODELS)  # trained models (code store suffixes)
 MODEL_LABELS = {name: e.style_label for name, e in REGISTRY_MODELS.items()}
 

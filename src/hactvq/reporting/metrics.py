@@ -222,7 +222,7 @@ class EvalMetrics(BaseModel):
 
     task: str
     dist: str
-    model: str  # the evaluated variant: act, act_vq, hact, hact_vq_argmax, hact_vq
+    model: str  # the evaluated variant (registry.VARIANTS): act, ..., hact_vq_argmax, hact_vq_paper
     episodes: int = Field(ge=1)
     success_rate: float = Field(ge=0, le=1)
     success_ci95: tuple[float, float]

@@ -5,7 +5,9 @@ A number that a setting was chosen on is not a test of that setting (issue 26), 
 report names its rollout seeds' range (config.Params.seed_ranges: tuning or report seeds)
 and lists the settings chosen there (`CHOICES`, the project's record of where each was
 chosen). `PAPER_RULES` are the rules the paper states; `departures` lists those a params
-file breaks. Both read the raw params dict, so the report of a study whose params.yaml
+file breaks. A variant that runs a rule the paper's way whatever the params say (HACT-Vq
+(paper's rule): the selection rule) is named beside that rule's departure, which does not hold
+for its rows. All read the raw params dict, so the report of a study whose params.yaml
 predates a field (a committed study) still says them.
 Pure: dicts in, markdown lines out.
 """
@@ -52,6 +54,15 @@ class Rule:
     image_only: bool = False  # a rule of the image input: void with state observations
     # (dotted key, value): the rule holds only where that key has that value (or is absent)
     only_if: tuple[str, Any] | None = None
+    # the variants that keep this rule whatever the params say, and the experiment lists that
+    # ask for them: the departure is not theirs
+    kept_by: tuple[str, ...] = ()
+
+
+# HACT-Vq (paper's rule) (registry: paper_rule) replaces the evaluate settings' selection rule
+# with the paper's; experiment.paper_rule_models (and more_seeds') ask for it.
+PAPER_RULE_VARIANT = "HACT-Vq (paper's rule)"
+PAPER_RULE_LISTS = ("experiment.paper_rule_models", "experiment.more_seeds.paper_rule_models")
 
 
 PAPER_RULES = (
@@ -62,12 +73,18 @@ PAPER_RULES = (
         "Sec. V-A: TO's input is the images s_t = (I_t)",
         image_only=True,
     ),
-    Rule("evaluate.selection", "floor", "Sec. IV-B: the sample of minimum expected time cost"),
+    Rule(
+        "evaluate.selection",
+        "floor",
+        "Sec. IV-B: the sample of minimum expected time cost",
+        kept_by=PAPER_RULE_LISTS,
+    ),
     Rule(
         "evaluate.min_pair_prob",
         0,
         "Sec. IV-B: the sample of minimum expected time cost",
         only_if=("evaluate.selection", "floor"),
+        kept_by=PAPER_RULE_LISTS,
     ),
     Rule("models.*.vq.commitment_weight", 1, "eq. 3-5: both VQ terms weighted 1"),
     Rule("models.*.vq.revive_dead_codes", False, "eq. 2-3: a plain VQ-VAE, no code revival"),
@@ -182,6 +199,12 @@ def chosen_on(raw: Mapping[str, Any], seeds: Sequence[int]) -> list[tuple[str, A
     ]
 
 
+def kept_by(raw: Mapping[str, Any], rule: Rule) -> bool:
+    """Whether `raw`'s sweep evaluates a variant that keeps `rule` the paper's way (a
+    non-empty `rule.kept_by` list; absent in a params file that predates it)."""
+    return any(isinstance(v := lookup(raw, k), list) and v for k in rule.kept_by)
+
+
 def _shown(value: Any) -> str:
     return (
         "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
@@ -211,16 +234,21 @@ def protocol_lines(raw: Mapping[str, Any] | None, seeds: Sequence[int]) -> list[
         lines.append("No setting was chosen on these seeds.")
     lines += [
         "",
-        "**Departures from the paper** active for every number below (the rules "
-        "the paper states; where it is silent, this repository's choices are not "
-        "departures, docs/DESIGN.md):",
+        "**Departures from the paper** active for every number below, except where a "
+        "row names a variant that keeps the paper's rule (the rules the paper states; where "
+        "it is silent, this repository's choices are not departures, docs/DESIGN.md):",
         "",
     ]
     found = departures(raw)
     if not found:
         return [*lines, "None.", ""]
     rows = [
-        f"| `{d.key}` | {_shown(d.value)} | {_shown(d.rule.paper)} | {d.rule.where} |"
+        f"| `{d.key}` | {_shown(d.value)} | {_shown(d.rule.paper)} | {d.rule.where}"
+        + (
+            f"; not for {PAPER_RULE_VARIANT}, which runs the paper's rule |"
+            if kept_by(raw, d.rule)
+            else " |"
+        )
         for d in found
     ]
     return [

@@ -117,10 +117,10 @@ class ReportSpec:
         are validated, so a committed study's params.yaml, written under an older schema, is
         read as it was run (the protocol section reads the rest raw, protocol.py).
         ``codes_dir``: the code stores for the t-SNE figures, where they are not under `root`."""
-        from hactvq.config import ExperimentConfig, ReportConfig
+        from hactvq.config import ReportConfig, experiment_as_run
 
         root = Path(root)
-        exp = ExperimentConfig.model_validate(raw["experiment"])
+        exp = experiment_as_run(raw["experiment"])
         rep = ReportConfig.model_validate(raw["report"])
         return cls(
             eval_dir=root / EVAL_DIR,

@@ -9,6 +9,7 @@ from typing import Any
 from hactvq.reporting.loading import codebook_stats, horizon_mean
 from hactvq.reporting.markdown import (
     DISTS,
+    ON_REQUEST,
     TASKS,
     VARIANTS,
     eval_name,
@@ -26,7 +27,9 @@ def table_one(evals: list[dict[str, Any]]) -> list[str]:
     by_cell = {(r["task"], r["dist"], r["model"]): r for r in evals}
     tasks = list(TASKS) + sorted({r["task"] for r in evals} - set(TASKS))
     dists = list(DISTS) + sorted({r["dist"] for r in evals} - set(DISTS))
-    variants = list(VARIANTS) + sorted({r["model"] for r in evals} - set(VARIANTS))
+    present = {r["model"] for r in evals}
+    shown = [v for v in VARIANTS if v not in ON_REQUEST or v in present]
+    variants = shown + sorted(present - set(VARIANTS))
     lines = [
         "## Table I: success rates",
         "",
@@ -41,6 +44,7 @@ def table_one(evals: list[dict[str, Any]]) -> list[str]:
         'there is a multiple of 10%); the paper has no Bimodal dataset. A cell is "not run" '
         "when its eval JSON is absent.",
         "",
+        *_paper_rule_note(present & ON_REQUEST),
     ]
     for task in tasks:
         header: list[str] = ["model"]
@@ -59,6 +63,21 @@ def table_one(evals: list[dict[str, Any]]) -> list[str]:
             rows.append(row)
         lines += [f"### {TASKS.get(task, task)} (`{task}`)", "", *table(header, rows), ""]
     return lines
+
+
+def _paper_rule_note(variants: set[str]) -> list[str]:
+    """What a paper-rule row is, where the table has one."""
+    if not variants:
+        return []
+    names = ", ".join(f"{VARIANTS[v]} (`{v}`)" for v in VARIANTS if v in variants)
+    return [
+        f"{names}: the same trained models as the row above it, their TO-Transformer keeping "
+        "the least expected time among all its sampled (h, z) pairs, the paper's rule (Sec. "
+        "IV-B: `evaluate.selection: floor`, `evaluate.min_pair_prob: 0`), in place of "
+        '`evaluate.selection`\'s; every other setting as for the other rows. Its "paper" '
+        "column is the paper's HACT-Vq, which ran that rule.",
+        "",
+    ]
 
 
 def codebook_usage(evals: list[dict[str, Any]], metrics: list[dict[str, Any]]) -> list[str]:
