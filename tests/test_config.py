@@ -124,6 +124,17 @@ def test_model_lists_follow_the_registry(params_raw: dict) -> None:
     assert "experiment.high_models must list the hierarchical models" in _error(params_raw)
     exp["high_models"], exp["argmax_models"] = ["hact_vq"], ["act"]
     assert "experiment.argmax_models ['act'] have no argmax variant" in _error(params_raw)
+    exp["argmax_models"] = []
+    exp["paper_rule_models"] = ["act"]  # the paper's rule picks among the TO's samples
+    assert "experiment.paper_rule_models ['act'] have no TO-Transformer high level" in _error(
+        params_raw
+    )
+    exp["paper_rule_models"] = ["hact"]
+    assert "experiment.paper_rule_models ['hact'] are not in experiment.models" in _error(
+        params_raw
+    )
+    exp["models"], exp["high_models"] = ["act", "hact", "hact_vq"], ["hact", "hact_vq"]
+    assert "paper_rule_models ['hact'] have no TO-Transformer" in _error(params_raw)
     exp["models"] = ["act", "diffusion"]
     assert "experiment.models.1" in _error(params_raw)
 
@@ -501,6 +512,7 @@ def _more_seeds(raw: dict, **block: list) -> dict:
         "models": [],
         "high_models": [],
         "argmax_models": [],
+        "paper_rule_models": [],
         **block,
     }
     return raw
@@ -529,8 +541,24 @@ def test_more_seeds_add_seeds_to_their_cells_only(params_raw: dict) -> None:
         ({"dists": ["bimodal"]}, "experiment.more_seeds.dists ['bimodal'] are not in"),
         ({"models": ["hact_vq"], "high_models": []}, "experiment.more_seeds.high_models must"),
         ({"train_seeds": [5, 5]}, "experiment.more_seeds.train_seeds has duplicates"),
+        (  # the default profile evaluates no paper-rule variant: its more seeds neither
+            {"models": ["hact_vq"], "high_models": ["hact_vq"], "paper_rule_models": ["hact_vq"]},
+            "experiment.more_seeds.paper_rule_models ['hact_vq'] are not in "
+            "experiment.paper_rule_models",
+        ),
+        (
+            {"models": ["act"], "paper_rule_models": ["act"]},
+            "experiment.more_seeds.paper_rule_models ['act'] have no TO-Transformer",
+        ),
     ],
-    ids=["seed-twice", "dist-outside", "high-models", "duplicate-seed"],
+    ids=[
+        "seed-twice",
+        "dist-outside",
+        "high-models",
+        "duplicate-seed",
+        "paper-outside",
+        "paper-act",
+    ],
 )
 def test_bad_more_seeds_are_named(params_raw: dict, block: dict, fragment: str) -> None:
     assert fragment in _error(_more_seeds(params_raw, **block))
@@ -589,17 +617,25 @@ def _dvc_evaluations(p: dict) -> set[str]:
     }
 
 
-@pytest.mark.parametrize("more_argmax", [["hact_vq"], []], ids=["argmax", "no-argmax"])
-def test_the_study_expects_exactly_what_dvc_yaml_evaluates(params_raw: dict, more_argmax) -> None:
-    # the more seeds' own argmax list decides their argmax evaluations, as dvc.yaml's
-    # evaluate_argmax_more_seeds does (a study counting its outer list would wait forever)
-    from hactvq.study import expected_evals
+@pytest.mark.parametrize(
+    ("more_argmax", "paper", "more_paper"),
+    [(["hact_vq"], [], []), ([], [], []), ([], ["hact_vq"], ["hact_vq"]), ([], ["hact_vq"], [])],
+    ids=["argmax", "no-argmax", "paper-rule", "paper-rule-not-more"],
+)
+def test_the_study_expects_exactly_what_dvc_yaml_evaluates(
+    params_raw: dict, more_argmax, paper, more_paper
+) -> None:
+    # the more seeds' own argmax (paper-rule) list decides their argmax (paper-rule)
+    # evaluations, as dvc.yaml's evaluate_argmax_more_seeds (evaluate_paper_rule_more_seeds)
+    # does (a study counting its outer list would wait forever)
+    from hactvq.study import dataset_evals, expected_evals
 
     params_raw["experiment"].update(
         dists=["uniform", "normal"],
         models=["act", "hact_vq"],
         high_models=["hact_vq"],
         argmax_models=["hact_vq"],
+        paper_rule_models=paper,
     )
     raw = _more_seeds(
         params_raw,
@@ -608,12 +644,18 @@ def test_the_study_expects_exactly_what_dvc_yaml_evaluates(params_raw: dict, mor
         models=["hact_vq"],
         high_models=["hact_vq"],
         argmax_models=more_argmax,
+        paper_rule_models=more_paper,
     )
     p = validate(raw)
     evals = expected_evals(p)
     assert len(evals) == len(set(evals))
     assert set(evals) == _dvc_evaluations(p.model_dump())
     assert ("transfer_cube-normal-hact_vq_argmax-s7" in evals) == bool(more_argmax)
+    assert ("transfer_cube-uniform-hact_vq_paper-s0" in evals) == bool(paper)
+    assert ("transfer_cube-normal-hact_vq_paper-s7" in evals) == bool(more_paper)
+    paper_cells = {e for e in dataset_evals(p, "transfer_cube-uniform") if "_paper-" in e}
+    seeds = p.experiment.train_seeds if paper else []
+    assert paper_cells == {f"transfer_cube-uniform-hact_vq_paper-s{s}" for s in seeds}
 
 
 def test_a_stage_takes_the_more_seeds_of_its_cell_only(params_raw: dict) -> None:
@@ -652,6 +694,8 @@ def test_the_paper_preset_keeps_the_papers_rules() -> None:
         assert vq.revive_dead_codes is False and vq.revive_until is None
     assert p.sim.obs_type == "image" and p.high.image_encoder == "own"
     assert departures(raw) == []
+    # its rule is the paper's: a paper-rule variant would roll out what hact_vq does
+    assert p.experiment.paper_rule_models == [] == p.experiment.more_seeds.paper_rule_models
     default = {d.key for d in departures(compose_profile("default", REPO / "conf"))}
     assert default == {
         "sim.obs_type",
@@ -663,6 +707,41 @@ def test_the_paper_preset_keeps_the_papers_rules() -> None:
     relative = _with(compose_profile("default", REPO / "conf"), "evaluate.selection", "relative")
     found = {d.key: d.value for d in departures(relative)}
     assert found.get("evaluate.selection") == "relative" and "evaluate.min_pair_prob" not in found
+
+
+def test_the_paper_rule_variant_is_no_departure_of_its_own_rows() -> None:
+    """The protocol's departures table: a sweep with HACT-Vq (paper's rule) names it beside
+    the selection rule's departures (which hold for every other row), and beside no other."""
+    from hactvq.reporting.protocol import protocol_lines
+
+    raw = compose_profile("default", REPO / "conf")
+    seeds = list(range(1_000_000, 1_000_010))
+    assert "not for HACT-Vq" not in "\n".join(protocol_lines(raw, seeds))
+    raw["experiment"]["paper_rule_models"] = ["hact_vq"]
+    rows = [ln for ln in protocol_lines(raw, seeds) if ln.startswith("| `")]
+    exempt = [ln for ln in rows if "not for HACT-Vq (paper's rule)" in ln]
+    assert [ln.split("`")[1] for ln in exempt] == ["evaluate.min_pair_prob"]
+    assert len(rows) == 4  # the default's four departures, still listed
+    relative = _with(raw, "evaluate.selection", "relative")
+    exempt = [ln for ln in protocol_lines(relative, seeds) if "not for HACT-Vq" in ln]
+    assert [ln.split("`")[1] for ln in exempt] == ["evaluate.selection"]
+
+
+def test_committed_studies_predating_paper_rule_models_read_as_none(tmp_path) -> None:
+    """A committed study's params.yaml, written before experiment.paper_rule_models, is read
+    as it was run (report.ReportSpec.from_params: `hactvq study report`): no paper-rule
+    evaluation; a params file itself must name the key."""
+    from hactvq.reporting.report import ReportSpec
+
+    studies = sorted((REPO / "studies").glob("*/params.yaml"))
+    assert studies
+    for path in studies:
+        raw = yaml.safe_load(path.read_text())
+        spec = ReportSpec.from_params(tmp_path, raw)
+        assert spec.cells and not any("_paper-" in c for c in spec.cells), path
+    raw = compose_profile("default", REPO / "conf")
+    del raw["experiment"]["paper_rule_models"]
+    assert "experiment.paper_rule_models" in _error(raw)
 
 
 def _with(raw: dict, dotted: str, value) -> dict:

@@ -111,7 +111,10 @@ def _known_paths(name: str, keys: dict[str, str]) -> set[str]:
     from hactvq.paths import Paths
 
     model = keys.get("model")
-    variant = f"{model}_argmax" if name.startswith("evaluate_argmax") else model
+    suffix = {"evaluate_argmax": "_argmax", "evaluate_paper_rule": "_paper"}.get(
+        name.removesuffix("_more_seeds"), ""
+    )
+    variant = None if model is None else model + suffix
     seed = SEED if "seed" in keys else None
     cell = Paths(keys.get("task", "T"), keys.get("dist", "D"), model, variant, seed)
     script = STAGES[name]["cmd"].split()[1].removeprefix("stages/").removesuffix(".py")
@@ -155,3 +158,47 @@ def test_the_committed_lock_holds_only_stages_the_pipeline_defines() -> None:
     ).stdout.split()
     locked = yaml.safe_load((REPO / "dvc.lock").read_text())["stages"]
     assert names and sorted(set(locked) - set(names)) == []
+
+
+@pytest.mark.parametrize("paper", [["hact_vq"], []], ids=["paper-rule", "none"])
+def test_dvc_renders_a_paper_rule_stage_per_cell_of_the_models_that_ask(
+    tmp_path: Path, params_raw: dict, paper: list[str]
+) -> None:
+    """`dvc stage list` of dvc.yaml under params naming experiment.paper_rule_models (and its
+    more seeds'): an evaluate_paper_rule stage for each evaluation the study expects of those
+    models (config.ExperimentConfig.evaluations), none for []."""
+    import subprocess
+    import sys
+
+    from hactvq.config import dumps_params, validate
+
+    exp = params_raw["experiment"]
+    exp["paper_rule_models"] = paper
+    exp["more_seeds"] |= {
+        "train_seeds": [7],
+        "dists": ["normal"],
+        "models": ["hact_vq"],
+        "high_models": ["hact_vq"],
+        "paper_rule_models": paper,
+    }
+    more = validate(params_raw).experiment.more_seeds
+    (tmp_path / "dvc.yaml").write_text((REPO / "dvc.yaml").read_text())
+    (tmp_path / "params.yaml").write_text(dumps_params(params_raw))
+    dvc = Path(sys.executable).with_name("dvc")
+    subprocess.run([str(dvc), "init", "--no-scm", "-q"], cwd=tmp_path, check=True)
+    names = subprocess.run(
+        [str(dvc), "stage", "list", "--name-only"],
+        cwd=tmp_path,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
+    rendered = {n for n in names if n.startswith("evaluate_paper_rule")}
+    want = {
+        f"evaluate_paper_rule{'_more_seeds' * (e.train_seed in more.train_seeds)}"
+        f"@{e.task}-{e.dist}-{e.model}-{e.train_seed}"
+        for e in validate(params_raw).experiment.evaluations()
+        if e.variant == f"{e.model}_paper"
+    }
+    assert rendered == want and bool(rendered) == bool(paper)
+    assert "evaluate_paper_rule_more_seeds@transfer_cube-normal-hact_vq-7" in want or not paper

@@ -527,6 +527,10 @@ def test_evaluate_stage_rolls_out_the_report_seeds(tmp_path, monkeypatch, varian
     summary, _, _ = stage.evaluate(p, paths, tmp_path / "videos")
     assert seen == [list(range(1_000_000, 1_000_007))] == [list(p.seed_ranges()["report"])]
     assert summary["seeds"] == seen[0]
+    # the settings it ran under: the params', a paper-rule variant's with the paper's rule
+    paper = {"selection": "floor", "min_pair_prob": 0.0} if VARIANTS[variant].paper_rule else {}
+    assert summary["evaluate"] == p.evaluate.model_dump(mode="json") | paper
+    assert p.evaluate.min_pair_prob > 0  # the default departs from the paper: a change to see
     tool = argparse.Namespace(seed=None)
     ranges, n = p.seed_ranges(), p.evaluate.episodes
     assert _first_seed(tool, p.evaluate) == p.evaluate.tuning_seed == 100_000
@@ -777,6 +781,47 @@ def _add_strict(path, held: int) -> None:
         "strict_success_ci95": list(wilson_interval(held, m["episodes"])),
     }
     path.write_text(json.dumps(m))
+
+
+def test_report_shows_the_paper_rule_row_and_pair_only_where_they_were_run(tmp_path) -> None:
+    """HACT-Vq (paper's rule): no row, pair or note in a report without its eval JSON; with
+    them, its Table I row (beside the paper's HACT-Vq, which ran that rule) and the paired
+    comparison HACT-Vq − HACT-Vq (paper's rule) on the datasets that have both."""
+    from hactvq.reporting.report import ReportSpec, build_report
+
+    eval_dir, figs = tmp_path / "eval", tmp_path / "figures"
+    for p in (eval_dir, figs):
+        p.mkdir()
+    _write_eval(eval_dir, TASK, "uniform", "act", 3, 10)
+    _write_eval(eval_dir, TASK, "uniform", "hact_vq", 8, 10, 90)
+    _write_eval(eval_dir, TASK, "bimodal", "hact_vq", 10, 10, 80)
+    out = tmp_path / "README.md"
+
+    def build() -> str:
+        spec = ReportSpec(
+            eval_dir, tmp_path / "m", figs, tmp_path / "c", out, figs, 200, bootstrap=BOOT
+        )
+        build_report(spec)
+        return out.read_text()
+
+    assert "paper's rule" not in build()
+    _write_eval(eval_dir, TASK, "uniform", "hact_vq_paper", 6, 10, 80)
+    md = build()
+    cube_transfer = md.split("### Cube Transfer")[1].split("###")[0]
+    rows = [ln for ln in cube_transfer.splitlines() if ln.startswith("| HACT-Vq")]
+    names = ["| HACT-Vq (w/o TO)", "| HACT-Vq", "| HACT-Vq (paper's rule)"]
+    assert [r.split(" |")[0] for r in rows] == names  # the paper's rule beside the default's
+    cells = [c.strip() for c in rows[2].strip("|").split("|")]
+    assert cells[3].startswith("60% [") and cells[4] == "80%"  # Unif.: ours, the paper's HACT-Vq
+    assert "HACT-Vq (paper's rule) (`hact_vq_paper`): the same trained models" in md
+    paired = md.split("## Paired comparisons")[1].split("\n## ")[0]
+    # training seed 0: hact_vq succeeds on rollouts 0-7, the paper's rule on 0-5: +20 points,
+    # 2 discordant rollouts (McNemar p 2 / 2^2); both succeed on 0-5, 90 - 80 steps each
+    [row] = [ln for ln in paired.splitlines() if "HACT-Vq − HACT-Vq (paper's rule)" in ln]
+    assert row.startswith(f"| {TASK}-uniform | HACT-Vq − HACT-Vq (paper's rule) | 1 × 10 | +20.0 ⟨")
+    assert "| 0.5 (2/0) |" in row and "| +0.20 ⟨+0.20, +0.20⟩ (6) |" in row
+    assert f"{TASK}-bimodal: HACT-Vq (paper's rule) not run" in paired  # run elsewhere here
+    assert f"| {TASK}-uniform-hact_vq_paper-s0 | 10 |" in md  # the evaluation's details
 
 
 def test_report_paired_section_is_stable_and_shows_strict_success(tmp_path) -> None:

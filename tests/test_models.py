@@ -26,6 +26,7 @@ from hactvq.models import (
     network_class,
 )
 from hactvq.models.layers import causal_mask, sine_position_2d, sinusoidal_table
+from hactvq.models.policy import PAPER_SELECTION
 from hactvq.models.selection import PAPER_RULE, SelectionRule, choose
 from hactvq.registry import MODELS, VARIANTS
 from tests import model_utils
@@ -657,6 +658,37 @@ def test_policy_chooses_by_the_params_selection_rule() -> None:
         high.select_codes = spy  # type: ignore[method-assign]
         policy.select_action(obs_of(make_batch(b=1)))
         assert seen[-1] == want, ev
+
+
+def test_the_paper_rule_variant_chooses_by_the_papers_rule_whatever_the_params_say() -> None:
+    """hact_vq_paper: the same networks, the TO keeping the least expected time among all
+    samples (PAPER_RULE) under every evaluate.selection; its config records floor 0 and the
+    params' other settings, hact_vq beside it keeps the params' rule."""
+    seen: dict[str, SelectionRule] = {}
+    for ev in ({}, {"selection": "risk", "risk_weight": 12.0}, {"selection": "relative"}):
+        params_rule = SelectionRule.from_config(eval_config(**ev))
+        for variant in ("hact_vq", "hact_vq_paper"):
+            policy = make_policy(variant, **ev, n_samples=7)
+            high = policy.high
+
+            def spy(obs, mode, n, rule, generators=None, high=high, variant=variant):  # type: ignore[no-untyped-def]
+                seen[variant] = rule
+                return type(high).select_codes(high, obs, mode, n, rule, generators)
+
+            high.select_codes = spy  # type: ignore[method-assign]
+            policy.select_action(obs_of(make_batch(b=1)))
+            assert policy.config.variant == variant
+        assert seen["hact_vq"] == params_rule, ev
+        assert seen["hact_vq_paper"] == PAPER_RULE, ev
+        used = make_policy("hact_vq_paper", **ev, n_samples=7).config.evaluate.model_dump()
+        asked = eval_config(**ev, n_samples=7).model_dump()
+        assert (used["selection"], used["min_pair_prob"]) == ("floor", 0.0)
+        assert {k: v for k, v in used.items() if k not in PAPER_SELECTION} == {
+            k: v for k, v in asked.items() if k not in PAPER_SELECTION
+        }
+    with pytest.raises(ValueError, match="needs a 'hact_vq' low level"):
+        build_policy("hact_vq_paper", make("hact"), make("hact_high"), eval_config())
+    assert [v for v, spec in VARIANTS.items() if spec.paper_rule] == ["hact_vq_paper"]
 
 
 def test_level_mismatch_is_rejected() -> None:

@@ -34,7 +34,9 @@ def _actions(policy: ChunkPolicy, steps: int = 3) -> torch.Tensor:
     return torch.stack([policy.select_action(obs) for _ in range(steps)])
 
 
-@pytest.mark.parametrize("variant", ["act", "act_vq", "hact", "hact_vq", "hact_vq_argmax"])
+@pytest.mark.parametrize(
+    "variant", ["act", "act_vq", "hact", "hact_vq", "hact_vq_argmax", "hact_vq_paper"]
+)
 def test_a_saved_policy_loads_back_in_one_call(tmp_path: Path, variant: str) -> None:
     policy = make_policy(variant, n_action_steps=1, temporal_ensemble_coeff=0.01)
     written = policy.save_pretrained(tmp_path)

@@ -150,6 +150,17 @@ def test_disabled_tracking_writes_nothing(tmp_db) -> None:
         ),
         (
             {
+                "dvc.stage": "evaluate_paper_rule_more_seeds@insertion-normal-hact_vq-2",
+                "hactvq.task": "insertion",
+                "hactvq.dist": "normal",
+                "hactvq.model": "hact_vq",
+                "hactvq.train_seed": "2",
+                "hactvq.variant": "hact_vq_paper",
+            },
+            "hact_vq_paper · insertion · normal · s2 · evaluate",
+        ),
+        (
+            {
                 "dvc.stage": "train_to@transfer_cube-uniform-hact-1",
                 "hactvq.task": "transfer_cube",
                 "hactvq.dist": "uniform",
