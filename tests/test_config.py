@@ -716,12 +716,16 @@ def test_the_paper_rule_variant_is_no_departure_of_its_own_rows() -> None:
 
     raw = compose_profile("default", REPO / "conf")
     seeds = list(range(1_000_000, 1_000_010))
-    assert "not for HACT-Vq" not in "\n".join(protocol_lines(raw, seeds))
+    before = "\n".join(protocol_lines(raw, seeds))
+    assert "not for HACT-Vq" not in before and "except where a row" not in before
     raw["experiment"]["paper_rule_models"] = ["hact_vq"]
     rows = [ln for ln in protocol_lines(raw, seeds) if ln.startswith("| `")]
     exempt = [ln for ln in rows if "not for HACT-Vq (paper's rule)" in ln]
     assert [ln.split("`")[1] for ln in exempt] == ["evaluate.min_pair_prob"]
     assert len(rows) == 4  # the default's four departures, still listed
+    assert "every number below, except where a row names a variant" in "\n".join(
+        protocol_lines(raw, seeds)
+    )
     relative = _with(raw, "evaluate.selection", "relative")
     exempt = [ln for ln in protocol_lines(relative, seeds) if "not for HACT-Vq" in ln]
     assert [ln.split("`")[1] for ln in exempt] == ["evaluate.selection"]

@@ -232,23 +232,21 @@ def protocol_lines(raw: Mapping[str, Any] | None, seeds: Sequence[int]) -> list[
         )
     else:
         lines.append("No setting was chosen on these seeds.")
+    found = departures(raw)
+    kept = [d for d in found if kept_by(raw, d.rule)]
+    but = ", except where a row names a variant that keeps the paper's rule" if kept else ""
     lines += [
         "",
-        "**Departures from the paper** active for every number below, except where a "
-        "row names a variant that keeps the paper's rule (the rules the paper states; where "
-        "it is silent, this repository's choices are not departures, docs/DESIGN.md):",
+        f"**Departures from the paper** active for every number below{but} (the rules "
+        "the paper states; where it is silent, this repository's choices are not "
+        "departures, docs/DESIGN.md):",
         "",
     ]
-    found = departures(raw)
     if not found:
         return [*lines, "None.", ""]
     rows = [
         f"| `{d.key}` | {_shown(d.value)} | {_shown(d.rule.paper)} | {d.rule.where}"
-        + (
-            f"; not for {PAPER_RULE_VARIANT}, which runs the paper's rule |"
-            if kept_by(raw, d.rule)
-            else " |"
-        )
+        + (f"; not for {PAPER_RULE_VARIANT}, which runs the paper's rule |" if d in kept else " |")
         for d in found
     ]
     return [
