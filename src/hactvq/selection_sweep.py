@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import yaml
 
 from hactvq.config import compose_profile, dump_params, load_params, validate
 from hactvq.io import write_json
@@ -427,8 +428,8 @@ def _summary(found: list[Cell]) -> list[str]:
     return table(SUMMARY_HEADER, rows)
 
 
-def _section(folder: Path, p: Any, bs: Bootstrap) -> list[str]:
-    found = cells(folder, p.experiment.dists, bs)
+def _section(folder: Path, dists: list[str], bs: Bootstrap) -> list[str]:
+    found = cells(folder, dists, bs)
     return [
         *table(HEADER, [c.row() for c in found]),
         "",
@@ -455,20 +456,38 @@ def _choice(found: list[Cell], seeds: str) -> list[str]:
     ]
 
 
+@dataclass(frozen=True)
+class _Read:
+    """What the tables read of a sweep's params.yaml, read raw: a committed file stays
+    readable when later code adds params."""
+
+    dists: list[str]
+    first: dict[str, int]  # the first rollout seed of "tuning" and of "report"
+    bootstrap: Bootstrap
+
+    @classmethod
+    def of(cls, path: Path) -> _Read:
+        raw = yaml.safe_load(path.read_text())
+        ev, rep = raw["evaluate"], raw["report"]
+        return cls(
+            list(raw["experiment"]["dists"]),
+            {"tuning": int(ev["tuning_seed"]), "report": int(ev["seed"])},
+            Bootstrap(int(rep["bootstrap_resamples"]), int(rep["bootstrap_seed"]), "percentile"),
+        )
+
+
 def chosen(root: Path | None = None) -> str | None:
     """The rule chosen on studies/selection/tuning/ (`chosen_rule`)."""
     d = out_dir(root or repo_root())
-    p = load_params(d / "params.yaml")
-    bs = Bootstrap(p.report.bootstrap_resamples, p.report.bootstrap_seed, "percentile")
-    return chosen_rule(cells(d / "tuning", p.experiment.dists, bs))
+    r = _Read.of(d / "params.yaml")
+    return chosen_rule(cells(d / "tuning", r.dists, r.bootstrap))
 
 
 def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) -> Path:
     """Write studies/selection/README.md from its tuning/ and report/ folders; its path."""
     root = root or repo_root()
     d = out_dir(root)
-    p = load_params(d / "params.yaml")
-    bs = bootstrap or Bootstrap(p.report.bootstrap_resamples, p.report.bootstrap_seed, "percentile")
+    bs = bootstrap or _Read.of(d / "params.yaml").bootstrap
     lines = [
         "# The selection study (issue 29): which sampled (h, z) time optimisation keeps",
         "",
@@ -491,14 +510,13 @@ def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) ->
 
 def _sweep_sections(d: Path, bs: Bootstrap, base: Path) -> list[str]:
     """The tables of one sweep folder (studies/selection/ or a study's subfolder)."""
-    p = load_params(d / "params.yaml")
+    r = _Read.of(d / "params.yaml")
     what = "" if d == base else f", the `{d.name}` study's models (conf/{d.name}.yaml)"
     lines = []
-    first = {"tuning": p.evaluate.tuning_seed, "report": p.evaluate.seed}
     for seeds, title in (("tuning", "Tuning seeds"), ("report", "Report seeds")):
         if (d / seeds).is_dir():
-            lines += [f"## {title} ({first[seeds]}..){what}", ""]
-            lines += _section(d / seeds, p, bs)
+            lines += [f"## {title} ({r.first[seeds]}..){what}", ""]
+            lines += _section(d / seeds, r.dists, bs)
     return lines
 
 
