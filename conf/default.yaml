@@ -205,10 +205,11 @@ evaluate:
   n_action_steps: 1            # query every step...
   temporal_ensemble_coeff: 0.01  # ...and average the overlapping chunks (ACT's m)
   n_samples: 10                # TO's (h, z) samples per query
-  selection: floor             # which sampled pair wins (models/selection.py); floor with
-  min_pair_prob: 0.2           # 0 is the paper (any sampled pair may win on time; reports/stability)
-  relative_floor: 0.5          # relative: pairs at least this x the most probable sample's
+  selection: risk              # which sampled pair wins (models/selection.py), chosen on the
+                               # tuning seeds by the selection study (studies/selection)
   risk_weight: 10.0            # risk: steps charged per nat below the most probable sample
+  min_pair_prob: 0.2           # floor (unused by risk); floor at 0 is the paper's rule
+  relative_floor: 0.5          # relative (unused by risk): pairs at least this x the best's
   code_period: 1               # 1: the high level chooses at every query (the paper)
   ensemble_same_code: false    # false: ensemble every chunk (the paper)
   video_camera: top

@@ -699,7 +699,7 @@ def test_the_paper_preset_keeps_the_papers_rules() -> None:
     default = {d.key for d in departures(compose_profile("default", REPO / "conf"))}
     assert default == {
         "sim.obs_type",
-        "evaluate.min_pair_prob",
+        "evaluate.selection",  # risk; the floor it leaves unused is no departure
         "models.hact_vq.vq.commitment_weight",
         "models.hact_vq.vq.revive_dead_codes",
     }  # act_vq is not in its sweep
@@ -721,14 +721,14 @@ def test_the_paper_rule_variant_is_no_departure_of_its_own_rows() -> None:
     raw["experiment"]["paper_rule_models"] = ["hact_vq"]
     rows = [ln for ln in protocol_lines(raw, seeds) if ln.startswith("| `")]
     exempt = [ln for ln in rows if "not for HACT-Vq (paper's rule)" in ln]
-    assert [ln.split("`")[1] for ln in exempt] == ["evaluate.min_pair_prob"]
+    assert [ln.split("`")[1] for ln in exempt] == ["evaluate.selection"]
     assert len(rows) == 4  # the default's four departures, still listed
     assert "every number below, except where a row names a variant" in "\n".join(
         protocol_lines(raw, seeds)
     )
-    relative = _with(raw, "evaluate.selection", "relative")
-    exempt = [ln for ln in protocol_lines(relative, seeds) if "not for HACT-Vq" in ln]
-    assert [ln.split("`")[1] for ln in exempt] == ["evaluate.selection"]
+    floor = _with(raw, "evaluate.selection", "floor")  # the 0.2 floor departs by its value
+    exempt = [ln for ln in protocol_lines(floor, seeds) if "not for HACT-Vq" in ln]
+    assert [ln.split("`")[1] for ln in exempt] == ["evaluate.min_pair_prob"]
 
 
 def test_committed_studies_predating_paper_rule_models_read_as_none(tmp_path) -> None:

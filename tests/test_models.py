@@ -644,7 +644,7 @@ def test_policy_chooses_by_the_params_selection_rule() -> None:
     """evaluate.selection and its setting reach the TO's choice (policy -> select_codes)."""
     seen: list[SelectionRule] = []
     for ev, want in (
-        ({}, SelectionRule("floor", 0.2, 0.5, 10.0)),  # the smoke profile's: the default's
+        ({}, SelectionRule("risk", 0.2, 0.5, 10.0)),  # the smoke profile's: the default's
         ({"selection": "relative", "relative_floor": 0.3}, SelectionRule("relative", 0.2, 0.3, 10)),
         ({"selection": "risk", "risk_weight": 12.0}, SelectionRule("risk", 0.2, 0.5, 12.0)),
     ):

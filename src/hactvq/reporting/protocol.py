@@ -33,7 +33,14 @@ class Choice:
 # The stability study (issue 10) chose these on the pipeline's seeds of the time, which are
 # the tuning seeds now (evaluate.tuning_seed).
 STABILITY_SEEDS = range(100_000, 100_050)
+# The selection study (issue 29) chose the rule on the tuning seeds.
+SELECTION_SEEDS = range(100_000, 100_050)
 CHOICES = (
+    Choice(
+        ("evaluate.selection", "evaluate.risk_weight"),
+        SELECTION_SEEDS,
+        "studies/selection/README.md",
+    ),
     Choice(("evaluate.min_pair_prob",), STABILITY_SEEDS, "reports/stability/README.md"),
     Choice(("models.*.vq.revive_until",), STABILITY_SEEDS, "reports/stability/README.md"),
     Choice(
