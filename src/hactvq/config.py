@@ -98,24 +98,21 @@ def _check_model_lists(
             f"{where}.high_models must list the hierarchical models of {where}.models "
             f"in order: {hier}, got {high_models}"
         )
-    stray = [m for m in argmax_models if m not in models]
-    if stray:
-        raise ValueError(f"{where}.argmax_models {stray} are not in {where}.models")
-    no_argmax = [m for m in argmax_models if m not in ARGMAX_MODELS]
-    if no_argmax:
-        raise ValueError(
-            f"{where}.argmax_models {no_argmax} have no argmax variant "
-            f"(those that do: {list(ARGMAX_MODELS)})"
-        )
-    stray = [m for m in paper_rule_models if m not in models]
-    if stray:
-        raise ValueError(f"{where}.paper_rule_models {stray} are not in {where}.models")
-    no_to = [m for m in paper_rule_models if m not in PAPER_RULE_MODELS]
-    if no_to:
-        raise ValueError(
-            f"{where}.paper_rule_models {no_to} have no TO-Transformer high level to choose "
-            f"by the paper's rule (those that do: {list(PAPER_RULE_MODELS)})"
-        )
+    for key, listed, able, lacking in (
+        ("argmax_models", argmax_models, ARGMAX_MODELS, "have no argmax variant"),
+        (
+            "paper_rule_models",
+            paper_rule_models,
+            PAPER_RULE_MODELS,
+            "have no TO-Transformer high level to choose by the paper's rule",
+        ),
+    ):
+        stray = [m for m in listed if m not in models]
+        if stray:
+            raise ValueError(f"{where}.{key} {stray} are not in {where}.models")
+        unable = [m for m in listed if m not in able]
+        if unable:
+            raise ValueError(f"{where}.{key} {unable} {lacking} (those that do: {list(able)})")
 
 
 def _check_unique(where: str, **lists: list[Any]) -> None:
