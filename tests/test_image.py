@@ -17,6 +17,7 @@ from hactvq.config import AugmentConfig, ConfigError, compose_profile, validate
 from hactvq.data.dataset import ChunkDataset
 from hactvq.models.augment import ImageAugment
 from hactvq.models.backbones import FrozenBatchNorm2d, ResNet18, feature_hw
+from hactvq.models.selection import SelectionRule
 from hactvq.training.loop import build_optimizer
 from tests.test_models import (
     N_IMG,
@@ -107,7 +108,8 @@ def test_shared_features_give_the_same_actions_as_the_unshared_path(variant: str
             chosen = high.select_codes(high_obs)
             h, z = chosen["h_embed"], chosen["z_embed"]
         else:
-            chosen = high.select_codes(high_obs, policy.mode, 5, policy.ev.min_pair_prob)
+            rule = SelectionRule.from_config(policy.ev)
+            chosen = high.select_codes(high_obs, policy.mode, 5, rule)
             h, z = chosen["h_index"], chosen["z_index"]
         torch.testing.assert_close(chunk, low.predict_chunk(obs, h, z), rtol=0, atol=0)
 

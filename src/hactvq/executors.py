@@ -50,6 +50,7 @@ from pydantic import ValidationError
 from hactvq import carryover
 from hactvq.config import ConfigError, ExecutorConfig, format_validation_error
 from hactvq.io import write_json
+from hactvq.worktree import checkout, machine, stage_env
 
 REMOTE = "hactvq"  # the DVC remote's name in each clone's and the worktree's config.local
 STOP_WAIT_S = 60  # how long a preempted job lets `dvc repro` stop before killing it
@@ -138,11 +139,9 @@ def _dvc() -> str:
 
 
 def job_env(ws: Path, study: str, tracking_uri: str | None) -> dict[str, str]:
-    """The stages' environment in a clone: `study._env`'s, tagged with the study's name and
+    """The stages' environment in a clone: `worktree.stage_env`'s, tagged with the study's name and
     tracking into the shared server."""
-    from hactvq.study import _env
-
-    env = _env(ws, ws)
+    env = stage_env(ws, ws)
     env["HACTVQ_STUDY"] = study
     if tracking_uri:
         env["MLFLOW_TRACKING_URI"] = tracking_uri
@@ -171,12 +170,10 @@ class DatasetJob(submitit.helpers.Checkpointable):
         self.spec, self._proc = state["spec"], None
 
     def __call__(self) -> dict[str, Any]:
-        from hactvq.study import _checkout
-
         spec, start = self.spec, time.time()
         ws = spec.workspace()
         ws.parent.mkdir(parents=True, exist_ok=True)
-        _checkout(ws, spec.commit, Path(spec.repo), clone_from=spec.repo)
+        checkout(ws, spec.commit, Path(spec.repo), clone_from=spec.repo)
         if not (ws / "params.yaml").is_file() or (ws / "params.yaml").read_text() != spec.params:
             (ws / "params.yaml").write_text(spec.params)
         env = job_env(ws, spec.study, spec.tracking_uri)
@@ -206,8 +203,6 @@ class DatasetJob(submitit.helpers.Checkpointable):
             self._proc = None
 
     def _record(self, ws: Path, wall_s: float) -> dict[str, Any]:
-        from hactvq.study import machine
-
         spec = self.spec
         env = submitit.JobEnvironment() if _in_job() else None
         return {

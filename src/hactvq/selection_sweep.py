@@ -38,7 +38,8 @@ from hactvq.io import write_json
 from hactvq.reporting.markdown import clustered_cell, table
 from hactvq.reporting.paired import Bootstrap, ClusteredDifference, compare_variants
 from hactvq.reporting.stability import NAME
-from hactvq.study import Study, machine, prepare, repo_root, reproduce
+from hactvq.study import Study, prepare, repo_root, reproduce
+from hactvq.worktree import machine
 
 STUDY = "selection"
 SeedRange = Literal["tuning", "report"]  # where a rule is chosen; where the chosen one is shown

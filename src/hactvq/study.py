@@ -34,9 +34,6 @@ their results live in hidden git refs, not in plain files a reader can browse on
 from __future__ import annotations
 
 import json
-import os
-import platform
-import re
 import shutil
 import subprocess
 import sys
@@ -59,6 +56,7 @@ from hactvq.config import (
 from hactvq.io import write_json
 from hactvq.paths import CODES_DIR, REPORT_MD, Paths
 from hactvq.reporting.report import report_of, report_of_raw
+from hactvq.worktree import checkout, git, machine, stage_env
 
 WORKSPACES = Path(".studies")  # one git worktree per study (ignored)
 RESULTS = Path("studies")  # what a study commits: studies/<name>/
@@ -88,31 +86,8 @@ class Study:
 
 
 def repo_root(start: Path | None = None) -> Path:
-    out = _git(["rev-parse", "--show-toplevel"], start or Path.cwd())
+    out = git(["rev-parse", "--show-toplevel"], start or Path.cwd())
     return Path(out.strip())
-
-
-def _git(args: list[str], cwd: Path) -> str:
-    res = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True)
-    if res.returncode != 0:
-        raise ValueError(f"git {' '.join(args)}: {res.stderr.strip().splitlines()[-1:]}")
-    return res.stdout
-
-
-def _env(root: Path, ws: Path | None = None) -> dict[str, str]:
-    """The stages' environment: this venv's tools first on PATH (dvc.yaml calls `python`), the
-    worktree's own package first on PYTHONPATH (an editable install would import the main
-    checkout's code, not the commit the study runs and its dvc.lock hashes), and the main
-    repository's MLflow store, so a study's runs sit beside every other run, tagged with it."""
-    bindir = str(Path(sys.executable).parent)
-    env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ.get('PATH', '')}"}
-    if ws is not None:
-        inherited = os.environ.get("PYTHONPATH")
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ws / "src"), inherited]))
-        env["HACTVQ_STUDY"] = ws.name  # MLflow tag `hactvq.study`: the UI filters one study
-    env.setdefault("MLFLOW_TRACKING_URI", f"sqlite:///{root / 'mlflow.db'}")
-    env.setdefault("MUJOCO_GL", "egl")
-    return env
 
 
 # ---------------------------------------------------------------------------- the matrix
@@ -155,55 +130,14 @@ def progress(study: Study) -> dict[str, Any]:
 # ---------------------------------------------------------------------------- steps
 
 
-def _checkout(ws: Path, commit: str, root: Path, clone_from: str | None = None) -> None:
-    """The worktree at `commit`, holding only the study's own outputs under KEPT: a git
-    worktree of `root`, or with `clone_from` (a URL or path) a clone of it, an executor's job
-    on another machine (`hactvq.executors`).
-
-    git tracks the main profile's reports/ and dvc.lock: in the worktree they would pass for
-    the study's (a cell not rerun yet would show the main profile's numbers). So git's copies
-    are deleted, and the study's own are set aside while git updates the code. Outputs git
-    ignores (data/, models/) stay where they are."""
-    aside = {name: ws / f".{name}.study" for name in ("reports", "dvc.lock")}
-    if (ws / ".git").exists():
-        for name, tmp in aside.items():
-            if (ws / name).exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-                (ws / name).rename(tmp)
-        if (
-            clone_from
-            and subprocess.run(["git", "cat-file", "-e", f"{commit}^{{commit}}"], cwd=ws).returncode
-        ):
-            _git(["fetch", "--quiet", "origin"], ws)  # a newer commit than the clone's
-        _git(["checkout", "--quiet", "--force", "--detach", commit], ws)
-    elif clone_from:
-        ws.parent.mkdir(parents=True, exist_ok=True)
-        _git(["clone", "--quiet", "--no-checkout", clone_from, str(ws)], ws.parent)
-        _git(["checkout", "--quiet", "--force", "--detach", commit], ws)
-    else:
-        ws.parent.mkdir(parents=True, exist_ok=True)
-        _git(["worktree", "add", "--quiet", "--force", "--detach", str(ws), commit], root)
-    # written by DVC before the top-level .gitignore covered models and stores
-    for stray in [*ws.glob("models/*/.gitignore"), *ws.glob("data/*/.gitignore")]:
-        stray.unlink()
-    for name, tmp in aside.items():
-        path = ws / name
-        if path.is_dir():
-            shutil.rmtree(path)
-        elif path.exists():
-            path.unlink()
-        if tmp.exists():
-            tmp.rename(path)
-
-
 def prepare(study: Study) -> str:
     """Create or update the study's worktree at the current commit, point its DVC cache at the
     repository's, and compose its params.yaml from the preset. Returns the commit."""
     if not study.preset.is_file():
         known = sorted(p.stem for p in (study.root / "conf").glob("*.yaml"))
         raise ConfigError(f"no study preset {study.preset} (presets: {', '.join(known)})")
-    commit = _git(["rev-parse", "HEAD"], study.root).strip()
-    _checkout(study.workspace, commit, study.root)
+    commit = git(["rev-parse", "HEAD"], study.root).strip()
+    checkout(study.workspace, commit, study.root)
     ws = study.workspace
     dvc = str(Path(sys.executable).parent / "dvc")
     cache = study.root / ".dvc" / "cache"
@@ -211,7 +145,7 @@ def prepare(study: Study) -> str:
         [dvc, "cache", "dir", "--local", str(cache)],
         cwd=ws,
         check=True,
-        env=_env(study.root),
+        env=stage_env(study.root),
         capture_output=True,
     )
     raw = compose_profile(study.name, ws / "conf")
@@ -306,7 +240,7 @@ def reproduce(
     cmd += ["--single-item"] if single_item else []
     if targets:
         cmd += ["--glob", *targets]
-    env = _env(study.root, study.workspace)
+    env = stage_env(study.root, study.workspace)
     if tracking_uri:
         env["MLFLOW_TRACKING_URI"] = tracking_uri
     return subprocess.run(cmd, cwd=study.workspace, env=env).returncode
@@ -318,7 +252,7 @@ def collect(study: Study) -> dict[str, Any]:
     entries of datasets carried over from an earlier copy are kept in its dvc.lock."""
     ws, dst = study.workspace, study.results
     state = progress(study)
-    head = _git(["rev-parse", "HEAD"], ws).strip()
+    head = git(["rev-parse", "HEAD"], ws).strip()
     produced, carried = _produced_by(study, head, state["missing"])
     tmp = dst.with_name(f".{dst.name}.tmp-collect")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -405,14 +339,6 @@ def _origin(record: dict[str, Any], dataset: str) -> dict[str, str]:
     """{"commit", "machine"} of a dataset in a study.json (older ones name only the commit)."""
     default = {"commit": record.get("commit", "unknown"), "machine": "unknown"}
     return record.get("datasets", {}).get(dataset) or default
-
-
-def machine() -> str:
-    """This machine's CPU model and core count, and the OS."""
-    cpuinfo = Path("/proc/cpuinfo")
-    models = re.findall(r"model name\s*:\s*(.+)", cpuinfo.read_text()) if cpuinfo.is_file() else []
-    cpu = models[0].strip() if models else (platform.processor() or platform.machine())
-    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}"
 
 
 def _keep_carried_lock(lock: Path, before: Path, carried: set[str]) -> None:
@@ -526,7 +452,7 @@ def _run_jobs(
     from hactvq import executors
 
     ws = study.workspace
-    env = executors.job_env(ws, study.name, cfg.tracking_uri)
+    env = executors.jobstage_env(ws, study.name, cfg.tracking_uri)
     assert cfg.dvc_remote is not None  # `executors.settings` refuses submitit without one
     executors.set_remote(ws, executors.absolute(cfg.dvc_remote, study.root), env)
     p = load_params(ws / "params.yaml")

@@ -173,7 +173,7 @@ def evaluate_pretrained(
     summary = summarize(
         results, task, None, cfg.variant, demo_lengths=None, horizon=ev.max_steps, fps=scene["fps"]
     )
-    return summary | {"evaluate": cfg.evaluate.model_dump(mode="json")}, runtime_summary(results)
+    return summary | {"evaluate": recorded_settings(cfg.evaluate)}, runtime_summary(results)
 
 
 def _made(folder: Path) -> Path:
@@ -270,5 +270,15 @@ def evaluate(
         horizon=ev.max_steps,
         fps=float(store.attrs["fps"]),
     )
-    used = variant_settings(variant, ev).model_dump(mode="json")
+    used = recorded_settings(variant_settings(variant, ev))
     return summary | {"evaluate": used}, runtime_summary(results), videos
+
+
+# How the rollouts run, not what they give: a batch of episodes rolls out what each would
+# alone (evaluation/rollout.py), so the eval JSON stays the same bytes whatever these are.
+_SPEED_ONLY = ("batch_size", "vector_env", "torch_threads")
+
+
+def recorded_settings(ev: EvaluateConfig) -> dict[str, Any]:
+    """The `evaluate` settings an eval JSON records: those its figures depend on."""
+    return {k: v for k, v in ev.model_dump(mode="json").items() if k not in _SPEED_ONLY}
