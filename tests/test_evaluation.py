@@ -529,7 +529,8 @@ def test_evaluate_stage_rolls_out_the_report_seeds(tmp_path, monkeypatch, varian
     assert summary["seeds"] == seen[0]
     # the settings it ran under: the params', a paper-rule variant's with the paper's rule
     paper = {"selection": "floor", "min_pair_prob": 0.0} if VARIANTS[variant].paper_rule else {}
-    assert summary["evaluate"] == p.evaluate.model_dump(mode="json") | paper
+    assert summary["evaluate"] == stage.recorded_settings(p.evaluate) | paper
+    assert "batch_size" not in summary["evaluate"]  # how the rollouts run, not what they give
     assert p.evaluate.min_pair_prob > 0  # the default departs from the paper: a change to see
     tool = argparse.Namespace(seed=None)
     ranges, n = p.seed_ranges(), p.evaluate.episodes
