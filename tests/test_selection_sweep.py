@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from hactvq import selection_sweep as sweep
+from hactvq.config import load_params
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -58,8 +59,6 @@ def test_a_job_is_a_hactvq_eval_of_its_variant_and_rule(root: Path) -> None:
     act = sweep._command(sweep.Job("act", "bimodal", 0), "transfer_cube", params, out)
     assert act[act.index("--model") + 1] == "act" and act[-1] == str(out)
     for s in sweep.SETTINGS.values():  # every override is a valid evaluate setting
-        from hactvq.config import load_params
-
         load_params(root / "studies/selection/params.yaml", list(s.overrides))
 
 

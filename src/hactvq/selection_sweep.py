@@ -33,13 +33,13 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from hactvq.config import compose_profile, dump_params, load_params, validate
+from hactvq.config import Params, compose_profile, dump_params, load_params, validate
 from hactvq.io import write_json
 from hactvq.reporting.markdown import clustered_cell, table
 from hactvq.reporting.paired import Bootstrap, ClusteredDifference, compare_variants
-from hactvq.reporting.stability import NAME
+from hactvq.reporting.stability import NAME, failure_stages
 from hactvq.study import Study, prepare, repo_root, reproduce
-from hactvq.worktree import machine
+from hactvq.worktree import git, machine
 
 STUDY = "selection"
 SeedRange = Literal["tuning", "report"]  # where a rule is chosen; where the chosen one is shown
@@ -197,21 +197,20 @@ def run_sweep(
         print(f"selection: commit {prepare(sweep.study)[:12]} in {ws}", flush=True)
     if not (ws / "params.yaml").is_file():
         raise ValueError(f"{ws}: no study worktree; run without --no-train first")
-    params = _eval_params(sweep)
-    task = load_params(params).experiment.tasks[0]
+    p = load_params(_eval_params(sweep))
+    task = p.experiment.tasks[0]
     failed = 0
-    for dist in dists or load_params(params).experiment.dists:
+    for dist in dists or p.experiment.dists:
         if train_first and train(sweep, f"{task}-{dist}") != 0:
             raise RuntimeError(f"selection: training {task}-{dist} failed")
-        failed += _evaluate(sweep, list(settings or SETTINGS), [dist], n_jobs, seeds)
+        failed += _evaluate(sweep, p, list(settings or SETTINGS), [dist], n_jobs, seeds)
     return failed
 
 
 def _evaluate(
-    sweep: Sweep, settings: list[str], dists: list[str], n_jobs: int, seeds: SeedRange
+    sweep: Sweep, p: Params, settings: list[str], dists: list[str], n_jobs: int, seeds: SeedRange
 ) -> int:
     ws, params = sweep.study.workspace, sweep.params
-    p = load_params(params)
     task = p.experiment.tasks[0]
     first = p.evaluate.seed if seeds == "report" else None
     todo = jobs(sweep, settings, dists, seeds)
@@ -236,9 +235,7 @@ def _evaluate(
 
 def _record(sweep: Sweep) -> None:
     """sweep.json: the models' commit (the worktree's), the evaluations' machine, the count."""
-    commit = subprocess.run(
-        ["git", "rev-parse", "HEAD"], cwd=sweep.study.workspace, capture_output=True, text=True
-    ).stdout.strip()
+    commit = git(["rev-parse", "HEAD"], sweep.study.workspace).strip()
     n = {s: len(list((sweep.out / s).glob("*.json"))) for s in ("tuning", "report")}
     write_json(
         sweep.out / "sweep.json",
@@ -319,10 +316,7 @@ class Cell:
         rates = [100 * ev["success_rate"] for ev in self.evals]
         strict = np.mean([100 * ev["strict_success_rate"] for ev in self.evals])
         probs = [p for ev in self.evals if (p := ev.get("pair_prob_mean")) is not None]
-        fails = np.sum(
-            [[ev["failure_max_reward"].get(str(k), 0) for k in range(4)] for ev in self.evals],
-            axis=0,
-        )
+        fails = failure_stages(self.evals)
         return [
             self.dist,
             self.setting,

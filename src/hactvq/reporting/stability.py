@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,10 +41,7 @@ class Cell:
         done = [c for c in costs if c is not None]
         cost = f"{np.mean(done):.0f} ({'/'.join(_num(c) for c in costs)})" if done else "-"
         ratio = f"{np.mean(done) / fast:.2f}" if done else "-"
-        fails = np.sum(
-            [[d["failure_max_reward"].get(str(k), 0) for k in range(4)] for _, d in self.runs],
-            axis=0,
-        )
+        fails = failure_stages([d for _, d in self.runs])
         return (
             f"| {self.dist} | {self.recipe} | {self.setting} | {np.mean(rates):.1f}% "
             f"| {'/'.join(f'{r:.0f}' for r in rates)} | {max(rates) - min(rates):.0f} "
@@ -54,6 +52,11 @@ class Cell:
     def _mean(self, key: str) -> str:
         vals = [d.get(key) for _, d in self.runs]
         return "-" if any(v is None for v in vals) else f"{np.mean(vals):.2f}"
+
+
+def failure_stages(evals: Sequence[dict[str, Any]]) -> list[int]:
+    """Failed rollouts by the reward stage (0-3) where they stopped, summed over eval JSON."""
+    return [sum(d["failure_max_reward"].get(str(k), 0) for d in evals) for k in range(4)]
 
 
 def _num(x: float | None) -> str:
@@ -80,4 +83,4 @@ def stability_table(root: Path) -> str:
     return "\n".join([HEADER, *(cell.row() for cell in load_cells(root))])
 
 
-__all__ = ["Cell", "load_cells", "stability_table"]
+__all__ = ["Cell", "failure_stages", "load_cells", "stability_table"]
