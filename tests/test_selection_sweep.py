@@ -139,6 +139,18 @@ def test_table_refuses_evaluations_on_the_report_seeds(root: Path) -> None:
     assert "## Report seeds (1000000..), the `image` study's models (conf/image.yaml)" in text
 
 
+def test_sweep_json_keeps_each_datasets_models_commit(
+    root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    s = sweep.Sweep(root)
+    monkeypatch.setattr(sweep, "git", lambda *a: "aaa\n")
+    sweep._record(s, ["bimodal", "uniform"])
+    monkeypatch.setattr(sweep, "git", lambda *a: "bbb\n")  # a later commit trains normal
+    sweep._record(s, ["normal"])
+    record = json.loads((s.out / "sweep.json").read_text())
+    assert record["models_commit"] == {"bimodal": "aaa", "uniform": "aaa", "normal": "bbb"}
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [

@@ -480,16 +480,16 @@ evaluate:
   # at least min_pair_prob probable; relative, among pairs at least relative_floor x the most
   # probable sample's probability; risk, the least expected time + risk_weight x ln(most probable /
   # its probability)
-  selection: floor
+  selection: risk
+  # risk: control steps a pair's expected time is charged per nat of improbability against the most
+  # probable sample; 0: the paper
+  risk_weight: 10.0
   # floor: TO keeps the least expected time among the sampled (h, z) whose probability p(h|s)
   # p(z|s,h) is at least this (else the most probable); 0: the paper
   min_pair_prob: 0.2
   # relative: only sampled pairs at least this fraction of the most probable sample's probability
   # compete on time; 0: the paper
   relative_floor: 0.5
-  # risk: control steps a pair's expected time is charged per nat of improbability against the most
-  # probable sample; 0: the paper
-  risk_weight: 10.0
   # control steps a chosen (h, z) is held before the high level chooses again; 1: at every query
   # (the paper)
   code_period: 1
