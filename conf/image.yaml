@@ -61,5 +61,8 @@ train_gcact:
                                # ACT's lower backbone lr is for a pretrained ResNet
 
 evaluate:
+  # selection: the default's rule. On this preset's tuning seeds no rule met the time goals and
+  # the rules' success differed by no resolved margin; over both inputs' datasets the selection
+  # study's criterion keeps the default's (studies/selection/README.md, "One rule for every input")
   vector_env: async            # a frame costs ~10 ms of CPU: 50 envs step in 256 ms in
                                # subprocesses on 2 cores, 541 ms in one process

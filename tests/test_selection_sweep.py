@@ -115,6 +115,18 @@ def test_table_compares_each_rule_with_act_and_argmax_on_matched_rollouts(root: 
     assert rows["floor20"][10] == "✓ ✓ ✓ |"
     assert "**Chosen on these seeds: `floor20`**" in text  # all three goals beat paper's two
     assert sweep.chosen(root) == "floor20"
+    image = sweep.Sweep(root, "image")  # another study's models are chosen on their own:
+    sweep._eval_params(image)  # there `paper` solves every rollout, the fastest
+    (image.out / "tuning").mkdir()
+    for f in tuning.glob("*.json"):
+        ev = json.loads(f.read_text())
+        if f.name.startswith("paper"):
+            ev = _eval(ev["train_seed"], {s: 130 for s in seeds})
+        (image.out / "tuning" / f.name.replace("bimodal10", "uniform")).write_text(json.dumps(ev))
+    assert sweep.chosen(root, "image") == "paper" and sweep.chosen(root) == "floor20"
+    text = sweep.sweep_table(root).read_text()  # floor20 meets every goal on both inputs
+    assert "`selection`'s models (state) `floor20`, `image`'s models (image) `paper`" in text
+    assert "over all 2 datasets at once: **`floor20`**" in text
     assert rows["argmax"][5] == "-10.0 ⟨-10.0, -10.0⟩ (40)" and rows["argmax"][6] == "-"
     assert rows["act"][5] == "-"
 

@@ -547,6 +547,7 @@ def _add_selection(sub: argparse._SubParsersAction) -> None:
     tab = sl_sub.add_parser("table", help="write studies/selection/README.md from its files")
     tab.set_defaults(func=_selection_table)
     ch = sl_sub.add_parser("chosen", help="print the rule chosen on the tuning seeds")
+    ch.add_argument("--preset", default="selection", help="whose study's models (selection)")
     ch.set_defaults(func=_selection_chosen)
 
 
@@ -572,8 +573,8 @@ def _selection_chosen(args: argparse.Namespace) -> int:
     from hactvq.selection_sweep import chosen
 
     try:
-        rule = chosen()
-    except ValueError as e:
+        rule = chosen(preset=args.preset)
+    except (ValueError, FileNotFoundError) as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     if rule is None:

@@ -26,7 +26,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -479,11 +479,44 @@ class _Read:
         )
 
 
-def chosen(root: Path | None = None) -> str | None:
-    """The rule chosen on studies/selection/tuning/ (`chosen_rule`)."""
-    d = out_dir(root or repo_root())
+def chosen(root: Path | None = None, preset: str = STUDY) -> str | None:
+    """The rule chosen on the tuning seeds of `preset`'s models (`chosen_rule`): the
+    selection study's (studies/selection/tuning/) or another study's, e.g. `image`."""
+    d = Sweep(root or repo_root(), preset).out
     r = _Read.of(d / "params.yaml")
     return chosen_rule(cells(d / "tuning", r.dists, r.bootstrap))
+
+
+def _tuning_cells(d: Path, bs: Bootstrap, label: str) -> list[Cell]:
+    """A sweep folder's tuning cells, each dataset named `label`/dist when `label` is set."""
+    if not (d / "tuning").is_dir():
+        return []
+    found = cells(d / "tuning", _Read.of(d / "params.yaml").dists, bs)
+    return [replace(c, dist=f"{label}/{c.dist}") if label else c for c in found]
+
+
+def _obs(d: Path) -> str:
+    return str(yaml.safe_load((d / "params.yaml").read_text())["sim"]["obs_type"])
+
+
+def _across_inputs(d: Path, subs: list[Path], bs: Bootstrap) -> list[str]:
+    """One rule for every input: the criterion over the tuning datasets of this study's
+    models and of the other studies' (e.g. images), beside each one's own choice."""
+    own = {"selection": _tuning_cells(d, bs, "")}
+    own |= {sub.name: _tuning_cells(sub, bs, sub.name) for sub in subs}
+    own = {k: v for k, v in own.items() if v}
+    if len(own) < 2:
+        return []
+    obs = {k: _obs(d if k == "selection" else d / k) for k in own}
+    each = ", ".join(f"`{k}`'s models ({obs[k]}) `{chosen_rule(v)}`" for k, v in own.items())
+    rule = chosen_rule([c for v in own.values() for c in v])
+    return [
+        "## One rule for every input",
+        "",
+        f"Chosen on each study's tuning seeds: {each}. By the same criterion over all "
+        f"{sum(len({c.dist for c in v}) for v in own.values())} datasets at once: **`{rule}`**.",
+        "",
+    ]
 
 
 def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) -> Path:
@@ -509,8 +542,10 @@ def sweep_table(root: Path | None = None, bootstrap: Bootstrap | None = None) ->
         "Settings: " + "; ".join(f"`{k}`: {v.describe()}" for k, v in SETTINGS.items()) + ".",
         "",
     ]
-    for sub in [d, *sorted(x for x in d.iterdir() if (x / "params.yaml").is_file())]:
+    subs = sorted(x for x in d.iterdir() if (x / "params.yaml").is_file())
+    for sub in [d, *subs]:
         lines += _sweep_sections(sub, bs, d)
+    lines += _across_inputs(d, subs, bs)
     out = d / "README.md"
     out.write_text("\n".join(lines))
     return out
