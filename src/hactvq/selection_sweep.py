@@ -467,6 +467,7 @@ class _Read:
     dists: list[str]
     first: dict[str, int]  # the first rollout seed of "tuning" and of "report"
     bootstrap: Bootstrap
+    obs_type: str  # the models' input: state or image
 
     @classmethod
     def of(cls, path: Path) -> _Read:
@@ -476,6 +477,7 @@ class _Read:
             list(raw["experiment"]["dists"]),
             {"tuning": int(ev["tuning_seed"]), "report": int(ev["seed"])},
             Bootstrap(int(rep["bootstrap_resamples"]), int(rep["bootstrap_seed"]), "percentile"),
+            str(raw["sim"]["obs_type"]),
         )
 
 
@@ -483,32 +485,30 @@ def chosen(root: Path | None = None, preset: str = STUDY) -> str | None:
     """The rule chosen on the tuning seeds of `preset`'s models (`chosen_rule`): the
     selection study's (studies/selection/tuning/) or another study's, e.g. `image`."""
     d = Sweep(root or repo_root(), preset).out
-    r = _Read.of(d / "params.yaml")
-    return chosen_rule(cells(d / "tuning", r.dists, r.bootstrap))
+    return chosen_rule(_tuning_cells(d, _Read.of(d / "params.yaml")))
 
 
-def _tuning_cells(d: Path, bs: Bootstrap, label: str) -> list[Cell]:
-    """A sweep folder's tuning cells, each dataset named `label`/dist when `label` is set."""
+def _tuning_cells(d: Path, r: _Read, bs: Bootstrap | None = None, label: str = "") -> list[Cell]:
+    """A sweep folder's tuning cells (bootstrap `bs`, else its params'), each dataset named
+    `label`/dist when `label` is set."""
     if not (d / "tuning").is_dir():
         return []
-    found = cells(d / "tuning", _Read.of(d / "params.yaml").dists, bs)
+    found = cells(d / "tuning", r.dists, bs or r.bootstrap)
     return [replace(c, dist=f"{label}/{c.dist}") if label else c for c in found]
-
-
-def _obs(d: Path) -> str:
-    return str(yaml.safe_load((d / "params.yaml").read_text())["sim"]["obs_type"])
 
 
 def _across_inputs(d: Path, subs: list[Path], bs: Bootstrap) -> list[str]:
     """One rule for every input: the criterion over the tuning datasets of this study's
     models and of the other studies' (e.g. images), beside each one's own choice."""
-    own = {"selection": _tuning_cells(d, bs, "")}
-    own |= {sub.name: _tuning_cells(sub, bs, sub.name) for sub in subs}
+    folders = {STUDY: d} | {sub.name: sub for sub in subs}
+    reads = {k: _Read.of(f / "params.yaml") for k, f in folders.items()}
+    own = {k: _tuning_cells(f, reads[k], bs, "" if f == d else k) for k, f in folders.items()}
     own = {k: v for k, v in own.items() if v}
     if len(own) < 2:
         return []
-    obs = {k: _obs(d if k == "selection" else d / k) for k in own}
-    each = ", ".join(f"`{k}`'s models ({obs[k]}) `{chosen_rule(v)}`" for k, v in own.items())
+    each = ", ".join(
+        f"`{k}`'s models ({reads[k].obs_type}) `{chosen_rule(v)}`" for k, v in own.items()
+    )
     rule = chosen_rule([c for v in own.values() for c in v])
     return [
         "## One rule for every input",
