@@ -321,6 +321,9 @@ high:
 train_gcact:
   # optimizer steps
   steps: 1800
+  # optimizer steps for the tasks named here, `steps` for the others ({}: `steps` everywhere); a
+  # study's per-task budget, the same for every model of a task
+  task_steps: {}
   # samples per step, global: each rank draws its share
   batch_size: 32
   # AdamW learning rate (at most 1)

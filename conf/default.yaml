@@ -149,6 +149,7 @@ high:                          # TO-Transformer (hact_vq) or the regressor (hact
 # ---------------------------------------------------------------- training
 train_gcact:                   # the fastest to ACT's and HACT-Vq's old val loss on 2 cores (README)
   steps: 1800
+  task_steps: {}               # by task where a study's budget differs from steps: none here
   batch_size: 32
   lr: 0.001
   lr_schedule: cosine          # constant: ACT's; cosine: decayed to 0 over the steps

@@ -145,6 +145,26 @@ def test_unknown_task_is_named(params_raw: dict) -> None:
     assert "experiment.tasks.1" in msg and "fold_laundry" in msg
 
 
+def test_a_tasks_budget_overrides_the_steps_for_that_task_only(params_raw: dict) -> None:
+    params_raw["train_gcact"].update(steps=1800, task_steps={"insertion": 5400})
+    low = validate(params_raw).train_gcact
+    assert low.for_task("insertion").steps == 5400
+    assert low.for_task("transfer_cube").steps == 1800
+    shared = low.model_dump(exclude={"task_steps", "steps"})
+    assert low.for_task("insertion").model_dump(exclude={"steps"}) == shared
+
+
+@pytest.mark.parametrize(
+    ("task_steps", "needle"),
+    [({"fold_laundry": 10}, "train_gcact.task_steps.fold_laundry"), ({"insertion": 0}, "insertion")],
+    ids=["unknown-task", "zero-steps"],
+)
+def test_bad_task_budget_is_named(params_raw: dict, task_steps: dict, needle: str) -> None:
+    params_raw["train_gcact"]["task_steps"] = task_steps
+    msg = _error(params_raw)
+    assert "train_gcact.task_steps" in msg and needle in msg
+
+
 def test_zero_episodes_is_named(params_raw: dict) -> None:
     params_raw["generate_demos"]["n_episodes"]["transfer_cube"] = 0
     assert "generate_demos.n_episodes" in _error(params_raw)

@@ -391,6 +391,7 @@ def _stage_params(image_encoder: str) -> Any:
     raw["high"]["image_encoder"] = image_encoder
     for section in ("train_gcact", "train_to"):
         raw[section].update(steps=2, log_every=1, val_every=2, ckpt_every=2, batch_size=8)
+    raw["train_gcact"]["task_steps"] = {"transfer_cube": 3}  # the task's budget, not steps
     return validate(raw)
 
 
@@ -410,7 +411,8 @@ def test_train_to_reads_stored_features_and_runs_no_cnn(tmp_path: Any, monkeypat
     assert features.shape == (store.n_frames, 2, p.policy.d_model)
     codes.write(paths.codes)
 
-    low, _ = load_level(paths.model_dir, "low")
+    low, low_cfg = load_level(paths.model_dir, "low")
+    assert low_cfg["train"]["steps"] == 3  # train_gcact.task_steps.transfer_cube
     frames = np.array([0, 17, store.n_frames - 1])
     images = torch.from_numpy(store.data["images/top"][frames]).permute(0, 3, 1, 2)[:, None]
     with torch.no_grad():  # the stored features are the frozen GC-ACT's, in eval mode

@@ -23,6 +23,9 @@ hactvq study collect NAME             copy a study's results so far into studies
 hactvq study status NAME              evaluations done / total of a study
 hactvq study compare DIR... [--dists D ...]
                                       seed means of folders of eval JSON, side by side
+hactvq budget run --steps N [N ...] [--tasks T ...] [--preset NAME]
+                                      a study's training budget per task: ACT/const at
+                                      each budget on the tuning seeds (budget table|chosen)
 hactvq bench [--json] [--levers [--compile]] [--params F | --preset NAME]
                                       training and inference speed of every model (image
                                       HACT-Vq beside issue 12's targets)
@@ -421,6 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_export,
         _add_study,
         _add_selection,
+        _add_budget,
         _add_bench,
     ):
         add(sub)
@@ -592,6 +596,60 @@ def _selection_table(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
+    return 0
+
+
+def _add_budget(sub: argparse._SubParsersAction) -> None:
+    bd = sub.add_parser(
+        "budget", help="a study's training budget per task, screened on ACT/const (issue 30)"
+    )
+    bd_sub = bd.add_subparsers(dest="action", required=True)
+    run = bd_sub.add_parser("run", help="train ACT/const at each budget, roll out on tuning seeds")
+    run.add_argument("--steps", type=int, nargs="+", required=True, help="candidate budgets")
+    run.add_argument("--tasks", nargs="+", help="of the preset's experiment.tasks (all)")
+    run.set_defaults(func=_budget_run)
+    tab = bd_sub.add_parser("table", help="write studies/NAME_budget/README.md from its files")
+    tab.set_defaults(func=_budget_table)
+    ch = bd_sub.add_parser("chosen", help="print the chosen train_gcact.task_steps")
+    ch.set_defaults(func=_budget_chosen)
+    for parser in (run, tab, ch):
+        parser.add_argument(
+            "--preset", default="image_table", help="the study screened (conf/NAME_budget.yaml)"
+        )
+
+
+def _budget_run(args: argparse.Namespace) -> int:
+    from hactvq.budget_screen import run_screen
+
+    try:
+        return run_screen(args.steps, args.tasks, preset=args.preset)
+    except (ValueError, ConfigError) as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+
+
+def _budget_table(args: argparse.Namespace) -> int:
+    from hactvq.budget_screen import screen_table
+
+    try:
+        print(f"wrote {screen_table(preset=args.preset)}")
+    except ValueError as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _budget_chosen(args: argparse.Namespace) -> int:
+    from hactvq.budget_screen import Screen, chosen
+    from hactvq.study import repo_root
+
+    picks = chosen(Screen(repo_root(), args.preset).out)
+    if not picks:
+        print(
+            f"error: no screened budget of {args.preset} yet (hactvq budget run)", file=sys.stderr
+        )
+        return 2
+    print("{" + ", ".join(f"{t}: {s}" for t, s in sorted(picks.items())) + "}")
     return 0
 
 

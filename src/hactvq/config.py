@@ -818,6 +818,21 @@ class TrainConfig(Section):
         return self
 
 
+class LowTrainConfig(TrainConfig):
+    """The low level's training (train_gcact), whose budget may differ by task."""
+
+    task_steps: dict[Task, TrainSteps] = Field(
+        description="optimizer steps for the tasks named here, `steps` for the others ({}: "
+        "`steps` everywhere); a study's per-task budget, the same for every model of a task"
+    )
+
+    def for_task(self, task: str) -> TrainConfig:
+        """This section as the plain training config of `task`: its steps, the rest shared."""
+        by_task: dict[str, int] = dict(self.task_steps)
+        fields = self.model_dump(exclude={"task_steps"})
+        return TrainConfig.model_validate({**fields, "steps": by_task.get(task, self.steps)})
+
+
 class EncodeConfig(Section):
     """The frozen low-level encoders' codes of every training frame (hierarchical models)."""
 
@@ -949,7 +964,7 @@ class Params(Section):
     high: HighConfig = Field(
         description="the high level: TO-Transformer (hact_vq) or the regressor (hact)"
     )
-    train_gcact: TrainConfig = Field(
+    train_gcact: LowTrainConfig = Field(
         description="training of the low level (GC-ACT, or an ACT baseline)"
     )
     encode_codes: EncodeConfig = Field(

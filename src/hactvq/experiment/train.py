@@ -178,9 +178,10 @@ def train_low_level(p: Params, paths: Paths, log_fn: LogFn) -> dict[str, Any]:
     _check_obs_type(p, store)
     settings = stage_settings(p, "train_gcact", paths)
     seed = paths.seed
-    net = _init_model(p, model, "low", store, p.train_gcact, seed)
+    cfg = p.train_gcact.for_task(paths.task)  # the task's budget
+    net = _init_model(p, model, "low", store, cfg, seed)
     run = TrainRun(
-        p.train_gcact,
+        cfg,
         seed,
         paths.gcact_resume,
         paths.gcact_config,

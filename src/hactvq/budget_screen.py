@@ -1,0 +1,247 @@
+"""`hactvq budget run|table|chosen`: a study's training budget per task, screened on ACT with
+constant speeds (issue 30) before the study trains anything with it.
+
+A study's preset `conf/NAME_budget.yaml` (e.g. image_table_budget: the `image_table` study
+narrowed to ACT on the const datasets) runs in its own worktree (`.studies/NAME_budget`,
+`hactvq study`'s machinery). `run` trains ACT there at each candidate budget
+(`train_gcact.steps`, ascending; the cosine schedule stretches with it), one task after the
+other, and rolls each model out on the **tuning seeds** (`hactvq eval`'s default: a budget is
+a setting, chosen where no study reports). A task that learned at a budget is not trained at
+the larger ones. Each (task, budget) leaves two files in `studies/NAME_budget/`:
+`<task>-<steps>.json` (the eval JSON) and `<task>-<steps>-train.json` (the training's runtime
+record: wall time, steps/s, machine); a pair that exists is not rerun, so `run` resumes.
+
+"Learns its task" is the paper's bar for the baseline, not a number of ours: ACT's success is
+not resolved below the paper's ACT at constant speed (the 95% Wilson interval of its 50
+rollouts reaches Table I's Const. number). The chosen budget of a task is the least screened
+budget that learns it, else the one where ACT did best, the smaller on a tie (the caller
+screens only budgets the study's CPU hours fit); `chosen` prints them as the study's
+`train_gcact.task_steps`, and `table` writes `studies/NAME_budget/README.md`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from hactvq.config import dump_params, load_params
+from hactvq.io import write_json
+from hactvq.reporting.markdown import table
+from hactvq.study import Study, prepare, repo_root, reproduce
+from hactvq.task_labels import paper_success
+from hactvq.worktree import git, machine
+
+DIST, MODEL, SEED = "const", "act", 0  # the screen's cell: the baseline at constant speed
+
+
+@dataclass(frozen=True)
+class Screen:
+    """The budget screen of the study `preset`: its worktree and its committed folder."""
+
+    root: Path
+    preset: str = "image_table"
+
+    @property
+    def study(self) -> Study:
+        return Study(f"{self.preset}_budget", self.root)
+
+    @property
+    def out(self) -> Path:
+        return self.study.results
+
+    def files(self, task: str, steps: int) -> tuple[Path, Path]:
+        """(eval JSON, training record) of `task` trained for `steps`."""
+        return self.out / f"{task}-{steps}.json", self.out / f"{task}-{steps}-train.json"
+
+
+@dataclass(frozen=True)
+class Point:
+    """ACT/const of one task at one budget, on the tuning seeds."""
+
+    task: str
+    steps: int
+    ev: dict[str, Any]
+    train: dict[str, Any]
+
+    @property
+    def paper(self) -> int | None:
+        return paper_success(self.task, DIST, MODEL)
+
+    @property
+    def learns(self) -> bool:
+        """Not resolved below the paper's ACT: the interval's top reaches its number."""
+        return self.paper is not None and self.ev["success_ci95"][1] * 100 >= self.paper
+
+    def row(self, chosen: bool) -> list[str]:
+        lo, hi = self.ev["success_ci95"]
+        failed = [r for r in self.ev["per_episode"] if not r["success"]]
+        stages = [int(r["max_reward"]) for r in failed]
+        where = ", ".join(f"{s}: {stages.count(s)}" for s in sorted(set(stages))) or "-"
+        return [
+            self.task,
+            f"{self.steps}" + (" **(chosen)**" if chosen else ""),
+            f"{self.ev['success_rate'] * 100:.0f} [{lo * 100:.0f}, {hi * 100:.0f}]",
+            f"{self.ev['strict_success_rate'] * 100:.0f}",
+            f"{self.paper}" if self.paper is not None else "-",
+            "yes" if self.learns else "no",
+            where,
+            f"{self.train['wall_s'] / 60:.1f}",
+            f"{self.train['steps_per_s']:.2f}",
+        ]
+
+
+def _params(screen: Screen, steps: int) -> Path:
+    """The worktree's params.yaml with the candidate budget for every task."""
+    ws = screen.study.workspace
+    raw = yaml.safe_load((ws / "params.yaml").read_text())
+    raw["train_gcact"].update(steps=steps, task_steps={})
+    header = f"# conf/{screen.study.name}.yaml at train_gcact.steps={steps} (`hactvq budget run`)\n"
+    dump_params(raw, ws / "params.yaml", header)
+    return ws / "params.yaml"
+
+
+def _train_and_eval(screen: Screen, task: str, steps: int) -> int:
+    """Train ACT/const of `task` for `steps` in the worktree, roll it out on the tuning seeds;
+    the two files are written only when both ran (a failure leaves nothing half-done)."""
+    study, ws = screen.study, screen.study.workspace
+    params = _params(screen, steps)
+    rc = reproduce(study, [f"train_gcact@{task}-{DIST}-{MODEL}-{SEED}"], single_item=False)
+    if rc != 0:
+        return rc
+    ev, rec = screen.files(task, steps)
+    tmp = ev.with_suffix(".tmp")
+    cmd = [
+        *(sys.executable, "-m", "hactvq.cli", "eval", "--params", str(params)),
+        *("--task", task, "--dist", DIST, "--model", MODEL, "--train-seed", str(SEED)),
+        *("--variant", MODEL, "-o", str(tmp)),
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    done = subprocess.run(cmd, cwd=ws, env=env)
+    if done.returncode != 0:
+        return done.returncode
+    name = f"{task}-{DIST}-{MODEL}-s{SEED}.json"
+    runtime = json.loads((ws / "reports" / "runtime" / "train_gcact" / name).read_text())
+    commit = git(["rev-parse", "HEAD"], ws).strip()
+    write_json(rec, {**runtime, "steps": steps, "commit": commit, "machine": machine()})
+    shutil.move(tmp, ev)
+    return 0
+
+
+def run_screen(
+    budgets: Sequence[int],
+    tasks: Sequence[str] | None = None,
+    root: Path | None = None,
+    preset: str = "image_table",
+) -> int:
+    """Screen `budgets` (ascending) on each task of the preset; the first failing rc, else 0."""
+    screen = Screen(root or repo_root(), preset)
+    print(f"budget: commit {prepare(screen.study)[:12]} in {screen.study.workspace}", flush=True)
+    p = load_params(screen.study.workspace / "params.yaml")
+    wanted = list(tasks or p.experiment.tasks)
+    stray = [t for t in wanted if t not in p.experiment.tasks]
+    if stray:
+        raise ValueError(f"--tasks {stray}: not in conf/{screen.study.name}.yaml's tasks")
+    screen.out.mkdir(parents=True, exist_ok=True)
+    for steps in sorted(budgets):
+        for task in wanted:
+            if all(f.is_file() for f in screen.files(task, steps)):
+                continue
+            if any(pt.learns for pt in points(screen.out, task) if pt.steps < steps):
+                print(f"budget: {task} learned below {steps} steps, not trained", flush=True)
+                continue
+            rc = _train_and_eval(screen, task, steps)
+            if rc != 0:
+                return rc
+    return 0
+
+
+def points(folder: Path, task: str | None = None) -> list[Point]:
+    """Every screened (task, budget) in `folder`, by task then budget."""
+    out = []
+    for rec in sorted(folder.glob("*-train.json")):
+        train = json.loads(rec.read_text())
+        ev_path = rec.with_name(rec.name.removesuffix("-train.json") + ".json")
+        if not ev_path.is_file() or (task and train["task"] != task):
+            continue
+        out.append(
+            Point(train["task"], int(train["steps"]), json.loads(ev_path.read_text()), train)
+        )
+    return sorted(out, key=lambda pt: (pt.task, pt.steps))
+
+
+def chosen(folder: Path) -> dict[str, int]:
+    """{task: budget}: the least screened budget at which ACT learns the task, else the one
+    where ACT did best (a larger budget that does not help is not worth its CPU hours)."""
+    by_task: dict[str, list[Point]] = {}
+    for pt in points(folder):
+        by_task.setdefault(pt.task, []).append(pt)
+    return {task: _pick(pts).steps for task, pts in by_task.items()}
+
+
+def _pick(pts: list[Point]) -> Point:
+    """`pts` by budget: the least that learns, else the best ACT (the smaller on a tie)."""
+    learned = [pt for pt in pts if pt.learns]
+    if learned:
+        return learned[0]
+    return max(pts, key=lambda pt: (pt.ev["successes"], -pt.steps))
+
+
+HEADER = [
+    "task",
+    "train_gcact.steps",
+    "ACT success % [95%]",
+    "strict %",
+    "paper ACT Const. %",
+    "learns",
+    "failures by the last reward stage reached",
+    "train min",
+    "steps/s",
+]
+
+
+def screen_table(root: Path | None = None, preset: str = "image_table") -> Path:
+    """studies/NAME_budget/README.md from the screen's files alone."""
+    screen = Screen(root or repo_root(), preset)
+    found, picks = points(screen.out), chosen(screen.out)
+    if not found:
+        raise ValueError(f"{screen.out}: no screened budget yet (hactvq budget run)")
+    seeds = sorted({(pt.ev["seeds"][0], pt.ev["seeds"][-1]) for pt in found})
+    rows = [pt.row(picks[pt.task] == pt.steps) for pt in found]
+    machines = sorted({pt.train["machine"] for pt in found})
+    commits = sorted({pt.train["commit"][:12] for pt in found})
+    lines = [
+        f"# Training budget screen of `{preset}`",
+        "",
+        f"ACT on each task's constant-speed demonstrations (training seed {SEED}), trained for "
+        "each budget and rolled out on the tuning seeds "
+        + ", ".join(f"{a}-{b}" for a, b in seeds)
+        + " (50 rollouts each). Produced by `hactvq budget run` "
+        f"(conf/{screen.study.name}.yaml; src/hactvq/budget_screen.py says the rule), at "
+        f"commit {', '.join(commits)} on {'; '.join(machines)}; this page by "
+        "`hactvq budget table`.",
+        "",
+        "A task's budget is the least one at which ACT is not resolved below the paper's ACT "
+        "at constant speed (its 95% Wilson interval reaches Table I's number), else the one "
+        "where ACT did best (the smaller on a tie). The study trains every model of a task "
+        "for it:",
+        "",
+        "```yaml",
+        "train_gcact:",
+        "  task_steps: {" + ", ".join(f"{t}: {s}" for t, s in sorted(picks.items())) + "}",
+        "```",
+        "",
+        *table(HEADER, rows),
+        "",
+    ]
+    path = screen.out / "README.md"
+    path.write_text("\n".join(lines))
+    return path
