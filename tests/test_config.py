@@ -156,7 +156,10 @@ def test_a_tasks_budget_overrides_the_steps_for_that_task_only(params_raw: dict)
 
 @pytest.mark.parametrize(
     ("task_steps", "needle"),
-    [({"fold_laundry": 10}, "train_gcact.task_steps.fold_laundry"), ({"insertion": 0}, "insertion")],
+    [
+        ({"fold_laundry": 10}, "train_gcact.task_steps.fold_laundry"),
+        ({"insertion": 0}, "insertion"),
+    ],
     ids=["unknown-task", "zero-steps"],
 )
 def test_bad_task_budget_is_named(params_raw: dict, task_steps: dict, needle: str) -> None:

@@ -646,7 +646,7 @@ def _budget_chosen(args: argparse.Namespace) -> int:
     picks = chosen(Screen(repo_root(), args.preset).out)
     if not picks:
         print(
-            f"error: no screened budget of {args.preset} yet (hactvq budget run)", file=sys.stderr
+            f"error: no budget of {args.preset} screened yet (hactvq budget run)", file=sys.stderr
         )
         return 2
     print("{" + ", ".join(f"{t}: {s}" for t, s in sorted(picks.items())) + "}")

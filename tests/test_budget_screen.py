@@ -1,0 +1,119 @@
+"""The budget screen (hactvq/budget_screen.py) on synthetic eval JSON whose answer is known:
+which budget each task gets, which (task, budget) `run` trains, and the page it writes."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from hactvq import budget_screen as bs
+from hactvq.cli import main
+from hactvq.config import load_params
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _land(folder: Path, task: str, steps: int, successes: int) -> None:
+    """What `run` leaves for (task, steps): ACT/const's eval JSON on the tuning seeds and the
+    training record, `successes` of 50 rollouts (failures stopped at reward stage 1)."""
+    from hactvq.reporting.metrics import wilson_interval
+
+    folder.mkdir(parents=True, exist_ok=True)
+    per = [{"success": i < successes, "max_reward": 4 if i < successes else 1} for i in range(50)]
+    ev = {
+        "task": task,
+        "successes": successes,
+        "success_rate": successes / 50,
+        "success_ci95": list(wilson_interval(successes, 50)),
+        "strict_success_rate": successes / 50,
+        "seeds": list(range(100_000, 100_050)),
+        "per_episode": per,
+    }
+    (folder / f"{task}-{steps}.json").write_text(json.dumps(ev))
+    train = {"task": task, "steps": steps, "wall_s": steps / 7.0, "steps_per_s": 7.0}
+    train |= {"commit": "c" * 40, "machine": "a 2-core test machine"}
+    (folder / f"{task}-{steps}-train.json").write_text(json.dumps(train))
+
+
+@pytest.fixture
+def root(tmp_path: Path) -> Path:
+    shutil.copytree(REPO / "conf", tmp_path / "conf")
+    return tmp_path
+
+
+def test_a_task_gets_the_least_budget_that_reaches_the_papers_act(root: Path) -> None:
+    out = bs.Screen(root).out
+    # the paper's ACT at const: transfer_cube 70%, insertion 70%, cube_stack 100%
+    _land(out, "transfer_cube", 3600, 30)  # 60% [46, 72]: reaches 70, learns
+    _land(out, "transfer_cube", 7200, 45)
+    _land(out, "insertion", 3600, 10)  # 20% [11, 33]: resolved below 70
+    _land(out, "insertion", 7200, 28)  # 56% [42, 69]: below, but the best
+    _land(out, "cube_stack", 3600, 20)  # never reaches 100: the best, the smaller on a tie
+    _land(out, "cube_stack", 7200, 20)
+    assert bs.chosen(out) == {"transfer_cube": 3600, "insertion": 7200, "cube_stack": 3600}
+    learns = {(pt.task, pt.steps): pt.learns for pt in bs.points(out)}
+    assert learns[("transfer_cube", 3600)] and not learns[("insertion", 7200)]
+
+
+def test_the_page_gives_the_task_steps_and_every_screened_point(root: Path, capsys) -> None:
+    out = bs.Screen(root).out
+    _land(out, "transfer_cube", 3600, 30)
+    _land(out, "insertion", 3600, 10)
+    _land(out, "insertion", 7200, 28)
+    page = bs.screen_table(root).read_text()
+    assert "task_steps: {insertion: 7200, transfer_cube: 3600}" in page
+    assert "100000-100049" in page  # the tuning seeds, named
+    rows = [line for line in page.splitlines() if line.startswith("| insertion")]
+    assert len(rows) == 2 and "**(chosen)**" in rows[1] and "56 [42, 69]" in rows[1]
+    assert "1: 22" in rows[1]  # the 22 failures stopped at reward stage 1
+
+
+def test_run_trains_what_is_missing_and_skips_budgets_above_a_learned_one(
+    root: Path, monkeypatch
+) -> None:
+    (root / ".studies" / "image_table_budget").mkdir(parents=True)
+    monkeypatch.setattr(bs, "prepare", lambda study: _compose(study))
+    out = bs.Screen(root).out
+    _land(out, "transfer_cube", 3600, 30)  # already screened, and learned
+    trained: list[tuple[str, int]] = []
+
+    def fake(screen: bs.Screen, task: str, steps: int) -> int:
+        trained.append((task, steps))
+        _land(screen.out, task, steps, 5)  # never learns
+        return 0
+
+    monkeypatch.setattr(bs, "_train_and_eval", fake)
+    assert bs.run_screen([7200, 3600], ["transfer_cube", "insertion"], root) == 0
+    assert trained == [("insertion", 3600), ("insertion", 7200)]
+    with pytest.raises(ValueError, match=r"--tasks \['fold'\]"):
+        bs.run_screen([3600], ["fold"], root)
+
+
+def _compose(study) -> str:
+    from hactvq.config import compose_profile, dump_params
+
+    dump_params(compose_profile(study.name, study.root / "conf"), study.workspace / "params.yaml")
+    return "0" * 40
+
+
+def test_the_screens_params_are_the_studys_at_one_budget(root: Path) -> None:
+    screen = bs.Screen(root)
+    (root / ".studies" / "image_table_budget").mkdir(parents=True)
+    _compose(screen.study)
+    p = load_params(bs._params(screen, 7200))
+    assert p.train_gcact.for_task("insertion").steps == 7200 and p.train_gcact.task_steps == {}
+    assert p.experiment.models == ["act"] and p.experiment.dists == ["const"]
+    assert p.sim.obs_type == "image" and len(p.experiment.tasks) == 4
+
+
+def test_chosen_without_a_screen_is_one_line_exit_2(root: Path, monkeypatch, capsys) -> None:
+    monkeypatch.chdir(root)
+    monkeypatch.setattr("hactvq.study.repo_root", lambda start=None: root)
+    assert main(["budget", "chosen"]) == 2
+    assert "no budget of image_table screened yet" in capsys.readouterr().err
+    _land(bs.Screen(root).out, "insertion", 3600, 10)
+    assert main(["budget", "chosen"]) == 0
+    assert capsys.readouterr().out.strip() == "{insertion: 3600}"
