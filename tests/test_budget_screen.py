@@ -69,6 +69,8 @@ def test_the_page_gives_the_task_steps_and_every_screened_point(root: Path, caps
     rows = [line for line in page.splitlines() if line.startswith("| insertion")]
     assert len(rows) == 2 and "**(chosen)**" in rows[1] and "56 [42, 69]" in rows[1]
     assert "1: 22" in rows[1]  # the 22 failures stopped at reward stage 1
+    # 24 trainings of a task (4 dists x 4 models + 2 x 2 x 2 more seeds) x 7200 / 7 per s
+    assert rows[1].rstrip(" |").endswith(f"{24 * 7200 / 7 / 3600:.1f}")
 
 
 def test_run_trains_what_is_missing_and_skips_budgets_above_a_learned_one(

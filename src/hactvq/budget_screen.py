@@ -33,7 +33,7 @@ from typing import Any
 
 import yaml
 
-from hactvq.config import dump_params, load_params
+from hactvq.config import compose_profile, dump_params, load_params
 from hactvq.io import write_json
 from hactvq.reporting.markdown import table
 from hactvq.study import Study, prepare, repo_root, reproduce
@@ -81,7 +81,7 @@ class Point:
         """Not resolved below the paper's ACT: the interval's top reaches its number."""
         return self.paper is not None and self.ev["success_ci95"][1] * 100 >= self.paper
 
-    def row(self, chosen: bool) -> list[str]:
+    def row(self, chosen: bool, trainings: int) -> list[str]:
         lo, hi = self.ev["success_ci95"]
         failed = [r for r in self.ev["per_episode"] if not r["success"]]
         stages = [int(r["max_reward"]) for r in failed]
@@ -96,6 +96,7 @@ class Point:
             where,
             f"{self.train['wall_s'] / 60:.1f}",
             f"{self.train['steps_per_s']:.2f}",
+            f"{trainings * self.steps / self.train['steps_per_s'] / 3600:.1f}",
         ]
 
 
@@ -205,7 +206,16 @@ HEADER = [
     "failures by the last reward stage reached",
     "train min",
     "steps/s",
+    "the study's trainings of the task, h at this rate",
 ]
+
+
+def trainings_per_task(root: Path, preset: str) -> int:
+    """The low-level trainings of one task in the study's matrix (more seeds included)."""
+    e = compose_profile(preset, root / "conf")["experiment"]
+    more = e["more_seeds"]
+    main = len(e["dists"]) * len(e["models"]) * len(e["train_seeds"])
+    return main + len(more["dists"]) * len(more["models"]) * len(more["train_seeds"])
 
 
 def screen_table(root: Path | None = None, preset: str = "image_table") -> Path:
@@ -215,7 +225,8 @@ def screen_table(root: Path | None = None, preset: str = "image_table") -> Path:
     if not found:
         raise ValueError(f"{screen.out}: no screened budget yet (hactvq budget run)")
     seeds = sorted({(pt.ev["seeds"][0], pt.ev["seeds"][-1]) for pt in found})
-    rows = [pt.row(picks[pt.task] == pt.steps) for pt in found]
+    n = trainings_per_task(screen.root, preset)
+    rows = [pt.row(picks[pt.task] == pt.steps, n) for pt in found]
     machines = sorted({pt.train["machine"] for pt in found})
     commits = sorted({pt.train["commit"][:12] for pt in found})
     lines = [
@@ -240,6 +251,11 @@ def screen_table(root: Path | None = None, preset: str = "image_table") -> Path:
         "```",
         "",
         *table(HEADER, rows),
+        "",
+        f"The last column is what the budget costs the study: its {n} low-level trainings of "
+        "a task (every model and seed, conf/"
+        f"{preset}.yaml) at ACT's measured rate, a lower bound (GC-ACT trains slower than "
+        "ACT; encoding, TO training and rollouts come on top).",
         "",
     ]
     path = screen.out / "README.md"
