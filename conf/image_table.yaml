@@ -26,3 +26,10 @@ experiment:
 tracking:
   n_videos: 1
   n_failure_videos: 1
+
+train_gcact:
+  task_steps: {}               # every task at image.yaml's 3600 steps. The budget screen
+                               # (studies/image_table_budget) found ACT learning only
+                               # transfer_cube there, and at these steps the study's stage
+                               # time is already about the issue's 30 hours: no larger budget
+                               # fits (the screen's page projects each one's trainings)
