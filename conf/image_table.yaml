@@ -10,7 +10,8 @@ defaults:
 experiment:
   train_seeds: [0]
   tasks: [transfer_cube, insertion, cube_stack, cube_drop]
-  dists: [uniform, normal, const, bimodal]  # the claim's columns first: committed as they land
+  dists: [const, uniform, normal, bimodal]  # Table I's order; each const dataset's demos and
+                                           # ACT come back from the budget screen's run cache
   models: [act, act_vq, hact, hact_vq]
   high_models: [hact, hact_vq]
   argmax_models: [hact_vq]      # HACT-Vq (w/o TO)

@@ -391,10 +391,15 @@ def _sections() -> list[type[BaseModel]]:
     return seen
 
 
+def _subclasses(cls: type) -> set[type]:
+    """Every subclass of `cls`, theirs included (LowTrainConfig is a TrainConfig)."""
+    return {s for c in cls.__subclasses__() for s in {c, *_subclasses(c)}}
+
+
 def test_every_setting_has_a_one_line_description() -> None:
     sections = _sections()
     # every section is reached (ObsSpec is derived from a dataset, not a params section)
-    assert set(sections) == set(Section.__subclasses__()) - {ObsSpec}
+    assert set(sections) == _subclasses(Section) - {ObsSpec}
     sections.append(ObsSpec)
     assert {ConstSpeed, UniformSpeed, NormalSpeed, BimodalSpeed, SpeedMode} <= set(sections)
     for model in sections:

@@ -3,12 +3,19 @@ with the paper's networks (d_model 512, 4 + 7 layers, chunk 100, 240x320 images,
 ResNet), on two episodes and two training steps, so that the profile is known to run before
 anyone pays for a GPU.
 
-What it shrinks is the data and the loop counts, never a network: one task and distribution
-(the four models, so every network), one training seed (the others run the same code and
-would triple the run and its paper-sized model files), two demonstrations, two optimizer
-steps per level, one rollout per variant executing a whole chunk per query (temporal
-ensembling queries the paper-sized network at every one of up to 1000 steps, which on a CPU
-is the rollout's whole cost and says nothing about whether the profile runs).
+What it shrinks is the data and the loop counts, never a network: one task and distribution,
+one training seed (the others run the same code and would triple the run and its paper-sized
+model files), two demonstrations, two optimizer steps per level, one rollout per variant
+executing a whole chunk per query (temporal ensembling queries the paper-sized network at
+every one of up to 1000 steps, which on a CPU is the rollout's whole cost and says nothing
+about whether the profile runs). Two of the four models go through the DAG: ACT-Vq (the flat
+path, with a quantizer) and HACT-Vq (the hierarchical one, the TO with its own ResNet). ACT is
+ACT-Vq's network with a VAE latent in place of the quantizer (registry.py: one class; its
+latent path runs through the DAG in the smoke profile); HACT, GC-ACT with continuous codes
+and the regressor high level, is built at the paper's sizes, trained a step and queried
+through its policy by `hactvq bench`'s cell. Each paper-sized model through the
+DAG costs a 2-core suite minutes (its training, the encoding of every frame and goal frame,
+its rollouts), which kept the suite over its 15 minutes with all four.
 
 The least rendering and disk that still run every stage: demonstrations at 3.5-4x the
 expert's speed, the shortest the expert still solves (about 125 frames, against the 100 that
@@ -32,11 +39,15 @@ from .conftest import REPO
 from .pipeline_utils import assert_every_group_ran, copy_repo, dvc, ran_stages, write_profile
 
 TASK, DIST = "transfer_cube", "uniform"
+DAG_MODELS = ["act_vq", "hact_vq"]  # through dvc repro
+CELL_MODELS = ["act", "hact"]  # ACT: act_vq's class; HACT: the cell test below
 LOOPS = {"steps": 2, "log_every": 1, "val_every": 2, "ckpt_every": 2, "val_batches": 1}
 OVERRIDES: dict[str, Any] = {
     "experiment.tasks": [TASK],
     "experiment.train_seeds": [0],
     "experiment.dists": [DIST],
+    "experiment.models": DAG_MODELS,
+    "experiment.high_models": ["hact_vq"],
     "tracking.enabled": False,
     "generate_demos.n_episodes": dict.fromkeys(
         ("transfer_cube", "insertion", "cube_stack", "cube_drop"), 2
@@ -78,8 +89,20 @@ def test_the_dry_run_keeps_the_papers_networks() -> None:
     assert horizon()["evaluate.max_steps"] < paper["evaluate"]["max_steps"] / 3
     for section in ("sim", "policy", "models", "high", "label_time"):
         assert dry[section] == paper[section], section
-    assert dry["experiment"]["models"] == list(MODELS)  # every network of the registry
+    assert sorted(dry["experiment"]["models"] + CELL_MODELS) == sorted(MODELS)  # every network
     assert dry["sim"]["obs_type"] == "image" and dry["high"]["image_encoder"] == "own"
+
+
+def test_hact_at_the_papers_sizes_trains_and_acts() -> None:
+    """HACT at the paper's sizes on the dry run's images: three training steps of its GC-ACT,
+    then its policy queried at control steps (the regressor with its own ResNet, untrained)."""
+    from hactvq.bench import _cell
+
+    dry = dry_run_params()
+    dry["evaluate"]["max_steps"] = horizon()["evaluate.max_steps"]
+    row = _cell(validate(dry), "hact", steps=1, queries=1)
+    assert row["model"] == "hact" and row["obs"] == "image 240x320 x1"
+    assert row["train_samples_per_s"] > 0 and row["infer_ms_per_step"] > 0
 
 
 @pytest.mark.slow
