@@ -48,7 +48,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from hactvq.config import (
@@ -588,15 +588,20 @@ def _selection_chosen(args: argparse.Namespace) -> int:
     return 0
 
 
-def _selection_table(args: argparse.Namespace) -> int:
-    from hactvq.selection_sweep import sweep_table
-
+def _wrote(write: Callable[[], Path]) -> int:
+    """Print the page `write` wrote; a ValueError is one line and exit 2."""
     try:
-        print(f"wrote {sweep_table()}")
+        print(f"wrote {write()}")
     except ValueError as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     return 0
+
+
+def _selection_table(args: argparse.Namespace) -> int:
+    from hactvq.selection_sweep import sweep_table
+
+    return _wrote(sweep_table)
 
 
 def _add_budget(sub: argparse._SubParsersAction) -> None:
@@ -623,7 +628,7 @@ def _budget_run(args: argparse.Namespace) -> int:
 
     try:
         return run_screen(args.steps, args.tasks, preset=args.preset)
-    except (ValueError, ConfigError) as e:
+    except ValueError as e:  # ConfigError included
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
 
@@ -631,12 +636,7 @@ def _budget_run(args: argparse.Namespace) -> int:
 def _budget_table(args: argparse.Namespace) -> int:
     from hactvq.budget_screen import screen_table
 
-    try:
-        print(f"wrote {screen_table(preset=args.preset)}")
-    except ValueError as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    return 0
+    return _wrote(lambda: screen_table(preset=args.preset))
 
 
 def _budget_chosen(args: argparse.Namespace) -> int:
