@@ -119,3 +119,27 @@ def test_chosen_without_a_screen_is_one_line_exit_2(root: Path, monkeypatch, cap
     _land(bs.Screen(root).out, "insertion", 3600, 10)
     assert main(["budget", "chosen"]) == 0
     assert capsys.readouterr().out.strip() == "{insertion: 3600}"
+
+
+def test_the_screens_rollouts_run_the_worktrees_code(root: Path, monkeypatch) -> None:
+    """The eval subprocess imports the worktree's package (the commit its training record
+    names), not the editable install's checkout; a failed rollout leaves no file behind."""
+    screen = bs.Screen(root)
+    ws = screen.study.workspace
+    (ws / "reports" / "runtime" / "train_gcact").mkdir(parents=True)
+    _compose(screen.study)
+    monkeypatch.setattr(bs, "reproduce", lambda study, targets: 0)
+    seen: list[dict[str, str]] = []
+
+    class Done:
+        returncode = 3
+
+    def run(cmd, cwd, env):
+        seen.append(env)
+        return Done()
+
+    monkeypatch.setattr(bs.subprocess, "run", run)
+    assert bs._train_and_eval(screen, "insertion", 3600) == 3
+    env = seen[0]
+    assert env["PYTHONPATH"].split(":")[0] == str(ws / "src") and env["OMP_NUM_THREADS"] == "1"
+    assert not screen.out.exists() or not any(screen.out.iterdir())

@@ -22,7 +22,6 @@ screens only budgets the study's CPU hours fit); `chosen` prints them as the stu
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -38,7 +37,7 @@ from hactvq.io import write_json
 from hactvq.reporting.markdown import table
 from hactvq.study import Study, prepare, repo_root, reproduce
 from hactvq.task_labels import paper_success
-from hactvq.worktree import git, machine
+from hactvq.worktree import git, machine, stage_env
 
 DIST, MODEL, SEED = "const", "act", 0  # the screen's cell: the baseline at constant speed
 
@@ -115,7 +114,7 @@ def _train_and_eval(screen: Screen, task: str, steps: int) -> int:
     the two files are written only when both ran (a failure leaves nothing half-done)."""
     study, ws = screen.study, screen.study.workspace
     params = _params(screen, steps)
-    rc = reproduce(study, [f"train_gcact@{task}-{DIST}-{MODEL}-{SEED}"], single_item=False)
+    rc = reproduce(study, [f"train_gcact@{task}-{DIST}-{MODEL}-{SEED}"])
     if rc != 0:
         return rc
     ev, rec = screen.files(task, steps)
@@ -125,7 +124,8 @@ def _train_and_eval(screen: Screen, task: str, steps: int) -> int:
         *("--task", task, "--dist", DIST, "--model", MODEL, "--train-seed", str(SEED)),
         *("--variant", MODEL, "-o", str(tmp)),
     ]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    # the worktree's code, the commit the training record names (not the editable install's)
+    env = stage_env(study.root, ws) | {"OMP_NUM_THREADS": "1"}
     done = subprocess.run(cmd, cwd=ws, env=env)
     if done.returncode != 0:
         return done.returncode
@@ -188,6 +188,11 @@ def chosen(folder: Path) -> dict[str, int]:
     return {task: _pick(pts).steps for task, pts in by_task.items()}
 
 
+def steps_line(picks: dict[str, int]) -> str:
+    """`{task: steps, ...}`, a `train_gcact.task_steps` value as a preset writes it."""
+    return "{" + ", ".join(f"{t}: {s}" for t, s in sorted(picks.items())) + "}"
+
+
 def _pick(pts: list[Point]) -> Point:
     """`pts` by budget: the least that learns, else the best ACT (the smaller on a tie)."""
     learned = [pt for pt in pts if pt.learns]
@@ -247,8 +252,12 @@ def screen_table(root: Path | None = None, preset: str = "image_table") -> Path:
         "",
         "```yaml",
         "train_gcact:",
-        "  task_steps: {" + ", ".join(f"{t}: {s}" for t, s in sorted(picks.items())) + "}",
+        f"  task_steps: {steps_line(picks)}",
         "```",
+        "",
+        f"(conf/{preset}.yaml may leave out a task whose pick equals its `train_gcact.steps`: "
+        "a task absent from `task_steps` trains for `steps`, so `{}` there means every task at "
+        "`steps`.)",
         "",
         *table(HEADER, rows),
         "",

@@ -640,7 +640,7 @@ def _budget_table(args: argparse.Namespace) -> int:
 
 
 def _budget_chosen(args: argparse.Namespace) -> int:
-    from hactvq.budget_screen import Screen, chosen
+    from hactvq.budget_screen import Screen, chosen, steps_line
     from hactvq.study import repo_root
 
     picks = chosen(Screen(repo_root(), args.preset).out)
@@ -649,7 +649,7 @@ def _budget_chosen(args: argparse.Namespace) -> int:
             f"error: no budget of {args.preset} screened yet (hactvq budget run)", file=sys.stderr
         )
         return 2
-    print("{" + ", ".join(f"{t}: {s}" for t, s in sorted(picks.items())) + "}")
+    print(steps_line(picks))
     return 0
 
 

@@ -21,7 +21,6 @@ the rollouts both solve).
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -39,7 +38,7 @@ from hactvq.reporting.markdown import clustered_cell, table
 from hactvq.reporting.paired import Bootstrap, ClusteredDifference, compare_variants
 from hactvq.reporting.stability import NAME, failure_stages
 from hactvq.study import Study, prepare, repo_root, reproduce
-from hactvq.worktree import git, machine
+from hactvq.worktree import git, machine, stage_env
 
 STUDY = "selection"
 SeedRange = Literal["tuning", "report"]  # where a rule is chosen; where the chosen one is shown
@@ -216,7 +215,8 @@ def _evaluate(
     todo = jobs(sweep, settings, dists, seeds)
     ready = [j for j in todo if _trained(ws, task, j)]
     print(f"selection: {len(ready)} of {len(todo)} missing evaluations have models", flush=True)
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    # the worktree's code, the commit sweep.json names (not the editable install's)
+    env = stage_env(sweep.study.root, ws) | {"OMP_NUM_THREADS": "1"}
     folder = sweep.out / seeds
     folder.mkdir(parents=True, exist_ok=True)
 
