@@ -350,6 +350,9 @@ stages:
       - src/hactvq/reporting/markdown.py
       - src/hactvq/reporting/tables.py
       - src/hactvq/reporting/comparisons.py
+      - src/hactvq/reporting/claim.py
+      - src/hactvq/reporting/beside.py
+      - src/hactvq/reporting/stability.py
       - src/hactvq/reporting/report_figures.py
       - src/hactvq/reporting/summary.py
       - src/hactvq/reporting/paired.py

@@ -54,7 +54,8 @@ from hactvq.config import (
     validate,
 )
 from hactvq.io import write_json
-from hactvq.paths import CODES_DIR, REPORT_MD, Paths
+from hactvq.paths import CODES_DIR, EVAL_DIR, REPORT_MD, Paths
+from hactvq.reporting.beside import Counterpart
 from hactvq.reporting.report import report_of, report_of_raw
 from hactvq.worktree import checkout, git, machine, stage_env
 
@@ -63,6 +64,9 @@ RESULTS = Path("studies")  # what a study commits: studies/<name>/
 # The small files of a study's workspace that its folder keeps (models and data stay in DVC).
 KEPT = ("params.yaml", "dvc.lock", "reports")
 JOB_RECORDS = ".jobs"  # in the worktree: a record per dataset that an executor's job ran
+# A study whose report shows each cell beside another committed study's: {study: (the other,
+# what it differs in)}. The image table is the state table's matrix on camera images.
+COUNTERPARTS = {"image_table": ("table", "object poses in place of camera images")}
 
 
 @dataclass(frozen=True)
@@ -265,6 +269,7 @@ def collect(study: Study) -> dict[str, Any]:
             shutil.copy2(src, tmp / name)
     _keep_carried_lock(tmp / "dvc.lock", dst / "dvc.lock", carried)
     by_stage = (ws / "reports" / "README.md").is_file() and not state["missing"] and not carried
+    by_stage = by_stage and study.name not in COUNTERPARTS  # the stage knows no other study
     if not by_stage:
         _partial_report(study, tmp)
     record = {
@@ -378,7 +383,21 @@ def _partial_report(study: Study, dst: Path) -> None:
         codes_dir=study.workspace / CODES_DIR,
         generator=f"`hactvq study collect {study.name}` (see study.json: the cells finished so "
         "far, or carried over from the machine that ran them)",
+        beside=counterpart(study),
     )
+
+
+def counterpart(study: Study) -> Counterpart | None:
+    """The committed study whose cells `study`'s report shows beside its own (COUNTERPARTS),
+    None for none or where it has no committed eval JSON."""
+    if study.name not in COUNTERPARTS:
+        return None
+    name, differs = COUNTERPARTS[study.name]
+    other = Study(name, study.root).results
+    if not (other / EVAL_DIR).is_dir():
+        return None
+    link = Path("..", "..", name, REPORT_MD).as_posix()  # from studies/<study>/reports/
+    return Counterpart(name, other / EVAL_DIR, differs, link)
 
 
 def rereport(study: Study) -> Path:
@@ -396,6 +415,7 @@ def rereport(study: Study) -> Path:
         raw,
         codes_dir=results / CODES_DIR,
         generator=f"`{command}` (no rollout rerun; study.json names the commits that ran them)",
+        beside=counterpart(study),
     )
     record = _record(results)
     if record:

@@ -6,7 +6,8 @@ the markdown file, section by section:
 
 * the protocol (protocol.py: seeds, choices made on them, departures from the paper);
 * Table I and the success-rate figure (tables.py, report_figures.py);
-* the paired comparisons (comparisons.py);
+* given a counterpart study, each cell beside its and the paper's (beside.py);
+* the paired comparisons (comparisons.py) and the paper's claim read task by task (claim.py);
 * Figs. 3, 4 and 5 (report_figures.py: ``tsne-<task>-<dist>.png``, ``time-cost.png``);
 * codebook usage, every evaluation's details, the stages' wall times (tables.py);
 
@@ -17,7 +18,7 @@ file is written atomically.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import KW_ONLY, dataclass
+from dataclasses import KW_ONLY, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -34,6 +35,8 @@ from hactvq.paths import (
     REPORT_SUMMARY,
     RUNTIME_DIR,
 )
+from hactvq.reporting.beside import Counterpart, beside_section
+from hactvq.reporting.claim import claim_cells, claim_section
 from hactvq.reporting.comparisons import paired_comparisons, paired_section
 from hactvq.reporting.loading import (
     TSNE_MAX_FRAMES,
@@ -77,7 +80,8 @@ class ReportSpec:
     the report, named in its header. ``out_summary`` and ``out_plots``, if given with
     ``curves_dir``: the compact metrics and the overlaid learning curves of the runs in
     ``curves_dir`` that DVC shows (summary.py). ``settings``: the params dict the numbers were
-    made under, for the seeds and departures they stand on (protocol.py).
+    made under, for the seeds and departures they stand on (protocol.py). ``beside``: a
+    study whose cells Table I's are shown beside (beside.py), None for none.
     """
 
     eval_dir: Path
@@ -96,6 +100,7 @@ class ReportSpec:
     out_summary: Path | None = None
     out_plots: Path | None = None
     settings: Mapping[str, Any] | None = None
+    beside: Counterpart | None = None
 
     def __post_init__(self) -> None:
         for name in _PATHS:
@@ -147,11 +152,14 @@ def report_of(
     *,
     codes_dir: str | Path | None = None,
     generator: str = "the `report` stage",
+    beside: Counterpart | None = None,
 ) -> None:
     """The report of `p`'s matrix from a results folder laid out as the pipeline's
     (`root`/reports/..., paths.py): the `report` stage's (root ".") and a study's partial one.
-    ``codes_dir``: the code stores for the t-SNE figures, where they are not under `root`."""
-    report_of_raw(root, p.model_dump(mode="json"), codes_dir=codes_dir, generator=generator)
+    ``codes_dir``: the code stores for the t-SNE figures, where they are not under `root`;
+    ``beside``: a study to show each cell beside."""
+    raw = p.model_dump(mode="json")
+    report_of_raw(root, raw, codes_dir=codes_dir, generator=generator, beside=beside)
 
 
 def report_of_raw(
@@ -160,9 +168,11 @@ def report_of_raw(
     *,
     codes_dir: str | Path | None = None,
     generator: str = "the `report` stage",
+    beside: Counterpart | None = None,
 ) -> None:
     """`report_of` from a params dict, read as it was run (`ReportSpec.from_params`)."""
-    build_report(ReportSpec.from_params(root, raw, codes_dir=codes_dir, generator=generator))
+    spec = ReportSpec.from_params(root, raw, codes_dir=codes_dir, generator=generator)
+    build_report(replace(spec, beside=beside))
 
 
 def build_report(spec: ReportSpec) -> None:
@@ -187,7 +197,9 @@ def build_report(spec: ReportSpec) -> None:
         *protocol_lines(s.settings, seeds),
         *table_one(means),
         *success_figure(means, s.out_figures_dir, base),
+        *_beside(s, means, evals),
         *paired_section(compared, missing, s.bootstrap),
+        *claim_section(claim_cells(means, compared, evals, s.curves_dir)),
         *fig3(s.figures_dir, base, cells),
         *fig4(s.codes_dir, s.out_figures_dir, base, s.tsne_points, cells),
         *fig5(means, compared, s.out_figures_dir, base),
@@ -199,3 +211,11 @@ def build_report(spec: ReportSpec) -> None:
         tmp.write_text("\n".join(md).rstrip() + "\n")
     if s.out_summary is not None and s.out_plots is not None and s.curves_dir is not None:
         write_sweep_views(means, s.curves_dir, s.out_summary, s.out_plots, cells)
+
+
+def _beside(s: ReportSpec, means: list[dict[str, Any]], evals: list[dict[str, Any]]) -> list[str]:
+    """The counterpart study's cells beside ours, if the spec names one."""
+    if s.beside is None:
+        return []
+    other = load_eval_results(s.beside.eval_dir)
+    return beside_section(means, evals, seed_means(other, s.bootstrap), other, s.beside)

@@ -1,0 +1,231 @@
+"""What a report's cells say about the paper's claim, task by task (Sec. V-B, Table I).
+
+The paper claims that on demonstrations of mixed speed (its Unif. and Norm. columns) HACT-Vq
+succeeds where ACT, which averages the speeds, fails, at the rates of its Table I. Two goals
+are read off each task's cells here:
+
+* **ahead of ACT**: HACT-Vq − ACT in success on a mixed-speed column, resolved by the paired
+  comparison's interval that holds the training seeds (comparisons.py, paired.py);
+* **at the paper's number**: HACT-Vq's success at or above the paper's HACT-Vq, or below it
+  but with the paper's number inside our interval (the training-seed-aware one where there
+  are two or more seeds, else Wilson's), or resolved below it.
+
+Where a goal is missed, the section shows what the runs hold about why: the reward stage where
+HACT-Vq's failures stopped, how often its (h, z) changed between control steps and the mean
+probability p(h|s) p(z|s,h) of the pair it ran (eval JSON), how much its GC-ACT's validation
+loss still fell over the last quarter of training (the learning curve: a loss still falling
+says the budget cut training short), and whether ACT itself learns the task at constant
+speed (a baseline that fails everywhere cannot be beaten "on mixed speeds" for the paper's
+reason). Pure: eval JSON, comparisons and curves in, markdown lines out.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hactvq.reporting.comparisons import Compared, reading
+from hactvq.reporting.loading import by_variant
+from hactvq.reporting.markdown import DISTS, TASKS, clustered_cell, pct, table
+from hactvq.reporting.stability import failure_stages
+from hactvq.task_labels import PAPER_DISTS, paper_success
+
+MIXED = tuple(d for d in PAPER_DISTS if d != "const")  # the claim's columns: Unif., Norm.
+OURS, BASELINE = "hact_vq", "act"
+LATE = 0.75  # "the last quarter" of a learning curve
+
+
+@dataclass(frozen=True)
+class Cell:
+    """HACT-Vq on one dataset, against ACT and against the paper."""
+
+    task: str
+    dist: str
+    ours: Mapping[str, Any]  # seed_means record of HACT-Vq
+    act: Mapping[str, Any] | None  # of ACT
+    vs_act: Compared | None  # HACT-Vq − ACT, paired
+    evals: list[dict[str, Any]]  # HACT-Vq's eval JSON, one per training seed
+    late_drop: float | None  # relative fall of GC-ACT's val loss over the last quarter
+
+    @property
+    def ahead(self) -> str:
+        c = None if self.vs_act is None else self.vs_act.c.clustered.get("success")
+        return reading(c)
+
+    @property
+    def paper(self) -> int | None:
+        return paper_success(self.task, self.dist, OURS)
+
+    @property
+    def against_paper(self) -> str:
+        return against(self.ours, self.paper)
+
+    def row(self) -> list[str]:
+        x = self.vs_act
+        success = None if x is None else x.c.clustered.get("success")
+        matched = None if x is None else x.c.clustered.get("time_cost_matched")
+        time = "-" if x is None or matched is None else clustered_cell(matched, 1 / x.fps, ".2f")
+        n = "" if matched is None else f" ({matched.n_pairs})"
+        switch, prob = (_mean(self.evals, k) for k in ("code_switch_rate", "pair_prob_mean"))
+        return [
+            DISTS.get(self.dist, self.dist),
+            f"{pct(self.ours['success_rate'])} ×{len(self.ours['seed_rates'])}",
+            "-" if self.paper is None else f"{self.paper}%",
+            self.against_paper,
+            "-" if self.act is None else pct(self.act["success_rate"]),
+            "-" if success is None else clustered_cell(success, 100, ".0f") + f": {self.ahead}",
+            f"{time}{n}" + ("" if matched is None else f": {reading(matched, faster=True)}"),
+            "/".join(map(str, failure_stages(self.evals))),
+            f"{switch} / {prob}",
+            "-" if self.late_drop is None else f"{100 * self.late_drop:.0f}%",
+        ]
+
+
+HEADER = [
+    "dist",
+    "HACT-Vq ×seeds",
+    "paper",
+    "vs paper",
+    "ACT",
+    "HACT-Vq − ACT [pp] ⟨⟩",
+    "Δ time, both solve [s] (n)",
+    "HACT-Vq failures stop at stage 0/1/2/3",
+    "(h, z) switch rate / pair prob",
+    "val loss fall, last quarter",
+]
+
+
+def against(r: Mapping[str, Any], paper: int | None) -> str:
+    """A success rate against the paper's number: "at or above", "below (within our
+    interval)" or "below, resolved"; "-" where the paper has no such cell."""
+    if paper is None:
+        return "-"
+    if 100 * r["success_rate"] >= paper:
+        return "at or above"
+    high = (r.get("success_ci95_seeds") or r["success_ci95"])[1]
+    return "below (within our interval)" if 100 * high >= paper else "below, resolved"
+
+
+def _mean(evals: list[dict[str, Any]], key: str) -> str:
+    vals = [e.get(key) for e in evals]
+    return "-" if not vals or any(v is None for v in vals) else f"{np.mean(vals):.2f}"
+
+
+def late_drop(curves_dir: Path | None, run: str) -> float | None:
+    """How much a GC-ACT run's validation loss fell over its last quarter, relative to the
+    loss there (0.1: it fell 10%); None where its curve is not on disk."""
+    path = None if curves_dir is None else curves_dir / "train_gcact" / "val" / f"{run}.json"
+    if path is None or not path.is_file():
+        return None
+    points = json.loads(path.read_text())
+    steps = np.asarray([p["step"] for p in points], float)  # (n_points,)
+    loss = np.asarray([p["val_loss"] for p in points], float)  # (n_points,)
+    if len(loss) < 2:
+        return None
+    at = loss[int(np.searchsorted(steps, LATE * steps[-1]))]
+    return float((at - loss[-1]) / at) if at > 0 else None
+
+
+def claim_cells(
+    means: list[dict[str, Any]],
+    compared: list[Compared],
+    evals: list[dict[str, Any]],
+    curves_dir: Path | None = None,
+) -> list[Cell]:
+    """HACT-Vq's cells, each with ACT and their paired comparison, in Table I's order."""
+    mean = {(r["task"], r["dist"], r["model"]): r for r in means}
+    pair = {(x.task, x.dist): x for x in compared if (x.a, x.b) == (OURS, BASELINE)}
+    groups = by_variant(evals)
+    out = []
+    for task, dist, model in mean:
+        if model != OURS:
+            continue
+        runs = groups[(task, dist, OURS)]
+        names = [f"{task}-{dist}-{OURS}-s{r.get('train_seed', 0)}" for r in runs]
+        drops = [late_drop(curves_dir, name) for name in names]
+        known = [d for d in drops if d is not None]
+        out.append(
+            Cell(
+                task,
+                dist,
+                mean[(task, dist, OURS)],
+                mean.get((task, dist, BASELINE)),
+                pair.get((task, dist)),
+                runs,
+                float(np.mean(known)) if known else None,
+            )
+        )
+    order = {t: i for i, t in enumerate(TASKS)}, {d: i for i, d in enumerate(DISTS)}
+    return sorted(out, key=lambda c: (order[0].get(c.task, 99), order[1].get(c.dist, 99), c.task))
+
+
+def verdict(cells: list[Cell]) -> str:
+    """One task's reading of the claim from its cells, a sentence."""
+    mixed = [c for c in cells if c.dist in MIXED]
+    if not mixed:
+        return "The claim cannot be read yet: no mixed-speed column has run"
+    ahead = [c for c in mixed if c.ahead == "ahead"]
+    behind = [c for c in mixed if c.ahead == "behind"]  # resolved (two or more seeds)
+    names = lambda cs: ", ".join(DISTS[c.dist] for c in cs)  # noqa: E731
+    if behind:
+        words = f"The runs go against the claim: HACT-Vq behind ACT, resolved, on {names(behind)}"
+    elif len(ahead) == len(mixed):
+        words = f"The claim holds: HACT-Vq ahead of ACT, resolved, on {names(ahead)}"
+    elif ahead:
+        rest = [c for c in mixed if c not in ahead]
+        words = (
+            f"The claim holds in part: HACT-Vq ahead of ACT, resolved, on {names(ahead)}; "
+            f"not resolved on {names(rest)}"
+        )
+    else:
+        words = "The claim is not shown: no mixed-speed column resolves HACT-Vq ahead of ACT"
+    absent = [d for d in MIXED if d not in {c.dist for c in mixed}]
+    if absent:
+        words += f" ({', '.join(DISTS[d] for d in absent)} not run yet)"
+    at = [c for c in cells if c.paper is not None and c.against_paper == "at or above"]
+    paper = [c for c in cells if c.paper is not None]
+    words += f"; HACT-Vq at or above the paper's number on {len(at)} of {len(paper)} columns"
+    const = next((c for c in cells if c.dist == "const" and c.act is not None), None)
+    if const is not None:
+        learns = against(const.act, paper_success(const.task, "const", BASELINE))
+        if learns == "below, resolved":
+            words += " (ACT is resolved below the paper's ACT at constant speed: the baseline "
+            words += "does not learn the task at this budget)"
+    return words
+
+
+def claim_section(cells: list[Cell]) -> list[str]:
+    lines = [
+        "## The paper's claim, task by task",
+        "",
+        "The paper's claim (Sec. V-B, Table I): on demonstrations of mixed speed (Unif., "
+        "Norm.) HACT-Vq succeeds where ACT fails. Per task: HACT-Vq's success (×: training "
+        "seeds) against the paper's HACT-Vq (\"within our interval\": the paper's number lies "
+        "inside our 95% interval, the training-seed-aware one with two or more seeds); ACT; "
+        "HACT-Vq − ACT on the same rollouts with the interval that holds the training noise "
+        "(resolved only with two or more training seeds; Paired comparisons); the time "
+        "difference on the rollouts both solve; and, for why a cell falls short, where "
+        "HACT-Vq's failures stopped, how often its (h, z) changed per control step and the "
+        "probability of the pair it ran, and how much its GC-ACT's validation loss still fell "
+        "over the last quarter of training (large: the budget cut learning short). "
+        "Generated by reporting/claim.py from the cells below, whatever they say.",
+        "",
+    ]
+    if not cells:
+        return [*lines, "No HACT-Vq cell evaluated yet.", ""]
+    for task in dict.fromkeys(c.task for c in cells):
+        mine = [c for c in cells if c.task == task]
+        lines += [
+            f"### {TASKS.get(task, task)} (`{task}`)",
+            "",
+            f"**{verdict(mine)}.**",
+            "",
+            *table(HEADER, [c.row() for c in mine]),
+            "",
+        ]
+    return lines
