@@ -75,6 +75,6 @@ def test_closed_loop_image_needs_its_two_arguments() -> None:
     assert run.returncode == 2 and "usage:" in run.stderr
 
 
-@pytest.mark.parametrize("name", ["precision_parity", "rollout_ab"])
+@pytest.mark.parametrize("name", ["precision_parity", "rollout_ab", "engine_overhead"])
 def test_other_bench_scripts_import(name: str) -> None:
     __import__(name)  # by name, as the other scripts: nothing of theirs loads by path
