@@ -89,7 +89,7 @@ def test_each_task_gets_the_verdict_its_cells_give() -> None:
     assert "at or above the paper's number on 2 of 3 columns" in words
     insertion = verdict([c for c in cells if c.task == "insertion"])
     assert insertion.startswith("The runs go against the claim: HACT-Vq behind ACT, resolved")
-    assert "the baseline does not learn the task at this budget" in insertion  # ACT 4% vs 70%
+    assert "(ACT at constant speed, 4%, is resolved below the paper's 70%" in insertion
 
 
 def test_a_task_with_one_mixed_column_says_which_is_missing() -> None:
@@ -122,6 +122,9 @@ def test_the_learning_curve_says_how_much_the_loss_still_fell(tmp_path: Path) ->
     # at 75% of 400 steps (step 300) the loss was 1.0, at the end 0.5: it fell by half
     assert late_drop(tmp_path, "transfer_cube-uniform-hact_vq-s0") == pytest.approx(0.5)
     assert late_drop(tmp_path, "absent") is None and late_drop(None, "x") is None
+    flat = [{"step": s, "train_loss": 2.0 if s <= 300 else 1.5} for s in (100, 200, 300, 400)]
+    (val.parent / "old-run.json").write_text(json.dumps(flat))  # the older layout: train loss
+    assert late_drop(tmp_path, "old-run") == pytest.approx(0.25)
     evals = [_ev("transfer_cube", "uniform", m, 0, 30) for m in ("act", "hact_vq")]
     (cell,) = _cells(evals, tmp_path)
     assert cell.late_drop == pytest.approx(0.5)

@@ -12,11 +12,12 @@ are read off each task's cells here:
 
 Where a goal is missed, the section shows what the runs hold about why: the reward stage where
 HACT-Vq's failures stopped, how often its (h, z) changed between control steps and the mean
-probability p(h|s) p(z|s,h) of the pair it ran (eval JSON), how much its GC-ACT's validation
-loss still fell over the last quarter of training (the learning curve: a loss still falling
-says the budget cut training short), and whether ACT itself learns the task at constant
-speed (a baseline that fails everywhere cannot be beaten "on mixed speeds" for the paper's
-reason). Pure: eval JSON, comparisons and curves in, markdown lines out.
+probability p(h|s) p(z|s,h) of the pair it ran (eval JSON), how much its GC-ACT's loss
+(validation, else training) still fell over the last quarter of training (the learning curve:
+a loss still falling says the budget cut training short), and whether ACT itself reaches the
+paper's ACT at constant speed (a baseline short of it there is short of it for another reason
+than the speeds the paper's claim is about). Pure: eval JSON, comparisons and curves in,
+markdown lines out.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ class Cell:
     act: Mapping[str, Any] | None  # of ACT
     vs_act: Compared | None  # HACT-Vq − ACT, paired
     evals: list[dict[str, Any]]  # HACT-Vq's eval JSON, one per training seed
-    late_drop: float | None  # relative fall of GC-ACT's val loss over the last quarter
+    late_drop: float | None  # relative fall of GC-ACT's loss over the last quarter
 
     @property
     def ahead(self) -> str:
@@ -96,7 +97,7 @@ HEADER = [
     "Δ time, both solve [s] (n)",
     "HACT-Vq failures stop at stage 0/1/2/3",
     "(h, z) switch rate / pair prob",
-    "val loss fall, last quarter",
+    "GC-ACT loss fall, last quarter",
 ]
 
 
@@ -117,14 +118,24 @@ def _mean(evals: list[dict[str, Any]], key: str) -> str:
 
 
 def late_drop(curves_dir: Path | None, run: str) -> float | None:
-    """How much a GC-ACT run's validation loss fell over its last quarter, relative to the
-    loss there (0.1: it fell 10%); None where its curve is not on disk."""
-    path = None if curves_dir is None else curves_dir / "train_gcact" / "val" / f"{run}.json"
-    if path is None or not path.is_file():
+    """How much a GC-ACT run's loss fell over the last quarter of its training, relative to
+    the loss there (0.1: it fell 10%): its validation loss (`curves/train_gcact/val/`), else
+    the training loss of the older flat layout (`curves/train_gcact/<run>.json`); None where
+    no curve is on disk."""
+    if curves_dir is None:
         return None
-    points = json.loads(path.read_text())
+    level = curves_dir / "train_gcact"
+    for path, key in ((level / "val" / f"{run}.json", "val_loss"), (level / f"{run}.json", "")):
+        if path.is_file():
+            points = json.loads(path.read_text())
+            key = key or ("val_loss" if any("val_loss" in p for p in points) else "train_loss")
+            return _fall([p for p in points if key in p], key)
+    return None
+
+
+def _fall(points: list[dict[str, float]], key: str) -> float | None:
     steps = np.asarray([p["step"] for p in points], float)  # (n_points,)
-    loss = np.asarray([p["val_loss"] for p in points], float)  # (n_points,)
+    loss = np.asarray([p[key] for p in points], float)  # (n_points,)
     if len(loss) < 2:
         return None
     at = loss[int(np.searchsorted(steps, LATE * steps[-1]))]
@@ -192,10 +203,12 @@ def verdict(cells: list[Cell]) -> str:
     words += f"; HACT-Vq at or above the paper's number on {len(at)} of {len(paper)} columns"
     const = next((c for c in cells if c.dist == "const" and c.act is not None), None)
     if const is not None:
-        learns = against(const.act, paper_success(const.task, "const", BASELINE))
-        if learns == "below, resolved":
-            words += " (ACT is resolved below the paper's ACT at constant speed: the baseline "
-            words += "does not learn the task at this budget)"
+        paper_act = paper_success(const.task, "const", BASELINE)
+        if against(const.act, paper_act) == "below, resolved":
+            words += (
+                f" (ACT at constant speed, {pct(const.act['success_rate'])}, is resolved below "
+                f"the paper's {paper_act}%: the baseline itself falls short at this budget)"
+            )
     return words
 
 
@@ -211,8 +224,9 @@ def claim_section(cells: list[Cell]) -> list[str]:
         "(resolved only with two or more training seeds; Paired comparisons); the time "
         "difference on the rollouts both solve; and, for why a cell falls short, where "
         "HACT-Vq's failures stopped, how often its (h, z) changed per control step and the "
-        "probability of the pair it ran, and how much its GC-ACT's validation loss still fell "
-        "over the last quarter of training (large: the budget cut learning short). "
+        "probability of the pair it ran, and how much its GC-ACT's loss (validation, else "
+        "training, where only that was recorded) still fell over the last quarter of training "
+        "(large: the budget cut learning short). "
         "Generated by reporting/claim.py from the cells below, whatever they say.",
         "",
     ]
