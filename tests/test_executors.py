@@ -267,3 +267,52 @@ def test_a_job_pickles_without_its_process(mini) -> None:
     job._proc.wait()
     back = pickle.loads(pickle.dumps(job))
     assert back.spec == job.spec and back._proc is None
+
+
+def test_the_driver_submits_each_unfinished_dataset_with_the_jobs_environment(
+    tmp_path, monkeypatch
+) -> None:
+    """`hactvq study run NAME --executor submitit` past its preparation: one spec per dataset
+    of the study's matrix, the remote set in the worktree with the jobs' environment (the
+    shared tracking server, the study's tag), a landed job gathered, then the report alone."""
+    from hactvq import executors, study
+    from hactvq.config import load_params
+
+    st = study.Study("smoke", tmp_path)
+    st.workspace.mkdir(parents=True)
+    (st.workspace / "params.yaml").write_text((REPO / "params.yaml").read_text())
+    datasets = study.datasets(load_params(st.workspace / "params.yaml"))
+    cfg = ExecutorConfig.model_validate(
+        load_raw(REPO / "params.yaml")["executor"]
+        | {"kind": "submitit", "dvc_remote": "remote", "tracking_uri": "http://mlflow:5000"}
+    )
+    seen: dict[str, object] = {}
+
+    class Engine:
+        def __init__(self, cfg, root) -> None:
+            seen["root"] = root
+
+        def run(self, specs, on_done):
+            seen["specs"] = specs
+            on_done({"dataset": specs[0].dataset, "host": "node1"})
+            return {}
+
+    monkeypatch.setattr(executors, "SubmititEngine", Engine)
+    monkeypatch.setattr(
+        executors, "set_remote", lambda ws, url, env: seen.update(remote=(url, env))
+    )
+    monkeypatch.setattr(executors, "gather", lambda ws, record, env: seen.update(gathered=record))
+    monkeypatch.setattr(study, "_uncollected", lambda s, d: False)
+    monkeypatch.setattr(
+        study, "reproduce", lambda s, targets, **kw: seen.update(repro=targets) or 0
+    )
+    monkeypatch.setattr(study, "_collected", lambda s, rc: rc)
+    assert study._run_jobs(st, "c" * 40, cfg, {}, keep_going=False) == 0
+    assert [s.dataset for s in seen["specs"]] == datasets
+    assert all(
+        s.commit == "c" * 40 and s.dvc_remote == str(tmp_path / "remote") for s in seen["specs"]
+    )
+    url, env = seen["remote"]
+    assert url == str(tmp_path / "remote")
+    assert env["MLFLOW_TRACKING_URI"] == "http://mlflow:5000" and env["HACTVQ_STUDY"] == "smoke"
+    assert seen["gathered"]["dataset"] == datasets[0] and seen["repro"] == ["report"]

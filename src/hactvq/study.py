@@ -472,7 +472,7 @@ def _run_jobs(
     from hactvq import executors
 
     ws = study.workspace
-    env = executors.jobstage_env(ws, study.name, cfg.tracking_uri)
+    env = executors.job_env(ws, study.name, cfg.tracking_uri)
     assert cfg.dvc_remote is not None  # `executors.settings` refuses submitit without one
     executors.set_remote(ws, executors.absolute(cfg.dvc_remote, study.root), env)
     p = load_params(ws / "params.yaml")
