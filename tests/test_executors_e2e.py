@@ -143,7 +143,8 @@ def test_submitit_gives_the_local_executors_eval_json_byte_for_byte(
     assert max(s1, s2) < min(e1, e2), jobs
     assert _remote_objects_whole(remote) > 10
     ws = repo / ".studies" / NAME
-    assert "up to date" in dvc(["status", "--cloud"], ws).stdout.lower()
+    cloud = dvc(["status", "--cloud"], ws).stdout.lower()  # DVC 3: "cache and remote ... in sync"
+    assert "in sync" in cloud or "up to date" in cloud, cloud
     with sqlite3.connect(db) as conn:
         assert conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)
     runs = find_runs("hactvq", f"tags.`hactvq.study` = '{NAME}'", uri=uri)
