@@ -766,11 +766,16 @@ def test_committed_studies_predating_paper_rule_models_read_as_none(tmp_path) ->
     from hactvq.reporting.report import ReportSpec
 
     studies = sorted((REPO / "studies").glob("*/params.yaml"))
-    assert studies
+    asks = {
+        p: bool(yaml.safe_load(p.read_text())["experiment"].get("paper_rule_models"))
+        for p in studies
+    }
+    older = [p for p in studies if "paper_rule_models" not in p.read_text()]
+    assert older and any(asks.values())  # image_table asks for the paper's rule
     for path in studies:
         raw = yaml.safe_load(path.read_text())
-        spec = ReportSpec.from_params(tmp_path, raw)
-        assert spec.cells and not any("_paper-" in c for c in spec.cells), path
+        cells = ReportSpec.from_params(tmp_path, raw).cells
+        assert cells and any("_paper-" in c for c in cells) == asks[path], path
     raw = compose_profile("default", REPO / "conf")
     del raw["experiment"]["paper_rule_models"]
     assert "experiment.paper_rule_models" in _error(raw)
