@@ -15,8 +15,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hactvq.reporting.markdown import DISTS, TASKS, VARIANTS, ordered, pct, table
-from hactvq.task_labels import PAPER_DISTS, PAPER_TABLE_I, paper_success
+from hactvq.reporting.markdown import (
+    DISTS,
+    TASKS,
+    VARIANTS,
+    ordered,
+    paper_cell,
+    paper_column,
+    pct,
+    table,
+)
 
 
 @dataclass(frozen=True)
@@ -79,16 +87,13 @@ def beside_section(
     for task in tasks:
         header = ["model"]
         for d in dists:
-            header += [f"{DISTS.get(d, d)} here", other.name]
-            header += ["paper"] if d in PAPER_DISTS and task in PAPER_TABLE_I else []
+            header += [f"{DISTS.get(d, d)} here", other.name] + ["paper"] * paper_column(task, d)
         rows = []
         for v in variants:
             row = [VARIANTS.get(v, v)]
             for d in dists:
-                row += [short_cell(ours.get((task, d, v))), short_cell(theirs.get((task, d, v)))]
-                if d in PAPER_DISTS and task in PAPER_TABLE_I:
-                    p = paper_success(task, d, v)
-                    row.append("-" if p is None else f"{p}%")
+                cells = (ours.get((task, d, v)), theirs.get((task, d, v)))
+                row += [*map(short_cell, cells), *paper_cell(task, d, v)]
             rows.append(row)
         lines += [f"### {TASKS.get(task, task)} (`{task}`)", "", *table(header, rows), ""]
     return lines

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from hactvq.registry import MODELS as REGISTRY_MODELS
 from hactvq.registry import VARIANTS as REGISTRY_VARIANTS
-from hactvq.task_labels import TASK_LABELS
+from hactvq.task_labels import PAPER_DISTS, PAPER_TABLE_I, TASK_LABELS, paper_success
 
 if TYPE_CHECKING:
     from hactvq.reporting.paired import ClusteredDifference
@@ -55,6 +55,19 @@ def success_cell(r: Mapping[str, Any] | None) -> str:
     if len(rates) == 1:
         return f"{cell}, **1 seed**"
     return f"{cell}, seeds {'/'.join(f'{100 * x:.0f}' for x in rates)}"
+
+
+def paper_column(task: str, dist: str) -> bool:
+    """Whether the paper's Table I has a (task, dist) column to show beside ours."""
+    return dist in PAPER_DISTS and task in PAPER_TABLE_I
+
+
+def paper_cell(task: str, dist: str, variant: str) -> list[str]:
+    """The paper's Table I rate beside ours ("-": no such row); [] where it has no column."""
+    if not paper_column(task, dist):
+        return []
+    p = paper_success(task, dist, variant)
+    return ["-" if p is None else f"{p}%"]
 
 
 def num(x: Any, fmt: str = "{:.2f}") -> str:

@@ -14,13 +14,14 @@ from hactvq.reporting.markdown import (
     VARIANTS,
     eval_name,
     num,
+    paper_cell,
+    paper_column,
     pct,
     seconds,
     success_cell,
     table,
 )
 from hactvq.reporting.metrics import code_perplexity
-from hactvq.task_labels import PAPER_DISTS, PAPER_TABLE_I, paper_success
 
 
 def table_one(evals: list[dict[str, Any]]) -> list[str]:
@@ -49,17 +50,12 @@ def table_one(evals: list[dict[str, Any]]) -> list[str]:
     for task in tasks:
         header: list[str] = ["model"]
         for d in dists:
-            header.append(DISTS.get(d) or str(d))
-            if d in PAPER_DISTS and task in PAPER_TABLE_I:
-                header.append("paper")
+            header += [DISTS.get(d) or str(d)] + ["paper"] * paper_column(task, d)
         rows: list[list[str]] = []
         for v in variants:
             row = [VARIANTS.get(v) or str(v)]
             for d in dists:
-                row.append(success_cell(by_cell.get((task, d, v))))
-                if d in PAPER_DISTS and task in PAPER_TABLE_I:
-                    p = paper_success(task, d, v)
-                    row.append("-" if p is None else f"{p}%")
+                row += [success_cell(by_cell.get((task, d, v))), *paper_cell(task, d, v)]
             rows.append(row)
         lines += [f"### {TASKS.get(task, task)} (`{task}`)", "", *table(header, rows), ""]
     return lines
