@@ -114,7 +114,8 @@ def against(r: Mapping[str, Any], paper: int | None) -> str:
 
 def _mean(evals: list[dict[str, Any]], key: str) -> str:
     vals = [e.get(key) for e in evals]
-    return "-" if not vals or any(v is None for v in vals) else f"{np.mean(vals):.2f}"
+    known = [float(v) for v in vals if v is not None]
+    return f"{np.mean(known):.2f}" if known and len(known) == len(vals) else "-"
 
 
 def late_drop(curves_dir: Path | None, run: str) -> float | None:
@@ -201,12 +202,12 @@ def verdict(cells: list[Cell]) -> str:
     at = [c for c in cells if c.paper is not None and c.against_paper == "at or above"]
     paper = [c for c in cells if c.paper is not None]
     words += f"; HACT-Vq at or above the paper's number on {len(at)} of {len(paper)} columns"
-    const = next((c for c in cells if c.dist == "const" and c.act is not None), None)
-    if const is not None:
-        paper_act = paper_success(const.task, "const", BASELINE)
-        if against(const.act, paper_act) == "below, resolved":
+    act = next((c.act for c in cells if c.dist == "const" and c.act is not None), None)
+    if act is not None:
+        paper_act = paper_success(cells[0].task, "const", BASELINE)
+        if against(act, paper_act) == "below, resolved":
             words += (
-                f" (ACT at constant speed, {pct(const.act['success_rate'])}, is resolved below "
+                f" (ACT at constant speed, {pct(act['success_rate'])}, is resolved below "
                 f"the paper's {paper_act}%: the baseline itself falls short at this budget)"
             )
     return words
