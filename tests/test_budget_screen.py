@@ -143,3 +143,26 @@ def test_the_screens_rollouts_run_the_worktrees_code(root: Path, monkeypatch) ->
     env = seen[0]
     assert env["PYTHONPATH"].split(":")[0] == str(ws / "src") and env["OMP_NUM_THREADS"] == "1"
     assert not screen.out.exists() or not any(screen.out.iterdir())
+
+
+def test_the_study_report_names_each_tasks_budget_and_whether_act_reaches_the_paper(
+    root: Path,
+) -> None:
+    from hactvq.config import compose_profile
+    from hactvq.study import Study, budget_section
+
+    out = bs.Screen(root).out
+    _land(out, "transfer_cube", 3600, 30)  # 60% [46, 72]: reaches the paper's 70
+    _land(out, "insertion", 3600, 10)  # 20% [11, 33]: does not
+    steps = {"transfer_cube": 3600, "insertion": 3600, "cube_stack": 7200}
+    md = "\n".join(bs.report_section(out, "../../image_table_budget/README.md", steps))
+    assert "| transfer_cube | 3600 | 60% [46, 72] | 70% | yes |" in md
+    assert "| insertion | 3600 | 20% [11, 33] | 70% | **no** |" in md
+    assert "| cube_stack | 7200 | not screened | - | - |" in md
+    assert "[budget screen](../../image_table_budget/README.md)" in md
+    assert bs.report_section(root / "nowhere", "x", steps) == []
+    # the study's own params decide each task's steps (here: every task at image.yaml's)
+    raw = compose_profile("image_table", root / "conf")
+    section = "\n".join(budget_section(Study("image_table", root), raw))
+    assert section.count("| 3600 |") == 4 and "| cube_drop | 3600 | not screened |" in section
+    assert budget_section(Study("table", root), raw) == ()  # no screen: no section

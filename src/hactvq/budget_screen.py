@@ -215,6 +215,38 @@ HEADER = [
 ]
 
 
+def report_section(folder: Path, link: str, steps: dict[str, int]) -> list[str]:
+    """The study report's account of its budgets: each task's GC-ACT steps (`steps`, as the
+    study ran them), what ACT/const reached at that budget in the screen (`folder`) on the
+    tuning seeds, and whether that reaches the paper's ACT; [] where nothing was screened."""
+    found = {(pt.task, pt.steps): pt for pt in points(folder)}
+    if not found:
+        return []
+    rows = []
+    for task, n in steps.items():
+        pt = found.get((task, n))
+        if pt is None:
+            rows.append([task, str(n), "not screened", "-", "-"])
+            continue
+        lo, hi = pt.ev["success_ci95"]
+        rate = f"{pt.ev['success_rate'] * 100:.0f}% [{lo * 100:.0f}, {hi * 100:.0f}]"
+        rows.append([task, str(n), rate, f"{pt.paper}%", "yes" if pt.learns else "**no**"])
+    header = ["task", "GC-ACT steps", "ACT/const, screen (tuning seeds)", "paper ACT", "reaches"]
+    return [
+        "## Training budget per task",
+        "",
+        "Every model of a task trains its GC-ACT for the task's steps (`train_gcact.task_steps`, "
+        f"else `train_gcact.steps`), chosen before the study by the [budget screen]({link}): "
+        "ACT at constant speed, rolled out on the tuning seeds (Wilson 95%). A task whose row "
+        "says **no** runs every cell at a budget where the baseline does not reach the paper's "
+        "ACT at constant speed; the screen's page gives what each budget costs the study, and "
+        "the study's preset says why no larger one was taken.",
+        "",
+        *table(header, rows),
+        "",
+    ]
+
+
 def trainings_per_task(root: Path, preset: str) -> int:
     """The low-level trainings of one task in the study's matrix (more seeds included)."""
     e = compose_profile(preset, root / "conf")["experiment"]

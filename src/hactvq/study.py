@@ -384,7 +384,22 @@ def _partial_report(study: Study, dst: Path) -> None:
         generator=f"`hactvq study collect {study.name}` (see study.json: the cells finished so "
         "far, or carried over from the machine that ran them)",
         beside=counterpart(study),
+        sections=budget_section(study, yaml.safe_load((dst / "params.yaml").read_text())),
     )
+
+
+def budget_section(study: Study, raw: dict[str, Any]) -> tuple[str, ...]:
+    """The report's training budget per task, where the study's budgets were screened
+    (`hactvq budget run`: studies/NAME_budget/); `raw`: the study's params as it ran them."""
+    from hactvq.budget_screen import Screen, report_section  # budget_screen imports study
+
+    screen = Screen(study.root, study.name)
+    if not screen.out.is_dir():
+        return ()
+    train, tasks = raw["train_gcact"], raw["experiment"]["tasks"]
+    steps = {t: int((train.get("task_steps") or {}).get(t, train["steps"])) for t in tasks}
+    link = Path("..", "..", screen.out.name, "README.md").as_posix()  # from reports/
+    return tuple(report_section(screen.out, link, steps))
 
 
 def counterpart(study: Study) -> Counterpart | None:
@@ -416,6 +431,7 @@ def rereport(study: Study) -> Path:
         codes_dir=results / CODES_DIR,
         generator=f"`{command}` (no rollout rerun; study.json names the commits that ran them)",
         beside=counterpart(study),
+        sections=budget_section(study, raw),
     )
     record = _record(results)
     if record:

@@ -81,7 +81,8 @@ class ReportSpec:
     ``curves_dir``: the compact metrics and the overlaid learning curves of the runs in
     ``curves_dir`` that DVC shows (summary.py). ``settings``: the params dict the numbers were
     made under, for the seeds and departures they stand on (protocol.py). ``beside``: a
-    study whose cells Table I's are shown beside (beside.py), None for none.
+    study whose cells Table I's are shown beside (beside.py), None for none. ``sections``:
+    markdown lines a study adds after the protocol (its training budget per task).
     """
 
     eval_dir: Path
@@ -101,6 +102,7 @@ class ReportSpec:
     out_plots: Path | None = None
     settings: Mapping[str, Any] | None = None
     beside: Counterpart | None = None
+    sections: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in _PATHS:
@@ -153,13 +155,15 @@ def report_of(
     codes_dir: str | Path | None = None,
     generator: str = "the `report` stage",
     beside: Counterpart | None = None,
+    sections: tuple[str, ...] = (),
 ) -> None:
     """The report of `p`'s matrix from a results folder laid out as the pipeline's
     (`root`/reports/..., paths.py): the `report` stage's (root ".") and a study's partial one.
     ``codes_dir``: the code stores for the t-SNE figures, where they are not under `root`;
-    ``beside``: a study to show each cell beside."""
+    ``beside``, ``sections``: as `ReportSpec`'s."""
     raw = p.model_dump(mode="json")
-    report_of_raw(root, raw, codes_dir=codes_dir, generator=generator, beside=beside)
+    spec = ReportSpec.from_params(root, raw, codes_dir=codes_dir, generator=generator)
+    build_report(replace(spec, beside=beside, sections=sections))
 
 
 def report_of_raw(
@@ -169,10 +173,11 @@ def report_of_raw(
     codes_dir: str | Path | None = None,
     generator: str = "the `report` stage",
     beside: Counterpart | None = None,
+    sections: tuple[str, ...] = (),
 ) -> None:
     """`report_of` from a params dict, read as it was run (`ReportSpec.from_params`)."""
     spec = ReportSpec.from_params(root, raw, codes_dir=codes_dir, generator=generator)
-    build_report(replace(spec, beside=beside))
+    build_report(replace(spec, beside=beside, sections=sections))
 
 
 def build_report(spec: ReportSpec) -> None:
@@ -195,6 +200,7 @@ def build_report(spec: ReportSpec) -> None:
         "code stores); do not edit by hand. Times are seconds at the 50 Hz control rate.",
         "",
         *protocol_lines(s.settings, seeds),
+        *s.sections,
         *table_one(means),
         *success_figure(means, s.out_figures_dir, base),
         *_beside(s, means, evals),
