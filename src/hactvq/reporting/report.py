@@ -162,8 +162,9 @@ def report_of(
     ``codes_dir``: the code stores for the t-SNE figures, where they are not under `root`;
     ``beside``, ``sections``: as `ReportSpec`'s."""
     raw = p.model_dump(mode="json")
-    spec = ReportSpec.from_params(root, raw, codes_dir=codes_dir, generator=generator)
-    build_report(replace(spec, beside=beside, sections=sections))
+    report_of_raw(
+        root, raw, codes_dir=codes_dir, generator=generator, beside=beside, sections=sections
+    )
 
 
 def report_of_raw(
