@@ -12,6 +12,7 @@ import pytest
 from hactvq import budget_screen as bs
 from hactvq.cli import main
 from hactvq.config import load_params
+from hactvq.reporting import budget
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -53,8 +54,8 @@ def test_a_task_gets_the_least_budget_that_reaches_the_papers_act(root: Path) ->
     _land(out, "insertion", 7200, 28)  # 56% [42, 69]: below, but the best
     _land(out, "cube_stack", 3600, 20)  # never reaches 100: the best, the smaller on a tie
     _land(out, "cube_stack", 7200, 20)
-    assert bs.chosen(out) == {"transfer_cube": 3600, "insertion": 7200, "cube_stack": 3600}
-    learns = {(pt.task, pt.steps): pt.learns for pt in bs.points(out)}
+    assert budget.chosen(out) == {"transfer_cube": 3600, "insertion": 7200, "cube_stack": 3600}
+    learns = {(pt.task, pt.steps): pt.learns for pt in budget.points(out)}
     assert learns[("transfer_cube", 3600)] and not learns[("insertion", 7200)]
 
 
@@ -155,12 +156,12 @@ def test_the_study_report_names_each_tasks_budget_and_whether_act_reaches_the_pa
     _land(out, "transfer_cube", 3600, 30)  # 60% [46, 72]: reaches the paper's 70
     _land(out, "insertion", 3600, 10)  # 20% [11, 33]: does not
     steps = {"transfer_cube": 3600, "insertion": 3600, "cube_stack": 7200}
-    md = "\n".join(bs.report_section(out, "../../image_table_budget/README.md", steps))
+    md = "\n".join(budget.report_section(out, "../../image_table_budget/README.md", steps))
     assert "| transfer_cube | 3600 | 60% [46, 72] | 70% | yes |" in md
     assert "| insertion | 3600 | 20% [11, 33] | 70% | **no** |" in md
     assert "| cube_stack | 7200 | not screened | - | - |" in md
     assert "[budget screen](../../image_table_budget/README.md)" in md
-    assert bs.report_section(root / "nowhere", "x", steps) == []
+    assert budget.report_section(root / "nowhere", "x", steps) == []
     # the study's own params decide each task's steps (here: every task at image.yaml's)
     raw = compose_profile("image_table", root / "conf")
     section = "\n".join(budget_section(Study("image_table", root), raw))

@@ -640,7 +640,8 @@ def _budget_table(args: argparse.Namespace) -> int:
 
 
 def _budget_chosen(args: argparse.Namespace) -> int:
-    from hactvq.budget_screen import Screen, chosen, steps_line
+    from hactvq.budget_screen import Screen
+    from hactvq.reporting.budget import chosen, steps_line
     from hactvq.study import repo_root
 
     picks = chosen(Screen(repo_root(), args.preset).out)

@@ -56,6 +56,7 @@ from hactvq.config import (
 from hactvq.io import write_json
 from hactvq.paths import CODES_DIR, EVAL_DIR, REPORT_MD, Paths
 from hactvq.reporting.beside import Counterpart
+from hactvq.reporting.budget import report_section
 from hactvq.reporting.report import report_of, report_of_raw
 from hactvq.worktree import checkout, git, machine, stage_env
 
@@ -391,15 +392,13 @@ def _partial_report(study: Study, dst: Path) -> None:
 def budget_section(study: Study, raw: dict[str, Any]) -> tuple[str, ...]:
     """The report's training budget per task, where the study's budgets were screened
     (`hactvq budget run`: studies/NAME_budget/); `raw`: the study's params as it ran them."""
-    from hactvq.budget_screen import Screen, report_section  # budget_screen imports study
-
-    screen = Screen(study.root, study.name)
-    if not screen.out.is_dir():
+    screen = Study(f"{study.name}_budget", study.root).results  # budget_screen.Screen.out
+    if not screen.is_dir():
         return ()
     train, tasks = raw["train_gcact"], raw["experiment"]["tasks"]
     steps = {t: int((train.get("task_steps") or {}).get(t, train["steps"])) for t in tasks}
-    link = Path("..", "..", screen.out.name, "README.md").as_posix()  # from reports/
-    return tuple(report_section(screen.out, link, steps))
+    link = Path("..", "..", screen.name, "README.md").as_posix()  # from reports/
+    return tuple(report_section(screen, link, steps))
 
 
 def counterpart(study: Study) -> Counterpart | None:
