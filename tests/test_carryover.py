@@ -25,6 +25,7 @@ from hactvq.study import (
 )
 
 from .pipeline_utils import copy_repo, run
+from .test_budget_screen import _land
 from .test_evaluation import _write_eval
 
 DATASET = "transfer_cube-uniform"
@@ -133,6 +134,26 @@ def test_a_dataset_run_here_keeps_the_record_of_its_first_run(repo) -> None:
     lock = {"schema": "2.0", "stages": stages}
     (study.workspace / "dvc.lock").write_text(yaml.safe_dump(lock))
     assert collect(study)["datasets"][DATASET]["commit"] == _head(repo)  # rerun here and now
+
+
+def test_a_study_with_a_committed_budget_screen_is_reported_by_collect(repo) -> None:
+    """The `report` stage in the worktree knows nothing of studies/NAME_budget/: a finished
+    study with a screen gets collect's report, with its training budget per task."""
+    study = Study("study_t", repo)
+    prepare(study)
+    _commit_study(study)
+    shutil.copy(study.results / "dvc.lock", study.workspace / "dvc.lock")  # it ran here
+    carryover.carry(study.results / "reports", study.workspace / "reports", DATASET)
+    (study.workspace / "reports" / "README.md").write_text("# the report stage's\n")
+    assert collect(study)["report"] == "the report stage"
+    screen = repo / "studies" / "study_t_budget"
+    _land(screen, "transfer_cube", 20, 40)  # the smoke preset's 20 GC-ACT steps, screened
+    try:
+        assert collect(study)["report"] == "hactvq study collect"
+        text = (study.results / "reports" / "README.md").read_text()
+        assert "## Training budget per task" in text and "| transfer_cube | 20 | 80% [" in text
+    finally:
+        shutil.rmtree(screen)
 
 
 def test_a_worktree_lock_without_its_outputs_does_not_stop_the_carry(repo) -> None:

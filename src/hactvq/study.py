@@ -270,7 +270,7 @@ def collect(study: Study) -> dict[str, Any]:
             shutil.copy2(src, tmp / name)
     _keep_carried_lock(tmp / "dvc.lock", dst / "dvc.lock", carried)
     by_stage = (ws / "reports" / "README.md").is_file() and not state["missing"] and not carried
-    by_stage = by_stage and study.name not in COUNTERPARTS  # the stage knows no other study
+    by_stage = by_stage and not _reported_beyond_the_stage(study)
     if not by_stage:
         _partial_report(study, tmp)
     record = {
@@ -389,10 +389,21 @@ def _partial_report(study: Study, dst: Path) -> None:
     )
 
 
+def _reported_beyond_the_stage(study: Study) -> bool:
+    """Whether `study`'s report shows what the `report` stage in its worktree cannot know:
+    another study's cells (COUNTERPARTS) or its committed budget screen; collect writes it."""
+    return study.name in COUNTERPARTS or _screen_folder(study).is_dir()
+
+
+def _screen_folder(study: Study) -> Path:
+    """studies/NAME_budget/: the committed budget screen of `study` (budget_screen.Screen.out)."""
+    return Study(f"{study.name}_budget", study.root).results
+
+
 def budget_section(study: Study, raw: dict[str, Any]) -> tuple[str, ...]:
     """The report's training budget per task, where the study's budgets were screened
     (`hactvq budget run`: studies/NAME_budget/); `raw`: the study's params as it ran them."""
-    screen = Study(f"{study.name}_budget", study.root).results  # budget_screen.Screen.out
+    screen = _screen_folder(study)
     if not screen.is_dir():
         return ()
     train, tasks = raw["train_gcact"], raw["experiment"]["tasks"]
