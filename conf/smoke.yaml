@@ -15,6 +15,18 @@ tracking:
 sim:
   settle_steps: 20             # as default.yaml: the DAG runs from the settled start
 
+speed_dists:                   # default.yaml's shapes at 2-3x the expert's speed: the frames
+  const: {kind: const, speed: 2.0}   # simulated, rendered and rolled out are the run's cost,
+  uniform: {kind: uniform, low: 2.0, high: 3.0}   # and the slowest demo is 245 steps, not 583
+  normal: {kind: normal, mean: 2.5, std: 0.3, low: 2.0, high: 3.0}
+  bimodal:
+    kind: bimodal
+    low: 2.0
+    high: 3.0
+    fast: {mean: 2.8, std: 0.1}
+    slow: {mean: 2.2, std: 0.1}
+    weights: [0.3, 0.7]
+
 generate_demos:
   n_episodes: {transfer_cube: 4, insertion: 4, cube_stack: 4, cube_drop: 4}
   n_workers: 1
@@ -44,6 +56,7 @@ train_to:
   ckpt_every: 10
 
 evaluate:
+  max_steps: 250               # the slowest demonstration above (cube_stack) and a margin
   episodes: 2
   batch_size: 2
   vector_env: sync             # two episodes: subprocesses would only cost their start

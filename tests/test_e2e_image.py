@@ -32,7 +32,8 @@ def test_image_smoke_profile_is_an_image_run_of_every_stage() -> None:
 @pytest.mark.slow
 def test_image_smoke_profile_runs_the_whole_dag(tmp_path) -> None:
     repo = copy_repo(tmp_path / "repo")
-    params = write_profile(repo, "image_smoke")
+    # MLflow off: the smoke run checks tracking; here it was a third of the run's time.
+    params = write_profile(repo, "image_smoke", {"tracking.enabled": False})
     output = dvc(["repro"], repo).stdout
     stages = ran_stages(output)
     assert_every_group_ran(stages)

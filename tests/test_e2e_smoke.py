@@ -109,12 +109,16 @@ def test_a_sweep_point_is_a_second_experiment_in_dvc_and_mlflow(smoke_run, smoke
     assert [r.data.tags["dvc.stage"] for r in runs] == ["report"]
 
 
+# Tracking off: the study's runs are not what this test reads (the smoke run's are), and no
+# stage declares tracking.*, so the smoke cells still come back from the run cache.
 STUDY = """defaults:
   - smoke
   - _self_
 experiment:
   more_seeds: {train_seeds: [1], dists: [uniform], models: [act], high_models: [],
                argmax_models: []}
+tracking:
+  enabled: false
 """
 
 

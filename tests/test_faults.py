@@ -461,7 +461,7 @@ def test_locked_tracking_database_is_one_line(repo: Path) -> None:
         ("train_gcact.lr=1e6", "train_gcact.lr"),
         ("label_time.n_bins=1", "label_time.n_bins"),
         ("generate_demos.n_episodes.transfer_cube=1", "train_gcact.val_fraction"),
-        ("evaluate.max_steps=450", "evaluate.max_steps=450 is shorter than the slowest"),
+        ("evaluate.max_steps=200", "evaluate.max_steps=200 is shorter than the slowest"),
         ("train_gcact.backbone_weights=resnet18.pth", "train_gcact.backbone_weights"),
         ("train_gcact.batch_size=60000", "train_gcact.batch_size=60000 exceeds"),
         pytest.param(

@@ -8,14 +8,15 @@ one training seed (the others run the same code and would triple the run and its
 model files), two demonstrations, two optimizer steps per level, one rollout per variant
 executing a whole chunk per query (temporal ensembling queries the paper-sized network at
 every one of up to 1000 steps, which on a CPU is the rollout's whole cost and says nothing
-about whether the profile runs). Two of the four models go through the DAG: ACT-Vq (the flat
-path, with a quantizer) and HACT-Vq (the hierarchical one, the TO with its own ResNet). ACT is
+about whether the profile runs). HACT-Vq goes through the DAG: the hierarchical path, GC-ACT
+with its quantizers and the TO with its own ResNet, every stage. The flat path is built at the
+paper's sizes, trained a step and queried through its policy by `hactvq bench`'s cell, as
+ACT-Vq (the stages it runs are HACT-Vq's, its flat rollouts run through the DAG in the smoke
+profiles); so is HACT, GC-ACT with continuous codes and the regressor high level. ACT is
 ACT-Vq's network with a VAE latent in place of the quantizer (registry.py: one class; its
-latent path runs through the DAG in the smoke profile); HACT, GC-ACT with continuous codes
-and the regressor high level, is built at the paper's sizes, trained a step and queried
-through its policy by `hactvq bench`'s cell. Each paper-sized model through the
+latent path runs through the DAG in the smoke profiles). Each paper-sized model through the
 DAG costs a 2-core suite minutes (its training, the encoding of every frame and goal frame,
-its rollouts), which kept the suite over its 15 minutes with all four.
+its rollouts, DVC hashing its 336 MB weights): with two, the suite ran over its 15 minutes.
 
 The least rendering and disk that still run every stage: demonstrations at 3.5-4x the
 expert's speed, the shortest the expert still solves (about 125 frames, against the 100 that
@@ -39,8 +40,9 @@ from .conftest import REPO
 from .pipeline_utils import assert_every_group_ran, copy_repo, dvc, ran_stages, write_profile
 
 TASK, DIST = "transfer_cube", "uniform"
-DAG_MODELS = ["act_vq", "hact_vq"]  # through dvc repro
-CELL_MODELS = ["act", "hact"]  # ACT: act_vq's class; HACT: the cell test below
+DAG_MODELS = ["hact_vq"]  # through dvc repro
+CELL_MODELS = ["act_vq", "hact"]  # built, trained a step and queried (the cell test below)
+SAME_CLASS = ["act"]  # act_vq's network with a VAE latent (registry.py)
 LOOPS = {"steps": 2, "log_every": 1, "val_every": 2, "ckpt_every": 2, "val_batches": 1}
 OVERRIDES: dict[str, Any] = {
     "experiment.tasks": [TASK],
@@ -89,19 +91,22 @@ def test_the_dry_run_keeps_the_papers_networks() -> None:
     assert horizon()["evaluate.max_steps"] < paper["evaluate"]["max_steps"] / 3
     for section in ("sim", "policy", "models", "high", "label_time"):
         assert dry[section] == paper[section], section
-    assert sorted(dry["experiment"]["models"] + CELL_MODELS) == sorted(MODELS)  # every network
+    every = dry["experiment"]["models"] + CELL_MODELS + SAME_CLASS
+    assert sorted(every) == sorted(MODELS)  # every network
     assert dry["sim"]["obs_type"] == "image" and dry["high"]["image_encoder"] == "own"
 
 
-def test_hact_at_the_papers_sizes_trains_and_acts() -> None:
-    """HACT at the paper's sizes on the dry run's images: three training steps of its GC-ACT,
-    then its policy queried at control steps (the regressor with its own ResNet, untrained)."""
+@pytest.mark.parametrize("model", CELL_MODELS)
+def test_a_model_off_the_dag_trains_and_acts_at_the_papers_sizes(model: str) -> None:
+    """ACT-Vq and HACT at the paper's sizes on the dry run's images: a training step of the
+    low level, then the policy queried at control steps (HACT: the regressor with its own
+    ResNet, untrained)."""
     from hactvq.bench import _cell
 
     dry = dry_run_params()
     dry["evaluate"]["max_steps"] = horizon()["evaluate.max_steps"]
-    row = _cell(validate(dry), "hact", steps=1, queries=1)
-    assert row["model"] == "hact" and row["obs"] == "image 240x320 x1"
+    row = _cell(validate(dry), model, steps=1, queries=1, warmup=0)  # a step, two queries
+    assert row["model"] == model and row["obs"] == "image 240x320 x1"
     assert row["train_samples_per_s"] > 0 and row["infer_ms_per_step"] > 0
 
 

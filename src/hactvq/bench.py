@@ -89,14 +89,16 @@ def synthetic_store(p: Params, n_episodes: int, length: int) -> Any:
     return label_store(store, p.label_time.bin_size, p.label_time.n_bins)
 
 
-def train_rate(net: Any, train_ds: Any, batch_size: int, lr: float, steps: int) -> float:
+def train_rate(
+    net: Any, train_ds: Any, batch_size: int, lr: float, steps: int, warmup: int = 2
+) -> float:
     """Training samples/s of `net` on `train_ds`: the median of `steps` AdamW steps (data
-    loading excluded), after two warm-up steps."""
+    loading excluded), after `warmup` steps (0: a check that it trains, not a timing)."""
     import torch
 
     opt = torch.optim.AdamW(net.parameters(), lr=lr)
     times = []
-    for step in range(steps + 2):
+    for step in range(steps + warmup):
         batch = train_ds.sample_batch(train_ds.random_indices(batch_size, 0, step))
         t0 = time.perf_counter()
         loss, _ = net(batch)
@@ -104,7 +106,7 @@ def train_rate(net: Any, train_ds: Any, batch_size: int, lr: float, steps: int) 
         loss.backward()
         opt.step()
         times.append(time.perf_counter() - t0)
-    return batch_size / float(np.median(times[2:]))
+    return batch_size / float(np.median(times[warmup:]))
 
 
 @dataclass(frozen=True)
@@ -246,7 +248,9 @@ def _obs_name(p: Params) -> str:
     return f"image {p.sim.image_height}x{p.sim.image_width} x{len(p.sim.cameras)}"
 
 
-def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
+def _cell(p: Params, model: str, steps: int, queries: int, warmup: int = 2) -> dict[str, Any]:
+    """One model's row: training samples/s and ms per policy query, each the median after
+    `warmup` untimed steps and `warmup + 1` untimed queries (0: a check, as the paper dry run's)."""
     import torch
 
     from hactvq.experiment.common import obs_spec
@@ -261,7 +265,7 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     train_ds, _, _ = datasets(p, store, p.train_gcact, seed=0)
     low.set_normalizer_stats(identity_stats(low))
     bs = p.train_gcact.batch_size
-    train_sps = train_rate(low, train_ds, bs, p.train_gcact.lr, steps)
+    train_sps = train_rate(low, train_ds, bs, p.train_gcact.lr, steps, warmup)
 
     high = None
     if MODELS[model].high is not None:
@@ -280,7 +284,7 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
     obs = {k: obs_batch[k] for k in ("qpos", "env_state", "images") if k in obs_batch}
     lat = []
     with torch.inference_mode():
-        for _ in range(queries + 3):
+        for _ in range(queries + warmup + 1):
             t0 = time.perf_counter()
             policy.select_action(obs)
             lat.append(time.perf_counter() - t0)
@@ -292,7 +296,7 @@ def _cell(p: Params, model: str, steps: int, queries: int) -> dict[str, Any]:
         # the low level's whole training at this rate: train_gcact.steps x batch_size samples
         "train_s_per_model": round(p.train_gcact.steps * bs / train_sps, 1),
         "peak_mem_mb": round(peak_mb, 1),
-        "infer_ms_per_step": round(1000 * float(np.median(lat[3:])), 2),
+        "infer_ms_per_step": round(1000 * float(np.median(lat[warmup + 1 :])), 2),
     }
     return row | targets(p, model, row)
 
