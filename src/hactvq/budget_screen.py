@@ -35,7 +35,7 @@ from hactvq.config import compose_profile, dump_params, load_params
 from hactvq.io import write_json
 from hactvq.reporting.budget import DIST, MODEL, SEED, chosen, points, steps_line
 from hactvq.reporting.markdown import table
-from hactvq.study import Study, prepare, repo_root, reproduce
+from hactvq.study import Study, budget_study, prepare, repo_root, reproduce
 from hactvq.worktree import git, machine, stage_env
 
 
@@ -48,7 +48,7 @@ class Screen:
 
     @property
     def study(self) -> Study:
-        return Study(f"{self.preset}_budget", self.root)
+        return budget_study(Study(self.preset, self.root))
 
     @property
     def out(self) -> Path:

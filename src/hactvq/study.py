@@ -395,9 +395,14 @@ def _reported_beyond_the_stage(study: Study) -> bool:
     return study.name in COUNTERPARTS or _screen_folder(study).is_dir()
 
 
+def budget_study(study: Study) -> Study:
+    """The study that screens `study`'s training budgets (conf/NAME_budget.yaml,
+    budget_screen.py), its results the committed screen studies/NAME_budget/."""
+    return Study(f"{study.name}_budget", study.root)
+
+
 def _screen_folder(study: Study) -> Path:
-    """studies/NAME_budget/: the committed budget screen of `study` (budget_screen.Screen.out)."""
-    return Study(f"{study.name}_budget", study.root).results
+    return budget_study(study).results
 
 
 def budget_section(study: Study, raw: dict[str, Any]) -> tuple[str, ...]:
