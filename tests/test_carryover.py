@@ -13,7 +13,9 @@ import pytest
 import yaml
 
 from hactvq import carryover
+from hactvq.cli import main
 from hactvq.config import load_params
+from hactvq.stage_time import dag_stages, kind, time_left
 from hactvq.study import (
     Study,
     _uncollected,
@@ -240,3 +242,51 @@ def test_which_files_and_stages_are_a_datasets() -> None:
         "success-rate.png",
     ):
         assert not carryover.owns(name, DATASET), name
+
+
+def test_a_stage_is_priced_at_the_mean_of_its_kind() -> None:
+    assert kind("train_gcact_more_seeds@transfer_cube-uniform-hact_vq-1") == (
+        "train_gcact",
+        "hact_vq",
+    )
+    assert kind(f"label_time@{DATASET}") == ("label_time", None)
+    walls = {
+        "train_gcact@transfer_cube-const-act-0": 600.0,
+        "train_gcact@transfer_cube-uniform-act-0": 1000.0,
+        "train_gcact@transfer_cube-const-hact_vq-0": 2000.0,
+    }
+    stages = [*walls, "train_gcact_more_seeds@insertion-normal-act-1"]
+    stages += ["train_gcact@insertion-normal-hact_vq-0", "train_to@insertion-normal-hact_vq-0"]
+    left = time_left([*stages, "report"], set(walls), walls)
+    assert (left.stages, left.total, left.unpriced) == (3, 6, 1)  # train_to: not measured yet
+    assert left.priced_s == 800.0 + 2000.0
+    assert left.line().startswith("3 of 6 stages to run, about 0.8 h of stage time")
+    assert left.line().endswith("; 1 of a kind not measured yet")
+
+
+def test_study_status_says_what_is_left_from_the_stages_measured(repo, monkeypatch, capsys) -> None:
+    """A committed dataset's records price the worktree's stages of their kind."""
+    study = Study("study_t", repo)
+    prepare(study)
+    _commit_study(study)
+    ws, res = study.workspace, study.results
+    dag = [s for s in dag_stages(ws) if s != "report"]  # the smoke matrix, from dvc.yaml
+    demos = f"generate_demos@{DATASET}"
+    assert demos in dag and f"train_gcact@{DATASET}-act-0" in dag
+    (ws / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": {demos: {"cmd": "x"}}}))
+    for root, stage, wall in (
+        (res, "train_gcact@transfer_cube-normal-act-0", 36000.0),  # another dataset's
+        (ws, demos, 100.0),  # ran here: not left
+    ):
+        record = root / "reports" / "runtime" / stage.partition("@")[0] / "x.json"
+        record.parent.mkdir(parents=True, exist_ok=True)
+        record.write_text(json.dumps({"stage": stage, "wall_s": wall}))
+    monkeypatch.chdir(repo)
+    assert main(["study", "status", "study_t"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == (
+        f"  {len(dag) - 1} of {len(dag)} stages to run, about 10.0 h of stage time at the"
+        f" wall times measured so far (mean per stage and model); {len(dag) - 2} of a kind"
+        " not measured yet"
+    )
+    assert lines[2].startswith("  missing ")

@@ -20,7 +20,7 @@ hactvq study run NAME [--keep-going] [--executor local|submitit]
                                       worktree (.studies/NAME), results in studies/NAME/;
                                       submitit: a job per dataset (Slurm), see the README
 hactvq study collect NAME             copy a study's results so far into studies/NAME/
-hactvq study status NAME              evaluations done / total of a study
+hactvq study status NAME              evaluations done / total of a study, time left
 hactvq study compare DIR... [--dists D ...]
                                       seed means of folders of eval JSON, side by side
 hactvq budget run --steps N [N ...] [--tasks T ...] [--preset NAME]
@@ -332,6 +332,7 @@ def _stability_table(args: argparse.Namespace) -> int:
 
 
 def _study(args: argparse.Namespace) -> int:
+    from hactvq.stage_time import study_time_left
     from hactvq.study import Study, collect, compare, progress, repo_root, rereport, run_study
 
     try:
@@ -356,10 +357,13 @@ def _study(args: argparse.Namespace) -> int:
         if args.action == "collect":
             collect(study)
         state = progress(study)
+        left = study_time_left(study.workspace, study.results) if state["missing"] else None
     except ValueError as e:  # ConfigError included
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     print(f"study {args.name}: {state['done']}/{state['total']} evaluations")
+    if left is not None:
+        print(f"  {left.line()}")
     for cell in state["missing"]:
         print(f"  missing {cell}")
     return 0
@@ -660,7 +664,7 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
     for action, text in (
         ("run", "prepare the worktree, dvc repro, collect"),
         ("collect", "copy the results so far into studies/NAME/"),
-        ("status", "evaluations done / total"),
+        ("status", "evaluations done / total, and the stage time left"),
         ("report", "rebuild studies/NAME/'s report from its files"),
     ):
         a = sd_sub.add_parser(action, help=text)

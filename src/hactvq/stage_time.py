@@ -1,0 +1,93 @@
+"""What is left of a study, in stage wall time, from the stage times it measured so far.
+
+A study of the image table runs for tens of hours, a dataset at a time, across sessions that
+end abruptly; `hactvq study status NAME` says how many stages are left and about how long
+they take. Each stage still to run (in the worktree's `dvc.yaml`, not in its `dvc.lock`) is
+given the mean wall time of the finished stages of its kind, from their runtime records
+(`reports/runtime/<stage>/<cell>.json`, `hactvq.stage`). A kind is the stage's group
+(`train_gcact`, `evaluate_argmax`, ...; a `_more_seeds` copy is its group's kind) and its
+model, so that an HACT-Vq training is not priced as an ACT one. A kind with no finished stage
+yet is counted, not priced: the estimate says how many.
+
+The times are those of the machine that ran the finished stages, and a task's stages are
+priced alike whichever task measured them; it is a planning figure, not a benchmark.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from statistics import mean
+
+from hactvq.carryover import read_lock
+from hactvq.paths import RUNTIME_DIR
+
+MORE_SEEDS = "_more_seeds"
+
+
+@dataclass(frozen=True)
+class TimeLeft:
+    """The stages a study has still to run and their estimated wall time."""
+
+    stages: int  # still to run
+    total: int  # in the study's DAG, the report stage left out
+    priced_s: float  # the estimate's sum over the priced ones
+    unpriced: int  # of a kind no finished stage measured
+
+    def line(self) -> str:
+        hours = self.priced_s / 3600
+        text = f"{self.stages} of {self.total} stages to run, about {hours:.1f} h of stage time"
+        text += " at the wall times measured so far (mean per stage and model)"
+        return text + (f"; {self.unpriced} of a kind not measured yet" if self.unpriced else "")
+
+
+def kind(stage: str) -> tuple[str, str | None]:
+    """(group, model) of a stage name: `train_gcact_more_seeds@transfer_cube-uniform-act-1` is
+    ("train_gcact", "act"); a dataset's stage (`generate_demos@insertion-const`) has no model."""
+    group, _, item = stage.partition("@")
+    parts = item.split("-")  # task-dist[-model-seed]: task and model names hold no "-"
+    return group.removesuffix(MORE_SEEDS), parts[2] if len(parts) == 4 else None
+
+
+def measured(runtime_dir: Path) -> dict[str, float]:
+    """Stage name -> wall seconds of every runtime record under `runtime_dir`."""
+    out = {}
+    for path in sorted(runtime_dir.glob("*/*.json")):
+        rec = json.loads(path.read_text())
+        if "stage" in rec and "wall_s" in rec:
+            out[rec["stage"]] = float(rec["wall_s"])
+    return out
+
+
+def time_left(stages: list[str], done: set[str], walls: dict[str, float]) -> TimeLeft:
+    """Price each of `stages` not in `done` at the mean of `walls` over its kind."""
+    by_kind: dict[tuple[str, str | None], list[float]] = {}
+    for name, wall in walls.items():
+        by_kind.setdefault(kind(name), []).append(wall)
+    todo = [s for s in stages if s not in done and s != "report"]
+    prices = [mean(by_kind[kind(s)]) for s in todo if kind(s) in by_kind]
+    total = len([s for s in stages if s != "report"])
+    return TimeLeft(len(todo), total, sum(prices), len(todo) - len(prices))
+
+
+def dag_stages(workspace: Path) -> list[str]:
+    """The stage names of `workspace`'s dvc.yaml, its `foreach` expanded (`dvc stage list`,
+    which reads the file only and runs beside a `dvc repro`)."""
+    dvc = str(Path(sys.executable).parent / "dvc")
+    out = subprocess.run(
+        [dvc, "stage", "list", "--name-only"], cwd=workspace, capture_output=True, text=True
+    )
+    if out.returncode:
+        raise ValueError(f"{workspace / 'dvc.yaml'}: `dvc stage list` failed: {out.stderr}")
+    return out.stdout.split()
+
+
+def study_time_left(workspace: Path, committed: Path) -> TimeLeft:
+    """The time left of the study whose worktree is `workspace`; its measured stage times are
+    the worktree's records and those committed under `committed` (a dataset carried over)."""
+    walls = {**measured(committed / RUNTIME_DIR), **measured(workspace / RUNTIME_DIR)}
+    done = set(read_lock(workspace / "dvc.lock"))
+    return time_left(dag_stages(workspace), done, walls)
