@@ -260,8 +260,11 @@ def test_a_stage_is_priced_at_the_mean_of_its_kind() -> None:
     left = time_left([*stages, "report"], set(walls), walls)
     assert (left.stages, left.total, left.unpriced) == (3, 6, 1)  # train_to: not measured yet
     assert left.priced_s == 800.0 + 2000.0
-    assert left.line().startswith("3 of 6 stages to run, about 0.8 h of stage time")
-    assert left.line().endswith("; 1 of a kind not measured yet")
+    assert left.brief() == "3 of 6 stages to run, about 0.8 h (1 of a kind not measured yet)"
+    assert left.line() == (
+        "3 of 6 stages to run, about 0.8 h of stage time at the wall times measured so far"
+        " (1 of a kind not measured yet)"
+    )
 
 
 def test_study_status_says_what_is_left_from_the_stages_measured(repo, monkeypatch, capsys) -> None:
@@ -286,7 +289,9 @@ def test_study_status_says_what_is_left_from_the_stages_measured(repo, monkeypat
     lines = capsys.readouterr().out.splitlines()
     assert lines[1] == (
         f"  {len(dag) - 1} of {len(dag)} stages to run, about 10.0 h of stage time at the"
-        f" wall times measured so far (mean per stage and model); {len(dag) - 2} of a kind"
-        " not measured yet"
+        f" wall times measured so far ({len(dag) - 2} of a kind not measured yet)"
     )
-    assert lines[2].startswith("  missing ")
+    assert lines[2] == f"  next to finish: {DATASET}, " + lines[1][2:].replace(
+        " of stage time at the wall times measured so far", ""
+    )  # the smoke matrix is one dataset
+    assert lines[3].startswith("  missing ")

@@ -363,7 +363,12 @@ def _study(args: argparse.Namespace) -> int:
         return 2
     print(f"study {args.name}: {state['done']}/{state['total']} evaluations")
     if left is not None:
-        print(f"  {left.line()}")
+        total, per_dataset = left
+        print(f"  {total.line()}")
+        for dataset, rest in per_dataset.items():
+            if rest.stages:
+                print(f"  next to finish: {dataset}, {rest.brief()}")
+                break
     for cell in state["missing"]:
         print(f"  missing {cell}")
     return 0

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from statistics import mean
 
-from hactvq.carryover import read_lock
+from hactvq.carryover import read_lock, stage_dataset
 from hactvq.paths import RUNTIME_DIR
 
 MORE_SEEDS = "_more_seeds"
@@ -37,11 +37,13 @@ class TimeLeft:
     priced_s: float  # the estimate's sum over the priced ones
     unpriced: int  # of a kind no finished stage measured
 
-    def line(self) -> str:
+    def brief(self) -> str:
         hours = self.priced_s / 3600
-        text = f"{self.stages} of {self.total} stages to run, about {hours:.1f} h of stage time"
-        text += " at the wall times measured so far (mean per stage and model)"
-        return text + (f"; {self.unpriced} of a kind not measured yet" if self.unpriced else "")
+        text = f"{self.stages} of {self.total} stages to run, about {hours:.1f} h"
+        return text + (f" ({self.unpriced} of a kind not measured yet)" if self.unpriced else "")
+
+    def line(self) -> str:
+        return self.brief().replace(" h", " h of stage time at the wall times measured so far", 1)
 
 
 def kind(stage: str) -> tuple[str, str | None]:
@@ -85,9 +87,17 @@ def dag_stages(workspace: Path) -> list[str]:
     return out.stdout.split()
 
 
-def study_time_left(workspace: Path, committed: Path) -> TimeLeft:
-    """The time left of the study whose worktree is `workspace`; its measured stage times are
-    the worktree's records and those committed under `committed` (a dataset carried over)."""
+def study_time_left(workspace: Path, committed: Path) -> tuple[TimeLeft, dict[str, TimeLeft]]:
+    """The time left of the study whose worktree is `workspace`, in all and per dataset (in
+    the order the study runs them). Its measured stage times are the worktree's records and
+    those committed under `committed` (a dataset carried over)."""
     walls = {**measured(committed / RUNTIME_DIR), **measured(workspace / RUNTIME_DIR)}
     done = set(read_lock(workspace / "dvc.lock"))
-    return time_left(dag_stages(workspace), done, walls)
+    stages = dag_stages(workspace)
+    by_dataset: dict[str, list[str]] = {}
+    for name in stages:
+        dataset = stage_dataset(name)
+        if dataset is not None:
+            by_dataset.setdefault(dataset, []).append(name)
+    per = {d: time_left(names, done, walls) for d, names in by_dataset.items()}
+    return time_left(stages, done, walls), per
