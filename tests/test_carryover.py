@@ -19,12 +19,16 @@ from hactvq.stage_time import dag_stages, kind, time_left
 from hactvq.study import (
     Study,
     _uncollected,
+    _work,
     carry_over,
     collect,
     dataset_evals,
     prepare,
     run_study,
+    training_targets,
+    trainings,
 )
+from hactvq.worktree import machine
 
 from .pipeline_utils import copy_repo, run
 from .test_budget_screen import _land
@@ -83,13 +87,19 @@ def _commit_study(study: Study) -> dict:
     return stages
 
 
+def _whole(study: Study, commit: str) -> dict[str, str]:
+    """What carry_over returns for DATASET carried whole from `commit`: each of its trainings."""
+    p = load_params(study.workspace / "params.yaml")
+    return {t.name: commit for t in trainings(p, DATASET)}
+
+
 def test_a_committed_dataset_is_carried_to_a_fresh_workspace(repo) -> None:
     study = Study("study_t", repo)
     prepare(study)
     _commit_study(study)
     head = _head(repo)
 
-    assert carry_over(study) == {DATASET: head}
+    assert carry_over(study) == _whole(study, head)
     ws_eval = study.workspace / "reports" / "eval"
     res_eval = study.results / "reports" / "eval"
     assert sorted(p.name for p in ws_eval.glob("*.json")) == sorted(
@@ -103,6 +113,7 @@ def test_a_committed_dataset_is_carried_to_a_fresh_workspace(repo) -> None:
     record = collect(study)
     assert record["complete"]
     assert record["datasets"] == {DATASET: {"commit": head, "machine": "unknown"}}
+    assert record["trainings"] == {t: record["datasets"][DATASET] for t in _whole(study, head)}
     assert record["report"] == "hactvq study collect"  # no models here: DVC's stage can't run
     lock = carryover.read_lock(study.results / "dvc.lock")
     assert f"evaluate@{DATASET}-act-0" in lock and f"generate_demos@{DATASET}" in lock
@@ -115,7 +126,7 @@ def test_a_committed_dataset_is_carried_to_a_fresh_workspace(repo) -> None:
     collect(study)
 
     # The folder it rebuilt carries over again, and a study run has nothing left to run.
-    assert carry_over(study) == {DATASET: head}
+    assert carry_over(study) == _whole(study, head)
     evals = {p.name: p.read_bytes() for p in res_eval.glob("*.json")}
     assert run_study("study_t", root=repo) == 0
     assert {p.name: p.read_bytes() for p in res_eval.glob("*.json")} == evals
@@ -175,13 +186,60 @@ def test_a_worktree_lock_without_its_outputs_does_not_stop_the_carry(repo) -> No
     lock = {"schema": "2.0", "stages": stale}
     (study.workspace / "dvc.lock").write_text(yaml.safe_dump(lock))
 
-    assert carry_over(study) == {DATASET: _head(repo)}  # no outputs here: carried
+    assert carry_over(study) == _whole(study, _head(repo))  # no outputs here: carried
     assert (
         carryover.dataset_stages(carryover.read_lock(study.workspace / "dvc.lock"), DATASET) == {}
     )
     record = collect(study)
     assert record["datasets"] == {DATASET: first}  # the cells are still its first run's
     assert carryover.read_lock(study.results / "dvc.lock") == committed
+
+
+def test_a_dataset_cut_off_midway_carries_its_finished_trainings(repo) -> None:
+    """A session that ended mid-dataset committed one training of two: on a fresh worktree it
+    carries over and only the other runs; once that lands here, the dataset names both
+    machines, each training its own."""
+    study = Study("study_t", repo)
+    prepare(study)
+    stages = _commit_study(study)
+    head, res, ws = _head(repo), study.results, study.workspace
+    done, left = trainings(load_params(ws / "params.yaml"), DATASET)
+    cells = {c: (res / "reports" / "eval" / f"{c}.json").read_bytes() for c in left.cells}
+    for cell in cells:  # the session ended while `left` trained: none of it was committed
+        (res / "reports" / "eval" / f"{cell}.json").unlink()
+    ran = {n: e for n, e in stages.items() if carryover.stage_training(n) != left.name}
+    (res / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": ran}))
+    first = {"commit": head, "machine": "the machine that ran it"}
+    (res / "study.json").write_text(json.dumps({"trainings": {done.name: first}}))
+
+    assert carry_over(study) == {done.name: head}
+    assert {p.stem for p in (ws / "reports" / "eval").glob("*.json")} == set(done.cells)
+    assert _work(study, {done.name: head}) == [(DATASET, training_targets(left))]
+    record = collect(study)
+    assert (record["complete"], record["datasets"]) == (False, {})
+    assert record["trainings"] == {done.name: first}
+    assert carryover.read_lock(res / "dvc.lock") == ran  # its demos' entries with it
+
+    # `left` runs here: its stages' entries and cells land in the worktree.
+    lock = {n: e for n, e in stages.items() if carryover.stage_training(n) == left.name}
+    (ws / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": lock}))
+    for cell, data in cells.items():
+        (ws / "reports" / "eval" / f"{cell}.json").write_bytes(data)
+    record = collect(study)
+    assert record["complete"]
+    here = {"commit": head, "machine": machine()}
+    assert record["trainings"] == {done.name: first, left.name: here}
+    both = f"{first['machine']}, {machine()}"
+    assert record["datasets"] == {DATASET: {"commit": head, "machine": both}}
+    assert carryover.read_lock(res / "dvc.lock") == stages
+
+
+def test_the_machine_record_names_the_cpu_generation(tmp_path) -> None:
+    info = tmp_path / "cpuinfo"
+    info.write_text("cpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\nstepping\t: 1\n")
+    assert machine(info).startswith("AMD EPYC (family 26, model 2), ")
+    info.write_text("model name\t: Apple M2\n")  # no family numbers: the name alone
+    assert machine(info).startswith("Apple M2, ")
 
 
 def test_a_dataset_whose_inputs_changed_is_not_carried(repo, capsys) -> None:
@@ -203,7 +261,7 @@ def test_a_dataset_whose_inputs_changed_is_not_carried(repo, capsys) -> None:
         f"code changed since {head[:12]}: {CODE}"
     )
     assert carry_over(study) == {}
-    assert f"{DATASET} reruns: code changed" in capsys.readouterr().err
+    assert f"{DATASET}-act-0 reruns: code changed" in capsys.readouterr().err
     run(["git", "revert", "--no-edit", "HEAD"], repo)
 
     # Where DVC keeps an output is not what the stage writes; a new command is.
@@ -229,6 +287,10 @@ def test_which_files_and_stages_are_a_datasets() -> None:
     assert carryover.stage_dataset("train_gcact@transfer_cube-uniform-act-0") == DATASET
     assert carryover.stage_dataset(f"generate_demos@{DATASET}") == DATASET
     assert carryover.stage_dataset("report") is None
+    training = f"{DATASET}-hact_vq-2"
+    assert carryover.stage_training(f"evaluate_argmax_more_seeds@{training}") == training
+    assert carryover.stage_training(f"label_time@{DATASET}") is None
+    assert carryover.stage_training("report") is None
     for name in (
         f"{DATASET}.json",
         f"{DATASET}-act-s0.json",

@@ -174,7 +174,8 @@ def test_a_study_runs_in_its_own_worktree_and_commits_its_matrix(smoke_copy) -> 
     shutil.rmtree(repo / ".studies")
     shutil.rmtree(repo / ".dvc" / "cache")
     fresh = run([hactvq, "study", "run", "study_smoke"], repo)
-    assert ran_stages(fresh.stdout) == [] and "transfer_cube-uniform carried over" in fresh.stderr
+    assert ran_stages(fresh.stdout) == []
+    assert "transfer_cube-uniform: 3 of 3 trainings carried over" in fresh.stderr
     assert {p.name: p.read_bytes() for p in (out / "reports" / "eval").glob("*.json")} == evals
     carried = json.loads((out / "study.json").read_text())
     assert carried["complete"] and carried["report"] == "hactvq study collect"

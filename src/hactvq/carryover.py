@@ -6,22 +6,29 @@ start over on the next one: its models are in the old machine's cache, not in gi
 does hold is `studies/NAME/`: each finished dataset's eval JSON, metrics and figures, and the
 `dvc.lock` entries of the stages that made them.
 
-A dataset is carried over, instead of rerun, when all of these hold:
+The unit carried is one training: a model the dataset trains (`<dataset>-<model>-<seed>`, the
+matrix item of its stages) with every evaluation of it. A session of a few hours does not
+always finish a dataset (one with three training seeds trains eight models), so a study commits
+and carries what it finished training by training; a whole dataset is all of its trainings. A
+training is carried over, instead of rerun, when all of these hold:
 
 * `studies/NAME/` holds every evaluation of it that the matrix asks for, and its `dvc.lock`
   holds the stages that wrote them (so DVC, not a hand edit, produced them);
 * this worktree's own `dvc.lock` does not hold them (it did not run them here);
-* nothing those stages read has changed since the commit that ran them: the params values
-  their lock entries recorded equal today's, the library files they declare as deps are the
-  same in git at that commit and now, and `dvc.yaml`'s stage definitions are the same (but for
-  how DVC keeps an output: cached or not, a metric or plot).
+* nothing those stages, and the dataset's own stages upstream of them, read has changed since
+  the commit that ran them: the params values their lock entries recorded equal today's, the
+  library files they declare as deps are the same in git at that commit and now, and
+  `dvc.yaml`'s stage definitions are the same (but for how DVC keeps an output: cached or not,
+  a metric or plot).
 
 Training is seeded and deterministic on one machine (the e2e test checks that a forced rerun
 gives byte-identical models and eval JSON), so a carried cell is the number a rerun there would
 give; on another CPU the last bits of floating point differ and a rerun is another draw of the
 same cell (docs/DESIGN.md, "Studies"). The
 carried files are copied into the worktree's `reports/`, so that `collect` and the report see
-the whole matrix; `study.json` names, for each dataset, the commit that produced it.
+the whole matrix; `study.json` names, for each training and each finished dataset, the commit
+and machine that produced it. The demonstrations of a dataset come back byte for byte on
+another machine, so the trainings of a dataset that ran there use the same data.
 """
 
 from __future__ import annotations
@@ -48,10 +55,30 @@ def stage_dataset(stage: str) -> str | None:
     return "-".join(parts[:2]) if len(parts) >= 2 else None
 
 
+def stage_training(stage: str) -> str | None:
+    """The training (`<dataset>-<model>-<seed>`) of a stage's matrix item: `evaluate_argmax@
+    transfer_cube-uniform-hact_vq-0` -> `transfer_cube-uniform-hact_vq-0`; None for a stage of
+    the dataset itself (generate_demos, label_time) or of none (report)."""
+    _, _, item = stage.partition("@")
+    return item if len(item.split("-")) == 4 else None
+
+
+def training_stages(
+    lock: dict[str, dict[str, Any]], dataset: str, training: str
+) -> dict[str, dict[str, Any]]:
+    """The lock entries that a training's cells come from: its own stages and its dataset's
+    (the demonstrations and their time labels)."""
+    return {
+        name: entry
+        for name, entry in dataset_stages(lock, dataset).items()
+        if stage_training(name) in (None, training)
+    }
+
+
 def owns(name: str, dataset: str) -> bool:
     """Whether a file under reports/ is one of `dataset`'s: `<dataset>.json`,
     `<dataset>-<run>.json`, `speeds-<dataset>.png`, `tsne-<dataset>.png`."""
-    stem = re.sub(r"^(speeds|tsne)-", "", name.rsplit(".", 1)[0])
+    stem = _stem(name)
     return stem == dataset or stem.startswith(f"{dataset}-")
 
 
@@ -137,11 +164,18 @@ def stale(
     return None
 
 
-def carry(src_reports: Path, dst_reports: Path, dataset: str) -> int:
-    """Copy `dataset`'s files from one reports/ folder to another; how many."""
+def _stem(name: str) -> str:
+    return re.sub(r"^(speeds|tsne)-", "", name.rsplit(".", 1)[0])
+
+
+def carry(src_reports: Path, dst_reports: Path, dataset: str, stems: set[str] | None = None) -> int:
+    """Copy `dataset`'s files from one reports/ folder to another, or with `stems` only those
+    of its own (`<dataset>.json`, `speeds-<dataset>.png`) and of these stems (a training's run
+    and eval cells); how many."""
+    keep = None if stems is None else stems | {dataset}
     n = 0
     for path in sorted(p for p in src_reports.rglob("*") if p.is_file()):
-        if owns(path.name, dataset):
+        if owns(path.name, dataset) if keep is None else _stem(path.name) in keep:
             out = dst_reports / path.relative_to(src_reports)
             out.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, out)

@@ -13,8 +13,8 @@ that shares this repository's DVC cache:
   produced its numbers.
 
 A study that outlives its machine carries its committed cells over to the next one instead
-of rerunning them (`carry_over`, `hactvq.carryover`), when the code and params their stages
-read are unchanged.
+of rerunning them (`carry_over`, `hactvq.carryover`), training by training, when the code and
+params their stages read are unchanged.
 
 `collect` copies what the study produced so far (params.yaml, dvc.lock and the small files
 under `reports/`) into `studies/NAME/`, and writes a partial report when the pipeline's own
@@ -113,6 +113,33 @@ def dataset_evals(p: Params, dataset: str) -> list[str]:
     return [c for c in expected_evals(p) if carryover.owns(c, dataset)]
 
 
+@dataclass(frozen=True)
+class Training:
+    """One model a dataset trains and every evaluation of it: the unit a study runs, commits
+    and carries over. `name` is its stages' matrix item (`<dataset>-<model>-<seed>`), `run`
+    the stem of its files (`<dataset>-<model>-s<seed>`), `cells` its eval JSON names."""
+
+    dataset: str
+    name: str
+    run: str
+    cells: tuple[str, ...]
+
+
+def trainings(p: Params, dataset: str) -> list[Training]:
+    """The trainings of `dataset`, seed by seed (every model of the first seed first), so that
+    the cells a paired comparison needs land together."""
+    by_run: dict[tuple[int, int, str], list[str]] = {}
+    models = p.experiment.models
+    for e in p.experiment.evaluations():
+        if Paths(e.task, e.dist).dataset == dataset:
+            key = (e.train_seed, models.index(e.model), e.model)
+            by_run.setdefault(key, []).append(Paths(*e).eval_cell)
+    return [
+        Training(dataset, f"{dataset}-{model}-{seed}", f"{dataset}-{model}-s{seed}", tuple(cells))
+        for (seed, _, model), cells in sorted(by_run.items())
+    ]
+
+
 def evaluated(lock: dict[str, dict[str, Any]]) -> set[str]:
     """The eval cells whose JSON a dvc.lock's stages wrote."""
     return {
@@ -171,10 +198,18 @@ def dataset_targets(dataset: str) -> list[str]:
     return [f"evaluate*@{dataset}-*", f"encode_codes*@{dataset}-*"]
 
 
+def training_targets(training: Training) -> list[str]:
+    """`dvc repro --glob` targets of one training: its evaluations and code store. A study run
+    here goes training by training, so that a session that ends mid-dataset leaves whole
+    trainings to commit and carry over."""
+    return [f"evaluate*@{training.name}", f"encode_codes*@{training.name}"]
+
+
 def carry_over(study: Study) -> dict[str, str]:
-    """Copy into the worktree the committed files of every dataset that `studies/<name>/`
-    holds whole, that the worktree did not run, and whose stages would give the same outputs
-    today (`hactvq.carryover`). Returns {dataset: the commit that ran it}."""
+    """Copy into the worktree the committed files of every training that `studies/<name>/`
+    holds whole (all its cells and the lock entries that wrote them), that the worktree did
+    not run, and whose stages would give the same outputs today (`hactvq.carryover`).
+    Returns {training name: the commit that ran it}."""
     ws, res = study.workspace, study.results
     p = load_params(ws / "params.yaml")
     params = yaml.safe_load((ws / "params.yaml").read_text())
@@ -182,25 +217,58 @@ def carry_over(study: Study) -> dict[str, str]:
     lock, here = carryover.read_lock(res / "dvc.lock"), carryover.read_lock(ws / "dvc.lock")
     out: dict[str, str] = {}
     for dataset in datasets(p):
-        want = set(dataset_evals(p, dataset))
-        stages = carryover.dataset_stages(lock, dataset)
-        on_disk = {c for c in want if (res / "reports" / "eval" / f"{c}.json").is_file()}
-        if _ran_here(ws, here, dataset, want) or not want <= evaluated(stages) & on_disk:
-            continue  # ran here, or not committed whole
-        commit = _origin(record, dataset)["commit"]
-        reason = carryover.stale(study.root, commit, stages, params)
-        if reason:
-            print(f"study {study.name}: {dataset} reruns: {reason}", file=sys.stderr)
+        if _ran_here(ws, here, dataset, set(dataset_evals(p, dataset))):
             continue
-        n = carryover.carry(res / "reports", ws / "reports", dataset)
-        _drop_stages(ws / "dvc.lock", {dataset})  # a recovered worktree's entries are stale
-        print(
-            f"study {study.name}: {dataset} carried over from {res} ({n} files, commit "
-            f"{commit[:12]})",
-            file=sys.stderr,
-        )
-        out[dataset] = commit
+        todo = trainings(p, dataset)
+        for training in todo:
+            commit = _carry_training(study, training, lock, here, record, params)
+            if commit:
+                out[training.name] = commit
+        n = sum(t.name in out for t in todo)
+        if n == len(todo):
+            _drop_stages(ws / "dvc.lock", {dataset})  # its demos' entries too: none ran here
+        if n:
+            print(
+                f"study {study.name}: {dataset}: {n} of {len(todo)} trainings carried over "
+                f"from {res}",
+                file=sys.stderr,
+            )
     return out
+
+
+def _carry_training(
+    study: Study,
+    training: Training,
+    lock: dict[str, dict[str, Any]],
+    here: dict[str, dict[str, Any]],
+    record: dict[str, Any],
+    params: dict[str, Any],
+) -> str | None:
+    """Carry one committed training into the worktree; the commit that ran it, or None when
+    it is not committed whole, ran here, or would come out otherwise today."""
+    ws, res = study.workspace, study.results
+    want = set(training.cells)
+    stages = carryover.training_stages(lock, training.dataset, training.name)
+    on_disk = {c for c in want if (res / "reports" / "eval" / f"{c}.json").is_file()}
+    mine = carryover.training_stages(here, training.dataset, training.name)
+    if _holds(ws, mine, want) or not want <= evaluated(stages) & on_disk:
+        return None  # ran here, or not committed whole
+    commit = _origin(record, training)["commit"]
+    reason = carryover.stale(study.root, commit, stages, params)
+    if reason:
+        print(f"study {study.name}: {training.name} reruns: {reason}", file=sys.stderr)
+        return None
+    stems = {training.run, *training.cells}
+    carryover.carry(res / "reports", ws / "reports", training.dataset, stems)
+    _drop_stages(ws / "dvc.lock", {training.name})  # a recovered worktree's entries are stale
+    return commit
+
+
+def _holds(ws: Path, stages: dict[str, dict[str, Any]], want: set[str]) -> bool:
+    """Whether the lock entries `stages` evaluated every cell of `want` and the worktree still
+    holds what they wrote."""
+    outs = [out["path"] for entry in stages.values() for out in entry.get("outs", [])]
+    return want <= evaluated(stages) and all((ws / path).exists() for path in outs)
 
 
 def _ran_here(ws: Path, lock: dict[str, dict[str, Any]], dataset: str, want: set[str]) -> bool:
@@ -209,9 +277,7 @@ def _ran_here(ws: Path, lock: dict[str, dict[str, Any]], dataset: str, want: set
     A worktree recovered on a new machine keeps its dvc.lock but not its models and datasets
     (ignored files, and the DVC cache is gone): DVC would rerun the whole dataset, so such a
     lock does not count and the committed cells are carried over instead."""
-    stages = carryover.dataset_stages(lock, dataset)
-    outs = [out["path"] for entry in stages.values() for out in entry.get("outs", [])]
-    return want <= evaluated(stages) and all((ws / path).exists() for path in outs)
+    return _holds(ws, carryover.dataset_stages(lock, dataset), want)
 
 
 def _uncollected(study: Study, dataset: str) -> bool:
@@ -254,11 +320,11 @@ def reproduce(
 def collect(study: Study) -> dict[str, Any]:
     """Copy the study's small outputs into `studies/<name>/`, replacing the previous copy
     whole (a half-copied folder is never left behind), and write `study.json`. The lock
-    entries of datasets carried over from an earlier copy are kept in its dvc.lock."""
+    entries of trainings carried over from an earlier copy are kept in its dvc.lock."""
     ws, dst = study.workspace, study.results
     state = progress(study)
     head = git(["rev-parse", "HEAD"], ws).strip()
-    produced, carried = _produced_by(study, head, state["missing"])
+    produced = _produced_by(study, head, state["missing"])
     tmp = dst.with_name(f".{dst.name}.tmp-collect")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -268,8 +334,9 @@ def collect(study: Study) -> dict[str, Any]:
             shutil.copytree(src, tmp / name)
         elif src.is_file():
             shutil.copy2(src, tmp / name)
-    _keep_carried_lock(tmp / "dvc.lock", dst / "dvc.lock", carried)
-    by_stage = (ws / "reports" / "README.md").is_file() and not state["missing"] and not carried
+    _keep_carried_lock(tmp / "dvc.lock", dst / "dvc.lock", produced.carried)
+    by_stage = (ws / "reports" / "README.md").is_file() and not state["missing"]
+    by_stage = by_stage and not produced.carried
     by_stage = by_stage and not _reported_beyond_the_stage(study)
     if not by_stage:
         _partial_report(study, tmp)
@@ -282,7 +349,8 @@ def collect(study: Study) -> dict[str, Any]:
         "evaluations_total": state["total"],
         "complete": not state["missing"],
         "report": "the report stage" if by_stage else "hactvq study collect",
-        "datasets": produced,  # each finished dataset: the commit and machine that ran it
+        "datasets": produced.datasets,  # each finished dataset: the commits and machines
+        "trainings": produced.trainings,  # that ran it, and each finished training's
     }
     write_json(tmp / "study.json", record)
     old = dst.with_name(f".{dst.name}.old-collect")
@@ -294,35 +362,59 @@ def collect(study: Study) -> dict[str, Any]:
     return record
 
 
-def _produced_by(
-    study: Study, head: str, missing: list[str]
-) -> tuple[dict[str, dict[str, str]], set[str]]:
-    """({finished dataset: {"commit", "machine"}}, the carried ones): `head` and this machine
-    for those the worktree's dvc.lock ran since the last `collect`, the earlier study.json's
-    for those carried over or unchanged since.
+def _produced_by(study: Study, head: str, missing: list[str]) -> Produced:
+    """Who produced each finished training and dataset: `head` and this machine for those the
+    worktree's dvc.lock ran since the last `collect`, the earlier study.json's for those
+    carried over or unchanged since.
 
     The machine is recorded because floating point is not bit-identical across CPUs (numpy's
     and oneDNN's kernels are chosen by instruction set), so a rerun elsewhere gives another
-    draw of the same cell; the cells of one dataset always run on one machine."""
+    draw of the same cell; a dataset whose trainings ran on several machines names them all."""
     p = load_params(study.workspace / "params.yaml")
     lock = carryover.read_lock(study.workspace / "dvc.lock")
     kept = carryover.read_lock(study.results / "dvc.lock")
-    here = evaluated(lock)
+    here, gone = evaluated(lock), set(missing)
     before = _record(study.results)
-    produced, carried = {}, set()
+    out = Produced({}, {}, set())
     for dataset in datasets(p):
-        want = set(dataset_evals(p, dataset))
-        if not want or want & set(missing):
-            continue
-        same = carryover.dataset_stages(lock, dataset) == carryover.dataset_stages(kept, dataset)
-        if not want <= here:  # carried over
-            produced[dataset] = _origin(before, dataset)
-            carried.add(dataset)
-        elif same and dataset in before.get("datasets", {}):  # unchanged since recorded
-            produced[dataset] = _origin(before, dataset)
-        else:
-            produced[dataset] = {"commit": head, "machine": _ran_on(study, dataset, head, lock)}
-    return produced, carried
+        todo = trainings(p, dataset)
+        for t in todo:
+            want = set(t.cells)
+            if want & gone:
+                continue
+            mine = carryover.training_stages(lock, dataset, t.name)
+            same = mine == carryover.training_stages(kept, dataset, t.name)
+            recorded = t.name in before.get("trainings", {}) or dataset in before.get(
+                "datasets", {}
+            )
+            if not want <= here:  # carried over
+                out.trainings[t.name] = _origin(before, t)
+                out.carried.add(t.name)
+            elif same and recorded:  # unchanged since recorded
+                out.trainings[t.name] = _origin(before, t)
+            else:
+                out.trainings[t.name] = {
+                    "commit": head,
+                    "machine": _ran_on(study, dataset, head, lock),
+                }
+        if all(t.name in out.trainings for t in todo):
+            out.datasets[dataset] = _merged([out.trainings[t.name] for t in todo])
+    return out
+
+
+@dataclass
+class Produced:
+    """What `_produced_by` finds: {finished dataset: {"commit", "machine"}}, the same for each
+    finished training, and the trainings carried over from the earlier copy."""
+
+    datasets: dict[str, dict[str, str]]
+    trainings: dict[str, dict[str, str]]
+    carried: set[str]
+
+
+def _merged(origins: list[dict[str, str]]) -> dict[str, str]:
+    """One dataset's record from its trainings': each commit and machine once, in order."""
+    return {key: ", ".join(dict.fromkeys(o[key] for o in origins)) for key in ("commit", "machine")}
 
 
 def _ran_on(study: Study, dataset: str, head: str, lock: dict[str, dict[str, Any]]) -> str:
@@ -341,35 +433,49 @@ def job_record(ws: Path, dataset: str) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def _origin(record: dict[str, Any], dataset: str) -> dict[str, str]:
-    """{"commit", "machine"} of a dataset in a study.json (older ones name only the commit)."""
+def _origin(record: dict[str, Any], training: Training) -> dict[str, str]:
+    """{"commit", "machine"} of a training in a study.json: its own, else its dataset's (a
+    study.json from before trainings were recorded; older ones name only the commit)."""
     default = {"commit": record.get("commit", "unknown"), "machine": "unknown"}
-    return record.get("datasets", {}).get(dataset) or default
+    own = record.get("trainings", {}).get(training.name)
+    return own or record.get("datasets", {}).get(training.dataset) or default
 
 
 def _keep_carried_lock(lock: Path, before: Path, carried: set[str]) -> None:
-    """Add the earlier dvc.lock's entries of the `carried` datasets to `lock` (the worktree's
-    copy): the record of the stages that produced their cells."""
+    """Add the earlier dvc.lock's entries of the `carried` trainings to `lock` (the worktree's
+    copy), and their datasets' own entries where the worktree did not rerun those: the record
+    of the stages that produced their cells."""
     old = carryover.read_lock(before)
-    keep = {n: e for n, e in old.items() if carryover.stage_dataset(n) in carried}
+    keep = {n: e for n, e in old.items() if carryover.stage_training(n) in carried}
     if not keep:
         return
     doc = yaml.safe_load(lock.read_text()) if lock.is_file() else {"schema": "2.0"}
     stages = (doc.get("stages") or {}).items()
-    ours = {n: e for n, e in stages if carryover.stage_dataset(n) not in carried}
-    doc["stages"] = {**keep, **ours}  # a carried dataset's cells are the earlier run's
+    ours = {n: e for n, e in stages if carryover.stage_training(n) not in carried}
+    of = {carryover.stage_dataset(n) for n in keep}
+    shared = {
+        n: e
+        for n, e in old.items()
+        if carryover.stage_training(n) is None and carryover.stage_dataset(n) in of
+    }
+    doc["stages"] = {**shared, **keep, **ours}  # a carried training's cells are the earlier run's
     lock.write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
 def _drop_stages(lock: Path, drop: set[str]) -> None:
-    """Remove the entries of the datasets `drop` from a dvc.lock, if it has any: a worktree
-    recovered on a new machine (or stopped mid-dataset there) records stages whose outputs are
-    gone, and the cells carried in their place were produced by the committed entries."""
+    """Remove the entries of the datasets or trainings `drop` from a dvc.lock, if it has any:
+    a worktree recovered on a new machine (or stopped mid-dataset there) records stages whose
+    outputs are gone, and the cells carried in their place were produced by the committed
+    entries."""
     if not lock.is_file():
         return
     doc = yaml.safe_load(lock.read_text()) or {}
     stages = doc.get("stages") or {}
-    kept = {n: e for n, e in stages.items() if carryover.stage_dataset(n) not in drop}
+    kept = {
+        n: e
+        for n, e in stages.items()
+        if carryover.stage_dataset(n) not in drop and carryover.stage_training(n) not in drop
+    }
     if len(kept) < len(stages):
         lock.write_text(yaml.safe_dump({**doc, "stages": kept}, sort_keys=False))
 
@@ -470,10 +576,8 @@ def run_study(
     carried = carry_over(study)
     if cfg.kind != "local":
         return _run_jobs(study, commit, cfg, carried, keep_going)
-    for dataset in datasets(load_params(study.workspace / "params.yaml")):
-        if dataset in carried:
-            continue
-        rc = reproduce(study, dataset_targets(dataset), keep_going, tracking_uri=cfg.tracking_uri)
+    for dataset, targets in _work(study, carried):
+        rc = reproduce(study, targets, keep_going, tracking_uri=cfg.tracking_uri)
         if rc != 0 and not keep_going:
             collect(study)
             return rc
@@ -483,6 +587,23 @@ def run_study(
     # DVC would rerun them all, so `collect` builds the report from the files instead.
     rc = 0 if carried else reproduce(study, keep_going=keep_going, tracking_uri=cfg.tracking_uri)
     return _collected(study, rc)
+
+
+def _work(study: Study, carried: dict[str, str]) -> list[tuple[str, list[str]]]:
+    """The `dvc repro` calls of a local study, in order, each with its dataset: one per
+    dataset the worktree ran whole (DVC reruns what changed since), else one per training not
+    carried over, so that a session that ends mid-dataset leaves whole trainings."""
+    ws = study.workspace
+    p = load_params(ws / "params.yaml")
+    lock = carryover.read_lock(ws / "dvc.lock")
+    out = []
+    for dataset in datasets(p):
+        if _ran_here(ws, lock, dataset, set(dataset_evals(p, dataset))):
+            out.append((dataset, dataset_targets(dataset)))
+            continue
+        todo = [t for t in trainings(p, dataset) if t.name not in carried]
+        out += [(dataset, training_targets(t)) for t in todo]
+    return out
 
 
 def _collected(study: Study, rc: int) -> int:
@@ -498,8 +619,9 @@ def _collected(study: Study, rc: int) -> int:
 def _run_jobs(
     study: Study, commit: str, cfg: ExecutorConfig, carried: dict[str, str], keep_going: bool
 ) -> int:
-    """The datasets not carried over nor finished as jobs of `cfg`'s engine, each gathered
-    into the worktree (and collected) as it lands; then the report, here, from the files."""
+    """The datasets not carried over whole nor finished, as jobs of `cfg`'s engine (a job
+    runs a whole dataset), each gathered into the worktree (and collected) as it lands; then
+    the report, here, from the files."""
     from hactvq import executors
 
     ws = study.workspace
@@ -507,8 +629,9 @@ def _run_jobs(
     assert cfg.dvc_remote is not None  # `executors.settings` refuses submitit without one
     executors.set_remote(ws, executors.absolute(cfg.dvc_remote, study.root), env)
     p = load_params(ws / "params.yaml")
-    todo = [d for d in datasets(p) if d not in carried and not _finished(study, d, commit)]
-    for dataset in sorted(set(datasets(p)) - set(todo) - set(carried)):
+    whole = {d for d in datasets(p) if all(t.name in carried for t in trainings(p, d))}
+    todo = [d for d in datasets(p) if d not in whole and not _finished(study, d, commit)]
+    for dataset in sorted(set(datasets(p)) - set(todo) - whole):
         print(f"study {study.name}: {dataset} finished at this commit, skipped", file=sys.stderr)
 
     def landed(record: dict[str, Any]) -> None:

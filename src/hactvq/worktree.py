@@ -77,9 +77,15 @@ def checkout(ws: Path, commit: str, root: Path, clone_from: str | None = None) -
             tmp.rename(path)
 
 
-def machine() -> str:
-    """This machine's CPU model and core count, and the OS."""
-    cpuinfo = Path("/proc/cpuinfo")
-    models = re.findall(r"model name\s*:\s*(.+)", cpuinfo.read_text()) if cpuinfo.is_file() else []
+def machine(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """This machine's CPU model (with its family and model numbers where the OS gives them: a
+    virtual machine names only "AMD EPYC" for CPU generations that differ in speed and in the
+    last bits of floating point) and core count, and the OS."""
+    text = cpuinfo.read_text() if cpuinfo.is_file() else ""
+    models = re.findall(r"model name\s*:\s*(.+)", text)
     cpu = models[0].strip() if models else (platform.processor() or platform.machine())
+    family = re.search(r"cpu family\s*:\s*(\d+)", text)
+    model = re.search(r"^model\s*:\s*(\d+)", text, re.MULTILINE)
+    if family and model:
+        cpu += f" (family {family[1]}, model {model[1]})"
     return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}"
