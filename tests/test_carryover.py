@@ -23,6 +23,7 @@ from hactvq.study import (
     carry_over,
     collect,
     dataset_evals,
+    done_stages,
     prepare,
     run_study,
     training_targets,
@@ -212,9 +213,16 @@ def test_a_dataset_cut_off_midway_carries_its_finished_trainings(repo) -> None:
     first = {"commit": head, "machine": "the machine that ran it"}
     (res / "study.json").write_text(json.dumps({"trainings": {done.name: first}}))
 
+    # The worktree came along from the machine that was cut off: its lock names `left`'s
+    # training, whose model stayed behind.
+    lost = {f"train_gcact@{left.name}": {"cmd": "x", "outs": [{"path": "models/x", "md5": "1"}]}}
+    (ws / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": lost}))
+
     assert carry_over(study) == {done.name: head}
+    assert carryover.read_lock(ws / "dvc.lock") == {}  # DVC reruns it: not counted as run
     assert {p.stem for p in (ws / "reports" / "eval").glob("*.json")} == set(done.cells)
     assert _work(study, {done.name: head}) == [(DATASET, training_targets(left))]
+    assert done_stages(study) == {n for n in ran if carryover.stage_training(n) == done.name}
     record = collect(study)
     assert (record["complete"], record["datasets"]) == (False, {})
     assert record["trainings"] == {done.name: first}

@@ -333,7 +333,16 @@ def _stability_table(args: argparse.Namespace) -> int:
 
 def _study(args: argparse.Namespace) -> int:
     from hactvq.stage_time import study_time_left
-    from hactvq.study import Study, collect, compare, progress, repo_root, rereport, run_study
+    from hactvq.study import (
+        Study,
+        collect,
+        compare,
+        done_stages,
+        progress,
+        repo_root,
+        rereport,
+        run_study,
+    )
 
     try:
         if args.action == "compare":
@@ -357,7 +366,9 @@ def _study(args: argparse.Namespace) -> int:
         if args.action == "collect":
             collect(study)
         state = progress(study)
-        left = study_time_left(study.workspace, study.results) if state["missing"] else None
+        left = None
+        if state["missing"]:
+            left = study_time_left(study.workspace, study.results, done_stages(study))
     except ValueError as e:  # ConfigError included
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2

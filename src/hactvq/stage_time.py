@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from statistics import mean
 
-from hactvq.carryover import read_lock, stage_dataset
+from hactvq.carryover import stage_dataset
 from hactvq.paths import RUNTIME_DIR
 
 MORE_SEEDS = "_more_seeds"
@@ -87,12 +87,14 @@ def dag_stages(workspace: Path) -> list[str]:
     return out.stdout.split()
 
 
-def study_time_left(workspace: Path, committed: Path) -> tuple[TimeLeft, dict[str, TimeLeft]]:
+def study_time_left(
+    workspace: Path, committed: Path, done: set[str]
+) -> tuple[TimeLeft, dict[str, TimeLeft]]:
     """The time left of the study whose worktree is `workspace`, in all and per dataset (in
-    the order the study runs them). Its measured stage times are the worktree's records and
-    those committed under `committed` (a dataset carried over)."""
+    the order the study runs them), with the stages `done` (`study.done_stages`: run here or
+    carried over) not left. Its measured stage times are the worktree's records and those
+    committed under `committed` (a dataset carried over)."""
     walls = {**measured(committed / RUNTIME_DIR), **measured(workspace / RUNTIME_DIR)}
-    done = set(read_lock(workspace / "dvc.lock"))
     stages = dag_stages(workspace)
     by_dataset: dict[str, list[str]] = {}
     for name in stages:

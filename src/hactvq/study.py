@@ -159,6 +159,28 @@ def progress(study: Study) -> dict[str, Any]:
     return {"done": len(want) - len(missing), "total": len(want), "missing": missing}
 
 
+def done_stages(study: Study) -> set[str]:
+    """The stages of the study's DAG that need not run: the worktree's dvc.lock entries whose
+    outputs it holds and, of the committed dvc.lock, those of each training whose cells the
+    worktree holds without having run them (carried over), with their dataset's where all of
+    its trainings are."""
+    ws = study.workspace
+    p = load_params(ws / "params.yaml")
+    kept = carryover.read_lock(study.results / "dvc.lock")
+    on_disk = {path.stem for path in (ws / "reports" / "eval").glob("*.json")}
+    done = _held(ws, carryover.read_lock(ws / "dvc.lock"))
+    for dataset in datasets(p):
+        held = [t for t in trainings(p, dataset) if set(t.cells) <= on_disk]
+        whole = len(held) == len(trainings(p, dataset))
+        names = {t.name for t in held} | ({None} if whole else set())
+        done |= {
+            n
+            for n in carryover.dataset_stages(kept, dataset)
+            if carryover.stage_training(n) in names
+        }
+    return done
+
+
 # ---------------------------------------------------------------------------- steps
 
 
@@ -214,6 +236,8 @@ def carry_over(study: Study) -> dict[str, str]:
     p = load_params(ws / "params.yaml")
     params = yaml.safe_load((ws / "params.yaml").read_text())
     record = _record(res)
+    here = carryover.read_lock(ws / "dvc.lock")
+    _drop_stages(ws / "dvc.lock", set(here) - _held(ws, here))  # DVC reruns them anyway
     lock, here = carryover.read_lock(res / "dvc.lock"), carryover.read_lock(ws / "dvc.lock")
     out: dict[str, str] = {}
     for dataset in datasets(p):
@@ -262,6 +286,12 @@ def _carry_training(
     carryover.carry(res / "reports", ws / "reports", training.dataset, stems)
     _drop_stages(ws / "dvc.lock", {training.name})  # a recovered worktree's entries are stale
     return commit
+
+
+def _held(ws: Path, lock: dict[str, dict[str, Any]]) -> set[str]:
+    """The stages of a dvc.lock whose outputs the worktree `ws` holds: a worktree recovered on
+    a new machine keeps its dvc.lock, not its models and data."""
+    return {n for n, e in lock.items() if all((ws / o["path"]).exists() for o in e.get("outs", []))}
 
 
 def _holds(ws: Path, stages: dict[str, dict[str, Any]], want: set[str]) -> bool:
@@ -463,7 +493,7 @@ def _keep_carried_lock(lock: Path, before: Path, carried: set[str]) -> None:
 
 
 def _drop_stages(lock: Path, drop: set[str]) -> None:
-    """Remove the entries of the datasets or trainings `drop` from a dvc.lock, if it has any:
+    """Remove the entries of the stages, datasets or trainings `drop` from a dvc.lock:
     a worktree recovered on a new machine (or stopped mid-dataset there) records stages whose
     outputs are gone, and the cells carried in their place were produced by the committed
     entries."""
@@ -474,7 +504,7 @@ def _drop_stages(lock: Path, drop: set[str]) -> None:
     kept = {
         n: e
         for n, e in stages.items()
-        if carryover.stage_dataset(n) not in drop and carryover.stage_training(n) not in drop
+        if not {n, carryover.stage_dataset(n), carryover.stage_training(n)} & drop
     }
     if len(kept) < len(stages):
         lock.write_text(yaml.safe_dump({**doc, "stages": kept}, sort_keys=False))
