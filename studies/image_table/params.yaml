@@ -1,4 +1,4 @@
-# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit 4096bb055d9d).
+# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit e486c39ef05d).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
