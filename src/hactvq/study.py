@@ -170,8 +170,9 @@ def done_stages(study: Study) -> set[str]:
     on_disk = {path.stem for path in (ws / "reports" / "eval").glob("*.json")}
     done = _held(ws, carryover.read_lock(ws / "dvc.lock"))
     for dataset in datasets(p):
-        held = [t for t in trainings(p, dataset) if set(t.cells) <= on_disk]
-        whole = len(held) == len(trainings(p, dataset))
+        todo = trainings(p, dataset)
+        held = [t for t in todo if set(t.cells) <= on_disk]
+        whole = len(held) == len(todo)
         names = {t.name for t in held} | ({None} if whole else set())
         done |= {
             n
@@ -241,17 +242,15 @@ def carry_over(study: Study) -> dict[str, str]:
     lock, here = carryover.read_lock(res / "dvc.lock"), carryover.read_lock(ws / "dvc.lock")
     out: dict[str, str] = {}
     for dataset in datasets(p):
-        if _ran_here(ws, here, dataset, set(dataset_evals(p, dataset))):
-            continue
         todo = trainings(p, dataset)
         for training in todo:
             commit = _carry_training(study, training, lock, here, record, params)
             if commit:
                 out[training.name] = commit
         n = sum(t.name in out for t in todo)
-        if n == len(todo):
-            _drop_stages(ws / "dvc.lock", {dataset})  # its demos' entries too: none ran here
         if n:
+            if n == len(todo):
+                _drop_stages(ws / "dvc.lock", {dataset})  # its demos' entries: none ran here
             print(
                 f"study {study.name}: {dataset}: {n} of {len(todo)} trainings carried over "
                 f"from {res}",
@@ -284,7 +283,7 @@ def _carry_training(
         return None
     stems = {training.run, *training.cells}
     carryover.carry(res / "reports", ws / "reports", training.dataset, stems)
-    _drop_stages(ws / "dvc.lock", {training.name})  # a recovered worktree's entries are stale
+    _drop_stages(ws / "dvc.lock", {training.name})  # a partial run here: the committed one's
     return commit
 
 
@@ -297,8 +296,7 @@ def _held(ws: Path, lock: dict[str, dict[str, Any]]) -> set[str]:
 def _holds(ws: Path, stages: dict[str, dict[str, Any]], want: set[str]) -> bool:
     """Whether the lock entries `stages` evaluated every cell of `want` and the worktree still
     holds what they wrote."""
-    outs = [out["path"] for entry in stages.values() for out in entry.get("outs", [])]
-    return want <= evaluated(stages) and all((ws / path).exists() for path in outs)
+    return want <= evaluated(stages) and _held(ws, stages) == set(stages)
 
 
 def _ran_here(ws: Path, lock: dict[str, dict[str, Any]], dataset: str, want: set[str]) -> bool:
