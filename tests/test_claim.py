@@ -89,7 +89,10 @@ def test_each_task_gets_the_verdict_its_cells_give() -> None:
     assert "at or above the paper's number on 2 of 3 columns" in words
     insertion = verdict([c for c in cells if c.task == "insertion"])
     assert insertion.startswith("The runs go against the claim: HACT-Vq behind ACT, resolved")
-    assert "(ACT at constant speed, 4%, is resolved below the paper's 70%" in insertion
+    # ACT/const has one training seed here: below the paper's 70% on its rollouts, not resolved
+    assert (
+        "(ACT at constant speed, 4%, is below the paper's 70%, on one training seed's" in insertion
+    )
 
 
 def test_a_task_with_one_mixed_column_says_which_is_missing() -> None:
@@ -109,9 +112,12 @@ def test_a_rate_against_the_papers_number() -> None:
     r = {"success_rate": 0.6, "success_ci95": [0.46, 0.72]}
     assert against(r, 60) == "at or above" and against(r, None) == "-"
     assert against(r, 70) == "below (within our interval)"
-    assert against(r, 80) == "below, resolved"
+    # one training seed: Wilson's interval holds the rollout noise only, so not "resolved"
+    assert against(r, 80) == "below over rollouts (1 training seed)"
     # with two or more seeds the training-seed-aware interval decides
-    assert against({**r, "success_ci95_seeds": [0.3, 0.85]}, 80) == "below (within our interval)"
+    seeds = {**r, "success_ci95_seeds": [0.3, 0.85]}
+    assert against(seeds, 80) == "below (within our interval)"
+    assert against(seeds, 90) == "below, resolved"
 
 
 def test_the_learning_curve_says_how_much_the_loss_still_fell(tmp_path: Path) -> None:
@@ -131,7 +137,7 @@ def test_the_learning_curve_says_how_much_the_loss_still_fell(tmp_path: Path) ->
     md = "\n".join(claim_section([cell]))
     row = next(ln for ln in md.splitlines() if ln.startswith("| Unif."))
     assert row.endswith("| 0/20/0/0 | 0.25 / 0.50 | 50% |")  # failures, codes, curve
-    assert "| 60% ×1 | 80% | below, resolved | 60% |" in row
+    assert "| 60% ×1 | 80% | below over rollouts (1 training seed) | 60% |" in row
 
 
 def test_cells_beside_another_studys_and_the_papers() -> None:

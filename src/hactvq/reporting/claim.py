@@ -8,7 +8,8 @@ are read off each task's cells here:
   comparison's interval that holds the training seeds (comparisons.py, paired.py);
 * **at the paper's number**: HACT-Vq's success at or above the paper's HACT-Vq, or below it
   but with the paper's number inside our interval (the training-seed-aware one where there
-  are two or more seeds, else Wilson's), or resolved below it.
+  are two or more seeds, else Wilson's), or below it: resolved only by an interval that holds
+  the training noise, else "over rollouts (1 training seed)" as for a paired difference.
 
 Where a goal is missed, the section shows what the runs hold about why: the reward stage where
 HACT-Vq's failures stopped, how often its (h, z) changed between control steps and the mean
@@ -101,15 +102,23 @@ HEADER = [
 ]
 
 
+BELOW = "below, resolved"
+
+
 def against(r: Mapping[str, Any], paper: int | None) -> str:
     """A success rate against the paper's number: "at or above", "below (within our
-    interval)" or "below, resolved"; "-" where the paper has no such cell."""
+    interval)", "below, resolved" or, where one training seed's Wilson interval is all there
+    is, "below over rollouts (1 training seed)": resolved takes an interval that holds the
+    training noise, as a paired difference does (comparisons.reading); "-" where the paper has
+    no such cell."""
     if paper is None:
         return "-"
     if 100 * r["success_rate"] >= paper:
         return "at or above"
-    high = (r.get("success_ci95_seeds") or r["success_ci95"])[1]
-    return "below (within our interval)" if 100 * high >= paper else "below, resolved"
+    seeds = r.get("success_ci95_seeds")
+    if 100 * (seeds or r["success_ci95"])[1] >= paper:
+        return "below (within our interval)"
+    return BELOW if seeds else "below over rollouts (1 training seed)"
 
 
 def _mean(evals: list[dict[str, Any]], key: str) -> str:
@@ -205,10 +214,12 @@ def verdict(cells: list[Cell]) -> str:
     act = next((c.act for c in cells if c.dist == "const" and c.act is not None), None)
     if act is not None:
         paper_act = paper_success(cells[0].task, "const", BASELINE)
-        if against(act, paper_act) == "below, resolved":
+        below = against(act, paper_act)
+        if below.startswith("below") and "within" not in below:
+            how = "resolved" if below == BELOW else "on one training seed's rollouts"
             words += (
-                f" (ACT at constant speed, {pct(act['success_rate'])}, is resolved below "
-                f"the paper's {paper_act}%: the baseline itself falls short at this budget)"
+                f" (ACT at constant speed, {pct(act['success_rate'])}, is below the paper's "
+                f"{paper_act}%, {how}: the baseline itself falls short at this budget)"
             )
     return words
 
