@@ -25,6 +25,7 @@ from hactvq.study import (
     dataset_evals,
     done_stages,
     prepare,
+    run_elsewhere,
     run_study,
     training_targets,
     trainings,
@@ -335,6 +336,9 @@ def test_a_stage_is_priced_at_the_mean_of_its_kind() -> None:
         "3 of 6 stages to run, about 0.8 h of stage time at the wall times measured so far"
         " (1 of a kind not measured yet)"
     )
+    # a kind this machine measured is priced at this machine's times only
+    here = {"train_gcact@transfer_cube-uniform-act-0"}
+    assert time_left(stages, set(walls), walls, here).priced_s == 1000.0 + 2000.0
 
 
 def test_study_status_says_what_is_left_from_the_stages_measured(repo, monkeypatch, capsys) -> None:
@@ -365,3 +369,14 @@ def test_study_status_says_what_is_left_from_the_stages_measured(repo, monkeypat
         " of stage time at the wall times measured so far", ""
     )  # the smoke matrix is one dataset
     assert lines[3].startswith("  missing ")
+    # the committed training ran on another machine; one here prices this machine's stages
+    record = json.loads((res / "study.json").read_text())
+    other = {"commit": record["commit"], "machine": "a slower machine, 2 cores"}
+    record["trainings"] = {"transfer_cube-normal-act-0": other}
+    (res / "study.json").write_text(json.dumps(record))
+    assert run_elsewhere(study) == {"transfer_cube-normal-act-0"}
+    here = ws / "reports" / "runtime" / "train_gcact" / "y.json"
+    here.parent.mkdir(parents=True, exist_ok=True)
+    here.write_text(json.dumps({"stage": "train_gcact@insertion-const-act-0", "wall_s": 7200.0}))
+    assert main(["study", "status", "study_t"]) == 0
+    assert "about 2.0 h of stage time" in capsys.readouterr().out.splitlines()[1]

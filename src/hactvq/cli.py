@@ -341,6 +341,7 @@ def _study(args: argparse.Namespace) -> int:
         progress,
         repo_root,
         rereport,
+        run_elsewhere,
         run_study,
     )
 
@@ -368,7 +369,8 @@ def _study(args: argparse.Namespace) -> int:
         state = progress(study)
         left = None
         if state["missing"]:
-            left = study_time_left(study.workspace, study.results, done_stages(study))
+            done, elsewhere = done_stages(study), run_elsewhere(study)
+            left = study_time_left(study.workspace, study.results, done, elsewhere)
     except ValueError as e:  # ConfigError included
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2

@@ -9,8 +9,10 @@ given the mean wall time of the finished stages of its kind, from their runtime 
 model, so that an HACT-Vq training is not priced as an ACT one. A kind with no finished stage
 yet is counted, not priced: the estimate says how many.
 
-The times are those of the machine that ran the finished stages, and a task's stages are
-priced alike whichever task measured them; it is a planning figure, not a benchmark.
+A study's datasets may have run on machines that differ in speed by 2x or more (study.json
+records each training's); a kind that this machine measured is priced at this machine's times
+only, else at every machine's. A task's stages are priced alike whichever task measured them;
+it is a planning figure, not a benchmark.
 """
 
 from __future__ import annotations
@@ -18,11 +20,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from statistics import mean
 
-from hactvq.carryover import stage_dataset
+from hactvq.carryover import stage_dataset, stage_training
 from hactvq.paths import RUNTIME_DIR
 
 MORE_SEEDS = "_more_seeds"
@@ -64,11 +67,18 @@ def measured(runtime_dir: Path) -> dict[str, float]:
     return out
 
 
-def time_left(stages: list[str], done: set[str], walls: dict[str, float]) -> TimeLeft:
-    """Price each of `stages` not in `done` at the mean of `walls` over its kind."""
+def time_left(
+    stages: list[str], done: set[str], walls: dict[str, float], here: Collection[str] = ()
+) -> TimeLeft:
+    """Price each of `stages` not in `done` at the mean of `walls` over its kind: over the
+    stages measured on this machine (`here`) where they hold the kind."""
     by_kind: dict[tuple[str, str | None], list[float]] = {}
+    mine: dict[tuple[str, str | None], list[float]] = {}
     for name, wall in walls.items():
         by_kind.setdefault(kind(name), []).append(wall)
+        if name in here:
+            mine.setdefault(kind(name), []).append(wall)
+    by_kind |= mine
     todo = [s for s in stages if s not in done and s != "report"]
     prices = [mean(by_kind[kind(s)]) for s in todo if kind(s) in by_kind]
     total = len([s for s in stages if s != "report"])
@@ -88,18 +98,20 @@ def dag_stages(workspace: Path) -> list[str]:
 
 
 def study_time_left(
-    workspace: Path, committed: Path, done: set[str]
+    workspace: Path, committed: Path, done: set[str], elsewhere: Collection[str] = ()
 ) -> tuple[TimeLeft, dict[str, TimeLeft]]:
     """The time left of the study whose worktree is `workspace`, in all and per dataset (in
     the order the study runs them), with the stages `done` (`study.done_stages`: run here or
     carried over) not left. Its measured stage times are the worktree's records and those
-    committed under `committed` (a dataset carried over)."""
+    committed under `committed` (a dataset carried over); those of the trainings and datasets
+    named in `elsewhere` (`study.run_elsewhere`) were measured on another machine."""
     walls = {**measured(committed / RUNTIME_DIR), **measured(workspace / RUNTIME_DIR)}
+    here = {n for n in walls if (stage_training(n) or stage_dataset(n)) not in elsewhere}
     stages = dag_stages(workspace)
     by_dataset: dict[str, list[str]] = {}
     for name in stages:
         dataset = stage_dataset(name)
         if dataset is not None:
             by_dataset.setdefault(dataset, []).append(name)
-    per = {d: time_left(names, done, walls) for d, names in by_dataset.items()}
-    return time_left(stages, done, walls), per
+    per = {d: time_left(names, done, walls, here) for d, names in by_dataset.items()}
+    return time_left(stages, done, walls, here), per

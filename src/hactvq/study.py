@@ -461,6 +461,19 @@ def job_record(ws: Path, dataset: str) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+def run_elsewhere(study: Study) -> set[str]:
+    """The trainings and datasets that the committed study.json records as run on a machine
+    other than this one (a dataset whose trainings ran on several counts as elsewhere): their
+    stage times do not price this machine's (stage_time.py)."""
+    record, me = _record(study.results), machine()
+    return {
+        name
+        for key in ("trainings", "datasets")
+        for name, origin in record.get(key, {}).items()
+        if origin.get("machine") != me
+    }
+
+
 def _origin(record: dict[str, Any], training: Training) -> dict[str, str]:
     """{"commit", "machine"} of a training in a study.json: its own, else its dataset's (a
     study.json from before trainings were recorded; older ones name only the commit)."""
