@@ -132,11 +132,16 @@ def test_the_learning_curve_says_how_much_the_loss_still_fell(tmp_path: Path) ->
     (val.parent / "old-run.json").write_text(json.dumps(flat))  # the older layout: train loss
     assert late_drop(tmp_path, "old-run") == pytest.approx(0.25)
     evals = [_ev("transfer_cube", "uniform", m, 0, 30) for m in ("act", "hact_vq")]
+    to = tmp_path / "train_to" / "val"
+    to.mkdir(parents=True)
+    points = [{"step": s, "val_loss": 4.0 if s <= 300 else 3.0} for s in (100, 200, 300, 400)]
+    (to / "transfer_cube-uniform-hact_vq-s0.json").write_text(json.dumps(points))
+    assert late_drop(tmp_path, "transfer_cube-uniform-hact_vq-s0", "train_to") == 0.25
     (cell,) = _cells(evals, tmp_path)
-    assert cell.late_drop == pytest.approx(0.5)
+    assert cell.late_drop == pytest.approx(0.5) and cell.to_late_drop == pytest.approx(0.25)
     md = "\n".join(claim_section([cell]))
     row = next(ln for ln in md.splitlines() if ln.startswith("| Unif."))
-    assert row.endswith("| 0/20/0/0 | 0.25 / 0.50 | 50% |")  # failures, codes, curve
+    assert row.endswith("| 0/20/0/0 | 0.25 / 0.50 | 50% | 25% |")  # failures, codes, curves
     assert "| 60% ×1 | 80% | below over rollouts (1 training seed) | 60% |" in row
 
 

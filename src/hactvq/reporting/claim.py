@@ -13,9 +13,10 @@ are read off each task's cells here:
 
 Where a goal is missed, the section shows what the runs hold about why: the reward stage where
 HACT-Vq's failures stopped, how often its (h, z) changed between control steps and the mean
-probability p(h|s) p(z|s,h) of the pair it ran (eval JSON), how much its GC-ACT's loss
-(validation, else training) still fell over the last quarter of training (the learning curve:
-a loss still falling says the budget cut training short), and whether ACT itself reaches the
+probability p(h|s) p(z|s,h) of the pair it ran (eval JSON), how much its GC-ACT's and its
+TO-Transformer's losses (validation, else training) still fell over the last quarter of
+training (the learning curves: a loss still falling says the budget cut training short), and
+whether ACT itself reaches the
 paper's ACT at constant speed (a baseline short of it there is short of it for another reason
 than the speeds the paper's claim is about). Pure: eval JSON, comparisons and curves in,
 markdown lines out.
@@ -53,6 +54,7 @@ class Cell:
     vs_act: Compared | None  # HACT-Vq − ACT, paired
     evals: list[dict[str, Any]]  # HACT-Vq's eval JSON, one per training seed
     late_drop: float | None  # relative fall of GC-ACT's loss over the last quarter
+    to_late_drop: float | None = None  # of the TO-Transformer's
 
     @property
     def ahead(self) -> str:
@@ -84,7 +86,7 @@ class Cell:
             f"{time}{n}" + ("" if matched is None else f": {reading(matched, faster=True)}"),
             "/".join(map(str, failure_stages(self.evals))),
             f"{switch} / {prob}",
-            "-" if self.late_drop is None else f"{100 * self.late_drop:.0f}%",
+            *("-" if d is None else f"{100 * d:.0f}%" for d in (self.late_drop, self.to_late_drop)),
         ]
 
 
@@ -99,6 +101,7 @@ HEADER = [
     "HACT-Vq failures stop at stage 0/1/2/3",
     "(h, z) switch rate / pair prob",
     "GC-ACT loss fall, last quarter",
+    "TO loss fall, last quarter",
 ]
 
 
@@ -127,14 +130,14 @@ def _mean(evals: list[dict[str, Any]], key: str) -> str:
     return f"{np.mean(known):.2f}" if known and len(known) == len(vals) else "-"
 
 
-def late_drop(curves_dir: Path | None, run: str) -> float | None:
-    """How much a GC-ACT run's loss fell over the last quarter of its training, relative to
-    the loss there (0.1: it fell 10%): its validation loss (`curves/train_gcact/val/`), else
-    the training loss of the older flat layout (`curves/train_gcact/<run>.json`); None where
-    no curve is on disk."""
+def late_drop(curves_dir: Path | None, run: str, stage: str = "train_gcact") -> float | None:
+    """How much a run's loss fell over the last quarter of its training at `stage` (the
+    level: train_gcact or train_to), relative to the loss there (0.1: it fell 10%): its
+    validation loss (`curves/<stage>/val/`), else the training loss of the older flat layout
+    (`curves/<stage>/<run>.json`); None where no curve is on disk."""
     if curves_dir is None:
         return None
-    level = curves_dir / "train_gcact"
+    level = curves_dir / stage
     for path, key in ((level / "val" / f"{run}.json", "val_loss"), (level / f"{run}.json", "")):
         if path.is_file():
             points = json.loads(path.read_text())
@@ -150,6 +153,11 @@ def _fall(points: list[dict[str, float]], key: str) -> float | None:
         return None
     at = loss[int(np.searchsorted(steps, LATE * steps[-1]))]
     return float((at - loss[-1]) / at) if at > 0 else None
+
+
+def _mean_drop(curves_dir: Path | None, runs: list[str], stage: str) -> float | None:
+    known = [d for d in (late_drop(curves_dir, run, stage) for run in runs) if d is not None]
+    return float(np.mean(known)) if known else None
 
 
 def claim_cells(
@@ -168,8 +176,7 @@ def claim_cells(
             continue
         runs = groups[(task, dist, OURS)]
         names = [f"{task}-{dist}-{OURS}-s{r.get('train_seed', 0)}" for r in runs]
-        drops = [late_drop(curves_dir, name) for name in names]
-        known = [d for d in drops if d is not None]
+        drops = [_mean_drop(curves_dir, names, stage) for stage in ("train_gcact", "train_to")]
         out.append(
             Cell(
                 task,
@@ -178,7 +185,7 @@ def claim_cells(
                 mean.get((task, dist, BASELINE)),
                 pair.get((task, dist)),
                 runs,
-                float(np.mean(known)) if known else None,
+                *drops,
             )
         )
     order = {t: i for i, t in enumerate(TASKS)}, {d: i for i, d in enumerate(DISTS)}
@@ -236,8 +243,9 @@ def claim_section(cells: list[Cell]) -> list[str]:
         "(resolved only with two or more training seeds; Paired comparisons); the time "
         "difference on the rollouts both solve; and, for why a cell falls short, where "
         "HACT-Vq's failures stopped, how often its (h, z) changed per control step and the "
-        "probability of the pair it ran, and how much its GC-ACT's loss (validation, else "
-        "training, where only that was recorded) still fell over the last quarter of training "
+        "probability of the pair it ran, and how much its GC-ACT's and its TO-Transformer's "
+        "losses (validation, else training, where only that was recorded) still fell over the "
+        "last quarter of training "
         "(large: the budget cut learning short). "
         "Generated by reporting/claim.py from the cells below, whatever they say.",
         "",
