@@ -89,6 +89,14 @@ def test_each_task_gets_the_verdict_its_cells_give() -> None:
     assert "at or above the paper's number on 2 of 3 columns" in words
     insertion = verdict([c for c in cells if c.task == "insertion"])
     assert insertion.startswith("The runs go against the claim: HACT-Vq behind ACT, resolved")
+    assert "the TO's choice" not in insertion  # no HACT-Vq (w/o TO) on disk
+    # its most probable (h, z) wins 30 of 50 on uniform, three seeds: TO's choice costs, resolved
+    codes = [_ev("insertion", "uniform", "hact_vq_argmax", s, 30) for s in range(3)]
+    with_codes = [c for c in _cells(_matrix() + codes) if c.task == "insertion"]
+    assert verdict(with_codes).endswith(
+        "; the TO's choice of (h, z) costs success against its most probable pair, resolved, "
+        "on Unif."
+    )
     # ACT/const has one training seed here: below the paper's 70% on its rollouts, not resolved
     assert (
         "(ACT at constant speed, 4%, is below the paper's 70%, on one training seed's" in insertion
@@ -139,9 +147,15 @@ def test_the_learning_curve_says_how_much_the_loss_still_fell(tmp_path: Path) ->
     assert late_drop(tmp_path, "transfer_cube-uniform-hact_vq-s0", "train_to") == 0.25
     (cell,) = _cells(evals, tmp_path)
     assert cell.late_drop == pytest.approx(0.5) and cell.to_late_drop == pytest.approx(0.25)
+    assert cell.vs_codes is None  # no HACT-Vq (w/o TO) on disk: its column says "-"
     md = "\n".join(claim_section([cell]))
     row = next(ln for ln in md.splitlines() if ln.startswith("| Unif."))
-    assert row.endswith("| 0/20/0/0 | 0.25 / 0.50 | 50% | 25% |")  # failures, codes, curves
+    assert row.endswith("| 0/20/0/0 | - | 0.25 / 0.50 | 50% | 25% |")  # failures, codes, curves
+    # the same models with the TO's most probable pair won 45 of 50, HACT-Vq 30: -30 points
+    (cell,) = _cells([*evals, _ev("transfer_cube", "uniform", "hact_vq_argmax", 0, 45)], tmp_path)
+    md = "\n".join(claim_section([cell]))
+    row = next(ln for ln in md.splitlines() if ln.startswith("| Unif."))
+    assert "| 0/20/0/0 | -30 ⟨" in row and "⟩: behind over rollouts (1 training seed) |" in row
     assert "| 60% ×1 | 80% | below over rollouts (1 training seed) | 60% |" in row
 
 

@@ -12,12 +12,13 @@ are read off each task's cells here:
   the training noise, else "over rollouts (1 training seed)" as for a paired difference.
 
 Where a goal is missed, the section shows what the runs hold about why: the reward stage where
-HACT-Vq's failures stopped, how often its (h, z) changed between control steps and the mean
-probability p(h|s) p(z|s,h) of the pair it ran (eval JSON), how much its GC-ACT's and its
-TO-Transformer's losses (validation, else training) still fell over the last quarter of
-training (the learning curves: a loss still falling says the budget cut training short), and
-whether ACT itself reaches the
-paper's ACT at constant speed (a baseline short of it there is short of it for another reason
+HACT-Vq's failures stopped, what the TO-Transformer's choice of (h, z) cost against the same
+models run with its most probable pair (HACT-Vq − HACT-Vq w/o TO, paired), how often its
+(h, z) changed between control steps and the mean probability p(h|s) p(z|s,h) of the pair it
+ran (eval JSON), how much its GC-ACT's and its TO-Transformer's losses (validation, else
+training) still fell over the last quarter of training (the learning curves: a loss still
+falling says the budget cut training short), and whether ACT itself reaches the paper's ACT at
+constant speed (a baseline short of it there is short of it for another reason
 than the speeds the paper's claim is about). Pure: eval JSON, comparisons and curves in,
 markdown lines out.
 """
@@ -40,6 +41,7 @@ from hactvq.task_labels import PAPER_DISTS, paper_success
 
 MIXED = tuple(d for d in PAPER_DISTS if d != "const")  # the claim's columns: Unif., Norm.
 OURS, BASELINE = "hact_vq", "act"
+CODES = "hact_vq_argmax"  # the same models with the TO's most probable (h, z): w/o TO
 LATE = 0.75  # "the last quarter" of a learning curve
 
 
@@ -55,11 +57,17 @@ class Cell:
     evals: list[dict[str, Any]]  # HACT-Vq's eval JSON, one per training seed
     late_drop: float | None  # relative fall of GC-ACT's loss over the last quarter
     to_late_drop: float | None = None  # of the TO-Transformer's
+    vs_codes: Compared | None = None  # HACT-Vq − HACT-Vq (w/o TO), paired: what TO's choice costs
 
     @property
     def ahead(self) -> str:
         c = None if self.vs_act is None else self.vs_act.c.clustered.get("success")
         return reading(c)
+
+    @property
+    def codes_reading(self) -> str:
+        """HACT-Vq − HACT-Vq (w/o TO) in success, in words (comparisons.reading)."""
+        return reading(None if self.vs_codes is None else self.vs_codes.c.clustered.get("success"))
 
     @property
     def paper(self) -> int | None:
@@ -76,6 +84,7 @@ class Cell:
         time = "-" if x is None or matched is None else clustered_cell(matched, 1 / x.fps, ".2f")
         n = "" if matched is None else f" ({matched.n_pairs})"
         switch, prob = (_mean(self.evals, k) for k in ("code_switch_rate", "pair_prob_mean"))
+        codes = None if self.vs_codes is None else self.vs_codes.c.clustered.get("success")
         return [
             DISTS.get(self.dist, self.dist),
             f"{pct(self.ours['success_rate'])} ×{len(self.ours['seed_rates'])}",
@@ -85,6 +94,7 @@ class Cell:
             "-" if success is None else clustered_cell(success, 100, ".0f") + f": {self.ahead}",
             f"{time}{n}" + ("" if matched is None else f": {reading(matched, faster=True)}"),
             "/".join(map(str, failure_stages(self.evals))),
+            "-" if codes is None else clustered_cell(codes, 100, ".0f") + f": {self.codes_reading}",
             f"{switch} / {prob}",
             *("-" if d is None else f"{100 * d:.0f}%" for d in (self.late_drop, self.to_late_drop)),
         ]
@@ -99,6 +109,7 @@ HEADER = [
     "HACT-Vq − ACT [pp] ⟨⟩",
     "Δ time, both solve [s] (n)",
     "HACT-Vq failures stop at stage 0/1/2/3",
+    "HACT-Vq − w/o TO [pp] ⟨⟩",
     "(h, z) switch rate / pair prob",
     "GC-ACT loss fall, last quarter",
     "TO loss fall, last quarter",
@@ -168,7 +179,7 @@ def claim_cells(
 ) -> list[Cell]:
     """HACT-Vq's cells, each with ACT and their paired comparison, in Table I's order."""
     mean = {(r["task"], r["dist"], r["model"]): r for r in means}
-    pair = {(x.task, x.dist): x for x in compared if (x.a, x.b) == (OURS, BASELINE)}
+    pair = {(x.task, x.dist, x.b): x for x in compared if x.a == OURS}
     groups = by_variant(evals)
     out = []
     for task, dist, model in mean:
@@ -183,9 +194,10 @@ def claim_cells(
                 dist,
                 mean[(task, dist, OURS)],
                 mean.get((task, dist, BASELINE)),
-                pair.get((task, dist)),
+                pair.get((task, dist, BASELINE)),
                 runs,
                 *drops,
+                pair.get((task, dist, CODES)),
             )
         )
     order = {t: i for i, t in enumerate(TASKS)}, {d: i for i, d in enumerate(DISTS)}
@@ -228,6 +240,12 @@ def verdict(cells: list[Cell]) -> str:
                 f" (ACT at constant speed, {pct(act['success_rate'])}, is below the paper's "
                 f"{paper_act}%, {how}: the baseline itself falls short at this budget)"
             )
+    costly = [c for c in cells if c.codes_reading == "behind"]  # resolved (two or more seeds)
+    if costly:
+        words += (
+            f"; the TO's choice of (h, z) costs success against its most probable pair, "
+            f"resolved, on {names(costly)}"
+        )
     return words
 
 
@@ -242,7 +260,9 @@ def claim_section(cells: list[Cell]) -> list[str]:
         "HACT-Vq − ACT on the same rollouts with the interval that holds the training noise "
         "(resolved only with two or more training seeds; Paired comparisons); the time "
         "difference on the rollouts both solve; and, for why a cell falls short, where "
-        "HACT-Vq's failures stopped, how often its (h, z) changed per control step and the "
+        "HACT-Vq's failures stopped, what the TO's choice of (h, z) cost against the same models "
+        "run with its most probable pair (HACT-Vq − w/o TO, paired), how often its (h, z) "
+        "changed per control step and the "
         "probability of the pair it ran, and how much its GC-ACT's and its TO-Transformer's "
         "losses (validation, else training, where only that was recorded) still fell over the "
         "last quarter of training "
@@ -257,7 +277,7 @@ def claim_section(cells: list[Cell]) -> list[str]:
         lines += [
             f"### {TASKS.get(task, task)} (`{task}`)",
             "",
-            f"**{verdict(mine)}.**",
+            f"**{verdict(mine).removesuffix('.')}.**",  # "... on Unif." ends in one stop
             "",
             *table(HEADER, [c.row() for c in mine]),
             "",
