@@ -36,6 +36,7 @@ import numpy as np
 from hactvq.reporting.comparisons import Compared, reading
 from hactvq.reporting.loading import by_variant
 from hactvq.reporting.markdown import DISTS, TASKS, clustered_cell, pct, table
+from hactvq.reporting.paired import ClusteredDifference
 from hactvq.reporting.stability import failure_stages
 from hactvq.task_labels import PAPER_DISTS, paper_success
 
@@ -65,9 +66,13 @@ class Cell:
         return reading(c)
 
     @property
+    def codes(self) -> ClusteredDifference | None:
+        """HACT-Vq − HACT-Vq (w/o TO) in success, paired."""
+        return None if self.vs_codes is None else self.vs_codes.c.clustered.get("success")
+
+    @property
     def codes_reading(self) -> str:
-        """HACT-Vq − HACT-Vq (w/o TO) in success, in words (comparisons.reading)."""
-        return reading(None if self.vs_codes is None else self.vs_codes.c.clustered.get("success"))
+        return reading(self.codes)
 
     @property
     def paper(self) -> int | None:
@@ -84,7 +89,7 @@ class Cell:
         time = "-" if x is None or matched is None else clustered_cell(matched, 1 / x.fps, ".2f")
         n = "" if matched is None else f" ({matched.n_pairs})"
         switch, prob = (_mean(self.evals, k) for k in ("code_switch_rate", "pair_prob_mean"))
-        codes = None if self.vs_codes is None else self.vs_codes.c.clustered.get("success")
+        codes = self.codes
         return [
             DISTS.get(self.dist, self.dist),
             f"{pct(self.ours['success_rate'])} ×{len(self.ours['seed_rates'])}",
@@ -116,7 +121,7 @@ HEADER = [
 ]
 
 
-BELOW = "below, resolved"
+BELOW, BELOW_ONE_SEED = "below, resolved", "below over rollouts (1 training seed)"
 
 
 def against(r: Mapping[str, Any], paper: int | None) -> str:
@@ -132,7 +137,7 @@ def against(r: Mapping[str, Any], paper: int | None) -> str:
     seeds = r.get("success_ci95_seeds")
     if 100 * (seeds or r["success_ci95"])[1] >= paper:
         return "below (within our interval)"
-    return BELOW if seeds else "below over rollouts (1 training seed)"
+    return BELOW if seeds else BELOW_ONE_SEED
 
 
 def _mean(evals: list[dict[str, Any]], key: str) -> str:
@@ -234,7 +239,7 @@ def verdict(cells: list[Cell]) -> str:
     if act is not None:
         paper_act = paper_success(cells[0].task, "const", BASELINE)
         below = against(act, paper_act)
-        if below.startswith("below") and "within" not in below:
+        if below in (BELOW, BELOW_ONE_SEED):
             how = "resolved" if below == BELOW else "on one training seed's rollouts"
             words += (
                 f" (ACT at constant speed, {pct(act['success_rate'])}, is below the paper's "
