@@ -192,7 +192,7 @@ def claim_cells(
             continue
         runs = groups[(task, dist, OURS)]
         names = [f"{task}-{dist}-{OURS}-s{r.get('train_seed', 0)}" for r in runs]
-        drops = [_mean_drop(curves_dir, names, stage) for stage in ("train_gcact", "train_to")]
+        gcact, to = (_mean_drop(curves_dir, names, stage) for stage in ("train_gcact", "train_to"))
         out.append(
             Cell(
                 task,
@@ -201,7 +201,8 @@ def claim_cells(
                 mean.get((task, dist, BASELINE)),
                 pair.get((task, dist, BASELINE)),
                 runs,
-                *drops,
+                gcact,
+                to,
                 pair.get((task, dist, CODES)),
             )
         )
