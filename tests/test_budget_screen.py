@@ -50,7 +50,7 @@ def test_a_task_gets_the_least_budget_that_reaches_the_papers_act(root: Path) ->
     # the paper's ACT at const: transfer_cube 70%, insertion 70%, cube_stack 100%
     _land(out, "transfer_cube", 3600, 30)  # 60% [46, 72]: reaches 70, learns
     _land(out, "transfer_cube", 7200, 45)
-    _land(out, "insertion", 3600, 10)  # 20% [11, 33]: resolved below 70
+    _land(out, "insertion", 3600, 10)  # 20% [11, 33]: does not reach 70
     _land(out, "insertion", 7200, 28)  # 56% [42, 69]: below, but the best
     _land(out, "cube_stack", 3600, 20)  # never reaches 100: the best, the smaller on a tie
     _land(out, "cube_stack", 7200, 20)

@@ -11,12 +11,13 @@ the larger ones. Each (task, budget) leaves two files in `studies/NAME_budget/`:
 `<task>-<steps>.json` (the eval JSON) and `<task>-<steps>-train.json` (the training's runtime
 record: wall time, steps/s, machine); a pair that exists is not rerun, so `run` resumes.
 
-"Learns its task" is the paper's bar for the baseline, not a number of ours: ACT's success is
-not resolved below the paper's ACT at constant speed (the 95% Wilson interval of its 50
-rollouts reaches Table I's Const. number). The chosen budget of a task is the least screened
-budget that learns it, else the one where ACT did best, the smaller on a tie (the caller
-screens only budgets the study's CPU hours fit); `chosen` prints them as the study's
-`train_gcact.task_steps`, and `table` writes `studies/NAME_budget/README.md`.
+"Learns its task" is the paper's bar for the baseline, not a number of ours: the 95% Wilson
+interval of ACT's 50 rollouts at constant speed reaches Table I's Const. number. It is one
+training seed's interval (rollout noise only), a screen for a setting, not a resolved result.
+The chosen budget of a task is the least screened budget that learns it, else the one where ACT
+did best, the smaller on a tie (the caller screens only budgets the study's CPU hours fit);
+`chosen` prints them as the study's `train_gcact.task_steps`, and `table` writes
+`studies/NAME_budget/README.md`.
 """
 
 from __future__ import annotations
@@ -169,8 +170,9 @@ def screen_table(root: Path | None = None, preset: str = "image_table") -> Path:
         f"commit {', '.join(commits)} on {'; '.join(machines)}; this page by "
         "`hactvq budget table`.",
         "",
-        "A task's budget is the least one at which ACT is not resolved below the paper's ACT "
-        "at constant speed (its 95% Wilson interval reaches Table I's number), else the one "
+        "A task's budget is the least one at which ACT reaches the paper's ACT at constant "
+        "speed within rollout noise (the 95% Wilson interval of its 50 rollouts, one training "
+        "seed, reaches Table I's number), else the one "
         "where ACT did best (the smaller on a tie). The study trains every model of a task "
         "for it:",
         "",

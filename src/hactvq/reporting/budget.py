@@ -33,7 +33,7 @@ class Point:
 
     @property
     def learns(self) -> bool:
-        """Not resolved below the paper's ACT: the interval's top reaches its number."""
+        """The Wilson interval of its rollouts reaches the paper's ACT (one training seed)."""
         return self.paper is not None and self.ev["success_ci95"][1] * 100 >= self.paper
 
     def row(self, chosen: bool, trainings: int) -> list[str]:
