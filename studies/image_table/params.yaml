@@ -1,4 +1,4 @@
-# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit c9174ec0a486).
+# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit b29ee0c3619d).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
