@@ -48,8 +48,8 @@ def _ev(task: str, dist: str, model: str, seed: int, wins: int, first: int = 1_0
         "horizon": 600,
         "per_episode": per,
         "failure_max_reward": {"1": N - wins},
-        "code_switch_rate": 0.25 if model == "hact_vq" else None,
-        "pair_prob_mean": 0.5 if model == "hact_vq" else None,
+        "code_switch_rate": {"hact_vq": 0.25, "hact_vq_argmax": 0.05}.get(model),
+        "pair_prob_mean": {"hact_vq": 0.5, "hact_vq_argmax": 0.75}.get(model),
     }
 
 
@@ -93,6 +93,9 @@ def test_each_task_gets_the_verdict_its_cells_give() -> None:
     # its most probable (h, z) wins 30 of 50 on uniform, three seeds: TO's choice costs, resolved
     codes = [_ev("insertion", "uniform", "hact_vq_argmax", s, 30) for s in range(3)]
     with_codes = [c for c in _cells(_matrix() + codes) if c.task == "insertion"]
+    uniform = next(c for c in with_codes if c.dist == "uniform")
+    assert uniform.row()[9] == "0.25 / 0.50 (0.05 / 0.75)"  # HACT-Vq's switching beside w/o TO's
+    assert next(c for c in with_codes if c.dist == "normal").row()[9] == "0.25 / 0.50"
     assert verdict(with_codes).endswith(
         "; the TO's choice of (h, z) costs success against its most probable pair, resolved, "
         "on Unif."

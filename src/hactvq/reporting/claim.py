@@ -13,21 +13,21 @@ are read off each task's cells here:
 
 Where a goal is missed, the section shows what the runs hold about why: the reward stage where
 HACT-Vq's failures stopped, what the TO-Transformer's choice of (h, z) cost against the same
-models run with its most probable pair (HACT-Vq − HACT-Vq w/o TO, paired), how often its
-(h, z) changed between control steps and the mean probability p(h|s) p(z|s,h) of the pair it
-ran (eval JSON), how much its GC-ACT's and its TO-Transformer's losses (validation, else
-training) still fell over the last quarter of training (the learning curves: a loss still
-falling says the budget cut training short), and whether ACT itself reaches the paper's ACT at
-constant speed (a baseline short of it there is short of it for another reason
-than the speeds the paper's claim is about). Pure: eval JSON, comparisons and curves in,
-markdown lines out.
+models run with its most probable pair (HACT-Vq − HACT-Vq w/o TO, paired), how often its (h, z)
+changed between control steps and the mean probability p(h|s) p(z|s,h) of the pair it ran (eval
+JSON), beside the same for w/o TO (which holds its most probable pair), how much its GC-ACT's
+and its TO-Transformer's losses (validation, else training) still fell over the last quarter of
+training (the learning curves: a loss still falling says the budget cut training short), and
+whether ACT itself reaches the paper's ACT at constant speed (a baseline short of it there is
+short of it for another reason than the speeds the paper's claim is about). Pure: eval JSON,
+comparisons and curves in, markdown lines out.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +59,7 @@ class Cell:
     late_drop: float | None  # relative fall of GC-ACT's loss over the last quarter
     to_late_drop: float | None = None  # of the TO-Transformer's
     vs_codes: Compared | None = None  # HACT-Vq − HACT-Vq (w/o TO), paired: what TO's choice costs
+    codes_evals: list[dict[str, Any]] = field(default_factory=list)  # w/o TO's eval JSON
 
     @property
     def ahead(self) -> str:
@@ -88,7 +89,7 @@ class Cell:
         matched = None if x is None else x.c.clustered.get("time_cost_matched")
         time = "-" if x is None or matched is None else clustered_cell(matched, 1 / x.fps, ".2f")
         n = "" if matched is None else f" ({matched.n_pairs})"
-        switch, prob = (_mean(self.evals, k) for k in ("code_switch_rate", "pair_prob_mean"))
+        codes_switch = f" ({_switch(self.codes_evals)})" if self.codes_evals else ""
         codes = self.codes
         return [
             DISTS.get(self.dist, self.dist),
@@ -100,7 +101,7 @@ class Cell:
             f"{time}{n}" + ("" if matched is None else f": {reading(matched, faster=True)}"),
             "/".join(map(str, failure_stages(self.evals))),
             "-" if codes is None else clustered_cell(codes, 100, ".0f") + f": {self.codes_reading}",
-            f"{switch} / {prob}",
+            _switch(self.evals) + codes_switch,
             *("-" if d is None else f"{100 * d:.0f}%" for d in (self.late_drop, self.to_late_drop)),
         ]
 
@@ -115,7 +116,7 @@ HEADER = [
     "Δ time, both solve [s] (n)",
     "HACT-Vq failures stop at stage 0/1/2/3",
     "HACT-Vq − w/o TO [pp] ⟨⟩",
-    "(h, z) switch rate / pair prob",
+    "(h, z) switch rate / pair prob (w/o TO's)",
     "GC-ACT loss fall, last quarter",
     "TO loss fall, last quarter",
 ]
@@ -138,6 +139,11 @@ def against(r: Mapping[str, Any], paper: int | None) -> str:
     if 100 * (seeds or r["success_ci95"])[1] >= paper:
         return "below (within our interval)"
     return BELOW if seeds else BELOW_ONE_SEED
+
+
+def _switch(evals: list[dict[str, Any]]) -> str:
+    """How often (h, z) changed per control step / the mean probability of the pair run."""
+    return " / ".join(_mean(evals, k) for k in ("code_switch_rate", "pair_prob_mean"))
 
 
 def _mean(evals: list[dict[str, Any]], key: str) -> str:
@@ -204,6 +210,7 @@ def claim_cells(
                 gcact,
                 to,
                 pair.get((task, dist, CODES)),
+                groups.get((task, dist, CODES), []),
             )
         )
     order = {t: i for i, t in enumerate(TASKS)}, {d: i for i, d in enumerate(DISTS)}
@@ -269,7 +276,8 @@ def claim_section(cells: list[Cell]) -> list[str]:
         "HACT-Vq's failures stopped, what the TO's choice of (h, z) cost against the same models "
         "run with its most probable pair (HACT-Vq − w/o TO, paired), how often its (h, z) "
         "changed per control step and the "
-        "probability of the pair it ran, and how much its GC-ACT's and its TO-Transformer's "
+        "probability of the pair it ran (in brackets: the same for w/o TO, which holds its most "
+        "probable pair), and how much its GC-ACT's and its TO-Transformer's "
         "losses (validation, else training, where only that was recorded) still fell over the "
         "last quarter of training "
         "(large: the budget cut learning short). "
