@@ -193,6 +193,9 @@ def test_a_study_with_a_counterpart_reports_beside_it(tmp_path: Path) -> None:
     res = study.results
     (res / "reports" / "eval").mkdir(parents=True)
     shutil.copy(repo / "params.yaml", res / "params.yaml")
+    with pytest.raises(ValueError, match="reports/eval: no committed eval JSON"):
+        rereport(study)  # a params.yaml alone (a sweep's folder) is no study to report
+    assert not (res / "reports" / "README.md").exists()
     raw = yaml.safe_load((res / "params.yaml").read_text())
     task, dist = raw["experiment"]["tasks"][0], raw["experiment"]["dists"][0]
     for m in ("act", "hact_vq"):

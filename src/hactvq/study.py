@@ -585,6 +585,11 @@ def rereport(study: Study) -> Path:
     results = study.results
     if not (results / "params.yaml").is_file():
         raise ValueError(f"{results}: no committed params.yaml: nothing to rebuild")
+    if not any((results / EVAL_DIR).glob("*.json")):  # e.g. a sweep's folder, not a study's
+        raise ValueError(
+            f"{results / EVAL_DIR}: no committed eval JSON: nothing to report "
+            f"(hactvq study run {study.name})"
+        )
     raw = yaml.safe_load((results / "params.yaml").read_text())
     command = f"hactvq study report {study.name}"
     report_of_raw(
