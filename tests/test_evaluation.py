@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import shutil
 from pathlib import Path
 from typing import ClassVar
 
@@ -634,7 +635,7 @@ def _write_code_store(path, d: int, speeds: list[float], shift: float) -> None:
     EpisodeStore.from_episodes(eps, {"speed": speeds}, {"task": TASK}).write(path)
 
 
-def test_report_from_artifacts(tmp_path) -> None:
+def test_report_from_artifacts(tmp_path, monkeypatch) -> None:
     from hactvq.reporting.report import ReportSpec, build_report
 
     reports = tmp_path / "reports"
@@ -715,6 +716,29 @@ def test_report_from_artifacts(tmp_path) -> None:
         < md.index("## Fig. 3")
     )
     assert f"| {TASK}-uniform-hact_vq-s1 | 10 |" in md  # per-seed details
+
+    # a rebuild over unchanged code stores keeps the t-SNE figure; a changed store redraws it
+    from hactvq.reporting import figures as fig_module
+    from hactvq.reporting.report_figures import figure_key
+
+    tsne = figs / f"tsne-{TASK}-uniform.png"
+    key = figure_key(tsne)
+    spec = ReportSpec(eval_dir, metrics_dir, figs, codes, out, figs, 200, runtime, bootstrap=BOOT)
+    assert key is not None
+    drawn = fig_module.tsne_projection
+
+    def _refuse(*a, **k):
+        raise AssertionError("t-SNE rerun over unchanged embeddings")
+
+    monkeypatch.setattr(fig_module, "tsne_projection", _refuse)
+    build_report(spec)
+    assert figure_key(tsne) == key and "(figures/tsne-" in out.read_text()
+    monkeypatch.setattr(fig_module, "tsne_projection", drawn)
+    store = codes / f"{TASK}-uniform-hact_vq-s0.zarr"
+    shutil.rmtree(store)
+    _write_code_store(store, 8, [0.8, 1.2, 1.6, 2.0], 5.0)
+    build_report(spec)
+    assert figure_key(tsne) not in (None, key)
 
     (eval_dir / "bad.json").write_text(json.dumps({"task": TASK}))
     with pytest.raises(ValueError, match=r"bad\.json: key 'dist'"):

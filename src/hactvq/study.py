@@ -54,7 +54,7 @@ from hactvq.config import (
     validate,
 )
 from hactvq.io import write_json
-from hactvq.paths import CODES_DIR, EVAL_DIR, REPORT_MD, Paths
+from hactvq.paths import CODES_DIR, EVAL_DIR, REPORT_FIGURES, REPORT_MD, Paths
 from hactvq.reporting.beside import Counterpart
 from hactvq.reporting.budget import report_section
 from hactvq.reporting.report import report_of, report_of_raw
@@ -524,7 +524,12 @@ def _drop_stages(lock: Path, drop: set[str]) -> None:
 def _partial_report(study: Study, dst: Path) -> None:
     """The report of the cells finished so far, or of a study with carried cells, from the
     copies in `dst` (so that its links hold once `dst` is renamed); otherwise the `report`
-    stage writes the final one."""
+    stage writes the final one. The t-SNE figures of the last collect come along: a dataset
+    whose code stores did not change keeps its figure (report_figures.fig4's key)."""
+    figures = dst / REPORT_FIGURES
+    figures.mkdir(parents=True, exist_ok=True)
+    for f in (study.results / REPORT_FIGURES).glob("tsne-*.png"):
+        shutil.copy2(f, figures / f.name)
     report_of(
         dst,
         load_params(dst / "params.yaml"),

@@ -1,14 +1,20 @@
 """The report's figures and their sections: success rate (Table I as bars), Fig. 3 (the
 label_time stage's speed histograms, linked), Fig. 4 (t-SNE of style embeddings) and Fig. 5
 (time cost with and without TO). Drawn by figures.py (imported on use: matplotlib is slow to
-load), written into the report's own figures folder."""
+load), written into the report's own figures folder.
+
+A t-SNE figure carries in its PNG text chunk a key of the embeddings it was drawn from; a
+report rebuilt over unchanged code stores keeps it instead of rerunning t-SNE (seconds per
+model on 2 cores, for every dataset at each of a study's collects)."""
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from hactvq.io import atomic_path
 from hactvq.reporting.comparisons import Compared
 from hactvq.reporting.loading import TSNE_SEED, code_stores, in_cells, style_embedding_sample
 from hactvq.reporting.markdown import (
@@ -80,7 +86,7 @@ def fig3(figures_dir: Path, base: Path, cells: set[str] | None) -> list[str]:
 def fig4(
     codes_dir: Path, figures_dir: Path, base: Path, tsne_points: int, cells: set[str] | None
 ) -> list[str]:
-    from hactvq.reporting.figures import save_figure, tsne_figure, tsne_projection
+    from hactvq.reporting.figures import tsne_figure, tsne_projection
 
     lines = [
         "## Fig. 4: t-SNE of style embeddings",
@@ -103,17 +109,50 @@ def fig4(
             "",
         ]
     for (task, dist), models in sorted(stores.items()):
-        panels = {}
-        for model in MODELS:
-            if model in models:
-                z, speed = style_embedding_sample(models[model], tsne_points)
-                panels[MODEL_LABELS[model]] = (tsne_projection(z, TSNE_SEED), speed)
-        out = figures_dir / f"tsne-{task}-{dist}.png"
-        save_figure(tsne_figure(panels, f"{task}-{dist}"), out)
+        samples = {
+            MODEL_LABELS[m]: style_embedding_sample(models[m], tsne_points)
+            for m in MODELS
+            if m in models
+        }  # label -> (z (n, D), speed (n,))
+        out, key = figures_dir / f"tsne-{task}-{dist}.png", tsne_key(samples)
+        if figure_key(out) != key:  # never drawn, or from other embeddings
+            panels = {k: (tsne_projection(z, TSNE_SEED), v) for k, (z, v) in samples.items()}
+            _save_keyed(tsne_figure(panels, f"{task}-{dist}"), out, key)
         missing = [MODEL_LABELS[m] for m in ("act", "hact_vq") if m not in models]
         note = f" Missing code store: {', '.join(missing)}." if missing else ""
         lines += [f"**{task}-{dist}**.{note}", "", f"![t-SNE {task}-{dist}]({rel(out, base)})", ""]
     return lines
+
+
+TSNE_KEY = "hactvq-embeddings"  # the PNG text chunk holding a t-SNE figure's key
+TSNE_DRAWING = "tsne-v1"  # bump when Fig. 4's drawing changes: every kept figure is redrawn
+
+
+def tsne_key(samples: Mapping[str, tuple[Any, Any]]) -> str:
+    """A digest of what a t-SNE figure is drawn from: each panel's embeddings and speeds."""
+    h = hashlib.sha256(f"{TSNE_DRAWING} seed={TSNE_SEED}".encode())
+    for label, (z, speed) in samples.items():
+        h.update(label.encode() + z.tobytes() + speed.tobytes())
+    return h.hexdigest()
+
+
+def figure_key(path: Path) -> str | None:
+    """The key a figure was saved with; None for a missing, unreadable or unkeyed PNG."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return getattr(im, "text", {}).get(TSNE_KEY)
+    except (OSError, ValueError):
+        return None
+
+
+def _save_keyed(fig: Any, path: Path, key: str) -> None:
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path) as tmp:  # as figures.save_figure, with the key in a text chunk
+        fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight", metadata={TSNE_KEY: key})
+    plt.close(fig)
 
 
 def _kept_tsne(
