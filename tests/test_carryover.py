@@ -359,8 +359,23 @@ def test_study_status_says_what_is_left_from_the_stages_measured(repo, monkeypat
         record.parent.mkdir(parents=True, exist_ok=True)
         record.write_text(json.dumps({"stage": stage, "wall_s": wall}))
     monkeypatch.chdir(repo)
+    # a fresh machine: the committed cells are not carried over yet, and their stages not left
     assert main(["study", "status", "study_t"]) == 0
     lines = capsys.readouterr().out.splitlines()
+    cells = dataset_evals(load_params(ws / "params.yaml"), DATASET)
+    assert lines[0] == (
+        f"study study_t: 0/{len(cells)} evaluations; {len(cells)} more committed in {res},"
+        " not carried over yet"
+    )
+    assert lines[-1].startswith("  missing ") and lines[-1].endswith(" (committed)")
+    ran = {n for n in carryover.read_lock(res / "dvc.lock") if n in dag} | {demos}
+    assert lines[1].startswith(f"  {len(dag) - len(ran)} of {len(dag)} stages to run")
+    # none committed (a session cut off before it committed its cells): all but demos left
+    for cell in cells:
+        (res / "reports" / "eval" / f"{cell}.json").unlink()
+    assert main(["study", "status", "study_t"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"study study_t: 0/{len(cells)} evaluations"
     assert lines[1] == (
         f"  {len(dag) - 1} of {len(dag)} stages to run, about 10.0 h of stage time at the"
         f" wall times measured so far ({len(dag) - 2} of a kind not measured yet)"

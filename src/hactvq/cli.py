@@ -374,7 +374,9 @@ def _study(args: argparse.Namespace) -> int:
     except ValueError as e:  # ConfigError included
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
-    print(f"study {args.name}: {state['done']}/{state['total']} evaluations")
+    kept = state["committed"]
+    more = f"; {len(kept)} more committed in {study.results}, not carried over yet" if kept else ""
+    print(f"study {args.name}: {state['done']}/{state['total']} evaluations{more}")
     if left is not None:
         total, per_dataset = left
         print(f"  {total.line()}")
@@ -383,7 +385,7 @@ def _study(args: argparse.Namespace) -> int:
                 print(f"  next to finish: {dataset}, {rest.brief()}")
                 break
     for cell in state["missing"]:
-        print(f"  missing {cell}")
+        print(f"  missing {cell}" + (" (committed)" if cell in kept else ""))
     return 0
 
 

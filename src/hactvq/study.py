@@ -151,23 +151,41 @@ def evaluated(lock: dict[str, dict[str, Any]]) -> set[str]:
 
 
 def progress(study: Study) -> dict[str, Any]:
-    """{"done": n, "total": N, "missing": [...]}: the evaluations the workspace holds."""
+    """{"done": n, "total": N, "missing": [...], "committed": [...]}: the evaluations the
+    workspace holds, and those of the missing ones that `studies/<name>/` holds whole
+    (`committed_cells`)."""
     p = load_params(study.workspace / "params.yaml")
     want = expected_evals(p)
     eval_dir = study.workspace / "reports" / "eval"
     missing = [c for c in want if not (eval_dir / f"{c}.json").is_file()]
-    return {"done": len(want) - len(missing), "total": len(want), "missing": missing}
+    kept = committed_cells(study)
+    return {
+        "done": len(want) - len(missing),
+        "total": len(want),
+        "missing": missing,
+        "committed": [c for c in missing if c in kept],
+    }
+
+
+def committed_cells(study: Study) -> set[str]:
+    """The cells `studies/<name>/` holds whole: their eval JSON and the committed dvc.lock
+    entries that wrote them. A fresh machine's worktree holds none of them until a run carries
+    them over (`carry_over`, which also checks that their code still agrees)."""
+    on_disk = {path.stem for path in (study.results / "reports" / "eval").glob("*.json")}
+    return evaluated(carryover.read_lock(study.results / "dvc.lock")) & on_disk
 
 
 def done_stages(study: Study) -> set[str]:
     """The stages of the study's DAG that need not run: the worktree's dvc.lock entries whose
     outputs it holds and, of the committed dvc.lock, those of each training whose cells the
-    worktree holds without having run them (carried over), with their dataset's where all of
-    its trainings are."""
+    worktree holds without having run them (carried over) or `studies/<name>/` holds whole (a
+    fresh machine's next run carries them over, where their code still agrees), with their
+    dataset's where all of its trainings are."""
     ws = study.workspace
     p = load_params(ws / "params.yaml")
     kept = carryover.read_lock(study.results / "dvc.lock")
     on_disk = {path.stem for path in (ws / "reports" / "eval").glob("*.json")}
+    on_disk |= committed_cells(study)
     done = _held(ws, carryover.read_lock(ws / "dvc.lock"))
     for dataset in datasets(p):
         todo = trainings(p, dataset)
