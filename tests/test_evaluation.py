@@ -739,6 +739,14 @@ def test_report_from_artifacts(tmp_path, monkeypatch) -> None:
     _write_code_store(store, 8, [0.8, 1.2, 1.6, 2.0], 5.0)
     build_report(spec)
     assert figure_key(tsne) not in (None, key)
+    # without the stores (a committed study, carried-over cells) the drawn figure stays linked
+    from hactvq.reporting.report_figures import fig4
+
+    kept = "\n".join(fig4(tmp_path / "no-codes", figs, out.parent, 200, {f"{TASK}-uniform"}))
+    assert f"**{TASK}-uniform**. Drawn by the study run" in kept
+    assert f"(figures/tsne-{TASK}-uniform.png)" in kept
+    bare = fig4(tmp_path / "no-codes", figs, out.parent, 200, {f"{TASK}-normal"})
+    assert "No code stores yet" in "\n".join(bare)  # neither a store nor a figure
 
     (eval_dir / "bad.json").write_text(json.dumps({"task": TASK}))
     with pytest.raises(ValueError, match=r"bad\.json: key 'dist'"):

@@ -102,8 +102,9 @@ def fig4(
         return [*lines, "No code stores yet (`encode_codes` writes them).", ""]
     for dataset, out in kept:
         lines += [
-            f"**{dataset}**. Drawn when these cells ran; their code stores are not on "
-            "this machine (the cells were carried over, `hactvq.carryover`).",
+            f"**{dataset}**. Drawn by the study run that made these cells; their code "
+            "stores stay in that run's worktree and are not read here (a committed study "
+            "keeps figures, not stores; carried-over cells ran on another machine).",
             "",
             f"![t-SNE {dataset}]({rel(out, base)})",
             "",
