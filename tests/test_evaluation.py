@@ -719,7 +719,7 @@ def test_report_from_artifacts(tmp_path, monkeypatch) -> None:
 
     # a rebuild over unchanged code stores keeps the t-SNE figure; a changed store redraws it
     from hactvq.reporting import figures as fig_module
-    from hactvq.reporting.report_figures import figure_key
+    from hactvq.reporting.report_figures import fig4, figure_key
 
     tsne = figs / f"tsne-{TASK}-uniform.png"
     key = figure_key(tsne)
@@ -740,8 +740,6 @@ def test_report_from_artifacts(tmp_path, monkeypatch) -> None:
     build_report(spec)
     assert figure_key(tsne) not in (None, key)
     # without the stores (a committed study, carried-over cells) the drawn figure stays linked
-    from hactvq.reporting.report_figures import fig4
-
     kept = "\n".join(fig4(tmp_path / "no-codes", figs, out.parent, 200, {f"{TASK}-uniform"}))
     assert f"**{TASK}-uniform**. Drawn by the study run" in kept
     assert f"(figures/tsne-{TASK}-uniform.png)" in kept
