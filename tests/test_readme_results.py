@@ -4,7 +4,9 @@ for every result, the report stage's tables)."""
 
 from __future__ import annotations
 
+import json
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -72,3 +74,33 @@ def test_a_planted_number_is_caught(tmp_path: Path) -> None:
 )
 def test_what_reads_as_a_result(text: str, found: set[str]) -> None:
     assert results_in(text) == found
+
+
+def rebuilt_reports(studies: Path) -> list[str]:
+    """The committed studies whose study.json says `hactvq study report NAME` built their
+    report (a study collected and not rebuilt says `hactvq study collect`)."""
+    return sorted(
+        p.parent.name
+        for p in studies.glob("*/study.json")
+        if json.loads(p.read_text()).get("report") == f"hactvq study report {p.parent.name}"
+    )
+
+
+def test_committed_study_reports_are_what_the_report_code_writes(tmp_path: Path) -> None:
+    """A committed study report that study.json says `hactvq study report NAME` built is what
+    that command writes today from the committed files, so a change of the report code
+    (statistics, sections, captions) cannot leave a committed study's numbers or prose behind;
+    rebuilt in a copy, never in the repository."""
+    from hactvq.study import Study, rereport
+
+    shutil.copytree(REPO / "studies", tmp_path / "studies")
+    names = rebuilt_reports(tmp_path / "studies")
+    assert {"table", "image", "image_table"} <= set(names)
+    behind = []
+    for name in names:
+        rereport(Study(name, tmp_path))
+        for rel in ("reports/README.md", "reports/summary.json"):
+            new, old = tmp_path / "studies" / name / rel, REPO / "studies" / name / rel
+            if new.read_bytes() != old.read_bytes():
+                behind.append(f"studies/{name}/{rel}")
+    assert not behind, f"behind the report code (hactvq study report NAME, commit): {behind}"

@@ -167,12 +167,15 @@ def progress(study: Study) -> dict[str, Any]:
     }
 
 
-def committed_cells(study: Study) -> set[str]:
-    """The cells `studies/<name>/` holds whole: their eval JSON and the committed dvc.lock
-    entries that wrote them. A fresh machine's worktree holds none of them until a run carries
-    them over (`carry_over`, which also checks that their code still agrees)."""
+def committed_cells(study: Study, lock: dict[str, dict[str, Any]] | None = None) -> set[str]:
+    """The cells `studies/<name>/` holds whole: their eval JSON and the entries of its dvc.lock
+    (or of `lock`, some of them) that wrote them. A fresh machine's worktree holds none of them
+    until a run carries them over (`carry_over`, which also checks that their code still
+    agrees)."""
     on_disk = {path.stem for path in (study.results / "reports" / "eval").glob("*.json")}
-    return evaluated(carryover.read_lock(study.results / "dvc.lock")) & on_disk
+    if lock is None:
+        lock = carryover.read_lock(study.results / "dvc.lock")
+    return evaluated(lock) & on_disk
 
 
 def done_stages(study: Study) -> set[str]:
@@ -185,7 +188,7 @@ def done_stages(study: Study) -> set[str]:
     p = load_params(ws / "params.yaml")
     kept = carryover.read_lock(study.results / "dvc.lock")
     on_disk = {path.stem for path in (ws / "reports" / "eval").glob("*.json")}
-    on_disk |= committed_cells(study)
+    on_disk |= committed_cells(study, kept)
     done = _held(ws, carryover.read_lock(ws / "dvc.lock"))
     for dataset in datasets(p):
         todo = trainings(p, dataset)
@@ -290,9 +293,8 @@ def _carry_training(
     ws, res = study.workspace, study.results
     want = set(training.cells)
     stages = carryover.training_stages(lock, training.dataset, training.name)
-    on_disk = {c for c in want if (res / "reports" / "eval" / f"{c}.json").is_file()}
     mine = carryover.training_stages(here, training.dataset, training.name)
-    if _holds(ws, mine, want) or not want <= evaluated(stages) & on_disk:
+    if _holds(ws, mine, want) or not want <= committed_cells(study, stages):
         return None  # ran here, or not committed whole
     commit = _origin(record, training)["commit"]
     reason = carryover.stale(study.root, commit, stages, params)
