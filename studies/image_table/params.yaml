@@ -1,4 +1,4 @@
-# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit a34f34339325).
+# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit 08b49d41a095).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
