@@ -1,4 +1,4 @@
-# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit c9a129ddc46e).
+# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit a864ceb425ed).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
