@@ -1,4 +1,4 @@
-# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit a864ceb425ed).
+# Composed from conf/image_table.yaml by `hactvq study run image_table` (commit d8852d6284ba).
 # the sweep (DVC matrix: tasks x dists x models x train_seeds) and device
 experiment:
   # MLflow experiment that every stage logs to
